@@ -1,0 +1,53 @@
+# One entry point for people and CI.  `make help` lists the targets.
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: help venv build demo test test-rust test-py bench lint fmt clean
+
+help:  ## list targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/'
+
+$(VPY):
+	$(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade pip
+
+$(STAMP): $(VPY) pyproject.toml
+	$(VPY) -m pip install -q maturin
+	$(VPY) -m pip install -q -e '.[test,bench,dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)  ## create .venv and install opsim with everything it needs
+
+build: $(STAMP)  ## rebuild the Rust extension in place (release)
+	$(VENV)/bin/maturin develop --release -q
+
+demo: build  ## run the default built-in scene, write results into out/
+	$(VENV)/bin/opsim run --out out
+
+test-rust:  ## Rust unit and integration tests
+	cargo test --release -p opsim-core -q
+
+test-py: build  ## Python tests
+	$(VPY) -m pytest -q
+
+test: test-rust test-py  ## the whole test suite (what CI runs)
+
+bench: build  ## benchmarks: print tables, write benchmarks/results/*.json
+	$(VPY) benchmarks/bench_step.py
+
+lint: $(STAMP)  ## clippy -D warnings, cargo fmt --check, ruff
+	cargo clippy --workspace --all-targets -q -- -D warnings
+	cargo fmt --all -- --check
+	$(VENV)/bin/ruff check python tests benchmarks examples
+	$(VENV)/bin/ruff format --check python tests benchmarks examples
+
+fmt:  ## format Rust and Python sources
+	cargo fmt --all
+	$(VENV)/bin/ruff format python tests benchmarks examples
+	$(VENV)/bin/ruff check --fix python tests benchmarks examples
+
+clean:  ## remove build outputs and the venv
+	rm -rf target $(VENV) out

@@ -1,0 +1,4 @@
+"""opsim: Shape Matching and Oriented Particles soft bodies."""
+from . import _opsim
+
+__all__ = ["_opsim"]
