@@ -1,3 +1,15 @@
+//! Python bindings of opsim-core (module `opsim._opsim`): array conversion, errors, and GIL
+//! release around heavy calls. No physics here.
+
+mod conv;
+mod kernels;
+mod world;
+
 use pyo3::prelude::*;
+
 #[pymodule]
-fn _opsim(_m: &Bound<'_, PyModule>) -> PyResult<()> { Ok(()) }
+fn _opsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    kernels::register(m)?;
+    world::register(m)?;
+    Ok(())
+}

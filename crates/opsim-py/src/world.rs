@@ -1,0 +1,418 @@
+//! Binding of [`opsim_core::world::World`]: state as numpy arrays, `step` without the GIL.
+
+use crate::conv::{self, err, guard};
+use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
+use opsim_core::shape_match::Mode;
+use opsim_core::world::{BodySpec, GroupSpec, Params, Plasticity, Solver, World};
+use opsim_core::Vec3;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+fn parse_solver(s: &str) -> PyResult<Solver> {
+    match s {
+        "jacobi" => Ok(Solver::Jacobi),
+        "gauss-seidel" | "gauss_seidel" => Ok(Solver::GaussSeidel),
+        _ => Err(PyValueError::new_err(format!(
+            "solver: unknown solver {s:?}; expected 'jacobi' or 'gauss-seidel'"
+        ))),
+    }
+}
+
+/// The engine's world. Use the Python wrapper `opsim.World`.
+#[pyclass(name = "World", module = "opsim._opsim")]
+pub struct PyWorld {
+    inner: World,
+}
+
+#[pymethods]
+impl PyWorld {
+    #[new]
+    #[pyo3(signature = (dt, iterations, gravity, damping, solver, threads))]
+    fn new(
+        dt: f64,
+        iterations: i64,
+        gravity: [f64; 3],
+        damping: f64,
+        solver: &str,
+        threads: usize,
+    ) -> PyResult<Self> {
+        if iterations < 1 {
+            return Err(PyValueError::new_err(format!(
+                "iterations: must be >= 1, got {iterations}"
+            )));
+        }
+        let params = Params {
+            dt,
+            iterations: iterations as usize,
+            gravity: Vec3::from(gravity),
+            damping,
+            solver: parse_solver(solver)?,
+            ..Params::default()
+        };
+        let mut inner = World::new(params).map_err(err)?;
+        inner.set_threads(threads).map_err(err)?;
+        Ok(PyWorld { inner })
+    }
+
+    /// Add a body; returns (start, count, group_start, group_count).
+    #[pyo3(signature = (positions, masses, pinned, radii, alpha, oriented, mode, beta, orientations=None, edges=None, groups=None, plasticity=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn add_body(
+        &mut self,
+        positions: PyReadonlyArray2<f64>,
+        masses: PyReadonlyArray1<f64>,
+        pinned: Vec<bool>,
+        radii: PyReadonlyArray2<f64>,
+        alpha: PyReadonlyArray1<f64>,
+        oriented: bool,
+        mode: &str,
+        beta: f64,
+        orientations: Option<PyReadonlyArray2<f64>>,
+        edges: Option<PyReadonlyArray2<i64>>,
+        groups: Option<Vec<Vec<i64>>>,
+        plasticity: Option<(f64, f64, f64)>,
+    ) -> PyResult<(usize, usize, usize, usize)> {
+        let pos = conv::vec3s(&positions, "positions", None)?;
+        let n = pos.len();
+        let to_u32 = |v: i64, what: &str| -> PyResult<u32> {
+            if v < 0 || v as usize >= n {
+                Err(PyValueError::new_err(format!(
+                    "{what}: index {v} outside 0..{n}"
+                )))
+            } else {
+                Ok(v as u32)
+            }
+        };
+        let gspec = match (edges, groups) {
+            (Some(e), None) => {
+                let e = e.as_array();
+                if e.ndim() != 2 || e.shape()[1] != 2 {
+                    return Err(PyValueError::new_err("edges: expected shape (m, 2)"));
+                }
+                let mut out = Vec::with_capacity(e.shape()[0]);
+                for r in 0..e.shape()[0] {
+                    out.push([to_u32(e[[r, 0]], "edges")?, to_u32(e[[r, 1]], "edges")?]);
+                }
+                GroupSpec::Implicit(out)
+            }
+            (None, Some(g)) => {
+                let mut out = Vec::with_capacity(g.len());
+                for grp in g {
+                    out.push(
+                        grp.into_iter()
+                            .map(|i| to_u32(i, "groups"))
+                            .collect::<PyResult<Vec<u32>>>()?,
+                    );
+                }
+                GroupSpec::Explicit(out)
+            }
+            _ => {
+                return Err(PyValueError::new_err(
+                    "groups: give exactly one of edges (implicit groups) or groups (explicit)",
+                ))
+            }
+        };
+        let spec = BodySpec {
+            masses: conv::reals(&masses, "masses", n)?,
+            pinned: if pinned.len() == n {
+                pinned
+            } else {
+                return Err(PyValueError::new_err(format!(
+                    "pinned: expected {n} entries, got {}",
+                    pinned.len()
+                )));
+            },
+            radii: conv::vec3s(&radii, "radii", Some(n))?,
+            alpha: conv::reals(&alpha, "alpha", n)?,
+            orientations: match orientations {
+                Some(o) => Some(conv::quats(&o, "orientations", n)?),
+                None => None,
+            },
+            positions: pos,
+            oriented,
+            groups: gspec,
+            mode: Mode::parse(mode).map_err(err)?,
+            beta,
+            plasticity: plasticity.map(|(y, c, m)| Plasticity {
+                yield_: y,
+                creep: c,
+                max: m,
+            }),
+        };
+        let r = guard("add_body", || self.inner.add_body(&spec))?.map_err(err)?;
+        Ok((r.start, r.count, r.group_start, r.group_count))
+    }
+
+    /// Add a half-space plane normal·x ≥ offset.
+    fn add_plane(&mut self, normal: [f64; 3], offset: f64, friction: f64) -> PyResult<()> {
+        self.inner
+            .add_plane(Vec3::from(normal), offset, friction)
+            .map_err(err)
+    }
+
+    /// Planes as a list of (normal, offset, friction).
+    fn planes(&self) -> Vec<([f64; 3], f64, f64)> {
+        self.inner
+            .planes
+            .iter()
+            .map(|p| ([p.normal.x, p.normal.y, p.normal.z], p.offset, p.friction))
+            .collect()
+    }
+
+    /// Remove every plane.
+    fn clear_planes(&mut self) {
+        self.inner.planes.clear();
+    }
+
+    /// Advance n steps (GIL released).
+    fn step(&mut self, py: Python<'_>, n: i64) -> PyResult<()> {
+        if n < 0 {
+            return Err(PyValueError::new_err(format!("n: must be >= 0, got {n}")));
+        }
+        let inner = &mut self.inner;
+        py.allow_threads(|| guard("step", || inner.step(n as usize)))?
+            .map_err(err)
+    }
+
+    /// Number of threads for the parallel loops (0: all cores).
+    fn set_threads(&mut self, n: usize) -> PyResult<()> {
+        self.inner.set_threads(n).map_err(err)
+    }
+
+    #[getter]
+    fn dt(&self) -> f64 {
+        self.inner.params.dt
+    }
+    #[setter]
+    fn set_dt(&mut self, v: f64) -> PyResult<()> {
+        opsim_core::error::check_positive("dt", v).map_err(err)?;
+        self.inner.params.dt = v;
+        Ok(())
+    }
+    #[getter]
+    fn iterations(&self) -> usize {
+        self.inner.params.iterations
+    }
+    #[setter]
+    fn set_iterations(&mut self, v: i64) -> PyResult<()> {
+        if v < 1 {
+            return Err(PyValueError::new_err(format!(
+                "iterations: must be >= 1, got {v}"
+            )));
+        }
+        self.inner.params.iterations = v as usize;
+        Ok(())
+    }
+    #[getter]
+    fn gravity(&self) -> [f64; 3] {
+        let g = self.inner.params.gravity;
+        [g.x, g.y, g.z]
+    }
+    #[setter]
+    fn set_gravity(&mut self, v: [f64; 3]) -> PyResult<()> {
+        if !v.iter().all(|x| x.is_finite()) {
+            return Err(PyValueError::new_err("gravity: must be finite"));
+        }
+        self.inner.params.gravity = Vec3::from(v);
+        Ok(())
+    }
+    #[getter]
+    fn damping(&self) -> f64 {
+        self.inner.params.damping
+    }
+    #[setter]
+    fn set_damping(&mut self, v: f64) -> PyResult<()> {
+        if !(v >= 0.0 && v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "damping: must be finite and >= 0, got {v}"
+            )));
+        }
+        self.inner.params.damping = v;
+        Ok(())
+    }
+    #[getter]
+    fn solver(&self) -> &'static str {
+        match self.inner.params.solver {
+            Solver::Jacobi => "jacobi",
+            Solver::GaussSeidel => "gauss-seidel",
+        }
+    }
+    #[setter]
+    fn set_solver(&mut self, s: &str) -> PyResult<()> {
+        self.inner.params.solver = parse_solver(s)?;
+        Ok(())
+    }
+    #[getter]
+    fn time(&self) -> f64 {
+        self.inner.time
+    }
+    #[getter]
+    fn steps(&self) -> u64 {
+        self.inner.steps
+    }
+    #[getter]
+    fn num_particles(&self) -> usize {
+        self.inner.len()
+    }
+    #[getter]
+    fn num_groups(&self) -> usize {
+        self.inner.groups.len()
+    }
+    #[getter]
+    fn num_memberships(&self) -> usize {
+        self.inner.groups.members.len()
+    }
+
+    #[getter]
+    fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        conv::vec3_array(py, &self.inner.particles.x)
+    }
+    #[setter]
+    fn set_positions(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let v = conv::vec3s(&a, "positions", Some(self.inner.len()))?;
+        opsim_core::error::check_points("positions", &v).map_err(err)?;
+        self.inner.particles.x = v;
+        Ok(())
+    }
+    #[getter]
+    fn velocities<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        conv::vec3_array(py, &self.inner.particles.v)
+    }
+    #[setter]
+    fn set_velocities(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let v = conv::vec3s(&a, "velocities", Some(self.inner.len()))?;
+        opsim_core::error::check_points("velocities", &v).map_err(err)?;
+        self.inner.particles.v = v;
+        Ok(())
+    }
+    #[getter]
+    fn orientations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        conv::quat_array(py, &self.inner.particles.q)
+    }
+    #[setter]
+    fn set_orientations(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
+        self.inner.particles.q = conv::quats(&a, "orientations", self.inner.len())?;
+        Ok(())
+    }
+    #[getter]
+    fn rest_orientations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        conv::quat_array(py, &self.inner.particles.q_rest)
+    }
+    #[getter]
+    fn angular_velocities<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        conv::vec3_array(py, &self.inner.particles.omega)
+    }
+    #[setter]
+    fn set_angular_velocities(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
+        let v = conv::vec3s(&a, "angular_velocities", Some(self.inner.len()))?;
+        opsim_core::error::check_points("angular_velocities", &v).map_err(err)?;
+        self.inner.particles.omega = v;
+        Ok(())
+    }
+    #[getter]
+    fn rest_positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        conv::vec3_array(py, &self.inner.particles.x_rest)
+    }
+    #[getter]
+    fn radii<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        conv::vec3_array(py, &self.inner.particles.radii)
+    }
+    #[getter]
+    fn masses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.inner.particles.weight)
+    }
+    #[getter]
+    fn pinned(&self) -> Vec<bool> {
+        self.inner.particles.pinned.clone()
+    }
+    #[setter]
+    fn set_pinned(&mut self, v: Vec<bool>) -> PyResult<()> {
+        if v.len() != self.inner.len() {
+            return Err(PyValueError::new_err(format!(
+                "pinned: expected {} entries, got {}",
+                self.inner.len(),
+                v.len()
+            )));
+        }
+        self.inner.particles.pinned = v;
+        Ok(())
+    }
+    #[getter]
+    fn alpha<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.inner.particles.alpha)
+    }
+    #[setter]
+    fn set_alpha(&mut self, a: PyReadonlyArray1<f64>) -> PyResult<()> {
+        let v = conv::reals(&a, "alpha", self.inner.len())?;
+        if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !(0.0..=1.0).contains(*x)) {
+            return Err(PyValueError::new_err(format!(
+                "alpha: entry {i} is {x}; stiffness must lie in [0, 1]"
+            )));
+        }
+        self.inner.particles.alpha = v;
+        Ok(())
+    }
+
+    /// Group rows: (offsets (G+1,), members (M,)).
+    fn group_structure<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>) {
+        let g = &self.inner.groups;
+        (
+            PyArray1::from_vec(py, g.offsets.iter().map(|&v| v as i64).collect()),
+            PyArray1::from_vec(py, g.members.iter().map(|&v| v as i64).collect()),
+        )
+    }
+
+    /// Goal maps from the current state: (rotations (G,3,3), centers (G,3), goals (M,3)).
+    #[allow(clippy::type_complexity)]
+    fn goal_maps<'py>(
+        &mut self,
+        py: Python<'py>,
+    ) -> PyResult<(
+        Bound<'py, PyArray3<f64>>,
+        Bound<'py, PyArray2<f64>>,
+        Bound<'py, PyArray2<f64>>,
+    )> {
+        let inner = &mut self.inner;
+        guard("goal_maps", || inner.compute_goal_maps())?;
+        let g = &self.inner.groups;
+        let rots: Vec<_> = g
+            .maps
+            .iter()
+            .map(|m| m.rotation.to_rotation_matrix().into_inner())
+            .collect();
+        let centers: Vec<Vec3> = g.maps.iter().map(|m| m.center).collect();
+        let goals: Vec<Vec3> = (0..g.members.len())
+            .map(|m| {
+                let k = g.group_of[m] as usize;
+                g.maps[k].goal(&g.q[m], g.mode[k] == Mode::Quadratic)
+            })
+            .collect();
+        Ok((
+            conv::mat3_array(py, &rots),
+            conv::vec3_array(py, &centers),
+            conv::vec3_array(py, &goals),
+        ))
+    }
+
+    /// Linear momentum Σ m v of the free particles.
+    fn linear_momentum(&self) -> [f64; 3] {
+        let v = self.inner.linear_momentum();
+        [v.x, v.y, v.z]
+    }
+
+    /// Angular momentum Σ m x × v of the free particles about the origin.
+    fn angular_momentum(&self) -> [f64; 3] {
+        let v = self.inner.angular_momentum();
+        [v.x, v.y, v.z]
+    }
+}
+
+
+/// Register the World class.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyWorld>()?;
+    Ok(())
+}

@@ -1,0 +1,1 @@
+"""Subcommands of the ``opsim`` CLI, one module each."""
