@@ -18,6 +18,7 @@ pub mod math;
 pub mod neighbors;
 pub mod polar;
 pub mod shape_match;
+pub mod skinning;
 pub mod world;
 
 pub use error::{Error, Result};

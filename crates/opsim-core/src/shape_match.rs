@@ -65,6 +65,10 @@ pub struct RestShape {
     pub aqq_inv: Mat3,
     /// (Σ m q̃ q̃ᵀ)⁻¹ of the quadratic mode (pseudo-inverse where singular).
     pub quad_inv: Option<Box<Mat9>>,
+    /// Mass-weighted mean μ of the quadratic monomials. They enter centred (q2 − μ), so that
+    /// Σ m q̃ = 0 like Σ m q = 0: the quadratic goals then keep the group's centre of mass and
+    /// conserve momentum (uncentred monomials, as printed in [SM05], shift it).
+    pub quad_mean: SVector<Real, 6>,
 }
 
 /// The quadratic monomials [q_x², q_y², q_z², q_x q_y, q_y q_z, q_z q_x].
@@ -81,8 +85,8 @@ pub fn quad_terms(q: &Vec3) -> SVector<Real, 6> {
 }
 
 #[inline]
-fn qtilde(q: &Vec3) -> SVector<Real, 9> {
-    let s = quad_terms(q);
+fn qtilde(q: &Vec3, mean: &SVector<Real, 6>) -> SVector<Real, 9> {
+    let s = quad_terms(q) - mean;
     SVector::<Real, 9>::from([q.x, q.y, q.z, s[0], s[1], s[2], s[3], s[4], s[5]])
 }
 
@@ -152,9 +156,11 @@ pub fn rest_from_offsets(
 ) -> RestShape {
     let mut mass = 0.0;
     let mut aqq = Mat3::zeros();
+    let mut quad_mean = SVector::<Real, 6>::zeros();
     for (j, &i) in members.iter().enumerate() {
         let m = weights[i as usize];
         mass += m;
+        quad_mean += m * quad_terms(&q[j]);
         aqq += m * q[j] * q[j].transpose();
         if let Some(ell) = ell_rest {
             if use_ell[j] {
@@ -162,23 +168,30 @@ pub fn rest_from_offsets(
             }
         }
     }
+    quad_mean /= mass;
     RestShape {
         mass,
         rest_center: Vec3::zeros(),
         aqq_inv: pinv_sym3(&aqq),
         quad_inv: if quadratic {
-            Some(Box::new(quad_inverse(members, weights, q)))
+            Some(Box::new(quad_inverse(members, weights, q, &quad_mean)))
         } else {
             None
         },
+        quad_mean,
     }
 }
 
 /// (Σ m q̃ q̃ᵀ)⁻¹, a pseudo-inverse where the group cannot resolve all nine modes.
-pub fn quad_inverse(members: &[u32], weights: &[Real], q: &[Vec3]) -> Mat9 {
+pub fn quad_inverse(
+    members: &[u32],
+    weights: &[Real],
+    q: &[Vec3],
+    mean: &SVector<Real, 6>,
+) -> Mat9 {
     let mut aqq = Mat9::zeros();
     for (j, &i) in members.iter().enumerate() {
-        let t = qtilde(&q[j]);
+        let t = qtilde(&q[j], mean);
         aqq += weights[i as usize] * t * t.transpose();
     }
     let smax = aqq.norm();
@@ -218,7 +231,7 @@ pub fn moment(
     (c, a)
 }
 
-/// A group's goal map: g_j = `lin` q_j + `quad` q2(q_j) + `center`.
+/// A group's goal map: g_j = `lin` q_j + `quad` q2(q_j) + `center` + `shift`.
 #[derive(Clone, Copy, Debug)]
 pub struct GoalMap {
     /// Current centre of mass c.
@@ -229,6 +242,8 @@ pub struct GoalMap {
     pub lin: Mat3,
     /// Quadratic part (zero unless the mode is quadratic).
     pub quad: Mat3x6,
+    /// −`quad` μ: centres the quadratic monomials (zero unless the mode is quadratic).
+    pub shift: Vec3,
 }
 
 impl GoalMap {
@@ -237,7 +252,7 @@ impl GoalMap {
     pub fn goal(&self, q: &Vec3, quadratic: bool) -> Vec3 {
         let mut g = self.lin * q + self.center;
         if quadratic {
-            g += self.quad * quad_terms(q);
+            g += self.quad * quad_terms(q) + self.shift;
         }
         g
     }
@@ -270,6 +285,7 @@ pub fn goal_map(
         rotation: *rot,
         lin: r,
         quad: Mat3x6::zeros(),
+        shift: Vec3::zeros(),
     };
     match mode {
         Mode::Rigid => {}
@@ -287,13 +303,14 @@ pub fn goal_map(
                 let mut apq9 = SMatrix::<Real, 3, 9>::zeros();
                 for (j, &i) in members.iter().enumerate() {
                     let p = (x[i as usize] - c) * weights[i as usize];
-                    apq9 += p * qtilde(&q[j]).transpose();
+                    apq9 += p * qtilde(&q[j], &rest.quad_mean).transpose();
                 }
                 let at = apq9 * **inv;
                 let lin = at.fixed_view::<3, 3>(0, 0).into_owned();
                 let quad = at.fixed_view::<3, 6>(0, 3).into_owned();
                 map.lin = beta * lin + (1.0 - beta) * r;
                 map.quad = beta * quad;
+                map.shift = -(map.quad * rest.quad_mean);
             }
         }
     }

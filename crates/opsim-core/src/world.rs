@@ -569,6 +569,7 @@ impl World {
                 rotation: Quat::identity(),
                 lin: Mat3::identity(),
                 quad: Mat3x6::zeros(),
+                shift: Vec3::zeros(),
             };
             g.rest.len()
         ];

@@ -3,6 +3,7 @@
 
 mod conv;
 mod kernels;
+mod skinning;
 mod world;
 
 use pyo3::prelude::*;
@@ -11,5 +12,6 @@ use pyo3::prelude::*;
 fn _opsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     kernels::register(m)?;
     world::register(m)?;
+    skinning::register(m)?;
     Ok(())
 }

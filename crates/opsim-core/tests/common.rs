@@ -1,0 +1,74 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use opsim_core::shape_match::Mode;
+use opsim_core::world::{BodySpec, GroupSpec, Params, World};
+use opsim_core::{Mat3, Quat, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+pub fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+pub fn rand_vec(r: &mut ChaCha8Rng, s: f64) -> Vec3 {
+    Vec3::new(r.gen_range(-s..s), r.gen_range(-s..s), r.gen_range(-s..s))
+}
+
+pub fn rand_quat(r: &mut ChaCha8Rng) -> Quat {
+    // Uniform on SO(3): normalised Gaussian 4-vector (Box–Muller).
+    let mut g = [0.0; 4];
+    for v in g.iter_mut() {
+        let u1: f64 = r.gen_range(1e-12..1.0);
+        let u2: f64 = r.gen_range(0.0..1.0);
+        *v = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+    }
+    Quat::from_quaternion(nalgebra::Quaternion::new(g[0], g[1], g[2], g[3]))
+}
+
+pub fn rand_mat(r: &mut ChaCha8Rng) -> Mat3 {
+    Mat3::from_fn(|_, _| r.gen_range(-1.0..1.0))
+}
+
+/// Cubic lattice of nx × ny × nz particles, spacing h, lower corner at `origin`.
+pub fn lattice(n: [usize; 3], h: f64, origin: Vec3) -> Vec<Vec3> {
+    let mut out = Vec::new();
+    for i in 0..n[0] {
+        for j in 0..n[1] {
+            for k in 0..n[2] {
+                out.push(origin + Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h);
+            }
+        }
+    }
+    out
+}
+
+/// A lattice body with 27-member implicit groups.
+pub fn lattice_body(n: [usize; 3], h: f64, origin: Vec3, oriented: bool, mode: Mode) -> BodySpec {
+    let pos = lattice(n, h, origin);
+    let np = pos.len();
+    let edges = opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap();
+    BodySpec {
+        masses: vec![1000.0 * h * h * h; np],
+        pinned: vec![false; np],
+        orientations: None,
+        radii: vec![Vec3::repeat(0.5 * h); np],
+        oriented,
+        groups: GroupSpec::Implicit(edges),
+        mode,
+        beta: 0.5,
+        alpha: vec![1.0; np],
+        plasticity: None,
+        positions: pos,
+    }
+}
+
+pub fn world(dt: f64, iterations: usize, gravity: Vec3) -> World {
+    World::new(Params {
+        dt,
+        iterations,
+        gravity,
+        ..Params::default()
+    })
+    .unwrap()
+}

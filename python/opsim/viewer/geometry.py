@@ -1,0 +1,111 @@
+"""Pure-numpy helpers for the viewer: instanced ellipsoids, planes, picking, energy.
+
+Nothing here imports viser, so these pieces are unit-tested without a browser.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def icosphere(subdivisions: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Unit icosphere: (V, 3) float32 vertices and (F, 3) uint32 faces (outward winding)."""
+    t = (1.0 + 5.0**0.5) / 2.0
+    v = [
+        (-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0),
+        (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
+        (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1),
+    ]  # fmt: skip
+    f = [
+        (0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11),
+        (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6), (7, 1, 8),
+        (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9),
+        (4, 9, 5), (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1),
+    ]  # fmt: skip
+    verts = [np.array(p, float) / np.linalg.norm(p) for p in v]
+    faces = f
+    for _ in range(subdivisions):
+        cache: dict[tuple[int, int], int] = {}
+
+        def mid(a: int, b: int) -> int:
+            key = (min(a, b), max(a, b))
+            if key not in cache:
+                m = verts[a] + verts[b]
+                verts.append(m / np.linalg.norm(m))
+                cache[key] = len(verts) - 1
+            return cache[key]
+
+        new = []
+        for a, b, c in faces:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            new += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        faces = new
+    return np.asarray(verts, np.float32), np.asarray(faces, np.uint32)
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """Quaternions (N, 4) from opsim's (x, y, z, w) order to viser's (w, x, y, z)."""
+    q = np.asarray(q, float)
+    return np.ascontiguousarray(q[:, [3, 0, 1, 2]])
+
+
+def rotation_to_wxyz(normal) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) rotating +z onto ``normal``."""
+    n = np.asarray(normal, float)
+    n = n / np.linalg.norm(n)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ n)
+    if c < -1.0 + 1e-12:  # opposite: half turn about x
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    axis = np.cross(z, n)
+    q = np.array([1.0 + c, *axis])
+    return q / np.linalg.norm(q)
+
+
+def plane_anchor(normal, offset: float, around) -> np.ndarray:
+    """The point of the plane n·x = offset closest to ``around``."""
+    n = np.asarray(normal, float)
+    n = n / np.linalg.norm(n)
+    p = np.asarray(around, float)
+    return p - (p @ n - offset) * n
+
+
+def pick_along_ray(
+    positions: np.ndarray, radii: np.ndarray, origin, direction, slack: float = 1.5
+) -> int | None:
+    """Index of the first particle hit by a ray, or None.
+
+    Each particle counts as a sphere of ``slack`` × its largest radius; among the hit ones the
+    nearest to the ray origin wins. Picking works through a skin too, since the skin wraps the
+    particles closely.
+    """
+    o = np.asarray(origin, float)
+    d = np.asarray(direction, float)
+    nd = np.linalg.norm(d)
+    if nd == 0 or len(positions) == 0:
+        return None
+    d = d / nd
+    rel = np.asarray(positions, float) - o
+    t = rel @ d
+    perp2 = np.einsum("ij,ij->i", rel, rel) - t**2
+    r = slack * np.asarray(radii, float).max(axis=1)
+    hit = (t > 0) & (perp2 <= r**2)
+    if not hit.any():
+        return None
+    idx = np.flatnonzero(hit)
+    return int(idx[np.argmin(t[idx])])
+
+
+def nearest_particle(positions: np.ndarray, point) -> int:
+    """Index of the particle nearest to ``point``."""
+    d = np.asarray(positions, float) - np.asarray(point, float)
+    return int(np.argmin(np.einsum("ij,ij->i", d, d)))
+
+
+def energies(positions, velocities, masses, gravity) -> tuple[float, float]:
+    """(kinetic, gravitational potential) energy in J; the potential is zero at the origin."""
+    m = np.asarray(masses, float)
+    v = np.asarray(velocities, float)
+    kinetic = 0.5 * float(m @ np.einsum("ij,ij->i", v, v))
+    potential = -float(m @ (np.asarray(positions, float) @ np.asarray(gravity, float)))
+    return kinetic, potential
