@@ -18,37 +18,116 @@
 use crate::math::{Mat3, Quat, Real};
 use nalgebra::{Matrix4, SymmetricEigen, Unit};
 
-/// Tolerance on the rotation increment (radians) at which the iteration stops.
-pub const ROTATION_TOL: Real = 1e-15;
-/// Iteration cap for a cold or badly warm-started extraction.
+/// Tolerance on the rotation increment (radians) at which the iteration stops: a few ulps above
+/// the rounding floor of the increment itself, so converged extractions stop instead of cycling.
+pub const ROTATION_TOL: Real = 1e-13;
+/// Iteration cap of one extraction.
 pub const MAX_ITERATIONS: usize = 40;
+/// Increments below this size use the first-order quaternion update (no trigonometry); it has
+/// the same fixed point, and its error is third order in the increment.
+const SMALL_ANGLE: Real = 1e-2;
 
-/// Warm-started rotation extraction (Müller et al. 2016). Updates `q` in place, iterating until
-/// the increment falls below `tol` radians or `max_iter` steps; returns the iterations used.
-/// A zero matrix leaves `q` unchanged.
-pub fn extract_rotation(a: &Mat3, q: &mut Quat, max_iter: usize, tol: Real) -> usize {
+/// Warm-started rotation extraction (Müller et al. 2016, with a Newton step length). Updates
+/// `q` in place, iterating until the increment falls below `tol` radians or `max_iter` steps;
+/// returns the last increment (radians), below `tol` on convergence. A zero or non-finite matrix
+/// leaves `q` unchanged and returns 0.
+pub fn extract_rotation(a: &Mat3, q: &mut Quat, max_iter: usize, tol: Real) -> Real {
     let scale = a.norm();
     if scale == 0.0 || !scale.is_finite() {
-        return 0;
+        return 0.0;
     }
-    for it in 0..max_iter {
-        let r = q.to_rotation_matrix().into_inner();
-        let (c0, c1, c2) = (r.column(0), r.column(1), r.column(2));
-        let (a0, a1, a2) = (a.column(0), a.column(1), a.column(2));
-        let num = c0.cross(&a0) + c1.cross(&a1) + c2.cross(&a2);
-        let den = (c0.dot(&a0) + c1.dot(&a1) + c2.dot(&a2)).abs() + 1e-12 * scale;
-        let omega = num / den;
-        let w = omega.norm();
+    let mut w = Real::INFINITY;
+    for _ in 0..max_iter {
+        let omega = rotation_increment(a, q, scale);
+        w = omega.norm();
         if !(w >= tol) {
-            return it;
+            return w;
         }
-        // Steps larger than π only arise far from the answer; clamp to keep the update a rotation
-        // in the intended direction.
+        apply_increment(q, &omega, w);
+    }
+    w
+}
+
+/// The engine's variant: stops right after a step smaller than [`ENGINE_STEP_TOL`], without
+/// the extra evaluation that would confirm it. In the Newton regime the error left after a step
+/// of size w is O(w²), i.e. about 1e-10 rad; the warm start carries the iteration on across
+/// rounds and steps. Returns the last increment.
+pub fn extract_rotation_warm(a: &Mat3, q: &mut Quat) -> Real {
+    let scale = a.norm();
+    if scale == 0.0 || !scale.is_finite() {
+        return 0.0;
+    }
+    let mut w = Real::INFINITY;
+    for _ in 0..MAX_ITERATIONS {
+        let omega = rotation_increment(a, q, scale);
+        w = omega.norm();
+        if !(w >= ROTATION_TOL) {
+            return w;
+        }
+        apply_increment(q, &omega, w);
+        if w < ENGINE_STEP_TOL {
+            return 0.0;
+        }
+    }
+    w
+}
+
+/// Step size after which [`extract_rotation_warm`] stops.
+pub const ENGINE_STEP_TOL: Real = 1e-5;
+
+/// One rotation increment ω (world frame) toward the maximiser of tr(Rᵀ A).
+#[inline]
+fn rotation_increment(a: &Mat3, q: &Quat, scale: Real) -> crate::math::Vec3 {
+    let r = q.to_rotation_matrix().into_inner();
+    // C = A Rᵀ carries everything: Müller's numerator g = Σ_c r_c × a_c is the axial vector of
+    // C − Cᵀ, the denominator Σ_c r_c · a_c its trace.
+    let cm = a * r.transpose();
+    let g = crate::math::Vec3::new(
+        cm[(2, 1)] - cm[(1, 2)],
+        cm[(0, 2)] - cm[(2, 0)],
+        cm[(1, 0)] - cm[(0, 1)],
+    );
+    let tr = cm.trace();
+    // Newton step on tr(Rᵀ A) over rotations R ← exp(δ) R: the second-order model is
+    // tr C + δ·g + ½ δᵀ (sym C − tr C · I) δ, so δ = (tr C · I − sym C)⁻¹ g. Müller et al.'s
+    // step g / |tr C| drops sym C: near the answer it covers 2/3 of the angle (linear rate 1/3),
+    // while Newton's converges quadratically. Where the model is not concave (far from the
+    // answer, or an inverted A) Müller's step is taken.
+    let h = Mat3::identity() * tr - 0.5 * (cm + cm.transpose());
+    match newton_solve(&h, &g, scale) {
+        Some(d) => d,
+        None => g / (tr.abs() + 1e-12 * scale),
+    }
+}
+
+#[inline]
+fn apply_increment(q: &mut Quat, omega: &crate::math::Vec3, w: Real) {
+    if w < SMALL_ANGLE {
+        // exp(ω/2) ≈ (1, ω/2), then renormalise.
+        let dq = nalgebra::Quaternion::new(1.0, 0.5 * omega.x, 0.5 * omega.y, 0.5 * omega.z);
+        *q = Quat::new_normalize(dq * q.into_inner());
+    } else {
+        // Steps larger than π only arise far from the answer; clamp to keep the update a
+        // rotation in the intended direction.
         let angle = w.min(std::f64::consts::PI);
         *q = Quat::from_axis_angle(&Unit::new_unchecked(omega / w), angle) * *q;
         q.renormalize_fast();
     }
-    max_iter
+}
+
+/// Solve H δ = g for a symmetric H when it is clearly positive definite (leading minors above a
+/// small multiple of the scale), else None.
+#[inline]
+fn newton_solve(h: &Mat3, g: &crate::math::Vec3, scale: Real) -> Option<crate::math::Vec3> {
+    let eps = 1e-6 * scale;
+    let m1 = h[(0, 0)];
+    let m2 = h[(0, 0)] * h[(1, 1)] - h[(0, 1)] * h[(1, 0)];
+    let det = h.determinant();
+    if m1 > eps && m2 > eps * eps && det > eps * eps * eps {
+        h.try_inverse().map(|inv| inv * g)
+    } else {
+        None
+    }
 }
 
 /// Horn's closed-form maximiser of tr(Rᵀ A) over SO(3), as a quaternion.
@@ -118,3 +197,4 @@ pub fn polar_rotation_svd(a: &Mat3) -> Mat3 {
     }
     u2 * vt
 }
+

@@ -211,16 +211,17 @@ pub fn moment(
     use_ell: &[bool],
     mass: Real,
 ) -> (Vec3, Mat3) {
-    let mut c = Vec3::zeros();
-    for &i in members {
-        c += weights[i as usize] * x[i as usize];
-    }
-    c /= mass;
+    // One pass, relative to the first member: Σ m (x − c) qᵀ = Σ m (x − x0) qᵀ since Σ m q = 0,
+    // and small differences keep precision for bodies far from the origin.
+    let x0 = x[members[0] as usize];
+    let mut s = Vec3::zeros();
     let mut a = Mat3::zeros();
     for (j, &i) in members.iter().enumerate() {
-        let p = (x[i as usize] - c) * weights[i as usize];
+        let p = (x[i as usize] - x0) * weights[i as usize];
+        s += p;
         a += p * q[j].transpose();
     }
+    let c = x0 + s / mass;
     if let Some(ell) = ell {
         for (j, &i) in members.iter().enumerate() {
             if use_ell[j] {
@@ -258,6 +259,21 @@ impl GoalMap {
     }
 }
 
+/// Increment (radians) left after the iteration cap above which the warm start is abandoned.
+const STALL_ANGLE: Real = 1e-6;
+
+/// The group rotation for moment matrix `apq`, warm-started from `rot` and iterated to
+/// convergence; a warm start that stalls (e.g. from the far side of a flip) restarts from
+/// Horn's global answer.
+#[inline]
+pub fn update_rotation(apq: &Mat3, rot: &mut Quat) {
+    let w = extract_rotation(apq, rot, MAX_ITERATIONS, ROTATION_TOL);
+    if w > STALL_ANGLE {
+        *rot = horn_rotation(apq);
+        extract_rotation(apq, rot, MAX_ITERATIONS, ROTATION_TOL);
+    }
+}
+
 /// Goal map of a group. `rot` carries the warm start in and the new rotation out.
 #[allow(clippy::too_many_arguments)]
 pub fn goal_map(
@@ -273,12 +289,7 @@ pub fn goal_map(
     rot: &mut Quat,
 ) -> GoalMap {
     let (c, apq) = moment(members, x, weights, q, ell, use_ell, rest.mass);
-    let used = extract_rotation(&apq, rot, MAX_ITERATIONS, ROTATION_TOL);
-    if used == MAX_ITERATIONS {
-        // A warm start from the far side of a flip can stall; restart from the global answer.
-        *rot = horn_rotation(&apq);
-        extract_rotation(&apq, rot, MAX_ITERATIONS, ROTATION_TOL);
-    }
+    update_rotation(&apq, rot);
     let r = rot.to_rotation_matrix().into_inner();
     let mut map = GoalMap {
         center: c,
@@ -289,15 +300,7 @@ pub fn goal_map(
     };
     match mode {
         Mode::Rigid => {}
-        Mode::Linear => {
-            let a = apq * rest.aqq_inv;
-            let det = a.determinant();
-            // An inverted or flattened group has no volume-preserving linear fit: keep R.
-            if det > 1e-9 && det.is_finite() {
-                let a = a / det.cbrt();
-                map.lin = beta * a + (1.0 - beta) * r;
-            }
-        }
+        Mode::Linear => map.lin = linear_blend(&apq, &rest.aqq_inv, &r, beta),
         Mode::Quadratic => {
             if let Some(inv) = &rest.quad_inv {
                 let mut apq9 = SMatrix::<Real, 3, 9>::zeros();
@@ -317,12 +320,26 @@ pub fn goal_map(
     map
 }
 
+/// Linear-mode map β A/cbrt(det A) + (1−β) R with A = A_pq A_qq⁻¹ [SM05 §4.2]. An inverted or
+/// flattened group (det A ≤ 0) has no volume-preserving linear fit and keeps R.
+#[inline]
+pub fn linear_blend(apq: &Mat3, aqq_inv: &Mat3, r: &Mat3, beta: Real) -> Mat3 {
+    let a = apq * aqq_inv;
+    let det = a.determinant();
+    if det > 1e-9 && det.is_finite() {
+        beta * (a / det.cbrt()) + (1.0 - beta) * r
+    } else {
+        *r
+    }
+}
+
 /// Per-particle ellipsoid moment (1/5) m R D R̄ᵀ.
 #[inline]
 pub fn ellipsoid_moment(m: Real, q: &Quat, q_rest: &Quat, radii: &Vec3) -> Mat3 {
     let d = Mat3::from_diagonal(&radii.component_mul(radii));
     (m / 5.0) * crate::math::rot(q) * d * crate::math::rot(q_rest).transpose()
 }
+
 
 /// Result of [`match_single`].
 #[derive(Clone, Debug)]

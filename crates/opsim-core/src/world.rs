@@ -31,9 +31,13 @@ use crate::shape_match::{
     ellipsoid_moment, goal_map, moment, rest_from_offsets, rest_shape, GoalMap, Mat3x6, Mode,
     RestShape,
 };
+use crate::shape_match::{linear_blend, update_rotation};
 use rayon::prelude::*;
 
 const PAR_MIN: usize = 256;
+/// Increment left after the iteration cap above which a group restarts from Horn's answer.
+const STALL_ANGLE: Real = 1e-6;
+
 
 /// Plasticity of a body's groups ([SM05] §4.4): yield threshold, creep rate (1/s) and maximum
 /// plastic deformation, all on ‖S − I‖_F.
@@ -119,6 +123,10 @@ pub struct Params {
     pub damping: Real,
     /// Iteration scheme.
     pub solver: Solver,
+    /// Time integrator: position-based (OP, stiffness α) or physical (stiffness k).
+    pub integrator: crate::physical::Integrator,
+    /// Settings of the physical integrator.
+    pub physical: crate::physical::PhysicalParams,
 }
 
 impl Default for Params {
@@ -129,6 +137,8 @@ impl Default for Params {
             gravity: Vec3::new(0.0, 0.0, -9.81),
             damping: 0.0,
             solver: Solver::Jacobi,
+            integrator: crate::physical::Integrator::PositionBased,
+            physical: crate::physical::PhysicalParams::default(),
         }
     }
 }
@@ -152,6 +162,7 @@ impl Params {
                 self.damping
             )));
         }
+        self.physical.validate()?;
         Ok(())
     }
 }
@@ -181,6 +192,35 @@ pub struct Particles {
     pub oriented: Vec<bool>,
     /// Stiffness α.
     pub alpha: Vec<Real>,
+    /// Body index of each particle.
+    pub body: Vec<u32>,
+    /// The particle's ellipsoid term enters its groups' moment matrices (oriented, and not
+    /// shared by several explicit groups).
+    pub ell_on: Vec<bool>,
+    /// (1/5) m D R̄ᵀ: the ellipsoid term is R · this.
+    pub ell_basis: Vec<Mat3>,
+    /// Rest position relative to its body's rest origin.
+    pub y_rest: Vec<Vec3>,
+}
+
+/// What a group's goals contribute to one member in the fast path: Δ = T ȳ + τ, with T = w R
+/// (or the linear blend) and τ = w (c − T c̄), so a particle sums 12 numbers per group.
+#[derive(Clone, Copy, Debug)]
+pub struct FastMap {
+    /// w_k times the linear part of the goal map.
+    pub t: Mat3,
+    /// w_k (c − lin c̄), in world coordinates (c̄ relative to the body's rest origin).
+    pub tau: Vec3,
+}
+
+/// Per-particle moment terms of one round: m y ȳᵀ + ellipsoid term, and m y (y relative to the
+/// body origin).
+#[derive(Clone, Copy, Debug)]
+pub struct ParticleMoment {
+    /// m y ȳᵀ + R (1/5) m D R̄ᵀ.
+    pub p: Mat3,
+    /// m y.
+    pub s: Vec3,
 }
 
 /// Groups of all bodies, in compressed rows.
@@ -220,8 +260,20 @@ pub struct Groups {
     pub o_offsets: Vec<usize>,
     /// See `o_offsets`.
     pub o_groups: Vec<u32>,
-    /// Goal maps of the last round.
+    /// Goal maps (filled by [`World::compute_goal_maps`], and each round for general groups).
     pub maps: Vec<GoalMap>,
+    /// Group takes the fast path (rigid or linear mode, no plasticity).
+    pub fast: Vec<bool>,
+    /// Fast-path maps of the last round.
+    pub fast_maps: Vec<FastMap>,
+    /// Rest centre relative to the body's rest origin.
+    pub rest_center_rel: Vec<Vec3>,
+    /// Body of each group.
+    pub body: Vec<u32>,
+    /// Group ids parallel to `p_members`.
+    pub p_groups: Vec<u32>,
+    /// Σ_k w_k over a particle's groups.
+    pub p_wsum: Vec<Real>,
 }
 
 impl Groups {
@@ -256,11 +308,16 @@ pub struct World {
     pub time: Real,
     /// Steps taken.
     pub steps: u64,
-    pool: Option<rayon::ThreadPool>,
+    pub(crate) pool: Option<rayon::ThreadPool>,
+    /// State of the physical integrator (stiffness per group, cached factorisation).
+    pub(crate) phys: crate::physical::PhysState,
     x_start: Vec<Vec3>,
     q_start: Vec<Quat>,
     ell: Vec<Mat3>,
     ell_rest: Vec<Mat3>,
+    pm: Vec<ParticleMoment>,
+    body_origin: Vec<Vec3>,
+    body_rest_origin: Vec<Vec3>,
 }
 
 impl Default for World {
@@ -282,10 +339,14 @@ impl World {
             time: 0.0,
             steps: 0,
             pool: None,
+            phys: Default::default(),
             x_start: Vec::new(),
             q_start: Vec::new(),
             ell: Vec::new(),
             ell_rest: Vec::new(),
+            pm: Vec::new(),
+            body_origin: Vec::new(),
+            body_rest_origin: Vec::new(),
         })
     }
 
@@ -487,6 +548,18 @@ impl World {
         p.radii.extend_from_slice(&spec.radii);
         p.oriented.extend(std::iter::repeat_n(spec.oriented, n));
         p.alpha.extend_from_slice(&spec.alpha);
+        let bid = self.bodies.len() as u32;
+        let origin = spec.positions[0];
+        p.body.extend(std::iter::repeat_n(bid, n));
+        p.ell_on
+            .extend((0..n).map(|i| spec.oriented && (implicit || count[i] == 1)));
+        p.ell_basis.extend((0..n).map(|i| {
+            let d = Mat3::from_diagonal(&spec.radii[i].component_mul(&spec.radii[i]));
+            (weight[i] / 5.0) * d * crate::math::rot(&orient[i]).transpose()
+        }));
+        p.y_rest.extend(spec.positions.iter().map(|x| x - origin));
+        self.body_origin.push(origin);
+        self.body_rest_origin.push(origin);
         self.ell_rest.extend_from_slice(&ell_rest);
         let g = &mut self.groups;
         if g.offsets.is_empty() {
@@ -510,6 +583,9 @@ impl World {
             g.rot.push(Quat::identity());
             g.plastic.push(spec.plasticity);
             g.sp.push(Mat3::identity());
+            g.fast.push(spec.mode != Mode::Quadratic && spec.plasticity.is_none());
+            g.rest_center_rel.push(rests[k].rest_center - origin);
+            g.body.push(bid);
         }
         self.rebuild_particle_index(implicit, base, gbase, &lists);
         let range = BodyRange {
@@ -558,11 +634,27 @@ impl World {
         }
         g.p_offsets.clear();
         g.p_members.clear();
+        g.p_groups.clear();
+        g.p_wsum.clear();
         g.p_offsets.push(0);
         for r in rows {
             g.p_members.extend_from_slice(&r);
+            g.p_groups
+                .extend(r.iter().map(|&m| g.group_of[m as usize]));
+            g.p_wsum.push(
+                r.iter()
+                    .map(|&m| g.weight[g.group_of[m as usize] as usize])
+                    .sum(),
+            );
             g.p_offsets.push(g.p_members.len());
         }
+        g.fast_maps = vec![
+            FastMap {
+                t: Mat3::zeros(),
+                tau: Vec3::zeros(),
+            };
+            g.rest.len()
+        ];
         g.maps = vec![
             GoalMap {
                 center: Vec3::zeros(),
@@ -576,6 +668,13 @@ impl World {
         self.x_start.resize(np, Vec3::zeros());
         self.q_start.resize(np, Quat::identity());
         self.ell.resize(np, Mat3::zeros());
+        self.pm.resize(
+            np,
+            ParticleMoment {
+                p: Mat3::zeros(),
+                s: Vec3::zeros(),
+            },
+        );
     }
 
     /// Advance `n` steps.
@@ -599,10 +698,20 @@ impl World {
     }
 
     fn step_once(&mut self) {
+        if self.params.integrator == crate::physical::Integrator::Physical {
+            self.physical_step();
+            self.plastic_update();
+            self.time += self.params.dt;
+            self.steps += 1;
+            return;
+        }
         let dt = self.params.dt;
         let grav = self.params.gravity;
         self.x_start.copy_from_slice(&self.particles.x);
         self.q_start.copy_from_slice(&self.particles.q);
+        for (b, o) in self.bodies.iter().zip(self.body_origin.iter_mut()) {
+            *o = self.x_start[b.start];
+        }
         {
             let p = &mut self.particles;
             p.x.par_iter_mut()
@@ -704,10 +813,21 @@ impl World {
     }
 
     fn jacobi_round(&mut self) {
-        self.compute_goal_maps();
+        let all_fast = self.groups.fast.iter().all(|&f| f);
+        if all_fast {
+            self.update_particle_moments();
+        } else {
+            // General groups need the per-particle ellipsoid terms and full goal maps.
+            self.compute_goal_maps();
+            if self.groups.fast.iter().any(|&f| f) {
+                self.update_particle_moments();
+            }
+        }
+        self.fast_group_maps();
         let g = &self.groups;
         let p = &mut self.particles;
-        let (pin, alpha, ori, q_rest) = (&p.pinned, &p.alpha, &p.oriented, &p.q_rest);
+        let (pin, alpha, ori, q_rest, y_rest) =
+            (&p.pinned, &p.alpha, &p.oriented, &p.q_rest, &p.y_rest);
         p.x.par_iter_mut()
             .zip(p.q.par_iter_mut())
             .enumerate()
@@ -716,18 +836,103 @@ impl World {
                 if pin[i] {
                     return;
                 }
+                let r = g.p_offsets[i]..g.p_offsets[i + 1];
+                let mut t = Mat3::zeros();
+                let mut tau = Vec3::zeros();
                 let mut acc = Vec3::zeros();
-                for &m in &g.p_members[g.p_offsets[i]..g.p_offsets[i + 1]] {
-                    let k = g.group_of[m as usize] as usize;
-                    let goal = g.maps[k].goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
-                    acc += g.weight[k] * (goal - *x);
+                for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
+                    let k = k as usize;
+                    if g.fast[k] {
+                        let f = &g.fast_maps[k];
+                        t += f.t;
+                        tau += f.tau;
+                    } else {
+                        let goal = g.maps[k].goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
+                        acc += g.weight[k] * goal;
+                    }
                 }
-                *x += alpha[i] * acc;
+                // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
+                let target = t * y_rest[i] + tau + acc;
+                *x += alpha[i] * (target - g.p_wsum[i] * *x);
                 if ori[i] {
                     if let Some(qn) = orientation_from_groups(g, i, &q_rest[i], qi) {
                         *qi = qn;
                     }
                 }
+            });
+    }
+
+    /// Per-particle moment terms of the fast path (relative to each body's origin).
+    fn update_particle_moments(&mut self) {
+        let p = &self.particles;
+        let origin = &self.body_origin;
+        self.pm
+            .par_iter_mut()
+            .zip(self.ell.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(i, (pm, ell))| {
+                let y = p.x[i] - origin[p.body[i] as usize];
+                let s = p.weight[i] * y;
+                let mut m = s * p.y_rest[i].transpose();
+                if p.oriented[i] {
+                    *ell = crate::math::rot(&p.q[i]) * p.ell_basis[i];
+                    if p.ell_on[i] {
+                        m += *ell;
+                    }
+                }
+                *pm = ParticleMoment { p: m, s };
+            });
+    }
+
+    /// Rotation and factored goal map of every fast group.
+    fn fast_group_maps(&mut self) {
+        let g = &mut self.groups;
+        let pm = &self.pm;
+        let origin = &self.body_origin;
+        let (offsets, members, rest, mode, beta, weight, fast, crel, body) = (
+            &g.offsets,
+            &g.members,
+            &g.rest,
+            &g.mode,
+            &g.beta,
+            &g.weight,
+            &g.fast,
+            &g.rest_center_rel,
+            &g.body,
+        );
+        g.fast_maps
+            .par_iter_mut()
+            .zip(g.rot.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN / 8)
+            .for_each(|(k, (fm, rot))| {
+                if !fast[k] {
+                    return;
+                }
+                let mut sp = Mat3::zeros();
+                let mut ss = Vec3::zeros();
+                for &i in &members[offsets[k]..offsets[k + 1]] {
+                    let t = &pm[i as usize];
+                    sp += t.p;
+                    ss += t.s;
+                }
+                let cr = crel[k];
+                let apq = sp - ss * cr.transpose();
+                let c = origin[body[k] as usize] + ss / rest[k].mass;
+                if crate::polar::extract_rotation_warm(&apq, rot) > STALL_ANGLE {
+                    update_rotation(&apq, rot);
+                }
+                let r = crate::math::rot(rot);
+                let lin = match mode[k] {
+                    Mode::Linear => linear_blend(&apq, &rest[k].aqq_inv, &r, beta[k]),
+                    _ => r,
+                };
+                let t = weight[k] * lin;
+                *fm = FastMap {
+                    t,
+                    tau: weight[k] * c - t * cr,
+                };
             });
     }
 
@@ -886,11 +1091,11 @@ fn orientation_from_groups(g: &Groups, i: usize, q_rest: &Quat, q_now: &Quat) ->
     let src = &g.o_groups[g.o_offsets[i]..g.o_offsets[i + 1]];
     match src.len() {
         0 => None,
-        1 => Some(g.maps[src[0] as usize].rotation * q_rest),
+        1 => Some(g.rot[src[0] as usize] * q_rest),
         _ => {
             let mut sum = nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0);
             for &k in src {
-                let c = (g.maps[k as usize].rotation * q_rest).into_inner();
+                let c = (g.rot[k as usize] * q_rest).into_inner();
                 let sign = if c.dot(q_now.as_ref()) < 0.0 { -1.0 } else { 1.0 };
                 sum += c * sign;
             }
