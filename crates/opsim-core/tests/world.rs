@@ -209,3 +209,48 @@ fn invalid_bodies_and_parameters_are_rejected_without_changes() {
     w.params.iterations = 0;
     assert!(w.step(1).is_err());
 }
+
+/// One Jacobi round against the one-group kernel: with v = 0, no gravity, α = 1 and one
+/// iteration, a step moves x_i to x_i + Σ_k w_k (g_ik − x_i), g from `match_single` on group k.
+/// Rigid and linear groups take the engine's fast path, quadratic ones the general path.
+#[test]
+fn a_jacobi_round_matches_the_one_group_kernel() {
+    use opsim_core::shape_match::match_single;
+    for (mode, oriented) in [
+        (Mode::Rigid, false),
+        (Mode::Rigid, true),
+        (Mode::Linear, true),
+        (Mode::Quadratic, false),
+    ] {
+        let mut w = world(1.0 / 60.0, 1, Vec3::zeros());
+        let mut spec = lattice_body([4, 3, 3], 0.1, Vec3::new(3.0, -2.0, 1.0), oriented, mode);
+        let mut r = rng(21);
+        spec.masses = (0..spec.positions.len()).map(|_| r.gen_range(0.5..1.5)).collect();
+        w.add_body(&spec).unwrap();
+        let rest = w.particles.x_rest.clone();
+        for x in w.particles.x.iter_mut() {
+            *x += rand_vec(&mut r, 0.03);
+        }
+        let x0 = w.particles.x.clone();
+        let mut expect = x0.clone();
+        for k in 0..w.groups.len() {
+            let rg = w.groups.range(k);
+            let mem: Vec<usize> = w.groups.members[rg].iter().map(|&i| i as usize).collect();
+            let pr: Vec<Vec3> = mem.iter().map(|&i| rest[i]).collect();
+            let pc: Vec<Vec3> = mem.iter().map(|&i| x0[i]).collect();
+            let pm: Vec<f64> = mem.iter().map(|&i| spec.masses[i]).collect();
+            let q1 = vec![opsim_core::Quat::identity(); mem.len()];
+            let radii: Vec<Vec3> = mem.iter().map(|&i| spec.radii[i]).collect();
+            let orient = oriented.then_some((&q1[..], &q1[..], &radii[..]));
+            let res = match_single(&pr, &pc, &pm, orient, mode, spec.beta).unwrap();
+            for (j, &i) in mem.iter().enumerate() {
+                expect[i] += w.groups.weight[k] * (res.goals[j] - x0[i]);
+            }
+        }
+        w.step(1).unwrap();
+        for i in 0..w.len() {
+            let d = (w.particles.x[i] - expect[i]).norm();
+            assert!(d < 1e-9, "{mode:?} oriented={oriented}: particle {i} off by {d}");
+        }
+    }
+}
