@@ -5,7 +5,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: help venv build demo test test-rust test-py bench lint fmt clean
+.PHONY: help venv build browser demo test test-rust test-py bench lint fmt clean
 
 help:  ## list targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/'
@@ -30,7 +30,12 @@ demo: build  ## run the default built-in scene, write results into out/
 test-rust:  ## Rust unit and integration tests
 	cargo test --release -p opsim-core -q
 
-test-py: build  ## Python tests
+browser:  ## headless Chromium for the viewer's end-to-end test (Debian package)
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq chromium >/dev/null; \
+	  else echo "make browser: install Debian's chromium (sudo apt-get install chromium)"; exit 1; fi; }
+
+test-py: build browser  ## Python tests
 	$(VPY) -m pytest -q
 
 test: test-rust test-py  ## the whole test suite (what CI runs)
