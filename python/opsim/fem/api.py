@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, fields
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 
@@ -120,8 +120,8 @@ class CantileverResult(_Result):
     material: dict
     domain: dict
     theory: dict
-    solution: Optional[StaticSolution] = field(default=None, repr=False)
-    modal: Optional[ModalSolution] = field(default=None, repr=False)
+    solution: StaticSolution | None = field(default=None, repr=False)
+    modal: ModalSolution | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -164,7 +164,7 @@ class StretchResult(_Result):
     material: dict
     domain: dict
     theory: dict
-    solution: Optional[StaticSolution] = field(default=None, repr=False)
+    solution: StaticSolution | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -197,7 +197,7 @@ class TwistResult(_Result):
     material: dict
     domain: dict
     theory: dict
-    solution: Optional[StaticSolution] = field(default=None, repr=False)
+    solution: StaticSolution | None = field(default=None, repr=False)
 
 
 # ---------------------------------------------------------------------- helpers
@@ -211,7 +211,7 @@ def _domain(domain, length, width, height, resolution, cell) -> Domain:
     return BoxDomain(length, width, height, resolution=resolution, cell=cell)
 
 
-def _box_dims(dom: Domain) -> Optional[tuple]:
+def _box_dims(dom: Domain) -> tuple | None:
     if isinstance(dom, BoxDomain):
         return dom.length, dom.width, dom.height
     occ = getattr(dom, "occupancy", None)
@@ -238,24 +238,24 @@ def _finite(name: str, value) -> float:
 
 # ---------------------------------------------------------------------- cantilever
 def cantilever(
-    length: Optional[float] = None,
-    width: Optional[float] = None,
-    height: Optional[float] = None,
+    length: float | None = None,
+    width: float | None = None,
+    height: float | None = None,
     E: float = 1e6,
     nu: float = 0.3,
     density: float = 1000.0,
     *,
-    load: Optional[str] = None,
-    tip_force: Optional[float] = None,
+    load: str | None = None,
+    tip_force: float | None = None,
     gravity: float = GRAVITY,
     order: int = 2,
     resolution: int = 2,
     cell: str = "tet",
     nonlinear: bool = False,
-    load_steps: Optional[int] = None,
+    load_steps: int | None = None,
     modes: int = 0,
     solver: str = "direct",
-    domain: Optional[Domain] = None,
+    domain: Domain | None = None,
 ) -> CantileverResult:
     """Cantilever clamped at its ``x_min`` face, loaded by its weight and/or a tip force.
 
@@ -331,8 +331,16 @@ def cantilever(
         tractions.append(Traction("x_max", [0.0, 0.0, -F / area]))
     grav = [0.0, 0.0, -g] if load in ("gravity", "both") else None
     sol = solve_static(
-        dom, mat, dirichlet=[Dirichlet("x_min")], tractions=tractions, gravity=grav, order=order,
-        nonlinear=nonlinear, load_steps=load_steps, solver=solver, model=model,
+        dom,
+        mat,
+        dirichlet=[Dirichlet("x_min")],
+        tractions=tractions,
+        gravity=grav,
+        order=order,
+        nonlinear=nonlinear,
+        load_steps=load_steps,
+        solver=solver,
+        model=model,
     )
     tip = face_average(model, sol.u, "x_max")
     freqs: list = []
@@ -350,19 +358,17 @@ def cantilever(
         L, b, h = dims
         q = density * g * b * h if load in ("gravity", "both") else 0.0
         ref = {
-            "euler_bernoulli": theory.euler_bernoulli_deflection(L, b, h, E, tip_force=F,
-                                                                 line_load=q),
+            "euler_bernoulli": theory.euler_bernoulli_deflection(
+                L, b, h, E, tip_force=F, line_load=q
+            ),
             "timoshenko": theory.timoshenko_deflection(L, b, h, E, nu, tip_force=F, line_load=q),
             "second_moment": theory.second_moment(b, h),
         }
         if F and not q:
-            ref["elastica"] = theory.elastica_tip_load(F * L**2 / (E * ref["second_moment"]))[
-                0] * L
+            ref["elastica"] = theory.elastica_tip_load(F * L**2 / (E * ref["second_moment"]))[0] * L
         if density > 0:
-            ref["bending_frequencies_hz_z"] = theory.cantilever_frequencies_hz(L, b, h, E,
-                                                                                density)
-            ref["bending_frequencies_hz_y"] = theory.cantilever_frequencies_hz(L, h, b, E,
-                                                                                density)
+            ref["bending_frequencies_hz_z"] = theory.cantilever_frequencies_hz(L, b, h, E, density)
+            ref["bending_frequencies_hz_y"] = theory.cantilever_frequencies_hz(L, h, b, E, density)
     react = sol.reactions["x_min"]
     return CantileverResult(
         tip_deflection=float(-tip[2]),
@@ -412,9 +418,9 @@ def _free_end_supports(dom: Domain, model: FemModel) -> list:
 
 
 def stretch(
-    length: Optional[float] = None,
-    width: Optional[float] = None,
-    height: Optional[float] = None,
+    length: float | None = None,
+    width: float | None = None,
+    height: float | None = None,
     E: float = 1e6,
     nu: float = 0.3,
     density: float = 0.0,
@@ -425,9 +431,9 @@ def stretch(
     resolution: int = 2,
     cell: str = "tet",
     nonlinear: bool = False,
-    load_steps: Optional[int] = None,
+    load_steps: int | None = None,
     solver: str = "direct",
-    domain: Optional[Domain] = None,
+    domain: Domain | None = None,
 ) -> StretchResult:
     """Stretch (strain > 0) or compress (strain < 0) a bar by moving its ``x_max`` face.
 
@@ -470,10 +476,20 @@ def stretch(
         bcs = _free_end_supports(dom, model)
         bcs.append(Dirichlet("x_max", value=[delta, 0.0, 0.0], components=(0,), name="x_max"))
     else:
-        bcs = [Dirichlet("x_min", name="x_min"),
-               Dirichlet("x_max", value=[delta, 0.0, 0.0], name="x_max")]
-    sol = solve_static(dom, mat, dirichlet=bcs, order=order, nonlinear=nonlinear,
-                       load_steps=load_steps, solver=solver, model=model)
+        bcs = [
+            Dirichlet("x_min", name="x_min"),
+            Dirichlet("x_max", value=[delta, 0.0, 0.0], name="x_max"),
+        ]
+    sol = solve_static(
+        dom,
+        mat,
+        dirichlet=bcs,
+        order=order,
+        nonlinear=nonlinear,
+        load_steps=load_steps,
+        solver=solver,
+        model=model,
+    )
     lo, _ = dom.bounds
     window = (lo[0] + 0.25 * L, lo[0] + 0.75 * L)
     ey = lateral_strain(model, sol.u, 1, window=window)
@@ -511,22 +527,22 @@ def stretch(
 
 # ---------------------------------------------------------------------- twist
 def twist(
-    length: Optional[float] = None,
-    width: Optional[float] = None,
-    height: Optional[float] = None,
+    length: float | None = None,
+    width: float | None = None,
+    height: float | None = None,
     E: float = 1e6,
     nu: float = 0.3,
     density: float = 0.0,
     *,
-    angle: Optional[float] = None,
-    torque: Optional[float] = None,
+    angle: float | None = None,
+    torque: float | None = None,
     order: int = 2,
     resolution: int = 2,
     cell: str = "tet",
     nonlinear: bool = False,
-    load_steps: Optional[int] = None,
+    load_steps: int | None = None,
     solver: str = "direct",
-    domain: Optional[Domain] = None,
+    domain: Domain | None = None,
 ) -> TwistResult:
     """Twist a bar clamped at ``x_min`` about the x axis through the ``x_max`` face centroid.
 
@@ -596,8 +612,17 @@ def twist(
             return out
 
         tractions.append(Traction("x_max", traction))
-    sol = solve_static(dom, mat, dirichlet=bcs, tractions=tractions, order=order,
-                       nonlinear=nonlinear, load_steps=load_steps, solver=solver, model=model)
+    sol = solve_static(
+        dom,
+        mat,
+        dirichlet=bcs,
+        tractions=tractions,
+        order=order,
+        nonlinear=nonlinear,
+        load_steps=load_steps,
+        solver=solver,
+        model=model,
+    )
     if control == "angle":
         rot = float(angle)
         moment = sol.reactions["x_max"].moment
@@ -610,8 +635,11 @@ def twist(
     if dims is not None:
         Lb, b, h = dims
         J = theory.torsion_constant_rectangle(b, h)
-        ref = {"torsion_constant": J, "GJ": mat.mu * J, "saint_venant_rotation_per_torque":
-               Lb / (mat.mu * J)}
+        ref = {
+            "torsion_constant": J,
+            "GJ": mat.mu * J,
+            "saint_venant_rotation_per_torque": Lb / (mat.mu * J),
+        }
     return TwistResult(
         end_rotation=rot,
         torque=T,

@@ -12,8 +12,6 @@ fields involved), so they are mesh-independent definitions rather than nodal sam
 
 from __future__ import annotations
 
-from typing import Optional
-
 import numpy as np
 
 from .mesh import Selector
@@ -62,8 +60,9 @@ def face_average(model, u: np.ndarray, where: Selector) -> np.ndarray:
     return np.sum(uq * dx, axis=(1, 2)) / np.sum(dx)
 
 
-def face_rotation(model, u: np.ndarray, where: Selector, axis: int = 0,
-                  center: Optional[np.ndarray] = None) -> float:
+def face_rotation(
+    model, u: np.ndarray, where: Selector, axis: int = 0, center: np.ndarray | None = None
+) -> float:
     """Least-squares rigid rotation (rad) of a face about a coordinate axis.
 
     Parameters
@@ -95,8 +94,9 @@ def face_rotation(model, u: np.ndarray, where: Selector, axis: int = 0,
     return float(np.sum(moment * dx) / np.sum(np.sum(r_perp**2, axis=0) * dx))
 
 
-def lateral_strain(model, u: np.ndarray, axis: int, window: Optional[tuple] = None,
-                   along: int = 0) -> float:
+def lateral_strain(
+    model, u: np.ndarray, axis: int, window: tuple | None = None, along: int = 0
+) -> float:
     """Average normal strain across the domain between its two faces normal to ``axis``.
 
     Parameters

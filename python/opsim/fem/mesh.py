@@ -37,7 +37,7 @@ assembly. *Journal of Open Source Software* 5(52), 2369.
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence, Union
+from typing import Callable, Sequence, Union
 
 import numpy as np
 import skfem
@@ -222,8 +222,9 @@ class Domain:
     @property
     def volume(self) -> float:
         """Volume of the solid (m³)."""
-        basis = skfem.Basis(self.mesh, skfem.ElementTetP0() if self.cell == "tet" else
-                            skfem.ElementHex0())
+        basis = skfem.Basis(
+            self.mesh, skfem.ElementTetP0() if self.cell == "tet" else skfem.ElementHex0()
+        )
         return float(np.sum(basis.dx))
 
     # ------------------------------------------------------------------ selectors
@@ -329,9 +330,9 @@ class BoxDomain(Domain):
         width: float,
         height: float,
         resolution: int = 2,
-        divisions: Optional[Sequence[int]] = None,
+        divisions: Sequence[int] | None = None,
         cell: str = "tet",
-        origin: Optional[Sequence[float]] = None,
+        origin: Sequence[float] | None = None,
     ) -> None:
         for name, v in (("length", length), ("width", width), ("height", height)):
             if not (np.isfinite(v) and v > 0):

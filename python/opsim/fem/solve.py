@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence, Union
+from typing import Callable, Sequence, Union
 
 import numpy as np
 import scipy.sparse as sp
@@ -102,11 +102,11 @@ class Dirichlet:
         Label used for the reaction; defaults to ``where`` if that is a string.
     """
 
-    where: Optional[Selector] = None
+    where: Selector | None = None
     value: Field = None
     components: Sequence[int] = (0, 1, 2)
-    nodes: Optional[Sequence[int]] = None
-    name: Optional[str] = None
+    nodes: Sequence[int] | None = None
+    name: str | None = None
 
     def label(self, index: int) -> str:
         if self.name:
@@ -159,6 +159,12 @@ class Reaction:
             "moment": self.moment.tolist(),
             "point": self.point.tolist(),
         }
+
+
+@skfem.LinearForm
+def _vector_load(v, w):
+    """∫ t · v for a vector field t given at the quadrature points."""
+    return dot(w["t"].value, v.value)
 
 
 def _intorders(cell: str, order: int) -> tuple[int, int]:
@@ -227,8 +233,7 @@ class FemModel:
     @property
     def mass_basis(self) -> skfem.CellBasis:
         if self._mass_basis is None:
-            self._mass_basis = skfem.Basis(self.domain.mesh, self.element,
-                                           intorder=self._q_mass)
+            self._mass_basis = skfem.Basis(self.domain.mesh, self.element, intorder=self._q_mass)
         return self._mass_basis
 
     def facet_basis(self, where: Selector) -> skfem.FacetBasis:
@@ -236,13 +241,14 @@ class FemModel:
         key = where if isinstance(where, str) else None
         if key is not None and key in self._facet_bases:
             return self._facet_bases[key]
-        fb = skfem.FacetBasis(self.domain.mesh, self.element,
-                              facets=self.domain.facets(where), intorder=self._q_mass)
+        fb = skfem.FacetBasis(
+            self.domain.mesh, self.element, facets=self.domain.facets(where), intorder=self._q_mass
+        )
         if key is not None:
             self._facet_bases[key] = fb
         return fb
 
-    def rigid_body_modes(self, dofs: Optional[np.ndarray] = None) -> np.ndarray:
+    def rigid_body_modes(self, dofs: np.ndarray | None = None) -> np.ndarray:
         """The six rigid-body displacement fields, shape (ndofs or len(dofs), 6)."""
         X = self.doflocs - self.doflocs.mean(axis=1, keepdims=True)
         comp = self.component
@@ -277,8 +283,8 @@ class FemModel:
 
     def load_vector(
         self,
-        gravity: Optional[Vector] = None,
-        body_force: Optional[Vector] = None,
+        gravity: Vector | None = None,
+        body_force: Vector | None = None,
         tractions: Sequence[Traction] = (),
     ) -> np.ndarray:
         """Consistent external force vector.
@@ -304,33 +310,24 @@ class FemModel:
         if body_force is not None:
             b += np.asarray(body_force, dtype=float)
         if np.any(b != 0):
-            bvec = b.copy()
-
-            @skfem.LinearForm
-            def body(v, w):
-                return bvec[0] * v[0] + bvec[1] * v[1] + bvec[2] * v[2]
-
-            f += body.assemble(self.mass_basis)
+            mb = self.mass_basis
+            field = np.broadcast_to(b[:, None, None], (3, mb.nelems, mb.X.shape[-1]))
+            f += _vector_load.assemble(mb, t=np.ascontiguousarray(field))
         for tr in tractions:
             fb = self.facet_basis(tr.where)
+            x = fb.global_coordinates().value
             if callable(tr.value):
-                fn = tr.value
-
-                @skfem.LinearForm
-                def surf(v, w):
-                    t = np.asarray(fn(np.asarray(w.x.value)))
-                    return t[0] * v[0] + t[1] * v[1] + t[2] * v[2]
-
+                t = np.asarray(tr.value(x), dtype=float)
+                if t.shape != x.shape:
+                    raise ValueError(
+                        f"traction function must return shape {x.shape}, got {t.shape}"
+                    )
             else:
                 tv = np.asarray(tr.value, dtype=float)
                 if tv.shape != (3,):
                     raise ValueError(f"traction must be a 3-vector, got {tr.value!r}")
-
-                @skfem.LinearForm
-                def surf(v, w):
-                    return tv[0] * v[0] + tv[1] * v[1] + tv[2] * v[2]
-
-            f += surf.assemble(fb)
+                t = np.broadcast_to(tv[:, None, None], x.shape)
+            f += _vector_load.assemble(fb, t=np.ascontiguousarray(t))
         return f
 
     def dirichlet(self, conditions: Sequence[Dirichlet]) -> tuple[np.ndarray, np.ndarray, list]:
@@ -366,8 +363,7 @@ class FemModel:
                     val = np.asarray(bc.value(X), dtype=float)
                     if val.shape != X.shape:
                         raise ValueError(
-                            f"Dirichlet value function must return shape {X.shape}, got "
-                            f"{val.shape}"
+                            f"Dirichlet value function must return shape {X.shape}, got {val.shape}"
                         )
                 else:
                     vec = np.asarray(bc.value, dtype=float)
@@ -434,16 +430,27 @@ class FemModel:
         def tangent_form(du, v, w):
             gu = grad(du).reshape(9, *du.value.shape[1:])
             gv = grad(v).reshape(9, *v.value.shape[1:])
-            return np.einsum("a...,a...->...", gv, np.einsum("ab...,b...->a...", w["A"].value,
-                                                             gu))
+            return np.einsum("a...,a...->...", gv, np.einsum("ab...,b...->a...", w["A"].value, gu))
 
         K = tangent_form.assemble(self.basis, A=A9).tocsr()
         return fint, K, jmin
 
 
 # ---------------------------------------------------------------------- linear solvers
-def _solve_linear(A: sp.spmatrix, b: np.ndarray, method: str, model: FemModel,
-                  free: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
+def _solve_linear(
+    A: sp.spmatrix,
+    b: np.ndarray,
+    method: str,
+    model: FemModel,
+    free: np.ndarray,
+) -> np.ndarray:
+    """Solve A x = b on the free DOFs.
+
+    The iterative solvers stop on the relative residual ‖b − A x‖ / ‖b‖: 1e-6 for AMG-CG and
+    1e-8 for Jacobi-CG. Slender P2 beams are so ill-conditioned (κ ~ 1e10) that rounding puts
+    a floor near 1e-9 under the residual, but the error of the displacement is then already
+    ~1e-10 relative (measured against SuperLU, see benchmarks/bench_fem.py).
+    """
     if method == "direct":
         return spl.splu(A.tocsc()).solve(b)
     if method == "amg":
@@ -451,19 +458,33 @@ def _solve_linear(A: sp.spmatrix, b: np.ndarray, method: str, model: FemModel,
             import pyamg
         except ImportError as exc:  # pragma: no cover - dependency is declared
             raise ValueError("solver='amg' needs the pyamg package") from exc
+        rtol = 1e-6
         B = model.rigid_body_modes(free)
-        ml = pyamg.smoothed_aggregation_solver(A.tocsr(), B=B, symmetry="hermitian")
+        # 'local' (Gershgorin) weighting of the prolongation smoother: deterministic, whereas
+        # the default estimates a spectral radius from a random start vector and, for about
+        # 1 in 300 start vectors, builds a hierarchy on which CG stalls
+        ml = pyamg.smoothed_aggregation_solver(
+            A.tocsr(),
+            B=B,
+            symmetry="hermitian",
+            smooth=("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"}),
+        )
         res: list = []
-        x = ml.solve(b, tol=rtol, accel="cg", maxiter=5000, residuals=res)
-        if res and res[-1] > rtol * max(res[0], 1e-300) * 10:
-            raise ConvergenceError(f"AMG-CG did not converge: relative residual {res[-1]/res[0]:.2e}")
+        x = ml.solve(b, tol=rtol, accel="cg", maxiter=1000, residuals=res)
+        r = np.linalg.norm(b - A @ x) / max(np.linalg.norm(b), 1e-300)
+        if not r <= 10 * rtol:
+            raise ConvergenceError(
+                f"AMG-CG did not converge: relative residual {r:.2e} after {len(res) - 1} "
+                "iterations (use solver='direct')"
+            )
         return x
     if method == "cg":
+        rtol = 1e-8
         d = A.diagonal()
         M = spl.LinearOperator(A.shape, matvec=lambda r: r / d)
-        x, info = spl.cg(A, b, rtol=rtol, atol=0.0, M=M, maxiter=50 * A.shape[0])
+        x, info = spl.cg(A, b, rtol=rtol, atol=0.0, M=M, maxiter=20 * A.shape[0])
         if info != 0:
-            raise ConvergenceError(f"Jacobi-CG did not converge (info={info})")
+            raise ConvergenceError(f"Jacobi-CG did not converge (info={info}); use solver='direct'")
         return x
     raise ValueError(f"solver must be one of {SOLVERS}, got {method!r}")
 
@@ -509,8 +530,8 @@ class StaticSolution:
     solve_seconds: float
     newton_iterations: list = field(default_factory=list)
     load_steps: list = field(default_factory=list)
-    residual: Optional[np.ndarray] = None
-    constrained_dofs: Optional[np.ndarray] = None
+    residual: np.ndarray | None = None
+    constrained_dofs: np.ndarray | None = None
 
     @property
     def total_reaction(self) -> np.ndarray:
@@ -630,16 +651,16 @@ def solve_static(
     *,
     dirichlet: Sequence[Dirichlet] = (Dirichlet("x_min"),),
     tractions: Sequence[Traction] = (),
-    gravity: Optional[Vector] = None,
-    body_force: Optional[Vector] = None,
+    gravity: Vector | None = None,
+    body_force: Vector | None = None,
     order: int = 2,
     nonlinear: bool = False,
-    load_steps: Optional[int] = None,
+    load_steps: int | None = None,
     max_newton_iterations: int = 25,
     newton_tol: float = 1e-9,
     max_step_cuts: int = 5,
     solver: str = "direct",
-    model: Optional[FemModel] = None,
+    model: FemModel | None = None,
 ) -> StaticSolution:
     """Static equilibrium of a linear-elastic or Neo-Hookean solid.
 
@@ -712,15 +733,33 @@ def solve_static(
         residual = K @ u - f
     else:
         u, residual, t_asm, t_lin, iterations, steps = _solve_neo_hookean(
-            model, f, D, gD, free, load_steps or 5, max_newton_iterations, newton_tol,
-            max_step_cuts, solver,
+            model,
+            f,
+            D,
+            gD,
+            free,
+            load_steps or 5,
+            max_newton_iterations,
+            newton_tol,
+            max_step_cuts,
+            solver,
         )
     reactions = _reactions(model, residual, u, conditions, sets)
     sol = StaticSolution(
-        model=model, u=u, dofs=model.ndofs, free_dofs=int(free.size), nonlinear=bool(nonlinear),
-        reactions=reactions, applied_force=_applied_force(model, f), assemble_seconds=t_asm,
-        linear_solve_seconds=t_lin, solve_seconds=time.perf_counter() - t0,
-        newton_iterations=iterations, load_steps=steps, residual=residual, constrained_dofs=D,
+        model=model,
+        u=u,
+        dofs=model.ndofs,
+        free_dofs=int(free.size),
+        nonlinear=bool(nonlinear),
+        reactions=reactions,
+        applied_force=_applied_force(model, f),
+        assemble_seconds=t_asm,
+        linear_solve_seconds=t_lin,
+        solve_seconds=time.perf_counter() - t0,
+        newton_iterations=iterations,
+        load_steps=steps,
+        residual=residual,
+        constrained_dofs=D,
     )
     return sol
 
@@ -738,8 +777,9 @@ def _solve_neo_hookean(model, f, D, gD, free, n_steps, max_it, tol, max_cuts, so
     residual = None
     while done < 1.0 - 1e-12:
         lam = min(1.0, done + dl)
-        ok, u_new, res, its, ta, tl, msg = _newton(model, f * lam, D, gD * lam, free, u, max_it,
-                                                   tol, solver)
+        ok, u_new, res, its, ta, tl, msg = _newton(
+            model, f * lam, D, gD * lam, free, u, max_it, tol, solver
+        )
         t_asm += ta
         t_lin += tl
         if ok:
@@ -825,8 +865,15 @@ def _newton(model, f, D, target, free, u0, max_it, tol, solver):
         reached = np.allclose(u[D], target[D], rtol=0, atol=1e-14 * max(1.0, np.abs(target).max()))
         if reached and np.linalg.norm(R[free]) <= tol * ref:
             return True, u, R, it, t_asm, t_lin, ""
-    return (False, u, None, max_it, t_asm, t_lin,
-            f"residual {np.linalg.norm(R[free]):.3e} after {max_it} iterations")
+    return (
+        False,
+        u,
+        None,
+        max_it,
+        t_asm,
+        t_lin,
+        f"residual {np.linalg.norm(R[free]):.3e} after {max_it} iterations",
+    )
 
 
 # ---------------------------------------------------------------------- modal
@@ -837,7 +884,8 @@ def solve_modal(
     *,
     dirichlet: Sequence[Dirichlet] = (Dirichlet("x_min"),),
     order: int = 2,
-    model: Optional[FemModel] = None,
+    solver: str = "direct",
+    model: FemModel | None = None,
 ) -> ModalSolution:
     """Lowest natural frequencies and modes, K φ = ω² M φ.
 
@@ -854,6 +902,10 @@ def solve_modal(
         (ω ≈ 0) come first.
     order : {1, 2}, optional
         Element order.
+    solver : {"direct", "amg"}, optional
+        ``"direct"``: ARPACK shift-invert about σ = 0 with a sparse LU of K (default);
+        ``"amg"``: LOBPCG (Knyazev 2001) preconditioned by smoothed-aggregation AMG, which
+        needs no factorisation (clamped problems only).
     model : FemModel, optional
         Reuse a discretisation.
 
@@ -885,7 +937,14 @@ def solve_modal(
     sigma = 0.0
     if D.size == 0:
         sigma = -1e-6 * float(K.diagonal().mean() / M.diagonal().mean())
-    w2, vecs = spl.eigsh(K, k=n_modes, M=M, sigma=sigma, which="LM")
+    if solver == "direct":
+        w2, vecs = spl.eigsh(K, k=n_modes, M=M, sigma=sigma, which="LM")
+    elif solver == "amg":
+        if D.size == 0:
+            raise ValueError("solver='amg' needs supports (K must be positive definite)")
+        w2, vecs = _lobpcg_amg(K, M, n_modes, model, free)
+    else:
+        raise ValueError(f"modal solver must be 'direct' or 'amg', got {solver!r}")
     order_ix = np.argsort(w2)
     w2 = w2[order_ix]
     vecs = vecs[:, order_ix]
@@ -910,10 +969,46 @@ def solve_modal(
             directions.append("mixed")
     freqs = np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
     return ModalSolution(
-        model=model, frequencies_hz=freqs, omega2=w2, modes=modes, component_fractions=fr,
-        directions=directions, dofs=model.ndofs, free_dofs=int(free.size),
+        model=model,
+        frequencies_hz=freqs,
+        omega2=w2,
+        modes=modes,
+        component_fractions=fr,
+        directions=directions,
+        dofs=model.ndofs,
+        free_dofs=int(free.size),
         solve_seconds=time.perf_counter() - t0,
     )
+
+
+def _lobpcg_amg(K, M, n_modes, model, free, tol=1e-10):
+    """Lowest modes by AMG-preconditioned LOBPCG on the diagonally scaled pencil."""
+    import warnings
+
+    import pyamg
+
+    kd = float(K.diagonal().mean())
+    md = float(M.diagonal().mean())
+    Ks = (K / kd).tocsr()
+    Ms = (M / md).tocsr()
+    ml = pyamg.smoothed_aggregation_solver(
+        Ks,
+        B=model.rigid_body_modes(free),
+        symmetry="hermitian",
+        smooth=("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"}),
+    )
+    P = ml.aspreconditioner(cycle="V")
+    X = np.random.default_rng(12345).standard_normal((K.shape[0], n_modes))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # lobpcg warns when it stops at maxiter; checked below
+        w2, vecs = spl.lobpcg(Ks, X, B=Ms, M=P, tol=tol, maxiter=400, largest=False)
+    order_ix = np.argsort(w2)[:n_modes]
+    w2, vecs = w2[order_ix] * (kd / md), vecs[:, order_ix]
+    Kv = K @ vecs
+    resid = np.linalg.norm(Kv - (M @ vecs) * w2, axis=0) / np.linalg.norm(Kv, axis=0)
+    if np.any(resid > 1e-3):  # eigenvalue error ~ residual**2
+        raise ConvergenceError(f"LOBPCG did not converge (relative residual {resid.max():.2e})")
+    return w2, vecs
 
 
 # ---------------------------------------------------------------------- transient
@@ -925,15 +1020,16 @@ def solve_transient(
     n_steps: int,
     dirichlet: Sequence[Dirichlet] = (Dirichlet("x_min"),),
     tractions: Sequence[Traction] = (),
-    gravity: Optional[Vector] = None,
-    body_force: Optional[Vector] = None,
-    load_factor: Optional[Callable[[float], float]] = None,
+    gravity: Vector | None = None,
+    body_force: Vector | None = None,
+    load_factor: Callable[[float], float] | None = None,
     rayleigh: tuple[float, float] = (0.0, 0.0),
     beta: float = 0.25,
     gamma: float = 0.5,
-    record: Union[Selector, Callable[[np.ndarray], np.ndarray]] = "x_max",
+    record: Selector = "x_max",
+    probe: Callable[[np.ndarray], np.ndarray] | None = None,
     order: int = 2,
-    model: Optional[FemModel] = None,
+    model: FemModel | None = None,
 ) -> TransientSolution:
     """Linear elastodynamics M ü + C u̇ + K u = λ(t) f by Newmark's method, from rest.
 
@@ -955,8 +1051,10 @@ def solve_transient(
         Damping C = a₀ M + a₁ K.
     beta, gamma : float, optional
         Newmark parameters (default: average acceleration).
-    record : selector or callable, optional
-        Face whose average displacement is recorded, or ``g(u) -> array``.
+    record : selector, optional
+        Face whose average displacement is recorded (default ``"x_max"``).
+    probe : callable, optional
+        ``g(u) -> array`` of the full displacement vector, recorded instead of ``record``.
     order : {1, 2}
         Element order.
     model : FemModel, optional
@@ -987,11 +1085,8 @@ def solve_transient(
     def measure(uf):
         full = np.zeros(model.ndofs)
         full[free] = uf
-        if callable(record) and not isinstance(record, np.ndarray):
-            try:
-                return np.asarray(record(full), dtype=float)
-            except TypeError:
-                pass
+        if probe is not None:
+            return np.asarray(probe(full), dtype=float)
         return face_average(model, full, record)
 
     u = np.zeros(free.size)
@@ -1004,8 +1099,8 @@ def solve_transient(
         t = n * dt
         u_pred = u + dt * v + dt**2 * (0.5 - beta) * a
         v_pred = v + dt * (1 - gamma) * a
-        rhs = lf(t) * f + M @ (u_pred / (beta * dt**2)) + C @ (
-            u_pred * gamma / (beta * dt) - v_pred
+        rhs = (
+            lf(t) * f + M @ (u_pred / (beta * dt**2)) + C @ (u_pred * gamma / (beta * dt) - v_pred)
         )
         u_new = Keff.solve(rhs)
         a = (u_new - u_pred) / (beta * dt**2)
@@ -1016,6 +1111,10 @@ def solve_transient(
     full = np.zeros(model.ndofs)
     full[free] = u
     return TransientSolution(
-        model=model, times=np.array(times), history=np.array(hist), u=full, dofs=model.ndofs,
+        model=model,
+        times=np.array(times),
+        history=np.array(hist),
+        u=full,
+        dofs=model.ndofs,
         solve_seconds=time.perf_counter() - t0,
     )

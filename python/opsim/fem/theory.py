@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from scipy import integrate, optimize
 
 __all__ = [
@@ -43,8 +42,11 @@ __all__ = [
 def _beta_l(n: int) -> float:
     """n-th root (1-based) of cos(x) cosh(x) = -1."""
     guess = (2 * n - 1) * math.pi / 2
-    return float(optimize.brentq(lambda x: math.cos(x) * math.cosh(x) + 1.0,
-                                 guess - 1.0 if n > 1 else 1.0, guess + 1.0))
+    return float(
+        optimize.brentq(
+            lambda x: math.cos(x) * math.cosh(x) + 1.0, guess - 1.0 if n > 1 else 1.0, guess + 1.0
+        )
+    )
 
 
 BETA_L = tuple(_beta_l(n) for n in (1, 2, 3, 4, 5))
@@ -62,7 +64,12 @@ def cowper_shear_coefficient(nu: float) -> float:
 
 
 def euler_bernoulli_deflection(
-    length: float, width: float, height: float, E: float, *, tip_force: float = 0.0,
+    length: float,
+    width: float,
+    height: float,
+    E: float,
+    *,
+    tip_force: float = 0.0,
     line_load: float = 0.0,
 ) -> float:
     """Euler–Bernoulli tip deflection of a cantilever (m, in the direction of the load).
@@ -88,8 +95,15 @@ def euler_bernoulli_deflection(
 
 
 def timoshenko_deflection(
-    length: float, width: float, height: float, E: float, nu: float, *, tip_force: float = 0.0,
-    line_load: float = 0.0, shear_coefficient: float | None = None,
+    length: float,
+    width: float,
+    height: float,
+    E: float,
+    nu: float,
+    *,
+    tip_force: float = 0.0,
+    line_load: float = 0.0,
+    shear_coefficient: float | None = None,
 ) -> float:
     """Timoshenko tip deflection: Euler–Bernoulli plus shear, F L/(κGA) + q L²/(2κGA).
 
@@ -110,12 +124,13 @@ def timoshenko_deflection(
     kappa = cowper_shear_coefficient(nu) if shear_coefficient is None else shear_coefficient
     G = E / (2 * (1 + nu))
     area = width * height
-    shear = tip_force * length / (kappa * G * area) + line_load * length**2 / (
-        2 * kappa * G * area
+    shear = tip_force * length / (kappa * G * area) + line_load * length**2 / (2 * kappa * G * area)
+    return (
+        euler_bernoulli_deflection(
+            length, width, height, E, tip_force=tip_force, line_load=line_load
+        )
+        + shear
     )
-    return euler_bernoulli_deflection(
-        length, width, height, E, tip_force=tip_force, line_load=line_load
-    ) + shear
 
 
 def cantilever_frequencies_hz(
@@ -221,8 +236,3 @@ def neo_hookean_uniaxial(stretch: float, E: float, nu: float) -> tuple[float, fl
     t = 1.0 if lam == 0 else float(optimize.brentq(lateral, 1e-6, 1e3, xtol=1e-15))
     P = mu * (stretch - 1 / stretch) + lam * math.log(stretch * t * t) / stretch
     return float(P), t
-
-
-def _check() -> None:  # pragma: no cover - quick self-check
-    assert abs(BETA_L[0] - 1.8751) < 1e-4
-    assert np.isclose(torsion_constant_rectangle(1, 1), 0.1406, atol=1e-4)
