@@ -48,6 +48,8 @@ class Body:
     pinned : (n,) bool.
     plasticity : :class:`Plasticity` or None.
     spacing : lattice spacing in m when known (used by calibration and the physical solver).
+    stiffness_k : spring stiffness k per unit mass (1/s², > 0) of the physical integrator, a
+        scalar or one value per group; None keeps the engine default (1e4).
     """
 
     positions: np.ndarray
@@ -65,6 +67,7 @@ class Body:
     spacing: float | None = None
     name: str = "body"
     extra: dict = field(default_factory=dict)
+    stiffness_k: float | np.ndarray | None = None
 
     def __post_init__(self):
         self.positions = points(self.positions, "positions")
@@ -85,6 +88,13 @@ class Body:
             raise ValueError(f"mode: unknown mode {self.mode!r}; expected one of {_MODES}")
         self.beta = in_range(self.beta, "beta", 0.0, 1.0)
         self.alpha = vector(1.0 if self.alpha is None else self.alpha, "alpha", n)
+        if self.stiffness_k is not None:
+            k = np.asarray(self.stiffness_k, dtype=np.float64)
+            if k.ndim > 1 or k.size == 0 or not np.all(np.isfinite(k)) or np.any(k <= 0):
+                raise ValueError(
+                    "stiffness_k: must be a finite value > 0 (1/s²) or one such value per group"
+                )
+            self.stiffness_k = float(k) if k.ndim == 0 else k.copy()
         if np.any((self.alpha < 0) | (self.alpha > 1)):
             raise ValueError("alpha: stiffness must lie in [0, 1]")
         self.pinned = (
@@ -134,6 +144,7 @@ class Body:
         alpha=1.0,
         plasticity: Plasticity | None = None,
         name: str = "body",
+        stiffness_k=None,
     ) -> Body:
         """Body from given points.
 
@@ -189,6 +200,7 @@ class Body:
             plasticity=plasticity,
             spacing=spacing,
             name=name,
+            stiffness_k=stiffness_k,
         )
 
     @classmethod
@@ -207,6 +219,7 @@ class Body:
         alpha=1.0,
         plasticity: Plasticity | None = None,
         name: str = "box",
+        stiffness_k=None,
     ) -> Body:
         """Cubic lattice filling a box.
 
@@ -243,6 +256,41 @@ class Body:
             alpha=alpha,
             plasticity=plasticity,
             name=name,
+            stiffness_k=stiffness_k,
+        )
+
+    @classmethod
+    def from_mesh(
+        cls,
+        mesh,
+        *,
+        spacing: float,
+        density: float = 1000.0,
+        group_radius: float | None = None,
+        oriented: bool = True,
+        fit_ellipsoids: bool = True,
+        **options,
+    ) -> Body:
+        """Body filling a closed surface mesh: a path (OBJ, STL, PLY, glTF/GLB, or a volume
+        mesh meshio reads), a ``trimesh.Trimesh`` or ``(vertices, faces)``.
+
+        Particles on a cubic lattice of ``spacing`` (or blue noise, ``sampling="blue-noise"``),
+        masses ``density`` × their volume, ellipsoids fitted to the surface, implicit groups
+        of radius ``group_radius`` (default 1.75 × spacing). The checked surface, the sampling
+        and the voxel occupancy are kept in ``extra``. All options (``repair``, ``sampling``,
+        ``neighbors``, ``k``, ``mode``, ``beta``, ``alpha``, ...):
+        :func:`opsim.geometry.body_from_mesh`.
+        """
+        from .geometry import body_from_mesh
+
+        return body_from_mesh(
+            mesh,
+            spacing=spacing,
+            density=density,
+            group_radius=group_radius,
+            oriented=oriented,
+            fit_ellipsoids=fit_ellipsoids,
+            **options,
         )
 
     # --- editing ------------------------------------------------------------------------

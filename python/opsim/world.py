@@ -43,6 +43,14 @@ class World:
     damping : velocity damping rate in 1/s (v ← v·(1 − damping·dt)).
     solver : "jacobi" (parallel) or "gauss-seidel" (serial).
     threads : worker threads (0: all cores). Results do not depend on it.
+    integrator : "position-based" (OP, stiffness α, the default) or "physical" (implicit Euler
+        on the spring-frame energy, stiffness k per group in 1/s²; see :mod:`opsim.model` and
+        ``docs/theory.md``). The physical integrator's steady state does not depend on
+        ``iterations``.
+    physical_solver : global step of the physical integrator: "direct" (sparse solve, default),
+        "jacobi" or "gauss-seidel".
+    acceleration : "none", "chebyshev" (with ``chebyshev_rho``) or "anderson" (with
+        ``anderson_depth``) for the physical integrator.
     """
 
     def __init__(
@@ -54,6 +62,11 @@ class World:
         damping: float = 0.0,
         solver: str = "jacobi",
         threads: int = 0,
+        integrator: str = "position-based",
+        physical_solver: str = "direct",
+        acceleration: str = "none",
+        chebyshev_rho: float = 0.95,
+        anderson_depth: int = 5,
     ):
         dt = positive(dt, "dt")
         if int(iterations) != iterations or iterations < 1:
@@ -63,6 +76,11 @@ class World:
             raise ValueError(f"threads: must be an integer >= 0, got {threads!r}")
         self._w = _opsim.World(dt, int(iterations), tuple(g), float(damping), solver, int(threads))
         self.bodies: list[BodyHandle] = []
+        self._w.integrator = integrator
+        self._w.physical_solver = physical_solver
+        self.set_acceleration(
+            acceleration, chebyshev_rho=chebyshev_rho, anderson_depth=anderson_depth
+        )
 
     # --- scene --------------------------------------------------------------------------
     def add_body(self, body: Body) -> BodyHandle:
@@ -85,6 +103,9 @@ class World:
             None if pl is None else (float(pl.yield_), float(pl.creep), float(pl.max)),
         )
         h = BodyHandle(len(self.bodies), start, count, gs, gc, body)
+        k = getattr(body, "stiffness_k", None)
+        if k is not None:
+            self._w.set_stiffness(gs, gc, np.atleast_1d(np.asarray(k, np.float64)))
         self.bodies.append(h)
         return h
 
@@ -219,6 +240,131 @@ class World:
 
     def angular_momentum(self) -> np.ndarray:
         return np.array(self._w.angular_momentum())
+
+    # --- physical integrator (spring-frame energy, stiffness k) ---------------------------
+    integrator = property(
+        lambda s: s._w.integrator,
+        lambda s, v: setattr(s._w, "integrator", v),
+        doc='"position-based" (OP, stiffness α) or "physical" (stiffness k).',
+    )
+    physical_solver = property(
+        lambda s: s._w.physical_solver,
+        lambda s, v: setattr(s._w, "physical_solver", v),
+        doc='Global step of the physical integrator: "direct", "jacobi" or "gauss-seidel".',
+    )
+
+    @property
+    def acceleration(self) -> str:
+        """Acceleration of the physical integrator ("none", "chebyshev", "anderson")."""
+        return self._w.acceleration[0]
+
+    @acceleration.setter
+    def acceleration(self, v: str):
+        self.set_acceleration(v)
+
+    def set_acceleration(
+        self, name: str, *, chebyshev_rho: float = 0.95, anderson_depth: int = 5
+    ) -> None:
+        """Acceleration of the physical integrator: "none", "chebyshev" (Wang 2015, with an
+        estimate ``chebyshev_rho`` in (0, 1) of the plain iteration's spectral radius) or
+        "anderson" (mixing of ``anderson_depth`` iterates, energy-safeguarded)."""
+        self._w.set_acceleration(
+            str(name), float(chebyshev_rho), _int(anderson_depth, "anderson_depth")
+        )
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        """(G,) spring stiffness k per group (1/s², per unit mass) of the physical model;
+        assign a scalar or a (G,) array."""
+        return self._w.stiffness()
+
+    @stiffness.setter
+    def stiffness(self, v):
+        self.set_stiffness(v)
+
+    def set_stiffness(self, k, body: BodyHandle | int | None = None) -> None:
+        """Set the stiffness k (1/s², > 0) of every group, or of one body's groups: a scalar
+        or one value per group."""
+        if body is None:
+            start, count = 0, self.num_groups
+        else:
+            h = body if isinstance(body, BodyHandle) else self.bodies[int(body)]
+            start, count = h.group_start, h.group_count
+        arr = np.atleast_1d(np.asarray(k, np.float64))
+        if arr.ndim != 1:
+            raise ValueError(f"k: expected a scalar or a 1-D array, got shape {arr.shape}")
+        self._w.set_stiffness(start, count, arr)
+
+    def energy(self) -> float:
+        """Spring-frame energy E(x) (J) of the current state: Σ_k (k_k/2) Σ_i m_i |x_i − g_ik|²
+        plus the ellipsoid terms, every frame at its equilibrium (``THEORY.md`` §6)."""
+        return self._w.energy()
+
+    def energy_gradient(self):
+        """(E, ∂E/∂x (N, 3) in N) of the current state; −∂E/∂x_i = Σ_k k_k m_i (g_ik − x_i)."""
+        return self._w.energy_gradient()
+
+    def solve_static(
+        self,
+        *,
+        max_iterations: int = 1000,
+        tol: float = 1e-9,
+        solver: str = "direct",
+        acceleration: str = "anderson",
+        chebyshev_rho: float = 0.95,
+        anderson_depth: int = 5,
+        probe=None,
+    ) -> StaticResult:
+        """Static equilibrium under gravity with the pinned particles fixed: minimise
+        E(x) − Σ m g·x by the physical model's local–global iteration (default: direct global
+        step with Anderson acceleration). Positions are updated in place, velocities zeroed.
+
+        Stops when ‖∇E − M g‖ / ‖M g‖ over the free particles is below ``tol`` (rounding
+        leaves a floor near 1e-10 for stiff bodies). ``probe``
+        (particle indices) records their mean position before and after every iteration.
+        Raises ValueError for a body without pinned particles.
+        """
+        it = _int(max_iterations, "max_iterations", lo=0)
+        tol = float(tol)
+        if not (np.isfinite(tol) and tol >= 0):
+            raise ValueError(f"tol: must be finite and >= 0, got {tol!r}")
+        pr = None
+        if probe is not None:
+            pr = [int(i) for i in np.atleast_1d(np.asarray(probe, dtype=np.int64))]
+            if not pr or min(pr) < 0:
+                raise ValueError("probe: expected non-negative particle indices")
+        d = self._w.solve_static(
+            it,
+            tol,
+            solver,
+            acceleration,
+            float(chebyshev_rho),
+            _int(anderson_depth, "anderson_depth"),
+            pr,
+        )
+        return StaticResult(
+            iterations=d["iterations"],
+            residual=d["residual"],
+            converged=d["converged"],
+            energy=d["energy"],
+            probe_history=d.get("probe_history"),
+        )
+
+    def physical_step_trace(self) -> np.ndarray:
+        """Take one physical step; return the step's objective Φ (J) before and after every
+        local–global iteration (non-increasing without acceleration)."""
+        return np.array(self._w.physical_step_trace())
+
+
+@dataclass(frozen=True)
+class StaticResult:
+    """Outcome of :meth:`World.solve_static`."""
+
+    iterations: int
+    residual: float
+    converged: bool
+    energy: float
+    probe_history: np.ndarray | None = None
 
 
 def _int(v, name: str, lo: int = 1) -> int:

@@ -15,7 +15,9 @@
 pub mod collision;
 pub mod error;
 pub mod math;
+pub mod model;
 pub mod neighbors;
+pub mod physical;
 pub mod polar;
 pub mod shape_match;
 pub mod skinning;

@@ -52,7 +52,9 @@ impl Skin {
     ) -> Result<Skin> {
         let n = rest_positions.len();
         if n == 0 {
-            return Err(Error::new("rest_positions: a skin needs at least one particle"));
+            return Err(Error::new(
+                "rest_positions: a skin needs at least one particle",
+            ));
         }
         if rest_orientations.len() != n {
             return Err(Error::new(format!(
@@ -84,7 +86,9 @@ impl Skin {
             }
             let s: Real = w.iter().sum();
             if s <= 0.0 {
-                return Err(Error::new(format!("weights: vertex {v} has all weights zero")));
+                return Err(Error::new(format!(
+                    "weights: vertex {v} has all weights zero"
+                )));
             }
             norm_w.push(w.map(|x| x / s));
         }
@@ -254,7 +258,9 @@ mod tests {
         let v = vec![Vec3::new(1.0, 0.5, 0.0)];
         let skin = Skin::new(&v, &xp, &q, &[[0; 4]], &[[1.0, 0.0, 0.0, 0.0]]).unwrap();
         let quarter = Quat::from_axis_angle(&Vec3::z_axis(), std::f64::consts::FRAC_PI_2);
-        let out = skin.deform(&[Vec3::new(2.0, 0.0, 0.0)], &[quarter]).unwrap();
+        let out = skin
+            .deform(&[Vec3::new(2.0, 0.0, 0.0)], &[quarter])
+            .unwrap();
         assert!((out[0] - Vec3::new(1.5, 0.0, 0.0)).norm() < 1e-15);
     }
 
@@ -304,7 +310,9 @@ mod tests {
         let e = Skin::new(&v, &[], &[], &[[0; 4]], &[[1.0, 0.0, 0.0, 0.0]]).unwrap_err();
         assert!(e.0.starts_with("rest_positions:"), "{e}");
         let skin = Skin::new(&v, &xp, &q, &[[0; 4]], &[[1.0, 0.0, 0.0, 0.0]]).unwrap();
-        let e = skin.deform(&[Vec3::zeros(); 2], &[Quat::identity(); 2]).unwrap_err();
+        let e = skin
+            .deform(&[Vec3::zeros(); 2], &[Quat::identity(); 2])
+            .unwrap_err();
         assert!(e.0.contains("bound to 1 particles"), "{e}");
     }
 }

@@ -3,6 +3,7 @@
 
 mod conv;
 mod kernels;
+mod model;
 mod skinning;
 mod world;
 
@@ -11,6 +12,7 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _opsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     kernels::register(m)?;
+    model::register(m)?;
     world::register(m)?;
     skinning::register(m)?;
     Ok(())

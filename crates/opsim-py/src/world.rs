@@ -2,6 +2,7 @@
 
 use crate::conv::{self, err, guard};
 use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
+use opsim_core::physical::{Acceleration, GlobalStep, Integrator, StaticOptions};
 use opsim_core::shape_match::Mode;
 use opsim_core::world::{BodySpec, GroupSpec, Params, Plasticity, Solver, World};
 use opsim_core::Vec3;
@@ -344,7 +345,11 @@ impl PyWorld {
     #[setter]
     fn set_alpha(&mut self, a: PyReadonlyArray1<f64>) -> PyResult<()> {
         let v = conv::reals(&a, "alpha", self.inner.len())?;
-        if let Some((i, x)) = v.iter().enumerate().find(|(_, x)| !(0.0..=1.0).contains(*x)) {
+        if let Some((i, x)) = v
+            .iter()
+            .enumerate()
+            .find(|(_, x)| !(0.0..=1.0).contains(*x))
+        {
             return Err(PyValueError::new_err(format!(
                 "alpha: entry {i} is {x}; stiffness must lie in [0, 1]"
             )));
@@ -408,8 +413,117 @@ impl PyWorld {
         let v = self.inner.angular_momentum();
         [v.x, v.y, v.z]
     }
-}
 
+    // --- physical integrator (spring-frame energy, stiffness k) ---------------------------
+
+    /// "position-based" (OP, stiffness α) or "physical" (implicit Euler, stiffness k).
+    #[getter]
+    fn integrator(&self) -> &'static str {
+        self.inner.params.integrator.name()
+    }
+    #[setter]
+    fn set_integrator(&mut self, s: &str) -> PyResult<()> {
+        self.inner.params.integrator = Integrator::parse(s).map_err(err)?;
+        Ok(())
+    }
+    /// Global step of the physical integrator: "jacobi", "gauss-seidel" or "direct".
+    #[getter]
+    fn physical_solver(&self) -> &'static str {
+        self.inner.params.physical.global.name()
+    }
+    #[setter]
+    fn set_physical_solver(&mut self, s: &str) -> PyResult<()> {
+        self.inner.params.physical.global = GlobalStep::parse(s).map_err(err)?;
+        Ok(())
+    }
+    /// Acceleration of the physical integrator: (name, chebyshev_rho, anderson_depth).
+    #[getter]
+    fn acceleration(&self) -> (&'static str, f64, usize) {
+        match self.inner.params.physical.acceleration {
+            Acceleration::None => ("none", 0.0, 0),
+            Acceleration::Chebyshev { rho } => ("chebyshev", rho, 0),
+            Acceleration::Anderson { depth } => ("anderson", 0.0, depth),
+        }
+    }
+    /// Set the acceleration: name ("none", "chebyshev", "anderson"), rho, depth.
+    fn set_acceleration(&mut self, name: &str, rho: f64, depth: usize) -> PyResult<()> {
+        self.inner.params.physical.acceleration =
+            Acceleration::parse(name, rho, depth).map_err(err)?;
+        Ok(())
+    }
+    /// Spring stiffness per group (1/s², per unit mass).
+    fn stiffness<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.inner.stiffness())
+    }
+    /// Set the stiffness of groups start..start+count (one value, or one per group).
+    fn set_stiffness(
+        &mut self,
+        start: usize,
+        count: usize,
+        k: PyReadonlyArray1<f64>,
+    ) -> PyResult<()> {
+        let v = k.as_array().to_vec();
+        self.inner.set_stiffness(start, count, &v).map_err(err)
+    }
+    /// Spring-frame energy E (J) of the current state.
+    fn energy(&mut self, py: Python<'_>) -> PyResult<f64> {
+        let inner = &mut self.inner;
+        py.allow_threads(|| guard("energy", || inner.energy()))
+    }
+    /// (E, ∂E/∂x (N, 3)).
+    fn energy_gradient<'py>(
+        &mut self,
+        py: Python<'py>,
+    ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
+        let inner = &mut self.inner;
+        let (e, g) = py.allow_threads(|| guard("energy_gradient", || inner.energy_gradient()))?;
+        Ok((e, conv::vec3_array(py, &g)))
+    }
+    /// Static equilibrium under gravity (pinned particles fixed). Returns a dict with
+    /// iterations, residual, converged, energy and, when `probe` is given, the mean position of
+    /// the probe particles before and after each iteration.
+    #[pyo3(signature = (max_iterations, tol, solver, acceleration, chebyshev_rho, anderson_depth, probe=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn solve_static<'py>(
+        &mut self,
+        py: Python<'py>,
+        max_iterations: usize,
+        tol: f64,
+        solver: &str,
+        acceleration: &str,
+        chebyshev_rho: f64,
+        anderson_depth: usize,
+        probe: Option<Vec<usize>>,
+    ) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        let opts = StaticOptions {
+            max_iterations,
+            tol,
+            global: GlobalStep::parse(solver).map_err(err)?,
+            acceleration: Acceleration::parse(acceleration, chebyshev_rho, anderson_depth)
+                .map_err(err)?,
+        };
+        let probe = probe.unwrap_or_default();
+        let inner = &mut self.inner;
+        let (rep, hist) = py
+            .allow_threads(|| guard("solve_static", || inner.solve_static_probed(&opts, &probe)))?
+            .map_err(err)?;
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("iterations", rep.iterations)?;
+        d.set_item("residual", rep.residual)?;
+        d.set_item("converged", rep.converged)?;
+        d.set_item("energy", rep.energy)?;
+        if !probe.is_empty() {
+            d.set_item("probe_history", conv::vec3_array(py, &hist))?;
+        }
+        Ok(d)
+    }
+    /// One physical step; returns Φ before and after each iteration.
+    fn physical_step_trace(&mut self, py: Python<'_>) -> PyResult<Vec<f64>> {
+        let inner = &mut self.inner;
+        py.allow_threads(|| guard("physical_step_trace", || inner.physical_step_trace()))?
+            .map_err(err)
+    }
+}
 
 /// Register the World class.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
