@@ -50,9 +50,7 @@ def run_opsim(n: int, threads: int, seconds: float) -> tuple[float, int]:
     import opsim
 
     h = 0.05
-    body = opsim.Body.box(counts=(n, n, n), spacing=h, oriented=True).pin(
-        lambda p: p[:, 0] < h
-    )
+    body = opsim.Body.box(counts=(n, n, n), spacing=h, oriented=True).pin(lambda p: p[:, 0] < h)
     world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads)
     world.add_body(body)
     return time_steps(lambda: world.step(1), seconds), world.num_memberships

@@ -21,7 +21,9 @@ def quat_of(R):
     t = np.trace(R)
     if t > 0:
         s = np.sqrt(t + 1) * 2
-        return np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4])
+        return np.array(
+            [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+        )
     i = int(np.argmax(np.diag(R)))
     j, k = (i + 1) % 3, (i + 2) % 3
     s = np.sqrt(1 + R[i, i] - R[j, j] - R[k, k]) * 2
@@ -101,7 +103,9 @@ def test_rigid_motion_of_the_rest_shape_gives_goals_at_current(mode, oriented):
             q_rest = rng.normal(size=(n, 4))
             q_rest /= np.linalg.norm(q_rest, axis=1, keepdims=True)
             q_now = np.array([quat_of(R @ rot_of(q)) for q in q_rest])
-            kw = dict(rest_orientations=q_rest, orientations=q_now, radii=rng.uniform(0.05, 0.5, (n, 3)))
+            kw = dict(
+                rest_orientations=q_rest, orientations=q_now, radii=rng.uniform(0.05, 0.5, (n, 3))
+            )
         res = opsim.shape_match(rest, cur, m, mode=mode, beta=0.6, **kw)
         assert np.abs(res.goals - cur).max() < 1e-9
         assert np.abs(res.rotation - R).max() < 1e-9
@@ -137,7 +141,14 @@ def test_printed_DR_order_is_not_what_shape_match_uses():
     rng = np.random.default_rng(4)
     q_rest, q_now = rng.normal(size=(1, 4)), rng.normal(size=(1, 4))
     radii = np.array([[0.5, 0.2, 0.1]])
-    res = opsim.shape_match(np.zeros((1, 3)), np.zeros((1, 3)), [1.0], rest_orientations=q_rest, orientations=q_now, radii=radii)
+    res = opsim.shape_match(
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        [1.0],
+        rest_orientations=q_rest,
+        orientations=q_now,
+        radii=radii,
+    )
     D = np.diag(radii[0] ** 2)
     ours = rot_of(q_now[0]) @ D @ rot_of(q_rest[0]).T / 5
     printed = D @ rot_of(q_now[0]) / 5
@@ -149,16 +160,40 @@ def test_printed_DR_order_is_not_what_shape_match_uses():
     "kwargs, message",
     [
         (dict(rest=np.zeros((0, 3)), current=np.zeros((0, 3)), masses=[]), "rest: empty"),
-        (dict(rest=np.zeros((3, 3)), current=np.zeros((2, 3)), masses=[1, 1, 1]), "current: expected shape"),
-        (dict(rest=np.zeros((3, 3)), current=np.zeros((3, 3)), masses=[1, 1]), "masses: expected 3"),
-        (dict(rest=np.zeros((3, 3)), current=np.zeros((3, 3)), masses=[0, 0, 0]), "masses: all masses are zero"),
-        (dict(rest=np.zeros((3, 3)), current=np.zeros((3, 3)), masses=[1, -1, 1]), "masses: entry 1"),
+        (
+            dict(rest=np.zeros((3, 3)), current=np.zeros((2, 3)), masses=[1, 1, 1]),
+            "current: expected shape",
+        ),
+        (
+            dict(rest=np.zeros((3, 3)), current=np.zeros((3, 3)), masses=[1, 1]),
+            "masses: expected 3",
+        ),
+        (
+            dict(rest=np.zeros((3, 3)), current=np.zeros((3, 3)), masses=[0, 0, 0]),
+            "masses: all masses are zero",
+        ),
+        (
+            dict(rest=np.zeros((3, 3)), current=np.zeros((3, 3)), masses=[1, -1, 1]),
+            "masses: entry 1",
+        ),
         (dict(rest=[[0, 0, np.nan]], current=[[0, 0, 0]], masses=[1]), "rest: row 0"),
         (dict(rest=[[0, 0, 0]], current=[[0, np.inf, 0]], masses=[1]), "current: row 0"),
         (dict(rest=[[0, 0, 0]], current=[[0, 0, 0]], masses=[1], mode="cubic"), "mode: unknown"),
         (dict(rest=[[0, 0, 0]], current=[[0, 0, 0]], masses=[1], beta=2.0), "beta"),
-        (dict(rest=[[0, 0, 0]], current=[[0, 0, 0]], masses=[1], orientations=[[0, 0, 0, 1]]), "radii: required"),
-        (dict(rest=[[0, 0, 0]], current=[[0, 0, 0]], masses=[1], orientations=[[0, 0, 0, 0]], radii=[[1, 1, 1]]), "orientations: row 0"),
+        (
+            dict(rest=[[0, 0, 0]], current=[[0, 0, 0]], masses=[1], orientations=[[0, 0, 0, 1]]),
+            "radii: required",
+        ),
+        (
+            dict(
+                rest=[[0, 0, 0]],
+                current=[[0, 0, 0]],
+                masses=[1],
+                orientations=[[0, 0, 0, 0]],
+                radii=[[1, 1, 1]],
+            ),
+            "orientations: row 0",
+        ),
     ],
 )
 def test_shape_match_bad_input_names_the_argument(kwargs, message):
@@ -223,12 +258,34 @@ def test_bad_world_input_raises_before_any_change():
 @pytest.mark.parametrize(
     "make, message",
     [
-        (lambda: opsim.Body.from_points(np.zeros((0, 3)), density=1, spacing=1), "points: a body needs"),
-        (lambda: opsim.Body.from_points([[0, 0, 0], [5, 0, 0]], density=1, spacing=1, group_radius=1), "links no two"),
-        (lambda: opsim.Body.from_points([[0, 0, 0], [1, 0, 0], [9, 0, 0]], density=1, spacing=1, group_radius=1.5), "particle 2"),
-        (lambda: opsim.Body.from_points([[0, 0, 0], [1, 0, 0]], masses=[0, 0], spacing=1), "all masses are zero"),
-        (lambda: opsim.Body.from_points([[0, 0, 0], [1, 0, 0]], masses=[1, -1], spacing=1), "masses"),
-        (lambda: opsim.Body.from_points([[0, 0, 0], [np.nan, 0, 0]], density=1, spacing=1), "points: row 1"),
+        (
+            lambda: opsim.Body.from_points(np.zeros((0, 3)), density=1, spacing=1),
+            "points: a body needs",
+        ),
+        (
+            lambda: opsim.Body.from_points(
+                [[0, 0, 0], [5, 0, 0]], density=1, spacing=1, group_radius=1
+            ),
+            "links no two",
+        ),
+        (
+            lambda: opsim.Body.from_points(
+                [[0, 0, 0], [1, 0, 0], [9, 0, 0]], density=1, spacing=1, group_radius=1.5
+            ),
+            "particle 2",
+        ),
+        (
+            lambda: opsim.Body.from_points([[0, 0, 0], [1, 0, 0]], masses=[0, 0], spacing=1),
+            "all masses are zero",
+        ),
+        (
+            lambda: opsim.Body.from_points([[0, 0, 0], [1, 0, 0]], masses=[1, -1], spacing=1),
+            "masses",
+        ),
+        (
+            lambda: opsim.Body.from_points([[0, 0, 0], [np.nan, 0, 0]], density=1, spacing=1),
+            "points: row 1",
+        ),
         (lambda: opsim.Body.box(spacing=0), "spacing"),
         (lambda: opsim.Body.box(spacing=1e-4), "too many"),
         (lambda: opsim.Body.box(spacing=0.1, mode="cubic"), "mode"),
@@ -285,7 +342,9 @@ def test_drop_on_ground_comes_to_rest_above_it():
     for dt, alpha in [(1 / 60, 0.5), (1 / 30, 1.0)]:
         w = opsim.World(dt=dt, iterations=10)
         w.add_ground()
-        w.add_body(opsim.Body.box((0.4, 0.4, 0.4), spacing=0.1, alpha=alpha).translated((0, 0, 0.5)))
+        w.add_body(
+            opsim.Body.box((0.4, 0.4, 0.4), spacing=0.1, alpha=alpha).translated((0, 0, 0.5))
+        )
         for _ in range(int(3 / dt)):
             w.step(1)
             assert w.positions[:, 2].min() > 0

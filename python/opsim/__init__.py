@@ -15,6 +15,7 @@ True
 from . import _opsim
 from .body import Body, Plasticity
 from .kernels import ShapeMatch, polar_rotation, shape_match
+from .scene import Scene
 from .world import BodyHandle, World
 
 __version__ = "0.1.0"
@@ -23,6 +24,7 @@ __all__ = [
     "Body",
     "BodyHandle",
     "Plasticity",
+    "Scene",
     "ShapeMatch",
     "World",
     "polar_rotation",

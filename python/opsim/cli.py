@@ -3,6 +3,7 @@
 Each subcommand lives in its own module, which defines ``register(subparsers)``; heavy imports
 happen inside the command functions so that ``opsim --help`` stays fast.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -12,6 +13,9 @@ import sys
 # (module, ...) — each module's register() adds one or more subcommands.
 _COMMAND_MODULES = [
     "opsim.commands.run",
+    "opsim.commands.verify",
+    "opsim.commands.fem",
+    "opsim.commands.view",
 ]
 
 

@@ -86,7 +86,11 @@ def shape_match(
     masses = vector(masses, "masses", n, allow_scalar=False)
     if mode not in _MODES:
         raise ValueError(f"mode: unknown mode {mode!r}; expected one of {_MODES}")
-    ro = None if rest_orientations is None else points(rest_orientations, "rest_orientations", n, cols=4)
+    ro = (
+        None
+        if rest_orientations is None
+        else points(rest_orientations, "rest_orientations", n, cols=4)
+    )
     o = None if orientations is None else points(orientations, "orientations", n, cols=4)
     r = None if radii is None else points(radii, "radii", n)
     d = _opsim.shape_match(rest, current, masses, ro, o, r, mode, float(beta))

@@ -5,8 +5,14 @@ use opsim_core::world::{BodySpec, GroupSpec, Params, World};
 use opsim_core::Vec3;
 
 fn main() {
-    let args: Vec<usize> = std::env::args().skip(1).map(|a| a.parse().unwrap()).collect();
-    let (n, steps) = (args.first().copied().unwrap_or(20), args.get(1).copied().unwrap_or(100));
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().unwrap())
+        .collect();
+    let (n, steps) = (
+        args.first().copied().unwrap_or(20),
+        args.get(1).copied().unwrap_or(100),
+    );
     let h = 0.05;
     let mut pos = Vec::new();
     for i in 0..n {
@@ -37,5 +43,8 @@ fn main() {
     let t = std::time::Instant::now();
     w.step(steps).unwrap();
     let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
-    println!("{n}^3: {ms:.3} ms/step, {} memberships", w.groups.members.len());
+    println!(
+        "{n}^3: {ms:.3} ms/step, {} memberships",
+        w.groups.members.len()
+    );
 }

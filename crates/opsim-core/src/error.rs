@@ -62,7 +62,9 @@ pub fn check_unit_interval(name: &str, v: Real) -> Result<()> {
 /// A finite, strictly positive value.
 pub fn check_positive(name: &str, v: Real) -> Result<()> {
     if !(v > 0.0 && v.is_finite()) {
-        return Err(Error::new(format!("{name}: must be finite and > 0, got {v}")));
+        return Err(Error::new(format!(
+            "{name}: must be finite and > 0, got {v}"
+        )));
     }
     Ok(())
 }

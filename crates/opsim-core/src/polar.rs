@@ -40,7 +40,8 @@ pub fn extract_rotation(a: &Mat3, q: &mut Quat, max_iter: usize, tol: Real) -> R
     for _ in 0..max_iter {
         let omega = rotation_increment(a, q, scale);
         w = omega.norm();
-        if !(w >= tol) {
+        // NaN (a degenerate A) stops too.
+        if w < tol || w.is_nan() {
             return w;
         }
         apply_increment(q, &omega, w);
@@ -63,7 +64,7 @@ pub fn extract_rotation_warm(a: &Mat3, q: &mut Quat) -> Real {
     for _ in 0..MAX_ITERATIONS {
         let omega = rotation_increment(a, q, scale);
         w = omega.norm();
-        if !(w >= ROTATION_TOL) {
+        if w < ROTATION_TOL || w.is_nan() {
             return w;
         }
         apply_increment(q, &omega, w);
@@ -199,4 +200,3 @@ pub fn polar_rotation_svd(a: &Mat3) -> Mat3 {
     }
     u2 * vt
 }
-

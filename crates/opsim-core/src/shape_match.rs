@@ -133,8 +133,10 @@ pub fn rest_shape(
         mass += m;
         c += m * x_rest[i as usize];
     }
-    if !(mass > 0.0) || !mass.is_finite() {
-        return Err(Error::new("masses: a group's total mass must be positive and finite"));
+    if mass <= 0.0 || !mass.is_finite() {
+        return Err(Error::new(
+            "masses: a group's total mass must be positive and finite",
+        ));
     }
     c /= mass;
     for (j, &i) in members.iter().enumerate() {
@@ -339,7 +341,6 @@ pub fn ellipsoid_moment(m: Real, q: &Quat, q_rest: &Quat, radii: &Vec3) -> Mat3 
     let d = Mat3::from_diagonal(&radii.component_mul(radii));
     (m / 5.0) * crate::math::rot(q) * d * crate::math::rot(q_rest).transpose()
 }
-
 
 /// Result of [`match_single`].
 #[derive(Clone, Debug)]

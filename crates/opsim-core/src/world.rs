@@ -38,7 +38,6 @@ const PAR_MIN: usize = 256;
 /// Increment left after the iteration cap above which a group restarts from Horn's answer.
 const STALL_ANGLE: Real = 1e-6;
 
-
 /// Plasticity of a body's groups ([SM05] §4.4): yield threshold, creep rate (1/s) and maximum
 /// plastic deformation, all on ‖S − I‖_F.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -583,7 +582,8 @@ impl World {
             g.rot.push(Quat::identity());
             g.plastic.push(spec.plasticity);
             g.sp.push(Mat3::identity());
-            g.fast.push(spec.mode != Mode::Quadratic && spec.plasticity.is_none());
+            g.fast
+                .push(spec.mode != Mode::Quadratic && spec.plasticity.is_none());
             g.rest_center_rel.push(rests[k].rest_center - origin);
             g.body.push(bid);
         }
@@ -639,8 +639,7 @@ impl World {
         g.p_offsets.push(0);
         for r in rows {
             g.p_members.extend_from_slice(&r);
-            g.p_groups
-                .extend(r.iter().map(|&m| g.group_of[m as usize]));
+            g.p_groups.extend(r.iter().map(|&m| g.group_of[m as usize]));
             g.p_wsum.push(
                 r.iter()
                     .map(|&m| g.weight[g.group_of[m as usize] as usize])
@@ -1030,7 +1029,15 @@ impl World {
                 let Some(pl) = pl else { return };
                 let r = offsets[k]..offsets[k + 1];
                 let mem = &members[r.clone()];
-                let (_, apq) = moment(mem, &p.x, &p.weight, qk, Some(ell), &use_ell[r.clone()], rest.mass);
+                let (_, apq) = moment(
+                    mem,
+                    &p.x,
+                    &p.weight,
+                    qk,
+                    Some(ell),
+                    &use_ell[r.clone()],
+                    rest.mass,
+                );
                 let a = apq * rest.aqq_inv;
                 let rm = rot.to_rotation_matrix().into_inner();
                 let s = rm.transpose() * a;
@@ -1096,7 +1103,11 @@ fn orientation_from_groups(g: &Groups, i: usize, q_rest: &Quat, q_now: &Quat) ->
             let mut sum = nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0);
             for &k in src {
                 let c = (g.rot[k as usize] * q_rest).into_inner();
-                let sign = if c.dot(q_now.as_ref()) < 0.0 { -1.0 } else { 1.0 };
+                let sign = if c.dot(q_now.as_ref()) < 0.0 {
+                    -1.0
+                } else {
+                    1.0
+                };
                 sum += c * sign;
             }
             if sum.norm() == 0.0 {

@@ -1,5 +1,6 @@
 //! The spring-frame model (`THEORY.md` §4): quadrature, the independent equilibrium, and its
 //! agreement with OP's goal frame.
+#![allow(clippy::needless_range_loop)] // index loops read clearer over parallel state arrays
 
 use opsim_core::model::*;
 use opsim_core::{Mat3, Quat, Vec3};

@@ -1,5 +1,6 @@
 //! The physical solver (`THEORY.md` §6): the energy and its gradient, monotone local–global
 //! iterations, iteration-count independence, static solves, determinism.
+#![allow(clippy::needless_range_loop)] // index loops read clearer over parallel state arrays
 
 use opsim_core::model::SplitMix64;
 use opsim_core::physical::*;

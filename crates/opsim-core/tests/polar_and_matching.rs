@@ -80,12 +80,22 @@ fn rigid_motions_give_goals_at_current_positions_in_all_modes() {
                 let q_rest: Vec<Quat> = (0..n).map(|_| rand_quat(&mut r)).collect();
                 let q_now: Vec<Quat> = q_rest.iter().map(|q| rot * q).collect();
                 let radii: Vec<Vec3> = (0..n)
-                    .map(|_| Vec3::new(r.gen_range(0.05..0.5), r.gen_range(0.05..0.5), r.gen_range(0.05..0.5)))
+                    .map(|_| {
+                        Vec3::new(
+                            r.gen_range(0.05..0.5),
+                            r.gen_range(0.05..0.5),
+                            r.gen_range(0.05..0.5),
+                        )
+                    })
                     .collect();
                 let orient = oriented.then_some((&q_rest[..], &q_now[..], &radii[..]));
                 let res = match_single(&rest, &cur, &m, orient, mode, 0.7).unwrap();
                 for (g, x) in res.goals.iter().zip(&cur) {
-                    assert!((g - x).norm() < 1e-9, "{mode:?} oriented={oriented}: goal off by {}", (g - x).norm());
+                    assert!(
+                        (g - x).norm() < 1e-9,
+                        "{mode:?} oriented={oriented}: goal off by {}",
+                        (g - x).norm()
+                    );
                 }
                 assert!((res.rotation - rot.to_rotation_matrix().into_inner()).norm() < 1e-9);
             }
@@ -108,7 +118,13 @@ fn shape_match_agrees_with_independent_svd_computation() {
             let q_rest: Vec<Quat> = (0..n).map(|_| rand_quat(&mut r)).collect();
             let q_now: Vec<Quat> = (0..n).map(|_| rand_quat(&mut r)).collect();
             let radii: Vec<Vec3> = (0..n)
-                .map(|_| Vec3::new(r.gen_range(0.05..0.6), r.gen_range(0.05..0.6), r.gen_range(0.05..0.6)))
+                .map(|_| {
+                    Vec3::new(
+                        r.gen_range(0.05..0.6),
+                        r.gen_range(0.05..0.6),
+                        r.gen_range(0.05..0.6),
+                    )
+                })
                 .collect();
             // Reference: expand every particle into six points (or one).
             let (mut pr, mut pc, mut pm) = (Vec::new(), Vec::new(), Vec::new());
@@ -130,8 +146,16 @@ fn shape_match_agrees_with_independent_svd_computation() {
                 }
             }
             let mt: f64 = pm.iter().sum();
-            let cr = pr.iter().zip(&pm).fold(Vec3::zeros(), |a, (x, w)| a + x * *w) / mt;
-            let cc = pc.iter().zip(&pm).fold(Vec3::zeros(), |a, (x, w)| a + x * *w) / mt;
+            let cr = pr
+                .iter()
+                .zip(&pm)
+                .fold(Vec3::zeros(), |a, (x, w)| a + x * *w)
+                / mt;
+            let cc = pc
+                .iter()
+                .zip(&pm)
+                .fold(Vec3::zeros(), |a, (x, w)| a + x * *w)
+                / mt;
             let mut a = Mat3::zeros();
             for j in 0..pm.len() {
                 a += pm[j] * (pc[j] - cc) * (pr[j] - cr).transpose();
@@ -145,9 +169,9 @@ fn shape_match_agrees_with_independent_svd_computation() {
             sv.sort_by(|x, y| x.partial_cmp(y).unwrap());
             if sv[1] - sv[0] > 1e-4 * sv[2] {
                 assert!((res.rotation - rot_ref).norm() < 1e-9);
-                for i in 0..n {
-                    let g = rot_ref * (rest[i] - cr) + cc;
-                    assert!((res.goals[i] - g).norm() < 1e-9);
+                for (goal, x) in res.goals.iter().zip(&rest) {
+                    let g = rot_ref * (x - cr) + cc;
+                    assert!((goal - g).norm() < 1e-9);
                 }
             }
         }
@@ -162,8 +186,15 @@ fn single_oriented_particle_group_has_its_own_rotation() {
         let q_now = rand_quat(&mut r);
         let radii = Vec3::new(0.3, 0.2, 0.1);
         let x = [rand_vec(&mut r, 1.0)];
-        let res = match_single(&x, &x, &[1.0], Some((&[q_rest], &[q_now], &[radii])), Mode::Rigid, 0.0)
-            .unwrap();
+        let res = match_single(
+            &x,
+            &x,
+            &[1.0],
+            Some((&[q_rest], &[q_now], &[radii])),
+            Mode::Rigid,
+            0.0,
+        )
+        .unwrap();
         let want = (q_now * q_rest.inverse()).to_rotation_matrix().into_inner();
         assert!((res.rotation - want).norm() < 1e-9);
     }

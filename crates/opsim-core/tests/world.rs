@@ -1,4 +1,5 @@
 //! Time stepping: conservation, pins, contact, long-run stability, determinism.
+#![allow(clippy::needless_range_loop)] // index loops read clearer over parallel state arrays
 
 mod common;
 use common::*;
@@ -23,14 +24,19 @@ fn linear_momentum_is_conserved_exactly_without_external_forces() {
         for solver in [Solver::Jacobi, Solver::GaussSeidel] {
             let mut w = world(1.0 / 60.0, 10, Vec3::zeros());
             w.params.solver = solver;
-            w.add_body(&lattice_body([5, 4, 3], 0.1, Vec3::zeros(), true, mode)).unwrap();
+            w.add_body(&lattice_body([5, 4, 3], 0.1, Vec3::zeros(), true, mode))
+                .unwrap();
             perturb(&mut w, 7, 0.02);
             let p0 = w.linear_momentum();
             let scale: f64 = w.particles.weight.iter().sum::<f64>();
             for _ in 0..20 {
                 w.step(1).unwrap();
                 let p = w.linear_momentum();
-                assert!((p - p0).norm() < 1e-12 * scale, "{mode:?} {solver:?}: Δp = {}", (p - p0).norm());
+                assert!(
+                    (p - p0).norm() < 1e-12 * scale,
+                    "{mode:?} {solver:?}: Δp = {}",
+                    (p - p0).norm()
+                );
             }
         }
     }
@@ -44,7 +50,14 @@ fn linear_momentum_is_conserved_exactly_without_external_forces() {
 fn angular_momentum_drift_is_second_order_in_dt() {
     let spin = |dt: f64| {
         let mut w = world(dt, 10, Vec3::zeros());
-        w.add_body(&lattice_body([4, 4, 4], 0.1, Vec3::repeat(-0.2), true, Mode::Rigid)).unwrap();
+        w.add_body(&lattice_body(
+            [4, 4, 4],
+            0.1,
+            Vec3::repeat(-0.2),
+            true,
+            Mode::Rigid,
+        ))
+        .unwrap();
         let omega = Vec3::new(0.3, -0.5, 2.0);
         for i in 0..w.len() {
             w.particles.v[i] = omega.cross(&w.particles.x[i]) + Vec3::new(0.1, 0.2, 0.3);
@@ -57,7 +70,10 @@ fn angular_momentum_drift_is_second_order_in_dt() {
     let (a, b, c) = (spin(1.0 / 30.0), spin(1.0 / 60.0), spin(1.0 / 120.0));
     assert!(a < 1e-2, "drift {a}");
     let (o1, o2) = ((a / b).log2(), (b / c).log2());
-    assert!(o1 > 1.8 && o2 > 1.8, "orders {o1} {o2} (drifts {a} {b} {c})");
+    assert!(
+        o1 > 1.8 && o2 > 1.8,
+        "orders {o1} {o2} (drifts {a} {b} {c})"
+    );
 }
 
 #[test]
@@ -81,7 +97,9 @@ fn pinned_particles_never_move() {
         }
     }
     // And the free end did sag.
-    let tip = (0..w.len()).filter(|&i| x0[i].x > 0.5).map(|i| w.particles.x[i].z - x0[i].z);
+    let tip = (0..w.len())
+        .filter(|&i| x0[i].x > 0.5)
+        .map(|i| w.particles.x[i].z - x0[i].z);
     assert!(tip.fold(0.0, f64::min) < -1e-3);
 }
 
@@ -96,17 +114,38 @@ fn drop_on_plane(dt: f64, alpha: f64, oriented: bool, mode: Mode) {
     let radius = 0.5 * h;
     for _ in 0..n_steps {
         w.step(1).unwrap();
-        let zmin = w.particles.x.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
+        let zmin = w
+            .particles
+            .x
+            .iter()
+            .map(|x| x.z)
+            .fold(f64::INFINITY, f64::min);
         assert!(zmin > radius - 1e-9 || oriented, "passed through: {zmin}");
         // Ellipsoids: the lowest support point stays above the plane.
         assert!(zmin > 0.0, "below the plane: {zmin}");
-        let zmax = w.particles.x.iter().map(|x| x.z).fold(f64::NEG_INFINITY, f64::max);
+        let zmax = w
+            .particles
+            .x
+            .iter()
+            .map(|x| x.z)
+            .fold(f64::NEG_INFINITY, f64::max);
         assert!(zmax < 1.0, "exploded upward: {zmax}");
     }
     let vmax = w.particles.v.iter().map(|v| v.norm()).fold(0.0, f64::max);
-    assert!(vmax < 0.05, "not at rest after 4 s: |v|max = {vmax} (dt {dt}, α {alpha})");
-    let zmin = w.particles.x.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
-    assert!((zmin - radius).abs() < 0.02, "not resting on the plane: lowest centre {zmin}");
+    assert!(
+        vmax < 0.05,
+        "not at rest after 4 s: |v|max = {vmax} (dt {dt}, α {alpha})"
+    );
+    let zmin = w
+        .particles
+        .x
+        .iter()
+        .map(|x| x.z)
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        (zmin - radius).abs() < 0.02,
+        "not resting on the plane: lowest centre {zmin}"
+    );
 }
 
 #[test]
@@ -122,7 +161,13 @@ fn ten_thousand_steps_of_a_thousand_particles_stay_finite() {
     let mut w = world(1.0 / 60.0, 4, Vec3::new(0.0, 0.0, -9.81));
     w.add_plane(Vec3::z(), 0.0, 0.3).unwrap();
     w.add_plane(Vec3::new(1.0, 0.0, 1.0), -0.3, 0.1).unwrap();
-    let mut spec = lattice_body([10, 10, 10], 0.05, Vec3::new(0.0, 0.0, 0.3), true, Mode::Linear);
+    let mut spec = lattice_body(
+        [10, 10, 10],
+        0.05,
+        Vec3::new(0.0, 0.0, 0.3),
+        true,
+        Mode::Linear,
+    );
     let mut r = rng(11);
     spec.alpha = (0..1000).map(|_| r.gen_range(0.2..1.0)).collect();
     w.add_body(&spec).unwrap();
@@ -131,7 +176,12 @@ fn ten_thousand_steps_of_a_thousand_particles_stay_finite() {
         w.step(1).unwrap();
     }
     let p = &w.particles;
-    assert!(p.x.iter().chain(&p.v).chain(&p.omega).all(|v| v.iter().all(|c| c.is_finite())));
+    assert!(p
+        .x
+        .iter()
+        .chain(&p.v)
+        .chain(&p.omega)
+        .all(|v| v.iter().all(|c| c.is_finite())));
     assert!(p.q.iter().all(|q| (q.norm() - 1.0).abs() < 1e-9));
     let zmin = p.x.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
     assert!(zmin > 0.0);
@@ -143,8 +193,14 @@ fn results_are_bit_identical_for_any_thread_count() {
         let mut w = world(1.0 / 60.0, 10, Vec3::new(0.0, 0.0, -9.81));
         w.set_threads(threads).unwrap();
         w.add_plane(Vec3::z(), 0.0, 0.5).unwrap();
-        w.add_body(&lattice_body([12, 10, 8], 0.05, Vec3::new(0.0, 0.0, 0.2), true, Mode::Linear))
-            .unwrap();
+        w.add_body(&lattice_body(
+            [12, 10, 8],
+            0.05,
+            Vec3::new(0.0, 0.0, 0.2),
+            true,
+            Mode::Linear,
+        ))
+        .unwrap();
         perturb(&mut w, 13, 0.005);
         w.step(100).unwrap();
         (w.particles.x.clone(), w.particles.q.clone())
@@ -152,8 +208,14 @@ fn results_are_bit_identical_for_any_thread_count() {
     let (x1, q1) = run(1);
     for threads in [2, 3] {
         let (x2, q2) = run(threads);
-        assert!(x1.iter().zip(&x2).all(|(a, b)| a == b), "positions differ with {threads} threads");
-        assert!(q1.iter().zip(&q2).all(|(a, b)| a == b), "orientations differ with {threads} threads");
+        assert!(
+            x1.iter().zip(&x2).all(|(a, b)| a == b),
+            "positions differ with {threads} threads"
+        );
+        assert!(
+            q1.iter().zip(&q2).all(|(a, b)| a == b),
+            "orientations differ with {threads} threads"
+        );
     }
 }
 
@@ -161,14 +223,21 @@ fn results_are_bit_identical_for_any_thread_count() {
 fn plasticity_keeps_a_permanent_set() {
     let h = 0.1;
     let mut spec = lattice_body([8, 2, 2], h, Vec3::zeros(), false, Mode::Rigid);
-    spec.plasticity = Some(opsim_core::world::Plasticity { yield_: 0.01, creep: 5.0, max: 0.5 });
+    spec.plasticity = Some(opsim_core::world::Plasticity {
+        yield_: 0.01,
+        creep: 5.0,
+        max: 0.5,
+    });
     for (i, p) in spec.positions.iter().enumerate() {
         spec.pinned[i] = p.x < h;
     }
     let mut w = world(1.0 / 60.0, 3, Vec3::new(0.0, 0.0, -9.81));
     w.add_body(&spec).unwrap();
     let tip = |w: &opsim_core::world::World| {
-        (0..w.len()).filter(|&i| w.particles.x_rest[i].x > 0.7).map(|i| w.particles.x[i].z).sum::<f64>()
+        (0..w.len())
+            .filter(|&i| w.particles.x_rest[i].x > 0.7)
+            .map(|i| w.particles.x[i].z)
+            .sum::<f64>()
     };
     let z0 = tip(&w);
     w.step(240).unwrap();
@@ -179,7 +248,10 @@ fn plasticity_keeps_a_permanent_set() {
     let unloaded = tip(&w);
     assert!(loaded < z0 - 1e-3);
     // With plasticity the beam does not spring back to its rest shape.
-    assert!(unloaded < z0 - 0.3 * (z0 - loaded), "sprang back: {z0} {loaded} {unloaded}");
+    assert!(
+        unloaded < z0 - 0.3 * (z0 - loaded),
+        "sprang back: {z0} {loaded} {unloaded}"
+    );
 }
 
 #[test]
@@ -225,7 +297,9 @@ fn a_jacobi_round_matches_the_one_group_kernel() {
         let mut w = world(1.0 / 60.0, 1, Vec3::zeros());
         let mut spec = lattice_body([4, 3, 3], 0.1, Vec3::new(3.0, -2.0, 1.0), oriented, mode);
         let mut r = rng(21);
-        spec.masses = (0..spec.positions.len()).map(|_| r.gen_range(0.5..1.5)).collect();
+        spec.masses = (0..spec.positions.len())
+            .map(|_| r.gen_range(0.5..1.5))
+            .collect();
         w.add_body(&spec).unwrap();
         let rest = w.particles.x_rest.clone();
         for x in w.particles.x.iter_mut() {
@@ -250,7 +324,10 @@ fn a_jacobi_round_matches_the_one_group_kernel() {
         w.step(1).unwrap();
         for i in 0..w.len() {
             let d = (w.particles.x[i] - expect[i]).norm();
-            assert!(d < 1e-9, "{mode:?} oriented={oriented}: particle {i} off by {d}");
+            assert!(
+                d < 1e-9,
+                "{mode:?} oriented={oriented}: particle {i} off by {d}"
+            );
         }
     }
 }

@@ -38,7 +38,9 @@ pub fn vec3s(a: &PyReadonlyArray2<f64>, name: &str, n: Option<usize>) -> PyResul
         )));
     }
     let v = a.as_array();
-    Ok((0..s[0]).map(|i| Vec3::new(v[[i, 0]], v[[i, 1]], v[[i, 2]])).collect())
+    Ok((0..s[0])
+        .map(|i| Vec3::new(v[[i, 0]], v[[i, 1]], v[[i, 2]]))
+        .collect())
 }
 
 /// (n, 4) float64 array of (x, y, z, w) quaternions → unit quaternions (finite, non-zero).
@@ -104,7 +106,9 @@ pub fn mat3_array<'py>(py: Python<'py>, v: &[Mat3]) -> Bound<'py, PyArray3<f64>>
             }
         }
     }
-    PyArray1::from_vec(py, flat).reshape([v.len(), 3, 3]).unwrap()
+    PyArray1::from_vec(py, flat)
+        .reshape([v.len(), 3, 3])
+        .unwrap()
 }
 
 /// One matrix → (3, 3) array.

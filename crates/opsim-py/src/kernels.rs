@@ -18,9 +18,7 @@ fn polar_rotation_batch<'py>(
 ) -> PyResult<Bound<'py, PyArray3<f64>>> {
     let v = a.as_array();
     let n = v.shape()[0];
-    let mats: Vec<Mat3> = (0..n)
-        .map(|k| Mat3::from_fn(|r, c| v[[k, r, c]]))
-        .collect();
+    let mats: Vec<Mat3> = (0..n).map(|k| Mat3::from_fn(|r, c| v[[k, r, c]])).collect();
     if mats.iter().any(|m| !m.iter().all(|x| x.is_finite())) {
         return Err(PyValueError::new_err("A: contains NaN or inf"));
     }
@@ -42,7 +40,10 @@ fn polar_rotation_svd<'py>(
     a: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let m = conv::mat3(&a.as_array());
-    Ok(conv::mat3_one(py, &opsim_core::polar::polar_rotation_svd(&m)))
+    Ok(conv::mat3_one(
+        py,
+        &opsim_core::polar::polar_rotation_svd(&m),
+    ))
 }
 
 /// One-group shape matching; returns a dict with goals, rotation, center, moment.
@@ -92,7 +93,9 @@ fn shape_match<'py>(
             &rest_v,
             &cur,
             &m,
-            orient.as_ref().map(|(a, b, c)| (a.as_slice(), b.as_slice(), c.as_slice())),
+            orient
+                .as_ref()
+                .map(|(a, b, c)| (a.as_slice(), b.as_slice(), c.as_slice())),
             mode,
             beta,
         )
@@ -115,9 +118,16 @@ fn radius_edges<'py>(
 ) -> PyResult<Bound<'py, PyArray2<i64>>> {
     let pts = conv::vec3s(&points, "points", None)?;
     let edges = py
-        .allow_threads(|| guard("radius_edges", || opsim_core::neighbors::radius_edges(&pts, radius)))?
+        .allow_threads(|| {
+            guard("radius_edges", || {
+                opsim_core::neighbors::radius_edges(&pts, radius)
+            })
+        })?
         .map_err(err)?;
-    let flat: Vec<i64> = edges.iter().flat_map(|e| [e[0] as i64, e[1] as i64]).collect();
+    let flat: Vec<i64> = edges
+        .iter()
+        .flat_map(|e| [e[0] as i64, e[1] as i64])
+        .collect();
     Ok(numpy::PyArray1::from_vec(py, flat)
         .reshape([edges.len(), 2])
         .unwrap())

@@ -217,6 +217,9 @@ fn ellipsoid_second_moment<'py>(
     Ok(conv::mat3_one(py, &m))
 }
 
+/// Two (3, 3) arrays.
+type MatPair<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 /// The closed forms: derived (1/5) m R D R̄ᵀ and printed (1/5) m D R.
 #[pyfunction]
 fn ellipsoid_closed_forms<'py>(
@@ -225,7 +228,7 @@ fn ellipsoid_closed_forms<'py>(
     radii: [f64; 3],
     orientation: [f64; 4],
     rest_orientation: [f64; 4],
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+) -> PyResult<MatPair<'py>> {
     let r = ellipsoid_args(mass, radii)?;
     let q = quat1(orientation, "orientation")?;
     let qr = quat1(rest_orientation, "rest_orientation")?;

@@ -24,17 +24,18 @@ def icosphere(subdivisions: int = 1) -> tuple[np.ndarray, np.ndarray]:
     ]  # fmt: skip
     verts = [np.array(p, float) / np.linalg.norm(p) for p in v]
     faces = f
+    cache: dict[tuple[int, int], int] = {}  # edge -> midpoint vertex
+
+    def mid(a: int, b: int) -> int:
+        key = (min(a, b), max(a, b))
+        if key not in cache:
+            m = verts[a] + verts[b]
+            verts.append(m / np.linalg.norm(m))
+            cache[key] = len(verts) - 1
+        return cache[key]
+
     for _ in range(subdivisions):
-        cache: dict[tuple[int, int], int] = {}
-
-        def mid(a: int, b: int) -> int:
-            key = (min(a, b), max(a, b))
-            if key not in cache:
-                m = verts[a] + verts[b]
-                verts.append(m / np.linalg.norm(m))
-                cache[key] = len(verts) - 1
-            return cache[key]
-
+        cache.clear()
         new = []
         for a, b, c in faces:
             ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)

@@ -1,0 +1,810 @@
+"""Scenes: a TOML description of bodies, planes and settings, built into a world and run.
+
+A scene file (``docs/scenes.md`` documents every key) has top-level settings, a list of
+``[[planes]]``, a list of ``[[bodies]]`` (each from a ``mesh`` file or a ``primitive``, with
+its sampling, solver settings, pins and initial motion) and an ``[output]`` table::
+
+    name = "drop"
+    dt = 0.016666666666666666
+    duration = 2.0
+
+    [[planes]]              # the ground z = 0
+
+    [[bodies]]
+    name = "bear"
+    primitive = { kind = "bear", height = 0.5 }
+    position = [0.0, 0.0, 0.6]
+    spacing = 0.04
+    alpha = 0.3
+
+:meth:`Scene.load` reads a path or a built-in name (:func:`builtin_names`); a wrong key or
+value is a ValueError naming the file and the key's path, e.g.
+``scene.toml: bodies[0].spacing: expected a number, got 'abc'``. :meth:`Scene.save` writes a
+file that loads back to an equal scene. :meth:`Scene.build` makes the
+:class:`opsim.World` (with body handles and skins); :meth:`Scene.run` simulates and writes the
+outputs (:mod:`opsim.export`, :mod:`opsim.preview`).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "BodySpec",
+    "BuiltScene",
+    "OutputSpec",
+    "PinSpec",
+    "PlaneSpec",
+    "Scene",
+    "builtin_names",
+    "load_builtin",
+]
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+_BUILTIN_DIR = Path(__file__).with_name("scenes")
+
+_SOLVERS = ("jacobi", "gauss-seidel")
+_MODES = ("rigid", "linear", "quadratic")
+_SAMPLINGS = ("lattice", "blue-noise")
+_NEIGHBORS = ("radius", "knn")
+_REGIONS = {"box": ("min", "max"), "plane": ("point", "normal"), "sphere": ("center", "radius")}
+
+
+# --- value checks -------------------------------------------------------------------------
+class _Reader:
+    """Type checks that raise ValueError("<file>: <key path>: <problem>")."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, path: str, msg: str):
+        raise ValueError(f"{self.source}: {path}: {msg}" if path else f"{self.source}: {msg}")
+
+    def table(self, v, path) -> dict:
+        if not isinstance(v, dict):
+            self.fail(path, f"expected a table, got {_show(v)}")
+        return v
+
+    def keys(self, d: dict, allowed, path):
+        for k in d:
+            if k not in allowed:
+                self.fail(
+                    _join(path, k), f"unknown key; expected one of {', '.join(sorted(allowed))}"
+                )
+
+    def number(self, v, path, *, lo=None, hi=None, positive=False) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(path, f"expected a number, got {_show(v)}")
+        x = float(v)
+        if not math.isfinite(x):
+            self.fail(path, f"must be finite, got {v!r}")
+        if positive and not x > 0:
+            self.fail(path, f"must be > 0, got {v!r}")
+        if lo is not None and x < lo or hi is not None and x > hi:
+            self.fail(path, f"must lie in [{lo}, {hi}], got {v!r}")
+        return x
+
+    def integer(self, v, path, *, lo=None, hi=None) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(path, f"expected an integer, got {_show(v)}")
+        if lo is not None and v < lo or hi is not None and v > hi:
+            rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+            self.fail(path, f"must be {rng}, got {v}")
+        return int(v)
+
+    def boolean(self, v, path) -> bool:
+        if not isinstance(v, bool):
+            self.fail(path, f"expected true or false, got {_show(v)}")
+        return v
+
+    def string(self, v, path, choices=None) -> str:
+        if not isinstance(v, str):
+            self.fail(path, f"expected a string, got {_show(v)}")
+        if choices is not None and v not in choices:
+            self.fail(path, f"unknown value {v!r}; expected one of {', '.join(choices)}")
+        return v
+
+    def vec(self, v, path, n=3, *, positive=False) -> tuple:
+        if not isinstance(v, list) or len(v) != n:
+            self.fail(path, f"expected {n} numbers, got {_show(v)}")
+        return tuple(self.number(x, f"{path}[{i}]", positive=positive) for i, x in enumerate(v))
+
+    def scale(self, v, path):
+        if isinstance(v, list):
+            return self.vec(v, path, positive=True)
+        return self.number(v, path, positive=True)
+
+
+def _show(v) -> str:
+    if isinstance(v, dict):
+        return "a table"
+    return repr(v)
+
+
+def _join(path: str, key) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else str(key)
+
+
+# --- the scene's parts --------------------------------------------------------------------
+@dataclass
+class PlaneSpec:
+    """Half-space normal·x ≥ offset (a collision plane) with friction μ."""
+
+    normal: tuple = (0.0, 0.0, 1.0)
+    offset: float = 0.0
+    friction: float = 0.5
+
+
+@dataclass
+class PinSpec:
+    """A region whose particles are pinned (world coordinates, after the body is placed).
+
+    ``box``: min ≤ x ≤ max; ``plane``: (x − point)·normal ≥ 0 (the side the normal points
+    to); ``sphere``: |x − center| ≤ radius.
+    """
+
+    region: str = "box"
+    min: tuple | None = None
+    max: tuple | None = None
+    point: tuple | None = None
+    normal: tuple | None = None
+    center: tuple | None = None
+    radius: float | None = None
+
+    def select(self, x: np.ndarray) -> np.ndarray:
+        eps = 1e-9
+        if self.region == "box":
+            return np.all((x >= np.array(self.min) - eps) & (x <= np.array(self.max) + eps), axis=1)
+        if self.region == "plane":
+            return (x - np.array(self.point)) @ np.array(self.normal) >= -eps
+        return np.linalg.norm(x - np.array(self.center), axis=1) <= self.radius + eps
+
+
+@dataclass
+class BodySpec:
+    """One body of a scene: its shape, sampling, solver settings, pins and initial motion.
+
+    The shape (a ``mesh`` file, or a ``primitive`` table ``{kind = ..., params}``) is scaled
+    by ``scale``, sampled in its own frame, then rotated by ``rotation`` (degrees about x,
+    then y, then z) and moved by ``position``.
+    """
+
+    name: str = "body"
+    mesh: str | None = None
+    primitive: dict | None = None
+    repair: bool = False
+    scale: float | tuple = 1.0
+    rotation: tuple = (0.0, 0.0, 0.0)
+    position: tuple = (0.0, 0.0, 0.0)
+    velocity: tuple = (0.0, 0.0, 0.0)
+    angular_velocity: tuple = (0.0, 0.0, 0.0)
+    sampling: str = "lattice"
+    spacing: float = 0.05
+    density: float = 1000.0
+    group_radius: float | None = None
+    neighbors: str = "radius"
+    k: int | None = None
+    oriented: bool = True
+    fit_ellipsoids: bool = True
+    seed: int = 0
+    alpha: float = 1.0
+    mode: str = "rigid"
+    beta: float = 0.0
+    plasticity: dict | None = None
+    pins: list = field(default_factory=list)
+    skin: bool = True
+    skin_k: int = 4
+    color: tuple | None = None
+
+
+@dataclass
+class OutputSpec:
+    """What :meth:`Scene.run` writes: frames per second of simulated time, and which files."""
+
+    fps: float = 30.0
+    glb: bool = True
+    npz: bool = True
+    ply: bool = False
+    preview: bool = True
+    gif: bool = True
+    strip_frames: int = 6
+    gif_fps: float = 20.0
+    size: tuple = (480, 360)
+    elevation: float = 18.0
+    azimuth: float = -62.0
+
+
+@dataclass
+class Scene:
+    """A scene: settings, planes, bodies and outputs. Compare with ``==``."""
+
+    name: str = "scene"
+    description: str = ""
+    dt: float = 1.0 / 60.0
+    duration: float = 2.0
+    iterations: int = 10
+    gravity: tuple = (0.0, 0.0, -9.81)
+    damping: float = 0.0
+    solver: str = "jacobi"
+    planes: list = field(default_factory=list)
+    bodies: list = field(default_factory=list)
+    output: OutputSpec = field(default_factory=OutputSpec)
+    #: where the scene came from (a path or "builtin:NAME"); not part of equality
+    source: str = field(default="<memory>", compare=False, repr=False)
+
+    # --- reading ----------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path_or_name) -> Scene:
+        """Read a scene file, or a built-in scene by name (see :func:`builtin_names`)."""
+        s = os.fspath(path_or_name)
+        p = Path(s)
+        if not p.is_file() and not s.endswith(".toml") and (_BUILTIN_DIR / f"{s}.toml").is_file():
+            return load_builtin(s)
+        if not p.is_file():
+            names = ", ".join(builtin_names())
+            raise FileNotFoundError(f"{s}: scene file not found (built-in scenes: {names})")
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{s}: not a text file ({exc})") from None
+        return cls.from_toml(text, source=s, base_dir=p.resolve().parent)
+
+    @classmethod
+    def from_toml(cls, text: str, *, source: str = "<string>", base_dir=None) -> Scene:
+        """Parse TOML text; mesh paths are resolved against ``base_dir`` (default: cwd)."""
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{source}: invalid TOML ({exc})") from None
+        return cls.from_dict(data, source=source, base_dir=base_dir)
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str = "<dict>", base_dir=None) -> Scene:
+        """Scene from the dict a TOML file parses into (checked like a file)."""
+        r = _Reader(source)
+        base = Path(base_dir) if base_dir is not None else Path.cwd()
+        d = r.table(data, "")
+        r.keys(d, {f.name for f in fields(cls) if f.name != "source"}, "")
+        sc = cls(source=source)
+        if "name" in d:
+            sc.name = r.string(d["name"], "name")
+        if "description" in d:
+            sc.description = r.string(d["description"], "description")
+        if "dt" in d:
+            sc.dt = r.number(d["dt"], "dt", positive=True)
+        if "duration" in d:
+            sc.duration = r.number(d["duration"], "duration", lo=0.0)
+        if "iterations" in d:
+            sc.iterations = r.integer(d["iterations"], "iterations", lo=1)
+        if "gravity" in d:
+            sc.gravity = r.vec(d["gravity"], "gravity")
+        if "damping" in d:
+            sc.damping = r.number(d["damping"], "damping", lo=0.0)
+        if "solver" in d:
+            sc.solver = r.string(d["solver"], "solver", _SOLVERS)
+        for key, parse in (("planes", _parse_plane), ("bodies", _parse_body)):
+            if key in d:
+                if not isinstance(d[key], list):
+                    r.fail(key, f"expected an array of tables ([[{key}]]), got {_show(d[key])}")
+                items = [parse(r, item, f"{key}[{i}]", base) for i, item in enumerate(d[key])]
+                setattr(sc, key, items)
+        if "output" in d:
+            sc.output = _parse_output(r, d["output"], "output")
+        names = [b.name for b in sc.bodies]
+        for i, nm in enumerate(names):
+            if nm in names[:i]:
+                r.fail(f"bodies[{i}].name", f"duplicate body name {nm!r}")
+        return sc
+
+    # --- writing ----------------------------------------------------------------------------
+    def to_dict(self, base_dir=None) -> dict:
+        """The TOML-ready dict (mesh paths relative to ``base_dir`` when given)."""
+        out = {}
+        for f in fields(self):
+            if f.name in ("planes", "bodies", "output", "source"):
+                continue
+            out[f.name] = _plain(getattr(self, f.name))
+        out["planes"] = [_plain(asdict(p)) for p in self.planes]
+        bodies = []
+        for b in self.bodies:
+            d = {k: _plain(v) for k, v in asdict(b).items() if v is not None and k != "pins"}
+            if b.mesh is not None and base_dir is not None:
+                d["mesh"] = os.path.relpath(b.mesh, base_dir)
+            d["pins"] = [
+                {k: _plain(v) for k, v in asdict(p).items() if v is not None} for p in b.pins
+            ]
+            bodies.append(d)
+        out["bodies"] = bodies
+        out["output"] = _plain(asdict(self.output))
+        return out
+
+    def to_toml(self, base_dir=None) -> str:
+        import tomli_w
+
+        head = f"# opsim scene {self.name!r}; keys are documented in docs/scenes.md\n"
+        return head + tomli_w.dumps(self.to_dict(base_dir))
+
+    def save(self, path) -> Path:
+        """Write the scene as TOML (mesh paths relative to the file); returns the path."""
+        p = Path(os.fspath(path))
+        text = self.to_toml(base_dir=p.resolve().parent)
+        _atomic_write(p, text.encode("utf-8"))
+        return p
+
+    def copy(self) -> Scene:
+        return copy.deepcopy(self)
+
+    # --- building and running ---------------------------------------------------------------
+    def build(self, *, threads: int = 0, repair: bool | None = None) -> BuiltScene:
+        """Sample every body, make the world. ``repair`` overrides every body's ``repair``."""
+        from .geometry import body_from_mesh, load_mesh, make_primitive, transformed
+        from .skinning import Skin
+        from .world import World
+
+        world = World(
+            dt=self.dt,
+            iterations=self.iterations,
+            gravity=self.gravity,
+            damping=self.damping,
+            solver=self.solver,
+            threads=threads,
+        )
+        for p in self.planes:
+            world.add_plane(p.normal, p.offset, p.friction)
+        handles, skins, bodies = [], [], []
+        for i, b in enumerate(self.bodies):
+            where = f"{self.source}: bodies[{i}]"
+            try:
+                if b.mesh is not None:
+                    mesh = load_mesh(b.mesh, repair=b.repair if repair is None else repair)
+                else:
+                    params = {
+                        k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in b.primitive.items()
+                        if k != "kind"
+                    }
+                    mesh = make_primitive(b.primitive["kind"], **params)
+            except FileNotFoundError as exc:
+                raise FileNotFoundError(f"{where}.mesh: {exc}") from None
+            except ValueError as exc:
+                key = "mesh" if b.mesh is not None else "primitive"
+                raise ValueError(f"{where}.{key}: {exc}") from None
+            s = np.broadcast_to(np.asarray(b.scale, float), (3,))
+            if not np.allclose(s, 1.0):
+                mesh.apply_transform(np.diag([*s, 1.0]))
+            try:
+                body = body_from_mesh(
+                    mesh,
+                    spacing=b.spacing,
+                    density=b.density,
+                    group_radius=b.group_radius,
+                    neighbors=b.neighbors,
+                    k=b.k,
+                    oriented=b.oriented,
+                    fit_ellipsoids=b.fit_ellipsoids,
+                    sampling=b.sampling,
+                    seed=b.seed,
+                    mode=b.mode,
+                    beta=b.beta,
+                    alpha=b.alpha,
+                    plasticity=_plasticity(b.plasticity),
+                    name=b.mesh or b.name,
+                )
+            except ValueError as exc:
+                raise ValueError(f"{where} ({b.name}): {exc}") from None
+            body.name = b.name
+            body = transformed(body, _rotation(b.rotation), b.position)
+            for j, pin in enumerate(b.pins):
+                m = pin.select(body.positions)
+                if not m.any():
+                    raise ValueError(
+                        f"{where}.pins[{j}]: the {pin.region} region selects no particle of {b.name!r}"
+                    )
+                body.pinned = body.pinned | m
+            h = world.add_body(body)
+            handles.append(h)
+            bodies.append(body)
+            skins.append(
+                Skin.bind(body.extra["mesh"], world, handle=h, k=b.skin_k) if b.skin else None
+            )
+        # initial motion: v + ω × (x − centre of mass), particles spinning with ω
+        v = world.velocities
+        w = world.angular_velocities
+        for b, h in zip(self.bodies, handles):
+            x = world.positions[h.slice]
+            m = h.body.masses
+            com = (m[:, None] * x).sum(0) / m.sum()
+            om = np.asarray(b.angular_velocity, float)
+            v[h.slice] = np.asarray(b.velocity, float) + np.cross(om, x - com)
+            if b.oriented:
+                w[h.slice] = om
+            v[h.slice][h.body.pinned] = 0.0
+        world.velocities = v
+        world.angular_velocities = w
+        return BuiltScene(self, world, handles, skins, bodies)
+
+    @property
+    def steps_per_frame(self) -> int:
+        return max(1, int(round(1.0 / (self.output.fps * self.dt))))
+
+    def run(
+        self,
+        out_dir,
+        *,
+        progress: bool = True,
+        duration: float | None = None,
+        frames_ply: bool | None = None,
+        preview: bool | None = None,
+        threads: int = 0,
+        repair: bool | None = None,
+        log=None,
+    ) -> dict:
+        """Simulate and write the outputs into ``out_dir``; returns the summary.
+
+        Everything is written into a temporary folder first and moved into ``out_dir`` at the
+        end, so a failure leaves no partial output. ``duration``, ``frames_ply`` and
+        ``preview`` override the scene's settings.
+        """
+        from . import export
+
+        t0 = time.perf_counter()
+        dur = self.duration if duration is None else float(duration)
+        if not (math.isfinite(dur) and dur >= 0):
+            raise ValueError(f"duration: must be finite and >= 0, got {duration!r}")
+        out = Path(os.fspath(out_dir))
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"{out}: exists and is not a folder")
+        built = self.build(threads=threads, repair=repair)
+        t_build = time.perf_counter() - t0
+        rec = built.simulate(dur, progress=progress)
+        t_sim = rec["wall_time_s"]
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".opsim-run-", dir=out.parent))
+        try:
+            t1 = time.perf_counter()
+            files = []
+            o = self.output
+            finite = rec["finite"]
+            if o.npz:
+                files.append(export.write_npz(tmp / "particles.npz", built, rec))
+            if finite and o.glb and any(s is not None for s in built.skins):
+                files.append(export.write_glb(tmp / "animation.glb", built, rec))
+            if finite and (o.ply if frames_ply is None else frames_ply):
+                files += export.write_ply_frames(tmp / "frames", built, rec)
+            t_export = time.perf_counter() - t1
+            t2 = time.perf_counter()
+            if finite and (o.preview if preview is None else preview):
+                files += export.write_previews(tmp, built, rec)
+            t_preview = time.perf_counter() - t2
+            summary = export.summary(built, rec, dur)
+            summary["wall_time_s"] = {
+                "build": round(t_build, 3),
+                "simulate": round(t_sim, 3),
+                "export": round(t_export, 3),
+                "preview": round(t_preview, 3),
+                "total": round(time.perf_counter() - t0, 3),
+            }
+            rel = [str(f.relative_to(tmp)) for f in files] + ["summary.json"]
+            summary["files"] = rel
+            export.write_json(tmp / "summary.json", summary)
+            out.mkdir(parents=True, exist_ok=True)
+            for name in rel:
+                dst = out / name
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(tmp / name, dst)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        summary["out_dir"] = str(out)
+        return summary
+
+
+@dataclass
+class BuiltScene:
+    """A scene made into a world: ``world``, ``handles`` (one per body), ``skins`` (a
+    :class:`opsim.skinning.Skin` or None per body) and the sampled ``bodies``."""
+
+    scene: Scene
+    world: object
+    handles: list
+    skins: list
+    bodies: list
+
+    @property
+    def dt(self) -> float:
+        return self.scene.dt
+
+    @property
+    def duration(self) -> float:
+        return self.scene.duration
+
+    def colors(self) -> list:
+        from .preview import PALETTE
+
+        return [
+            tuple(b.color) if b.color is not None else PALETTE[i % len(PALETTE)]
+            for i, b in enumerate(self.scene.bodies)
+        ]
+
+    def simulate(self, duration: float | None = None, *, progress: bool = False) -> dict:
+        """Step for ``duration`` s (default: the scene's), recording a frame every
+        ``1 / output.fps`` s: returns times (F,), positions (F, N, 3), orientations (F, N, 4),
+        velocities (F, N, 3), the skinned vertices per body [(F, V, 3) or None], ``finite`` and
+        the wall time."""
+        from tqdm import tqdm
+
+        sc, w = self.scene, self.world
+        dur = sc.duration if duration is None else float(duration)
+        spf = sc.steps_per_frame
+        nf = int(round(dur / (spf * sc.dt)))
+        times, X, Q, V = [], [], [], []
+        verts = [[] if s is not None else None for s in self.skins]
+
+        def grab():
+            times.append(w.time)
+            X.append(w.positions)
+            Q.append(w.orientations)
+            V.append(w.velocities)
+            for k, s in enumerate(self.skins):
+                if s is not None:
+                    verts[k].append(
+                        s.deform(
+                            X[-1][s.start : s.start + s.count], Q[-1][s.start : s.start + s.count]
+                        )
+                    )
+
+        t0 = time.perf_counter()
+        grab()
+        finite = True
+        bar = tqdm(
+            total=nf * spf,
+            unit="step",
+            disable=not progress,
+            desc=sc.name,
+            leave=False,
+            file=sys.stderr,
+        )
+        try:
+            for _ in range(nf):
+                w.step(spf)
+                bar.update(spf)
+                if not np.all(np.isfinite(w.positions)):
+                    finite = False
+                    break
+                grab()
+        finally:
+            bar.close()
+        wall = time.perf_counter() - t0
+        return {
+            "times": np.array(times),
+            "positions": np.array(X),
+            "orientations": np.array(Q),
+            "velocities": np.array(V),
+            "vertices": [None if v is None else np.array(v) for v in verts],
+            "finite": finite and bool(np.all(np.isfinite(np.array(X)))),
+            "steps": (len(times) - 1) * spf,
+            "wall_time_s": wall,
+        }
+
+
+# --- parsing the parts ----------------------------------------------------------------------
+def _parse_plane(r: _Reader, v, path, base) -> PlaneSpec:
+    d = r.table(v, path)
+    r.keys(d, {"normal", "offset", "friction"}, path)
+    p = PlaneSpec()
+    if "normal" in d:
+        p.normal = r.vec(d["normal"], _join(path, "normal"))
+        if np.linalg.norm(p.normal) == 0:
+            r.fail(_join(path, "normal"), "must not be zero")
+    if "offset" in d:
+        p.offset = r.number(d["offset"], _join(path, "offset"))
+    if "friction" in d:
+        p.friction = r.number(d["friction"], _join(path, "friction"), lo=0.0)
+    return p
+
+
+def _parse_pin(r: _Reader, v, path) -> PinSpec:
+    d = r.table(v, path)
+    region = r.string(d.get("region", "box"), _join(path, "region"), tuple(_REGIONS))
+    need = _REGIONS[region]
+    r.keys(d, {"region", *need}, path)
+    p = PinSpec(region=region)
+    for k in need:
+        if k not in d:
+            r.fail(_join(path, k), f"missing (a {region} region needs {' and '.join(need)})")
+        if k == "radius":
+            p.radius = r.number(d[k], _join(path, k), positive=True)
+        else:
+            setattr(p, k, r.vec(d[k], _join(path, k)))
+    if region == "box" and np.any(np.array(p.min) > np.array(p.max)):
+        r.fail(_join(path, "max"), "must be >= min in every coordinate")
+    if region == "plane" and np.linalg.norm(p.normal) == 0:
+        r.fail(_join(path, "normal"), "must not be zero")
+    return p
+
+
+def _parse_primitive(r: _Reader, v, path) -> dict:
+    from .geometry.primitives import PRIMITIVES
+
+    if isinstance(v, str):
+        v = {"kind": v}
+    d = r.table(v, path)
+    if "kind" not in d:
+        r.fail(_join(path, "kind"), f"missing; expected one of {', '.join(PRIMITIVES)}")
+    kind = r.string(d["kind"], _join(path, "kind"), tuple(PRIMITIVES))
+    defaults = PRIMITIVES[kind][1]
+    r.keys(d, {"kind", *defaults}, path)
+    out = {"kind": kind}
+    for k, val in d.items():
+        if k == "kind":
+            continue
+        if isinstance(defaults[k], list):
+            out[k] = r.scale(val, _join(path, k))
+        else:
+            out[k] = r.number(val, _join(path, k), positive=True)
+    return out
+
+
+def _parse_body(r: _Reader, v, path, base: Path) -> BodySpec:
+    d = r.table(v, path)
+    r.keys(d, {f.name for f in fields(BodySpec)}, path)
+    b = BodySpec()
+    j = lambda k: _join(path, k)  # noqa: E731
+    if ("mesh" in d) == ("primitive" in d):
+        r.fail(path, "give exactly one of mesh (a file) or primitive (a built-in shape)")
+    if "mesh" in d:
+        b.mesh = str((base / r.string(d["mesh"], j("mesh"))).resolve())
+    if "primitive" in d:
+        b.primitive = _parse_primitive(r, d["primitive"], j("primitive"))
+    for k in ("name",):
+        if k in d:
+            b.name = r.string(d[k], j(k))
+    for k in ("repair", "oriented", "fit_ellipsoids", "skin"):
+        if k in d:
+            setattr(b, k, r.boolean(d[k], j(k)))
+    if "scale" in d:
+        b.scale = r.scale(d["scale"], j("scale"))
+    for k in ("rotation", "position", "velocity", "angular_velocity"):
+        if k in d:
+            setattr(b, k, r.vec(d[k], j(k)))
+    if "sampling" in d:
+        b.sampling = r.string(d["sampling"], j("sampling"), _SAMPLINGS)
+    if "neighbors" in d:
+        b.neighbors = r.string(d["neighbors"], j("neighbors"), _NEIGHBORS)
+    if "mode" in d:
+        b.mode = r.string(d["mode"], j("mode"), _MODES)
+    for k in ("spacing", "density", "group_radius"):
+        if k in d:
+            setattr(b, k, r.number(d[k], j(k), positive=True))
+    for k in ("alpha", "beta"):
+        if k in d:
+            setattr(b, k, r.number(d[k], j(k), lo=0.0, hi=1.0))
+    if "k" in d:
+        b.k = r.integer(d["k"], j("k"), lo=1)
+    if "seed" in d:
+        b.seed = r.integer(d["seed"], j("seed"), lo=0)
+    if "skin_k" in d:
+        b.skin_k = r.integer(d["skin_k"], j("skin_k"), lo=1, hi=4)
+    if "color" in d:
+        b.color = r.vec(d["color"], j("color"))
+        if not all(0 <= c <= 1 for c in b.color):
+            r.fail(j("color"), f"components must lie in [0, 1], got {list(b.color)}")
+    if "plasticity" in d:
+        pd = r.table(d["plasticity"], j("plasticity"))
+        r.keys(pd, {"yield", "creep", "max"}, j("plasticity"))
+        b.plasticity = {
+            k: r.number(pd[k], _join(j("plasticity"), k), lo=0.0)
+            for k in ("yield", "creep", "max")
+            if k in pd
+        }
+    if "pins" in d:
+        if not isinstance(d["pins"], list):
+            r.fail(
+                j("pins"), f"expected an array of tables ([[bodies.pins]]), got {_show(d['pins'])}"
+            )
+        b.pins = [_parse_pin(r, p, f"{j('pins')}[{i}]") for i, p in enumerate(d["pins"])]
+    return b
+
+
+def _parse_output(r: _Reader, v, path) -> OutputSpec:
+    d = r.table(v, path)
+    r.keys(d, {f.name for f in fields(OutputSpec)}, path)
+    o = OutputSpec()
+    j = lambda k: _join(path, k)  # noqa: E731
+    for k in ("fps", "gif_fps"):
+        if k in d:
+            setattr(o, k, r.number(d[k], j(k), positive=True))
+    for k in ("glb", "npz", "ply", "preview", "gif"):
+        if k in d:
+            setattr(o, k, r.boolean(d[k], j(k)))
+    if "strip_frames" in d:
+        o.strip_frames = r.integer(d["strip_frames"], j("strip_frames"), lo=1, hi=24)
+    if "size" in d:
+        sz = r.vec(d["size"], j("size"), 2, positive=True)
+        if any(int(x) != x or x < 64 or x > 4096 for x in sz):
+            r.fail(j("size"), f"expected two integers in 64..4096 (pixels), got {list(d['size'])}")
+        o.size = (int(sz[0]), int(sz[1]))
+    for k in ("elevation", "azimuth"):
+        if k in d:
+            setattr(o, k, r.number(d[k], j(k)))
+    return o
+
+
+def _plain(v):
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items() if x is not None}
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _plasticity(d):
+    if not d:
+        return None
+    from .body import Plasticity
+
+    p = Plasticity()
+    return Plasticity(
+        yield_=d.get("yield", p.yield_), creep=d.get("creep", p.creep), max=d.get("max", p.max)
+    )
+
+
+def _rotation(deg) -> np.ndarray | None:
+    if not any(deg):
+        return None
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("xyz", deg, degrees=True).as_matrix()
+
+
+def _atomic_write(path: Path, data: bytes):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# --- built-in scenes ------------------------------------------------------------------------
+def builtin_names() -> list:
+    """Names of the scenes shipped in the package (``opsim/scenes/*.toml``), default first."""
+    names = sorted(p.stem for p in _BUILTIN_DIR.glob("*.toml"))
+    if "default" in names:
+        names.remove("default")
+        names.insert(0, "default")
+    return names
+
+
+def load_builtin(name: str) -> Scene:
+    """A built-in scene by name."""
+    p = _BUILTIN_DIR / f"{name}.toml"
+    if not p.is_file():
+        raise ValueError(
+            f"scene: no built-in scene {name!r}; built-in scenes: {', '.join(builtin_names())}"
+        )
+    sc = Scene.from_toml(
+        p.read_text(encoding="utf-8"), source=f"builtin:{name}", base_dir=_BUILTIN_DIR
+    )
+    return sc

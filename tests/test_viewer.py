@@ -1,0 +1,561 @@
+"""The interactive viewer (``opsim view``): simulation core, CLI errors, and an end-to-end run in
+headless Chromium (Debian's ``chromium``, driven by Python playwright).
+
+The browser test fails, rather than skips, when Chromium or playwright is missing: CI installs
+both (``apt-get install -y chromium``; playwright comes with the ``test`` extra). Set
+``OPSIM_CHROMIUM`` to use another Chromium binary. The screenshot is kept as
+``test-artifacts/viewer.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from opsim.viewer import check_port, free_port, geometry, scenes
+from opsim.viewer.sim import Simulation
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "test-artifacts"
+
+
+# --- geometry -------------------------------------------------------------------------------
+@pytest.mark.parametrize("subdivisions", [0, 1, 2])
+def test_icosphere_is_a_closed_outward_unit_sphere(subdivisions):
+    v, f = geometry.icosphere(subdivisions)
+    assert np.allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-6)
+    assert len(f) == 20 * 4**subdivisions
+    edges = {tuple(sorted(e)) for t in f for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))}
+    assert len(v) - len(edges) + len(f) == 2  # Euler characteristic of a sphere
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    normals = np.cross(b - a, c - a)
+    assert np.all(np.einsum("ij,ij->i", normals, a + b + c) > 0)  # outward winding
+
+
+def test_rotation_to_wxyz_maps_z_onto_the_normal():
+    def rotate(q, x):
+        w, u = q[0], q[1:]
+        return x + 2 * np.cross(u, np.cross(u, x) + w * x)
+
+    for n in ([0, 0, 1], [0, 0, -1], [1, 0, 0], [0.3, -0.4, 0.86]):
+        q = geometry.rotation_to_wxyz(n)
+        assert np.isclose(np.linalg.norm(q), 1.0)
+        assert np.allclose(rotate(q, np.array([0.0, 0.0, 1.0])), np.array(n) / np.linalg.norm(n))
+
+
+def test_quaternion_order_and_plane_anchor():
+    q = np.array([[0.1, 0.2, 0.3, 0.9]])
+    assert np.allclose(geometry.xyzw_to_wxyz(q), [[0.9, 0.1, 0.2, 0.3]])
+    p = geometry.plane_anchor([0, 0, 2.0], 0.5, [1.0, 2.0, 3.0])
+    assert np.allclose(p, [1.0, 2.0, 0.5])
+
+
+def test_pick_along_ray_takes_the_first_hit_and_misses_cleanly():
+    pos = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    radii = np.full((3, 3), 0.1)
+    down = (0.0, 0.0, -1.0)
+    assert geometry.pick_along_ray(pos, radii, (0, 0, 5), down) == 1  # nearer of two on the ray
+    assert geometry.pick_along_ray(pos, radii, (1.05, 0, 5), down) == 2
+    assert geometry.pick_along_ray(pos, radii, (0.5, 0, 5), down) is None
+    assert geometry.pick_along_ray(pos, radii, (0, 0, -5), down) is None  # behind the origin
+
+
+def test_energies():
+    pos = np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 0.0]])
+    vel = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    kinetic, potential = geometry.energies(pos, vel, [2.0, 1.0], [0, 0, -10.0])
+    assert np.isclose(kinetic, 0.5 * 2 * 1 + 0.5 * 1 * 4)
+    assert np.isclose(potential, 2.0 * 10 * 2)
+
+
+# --- simulation core ------------------------------------------------------------------------
+BOX_SCENE = """
+name = "test-box"
+dt = 0.016666666666666666
+damping = 0.25
+[[planes]]
+[[bodies]]
+name = "box"
+primitive = { kind = "box", size = [0.4, 0.4, 0.4] }
+position = [0.0, 0.0, 0.5]
+spacing = 0.1
+[[bodies]]
+name = "softer"
+primitive = { kind = "box", size = [0.2, 0.2, 0.2] }
+position = [1.0, 0.0, 0.3]
+spacing = 0.1
+alpha = 0.5
+"""
+
+
+@pytest.fixture
+def box_scene(tmp_path) -> str:
+    path = tmp_path / "box.toml"
+    path.write_text(BOX_SCENE)
+    return str(path)
+
+
+@pytest.fixture
+def sim(box_scene):
+    return Simulation(box_scene)
+
+
+def test_parameters_apply_to_the_world(sim):
+    w = sim.world
+    sim.set_param("alpha", 0.4)
+    sim.set_param("iterations", 7)
+    sim.set_param("dt", 0.004)
+    sim.set_param("damping", 1.5)
+    assert np.allclose(sim.world.alpha, 0.4)
+    assert (w.iterations, w.dt, w.damping) == (7, 0.004, 1.5)
+    assert sim.params["iterations"] == 7
+    with pytest.raises(ValueError, match="alpha: must lie in"):
+        sim.set_param("alpha", 1.5)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        sim.set_param("stiffness", 1.0)
+    with pytest.raises(ValueError, match="unknown mode"):
+        sim.set_param("mode", "cubic")
+    assert np.allclose(sim.world.alpha, 0.4)  # rejected values change nothing
+
+
+def test_beta_and_mode_rebuild_the_world_keeping_the_state(sim):
+    sim.step(20)
+    before = {k: getattr(sim.world, k) for k in ("positions", "velocities", "orientations")}
+    t = sim.time
+    sim.set_param("mode", "quadratic")
+    sim.set_param("beta", 0.6)
+    assert all(h.body.beta == 0.6 and h.body.mode == "quadratic" for h in sim.scene.handles)
+    for key, value in before.items():
+        assert np.allclose(getattr(sim.world, key), value)
+    assert sim.time == pytest.approx(t)
+    assert sim.world.planes == [([0.0, 0.0, 1.0], 0.0, 0.5)]
+    sim.step(5)
+    assert np.all(np.isfinite(sim.world.positions))
+
+
+def test_hold_moves_a_particle_and_release_restores_its_pin(sim):
+    i = 3
+    assert not sim.world.pinned[i]
+    start = sim.world.positions[i]
+    sim.hold("mouse", i, grab_point=start + [0.01, 0, 0])  # grabbed 1 cm beside its centre
+    sim.move_hold("mouse", start + [0.21, 0.0, 0.3])
+    sim.step(10)
+    assert sim.world.pinned[i]
+    assert np.allclose(sim.world.positions[i], start + [0.2, 0.0, 0.3])
+    sim.release("mouse")
+    assert not sim.world.pinned[i]
+    sim.step(1)
+    assert not np.allclose(sim.world.positions[i], start + [0.2, 0.0, 0.3])  # falls again
+
+
+def test_hold_keeps_a_pinned_particle_pinned(sim):
+    pinned = sim.world.pinned
+    pinned[0] = True
+    sim.world.pinned = pinned
+    sim.hold("gizmo", 0)
+    sim.hold("mouse", 0)
+    sim.release("gizmo")
+    assert sim.world.pinned[0]  # still held by the mouse
+    sim.release("mouse")
+    assert sim.world.pinned[0]  # and its own pin survives both
+
+
+def test_groups_of_a_particle(sim):
+    offsets, members = sim.world.group_structure()
+    for i in range(sim.world.num_particles):
+        k = sim.own_group(i)
+        assert k == i  # implicit groups: group i is centred on particle i
+        assert np.array_equal(sim.group_members(k), members[offsets[k] : offsets[k + 1]])
+        ks = sim.groups_of(i)
+        assert k in ks
+        expect = [g for g in range(len(offsets) - 1) if i in members[offsets[g] : offsets[g + 1]]]
+        assert list(ks) == expect
+    assert max(len(sim.group_members(k)) for k in range(sim.world.num_groups)) > 1
+
+
+def test_reset_keeps_parameters_and_load_takes_the_scenes(sim, box_scene):
+    x0 = sim.world.positions
+    sim.set_param("damping", 2.0)
+    sim.step(30)
+    sim.reset()
+    assert sim.steps == 0 and np.allclose(sim.world.positions, x0)
+    assert sim.world.damping == 2.0 and sim.params["damping"] == 2.0
+    sim.load(box_scene)
+    assert sim.world.damping == 0.25 == sim.params["damping"]
+    # Untouched parameters stay the scene's own, per body (the boxes have α 1 and 0.5).
+    alpha = sim.world.alpha
+    assert set(np.unique(alpha)) == {0.5, 1.0}
+    sim.set_param("iterations", 3)
+    sim.reset()
+    assert np.array_equal(sim.world.alpha, alpha) and sim.world.iterations == 3
+
+
+def test_thread_pause_freezes_the_state_and_status_file_reports_it(tmp_path, box_scene):
+    status = tmp_path / "status.json"
+    sim = Simulation(box_scene, status_file=status)
+    sim.start()
+    try:
+        _wait(lambda: status.exists() and json.loads(status.read_text())["steps"] > 5, 10)
+        sim.call(sim.set_param, "damping", 0.75)
+        sim.call(sim.pause)
+        a = sim.call(lambda: (sim.steps, sim.digest()))
+        time.sleep(0.4)
+        assert sim.call(lambda: (sim.steps, sim.digest())) == a
+        _wait(lambda: json.loads(status.read_text())["playing"] is False, 5)
+        s = json.loads(status.read_text())
+        assert s["params"]["damping"] == 0.75 and s["steps"] == a[0]
+        assert s["state_digest"] == a[1] and s["finite"]
+        sim.call(sim.play)
+        _wait(lambda: sim.call(lambda: sim.steps) > a[0], 5)
+        # A failing command is reported and survived.
+        sim.post(sim.set_param, "alpha", 7.0)
+        _wait(lambda: sim.call(lambda: sim.error) is not None, 5)
+        assert "alpha" in sim.error
+        n = sim.call(lambda: sim.steps)
+        _wait(lambda: sim.call(lambda: sim.steps) > n, 5)
+    finally:
+        sim.stop()
+
+
+def test_renderer_draws_picks_and_holds_without_a_browser(box_scene):
+    from opsim.viewer import Viewer
+
+    viewer = Viewer(box_scene, port=0)  # any free port; the simulation thread is not started
+    try:
+        sim, r = viewer.sim, viewer.renderer
+        assert viewer.port > 0 and viewer.url == f"http://127.0.0.1:{viewer.port}"
+        assert {"particles", "plane0"} <= set(r.nodes)
+        assert len(r.nodes["particles"].batched_positions) == sim.world.num_particles
+        sim.step(3)
+        r.on_frame(sim)
+        skins = [(k, s) for k, s in enumerate(sim.scene.skins) if s is not None]
+        assert skins  # the box primitives come with their surface mesh
+        for k, skin in skins:
+            assert np.allclose(r.nodes[f"skin{k}"].vertices, skin.deform(sim.world), atol=1e-6)
+        assert not r.nodes["particles"].visible  # with a skin, particles start hidden
+        r.show_particles.value = True  # runs the callback (and, with no thread, the command) now
+        assert r.nodes["particles"].visible
+        assert np.allclose(r.nodes["particles"].batched_positions, sim.world.positions, atol=1e-6)
+        # A click ray straight down onto a particle picks it, and shows its group.
+        i = int(np.argmax(sim.world.positions[:, 2]))
+        x = sim.world.positions[i]
+        r._pick_ray(tuple(x + [0, 0, 2.0]), (0.0, 0.0, -1.0))
+        assert sim.picked == i
+        r.on_frame(sim)
+        assert r._group_handles is not None
+        k = sim.own_group(i)
+        assert len(r._group_handles[1].points) == len(sim.group_members(k))
+        from opsim.viewer.app import MEMBER, PICKED
+
+        colors = np.asarray(r.nodes["particles"].batched_colors)
+        members = sim.group_members(k)
+        assert tuple(colors[i]) == PICKED
+        assert all(tuple(colors[m]) == MEMBER for m in members if m != i)
+        others = np.setdiff1d(np.arange(len(colors)), members)
+        assert all(tuple(colors[m]) == tuple(sim.scene.colors[-1]) for m in others[-3:])
+        # The gizmo holds the picked particle where it is moved to.
+        r.hold_gizmo.value = True
+        assert sim.held() == {"gizmo": i} and r.gizmo is not None
+        sim.move_hold("gizmo", x + [0.0, 0.0, 0.5])
+        sim.step(5)
+        assert np.allclose(sim.world.positions[i], x + [0.0, 0.0, 0.5])
+        r.hold_gizmo.value = False
+        assert sim.held() == {} and r.gizmo is None and not sim.world.pinned[i]
+        # A scene switch rebuilds the nodes.
+        old = r.nodes["particles"]
+        sim.load(box_scene)
+        assert r.nodes["particles"] is not old and sim.picked is None
+        stats = sim.stats()
+        assert stats["colors"] and stats["num_particles"] == sim.world.num_particles
+        r.on_stats(sim, stats)
+        assert f"**{sim.scene_name}**" in r.readout.content
+        assert f"{sim.world.num_particles} particles" in r.readout.content
+        assert r.play_button.label == "Pause"
+        sim.pause()
+        r.on_stats(sim, sim.stats())
+        assert r.play_button.label == "Play" and "paused" in r.readout.content
+    finally:
+        viewer.close()
+
+
+def test_every_builtin_scene_loads_into_the_viewer():
+    from opsim.viewer import Viewer
+
+    names = scenes.builtin_names()
+    assert "default" in names
+    viewer = Viewer(names[0], port=0)
+    try:
+        sim, r = viewer.sim, viewer.renderer
+        assert list(r.scene_args) == names  # the scene picker offers every built-in scene
+        for name in names:
+            sim.load(name)
+            sim.step(2)
+            r.on_frame(sim)
+            w = sim.world
+            assert sum(k.startswith("plane") for k in r.nodes) == len(w.planes)
+            for k, (normal, offset, _) in enumerate(w.planes):
+                p = np.asarray(r.nodes[f"plane{k}"].position)
+                assert np.isclose(p @ normal / np.linalg.norm(normal), offset)  # on its plane
+            skins = [i for i, s in enumerate(sim.scene.skins) if s is not None]
+            assert {f"skin{i}" for i in skins} <= set(r.nodes)
+            assert (r._pin_handle is not None) == bool(w.pinned.any())
+            assert np.all(np.isfinite(w.positions)), name
+    finally:
+        viewer.close()
+
+
+def test_unknown_scene_lists_the_builtin_ones():
+    with pytest.raises(ValueError) as info:
+        scenes.resolve("no-such-scene")
+    msg = str(info.value)
+    assert "no-such-scene" in msg
+    for name in scenes.builtin_names():
+        assert name in msg
+    with pytest.raises(FileNotFoundError):
+        scenes.resolve("missing/scene.toml")
+
+
+def test_port_in_use_is_refused_with_a_free_suggestion():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(OSError, match=f"port {port} on 127.0.0.1 is already in use") as e:
+            check_port("127.0.0.1", port)
+        suggested = int(str(e.value).rsplit("--port", 1)[1])
+        assert suggested != port
+        check_port("127.0.0.1", suggested)  # really free
+
+
+def _cli(*argv) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "opsim.cli", *argv],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+
+
+def test_cli_errors():
+    r = _cli("view", "no-such-scene", "--port", str(free_port()))
+    assert r.returncode == 1
+    assert "opsim view: error: unknown scene 'no-such-scene'" in r.stderr
+    assert "default" in r.stderr
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = _cli("view", "--port", str(port))
+    assert r.returncode == 1
+    assert f"port {port} on 127.0.0.1 is already in use; try --port" in r.stderr
+    r = _cli("view", "--list")
+    assert r.returncode == 0 and "default" in r.stdout.split()
+
+
+# --- end to end in headless Chromium --------------------------------------------------------
+CHROMIUM_FLAGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",  # software WebGL
+    "--enable-unsafe-swiftshader",
+]
+
+
+def _chromium() -> str:
+    path = os.environ.get("OPSIM_CHROMIUM") or next(
+        (p for p in map(shutil.which, ("chromium", "chromium-browser")) if p), None
+    )
+    if not path or not Path(path).exists():
+        pytest.fail(
+            "Chromium not found: the viewer test needs a real browser. Install Debian's "
+            "chromium (apt-get install -y chromium) or set OPSIM_CHROMIUM to a Chromium binary."
+        )
+    return path
+
+
+def _wait(predicate, timeout: float, what: str = "condition"):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            value = predicate()
+        except (OSError, ValueError, KeyError):  # status file half-written or not there yet
+            value = None
+        if value is not None and value is not False:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def body_mask(rgb: np.ndarray, color) -> np.ndarray:
+    """Pixels of the body's colour (its hue, clearly saturated) under viser's lighting."""
+    from PIL import Image
+
+    hsv = np.asarray(Image.fromarray(rgb).convert("HSV")).astype(int)
+    target = np.asarray(Image.new("RGB", (1, 1), tuple(color)).convert("HSV")).astype(int)[0, 0]
+    dh = np.abs(hsv[..., 0] - target[0])
+    dh = np.minimum(dh, 256 - dh)  # hue wraps around
+    return (dh <= 14) & (hsv[..., 1] > 90) & (hsv[..., 2] > 60)
+
+
+class _Server:
+    """``opsim view`` as a subprocess, stopped (and if need be killed) on exit."""
+
+    # Software WebGL is slow: fewer frames, and no shadows or image-based light.
+    def __init__(self, tmp_path: Path, options=("--fps", "15", "--lite")):
+        self.status = tmp_path / "status.json"
+        self.port = free_port()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "opsim.cli", "view", "default", "--port", str(self.port)]
+            + ["--status-file", str(self.status), *options],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=ROOT,
+        )
+        self.output: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.output.append(line)
+
+    def state(self) -> dict:
+        if self.proc.poll() is not None:
+            raise AssertionError(f"opsim view exited:\n{''.join(self.output)}")
+        return json.loads(self.status.read_text())
+
+    def close(self) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+                return None
+        return self.proc.returncode
+
+
+@pytest.mark.timeout(240)
+def test_viewer_in_headless_chromium(tmp_path):
+    chromium = _chromium()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.fail("playwright (Python) is missing: pip install -e '.[test]'")
+    from PIL import Image
+
+    server = _Server(tmp_path)
+    try:
+        url = f"http://127.0.0.1:{server.port}"
+        _wait(lambda: any(url in line for line in server.output), 30, "the URL on stdout")
+        _wait(lambda: server.state()["steps"] > 0, 10, "the first steps")
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(
+                executable_path=chromium,
+                args=CHROMIUM_FLAGS,  # playwright gives each launch a fresh temporary profile
+                headless=True,
+            )
+            try:
+                page = browser.new_page(viewport={"width": 900, "height": 560})
+                page.goto(url, timeout=30_000)
+                page.wait_for_selector("canvas", timeout=30_000)
+                # viser warns about software WebGL in a toast: keep it out of the picture.
+                page.add_style_tag(content=".mantine-Notifications-root{display:none!important}")
+                _wait(lambda: server.state()["clients"] >= 1, 15, "the browser to connect")
+                shot = tmp_path / "shot.png"
+                colors = server.state()["colors"]  # one per body
+                # The 3D view is the part of the page left of the control panel.
+                panel_x = int(page.get_by_role("button", name="Pause").bounding_box()["x"]) - 30
+
+                def body_visible():
+                    page.screenshot(path=str(shot))
+                    rgb = np.asarray(Image.open(shot).convert("RGB"))
+                    mask = np.any([body_mask(rgb, c) for c in colors], axis=0)
+                    mask[:, panel_x:] = False
+                    return (rgb, mask) if mask.mean() > 0.01 else None  # >1% of the page
+
+                rgb, mask = _wait(body_visible, 60, "the body to appear on the canvas")
+                ARTIFACTS.mkdir(exist_ok=True)
+                shutil.copy(shot, ARTIFACTS / "viewer.png")
+                # Not blank: a real spread of colours, and the body is one sizeable blob.
+                assert rgb.std() > 10
+                ys, xs = np.nonzero(mask)
+                assert mask.sum() > 2000
+                assert np.percentile(xs, 95) - np.percentile(xs, 5) < 0.8 * panel_x
+
+                # A slider moves a simulation parameter.
+                before = server.state()["params"]["damping"]
+                label = page.locator("label", has_text="Damping (1/s)")
+                track = page.locator(f"[id='{label.get_attribute('for')}']")
+                track.scroll_into_view_if_needed()
+                box = track.bounding_box()
+                page.mouse.click(box["x"] + 0.5 * box["width"], box["y"] + box["height"] / 2)
+                damping = _wait(
+                    lambda: (d := server.state()["params"]["damping"]) != before and d,
+                    10,
+                    "the damping slider to reach the simulation",
+                )
+                assert 3.0 < damping < 7.0  # the middle of 0..10
+
+                # Click the body: a particle is picked. Drag it: it is held and follows.
+                cy, cx = np.median(ys), np.median(xs)
+                page.mouse.click(cx, cy)
+                _wait(lambda: server.state()["picked"] is not None, 10, "a picked particle")
+                page.mouse.move(cx, cy)
+                page.mouse.down()
+                for k in range(1, 9):
+                    page.mouse.move(cx, cy - 10 * k)
+                    time.sleep(0.05)
+                held = _wait(lambda: server.state()["held"].get("mouse"), 10, "a held particle")
+                page.mouse.up()
+                _wait(lambda: "mouse" not in server.state()["held"], 10, "the release")
+                assert server.state()["picked"] == held
+
+                # Pause: the state stops changing.
+                running = server.state()
+                page.get_by_role("button", name="Pause").click()
+                _wait(lambda: server.state()["playing"] is False, 10, "the pause")
+                assert running["playing"] is True
+                paused = server.state()
+                time.sleep(1.0)
+                again = server.state()
+                assert again["steps"] == paused["steps"] > running["steps"] - 1
+                assert again["state_digest"] == paused["state_digest"]
+                assert again["time"] == paused["time"]
+
+                page.get_by_role("button", name="Play").click()
+                _wait(lambda: server.state()["steps"] > again["steps"], 10, "play again")
+                page.close()
+            finally:
+                browser.close()
+
+        # A closed tab, or a client that sends garbage, does not stop the simulation.
+        with socket.create_connection(("127.0.0.1", server.port), timeout=5) as s:
+            s.sendall(b"GET / HTTP/1.1\r\nUpgrade: websocket\r\n\r\n\x00\xff garbage")
+        n = server.state()["steps"]
+        _wait(lambda: server.state()["steps"] > n + 10, 10, "steps after the tab closed")
+        final = server.state()
+        assert final["finite"] and final["error"] is None and final["clients"] == 0
+        assert server.close() == 0, "".join(server.output)
+    finally:
+        server.close()
