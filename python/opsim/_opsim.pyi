@@ -1,0 +1,152 @@
+"""Type stubs of the Rust extension ``opsim._opsim`` (bindings only; use the ``opsim`` API)."""
+
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+F = NDArray[np.float64]
+I = NDArray[np.int64]
+
+UNIQUE_TOL: float
+
+def polar_rotation_batch(a: F) -> F: ...
+def polar_rotation_svd(a: F) -> F: ...
+def shape_match(
+    rest: F,
+    current: F,
+    masses: F,
+    rest_orientations: F | None = None,
+    orientations: F | None = None,
+    radii: F | None = None,
+    mode: str = "rigid",
+    beta: float = 0.0,
+) -> dict[str, F]: ...
+def radius_edges(points: F, radius: float) -> I: ...
+def ellipsoid_closed_forms(
+    mass: float,
+    radii: Sequence[float],
+    orientation: Sequence[float],
+    rest_orientation: Sequence[float],
+) -> tuple[F, F]: ...
+def ellipsoid_second_moment(
+    mass: float,
+    radii: Sequence[float],
+    orientation: Sequence[float],
+    rest_orientation: Sequence[float],
+    quadrature: Any = ...,
+) -> Any: ...
+def quadrature_rule(quadrature: Any = ...) -> Any: ...
+def spring_frame_eval(
+    rest: F,
+    current: F,
+    masses: F,
+    k: float,
+    rotation: F,
+    translation: F,
+    rest_orientations: F | None = None,
+    orientations: F | None = None,
+    radii: F | None = None,
+    quadrature: Any = ...,
+) -> dict[str, Any]: ...
+def spring_frame_equilibrium(
+    rest: F,
+    current: F,
+    masses: F,
+    k: float,
+    rest_orientations: F | None = None,
+    orientations: F | None = None,
+    radii: F | None = None,
+    quadrature: Any = ...,
+    random_starts: int = 2,
+    seed: int = 24301,
+) -> dict[str, Any]: ...
+def verify_categories() -> list[str]: ...
+def verify_model(
+    groups: int,
+    seed: int = 0,
+    categories: Sequence[str] | None = None,
+    quadrature_samples: int = 10000,
+) -> Any: ...
+
+class Skin:
+    def __new__(cls, *args: Any, **kwargs: Any) -> Skin: ...
+    def deform(self, positions: F, orientations: F) -> F: ...
+    indices: I
+    weights: F
+    num_particles: int
+    num_vertices: int
+
+class World:
+    def __new__(
+        cls,
+        dt: float,
+        iterations: int,
+        gravity: Sequence[float],
+        damping: float,
+        solver: str,
+        threads: int,
+    ) -> World: ...
+    def add_body(
+        self,
+        positions: F,
+        masses: F,
+        pinned: list[bool],
+        radii: F,
+        alpha: F,
+        oriented: bool,
+        mode: str,
+        beta: float,
+        orientations: F | None = None,
+        edges: I | None = None,
+        groups: list[list[int]] | None = None,
+        plasticity: tuple[float, float, float] | None = None,
+    ) -> tuple[int, int, int, int]: ...
+    def add_plane(self, normal: Sequence[float], offset: float, friction: float) -> None: ...
+    def planes(self) -> list[tuple[tuple[float, float, float], float, float]]: ...
+    def clear_planes(self) -> None: ...
+    def step(self, n: int) -> None: ...
+    def set_threads(self, n: int) -> None: ...
+    def goal_maps(self) -> tuple[F, F, F]: ...
+    def group_structure(self) -> tuple[I, I]: ...
+    def linear_momentum(self) -> list[float]: ...
+    def angular_momentum(self) -> list[float]: ...
+    def energy(self) -> float: ...
+    def energy_gradient(self) -> Any: ...
+    def set_stiffness(self, start: int, count: int, k: F) -> None: ...
+    def stiffness(self) -> F: ...
+    def set_acceleration(self, name: str, rho: float, depth: int) -> None: ...
+    def solve_static(
+        self,
+        max_iterations: int,
+        tol: float,
+        solver: str,
+        acceleration: str,
+        chebyshev_rho: float,
+        anderson_depth: int,
+        probe: Sequence[int] | None = None,
+    ) -> Any: ...
+    def physical_step_trace(self) -> Any: ...
+    dt: float
+    iterations: int
+    gravity: Sequence[float]
+    damping: float
+    solver: str
+    integrator: str
+    physical_solver: str
+    acceleration: str
+    positions: F
+    velocities: F
+    orientations: F
+    angular_velocities: F
+    alpha: F
+    pinned: list[bool]
+    rest_positions: F
+    rest_orientations: F
+    radii: F
+    masses: F
+    time: float
+    steps: int
+    num_particles: int
+    num_groups: int
+    num_memberships: int
