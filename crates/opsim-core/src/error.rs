@@ -68,3 +68,22 @@ pub fn check_positive(name: &str, v: Real) -> Result<()> {
     }
     Ok(())
 }
+
+/// A group's rest and current positions and masses: non-empty, matching lengths, finite
+/// points, valid masses.
+pub fn check_group(rest: &[Vec3], current: &[Vec3], masses: &[Real]) -> Result<()> {
+    let n = rest.len();
+    if n == 0 {
+        return Err(Error::new("rest: empty group (need at least one particle)"));
+    }
+    if current.len() != n || masses.len() != n {
+        return Err(Error::new(format!(
+            "shapes: rest has {n} points but current has {} and masses {}",
+            current.len(),
+            masses.len()
+        )));
+    }
+    check_points("rest", rest)?;
+    check_points("current", current)?;
+    check_masses(masses)
+}

@@ -29,7 +29,7 @@
 //! [`SpringGroup::op_frame`] runs the engine's shape matching ([`crate::shape_match`]) on the
 //! same group, and [`verify`] compares the two on many random groups (the `opsim verify` CLI).
 
-use crate::error::{check_masses, check_points, Error, Result};
+use crate::error::{Error, Result};
 use crate::math::{Mat3, Quat, Real, Vec3};
 use crate::shape_match::{match_single, Mode};
 use nalgebra::{SMatrix, SVector};
@@ -282,20 +282,8 @@ impl SpringGroup {
         k: Real,
         rule: Rule,
     ) -> Result<SpringGroup> {
+        crate::error::check_group(rest, current, masses)?;
         let n = rest.len();
-        if n == 0 {
-            return Err(Error::new("rest: empty group (need at least one particle)"));
-        }
-        if current.len() != n || masses.len() != n {
-            return Err(Error::new(format!(
-                "shapes: rest has {n} points but current has {} and masses {}",
-                current.len(),
-                masses.len()
-            )));
-        }
-        check_points("rest", rest)?;
-        check_points("current", current)?;
-        check_masses(masses)?;
         if !(k > 0.0 && k.is_finite()) {
             return Err(Error::new(format!(
                 "k: stiffness must be finite and > 0, got {k}"

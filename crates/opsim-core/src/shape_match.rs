@@ -366,20 +366,8 @@ pub fn match_single(
     mode: Mode,
     beta: Real,
 ) -> Result<SingleMatch> {
+    crate::error::check_group(rest, current, masses)?;
     let n = rest.len();
-    if n == 0 {
-        return Err(Error::new("rest: empty group (need at least one particle)"));
-    }
-    if current.len() != n || masses.len() != n {
-        return Err(Error::new(format!(
-            "shapes: rest has {n} points but current has {} and masses {}",
-            current.len(),
-            masses.len()
-        )));
-    }
-    crate::error::check_points("rest", rest)?;
-    crate::error::check_points("current", current)?;
-    crate::error::check_masses(masses)?;
     crate::error::check_unit_interval("beta", beta)?;
     let members: Vec<u32> = (0..n as u32).collect();
     let use_ell = vec![orient.is_some(); n];
