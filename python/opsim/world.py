@@ -107,6 +107,9 @@ class World:
         if k is not None:
             self._w.set_stiffness(gs, gc, np.atleast_1d(np.asarray(k, np.float64)))
         self.bodies.append(h)
+        mat = body.extra.get("material") if body.extra else None
+        if mat is not None:  # opsim.Material: solver parameters from (E, nu, density)
+            mat.configure(self, h)
         return h
 
     def add_plane(self, normal=(0.0, 0.0, 1.0), offset: float = 0.0, friction: float = 0.5):
@@ -226,6 +229,16 @@ class World:
     @alpha.setter
     def alpha(self, v):
         self._w.alpha = vector(v, "alpha", self.num_particles)
+
+    @property
+    def rest_positions(self) -> np.ndarray:
+        """(N, 3) rest positions (m)."""
+        return self._w.rest_positions
+
+    @property
+    def masses(self) -> np.ndarray:
+        """(N,) particle masses used by shape matching (kg)."""
+        return self._w.masses
 
     def goal_maps(self):
         """Group rotations (G, 3, 3), centres (G, 3) and goals (M, 3) from the current state."""

@@ -21,6 +21,7 @@ pub mod physical;
 pub mod polar;
 pub mod shape_match;
 pub mod skinning;
+pub mod volume;
 pub mod world;
 
 pub use error::{Error, Result};

@@ -293,6 +293,8 @@ pub struct PhysState {
     ell: Vec<Mat3>,
     ksum: Vec<Real>,
     solver: Option<(SolverKey, LinearSolver)>,
+    /// Affine terms (volume stiffness, surface completion): [`crate::volume`].
+    pub(crate) affine: crate::volume::Affine,
 }
 
 #[derive(Clone, PartialEq)]
@@ -302,6 +304,7 @@ struct SolverKey {
     k: Vec<Real>,
     n: usize,
     memberships: usize,
+    affine: u64,
 }
 
 enum LinearSolver {
@@ -445,6 +448,7 @@ impl World {
                 *rm = rot(rq);
                 *c = cc;
             });
+        self.phys.affine.project(&self.groups, &self.particles);
     }
 
     /// Spring energy of group k with the current frames.
@@ -469,7 +473,7 @@ impl World {
     }
 
     fn phys_energy_now(&self) -> Real {
-        det_sum(self.groups.len(), |k| self.phys_group_energy(k))
+        det_sum(self.groups.len(), |k| self.phys_group_energy(k)) + self.phys.affine.energy()
     }
 
     /// Φ with the current frames (which must be at their equilibrium for the current state).
@@ -517,6 +521,7 @@ impl World {
                 let goal = s.rots[k] * g.q[mm as usize] + s.centers[k];
                 gr += s.k[k] * m * (p.x[i] - goal);
             }
+            gr += s.affine.gradient(i);
             gr.norm_squared()
         });
         let f2 = det_sum(self.len(), |i| {
@@ -630,6 +635,7 @@ impl World {
             k: self.phys.k[..self.groups.len()].to_vec(),
             n: self.len(),
             memberships: self.groups.members.len(),
+            affine: self.phys.affine.version,
         };
         let fresh = match &self.phys.solver {
             Some((k, _)) => *k != key,
@@ -671,6 +677,7 @@ impl World {
                     let kk = g.group_of[mm as usize] as usize;
                     b += k[kk] * m * (rots[kk] * g.q[mm as usize] + cpin[kk]);
                 }
+                b += s.affine.rhs(i);
                 b
             })
             .collect();
@@ -750,7 +757,15 @@ impl World {
                 let kk = g.group_of[mm as usize] as usize;
                 d += k[kk] * w * (1.0 - w / g.rest[kk].mass);
             }
+            d += self.phys.affine.diag(i);
             diag[i] = d;
+        }
+        if nf * (bw + 1) > MAX_BAND_ENTRIES && self.phys.affine.is_active() {
+            return Err(Error::new(format!(
+                "physical: affine terms need the banded direct solver, but the band has {} \
+                 entries (limit {MAX_BAND_ENTRIES})",
+                nf * (bw + 1)
+            )));
         }
         if nf * (bw + 1) > MAX_BAND_ENTRIES {
             return Ok(LinearSolver::Cg(diag));
@@ -783,6 +798,13 @@ impl World {
                 }
             }
         }
+        self.phys.affine.for_each_pair(g, |ia, ib, v| {
+            let (ra, rb) = (row[ia], row[ib]);
+            if ra != u32::MAX && rb != u32::MAX && rb < ra {
+                let ix = band.idx(ra as usize, rb as usize);
+                band.l[ix] += v;
+            }
+        });
         band.factor().map_err(|r| {
             let i = band.order[r] as usize;
             Error::new(format!(
@@ -823,6 +845,12 @@ impl World {
         mut trace: Option<&mut Vec<Real>>,
         mut probe: Option<(&[usize], &mut Vec<Vec3>)>,
     ) -> Result<(usize, Real)> {
+        // Affine terms couple a group's members: only the direct global step handles them.
+        let global = if self.phys.affine.is_active() {
+            GlobalStep::Direct
+        } else {
+            global
+        };
         let accel = if global == GlobalStep::GaussSeidel {
             Acceleration::None
         } else {
@@ -1101,6 +1129,7 @@ impl World {
                         let goal = s.rots[k] * g.q[mm as usize] + s.centers[k];
                         gr += s.k[k] * p.weight[i] * (p.x[i] - goal);
                     }
+                    gr += s.affine.gradient(i);
                     gr
                 })
                 .collect();

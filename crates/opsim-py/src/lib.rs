@@ -5,6 +5,7 @@ mod conv;
 mod kernels;
 mod model;
 mod skinning;
+mod volume;
 mod world;
 
 use pyo3::prelude::*;

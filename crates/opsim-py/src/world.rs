@@ -523,6 +523,29 @@ impl PyWorld {
         py.allow_threads(|| guard("physical_step_trace", || inner.physical_step_trace()))?
             .map_err(err)
     }
+
+    // --- affine terms of the physical solver (opsim_core::volume; calibration) -------------
+
+    /// Set the affine terms: per term a group index, a kind ("rotation" or "volume"), a 3×3
+    /// metric, and one fit weight b_j per member of the group (rows of `b`, terms in order).
+    fn set_affine_terms(
+        &mut self,
+        groups: Vec<usize>,
+        kinds: Vec<String>,
+        metrics: numpy::PyReadonlyArray3<f64>,
+        b: PyReadonlyArray2<f64>,
+    ) -> PyResult<()> {
+        crate::volume::set_affine_terms(&mut self.inner, groups, kinds, metrics, b)
+    }
+    /// Number of affine terms set.
+    #[getter]
+    fn affine_term_count(&self) -> usize {
+        self.inner.affine_term_count()
+    }
+    /// Energy (J) of every affine term for the current state.
+    fn affine_energies<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_vec(py, self.inner.affine_energies())
+    }
 }
 
 /// Register the World class.

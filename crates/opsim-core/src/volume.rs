@@ -1,0 +1,401 @@
+//! Affine terms of the physical solver: a volume (bulk) stiffness and surface completion.
+//!
+//! The spring-frame energy of [`crate::physical`] is, for a uniform small strain ε of the
+//! lattice interior, (k/2) J |ε|² per group: linear elasticity with λ = 0, i.e. Poisson's ratio
+//! ν = 0 (`THEORY.md` §6). Two things need more than springs: a non-zero ν, and the groups at
+//! a free surface, which have lost members (a smaller second moment Q_k = Σ m q qᵀ than the
+//! interior J I) and soften the body. Both are written here with the **linear fit** of each
+//! group,
+//!
+//! ```text
+//! F_k = Σ_{j∈k} x_j b_jᵀ,        Σ_j b_j = 0,   Σ_j x̄_j b_jᵀ = I,
+//! ```
+//!
+//! a 3×3 deformation gradient that is linear in the positions and exact for affine motions
+//! (the weights b_j come from the caller: b_j = m_j Q_k⁻¹ q_j gives the least-squares fit about
+//! the group's centroid; a one-sided quadratic fit evaluated at the centre particle gives the
+//! gradient there). Each term is one constraint of projective dynamics [PD14]:
+//!
+//! ```text
+//! rotation term:  E_t = ½ tr((F − R) N (F − R)ᵀ),   R = argmax_{R∈SO(3)} tr(Rᵀ F N)
+//! volume term:    E_t = (w/2) ‖F − T‖²,  T = F − s R,  s = (tr S − 3)/3,  F = R S (polar)
+//! ```
+//!
+//! N is a symmetric positive semi-definite metric (kg m² / s², e.g. k (J I − Q_k) for the
+//! second moment a surface group is missing); for the volume term, T is the closest matrix to F
+//! whose singular values sum to 3 (same singular vectors, each σ_i lowered by s; von Neumann's
+//! trace inequality makes this the exact projection onto that unitarily invariant set), so
+//! E_t = (3w/2) s² ≈ (w/6) (tr ε)² at small strain: with w = 3 λ V the term adds the bulk
+//! energy (λ/2)(tr ε)² V of a cell of volume V. Rotations drop out of both terms.
+//!
+//! **Solver.** With the projections (R, T) fixed, every term is a quadratic in x whose Hessian
+//! b_iᵀ N b_j I₃ does not depend on the state, so the direct global step keeps one constant
+//! matrix (factored once) and the local–global iteration still never raises the objective:
+//! the local step (the projections) and the global step (the linear solve) are each exact
+//! minimisations. The projections are warm-started rotation extractions [POLAR16].
+//! The terms couple the members of a group, so Jacobi and Gauss–Seidel steps (which move one
+//! particle against fixed frames) do not apply: while terms are set, the physical solver uses
+//! the direct global step.
+//!
+//! Gradient of a term with respect to a member: ∂E_t/∂x_i = (F N − P) b_i with P = R N
+//! (rotation) or w T (volume), the form in which the terms enter the solver's residual and
+//! right-hand side.
+//!
+//! The terms use the rest shape at the time they are set (plastic creep of the rest shape does
+//! not update them).
+//!
+//! * [PD14] Bouaziz, Martin, Liu, Kavan, Pauly. Projective dynamics. SIGGRAPH 2014.
+//! * [POLAR16] Müller, Bender, Chentanez, Macklin. A robust method to extract the rotational
+//!   part of deformations. MIG 2016.
+
+use crate::error::{Error, Result};
+use crate::math::{rot, Mat3, Quat, Real, Vec3};
+use crate::polar::{extract_rotation, horn_rotation, MAX_ITERATIONS, ROTATION_TOL};
+use crate::world::{Groups, Particles, World};
+use rayon::prelude::*;
+
+const PAR_MIN: usize = 64;
+
+/// Kind of an affine term.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AffineKind {
+    /// ½ tr((F − R) N (F − R)ᵀ) with R the best rotation for F N.
+    Rotation,
+    /// (w/2) ‖F − T‖², T = F − ((tr S − 3)/3) R: volume change only.
+    Volume,
+}
+
+impl AffineKind {
+    /// Parse "rotation" or "volume".
+    pub fn parse(s: &str) -> Result<AffineKind> {
+        match s {
+            "rotation" => Ok(AffineKind::Rotation),
+            "volume" => Ok(AffineKind::Volume),
+            _ => Err(Error::new(format!(
+                "kind: unknown affine term {s:?}; expected 'rotation' or 'volume'"
+            ))),
+        }
+    }
+}
+
+/// One term as given by the caller.
+#[derive(Clone, Debug)]
+pub struct AffineTerm {
+    /// Group whose members enter the fit.
+    pub group: usize,
+    /// Kind.
+    pub kind: AffineKind,
+    /// Metric N (rotation term) or w I (volume term); symmetric positive semi-definite.
+    pub metric: Mat3,
+    /// Fit weights b_j, one per member of the group, in the group's member order.
+    pub b: Vec<Vec3>,
+}
+
+/// The affine terms of a world, with their projections for the current state.
+#[derive(Default)]
+pub struct Affine {
+    /// Changes whenever the terms change (part of the direct solver's cache key).
+    pub(crate) version: u64,
+    group: Vec<u32>,
+    kind: Vec<AffineKind>,
+    metric: Vec<Mat3>,
+    b_off: Vec<usize>,
+    b: Vec<Vec3>,
+    /// Particle → (term, slot into `b`), compressed rows.
+    pt_off: Vec<usize>,
+    pt: Vec<(u32, u32)>,
+    /// Current fit F, pinned part of the fit, P (= R N or w T), energy, warm-start rotation.
+    f: Vec<Mat3>,
+    f_pin: Vec<Mat3>,
+    p: Vec<Mat3>,
+    e: Vec<Real>,
+    q: Vec<Quat>,
+}
+
+fn best_rotation(a: &Mat3, q: &mut Quat) {
+    let s = a.norm();
+    if s == 0.0 || !s.is_finite() {
+        return;
+    }
+    let _ = extract_rotation(a, q, MAX_ITERATIONS, ROTATION_TOL);
+    let m = rot(q).transpose() * a;
+    if (m - m.transpose()).norm() > 1e-9 * s {
+        *q = horn_rotation(a);
+        let _ = extract_rotation(a, q, MAX_ITERATIONS, ROTATION_TOL);
+    }
+}
+
+impl Affine {
+    /// Any term set.
+    pub fn is_active(&self) -> bool {
+        !self.group.is_empty()
+    }
+
+    /// Number of terms.
+    pub fn len(&self) -> usize {
+        self.group.len()
+    }
+
+    /// No terms.
+    pub fn is_empty(&self) -> bool {
+        self.group.is_empty()
+    }
+
+    /// Replace all terms. Checks: group index, one weight per member, Σ b = 0 and
+    /// Σ x̄ bᵀ = I on the rest positions (a fit that reproduces translations and affine
+    /// motions), a symmetric positive semi-definite metric.
+    pub fn set(&mut self, groups: &Groups, particles: &Particles, terms: Vec<AffineTerm>) -> Result<()> {
+        let np = particles.x.len();
+        let mut out = Affine {
+            version: self.version.wrapping_add(1),
+            ..Default::default()
+        };
+        out.b_off.push(0);
+        for (t, term) in terms.into_iter().enumerate() {
+            if term.group >= groups.len() {
+                return Err(Error::new(format!(
+                    "terms[{t}]: group {} outside 0..{}",
+                    term.group,
+                    groups.len()
+                )));
+            }
+            let r = groups.range(term.group);
+            if term.b.len() != r.len() {
+                return Err(Error::new(format!(
+                    "terms[{t}]: expected {} fit weights (one per member of group {}), got {}",
+                    r.len(),
+                    term.group,
+                    term.b.len()
+                )));
+            }
+            let m = term.metric;
+            if !m.iter().all(|v| v.is_finite()) || (m - m.transpose()).norm() > 1e-9 * m.norm() {
+                return Err(Error::new(format!("terms[{t}]: metric must be finite and symmetric")));
+            }
+            let ev = m.symmetric_eigenvalues();
+            if ev.min() < -1e-9 * ev.abs().max() {
+                return Err(Error::new(format!(
+                    "terms[{t}]: metric must be positive semi-definite (eigenvalues {:?})",
+                    ev.as_slice()
+                )));
+            }
+            let mut sb = Vec3::zeros();
+            let mut fit = Mat3::zeros();
+            let mut scale: Real = 0.0;
+            for (j, mm) in r.clone().enumerate() {
+                let i = groups.members[mm] as usize;
+                sb += term.b[j];
+                fit += particles.x_rest[i] * term.b[j].transpose();
+                scale = scale.max(term.b[j].norm());
+            }
+            // Σ b = 0 (translations) relative to the size of the weights; Σ x̄ bᵀ = I.
+            let ext = r
+                .clone()
+                .map(|mm| groups.q[mm].norm())
+                .fold(0.0, Real::max)
+                .max(Real::MIN_POSITIVE);
+            if sb.norm() * ext > 1e-8 * (1.0 + scale * ext) || (fit - Mat3::identity()).norm() > 1e-6 {
+                return Err(Error::new(format!(
+                    "terms[{t}]: fit weights must satisfy Σ b = 0 and Σ x̄ bᵀ = I on the rest \
+                     positions of group {} (|Σ b| = {:.3e}, |Σ x̄ bᵀ − I| = {:.3e})",
+                    term.group,
+                    sb.norm(),
+                    (fit - Mat3::identity()).norm()
+                )));
+            }
+            out.group.push(term.group as u32);
+            out.kind.push(term.kind);
+            out.metric.push(m);
+            out.b.extend_from_slice(&term.b);
+            out.b_off.push(out.b.len());
+        }
+        let nt = out.group.len();
+        // Particle → (term, slot).
+        let mut count = vec![0usize; np + 1];
+        for t in 0..nt {
+            for mm in groups.range(out.group[t] as usize) {
+                count[groups.members[mm] as usize + 1] += 1;
+            }
+        }
+        for i in 0..np {
+            count[i + 1] += count[i];
+        }
+        let mut fill = count.clone();
+        out.pt = vec![(0, 0); count[np]];
+        for t in 0..nt {
+            for (j, mm) in groups.range(out.group[t] as usize).enumerate() {
+                let i = groups.members[mm] as usize;
+                out.pt[fill[i]] = (t as u32, (out.b_off[t] + j) as u32);
+                fill[i] += 1;
+            }
+        }
+        out.pt_off = count;
+        out.f = vec![Mat3::identity(); nt];
+        out.f_pin = vec![Mat3::zeros(); nt];
+        out.p = vec![Mat3::zeros(); nt];
+        out.e = vec![0.0; nt];
+        out.q = vec![Quat::identity(); nt];
+        *self = out;
+        Ok(())
+    }
+
+    /// Remove all terms.
+    pub fn clear(&mut self) {
+        let v = self.version.wrapping_add(1);
+        *self = Affine::default();
+        self.version = v;
+    }
+
+    /// Local step: fits and projections of every term for positions `x`.
+    pub(crate) fn project(&mut self, groups: &Groups, particles: &Particles) {
+        let (gr, kind, metric, b_off, b) = (&self.group, &self.kind, &self.metric, &self.b_off, &self.b);
+        let x = &particles.x;
+        let pinned = &particles.pinned;
+        self.f
+            .par_iter_mut()
+            .zip(self.f_pin.par_iter_mut())
+            .zip(self.p.par_iter_mut())
+            .zip(self.e.par_iter_mut())
+            .zip(self.q.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(t, ((((f, fp), p), e), q))| {
+                let mut ff = Mat3::zeros();
+                let mut fpin = Mat3::zeros();
+                for (j, mm) in groups.range(gr[t] as usize).enumerate() {
+                    let i = groups.members[mm] as usize;
+                    let c = x[i] * b[b_off[t] + j].transpose();
+                    ff += c;
+                    if pinned[i] {
+                        fpin += c;
+                    }
+                }
+                let n = metric[t];
+                match kind[t] {
+                    AffineKind::Rotation => {
+                        best_rotation(&(ff * n), q);
+                        let r = rot(q);
+                        *p = r * n;
+                        let d = ff - r;
+                        *e = 0.5 * (d * n * d.transpose()).trace();
+                    }
+                    AffineKind::Volume => {
+                        best_rotation(&ff, q);
+                        let r = rot(q);
+                        let s = ((r.transpose() * ff).trace() - 3.0) / 3.0;
+                        let target = ff - s * r;
+                        *p = n * target;
+                        *e = 0.5 * n[(0, 0)] * 3.0 * s * s;
+                    }
+                }
+                *f = ff;
+                *fp = fpin;
+            });
+    }
+
+    /// Σ of the term energies (J) at the last projection, in a fixed order.
+    pub(crate) fn energy(&self) -> Real {
+        self.e.iter().sum()
+    }
+
+    /// ∂E/∂x_i = Σ_t (F_t N_t − P_t) b_i at the last projection.
+    #[inline]
+    pub(crate) fn gradient(&self, i: usize) -> Vec3 {
+        if self.pt_off.is_empty() {
+            return Vec3::zeros();
+        }
+        let mut g = Vec3::zeros();
+        for &(t, s) in &self.pt[self.pt_off[i]..self.pt_off[i + 1]] {
+            let t = t as usize;
+            g += (self.f[t] * self.metric[t] - self.p[t]) * self.b[s as usize];
+        }
+        g
+    }
+
+    /// Right-hand side of the direct global step for a free particle:
+    /// Σ_t (P_t − F_t^pinned N_t) b_i (the pinned members' share of the fit moves to the
+    /// right-hand side).
+    #[inline]
+    pub(crate) fn rhs(&self, i: usize) -> Vec3 {
+        if self.pt_off.is_empty() {
+            return Vec3::zeros();
+        }
+        let mut r = Vec3::zeros();
+        for &(t, s) in &self.pt[self.pt_off[i]..self.pt_off[i + 1]] {
+            let t = t as usize;
+            r += (self.p[t] - self.f_pin[t] * self.metric[t]) * self.b[s as usize];
+        }
+        r
+    }
+
+    /// Diagonal of the terms' Hessian for particle i: Σ_t b_iᵀ N_t b_i.
+    #[inline]
+    pub(crate) fn diag(&self, i: usize) -> Real {
+        if self.pt_off.is_empty() {
+            return 0.0;
+        }
+        self.pt[self.pt_off[i]..self.pt_off[i + 1]]
+            .iter()
+            .map(|&(t, s)| {
+                let bi = self.b[s as usize];
+                bi.dot(&(self.metric[t as usize] * bi))
+            })
+            .sum()
+    }
+
+    /// Off-diagonal Hessian entries b_aᵀ N b_b of every term, for members a ≠ b (calls
+    /// `add(particle_a, particle_b, value)` for both orders).
+    pub(crate) fn for_each_pair(&self, groups: &Groups, mut add: impl FnMut(usize, usize, Real)) {
+        for t in 0..self.group.len() {
+            let r = groups.range(self.group[t] as usize);
+            let n = self.metric[t];
+            for (ja, ma) in r.clone().enumerate() {
+                let nb = n * self.b[self.b_off[t] + ja];
+                let ia = groups.members[ma] as usize;
+                for (jb, mb) in r.clone().enumerate() {
+                    if ja != jb {
+                        add(ia, groups.members[mb] as usize, self.b[self.b_off[t] + jb].dot(&nb));
+                    }
+                }
+            }
+        }
+    }
+
+    /// Energy of every term (J) at the last projection.
+    pub fn energies(&self) -> &[Real] {
+        &self.e
+    }
+}
+
+impl World {
+    /// Set the affine terms of the physical solver (replacing any set before); see
+    /// [`crate::volume`]. An empty list removes them.
+    pub fn set_affine_terms(&mut self, terms: Vec<AffineTerm>) -> Result<()> {
+        let mut a = std::mem::take(&mut self.phys.affine);
+        let r = a.set(&self.groups, &self.particles, terms);
+        self.phys.affine = a;
+        r
+    }
+
+    /// Number of affine terms set.
+    pub fn affine_term_count(&self) -> usize {
+        self.phys.affine.len()
+    }
+
+    /// Energy of every affine term (J) for the current state.
+    pub fn affine_energies(&mut self) -> Vec<Real> {
+        let _ = self.energy();
+        self.phys.affine.energies().to_vec()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kind_parse() {
+        assert_eq!(AffineKind::parse("volume").unwrap(), AffineKind::Volume);
+        assert!(AffineKind::parse("bulk").is_err());
+    }
+}

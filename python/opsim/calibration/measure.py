@@ -1,0 +1,383 @@
+"""Measurements on the particle side, with estimators shared with the FEM side.
+
+Every measurement is taken on the engine's own solver: static equilibria by
+:meth:`opsim.World.solve_static`, vibration by stepping the physical integrator, and — for
+loads the engine cannot apply (a tip force, a torque) — the linear response of the same energy,
+K u = f with K the Hessian of the spring-frame energy from central differences of its analytic
+gradient (:meth:`opsim.World.energy_gradient`). The model is rotation-invariant and smooth, so
+at small loads its static solve and K agree (tested), and K also gives the model's exact
+natural frequencies (generalised eigenproblem K φ = ω² M φ with the lumped particle masses).
+
+Estimators (applied identically to the particle displacements and to the FEM displacement
+probed at the particles' rest positions):
+
+* tip deflection: −mean u_z over the tip layer;
+* twist: least-squares rotation of the tip layer about the x axis through its centroid;
+* stretch: axial strain and lateral strains as least-squares slopes of u_x(x), u_y(y), u_z(z)
+  over the particles of the middle half; effective ν = −(ε_y + ε_z) / (2 ε_x)
+  (:func:`effective_poisson`);
+* frequency: FFT peak (zero-padded, parabolic interpolation), then a least-squares fit of a
+  damped cosine A e^{−σt} cos(2π f t + φ) + c (:func:`estimate_frequency`); zero crossings as a
+  check. Implicit Euler shifts an undamped mode of angular frequency ω to a discrete one of
+  atan(ω Δt)/Δt and damps it by (1 + ω²Δt²)^{-1/2} per step, so the model's frequency is
+  tan(2π f_d Δt)/(2π Δt) (:func:`implicit_euler_frequency`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spl
+
+__all__ = [
+    "FrequencyEstimate",
+    "estimate_frequency",
+    "implicit_euler_frequency",
+    "effective_poisson",
+    "lateral_strains",
+    "tip_rotation",
+    "build_world",
+    "static_gravity",
+    "linear_stiffness",
+    "solve_linear",
+    "tip_load",
+    "torque_twist",
+    "stretch",
+    "modal_frequency",
+    "free_vibration",
+]
+
+STATIC_TOL = 1e-6
+STATIC_MAX_IT = 6000
+
+
+# ------------------------------------------------------------------ estimators
+@dataclass(frozen=True)
+class FrequencyEstimate:
+    """Frequency (Hz) of a decaying oscillation: least-squares ``f``, decay rate ``decay`` (1/s),
+    the FFT peak ``f_fft`` and the zero-crossing estimate ``f_zero``."""
+
+    f: float
+    decay: float
+    f_fft: float
+    f_zero: float
+    amplitude: float
+    rms_residual: float
+
+
+def estimate_frequency(t, y) -> FrequencyEstimate:
+    """Dominant frequency of the signal y(t) (uniform sampling, at least ~2 periods).
+
+    ValueError for fewer than 16 samples, non-uniform times, or a constant signal.
+    """
+    t = np.asarray(t, float).ravel()
+    y = np.asarray(y, float).ravel()
+    if t.shape != y.shape or t.size < 16:
+        raise ValueError(f"signal: need matching t and y with >= 16 samples, got {t.size}")
+    dt = np.diff(t)
+    if np.any(dt <= 0) or np.ptp(dt) > 1e-6 * dt.mean():
+        raise ValueError("signal: times must be uniformly spaced and increasing")
+    dt = float(dt.mean())
+    yc = y - y.mean()
+    if not np.any(np.abs(yc) > 1e-14 * max(1.0, np.abs(y).max())):
+        raise ValueError("signal: constant, no oscillation to measure")
+    n = y.size
+    pad = 1 << int(np.ceil(np.log2(n * 8)))
+    win = np.hanning(n)
+    spec = np.abs(np.fft.rfft(yc * win, pad))
+    spec[0] = 0.0
+    i = int(np.argmax(spec))
+    if 0 < i < len(spec) - 1:
+        a, b, c = np.log(spec[i - 1 : i + 2] + 1e-300)
+        shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
+    else:
+        shift = 0.0
+    f_fft = (i + shift) / (pad * dt)
+    # zero crossings (linear interpolation)
+    s = np.sign(yc)
+    idx = np.where(s[:-1] * s[1:] < 0)[0]
+    if idx.size >= 3:
+        tz = t[idx] - yc[idx] * (t[idx + 1] - t[idx]) / (yc[idx + 1] - yc[idx])
+        f_zero = (tz.size - 1) / (2.0 * (tz[-1] - tz[0]))
+    else:
+        f_zero = float("nan")
+    # damped-cosine least squares from the FFT guess
+    from scipy.optimize import least_squares
+
+    t0 = t - t[0]
+    amp0 = float(np.abs(yc).max())
+
+    def model(p):
+        A, sig, f, ph, c = p
+        return A * np.exp(-sig * t0) * np.cos(2 * np.pi * f * t0 + ph) + c
+
+    best = None
+    for ph0 in (0.0, np.pi / 2, np.pi, -np.pi / 2):
+        p0 = [amp0, 0.1 * f_fft, f_fft, ph0, 0.0]
+        r = least_squares(lambda p: model(p) - yc, p0, method="lm", x_scale="jac")
+        if best is None or r.cost < best.cost:
+            best = r
+    A, sig, f, ph, c = best.x
+    if f < 0:
+        f = -f
+    rms = float(np.sqrt(np.mean(best.fun**2)))
+    if not (abs(f - f_fft) < 0.25 * f_fft):  # the fit ran off: keep the spectral estimate
+        f, sig = f_fft, float("nan")
+    return FrequencyEstimate(float(f), float(sig), float(f_fft), float(f_zero), float(abs(A)), rms)
+
+
+def implicit_euler_frequency(f_discrete: float, dt: float) -> float:
+    """Undamped frequency (Hz) whose implicit-Euler discretisation oscillates at
+    ``f_discrete``: ω = tan(ω_d Δt)/Δt."""
+    wd = 2 * np.pi * f_discrete * dt
+    if not (0 < wd < np.pi / 2):
+        raise ValueError(f"dt: {dt} s resolves no oscillation at {f_discrete} Hz")
+    return float(np.tan(wd) / (2 * np.pi * dt))
+
+
+def lateral_strains(x, u, window=(0.25, 0.75)):
+    """(ε_x, ε_y, ε_z): least-squares slopes of u_x(x), u_y(y), u_z(z) over the points whose
+    x lies in the middle ``window`` fraction of the x extent."""
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    lo, hi = x[:, 0].min(), x[:, 0].max()
+    L = hi - lo
+    sel = (x[:, 0] >= lo + window[0] * L - 1e-12) & (x[:, 0] <= lo + window[1] * L + 1e-12)
+    if sel.sum() < 4:
+        raise ValueError("stretch: fewer than 4 points in the measuring window")
+    out = []
+    for a in range(3):
+        xa = x[sel, a]
+        if np.ptp(xa) == 0:
+            raise ValueError(f"stretch: the points have no extent along axis {a}")
+        out.append(float(np.polyfit(xa, u[sel, a], 1)[0]))
+    return tuple(out)
+
+
+def effective_poisson(x, u, window=(0.25, 0.75)) -> float:
+    """−(ε_y + ε_z)/(2 ε_x) from :func:`lateral_strains` (exact for an affine stretch)."""
+    ex, ey, ez = lateral_strains(x, u, window)
+    if ex == 0:
+        raise ValueError("stretch: zero axial strain")
+    return -(ey + ez) / (2 * ex)
+
+
+def tip_rotation(x, u) -> float:
+    """Least-squares rotation (rad) about the x axis through the points' centroid."""
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    c = x.mean(axis=0)
+    y, z = x[:, 1] - c[1], x[:, 2] - c[2]
+    uy, uz = u[:, 1] - u[:, 1].mean(), u[:, 2] - u[:, 2].mean()
+    return float(np.sum(y * uz - z * uy) / np.sum(y * y + z * z))
+
+
+# ------------------------------------------------------------------ worlds
+def build_world(spec, material=None, *, params=None, pin_tip: bool = False, gravity=0.0,
+                integrator: str = "physical", **world_options):
+    """World with the specimen's bar, first layer pinned (and the last with ``pin_tip``).
+
+    Either ``material`` (an :class:`opsim.Material`, configured on add) or ``params``: a dict
+    with ``k`` (1/s², scalar or per group), optional ``lam`` (Pa), ``surface`` and ``density``
+    (raw solver parameters, for identification and maps). Returns (world, handle).
+    """
+    from ..body import Body
+    from ..world import World
+    from . import formulation as fm
+
+    density = material.density if material is not None else float(params.get("density", 1000))
+    h = spec.spacing
+    body = Body.box(counts=spec.counts, spacing=h, density=density,
+                    group_radius=spec.group_radius, oriented=False)
+    pins = spec.layer(0) | (spec.layer(-1) if pin_tip else False)
+    body.pin(pins)
+    world = World(integrator=integrator, gravity=(0.0, 0.0, -float(gravity)), **world_options)
+    if material is not None:
+        material.attach(body, group_radius=spec.group_radius)
+        return world, world.add_body(body)  # World.add_body configures attached materials
+    handle = world.add_body(body)
+    k = np.broadcast_to(np.asarray(params["k"], float), (handle.group_count,)).copy()
+    world.set_stiffness(k, body=handle)
+    lam = float(params.get("lam", 0.0))
+    surface = params.get("surface", "none")
+    surface = fm.resolve_surface(surface, spec.group_radius, h)
+    if surface != "none" or lam != 0.0:
+        geom = fm.group_geometry(world, handle)
+        J = fm.interior_moment(spec.group_radius, h, density * h**3)
+        terms = fm.affine_terms(geom, k, J, lam, density, surface)
+        if len(terms["groups"]):
+            world._w.set_affine_terms([int(g) for g in terms["groups"]], terms["kinds"],
+                                      terms["metrics"], terms["b"])
+    return world, handle
+
+
+def static_gravity(world, spec, g: float) -> dict:
+    """Static tip deflection under gravity g (m/s², small: linear regime). Returns the
+    deflection, the compliance δ/g and the solve statistics."""
+    x0 = world.positions
+    world.gravity = (0.0, 0.0, -float(g))
+    t0 = time.perf_counter()
+    r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
+    dt = time.perf_counter() - t0
+    if not r.converged and r.residual > 1e-5:
+        raise RuntimeError(f"static solve did not converge (residual {r.residual:.2e})")
+    u = world.positions - x0
+    tip = spec.layer(-1)
+    d = float(-u[tip, 2].mean())
+    world.positions = x0
+    world.gravity = (0.0, 0.0, 0.0)
+    return {"deflection": d, "compliance": d / g, "iterations": r.iterations,
+            "residual": r.residual, "seconds": dt, "u": u}
+
+
+def linear_stiffness(world, eps: float | None = None) -> np.ndarray:
+    """Hessian of the model's energy at the current state (3N × 3N, N/m), free particles
+    only are perturbed (pinned columns stay zero), by central differences of the gradient."""
+    x0 = world.positions
+    n = x0.shape[0]
+    pinned = world.pinned
+    if eps is None:
+        ext = float(np.ptp(x0, axis=0).max())
+        eps = 1e-6 * max(ext, 1e-9)
+    K = np.zeros((3 * n, 3 * n))
+    for i in np.where(~pinned)[0]:
+        for c in range(3):
+            xp = x0.copy()
+            xp[i, c] += eps
+            world.positions = xp
+            gp = world.energy_gradient()[1].ravel()
+            xp[i, c] -= 2 * eps
+            world.positions = xp
+            gm = world.energy_gradient()[1].ravel()
+            K[:, 3 * i + c] = (gp - gm) / (2 * eps)
+    world.positions = x0
+    return 0.5 * (K + K.T)
+
+
+def solve_linear(K: np.ndarray, f: np.ndarray, pinned: np.ndarray) -> np.ndarray:
+    """u with K_ff u_f = f_f, u = 0 at pinned particles; returns (N, 3)."""
+    n = pinned.size
+    free = np.repeat(~pinned, 3)
+    u = np.zeros(3 * n)
+    Kf = sp.csc_matrix(K[np.ix_(free, free)])
+    u[free] = spl.spsolve(Kf, f.ravel()[free])
+    return u.reshape(n, 3)
+
+
+def tip_load(K, world, spec, force: float) -> dict:
+    """Tip deflection under a downward force F (N) at the free end face x = nx h: F spread
+    over the tip layer plus the couple F h/2 that moves its line of action from the layer's
+    centre plane to the face (equal resultants with the FEM traction)."""
+    x = world.rest_positions
+    tip = spec.layer(-1)
+    f = np.zeros_like(x)
+    f[tip, 2] = -force / tip.sum()
+    dz = x[tip, 2] - x[tip, 2].mean()
+    couple = force * 0.5 * spec.spacing  # about +y: moves the load +h/2 along x
+    f[tip, 0] += couple * dz / np.sum(dz * dz)
+    u = solve_linear(K, f, world.pinned)
+    d = float(-u[tip, 2].mean())
+    return {"deflection": d, "compliance": d / force, "u": u}
+
+
+def torque_twist(K, world, spec, torque: float) -> dict:
+    """Rotation (rad) of the tip layer under a torque T (N m) about the x axis (tangential
+    forces ∝ the distance from the layer's centroid)."""
+    x = world.rest_positions
+    tip = spec.layer(-1)
+    c = x[tip].mean(axis=0)
+    y, z = x[tip, 1] - c[1], x[tip, 2] - c[2]
+    r2 = np.sum(y * y + z * z)
+    f = np.zeros_like(x)
+    f[tip, 1] = -torque * z / r2
+    f[tip, 2] = torque * y / r2
+    u = solve_linear(K, f, world.pinned)
+    th = tip_rotation(x[tip], u[tip])
+    return {"rotation": th, "compliance": th / torque, "u": u}
+
+
+def stretch(world, spec, strain: float = 1e-4) -> dict:
+    """Pull the pinned end layers apart by ``strain`` × their distance (static solve, no
+    gravity); effective E from the reaction force over the section, ν and the strains from the
+    middle half."""
+    x0 = world.positions
+    tip = spec.layer(-1)
+    root = spec.layer(0)
+    pinned = world.pinned
+    if not (pinned[tip].all() and pinned[root].all()):
+        raise ValueError("stretch: the world needs both end layers pinned (pin_tip=True)")
+    L = (spec.counts[0] - 1) * spec.spacing
+    xs = x0.copy()
+    xs[tip, 0] += strain * L
+    # start from the affine stretch (ν = 0 guess) for a fast solve
+    xs[~pinned, 0] += strain * (x0[~pinned, 0] - x0[root, 0].mean())
+    world.positions = xs
+    world.gravity = (0.0, 0.0, 0.0)
+    area = spec.counts[1] * spec.counts[2] * spec.spacing**2
+    t0 = time.perf_counter()
+    # absolute tolerance (no gravity): relative to the expected end force
+    _, g0 = world.energy_gradient()
+    scale = max(float(np.abs(g0[tip, 0]).sum()), 1e-300)
+    r = world.solve_static(tol=1e-9 * scale, max_iterations=STATIC_MAX_IT)
+    dt = time.perf_counter() - t0
+    u = world.positions - x0
+    _, grad = world.energy_gradient()
+    force = float(grad[tip, 0].sum())  # force the springs pull the tip back with
+    ex, ey, ez = lateral_strains(x0, u)
+    world.positions = x0
+    return {"E_eff": force / (area * strain), "nu_eff": -(ey + ez) / (2 * ex),
+            "strains": (ex, ey, ez), "iterations": r.iterations, "seconds": dt, "u": u}
+
+
+def modal_frequency(K, world, spec, modes: int = 6) -> dict:
+    """Lowest natural frequencies (Hz) of the linearised model with lumped masses; the first
+    mode dominated by z motion is the vertical bending mode."""
+    m = world.masses
+    pinned = world.pinned
+    free = np.repeat(~pinned, 3)
+    Kf = K[np.ix_(free, free)]
+    Mf = np.repeat(m[~pinned], 3)
+    w2, V = sla.eigh(Kf, np.diag(Mf), subset_by_index=[0, min(modes, Kf.shape[0]) - 1])
+    f = np.sqrt(np.maximum(w2, 0)) / (2 * np.pi)
+    zfrac = [float(np.sum(Mf[2::3] * V[2::3, j] ** 2) / np.sum(Mf * V[:, j] ** 2))
+             for j in range(V.shape[1])]
+    jz = next((j for j, z in enumerate(zfrac) if z > 0.5), 0)
+    return {"frequencies_hz": f.tolist(), "z_fraction": zfrac, "bending_z_hz": float(f[jz])}
+
+
+def free_vibration(world, spec, *, g: float, f_guess: float, steps_per_period: int = 64,
+                   periods: float = 6.0, iterations: int = 20, dt: float | None = None) -> dict:
+    """Release the bar from its static deflection under g and let the physical integrator
+    run freely (no gravity, no damping); the tip's z(t) gives the frequency."""
+    x0 = world.positions
+    world.gravity = (0.0, 0.0, -float(g))
+    world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
+    world.gravity = (0.0, 0.0, 0.0)
+    world.velocities = np.zeros_like(x0)
+    if dt is None:
+        dt = 1.0 / (f_guess * steps_per_period)
+    world.dt = dt
+    world.iterations = iterations
+    world.damping = 0.0
+    tip = spec.layer(-1)
+    n = int(np.ceil(periods / (f_guess * dt)))
+    z = np.empty(n + 1)
+    z[0] = world.positions[tip, 2].mean()
+    t0 = time.perf_counter()
+    for s in range(n):
+        world.step(1)
+        z[s + 1] = world.positions[tip, 2].mean()
+    secs = time.perf_counter() - t0
+    t = np.arange(n + 1) * dt
+    est = estimate_frequency(t, z)
+    world.positions = x0
+    world.velocities = np.zeros_like(x0)
+    return {"f_discrete": est.f, "f_model": implicit_euler_frequency(est.f, dt),
+            "decay": est.decay, "f_fft": est.f_fft, "f_zero": est.f_zero, "dt": dt,
+            "steps": n, "seconds": secs, "predicted_decay":
+            float(np.log(1 + (2 * np.pi * implicit_euler_frequency(est.f, dt) * dt) ** 2)
+                  / (2 * dt))}
