@@ -14,6 +14,7 @@ True
 
 from . import _opsim
 from .body import Body, Plasticity
+from .calibration.material import Material
 from .kernels import ShapeMatch, polar_rotation, shape_match
 from .scene import Scene
 from .world import BodyHandle, World
@@ -23,6 +24,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Body",
     "BodyHandle",
+    "Material",
     "Plasticity",
     "Scene",
     "ShapeMatch",

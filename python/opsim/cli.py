@@ -15,6 +15,7 @@ _COMMAND_MODULES = [
     "opsim.commands.run",
     "opsim.commands.verify",
     "opsim.commands.fem",
+    "opsim.commands.calibrate",
     "opsim.commands.view",
 ]
 

@@ -425,6 +425,9 @@ impl World {
             });
         let g = &mut self.groups;
         let ell = &s.ell;
+        let (aff, kv) = (&s.affine, &s.k);
+        let active = aff.is_active();
+        // Rotation terms of the affine part enter their group's frame (`volume.rs`).
         let (offsets, members, q, use_ell, rest) =
             (&g.offsets, &g.members, &g.q, &g.use_ell, &g.rest);
         g.rot
@@ -444,11 +447,17 @@ impl World {
                     &use_ell[r],
                     rest[k].mass,
                 );
-                best_rotation(&apq, rq);
+                let a = if active {
+                    apq + aff.frame_extra(offsets, members, k, &p.x, kv[k])
+                } else {
+                    apq
+                };
+                best_rotation(&a, rq);
                 *rm = rot(rq);
                 *c = cc;
             });
-        self.phys.affine.project(&self.groups, &self.particles);
+        let s = &mut self.phys;
+        s.affine.project(&self.groups, &self.particles, &s.rots);
     }
 
     /// Spring energy of group k with the current frames.

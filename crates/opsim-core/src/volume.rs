@@ -17,7 +17,7 @@
 //! gradient there). Each term is one constraint of projective dynamics [PD14]:
 //!
 //! ```text
-//! rotation term:  E_t = ½ tr((F − R) N (F − R)ᵀ),   R = argmax_{R∈SO(3)} tr(Rᵀ F N)
+//! rotation term:  E_t = ½ tr((F − R_k) N (F − R_k)ᵀ),  R_k the frame rotation of group k
 //! volume term:    E_t = (w/2) ‖F − T‖²,  T = F − s R,  s = (tr S − 3)/3,  F = R S (polar)
 //! ```
 //!
@@ -78,7 +78,10 @@ impl AffineKind {
     }
 }
 
-/// One term as given by the caller.
+/// One term as given by the caller. Rotation terms share their group's frame rotation R_k,
+/// which then maximises tr(Rᵀ (k A_pq + Σ_t F_t N_t)): the frame's equilibrium for springs and
+/// terms together (a rank-deficient N, e.g. the missing normal moment of a surface group,
+/// would otherwise let a term-local rotation absorb the shear it is there to resist).
 #[derive(Clone, Debug)]
 pub struct AffineTerm {
     /// Group whose members enter the fit.
@@ -101,6 +104,9 @@ pub struct Affine {
     metric: Vec<Mat3>,
     b_off: Vec<usize>,
     b: Vec<Vec3>,
+    /// Group → its rotation terms, compressed rows (they share the group's frame rotation).
+    gt_off: Vec<usize>,
+    gt: Vec<u32>,
     /// Particle → (term, slot into `b`), compressed rows.
     pt_off: Vec<usize>,
     pt: Vec<(u32, u32)>,
@@ -144,7 +150,12 @@ impl Affine {
     /// Replace all terms. Checks: group index, one weight per member, Σ b = 0 and
     /// Σ x̄ bᵀ = I on the rest positions (a fit that reproduces translations and affine
     /// motions), a symmetric positive semi-definite metric.
-    pub fn set(&mut self, groups: &Groups, particles: &Particles, terms: Vec<AffineTerm>) -> Result<()> {
+    pub fn set(
+        &mut self,
+        groups: &Groups,
+        particles: &Particles,
+        terms: Vec<AffineTerm>,
+    ) -> Result<()> {
         let np = particles.x.len();
         let mut out = Affine {
             version: self.version.wrapping_add(1),
@@ -170,7 +181,9 @@ impl Affine {
             }
             let m = term.metric;
             if !m.iter().all(|v| v.is_finite()) || (m - m.transpose()).norm() > 1e-9 * m.norm() {
-                return Err(Error::new(format!("terms[{t}]: metric must be finite and symmetric")));
+                return Err(Error::new(format!(
+                    "terms[{t}]: metric must be finite and symmetric"
+                )));
             }
             let ev = m.symmetric_eigenvalues();
             if ev.min() < -1e-9 * ev.abs().max() {
@@ -194,7 +207,9 @@ impl Affine {
                 .map(|mm| groups.q[mm].norm())
                 .fold(0.0, Real::max)
                 .max(Real::MIN_POSITIVE);
-            if sb.norm() * ext > 1e-8 * (1.0 + scale * ext) || (fit - Mat3::identity()).norm() > 1e-6 {
+            if sb.norm() * ext > 1e-8 * (1.0 + scale * ext)
+                || (fit - Mat3::identity()).norm() > 1e-6
+            {
                 return Err(Error::new(format!(
                     "terms[{t}]: fit weights must satisfy Σ b = 0 and Σ x̄ bᵀ = I on the rest \
                      positions of group {} (|Σ b| = {:.3e}, |Σ x̄ bᵀ − I| = {:.3e})",
@@ -230,6 +245,26 @@ impl Affine {
             }
         }
         out.pt_off = count;
+        let ng = groups.len();
+        let mut gc = vec![0usize; ng + 1];
+        for t in 0..nt {
+            if out.kind[t] == AffineKind::Rotation {
+                gc[out.group[t] as usize + 1] += 1;
+            }
+        }
+        for k in 0..ng {
+            gc[k + 1] += gc[k];
+        }
+        let mut gfill = gc.clone();
+        out.gt = vec![0; gc[ng]];
+        for t in 0..nt {
+            if out.kind[t] == AffineKind::Rotation {
+                let k = out.group[t] as usize;
+                out.gt[gfill[k]] = t as u32;
+                gfill[k] += 1;
+            }
+        }
+        out.gt_off = gc;
         out.f = vec![Mat3::identity(); nt];
         out.f_pin = vec![Mat3::zeros(); nt];
         out.p = vec![Mat3::zeros(); nt];
@@ -246,9 +281,39 @@ impl Affine {
         self.version = v;
     }
 
-    /// Local step: fits and projections of every term for positions `x`.
-    pub(crate) fn project(&mut self, groups: &Groups, particles: &Particles) {
-        let (gr, kind, metric, b_off, b) = (&self.group, &self.kind, &self.metric, &self.b_off, &self.b);
+    /// Σ F_t N_t / k over the rotation terms of group `k` (stiffness `kk`): what the terms add
+    /// to the group's moment matrix, so that the frame rotation minimises springs and terms
+    /// together (maximises tr(Rᵀ(k A_pq + Σ F N))).
+    #[inline]
+    pub(crate) fn frame_extra(
+        &self,
+        offsets: &[usize],
+        members: &[u32],
+        k: usize,
+        x: &[Vec3],
+        kk: Real,
+    ) -> Mat3 {
+        let mut a = Mat3::zeros();
+        if self.gt_off.is_empty() {
+            return a;
+        }
+        for &t in &self.gt[self.gt_off[k]..self.gt_off[k + 1]] {
+            let t = t as usize;
+            let mut f = Mat3::zeros();
+            let g = self.group[t] as usize;
+            for (j, mm) in (offsets[g]..offsets[g + 1]).enumerate() {
+                f += x[members[mm] as usize] * self.b[self.b_off[t] + j].transpose();
+            }
+            a += f * self.metric[t];
+        }
+        a / kk
+    }
+
+    /// Local step: fits and projections of every term for positions `x`; rotation terms take
+    /// the frame rotation `rots` of their group (computed with [`Affine::frame_extra`]).
+    pub(crate) fn project(&mut self, groups: &Groups, particles: &Particles, rots: &[Mat3]) {
+        let (gr, kind, metric, b_off, b) =
+            (&self.group, &self.kind, &self.metric, &self.b_off, &self.b);
         let x = &particles.x;
         let pinned = &particles.pinned;
         self.f
@@ -273,8 +338,9 @@ impl Affine {
                 let n = metric[t];
                 match kind[t] {
                     AffineKind::Rotation => {
-                        best_rotation(&(ff * n), q);
-                        let r = rot(q);
+                        // The group's own frame: virtual members tied to it by springs. A
+                        // term-local rotation would absorb the shear of a rank-deficient N.
+                        let r = rots[gr[t] as usize];
                         *p = r * n;
                         let d = ff - r;
                         *e = 0.5 * (d * n * d.transpose()).trace();
@@ -354,7 +420,11 @@ impl Affine {
                 let ia = groups.members[ma] as usize;
                 for (jb, mb) in r.clone().enumerate() {
                     if ja != jb {
-                        add(ia, groups.members[mb] as usize, self.b[self.b_off[t] + jb].dot(&nb));
+                        add(
+                            ia,
+                            groups.members[mb] as usize,
+                            self.b[self.b_off[t] + jb].dot(&nb),
+                        );
                     }
                 }
             }

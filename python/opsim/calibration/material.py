@@ -42,32 +42,36 @@ def _load_corrections() -> dict:
         return {}
 
 
-#: Identified correction factors by stencil size and surface mode (written by the calibration
-#: study, ``docs/calibration.md``): {"27/full": {"c_mu": [[across, value], ...], ...}, ...}.
+#: Identified correction factors by stencil size and surface mode, written by the calibration
+#: study (``opsim calibrate --identify``, ``docs/calibration.md``):
+#: {"27/full": [{"across": 4, "nu": 0.25, "c_mu": ..., "c_lam": ...}, ...], ...}.
 CORRECTIONS = _load_corrections()
 
 
 def correction_for(members: int, surface: str, across: float | None, nu: float) -> tuple:
-    """(c_μ, c_λ) for a stencil of ``members`` and a body ``across`` particles thick
-    (interpolated in 1/across² over the measured resolutions; 1 where nothing was measured)."""
-    entry = CORRECTIONS.get(f"{members}/{surface}")
-    if not entry or across is None:
+    """(c_μ, c_λ) for a stencil of ``members`` and a body ``across`` particles thick: linear
+    in ν between the identified Poisson ratios, then linear in 1/across² between the
+    identified resolutions (clamped at the ends); (1, 1) where nothing was identified."""
+    rows = CORRECTIONS.get(f"{members}/{surface}") or []
+    if not rows or across is None:
         return 1.0, 1.0
-
-    def interp(rows):
-        if not rows:
-            return 1.0
-        rows = sorted(rows)
-        a = np.array([r[0] for r in rows], float)
-        v = np.array([r[1] for r in rows], float)
-        x = 1.0 / max(float(across), 1.0) ** 2
-        xs = 1.0 / a**2
-        order = np.argsort(xs)
-        return float(np.interp(x, xs[order], v[order]))
-
-    c_mu = interp(entry.get("c_mu", []))
-    c_lam = interp(entry.get("c_lam", [])) if nu > 0 else 1.0
-    return c_mu, c_lam
+    by_across: dict = {}
+    for r in rows:
+        by_across.setdefault(float(r["across"]), []).append(r)
+    pts = []
+    for a, rs in sorted(by_across.items()):
+        rs = sorted(rs, key=lambda r: r["nu"])
+        nus = np.array([r["nu"] for r in rs], float)
+        cm = float(np.interp(nu, nus, [r["c_mu"] for r in rs]))
+        lam_rows = [r for r in rs if r["nu"] > 0]
+        cl = (float(np.interp(nu, [r["nu"] for r in lam_rows], [r["c_lam"] for r in lam_rows]))
+              if lam_rows and nu > 0 else 1.0)
+        pts.append((1.0 / a**2, cm, cl))
+    pts.sort()
+    xs = np.array([p[0] for p in pts])
+    x = 1.0 / max(float(across), 1.0) ** 2
+    return (float(np.interp(x, xs, [p[1] for p in pts])),
+            float(np.interp(x, xs, [p[2] for p in pts])))
 
 
 @dataclass(frozen=True)

@@ -263,7 +263,7 @@ def solve_linear(K: np.ndarray, f: np.ndarray, pinned: np.ndarray) -> np.ndarray
     n = pinned.size
     free = np.repeat(~pinned, 3)
     u = np.zeros(3 * n)
-    Kf = sp.csc_matrix(K[np.ix_(free, free)])
+    Kf = K.tocsc()[free][:, free] if sp.issparse(K) else sp.csc_matrix(K[np.ix_(free, free)])
     u[free] = spl.spsolve(Kf, f.ravel()[free])
     return u.reshape(n, 3)
 
