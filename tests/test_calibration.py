@@ -158,8 +158,14 @@ def test_identification_recovers_known_factors():
 def test_calibrated_material_matches_fem(tmp_path):
     """OP through opsim.Material (identified corrections) against quadratic FEM on the same
     solid: bending deflection and frequency within 5 %, ν_eff within 0.05."""
-    case = {"E": 2e5, "nu": 0.25, "density": 1000.0, "counts": [18, 3, 3], "spacing": 0.01,
-            "fem_resolution": 4}
+    case = {
+        "E": 2e5,
+        "nu": 0.25,
+        "density": 1000.0,
+        "counts": [18, 3, 3],
+        "spacing": 0.01,
+        "fem_resolution": 4,
+    }
     r = evaluate_case(case, cache_dir=str(tmp_path))
     e = r["error"]
     assert abs(e["gravity_deflection"]) < 0.05
@@ -167,8 +173,9 @@ def test_calibrated_material_matches_fem(tmp_path):
     assert abs(e["tip_deflection"]) < 0.10
     assert abs(r["nu_target_error"]) < 0.05
     # the FEM results came from the cache the second time, unchanged
-    again = fem_measurements(SPEC.__class__((18, 3, 3), 0.01), 2e5, 0.25, 1000.0,
-                             resolution=4, cache_dir=str(tmp_path))
+    again = fem_measurements(
+        SPEC.__class__((18, 3, 3), 0.01), 2e5, 0.25, 1000.0, resolution=4, cache_dir=str(tmp_path)
+    )
     assert again["gravity_deflection"] == r["fem"]["gravity_deflection"]
 
 
@@ -179,8 +186,7 @@ def test_physical_stiffness_does_not_depend_on_iterations_or_dt():
     tip = SPEC.layer(-1)
 
     def sag(iterations, dt):
-        w, _ = ms.build_world(SPEC, mat, gravity=9.81, dt=dt, iterations=iterations,
-                              damping=8.0)
+        w, _ = ms.build_world(SPEC, mat, gravity=9.81, dt=dt, iterations=iterations, damping=8.0)
         x0 = w.positions
         w.step(int(round(2.5 / dt)))
         return float(-(w.positions - x0)[tip, 2].mean())
@@ -196,9 +202,14 @@ def test_physical_stiffness_does_not_depend_on_iterations_or_dt():
 
 @pytest.mark.parametrize(
     "kw, match",
-    [({"E": 0.0}, "E: Young"), ({"E": -1.0}, "E: Young"), ({"E": 1e5, "nu": 0.5}, "nu:"),
-     ({"E": 1e5, "nu": -1.0}, "nu:"), ({"E": float("nan")}, "E: must be finite"),
-     ({"E": 1e5, "density": 0.0}, "density")],
+    [
+        ({"E": 0.0}, "E: Young"),
+        ({"E": -1.0}, "E: Young"),
+        ({"E": 1e5, "nu": 0.5}, "nu:"),
+        ({"E": 1e5, "nu": -1.0}, "nu:"),
+        ({"E": float("nan")}, "E: must be finite"),
+        ({"E": 1e5, "density": 0.0}, "density"),
+    ],
 )
 def test_material_rejects_bad_constants(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -213,7 +224,25 @@ def test_too_coarse_resolution_is_an_error():
 
 
 def test_errors_helper():
-    e = errors({"gravity_deflection": 1.1, "nu_eff": 0.27}, {"gravity_deflection": 1.0,
-                                                           "nu_eff": 0.25})
+    e = errors(
+        {"gravity_deflection": 1.1, "nu_eff": 0.27}, {"gravity_deflection": 1.0, "nu_eff": 0.25}
+    )
     assert e["gravity_deflection"] == pytest.approx(0.1)
     assert e["nu_eff"] == pytest.approx(0.02)
+
+
+def test_gradient_with_affine_terms_matches_finite_differences():
+    """The surface completion and the volume term share the frame rotation, so the analytic
+    gradient (envelope theorem at the frames' joint equilibrium) is the energy's derivative."""
+    w, _ = _free_world(opsim.Material(1e5, 0.3, 1000.0, corrections=(1, 1)), counts=(4, 3, 3))
+    rng = np.random.default_rng(7)
+    x = w.rest_positions + 2e-3 * rng.standard_normal((w.num_particles, 3))
+    w.positions = x
+    _, g = w.energy_gradient()
+    d = rng.standard_normal(x.shape)
+    eps = 1e-7
+    w.positions = x + eps * d
+    ep = w.energy()
+    w.positions = x - eps * d
+    em = w.energy()
+    assert (ep - em) / (2 * eps) == pytest.approx(np.sum(g * d), rel=1e-6)

@@ -144,6 +144,129 @@ def test_beta_and_mode_rebuild_the_world_keeping_the_state(sim):
     assert np.all(np.isfinite(sim.world.positions))
 
 
+def _body(sim, name):
+    return next(r for r in sim.material_status()["bodies"] if r["name"] == name)
+
+
+def test_material_mode_sets_alpha_from_e(sim):
+    from opsim.calibration.plain_op import effective_modulus
+
+    w = sim.world
+    n, dt = w.iterations, w.dt
+    assert _body(sim, "box")["material"] is False  # α mode: nothing takes the material
+    sim.set_param("E", 2e3)  # stored, not applied in α mode
+    assert np.allclose(sim.world.alpha, [1.0] * 64 + [0.5] * 8)
+    sim.set_param("stiffness_from", "material")
+    box, softer = _body(sim, "box"), _body(sim, "softer")
+    # The 4-particle box takes the material, as point particles; the 2-across one keeps α.
+    assert box["material"] and box["point_particles"] and box["error"] is None
+    assert not softer["material"] and "needs >= 3" in softer["reason"]
+    assert softer["alpha"] == pytest.approx(0.5)
+    h = sim.scene.handles[0]
+    assert not h.body.oriented and sim.scene.handles[1].body.oriented
+    a_soft = box["alpha"]
+    assert box["E"] == pytest.approx(2e3, rel=1e-9) and 0 < a_soft < 1
+    opts = dict(spacing=0.1, dt=dt, iterations=n, density=1000.0, across=4.0)
+    assert effective_modulus(a_soft, **opts) == pytest.approx(2e3, rel=1e-6)
+    sim.set_param("E", 8e3)  # stiffer material: larger α, in proportion
+    assert _body(sim, "box")["alpha"] == pytest.approx(4 * a_soft, rel=1e-9)
+    assert np.allclose(sim.world.alpha[h.slice], 4 * a_soft)
+    # dt and iterations change plain OP's modulus: α follows to keep E.
+    sim.set_param("iterations", 2 * n)
+    assert _body(sim, "box")["alpha"] == pytest.approx(2 * a_soft, rel=1e-9)
+    # The α slider now only sets the bodies without a material.
+    sim.set_param("alpha", 0.3)
+    assert _body(sim, "softer")["alpha"] == pytest.approx(0.3)
+    assert _body(sim, "box")["alpha"] == pytest.approx(2 * a_soft, rel=1e-9)
+    sim.step(5)
+    assert np.all(np.isfinite(sim.world.positions))
+
+
+def test_unreachable_e_keeps_the_last_parameters(sim):
+    sim.set_param("stiffness_from", "material")
+    sim.set_param("E", 5e3)
+    before = sim.world.alpha.copy()
+    sim.set_param("E", 1e9)  # far beyond α = 1 at this n and dt: no exception
+    status = sim.material_status()
+    box = _body(sim, "box")
+    assert box["error"] and "needs alpha" in box["error"] and "iterations >=" in box["error"]
+    assert status["error"].startswith("box: E: 1e+09 Pa needs alpha")
+    assert box["E_set"] == 5e3 and box["E"] == pytest.approx(5e3)
+    assert np.array_equal(sim.world.alpha, before)
+    assert sim.params["E"] == 1e9 and sim.error is None
+    sim.step(10)
+    assert np.all(np.isfinite(sim.world.positions))
+    sim.set_param("E", 1e4)  # reachable again: applied, message gone
+    assert _body(sim, "box")["error"] is None and sim.material_status()["error"] is None
+    with pytest.raises(ValueError, match="E: must lie in"):
+        sim.set_param("E", -1.0)
+    with pytest.raises(ValueError, match="stiffness_from"):
+        sim.set_param("stiffness_from", "steel")
+
+
+def test_material_mode_survives_rebuilds_reset_and_back(sim):
+    alpha0 = sim.world.alpha.copy()
+    sim.step(10)
+    sim.set_param("E", 3e3)
+    sim.set_param("stiffness_from", "material")
+    a = _body(sim, "box")["alpha"]
+    sim.set_param("beta", 0.5)  # a rebuild keeps the point particles and their α
+    sim.set_param("mode", "linear")
+    assert not sim.scene.handles[0].body.oriented
+    assert sim.scene.handles[0].body.beta == 0.5
+    assert _body(sim, "box")["alpha"] == pytest.approx(a)
+    sim.reset()  # parameters changed since the scene loaded stay, material mode included
+    assert sim.params["stiffness_from"] == "material" and sim.params["E"] == 3e3
+    assert _body(sim, "box")["alpha"] == pytest.approx(a)
+    sim.set_param("point_particles", False)  # oriented bodies keep α then
+    box = _body(sim, "box")
+    assert not box["material"] and "oriented" in box["reason"]
+    assert sim.scene.handles[0].body.oriented
+    sim.set_param("point_particles", True)
+    sim.set_param("stiffness_from", "alpha")  # back: oriented particles, the scene's α
+    assert all(h.body.oriented for h in sim.scene.handles)
+    assert np.allclose(sim.world.alpha, alpha0)
+    sim.load(sim.scene_arg)  # a fresh load takes the scene's own parameters
+    assert sim.params["stiffness_from"] == "alpha"
+
+
+def test_material_mode_with_the_physical_integrator(sim):
+    sim.world.integrator = "physical"
+    sim.set_param("nu", 0.3)
+    sim.set_param("stiffness_from", "material")
+    status = sim.material_status()
+    assert status["integrator"] == "physical" and status["nu_applied"]
+    k = _body(sim, "box")["k"]
+    sim.set_param("E", 2 * sim.params["E"])
+    assert _body(sim, "box")["k"] == pytest.approx(2 * k, rel=1e-9)  # k ∝ μ ∝ E
+    sim.step(3)
+    assert np.all(np.isfinite(sim.world.positions))
+
+
+def test_material_controls_in_an_in_process_viewer(box_scene):
+    from opsim.viewer import Viewer
+
+    viewer = Viewer(box_scene, port=0)
+    try:
+        sim, r = viewer.sim, viewer.renderer
+        assert r.e_slider.disabled and r.nu_slider.disabled  # α mode
+        assert "apply in material mode to: box" in r.material_note.content
+        sim.set_param("stiffness_from", "material")
+        r._update_material_widgets()
+        assert not r.e_slider.disabled and r.nu_slider.disabled  # ν: plain OP has none
+        r._set_e(1e9, "slider")
+        assert r.e_number.value == 1e9
+        note = r.material_note.content
+        assert "box: ⚠ out of reach, keeps α" in note and "needs alpha" in note
+        assert "softer: keeps α = 0.5 (2 particle(s)" in note
+        r._set_e(2e3, "number")
+        assert r.e_slider.value == pytest.approx(np.log10(2e3), abs=0.01)
+        r.on_stats(sim, sim.stats())
+        assert "⚠" not in r.material_note.content and "box: α = " in r.material_note.content
+    finally:
+        viewer.close()
+
+
 def test_hold_moves_a_particle_and_release_restores_its_pin(sim):
     i = 3
     assert not sim.world.pinned[i]
@@ -311,6 +434,15 @@ def test_every_builtin_scene_loads_into_the_viewer():
             assert {f"skin{i}" for i in skins} <= set(r.nodes)
             assert (r._pin_handle is not None) == bool(w.pinned.any())
             assert np.all(np.isfinite(w.positions)), name
+            # Material mode: the lattice bodies take E, the others say why they keep α.
+            sim.set_param("stiffness_from", "material")
+            sim.step(2)
+            r.on_frame(sim)
+            r.on_stats(sim, sim.stats())
+            rows = sim.material_status()["bodies"]
+            assert all(row["material"] or row["reason"] for row in rows), name
+            assert all(row["name"] in r.material_note.content for row in rows), name
+            assert np.all(np.isfinite(sim.world.positions)), name
     finally:
         viewer.close()
 
@@ -556,6 +688,94 @@ def test_viewer_in_headless_chromium(tmp_path):
         _wait(lambda: server.state()["steps"] > n + 10, 10, "steps after the tab closed")
         final = server.state()
         assert final["finite"] and final["error"] is None and final["clients"] == 0
+        assert server.close() == 0, "".join(server.output)
+    finally:
+        server.close()
+
+
+def _slider_click(page, label: str, fraction: float) -> None:
+    """Click a viser slider's track at ``fraction`` of its width."""
+    lab = page.locator("label", has_text=label)
+    track = page.locator(f"[id='{lab.get_attribute('for')}']")
+    track.scroll_into_view_if_needed()
+    box = track.bounding_box()
+    page.mouse.click(box["x"] + fraction * box["width"], box["y"] + box["height"] / 2)
+
+
+def _choose(page, label: str, option: str) -> None:
+    """Pick ``option`` in a viser dropdown."""
+    lab = page.locator("label", has_text=label)
+    field = page.locator(f"[id='{lab.get_attribute('for')}']")
+    field.scroll_into_view_if_needed()
+    field.click()
+    page.get_by_role("option", name=option).click()
+
+
+@pytest.mark.timeout(180)
+def test_material_controls_in_headless_chromium(tmp_path):
+    """The Material folder in a real browser: material mode, the log-scale E slider makes the
+    bodies stiffer (α up), an E out of plain OP's reach is reported and the run goes on."""
+    chromium = _chromium()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.fail("playwright (Python) is missing: pip install -e '.[test]'")
+
+    def alphas(state):
+        return {r["name"]: r["alpha"] for r in state["material"]["bodies"] if r["material"]}
+
+    server = _Server(tmp_path)
+    try:
+        _wait(lambda: server.state()["steps"] > 0, 30, "the first steps")
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_FLAGS)
+            try:
+                page = browser.new_page(viewport={"width": 900, "height": 700})
+                page.goto(f"http://127.0.0.1:{server.port}", timeout=30_000)
+                page.wait_for_selector("canvas", timeout=30_000)
+                # Only the panel matters here: no software WebGL drawing to wait behind.
+                page.add_style_tag(
+                    content=".mantine-Notifications-root,canvas{display:none!important}"
+                )
+                _wait(lambda: server.state()["clients"] >= 1, 15, "the browser to connect")
+                assert server.state()["material"]["stiffness_from"] == "alpha"
+
+                _choose(page, "Stiffness from", "material (E, ν)")
+                _wait(lambda: alphas(server.state()), 15, "material mode to reach the simulation")
+                # log10 E on 3..7: 0.2 of the track is ~6.3 kPa, 0.4 is ~40 kPa (both within
+                # reach of plain OP at the default scene's n = 20, dt = 1/60 s).
+                _slider_click(page, "log₁₀ E (Pa)", 0.2)
+                soft = _wait(
+                    lambda: (s := server.state())["params"]["E"] < 1e4 and s, 10, "a low E"
+                )
+                _slider_click(page, "log₁₀ E (Pa)", 0.4)
+                stiff = _wait(
+                    lambda: (s := server.state())["params"]["E"] > 2e4 and s, 10, "a higher E"
+                )
+                assert 3e3 < soft["params"]["E"] < 1e4 < 2e4 < stiff["params"]["E"] < 6e4
+                a_soft, a_stiff = alphas(soft), alphas(stiff)
+                assert set(a_soft) == {"jelly bear", "cantilever"}  # both as point particles
+                for name in a_soft:  # stiffer material, stiffer bodies, α ∝ E in plain OP
+                    ratio = stiff["params"]["E"] / soft["params"]["E"]
+                    assert a_stiff[name] == pytest.approx(ratio * a_soft[name], rel=1e-6)
+                assert all(r["error"] is None for r in stiff["material"]["bodies"])
+                assert page.get_by_text("cantilever: α = ").is_visible()
+
+                # Far right (~8 MPa): beyond α = 1. The panel says so; α and the run go on.
+                _slider_click(page, "log₁₀ E (Pa)", 0.95)
+                out = _wait(
+                    lambda: (s := server.state())["material"]["error"] and s, 10, "the message"
+                )
+                assert "needs alpha" in out["material"]["error"]
+                assert alphas(out) == pytest.approx(a_stiff)  # the last valid parameters
+                page.get_by_text("out of reach, keeps α").first.wait_for(timeout=10_000)
+                n = out["steps"]
+                _wait(lambda: server.state()["steps"] > n + 20, 10, "steps after the message")
+                final = server.state()
+                assert final["playing"] and final["finite"] and final["error"] is None
+                page.close()
+            finally:
+                browser.close()
         assert server.close() == 0, "".join(server.output)
     finally:
         server.close()

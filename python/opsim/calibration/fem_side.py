@@ -46,8 +46,7 @@ def _probe(sol, points: np.ndarray) -> np.ndarray:
     return (P @ sol.u).reshape(3, -1).T
 
 
-def _compute(spec: Specimen, E: float, nu: float, density: float, resolution: int,
-             which) -> dict:
+def _compute(spec: Specimen, E: float, nu: float, density: float, resolution: int, which) -> dict:
     from .. import fem
 
     x = spec.positions()
@@ -57,8 +56,9 @@ def _compute(spec: Specimen, E: float, nu: float, density: float, resolution: in
     if "gravity_deflection" in which or "frequency_hz" in which:
         t0 = time.perf_counter()
         modes = 6 if "frequency_hz" in which else 0
-        r = fem.cantilever(E=E, nu=nu, density=density, load="gravity", gravity=LOADS["g"],
-                           domain=dom, modes=modes)
+        r = fem.cantilever(
+            E=E, nu=nu, density=density, load="gravity", gravity=LOADS["g"], domain=dom, modes=modes
+        )
         u = _probe(r.solution, x[tip])
         out["gravity_deflection"] = float(-u[:, 2].mean())
         if modes:
@@ -83,8 +83,14 @@ def _compute(spec: Specimen, E: float, nu: float, density: float, resolution: in
     if "E_eff" in which or "nu_eff" in which:
         t0 = time.perf_counter()
         eps = LOADS["strain"]
-        r = fem.stretch(E=E, nu=nu, density=density, strain=eps, ends="clamped",
-                        domain=spec.fem_domain("stretch", resolution))
+        r = fem.stretch(
+            E=E,
+            nu=nu,
+            density=density,
+            strain=eps,
+            ends="clamped",
+            domain=spec.fem_domain("stretch", resolution),
+        )
         inner = ~(spec.layer(0) | spec.layer(-1))
         u = _probe(r.solution, x[inner])
         ex, ey, ez = lateral_strains(x[inner], u)
@@ -96,20 +102,34 @@ def _compute(spec: Specimen, E: float, nu: float, density: float, resolution: in
     return out
 
 
-ALL = ("gravity_deflection", "tip_deflection", "twist_rotation", "E_eff", "nu_eff",
-       "frequency_hz")
+ALL = ("gravity_deflection", "tip_deflection", "twist_rotation", "E_eff", "nu_eff", "frequency_hz")
 
 
-def fem_measurements(spec: Specimen, E: float, nu: float, density: float, *,
-                     resolution: int | None = None, which=ALL, cache_dir=None) -> dict:
+def fem_measurements(
+    spec: Specimen,
+    E: float,
+    nu: float,
+    density: float,
+    *,
+    resolution: int | None = None,
+    which=ALL,
+    cache_dir=None,
+) -> dict:
     """The FEM measurements of ``spec`` (see the module docstring), from the disk cache when
     this exact computation was done before (``cache_dir``: None = the default cache,
     False = no cache)."""
     res = fem_resolution(spec, resolution)
     which = tuple(sorted(which))
-    key = {"kind": "opsim.calibration.fem/1", "spec": spec.to_dict(), "E": float(E),
-           "nu": float(nu), "density": float(density), "resolution": res, "which": list(which),
-           "loads": LOADS}
+    key = {
+        "kind": "opsim.calibration.fem/1",
+        "spec": spec.to_dict(),
+        "E": float(E),
+        "nu": float(nu),
+        "density": float(density),
+        "resolution": res,
+        "which": list(which),
+        "loads": LOADS,
+    }
     if cache_dir is False:
         return _compute(spec, E, nu, density, res, which)
     from .cache import DiskCache

@@ -173,8 +173,14 @@ def centre_fit_weights(p: np.ndarray, m: np.ndarray) -> np.ndarray | None:
     base = np.column_stack(cols) * np.sqrt(w)[:, None]
     if np.linalg.matrix_rank(base, tol=1e-8 * np.linalg.norm(base)) < 4:
         return None
-    quad = [u[:, 0] ** 2, u[:, 1] ** 2, u[:, 2] ** 2, u[:, 0] * u[:, 1], u[:, 1] * u[:, 2],
-            u[:, 2] * u[:, 0]]
+    quad = [
+        u[:, 0] ** 2,
+        u[:, 1] ** 2,
+        u[:, 2] ** 2,
+        u[:, 0] * u[:, 1],
+        u[:, 1] * u[:, 2],
+        u[:, 2] * u[:, 0],
+    ]
     for c in quad:
         trial = np.column_stack(cols + [c]) * np.sqrt(w)[:, None]
         sv = np.linalg.svd(trial, compute_uv=False)

@@ -45,10 +45,18 @@ class Identification:
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"c_mu": self.c_mu, "c_lam": self.c_lam, "measurements": list(self.measurements),
-                "op": _clean(self.op), "fem": _clean(self.fem), "residuals": self.residuals,
-                "sensitivity": self.sensitivity, "evaluations": self.evaluations,
-                "converged": self.converged, **self.extra}
+        return {
+            "c_mu": self.c_mu,
+            "c_lam": self.c_lam,
+            "measurements": list(self.measurements),
+            "op": _clean(self.op),
+            "fem": _clean(self.fem),
+            "residuals": self.residuals,
+            "sensitivity": self.sensitivity,
+            "evaluations": self.evaluations,
+            "converged": self.converged,
+            **self.extra,
+        }
 
 
 def _clean(d: dict) -> dict:
@@ -69,10 +77,19 @@ def residuals(op: dict, ref: dict, names) -> np.ndarray:
     return np.asarray(r)
 
 
-def identify(spec: Specimen, E: float, nu: float, density: float = 1000.0, *,
-             measurements=DEFAULT_FIT, surface: str = "auto", reference: dict | None = None,
-             fem_resolution: int | None = None, cache_dir=None, start=(1.0, 1.0)
-             ) -> Identification:
+def identify(
+    spec: Specimen,
+    E: float,
+    nu: float,
+    density: float = 1000.0,
+    *,
+    measurements=DEFAULT_FIT,
+    surface: str = "auto",
+    reference: dict | None = None,
+    fem_resolution: int | None = None,
+    cache_dir=None,
+    start=(1.0, 1.0),
+) -> Identification:
     """Identify (c_μ, c_λ) for ``spec`` and the target material against FEM (or against the
     measurements ``reference`` given: e.g. a synthetic target with a known answer).
     With ν = 0 only c_μ is identified (λ = 0)."""
@@ -83,8 +100,9 @@ def identify(spec: Specimen, E: float, nu: float, density: float = 1000.0, *,
     if not names:
         raise ValueError("measurements: need at least one")
     if reference is None:
-        reference = fem_measurements(spec, E, nu, density, resolution=fem_resolution,
-                                     cache_dir=cache_dir)  # all: shared with evaluations
+        reference = fem_measurements(
+            spec, E, nu, density, resolution=fem_resolution, cache_dir=cache_dir
+        )  # all: shared with evaluations
     free_lam = nu > 0
     cache: dict = {}
 
@@ -101,14 +119,18 @@ def identify(spec: Specimen, E: float, nu: float, density: float = 1000.0, *,
         return residuals(evaluate(logc), reference, names)
 
     x0 = np.log(np.asarray(start, float))[: 2 if free_lam else 1]
-    sol = least_squares(fun, x0, method="trf", diff_step=1e-4, xtol=1e-10, ftol=1e-12,
-                        gtol=1e-12, max_nfev=60)
+    sol = least_squares(
+        fun, x0, method="trf", diff_step=1e-4, xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=60
+    )
     c_mu = float(np.exp(sol.x[0]))
     c_lam = float(np.exp(sol.x[1])) if free_lam else 1.0
     op = evaluate(sol.x)
     J = sol.jac
-    sens = {n: {"c_mu": float(J[j, 0]), **({"c_lam": float(J[j, 1])} if free_lam else {})}
-            for j, n in enumerate(names)}
+    sens = {
+        n: {"c_mu": float(J[j, 0]), **({"c_lam": float(J[j, 1])} if free_lam else {})}
+        for j, n in enumerate(names)
+    }
     res = dict(zip(names, map(float, sol.fun)))
-    return Identification(c_mu, c_lam, names, op, dict(reference), res, sens, len(cache),
-                          bool(sol.success))
+    return Identification(
+        c_mu, c_lam, names, op, dict(reference), res, sens, len(cache), bool(sol.success)
+    )

@@ -64,14 +64,19 @@ def correction_for(members: int, surface: str, across: float | None, nu: float) 
         nus = np.array([r["nu"] for r in rs], float)
         cm = float(np.interp(nu, nus, [r["c_mu"] for r in rs]))
         lam_rows = [r for r in rs if r["nu"] > 0]
-        cl = (float(np.interp(nu, [r["nu"] for r in lam_rows], [r["c_lam"] for r in lam_rows]))
-              if lam_rows and nu > 0 else 1.0)
+        cl = (
+            float(np.interp(nu, [r["nu"] for r in lam_rows], [r["c_lam"] for r in lam_rows]))
+            if lam_rows and nu > 0
+            else 1.0
+        )
         pts.append((1.0 / a**2, cm, cl))
     pts.sort()
     xs = np.array([p[0] for p in pts])
     x = 1.0 / max(float(across), 1.0) ** 2
-    return (float(np.interp(x, xs, [p[1] for p in pts])),
-            float(np.interp(x, xs, [p[2] for p in pts])))
+    return (
+        float(np.interp(x, xs, [p[1] for p in pts])),
+        float(np.interp(x, xs, [p[2] for p in pts])),
+    )
 
 
 @dataclass(frozen=True)
@@ -184,16 +189,31 @@ class Material:
         return PhysicalParameters(k, c_lam * lam, surface, J, members, across, c_mu, c_lam)
 
     # --- bodies -------------------------------------------------------------------------
-    def body_box(self, size=(1.0, 1.0, 1.0), *, spacing: float = 0.1, counts=None,
-                 origin=(0.0, 0.0, 0.0), group_radius: float | None = None, **options):
+    def body_box(
+        self,
+        size=(1.0, 1.0, 1.0),
+        *,
+        spacing: float = 0.1,
+        counts=None,
+        origin=(0.0, 0.0, 0.0),
+        group_radius: float | None = None,
+        **options,
+    ):
         """:meth:`opsim.Body.box` with this material's density, point particles
         (``oriented=False``: the calibration is for them) and the material attached, so that
         :meth:`opsim.World.add_body` configures the solver (:meth:`configure`)."""
         from ..body import Body
 
         options.setdefault("oriented", False)
-        body = Body.box(size, spacing=spacing, counts=counts, origin=origin,
-                        density=self.density, group_radius=group_radius, **options)
+        body = Body.box(
+            size,
+            spacing=spacing,
+            counts=counts,
+            origin=origin,
+            density=self.density,
+            group_radius=group_radius,
+            **options,
+        )
         return self.attach(body, group_radius=group_radius)
 
     def attach(self, body, group_radius: float | None = None):
@@ -224,8 +244,15 @@ class Material:
         if world.integrator != "physical":
             from .plain_op import alpha_for
 
-            alpha, info = alpha_for(self.E, spacing=h, dt=world.dt, iterations=world.iterations,
-                                    group_radius=radius, density=self.density, across=across)
+            alpha, info = alpha_for(
+                self.E,
+                spacing=h,
+                dt=world.dt,
+                iterations=world.iterations,
+                group_radius=radius,
+                density=self.density,
+                across=across,
+            )
             a = world.alpha
             a[handle.slice] = alpha
             world.alpha = a
@@ -238,8 +265,11 @@ class Material:
         reg[handle.index] = terms
         _apply_terms(world, reg)
         out = p.to_dict()
-        out.update(affine_terms=len(terms["groups"]), flat_groups=terms["flat_groups"],
-                   integrator="physical")
+        out.update(
+            affine_terms=len(terms["groups"]),
+            flat_groups=terms["flat_groups"],
+            integrator="physical",
+        )
         return out
 
 
@@ -247,11 +277,14 @@ def _apply_terms(world, reg: dict) -> None:
     items = [reg[i] for i in sorted(reg)]
     groups = np.concatenate([t["groups"] for t in items]) if items else np.zeros(0, np.int64)
     kinds = [s for t in items for s in t["kinds"]]
-    metrics = (np.concatenate([t["metrics"] for t in items]) if items
-               else np.zeros((0, 3, 3)))
+    metrics = np.concatenate([t["metrics"] for t in items]) if items else np.zeros((0, 3, 3))
     b = np.concatenate([t["b"] for t in items]) if items else np.zeros((0, 3))
-    world._w.set_affine_terms([int(g) for g in groups], kinds,
-                              np.ascontiguousarray(metrics, float), np.ascontiguousarray(b, float))
+    world._w.set_affine_terms(
+        [int(g) for g in groups],
+        kinds,
+        np.ascontiguousarray(metrics, float),
+        np.ascontiguousarray(b, float),
+    )
 
 
 def _radius_from_stencil(members: int, h: float) -> float:

@@ -177,8 +177,16 @@ def tip_rotation(x, u) -> float:
 
 
 # ------------------------------------------------------------------ worlds
-def build_world(spec, material=None, *, params=None, pin_tip: bool = False, gravity=0.0,
-                integrator: str = "physical", **world_options):
+def build_world(
+    spec,
+    material=None,
+    *,
+    params=None,
+    pin_tip: bool = False,
+    gravity=0.0,
+    integrator: str = "physical",
+    **world_options,
+):
     """World with the specimen's bar, first layer pinned (and the last with ``pin_tip``).
 
     Either ``material`` (an :class:`opsim.Material`, configured on add) or ``params``: a dict
@@ -191,8 +199,13 @@ def build_world(spec, material=None, *, params=None, pin_tip: bool = False, grav
 
     density = material.density if material is not None else float(params.get("density", 1000))
     h = spec.spacing
-    body = Body.box(counts=spec.counts, spacing=h, density=density,
-                    group_radius=spec.group_radius, oriented=False)
+    body = Body.box(
+        counts=spec.counts,
+        spacing=h,
+        density=density,
+        group_radius=spec.group_radius,
+        oriented=False,
+    )
     pins = spec.layer(0) | (spec.layer(-1) if pin_tip else False)
     body.pin(pins)
     world = World(integrator=integrator, gravity=(0.0, 0.0, -float(gravity)), **world_options)
@@ -210,8 +223,9 @@ def build_world(spec, material=None, *, params=None, pin_tip: bool = False, grav
         J = fm.interior_moment(spec.group_radius, h, density * h**3)
         terms = fm.affine_terms(geom, k, J, lam, density, surface)
         if len(terms["groups"]):
-            world._w.set_affine_terms([int(g) for g in terms["groups"]], terms["kinds"],
-                                      terms["metrics"], terms["b"])
+            world._w.set_affine_terms(
+                [int(g) for g in terms["groups"]], terms["kinds"], terms["metrics"], terms["b"]
+            )
     return world, handle
 
 
@@ -230,8 +244,14 @@ def static_gravity(world, spec, g: float) -> dict:
     d = float(-u[tip, 2].mean())
     world.positions = x0
     world.gravity = (0.0, 0.0, 0.0)
-    return {"deflection": d, "compliance": d / g, "iterations": r.iterations,
-            "residual": r.residual, "seconds": dt, "u": u}
+    return {
+        "deflection": d,
+        "compliance": d / g,
+        "iterations": r.iterations,
+        "residual": r.residual,
+        "seconds": dt,
+        "u": u,
+    }
 
 
 def linear_stiffness(world, eps: float | None = None) -> np.ndarray:
@@ -329,8 +349,14 @@ def stretch(world, spec, strain: float = 1e-4) -> dict:
     force = float(grad[tip, 0].sum())  # force the springs pull the tip back with
     ex, ey, ez = lateral_strains(x0, u)
     world.positions = x0
-    return {"E_eff": force / (area * strain), "nu_eff": -(ey + ez) / (2 * ex),
-            "strains": (ex, ey, ez), "iterations": r.iterations, "seconds": dt, "u": u}
+    return {
+        "E_eff": force / (area * strain),
+        "nu_eff": -(ey + ez) / (2 * ex),
+        "strains": (ex, ey, ez),
+        "iterations": r.iterations,
+        "seconds": dt,
+        "u": u,
+    }
 
 
 def modal_frequency(K, world, spec, modes: int = 6) -> dict:
@@ -343,14 +369,25 @@ def modal_frequency(K, world, spec, modes: int = 6) -> dict:
     Mf = np.repeat(m[~pinned], 3)
     w2, V = sla.eigh(Kf, np.diag(Mf), subset_by_index=[0, min(modes, Kf.shape[0]) - 1])
     f = np.sqrt(np.maximum(w2, 0)) / (2 * np.pi)
-    zfrac = [float(np.sum(Mf[2::3] * V[2::3, j] ** 2) / np.sum(Mf * V[:, j] ** 2))
-             for j in range(V.shape[1])]
+    zfrac = [
+        float(np.sum(Mf[2::3] * V[2::3, j] ** 2) / np.sum(Mf * V[:, j] ** 2))
+        for j in range(V.shape[1])
+    ]
     jz = next((j for j, z in enumerate(zfrac) if z > 0.5), 0)
     return {"frequencies_hz": f.tolist(), "z_fraction": zfrac, "bending_z_hz": float(f[jz])}
 
 
-def free_vibration(world, spec, *, g: float, f_guess: float, steps_per_period: int = 64,
-                   periods: float = 6.0, iterations: int = 20, dt: float | None = None) -> dict:
+def free_vibration(
+    world,
+    spec,
+    *,
+    g: float,
+    f_guess: float,
+    steps_per_period: int = 64,
+    periods: float = 6.0,
+    iterations: int = 20,
+    dt: float | None = None,
+) -> dict:
     """Release the bar from its static deflection under g and let the physical integrator
     run freely (no gravity, no damping); the tip's z(t) gives the frequency."""
     x0 = world.positions
@@ -376,8 +413,16 @@ def free_vibration(world, spec, *, g: float, f_guess: float, steps_per_period: i
     est = estimate_frequency(t, z)
     world.positions = x0
     world.velocities = np.zeros_like(x0)
-    return {"f_discrete": est.f, "f_model": implicit_euler_frequency(est.f, dt),
-            "decay": est.decay, "f_fft": est.f_fft, "f_zero": est.f_zero, "dt": dt,
-            "steps": n, "seconds": secs, "predicted_decay":
-            float(np.log(1 + (2 * np.pi * implicit_euler_frequency(est.f, dt) * dt) ** 2)
-                  / (2 * dt))}
+    return {
+        "f_discrete": est.f,
+        "f_model": implicit_euler_frequency(est.f, dt),
+        "decay": est.decay,
+        "f_fft": est.f_fft,
+        "f_zero": est.f_zero,
+        "dt": dt,
+        "steps": n,
+        "seconds": secs,
+        "predicted_decay": float(
+            np.log(1 + (2 * np.pi * implicit_euler_frequency(est.f, dt) * dt) ** 2) / (2 * dt)
+        ),
+    }

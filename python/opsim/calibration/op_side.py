@@ -65,8 +65,9 @@ def sparse_stiffness(world, spacing: float, group_radius: float, eps: float | No
                 cols.append(3 * owner[ok] + c)
                 vals.append(d[touched[ok], r3])
     world.positions = x0
-    K = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(3 * n, 3 * n))
+    K = sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 3 * n)
+    )
     K = 0.5 * (K + K.T)
     K.data[np.abs(K.data) < 1e-12 * np.abs(K.data).max()] = 0.0
     K.eliminate_zeros()
@@ -97,8 +98,9 @@ def _full_stiffness(world, spacing, group_radius):
         world.pinned = pinned
 
 
-def op_measurements(spec: Specimen, material, *, which=ALL, engine_static: bool = True,
-                    integrator_options=None) -> dict:
+def op_measurements(
+    spec: Specimen, material, *, which=ALL, engine_static: bool = True, integrator_options=None
+) -> dict:
     """The measurements of :mod:`.fem_side` on OP bodies built with ``material``
     (an :class:`opsim.Material`)."""
     opts = dict(integrator_options or {})
@@ -112,8 +114,10 @@ def op_measurements(spec: Specimen, material, *, which=ALL, engine_static: bool 
     if need_k or need_g:
         t0 = time.perf_counter()
         world, handle = ms.build_world(spec, material, **opts)
-        out["configured"] = {"k": float(np.asarray(world.stiffness)[handle.group_start]),
-                             "affine_terms": int(world._w.affine_term_count)}
+        out["configured"] = {
+            "k": float(np.asarray(world.stiffness)[handle.group_start]),
+            "affine_terms": int(world._w.affine_term_count),
+        }
         out["seconds"]["build"] = time.perf_counter() - t0
         m = np.asarray(world.masses)
         pinned = np.asarray(world.pinned, bool)
@@ -166,6 +170,12 @@ def _bending_frequency(K, m, pinned) -> float:
     free = np.repeat(~pinned, 3)
     Kf = K.tocsc()[free][:, free]
     Mf = np.repeat(m[~pinned], 3)
-    w2 = spl.eigsh(Kf, k=min(4, Kf.shape[0] - 2), M=sp.diags(Mf), sigma=0.0, which="LM",
-                   return_eigenvectors=False)
+    w2 = spl.eigsh(
+        Kf,
+        k=min(4, Kf.shape[0] - 2),
+        M=sp.diags(Mf),
+        sigma=0.0,
+        which="LM",
+        return_eigenvectors=False,
+    )
     return float(np.sqrt(max(float(np.min(w2)), 0.0)) / (2 * np.pi))

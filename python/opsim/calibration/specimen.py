@@ -119,11 +119,13 @@ class Specimen:
         nx, ny, nz = self.counts
         res = max(4, min(ny, nz)) if resolution is None else int(resolution)
         if kind == "cantilever":
-            return BoxDomain((nx - 0.5) * h, ny * h, nz * h, resolution=res,
-                             origin=(0.5 * h, 0.0, 0.0))
+            return BoxDomain(
+                (nx - 0.5) * h, ny * h, nz * h, resolution=res, origin=(0.5 * h, 0.0, 0.0)
+            )
         if kind == "stretch":
-            return BoxDomain((nx - 1.0) * h, ny * h, nz * h, resolution=res,
-                             origin=(0.5 * h, 0.0, 0.0))
+            return BoxDomain(
+                (nx - 1.0) * h, ny * h, nz * h, resolution=res, origin=(0.5 * h, 0.0, 0.0)
+            )
         raise ValueError(f"kind: expected 'cantilever' or 'stretch', got {kind!r}")
 
     def to_dict(self) -> dict:

@@ -49,19 +49,28 @@ def _numbers(d: dict) -> dict:
 def evaluate_case(case: dict, cache_dir=None) -> dict:
     """OP (through :class:`opsim.Material`) against FEM for one case: keys ``E``, ``nu``,
     ``density`` and the specimen (:func:`specimen_for`); optional ``surface``,
-    ``which`` (measurement names) and ``fem_resolution``."""
+    ``which`` (measurement names), ``fem_resolution`` and ``corrections`` ([c_μ, c_λ]
+    instead of the identified table)."""
     from .material import Material
 
     spec = specimen_for(case)
     E, nu, rho = float(case["E"]), float(case.get("nu", 0.0)), float(case.get("density", 1000))
-    mat = Material(E, nu, rho, surface=case.get("surface", "auto"))
+    corr = case.get("corrections")
+    mat = Material(
+        E,
+        nu,
+        rho,
+        surface=case.get("surface", "auto"),
+        corrections=None if corr is None else tuple(corr),
+    )
     which = tuple(case.get("which", ALL))
     t0 = time.perf_counter()
     op = op_measurements(spec, mat, which=which)
     t_op = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fem = fem_measurements(spec, E, nu, rho, resolution=case.get("fem_resolution"),
-                           which=which, cache_dir=cache_dir)
+    fem = fem_measurements(
+        spec, E, nu, rho, resolution=case.get("fem_resolution"), which=which, cache_dir=cache_dir
+    )
     t_fem = time.perf_counter() - t0
     return {
         "case": dict(case),
@@ -69,8 +78,9 @@ def evaluate_case(case: dict, cache_dir=None) -> dict:
         "fem": _numbers(fem),
         "error": errors(op, fem, which),
         "nu_target_error": float(op["nu_eff"] - nu) if "nu_eff" in op else None,
-        "parameters": mat.physical_parameters(spec.spacing, spec.group_radius,
-                                              spec.across).to_dict(),
+        "parameters": mat.physical_parameters(
+            spec.spacing, spec.group_radius, spec.across
+        ).to_dict(),
         "op_seconds": t_op,
         "fem_seconds": t_fem,
         "fem_solve_seconds": float(sum(fem.get("seconds", {}).values())),
@@ -85,18 +95,27 @@ def identify_case(case: dict, cache_dir=None) -> dict:
 
     spec = specimen_for(case)
     t0 = time.perf_counter()
-    r = identify(spec, float(case["E"]), float(case.get("nu", 0.0)),
-                 float(case.get("density", 1000)),
-                 measurements=tuple(case.get("measurements", DEFAULT_FIT)),
-                 surface=case.get("surface", "auto"), fem_resolution=case.get("fem_resolution"),
-                 cache_dir=cache_dir)
+    r = identify(
+        spec,
+        float(case["E"]),
+        float(case.get("nu", 0.0)),
+        float(case.get("density", 1000)),
+        measurements=tuple(case.get("measurements", DEFAULT_FIT)),
+        surface=case.get("surface", "auto"),
+        fem_resolution=case.get("fem_resolution"),
+        cache_dir=cache_dir,
+    )
     from .formulation import resolve_surface
 
     out = r.to_dict()
-    out.update(case=dict(case), members=spec.members, across=spec.across,
-               surface=resolve_surface(case.get("surface", "auto"), spec.group_radius,
-                                       spec.spacing),
-               nu=float(case.get("nu", 0.0)), seconds=time.perf_counter() - t0)
+    out.update(
+        case=dict(case),
+        members=spec.members,
+        across=spec.across,
+        surface=resolve_surface(case.get("surface", "auto"), spec.group_radius, spec.spacing),
+        nu=float(case.get("nu", 0.0)),
+        seconds=time.perf_counter() - t0,
+    )
     return out
 
 
@@ -107,9 +126,15 @@ def corrections_table(results) -> dict:
         if not r or "c_mu" not in r:
             continue
         key = f"{r['members']}/{r['surface']}"
-        table.setdefault(key, []).append({"across": r["across"], "nu": r["nu"],
-                                          "c_mu": r["c_mu"], "c_lam": r["c_lam"],
-                                          "residuals": r["residuals"]})
+        table.setdefault(key, []).append(
+            {
+                "across": r["across"],
+                "nu": r["nu"],
+                "c_mu": r["c_mu"],
+                "c_lam": r["c_lam"],
+                "residuals": r["residuals"],
+            }
+        )
     for rows in table.values():
         rows.sort(key=lambda r: (r["across"], r["nu"]))
     return table

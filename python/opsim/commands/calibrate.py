@@ -8,6 +8,7 @@ Examples
     opsim calibrate --E 1e5 --nu 0 --counts 16 3 3 --workers 1
     opsim calibrate --E 1e5 1e6 --nu 0 0.3 --out cal --json > cal-summary.json
     opsim calibrate --scheduler tcp://10.0.0.5:8786     # an existing dask cluster
+    opsim calibrate --identify --E 1e5 --nu 0.25        # identify (c_mu, c_lam), then check
 
 Every (E, ν) pair is one case, a bar of ``--counts`` particles of ``--spacing``, measured on
 both sides by :func:`opsim.calibration.study.evaluate_case` (FEM results are cached on disk,
@@ -16,6 +17,11 @@ each finished case is appended to ``OUT/results.jsonl`` at once, so an interrupt
 what it had and the same command resumes it (``--fresh`` starts over). At the end:
 a table on stdout, ``OUT/calibration.json`` (every case, and the largest error per
 measurement) and plots ``OUT/*.png``. The exit status is 1 if a case failed.
+
+With ``--identify`` every case is first identified (:func:`opsim.calibration.study.identify_case`:
+least squares of (c_μ, c_λ) over the gravity sag, the first frequency and ν_eff, with the
+sensitivities), printed and written to ``OUT/identification.json`` and ``OUT/corrections.json``
+(the format of the package's table); the evaluation then uses each case's own factors.
 """
 
 from __future__ import annotations
@@ -208,6 +214,33 @@ def format_table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def format_identification(records: list[dict]) -> str:
+    """Table of identified factors: E, ν, c_μ, c_λ, residuals and sensitivities."""
+    lines = [
+        "identification (least squares over gravity sag, first frequency, nu_eff):",
+        f"{'E (Pa)':>10} {'nu':>5} {'c_mu':>8} {'c_lam':>8}  residuals / "
+        "sensitivity d r / d log c (c_mu, c_lam)",
+    ]
+    for rec in records:
+        c = rec.get("case", {})
+        if rec.get("status") != "ok":
+            lines.append(
+                f"{c.get('E', float('nan')):>10.3g} {c.get('nu', float('nan')):>5.2f} "
+                f"FAILED: {rec.get('error')}"
+            )
+            continue
+        r = rec["result"]
+        parts = []
+        for m, v in r["residuals"].items():
+            s = r["sensitivity"][m]
+            parts.append(f"{m} {v:+.1e} ({s['c_mu']:+.3f}, {s.get('c_lam', 0.0):+.3f})")
+        lines.append(
+            f"{c['E']:>10.3g} {c['nu']:>5.2f} {r['c_mu']:>8.4f} {r['c_lam']:>8.4f}  "
+            + "; ".join(parts)
+        )
+    return "\n".join(lines)
+
+
 def format_summary(doc: dict) -> str:
     s = doc["summary"]
     parts = [
@@ -240,6 +273,40 @@ def _cmd_calibrate(args, parser: argparse.ArgumentParser) -> int:
         results_path.unlink()
     cache_dir = os.path.abspath(os.path.expanduser(args.cache)) if args.cache else None
 
+    ident = None
+    if args.identify:
+        from opsim.calibration.study import corrections_table, identify_case
+
+        try:
+            ident = run_sweep(
+                identify_case,
+                cases,
+                scheduler=args.scheduler,
+                workers=args.workers,
+                results_path=out / "identify.jsonl",
+                progress=not args.no_progress,
+                func_kwargs={"cache_dir": cache_dir},
+            )
+        except KeyboardInterrupt:
+            print(
+                "opsim calibrate: interrupted during the identification; finished cases are "
+                f"kept in {out / 'identify.jsonl'}",
+                file=sys.stderr,
+            )
+            return 130
+        ok = [r["result"] for r in ident if r.get("status") == "ok"]
+        atomic_write_text(out / "identification.json", json.dumps(ok, indent=2) + "\n")
+        atomic_write_text(
+            out / "corrections.json", json.dumps(corrections_table(ok), indent=1) + "\n"
+        )
+        report = sys.stderr if args.json else sys.stdout
+        print(format_identification(ident), file=report)
+        by_key = {json.dumps(r["case"], sort_keys=True): r for r in ok}
+        for c in cases:
+            r = by_key.get(json.dumps(c, sort_keys=True))
+            if r is not None:
+                c["corrections"] = [r["c_mu"], r["c_lam"]]
+
     try:
         records = run_sweep(
             _evaluate_function(),
@@ -261,6 +328,8 @@ def _cmd_calibrate(args, parser: argparse.ArgumentParser) -> int:
         )
         return 130
     doc = summarise(records)
+    if ident is not None:
+        doc["identification"] = [r.get("result", r) for r in ident]
     doc["settings"] = {k: v for k, v in cases[0].items() if k not in ("E", "nu")}
     text = json.dumps(doc, indent=2)
     atomic_write_text(out / "calibration.json", text + "\n")
@@ -376,4 +445,10 @@ def register(subparsers) -> None:
         "--json", action="store_true", help="print calibration.json to stdout instead of the table"
     )
     out.add_argument("--no-plots", action="store_true", help="do not draw the PNG plots")
+    run.add_argument(
+        "--identify",
+        action="store_true",
+        help="identify (c_mu, c_lam) for every case first and evaluate with them "
+        "(default: the package's identified table)",
+    )
     p.set_defaults(func=lambda args: _cmd_calibrate(args, p))

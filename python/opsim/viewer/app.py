@@ -11,7 +11,7 @@ import numpy as np
 import viser
 
 from .geometry import icosphere, pick_along_ray, plane_anchor, rotation_to_wxyz, xyzw_to_wxyz
-from .sim import MODES, Simulation
+from .sim import MODES, PARAM_RANGES, Simulation
 
 PINNED = (48, 48, 58)  # dark "nails", apart from any body colour
 PICKED = (250, 215, 30)
@@ -19,6 +19,10 @@ MEMBER = (60, 170, 95)
 HELD = (190, 60, 200)
 GOAL = (200, 40, 200)
 PLANE = (214, 219, 228)
+
+# "Stiffness from" dropdown label -> Simulation parameter value.
+STIFFNESS_LABELS = {"α/β (plain OP)": "alpha", "material (E, ν)": "material"}
+LOG_E_RANGE = (3.0, 7.0)  # the E slider, log10 of Pa
 
 
 class ViserRenderer:
@@ -32,6 +36,7 @@ class ViserRenderer:
         self.gizmo = None
         self._gui_built = False
         self._last_readout = ""
+        self._last_material_error = None
         self._color_key = None
         self._spheres = {1: icosphere(1), 2: icosphere(2)}
         server.scene.set_up_direction("+z")
@@ -71,6 +76,41 @@ class ViserRenderer:
             self.description = gui.add_markdown("")
         p = sim.params
         with gui.add_folder("Material"):
+            self.stiffness_dropdown = gui.add_dropdown(
+                "Stiffness from",
+                list(STIFFNESS_LABELS),
+                initial_value=self._stiffness_label(p),
+                hint="α of plain OP, or Young's modulus E and Poisson's ratio ν (opsim.Material)",
+            )
+            self.e_slider = gui.add_slider(
+                "log₁₀ E (Pa)",
+                *LOG_E_RANGE,
+                0.05,
+                _log_e(p["E"]),
+                hint="Young's modulus, 1 kPa to 10 MPa (material mode)",
+            )
+            self.e_number = gui.add_number(
+                "E (Pa)",
+                _round_e(p["E"]),
+                min=PARAM_RANGES["E"][0],
+                max=PARAM_RANGES["E"][1],
+                step=1.0,
+                hint="Young's modulus in Pa (material mode)",
+            )
+            self.nu_slider = gui.add_slider(
+                "ν Poisson",
+                *PARAM_RANGES["nu"],
+                0.01,
+                round(p["nu"], 2),
+                hint="Poisson's ratio (the physical integrator only: plain OP has ν = 0)",
+            )
+            self.point_box = gui.add_checkbox(
+                "As point particles",
+                bool(p["point_particles"]),
+                hint="Material mode rebuilds oriented lattice bodies as point particles, "
+                "which the calibration is for; off: they keep α",
+            )
+            self.material_note = gui.add_markdown("")
             self.sliders = {
                 "alpha": gui.add_slider(
                     "α stiffness",
@@ -78,7 +118,8 @@ class ViserRenderer:
                     1.0,
                     0.01,
                     round(p["alpha"], 2),
-                    hint="Shape-matching stiffness α of every particle",
+                    hint="Shape-matching stiffness α of every particle (in material mode: of the "
+                    "bodies without a material)",
                 ),
             }
             self.mode_dropdown = gui.add_dropdown(
@@ -162,6 +203,34 @@ class ViserRenderer:
             if e.client is not None:
                 post(sim.set_param, "mode", self.mode_dropdown.value)
 
+        @self.stiffness_dropdown.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                value = STIFFNESS_LABELS[self.stiffness_dropdown.value]
+                post(sim.set_param, "stiffness_from", value)
+                post(self._update_material_widgets)
+
+        @self.e_slider.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                post(self._set_e, 10.0 ** float(self.e_slider.value), "slider")
+
+        @self.e_number.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                post(self._set_e, float(self.e_number.value), "number")
+
+        @self.nu_slider.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                post(sim.set_param, "nu", float(self.nu_slider.value))
+
+        @self.point_box.on_update
+        def _(e) -> None:
+            if e.client is not None:
+                post(sim.set_param, "point_particles", bool(self.point_box.value))
+                post(self._update_material_widgets)
+
         def slider_callback(key: str, handle):
             name, scale = ("dt", 1e-3) if key == "dt_ms" else (key, 1.0)
 
@@ -186,6 +255,50 @@ class ViserRenderer:
 
         self._gui_built = True
 
+    @staticmethod
+    def _stiffness_label(params: dict) -> str:
+        return next(k for k, v in STIFFNESS_LABELS.items() if v == params["stiffness_from"])
+
+    def _set_e(self, value: float, source: str) -> None:
+        """E from the slider or the number field (simulation thread): set it, then move the
+        other control along (never the one being edited)."""
+        self.sim.set_param("E", value)
+        if source == "slider":
+            self.e_number.value = _round_e(value)
+        else:
+            self.e_slider.value = _log_e(value)
+        self._update_material_note(self.sim.material_status())
+
+    def _update_material_widgets(self) -> None:
+        """Enable the material controls that act now (simulation thread)."""
+        sim = self.sim
+        on = sim.material_mode
+        self.e_slider.disabled = not on
+        self.e_number.disabled = not on
+        self.point_box.disabled = not on
+        self.nu_slider.disabled = not (on and sim.world.integrator == "physical")
+        self._update_material_note(sim.material_status())
+
+    def _update_material_note(self, status: dict) -> None:
+        text = _material_note(status, self.sim.params, self.sim.world)
+        if text != self.material_note.content:
+            self.material_note.content = text
+        error = status.get("error")
+        if error and error != self._last_material_error:
+            names = ", ".join(r["name"] for r in status["bodies"] if r.get("error"))
+            message = (
+                f"E = {_pa(self.sim.params['E'])} is out of reach for {names} at this dt and "
+                "iterations (plain OP needs α ≤ 1); they keep their last α. See Material."
+            )
+            for client in list(self.server.get_clients().values()):
+                try:
+                    client.add_notification(
+                        "E out of reach", message, color="yellow", auto_close_seconds=8.0
+                    )
+                except Exception:  # a client that left meanwhile
+                    pass
+        self._last_material_error = error
+
     def _scene_label(self, sim: Simulation) -> str | None:
         return next((k for k, v in self.scene_args.items() if v == sim.scene_arg), None)
 
@@ -205,6 +318,11 @@ class ViserRenderer:
         self.sliders["dt_ms"].value = round(p["dt"] * 1e3, 1)
         self.sliders["damping"].value = round(p["damping"], 2)
         self.mode_dropdown.value = p["mode"]
+        self.stiffness_dropdown.value = self._stiffness_label(p)
+        self.e_slider.value = _log_e(p["E"])
+        self.e_number.value = _round_e(p["E"])
+        self.nu_slider.value = round(p["nu"], 2)
+        self.point_box.value = bool(p["point_particles"])
         label = self._scene_label(sim)
         if label is not None:
             self.scene_dropdown.value = label
@@ -229,6 +347,7 @@ class ViserRenderer:
         for h, c in zip(sim.scene.handles, sim.scene.colors):
             self._base_colors[h.slice] = c
         self.description.content = sim.scene.description
+        self._update_material_widgets()
         scene = self.server.scene
         pos = w.positions
         self._measure(pos, w.radii)
@@ -514,7 +633,7 @@ class ViserRenderer:
             f"step {stats['steps']}  \n"
             f"{stats['fps']:.0f} fps · step {stats['step_ms']:.2f} ms · "
             f"×{stats['realtime']:.2f} real time  \n"
-            f"E = {stats['energy']:.3g} J (kinetic {stats['kinetic_energy']:.3g} J)  \n"
+            f"energy {stats['energy']:.3g} J (kinetic {stats['kinetic_energy']:.3g} J)  \n"
             f"{stats['num_particles']} particles · {stats['num_groups']} groups"
         )
         if sim.picked is not None:
@@ -524,6 +643,7 @@ class ViserRenderer:
         if text != self._last_readout:
             self.readout.content = text
             self._last_readout = text
+        self._update_material_note(stats["material"])
 
     def on_error(self, sim: Simulation, message: str) -> None:
         for client in list(self.server.get_clients().values()):
@@ -531,6 +651,61 @@ class ViserRenderer:
                 client.add_notification("opsim", message, color="red", auto_close_seconds=8.0)
             except Exception:  # a client that left meanwhile
                 pass
+
+
+def _log_e(E: float) -> float:
+    """The E slider's position: log10 E, rounded to its step and kept on the track."""
+    lo, hi = LOG_E_RANGE
+    return round(min(max(float(np.log10(E)), lo), hi), 2)
+
+
+def _round_e(E: float) -> float:
+    """E to three significant digits (the number field)."""
+    return float(f"{E:.3g}")
+
+
+def _pa(E: float | None) -> str:
+    if E is None:
+        return "–"
+    for unit, scale in (("MPa", 1e6), ("kPa", 1e3)):
+        if E >= scale:
+            return f"{E / scale:.3g} {unit}"
+    return f"{E:.3g} Pa"
+
+
+def _material_note(status: dict, params: dict, world) -> str:
+    """The Material folder's note: what takes the material and what it gives, body by body."""
+    rows = status["bodies"]
+    if status["stiffness_from"] != "material":
+        able = [r["name"] for r in rows if r["reason"] is None]
+        if not able:
+            return "E, ν: no body here can take a material (α applies)."
+        return f"E, ν apply in material mode to: {', '.join(able)}."
+    physical = status["integrator"] == "physical"
+    if physical:
+        head = f"**physical integrator** · E = {_pa(params['E'])}, ν = {params['nu']:.2f}"
+    else:
+        head = (
+            f"**plain OP** (n = {world.iterations}, dt = {1e3 * world.dt:.1f} ms) · "
+            f"E = {_pa(params['E'])} · ν = 0: plain OP has no Poisson effect"
+        )
+    lines = []
+    for r in rows:
+        name = r["name"]
+        if not r["material"]:
+            lines.append(f"- {name}: keeps α = {r['alpha']:.3g} ({r['reason']})")
+            continue
+        if physical:
+            text = f"k = {r['k']:.4g} 1/s²"
+        else:
+            text = f"α = {r['alpha']:.3g} → E = {_pa(r['E'])} (≤ {_pa(r['E_max'])} at α = 1)"
+        if r.get("error"):
+            text = f"⚠ out of reach, keeps {text}"
+        lines.append(f"- {name}: {text}")
+    parts = [head, "\n".join(lines)]
+    if status.get("error"):
+        parts.append(f"⚠ {status['error']}")
+    return "\n\n".join(parts)
 
 
 def _nice_cell(x: float) -> float:

@@ -12,6 +12,14 @@ rewrites the status file. GUI callbacks and browser clients never touch the worl
 closures to a queue. A client that disconnects or misbehaves therefore cannot stop or corrupt the
 simulation, and an exception in a command or a step is reported and survived.
 
+Stiffness comes from α (plain OP, ``stiffness_from = "alpha"``) or from a material
+(``stiffness_from = "material"``: Young's modulus ``E`` and Poisson's ratio ``nu`` through
+:class:`opsim.Material`). In material mode every body that the calibration covers (a cubic
+lattice with a spacing, implicit groups, at least 3 particles across; oriented lattice bodies are
+rebuilt as point particles unless ``point_particles`` is off) gets its stiffness from E for the
+world's current dt and iterations (:func:`opsim.calibration.plain_op.alpha_for`); the others keep
+α. An E that plain OP cannot reach (α > 1) is reported and the body keeps its last parameters.
+
 A renderer is any object with the methods ``on_scene(sim)`` (a new world was built),
 ``on_frame(sim)`` (draw the current state), ``on_stats(sim, stats)`` (live readout) and
 ``on_error(sim, message)``; all are called on the simulation thread.
@@ -34,11 +42,17 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..calibration.material import Material
+from ..calibration.plain_op import effective_modulus
+from ..calibration.specimen import MIN_ACROSS
 from ..world import World
 from . import scenes
 from .geometry import energies
 
 MODES = ("rigid", "linear", "quadratic")
+#: Where the bodies' stiffness comes from: plain OP's α, or a material (E, ν).
+STIFFNESS_FROM = ("alpha", "material")
+DEFAULT_E = 1e4  # Pa
 
 # Parameter name -> (lowest, highest) accepted by set_param.
 PARAM_RANGES: dict[str, tuple[float, float]] = {
@@ -47,7 +61,10 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "iterations": (1, 200),
     "dt": (1e-5, 0.1),
     "damping": (0.0, 100.0),
+    "E": (1.0, 1e10),  # Pa
+    "nu": (0.0, 0.45),
 }
+OTHER_PARAMS = ("mode", "stiffness_from", "point_particles")
 
 
 class NullRenderer:
@@ -134,6 +151,10 @@ class Simulation:
         self.error = None
         w = loaded.world
         bodies = [h.body for h in loaded.handles]
+        self._originals = list(bodies)  # the scene's bodies: rebuilds start from them
+        self._support = [material_support(b) for b in bodies]
+        self._alpha_saved = None
+        self._k_saved = None
         self.params = {
             "alpha": float(np.mean(w.alpha)),
             "beta": float(bodies[0].beta) if bodies else 0.0,
@@ -141,6 +162,10 @@ class Simulation:
             "iterations": int(w.iterations),
             "dt": float(w.dt),
             "damping": float(w.damping),
+            "stiffness_from": "alpha",
+            "E": DEFAULT_E,
+            "nu": 0.0,
+            "point_particles": True,
         }
         offsets, members = w.group_structure()
         self._offsets = np.asarray(offsets, np.int64)
@@ -149,13 +174,15 @@ class Simulation:
         overrides = self.overrides if keep_params else set()
         self.overrides: set[str] = set()  # parameters the user changed since the scene loaded
         if old is not None:
-            for key in ("alpha", "iterations", "dt", "damping"):
+            for key in ("alpha", "iterations", "dt", "damping", "E", "nu", "point_particles"):
                 if key in overrides:
                     self.set_param(key, old[key])
             beta = old["beta"] if "beta" in overrides else self.params["beta"]
             mode = old["mode"] if "mode" in overrides else self.params["mode"]
             if (beta, mode) != (self.params["beta"], self.params["mode"]):
                 self._set_goal(beta, mode)
+            if "stiffness_from" in overrides:
+                self.set_param("stiffness_from", old["stiffness_from"])
             self.overrides = {k for k in overrides if k in self.params}
         self._dirty = True
         self.renderer.on_scene(self)
@@ -180,8 +207,12 @@ class Simulation:
 
     # --- parameters -----------------------------------------------------------------------
     def set_param(self, name: str, value) -> None:
-        """Set ``alpha`` (of every particle), ``beta`` and ``mode`` (of every body),
-        ``iterations``, ``dt`` or ``damping`` live."""
+        """Set a parameter live: ``alpha`` (of every particle; in material mode of the bodies
+        without a material), ``beta`` and ``mode`` (of every body), ``iterations``, ``dt``,
+        ``damping``, ``stiffness_from`` ("alpha" or "material"), ``E`` (Pa), ``nu`` and
+        ``point_particles`` (material mode rebuilds oriented lattice bodies as point
+        particles). A value out of range raises ValueError and changes nothing; an E that plain
+        OP cannot reach does not raise (see :meth:`material_status`)."""
         if name == "mode":
             if value not in MODES:
                 raise ValueError(f"mode: unknown mode {value!r}; expected one of {MODES}")
@@ -189,15 +220,40 @@ class Simulation:
                 self._set_goal(self.params["beta"], value)
             self.overrides.add(name)
             return
+        if name == "stiffness_from":
+            if value not in STIFFNESS_FROM:
+                raise ValueError(f"stiffness_from: expected one of {STIFFNESS_FROM}, got {value!r}")
+            if value != self.params["stiffness_from"]:
+                self._set_stiffness_from(value)
+            self.overrides.add(name)
+            return
+        if name == "point_particles":
+            value = bool(value)
+            if value != self.params["point_particles"]:
+                if self.material_mode:
+                    # Through α mode and back: the saved α of every body is restored first.
+                    self._set_stiffness_from("alpha")
+                    self.params["point_particles"] = value
+                    self._set_stiffness_from("material")
+                else:
+                    self.params["point_particles"] = value
+            self.overrides.add(name)
+            return
         if name not in PARAM_RANGES:
-            raise ValueError(f"unknown parameter {name!r}; expected one of {list(PARAM_RANGES)}")
+            names = list(PARAM_RANGES) + list(OTHER_PARAMS)
+            raise ValueError(f"unknown parameter {name!r}; expected one of {names}")
         lo, hi = PARAM_RANGES[name]
         value = float(value)
         if not (lo <= value <= hi) or not math.isfinite(value):
             raise ValueError(f"{name}: must lie in [{lo}, {hi}], got {value!r}")
         w = self.world
         if name == "alpha":
-            w.alpha = value
+            if self.material_mode:
+                a = w.alpha
+                a[self._alpha_mask()] = value
+                w.alpha = a
+            else:
+                w.alpha = value
         elif name == "beta":
             if value != self.params["beta"]:
                 self._set_goal(value, self.params["mode"])
@@ -212,11 +268,155 @@ class Simulation:
             w.damping = value
         self.params[name] = value
         self.overrides.add(name)
+        if self.material_mode and name in ("iterations", "dt", "E", "nu"):
+            self._apply_material()  # plain OP's α for E depends on dt and iterations
+
+    @property
+    def material_mode(self) -> bool:
+        return self.params["stiffness_from"] == "material"
+
+    def takes_material(self, b: int) -> bool:
+        """Whether body ``b`` gets its stiffness from the material now."""
+        s = self._support[b]
+        ok = s["reason"] is None and (not s["oriented"] or self.params["point_particles"])
+        return self.material_mode and ok
+
+    def _alpha_mask(self) -> np.ndarray:
+        """Particles whose α the α slider sets: all of them, in material mode those of the
+        bodies without a material."""
+        mask = np.ones(self.world.num_particles, bool)
+        for b, h in enumerate(self.scene.handles):
+            if self.takes_material(b):
+                mask[h.slice] = False
+        return mask
+
+    def _bodies(self) -> list:
+        """The scene's bodies with the current goal mode and β; in material mode the bodies
+        that take a material as point particles, with their group radius for the material."""
+        out = []
+        for b, orig in enumerate(self._originals):
+            body = replace(orig, beta=self.params["beta"], mode=self.params["mode"])
+            if self.takes_material(b):
+                extra = {**orig.extra, "group_radius": self._support[b]["group_radius"]}
+                body = replace(body, oriented=False, extra=extra)
+            out.append(body)
+        return out
+
+    def _set_stiffness_from(self, value: str) -> None:
+        w = self.world
+        if value == "material":
+            self._alpha_saved = w.alpha.copy()
+            self._k_saved = w.stiffness.copy() if w.integrator == "physical" else None
+            self.params["stiffness_from"] = "material"
+            for s in self._support:
+                s.update(error=None, E_set=None)
+            self._rebuild(self._bodies())
+            self._apply_material()
+            return
+        taken = [b for b in range(len(self._support)) if self.takes_material(b)]
+        self.params["stiffness_from"] = "alpha"
+        self._rebuild(self._bodies())
+        w = self.world
+        if self._alpha_saved is not None and len(self._alpha_saved) == w.num_particles:
+            a = w.alpha
+            for b in taken:
+                sl = self.scene.handles[b].slice
+                a[sl] = self._alpha_saved[sl]
+            w.alpha = a
+        if self._k_saved is not None and len(self._k_saved) == w.num_groups:
+            w.stiffness = self._k_saved  # (a rebuilt world has no volume terms)
+        for s in self._support:
+            s.update(error=None, E_set=None)
+
+    def _apply_material(self) -> None:
+        """Set the stiffness of every body that takes the material from (E, ν), for the
+        world's integrator, dt and iterations. A body whose E plain OP cannot reach (α > 1)
+        keeps its last parameters and records why."""
+        w = self.world
+        physical = w.integrator == "physical"
+        E, nu = self.params["E"], self.params["nu"]
+        for b, h in enumerate(self.scene.handles):
+            if not self.takes_material(b):
+                continue
+            s = self._support[b]
+            mat = Material(E=E, nu=nu if physical else 0.0, density=s["density"])
+            alpha = w.alpha
+            try:
+                s["info"] = mat.configure(w, h)
+            except ValueError as exc:
+                w.alpha = alpha  # nothing half-set
+                s["error"] = str(exc)
+                continue
+            s.update(error=None, E_set=E, nu_set=nu if physical else 0.0)
+        self._dirty = True
+
+    def material_status(self) -> dict:
+        """Where the stiffness comes from, body by body: ``bodies`` lists each body's name,
+        whether it takes the material (else ``reason``), its mean α, and in material mode the
+        modulus E its α gives now (plain OP; ``E_max`` at α = 1) or its k (physical
+        integrator), the last E applied (``E_set``) and an ``error`` when the E asked for is
+        out of reach. ``error`` joins the bodies' errors."""
+        w = self.world
+        physical = w.integrator == "physical"
+        alpha = w.alpha
+        k = w.stiffness if physical else None
+        rows = []
+        for b, h in enumerate(self.scene.handles):
+            s = self._support[b]
+            takes = self.takes_material(b)
+            reason = s["reason"]
+            if reason is None and s["oriented"] and not self.params["point_particles"]:
+                reason = "oriented particles (the calibration is for point particles)"
+            row = {
+                "name": getattr(self._originals[b], "name", f"body {b}"),
+                "material": takes,
+                "reason": reason,
+                "point_particles": not h.body.oriented,
+                "alpha": float(np.mean(alpha[h.slice])),
+            }
+            if takes:
+                row.update(E_set=s.get("E_set"), error=s.get("error"))
+                if physical:
+                    gs = slice(h.group_start, h.group_start + h.group_count)
+                    row["k"] = float(np.mean(k[gs]))
+                else:
+                    opts = {
+                        "spacing": s["spacing"],
+                        "dt": w.dt,
+                        "iterations": w.iterations,
+                        "group_radius": s["group_radius"],
+                        "density": s["density"],
+                        "across": s["across"],
+                    }
+                    try:
+                        row["E"] = effective_modulus(min(max(row["alpha"], 0.0), 1.0), **opts)
+                        row["E_max"] = effective_modulus(1.0, **opts)
+                    except ValueError:  # a readout must not stop the status
+                        row.update(E=None, E_max=None)
+                info = s.get("info") or {}
+                row["members"] = info.get("members")
+            rows.append(row)
+        errors = [f"{r['name']}: {r['error']}" for r in rows if r.get("error")]
+        return {
+            "stiffness_from": self.params["stiffness_from"],
+            "integrator": w.integrator,
+            "nu_applied": physical,
+            "bodies": rows,
+            "error": "; ".join(errors) or None,
+        }
 
     def _set_goal(self, beta: float, mode: str) -> None:
-        """Change β and the goal mode. The engine fixes them when a body is added, so the world
-        is rebuilt from the same bodies and the current state is copied into it (plastic changes
-        to the rest shape, if any, start over)."""
+        """Change β and the goal mode (the engine fixes them when a body is added: the world
+        is rebuilt, see :meth:`_rebuild`)."""
+        self.params["beta"] = float(beta)
+        self.params["mode"] = mode
+        self._rebuild(self._bodies())
+        if self.material_mode:  # α is carried over; the physical solver's terms are not
+            self._apply_material()
+
+    def _rebuild(self, bodies: list) -> None:
+        """Rebuild the world from ``bodies`` (the same particles and groups as now) and copy
+        the current state into it (plastic changes to the rest shape, if any, start over)."""
         old = self.world
         new = World(
             dt=old.dt,
@@ -225,7 +425,7 @@ class Simulation:
             damping=old.damping,
             solver=old.solver,
         )
-        handles = [new.add_body(replace(h.body, beta=beta, mode=mode)) for h in self.scene.handles]
+        handles = [new.add_body(body) for body in bodies]
         for normal, offset, friction in old.planes:
             new.add_plane(normal, offset, friction)
         _copy_integrator(old, new)
@@ -237,8 +437,6 @@ class Simulation:
         new.alpha = old.alpha
         self.time_offset += old.time
         self.scene = replace(self.scene, world=new, handles=handles)
-        self.params["beta"] = float(beta)
-        self.params["mode"] = mode
         self._dirty = True
 
     # --- running --------------------------------------------------------------------------
@@ -391,6 +589,7 @@ class Simulation:
             "error": self.error,
             "state_digest": self.digest(),
             "finite": bool(np.all(np.isfinite(w.positions))),
+            "material": self.material_status(),
             **self.extra_status,
         }
 
@@ -522,6 +721,50 @@ class Simulation:
                     cmd = self._commands.get_nowait()
                 except queue.Empty:
                     break
+
+
+def material_support(body) -> dict:
+    """Whether ``body`` can take an :class:`opsim.Material` and the numbers the material needs.
+
+    ``reason`` is None for a body the calibration covers: a cubic lattice (a ``spacing``, lattice
+    sampling), implicit groups and at least 3 particles through its thinnest side; otherwise it
+    says why not. Oriented particles are allowed here (``oriented`` is set): the viewer rebuilds
+    them as point particles, which the calibration assumes. ``group_radius`` is the longest
+    link of the body's groups (the stencil the material is computed for), ``density`` that of
+    its masses, ``across`` the particles through its thinnest side.
+    """
+    out = {"reason": None, "oriented": bool(body.oriented), "spacing": body.spacing}
+    out.update(group_radius=None, across=None, density=None, error=None, E_set=None)
+    h = body.spacing
+    sampling = body.extra.get("sampling") if body.extra else None
+    method = getattr(sampling, "method", sampling)
+    if body.groups is not None:
+        out["reason"] = "explicit groups (the calibration needs implicit ones)"
+    elif h is None or not h > 0:
+        out["reason"] = "no lattice spacing"
+    elif method not in (None, "lattice"):
+        out["reason"] = f"not a cubic lattice ({method} sampling)"
+    elif body.edges is None or len(body.edges) == 0:
+        out["reason"] = "no groups"
+    if out["reason"] is not None:
+        return out
+    x = np.asarray(body.positions, float)
+    across = float(np.min(x.max(axis=0) - x.min(axis=0)) / h + 1.0)  # as opsim.Material counts
+    if across < MIN_ACROSS:
+        out["reason"] = (
+            f"{across:.0f} particle(s) through its thinnest side (the calibration needs "
+            f">= {MIN_ACROSS})"
+        )
+        return out
+    e = np.asarray(body.edges, np.int64)
+    r = float(np.max(np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)))
+    m = np.asarray(body.masses, float)
+    out.update(
+        group_radius=max(r, h) * (1 + 1e-6),
+        across=across,
+        density=float(np.median(m[m > 0])) / h**3,
+    )
+    return out
 
 
 def _copy_integrator(old: World, new: World) -> None:
