@@ -43,6 +43,8 @@ test: test-rust test-py  ## the whole test suite (what CI runs)
 bench: build  ## benchmarks: print tables, write benchmarks/results/*.json
 	$(VPY) benchmarks/bench_step.py
 	$(VPY) benchmarks/bench_fem.py
+	$(VPY) benchmarks/bench_physical.py
+	$(VPY) benchmarks/bench_calibration.py
 
 lint: $(STAMP)  ## clippy -D warnings, cargo fmt --check, ruff
 	cargo clippy --workspace --all-targets -q -- -D warnings

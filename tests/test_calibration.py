@@ -72,21 +72,23 @@ def _free_world(material, counts=(6, 5, 4), h=0.01):
 
 @pytest.mark.parametrize("nu", [0.0, 0.3])
 def test_uniform_strain_energy_is_the_continuum_energy_up_to_the_surface(nu):
-    """With the surface completion and the volume term, a uniform small strain ε stores
-    (μ |ε|² + λ/2 (tr ε)²) per unit volume in the whole body, surface groups included;
-    without the completion the surface layer is soft (less energy)."""
+    """With the frame-tied surface completion and the volume term, a uniform small strain ε
+    stores (μ |ε|² + λ/2 (tr ε)²) per unit volume in the whole body, surface groups included;
+    the default completion (free rotations) restores part of it; without completion the
+    surface layer is soft."""
     E = 1e5
     lam, mu = fm.lame(E, nu)
     eps = 1e-5 * np.array([[1.0, 0.3, -0.2], [0.3, -0.5, 0.4], [-0.2, 0.4, 0.8]])
     W = mu * np.sum(eps * eps) + 0.5 * lam * np.trace(eps) ** 2
     energies = {}
-    for surface in ("full", "none"):
+    for surface in ("frame", "full", "none"):
         w, h = _free_world(opsim.Material(E, nu, 1000.0, surface=surface, corrections=(1, 1)))
         x0 = w.rest_positions
         w.positions = x0 @ (np.eye(3) + eps).T
         V = len(x0) * 0.01**3
         energies[surface] = w.energy() / (W * V)
-    assert energies["full"] == pytest.approx(1.0, abs=2e-3)
+    assert energies["frame"] == pytest.approx(1.0, abs=1e-6)
+    assert energies["none"] < energies["full"] < 1.0
     assert energies["none"] < 0.9
 
 
@@ -231,10 +233,12 @@ def test_errors_helper():
     assert e["nu_eff"] == pytest.approx(0.02)
 
 
-def test_gradient_with_affine_terms_matches_finite_differences():
-    """The surface completion and the volume term share the frame rotation, so the analytic
-    gradient (envelope theorem at the frames' joint equilibrium) is the energy's derivative."""
-    w, _ = _free_world(opsim.Material(1e5, 0.3, 1000.0, corrections=(1, 1)), counts=(4, 3, 3))
+@pytest.mark.parametrize("surface", ["full", "frame"])
+def test_gradient_with_affine_terms_matches_finite_differences(surface):
+    """Every rotation is at its exact optimum (a term's own, or the frame's joint equilibrium
+    with its terms), so the analytic gradient is the energy's derivative."""
+    mat = opsim.Material(1e5, 0.3, 1000.0, surface=surface, corrections=(1, 1))
+    w, _ = _free_world(mat, counts=(4, 3, 3))
     rng = np.random.default_rng(7)
     x = w.rest_positions + 2e-3 * rng.standard_normal((w.num_particles, 3))
     w.positions = x

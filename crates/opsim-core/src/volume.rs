@@ -61,6 +61,9 @@ const PAR_MIN: usize = 64;
 pub enum AffineKind {
     /// ½ tr((F − R) N (F − R)ᵀ) with R the best rotation for F N.
     Rotation,
+    /// ½ tr((F − R) N (F − R)ᵀ) with the term's own best rotation R = argmax tr(Rᵀ F N)
+    /// (for a rank-deficient N this resists only the stretch along N's range).
+    FreeRotation,
     /// (w/2) ‖F − T‖², T = F − ((tr S − 3)/3) R: volume change only.
     Volume,
 }
@@ -70,9 +73,10 @@ impl AffineKind {
     pub fn parse(s: &str) -> Result<AffineKind> {
         match s {
             "rotation" => Ok(AffineKind::Rotation),
+            "free-rotation" => Ok(AffineKind::FreeRotation),
             "volume" => Ok(AffineKind::Volume),
             _ => Err(Error::new(format!(
-                "kind: unknown affine term {s:?}; expected 'rotation' or 'volume'"
+                "kind: unknown affine term {s:?}; expected 'rotation', 'free-rotation' or 'volume'"
             ))),
         }
     }
@@ -341,6 +345,13 @@ impl Affine {
                         // The group's own frame: virtual members tied to it by springs. A
                         // term-local rotation would absorb the shear of a rank-deficient N.
                         let r = rots[gr[t] as usize];
+                        *p = r * n;
+                        let d = ff - r;
+                        *e = 0.5 * (d * n * d.transpose()).trace();
+                    }
+                    AffineKind::FreeRotation => {
+                        best_rotation(&(ff * n), q);
+                        let r = rot(q);
                         *p = r * n;
                         let d = ff - r;
                         *e = 0.5 * (d * n * d.transpose()).trace();

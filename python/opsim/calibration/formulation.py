@@ -22,18 +22,28 @@ constant factor cannot fix a layer whose share of the section depends on the geo
 completion adds to each such group the energy of the missing second moment, as if virtual
 members completed the stencil and followed the group's own fitted deformation F:
 
-    E_k^c = ½ tr((F_k − R) N_k (F_k − R)ᵀ),   N_k = k (J I − Q_k)⁺,   R = argmax tr(Rᵀ F_k N_k),
+    E_k^c = ½ tr((F_k − R) N_k (F_k − R)ᵀ),   N_k = k (J I − Q_k)⁺,
 
-a projective-dynamics term of the physical solver (``crates/opsim-core/src/volume.rs``). For a
-uniform strain it restores (k/2) J |ε|² in every group, so stretch stiffness is exact to the
-surface. The deficit is split along the eigenvectors of Q_k: in **tangential** directions (the
-group kept at least a third of J there) the fit is the gradient at the group's centre particle
-from a one-sided quadratic least-squares fit (:func:`centre_fit_weights`), so the surface layer
-is sampled at the surface; in the truncated **normal** directions it is the centroid's linear fit
-(:func:`centroid_fit_weights`). Which variant matches FEM best was measured, not assumed (see
-``docs/calibration.md``): for 19- and 27-member groups both parts together ("full"); for
-7-member groups none (their faces keep the full tangential moment, and the normal part made
-them too stiff), which is the default ``surface="auto"``.
+a projective-dynamics term of the physical solver (``crates/opsim-core/src/volume.rs``). The
+deficit is split along the eigenvectors of Q_k: in **tangential** directions (the group kept
+at least a third of J there) the fit is the gradient at the group's centre particle from a
+one-sided quadratic least-squares fit (:func:`centre_fit_weights`), so the surface layer is
+sampled at the surface; in the truncated **normal** directions it is the centroid's linear
+fit (:func:`centroid_fit_weights`). Two choices of R, both measured against FEM
+(``docs/calibration.md``, 24×4×4 bar, ν = 0.25, before identification):
+
+* ``surface="frame"``: R = R_k, the group's frame rotation, which then maximises
+  tr(Rᵀ(k A_pq + Σ F N)) — virtual members tied to the frame. A uniform strain stores exactly
+  (k/2) J |ε|² in every group (tested to 1e-9), but the terms also resist the *gradient* of
+  the rotation, which a Cauchy continuum does not: torsion comes out 25 % too stiff;
+* ``surface="full"`` (the default for 19+ members): each term's own best rotation
+  R = argmax tr(Rᵀ F N). For the rank-deficient normal part this restores the normal stretch
+  but not the shear, so a uniform strain is short of the continuum energy near the surface
+  (0.92–0.95 of it on small boxes), yet the bar's bending (+3.9 %), torsion (−4.5 %) and
+  stretch (+1.1 %) all land within 5 % of FEM, and the identification (:mod:`.identify`)
+  removes the bending part.
+
+7-member groups default to no completion (``"auto"`` → ``"none"``).
 
 Volume term
 -----------
@@ -73,7 +83,7 @@ __all__ = [
     "affine_terms",
 ]
 
-SURFACE_MODES = ("auto", "none", "tangential", "full")
+SURFACE_MODES = ("auto", "none", "tangential", "full", "frame")
 #: A direction of Q_k is tangential when the group kept at least this fraction of J there.
 TANGENTIAL_FRACTION = 1.0 / 3.0
 
@@ -221,8 +231,11 @@ def affine_terms(
     the volume stiffness λ (Pa), ``surface`` "none", "tangential" or "full". Returns a dict
     with ``groups``, ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
     """
-    if surface not in ("none", "tangential", "full"):
-        raise ValueError(f"surface: expected 'none', 'tangential' or 'full', got {surface!r}")
+    if surface not in ("none", "tangential", "full", "frame"):
+        raise ValueError(
+            f"surface: expected 'none', 'tangential', 'full' or 'frame', got {surface!r}"
+        )
+    kind = "rotation" if surface == "frame" else "free-rotation"
     groups, kinds, metrics, bs = [], [], [], []
     flat = 0
     completed = 0
@@ -248,10 +261,10 @@ def affine_terms(
             Mt = (V[:, tang] * deficit[tang]) @ V[:, tang].T
             Mn = (V[:, ~tang] * deficit[~tang]) @ V[:, ~tang].T
             if np.any(Mt):
-                groups.append(gid), kinds.append("rotation")
+                groups.append(gid), kinds.append(kind)
                 metrics.append(_psd(k[g] * Mt)), bs.append(bt)
-            if surface == "full" and np.any(Mn):
-                groups.append(gid), kinds.append("rotation")
+            if surface in ("full", "frame") and np.any(Mn):
+                groups.append(gid), kinds.append(kind)
                 metrics.append(_psd(k[g] * Mn)), bs.append(bc)
             completed += 1
         if lam != 0.0:

@@ -85,7 +85,7 @@ class PhysicalParameters:
 
     k: float  # spring stiffness of an interior group (1/s²), correction included
     lam: float  # volume stiffness λ (Pa), correction included
-    surface: str  # "none", "tangential" or "full"
+    surface: str  # "none", "tangential", "full" or "frame"
     J: float  # interior second moment (kg m²)
     members: int
     across: float | None
@@ -103,7 +103,8 @@ class Material:
     """An isotropic linear-elastic material: Young's modulus ``E`` (Pa, > 0), Poisson's ratio
     ``nu`` (−1 < ν < 0.5) and ``density`` (kg/m³, > 0).
 
-    ``surface`` chooses the surface completion ("auto", "none", "tangential", "full");
+    ``surface`` chooses the surface completion ("auto", "none", "tangential", "full",
+    "frame"; see :mod:`opsim.calibration.formulation`);
     ``corrections`` overrides the identified (c_μ, c_λ) with a pair of numbers.
     """
 

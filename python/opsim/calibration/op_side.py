@@ -123,8 +123,12 @@ def op_measurements(
         pinned = np.asarray(world.pinned, bool)
         if need_g and engine_static:
             t0 = time.perf_counter()
-            g = ms.static_gravity(world, spec, LOADS["g"])
-            out["gravity_deflection"] = g["deflection"]
+            # Stiff bodies sag little under the small reference load, and the solve's
+            # rounding floor (relative residual ~1e-7) is then reached early: load them in
+            # proportion to E (linear regime) and scale the sag back.
+            g_op = LOADS["g"] * max(1.0, E / 1e5)
+            g = ms.static_gravity(world, spec, g_op)
+            out["gravity_deflection"] = g["deflection"] * LOADS["g"] / g_op
             out["static_iterations"] = g["iterations"]
             out["seconds"]["gravity"] = time.perf_counter() - t0
         if need_k or (need_g and not engine_static):
