@@ -228,7 +228,8 @@ class Material:
         """Set the solver parameters of the body ``handle`` in ``world`` from this material.
 
         Physical integrator: per-group stiffness, surface completion and volume terms (the
-        world's affine terms of all material bodies are kept together). Position-based
+        world's affine terms of all material bodies are kept together), and Anderson
+        acceleration for the world if it had none. Position-based
         integrator: α per particle from the plain-OP map for the world's dt and iterations.
         Returns what was set.
         """
@@ -261,6 +262,11 @@ class Material:
         p = self.physical_parameters(h, radius, across)
         k = np.full(handle.group_count, p.k)
         world.set_stiffness(k, body=handle)
+        if world.acceleration == "none":
+            # The volume and surface terms slow the plain local-global iteration (20 rounds
+            # per step reach 96 % of the converged frequency at ν = 0, 88 % at ν = 0.25);
+            # Anderson mixing converges them in 20 (docs/calibration.md §4).
+            world.acceleration = "anderson"
         terms = fm.affine_terms(geom, k, p.J, p.lam, self.density, p.surface)
         reg = world.__dict__.setdefault("_material_terms", {})
         reg[handle.index] = terms
