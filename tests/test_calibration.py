@@ -250,3 +250,20 @@ def test_gradient_with_affine_terms_matches_finite_differences(surface):
     w.positions = x - eps * d
     em = w.energy()
     assert (ep - em) / (2 * eps) == pytest.approx(np.sum(g * d), rel=1e-6)
+
+
+def test_bad_affine_terms_are_errors_not_crashes():
+    w, _ = _free_world(opsim.Material(1e5, 0.0, 1000.0, corrections=(1, 1)), counts=(3, 3, 3))
+    n = w.num_particles
+    off, _ = w.group_structure()
+    size = int(off[1] - off[0])
+    eye = np.eye(3)[None]
+    with pytest.raises(ValueError, match="group 999"):
+        w._w.set_affine_terms([999], ["rotation"], eye, np.zeros((size, 3)))
+    with pytest.raises(ValueError, match="unknown affine term"):
+        w._w.set_affine_terms([0], ["bulk"], eye, np.zeros((size, 3)))
+    with pytest.raises(ValueError, match="Σ b = 0"):
+        w._w.set_affine_terms([0], ["volume"], eye, np.ones((size, 3)))
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        w._w.set_affine_terms([0], ["rotation"], -eye, np.zeros((size, 3)))
+    assert n == w.num_particles and np.isfinite(w.energy())

@@ -230,16 +230,6 @@ class World:
     def alpha(self, v):
         self._w.alpha = vector(v, "alpha", self.num_particles)
 
-    @property
-    def rest_positions(self) -> np.ndarray:
-        """(N, 3) rest positions (m)."""
-        return self._w.rest_positions
-
-    @property
-    def masses(self) -> np.ndarray:
-        """(N,) particle masses used by shape matching (kg)."""
-        return self._w.masses
-
     def goal_maps(self):
         """Group rotations (G, 3, 3), centres (G, 3) and goals (M, 3) from the current state."""
         return self._w.goal_maps()

@@ -334,7 +334,7 @@ fn dot(a: &[Vec3], b: &[Vec3]) -> Real {
 }
 
 /// Warm-started rotation maximising tr(Rᵀ a), restarting from Horn's answer if it stalls.
-fn best_rotation(a: &Mat3, q: &mut Quat) {
+pub(crate) fn best_rotation(a: &Mat3, q: &mut Quat) {
     let s = a.norm();
     if s == 0.0 || !s.is_finite() {
         return;

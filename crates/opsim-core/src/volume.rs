@@ -50,7 +50,7 @@
 
 use crate::error::{Error, Result};
 use crate::math::{rot, Mat3, Quat, Real, Vec3};
-use crate::polar::{extract_rotation, horn_rotation, MAX_ITERATIONS, ROTATION_TOL};
+use crate::physical::best_rotation;
 use crate::world::{Groups, Particles, World};
 use rayon::prelude::*;
 
@@ -120,19 +120,6 @@ pub struct Affine {
     p: Vec<Mat3>,
     e: Vec<Real>,
     q: Vec<Quat>,
-}
-
-fn best_rotation(a: &Mat3, q: &mut Quat) {
-    let s = a.norm();
-    if s == 0.0 || !s.is_finite() {
-        return;
-    }
-    let _ = extract_rotation(a, q, MAX_ITERATIONS, ROTATION_TOL);
-    let m = rot(q).transpose() * a;
-    if (m - m.transpose()).norm() > 1e-9 * s {
-        *q = horn_rotation(a);
-        let _ = extract_rotation(a, q, MAX_ITERATIONS, ROTATION_TOL);
-    }
 }
 
 impl Affine {
