@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -130,28 +131,39 @@ def main():
     )
 
     pick = next(r for r in op_rows if r["tol"] == 1e-3)
-    fem_ref_static = ref["static_seconds"]
+    conv = fem_rows[-1]  # 8 elements across: the converged reference
+    for r in fem_rows:
+        r["sag_vs_converged"] = r["deflection"] / conv["deflection"] - 1
+        r["static_speedup_of_op"] = r["static_seconds"] / pick["seconds"]
+        r["static_speedup_of_op_with_build"] = r["static_seconds"] / (pick["seconds"] + t_build)
     summary = {
-        "machine": platform.machine() + " " + platform.processor(),
+        "machine": f"{platform.machine()} {platform.processor()} ({os.cpu_count()} cores)",
         "specimen": spec.to_dict(),
         "material": {"E": E, "nu": nu, "density": rho},
         "fem": fem_rows,
         "op_build_seconds": t_build,
         "op_static": op_rows,
+        "op_static_sag_vs_converged_fem": pick["deflection"] / conv["deflection"] - 1,
         "op_vibration": {
             "seconds": t_vib,
-            **{k: v[k] for k in ("f_model", "f_discrete", "steps", "dt")},
+            "f_model": v["f_model"],
+            "f_discrete": v["f_discrete"],
+            "steps": v["steps"],
+            "dt": v["dt"],
             "error_vs_fem": f_err,
         },
-        "speedup_static_vs_fem_static": fem_ref_static / pick["seconds"],
-        "speedup_static_incl_build_vs_fem_static": fem_ref_static / (pick["seconds"] + t_build),
-        "speedup_static_vs_fem_total": ref["seconds"] / pick["seconds"],
     }
     print(
-        f"static: OP {pick['seconds'] * 1e3:.1f} ms (+ build {t_build * 1e3:.0f} ms) vs FEM "
-        f"static {fem_ref_static:.2f} s: {summary['speedup_static_vs_fem_static']:.0f}x "
-        f"({summary['speedup_static_incl_build_vs_fem_static']:.0f}x with build)"
+        f"OP static (tol 1e-3): {pick['seconds'] * 1e3:.1f} ms + build {t_build * 1e3:.0f} ms; "
+        f"sag {100 * summary['op_static_sag_vs_converged_fem']:+.2f} % vs FEM at 8 across"
     )
+    for r in fem_rows:
+        print(
+            f"  FEM {r['resolution']} across: static {r['static_seconds']:.2f} s "
+            f"(sag {100 * r['sag_vs_converged']:+.2f} % vs 8 across): OP is "
+            f"{r['static_speedup_of_op']:.1f}x faster "
+            f"({r['static_speedup_of_op_with_build']:.1f}x with the build)"
+        )
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(summary, indent=1) + "\n")
     print(f"wrote {OUT}")

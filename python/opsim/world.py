@@ -315,12 +315,15 @@ class World:
         solver: str = "direct",
         acceleration: str = "anderson",
         chebyshev_rho: float = 0.95,
-        anderson_depth: int = 5,
+        anderson_depth: int = 20,
         probe=None,
     ) -> StaticResult:
         """Static equilibrium under gravity with the pinned particles fixed: minimise
         E(x) − Σ m g·x by the physical model's local–global iteration (default: direct global
         step with Anderson acceleration). Positions are updated in place, velocities zeroed.
+        ``anderson_depth`` 20 (not the stepping default 5): on a calibrated 24×4×4 bar with
+        volume terms it cut the iterations to 1e-3 from 406 to 82
+        (``docs/calibration.md``).
 
         Stops when ‖∇E − M g‖ / ‖M g‖ over the free particles is below ``tol`` (rounding
         leaves a floor near 1e-10 for stiff bodies). ``probe``
