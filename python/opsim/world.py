@@ -76,6 +76,7 @@ class World:
             raise ValueError(f"threads: must be an integer >= 0, got {threads!r}")
         self._w = _opsim.World(dt, int(iterations), tuple(g), float(damping), solver, int(threads))
         self.bodies: list[BodyHandle] = []
+        self._material_terms: dict = {}  # opsim.Material's affine terms, by body index
         self._w.integrator = integrator
         self._w.physical_solver = physical_solver
         self.set_acceleration(

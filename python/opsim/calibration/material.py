@@ -268,7 +268,7 @@ class Material:
             # Anderson mixing converges them in 20 (docs/calibration.md §4).
             world.acceleration = "anderson"
         terms = fm.affine_terms(geom, k, p.J, p.lam, self.density, p.surface)
-        reg = world.__dict__.setdefault("_material_terms", {})
+        reg = world._material_terms  # affine terms of every material body, by body index
         reg[handle.index] = terms
         _apply_terms(world, reg)
         out = p.to_dict()
