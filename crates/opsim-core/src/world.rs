@@ -202,25 +202,10 @@ pub struct Particles {
     pub y_rest: Vec<Vec3>,
 }
 
-/// What a group's goals contribute to one member in the fast path: Δ = T ȳ + τ, with T = w R
-/// (or the linear blend) and τ = w (c − T c̄), so a particle sums 12 numbers per group.
-#[derive(Clone, Copy, Debug)]
-pub struct FastMap {
-    /// w_k times the linear part of the goal map.
-    pub t: Mat3,
-    /// w_k (c − lin c̄), in world coordinates (c̄ relative to the body's rest origin).
-    pub tau: Vec3,
-}
-
-/// Per-particle moment terms of one round: m y ȳᵀ + ellipsoid term, and m y (y relative to the
-/// body origin).
-#[derive(Clone, Copy, Debug)]
-pub struct ParticleMoment {
-    /// m y ȳᵀ + R (1/5) m D R̄ᵀ.
-    pub p: Mat3,
-    /// m y.
-    pub s: Vec3,
-}
+/// Packed 3×3 matrix and vector: the matrix column-major in the first 9 entries, the vector in
+/// the last 3 (see [`pack`]). The fast path keeps its per-particle and per-group terms in this form
+/// so that sums over groups and lattice box sums are plain 12-wide additions.
+pub type Packed = [Real; 12];
 
 /// Groups of all bodies, in compressed rows.
 #[derive(Clone, Debug, Default)]
@@ -263,8 +248,10 @@ pub struct Groups {
     pub maps: Vec<GoalMap>,
     /// Group takes the fast path (rigid or linear mode, no plasticity).
     pub fast: Vec<bool>,
-    /// Fast-path maps of the last round.
-    pub fast_maps: Vec<FastMap>,
+    /// Fast-path maps of the last round: what a group's goals contribute to one member,
+    /// Δ = T ȳ + τ, packed as (T, τ) with T = w_k R (or the linear blend) and
+    /// τ = w_k (c − T c̄), c̄ relative to the body's rest origin.
+    pub fast_maps: Vec<Packed>,
     /// Rest centre relative to the body's rest origin.
     pub rest_center_rel: Vec<Vec3>,
     /// Body of each group.
@@ -314,9 +301,101 @@ pub struct World {
     q_start: Vec<Quat>,
     ell: Vec<Mat3>,
     ell_rest: Vec<Mat3>,
-    pm: Vec<ParticleMoment>,
+    /// Per-particle moment terms of the fast path, packed (m y ȳᵀ + R (1/5) m D R̄ᵀ, m y), y
+    /// relative to the body origin.
+    pm: Vec<Packed>,
     body_origin: Vec<Vec3>,
     body_rest_origin: Vec<Vec3>,
+    /// Bodies that take the box-sum path (see [`LatticeBody`]).
+    lattices: Vec<LatticeBody>,
+    /// Lattice body (index into `lattices`) whose box sums give group k's moment sums, or
+    /// `NO_LATTICE`.
+    lat_group: Vec<u32>,
+    /// Lattice body whose box sums give particle i's goal sums, or `NO_LATTICE`.
+    lat_particle: Vec<u32>,
+    /// Per-group moment sums (Σ P_j, Σ s_j) of the fast path outside lattice bodies.
+    gsum: Vec<Packed>,
+}
+
+/// A body whose particles form a full n₀×n₁×n₂ lattice and whose implicit groups are exactly
+/// the 3×3×3 box stencils around each particle (clipped at the faces). Its per-group moment sums
+/// and per-particle goal sums are box sums, computed separably (three 1-D passes of 3 taps).
+#[derive(Clone, Debug)]
+pub struct LatticeBody {
+    /// First particle of the body (its group k is centred on particle `start + k`).
+    pub start: usize,
+    /// First group of the body.
+    pub group_start: usize,
+    /// Lattice dimensions (axis 2 varies fastest in the lattice index).
+    pub dims: [usize; 3],
+    /// Scratch of the first box-sum pass (along axis 2).
+    a: Vec<Packed>,
+    /// Sums over axes 2 and 1; the last pass (axis 0) is done by the consumer.
+    b: Vec<Packed>,
+}
+
+/// `lat_group` / `lat_particle` entry of groups and particles outside lattice bodies.
+const NO_LATTICE: u32 = u32::MAX;
+
+impl LatticeBody {
+    /// The full 3×3×3 box sum at lattice index l: the last pass (along axis 0) over `b`, centre
+    /// first, then the lower and upper neighbour.
+    #[inline]
+    fn box_at(&self, l: usize) -> Packed {
+        let s0 = self.dims[1] * self.dims[2];
+        let i0 = l / s0;
+        let mut v = self.b[l];
+        if i0 > 0 {
+            add12(&mut v, &self.b[l - s0]);
+        }
+        if i0 + 1 < self.dims[0] {
+            add12(&mut v, &self.b[l + s0]);
+        }
+        v
+    }
+
+    /// Sums over axes 2 and 1 of `value(l)` (l: lattice index = local particle or group index)
+    /// into `b`, slab by slab (fixed i₀), so that each slab's intermediate stays in cache.
+    fn partial_box_sum(&mut self, value: impl Fn(usize) -> Packed + Sync) {
+        let [_, n1, n2] = self.dims;
+        let s0 = n1 * n2;
+        self.a
+            .par_chunks_mut(s0)
+            .zip(self.b.par_chunks_mut(s0))
+            .enumerate()
+            .for_each(|(i0, (a, b))| {
+                let mut row = vec![[0.0; 12]; n2];
+                // Along axis 2, row by row.
+                for i1 in 0..n1 {
+                    let base = i0 * s0 + i1 * n2;
+                    for (c, v) in row.iter_mut().enumerate() {
+                        *v = value(base + c);
+                    }
+                    three_taps(&row, &mut a[i1 * n2..(i1 + 1) * n2], 1);
+                }
+                // Along axis 1, within the slab.
+                three_taps(a, b, n2);
+            });
+    }
+}
+
+/// One pass of the separable 3×3×3 box sum (zero outside the lattice) over a block of
+/// `src.len() / stride` lines: out[l] = src[l] + src[l − stride] + src[l + stride], in this fixed
+/// order (so results do not depend on the thread count), neighbours outside the block left out.
+#[inline]
+fn three_taps(src: &[Packed], out: &mut [Packed], stride: usize) {
+    let len = src.len() / stride;
+    for (l, o) in out.iter_mut().enumerate() {
+        let u = l / stride;
+        let mut v = src[l];
+        if u > 0 {
+            add12(&mut v, &src[l - stride]);
+        }
+        if u + 1 < len {
+            add12(&mut v, &src[l + stride]);
+        }
+        *o = v;
+    }
 }
 
 impl Default for World {
@@ -346,6 +425,10 @@ impl World {
             pm: Vec::new(),
             body_origin: Vec::new(),
             body_rest_origin: Vec::new(),
+            lattices: Vec::new(),
+            lat_group: Vec::new(),
+            lat_particle: Vec::new(),
+            gsum: Vec::new(),
         })
     }
 
@@ -531,6 +614,13 @@ impl World {
             qs.push(q);
             uses.push(use_ell);
         }
+        // Box-sum path: implicit rigid/linear groups without plasticity on a full lattice whose
+        // groups are exactly the 3×3×3 stencils.
+        let lattice = if implicit && spec.mode != Mode::Quadratic && spec.plasticity.is_none() {
+            detect_lattice(&spec.positions, &lists)
+        } else {
+            None
+        };
         // Commit.
         let base = self.len();
         let gbase = self.groups.len();
@@ -588,6 +678,23 @@ impl World {
             g.body.push(bid);
         }
         self.rebuild_particle_index(implicit, base, gbase, &lists);
+        let lat = if lattice.is_some() {
+            self.lattices.len() as u32
+        } else {
+            NO_LATTICE
+        };
+        self.lat_group.extend(std::iter::repeat_n(lat, lists.len()));
+        self.lat_particle.extend(std::iter::repeat_n(lat, n));
+        self.gsum.resize(self.groups.len(), [0.0; 12]);
+        if let Some(dims) = lattice {
+            self.lattices.push(LatticeBody {
+                start: base,
+                group_start: gbase,
+                dims,
+                a: vec![[0.0; 12]; n],
+                b: vec![[0.0; 12]; n],
+            });
+        }
         let range = BodyRange {
             start: base,
             count: n,
@@ -647,13 +754,7 @@ impl World {
             );
             g.p_offsets.push(g.p_members.len());
         }
-        g.fast_maps = vec![
-            FastMap {
-                t: Mat3::zeros(),
-                tau: Vec3::zeros(),
-            };
-            g.rest.len()
-        ];
+        g.fast_maps = vec![[0.0; 12]; g.rest.len()];
         g.maps = vec![
             GoalMap {
                 center: Vec3::zeros(),
@@ -667,13 +768,7 @@ impl World {
         self.x_start.resize(np, Vec3::zeros());
         self.q_start.resize(np, Quat::identity());
         self.ell.resize(np, Mat3::zeros());
-        self.pm.resize(
-            np,
-            ParticleMoment {
-                p: Mat3::zeros(),
-                s: Vec3::zeros(),
-            },
-        );
+        self.pm.resize(np, [0.0; 12]);
     }
 
     /// Advance `n` steps.
@@ -822,8 +917,12 @@ impl World {
                 self.update_particle_moments();
             }
         }
+        self.fast_group_sums();
         self.fast_group_maps();
+        self.lattice_goal_sums();
         let g = &self.groups;
+        let lat = &self.lat_particle;
+        let lattices = &self.lattices;
         let p = &mut self.particles;
         let (pin, alpha, ori, q_rest, y_rest) =
             (&p.pinned, &p.alpha, &p.oriented, &p.q_rest, &p.y_rest);
@@ -835,23 +934,29 @@ impl World {
                 if pin[i] {
                     return;
                 }
-                let r = g.p_offsets[i]..g.p_offsets[i + 1];
-                let mut t = Mat3::zeros();
-                let mut tau = Vec3::zeros();
-                let mut acc = Vec3::zeros();
-                for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
-                    let k = k as usize;
-                    if g.fast[k] {
-                        let f = &g.fast_maps[k];
-                        t += f.t;
-                        tau += f.tau;
-                    } else {
-                        let goal = g.maps[k].goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
-                        acc += g.weight[k] * goal;
+                let target = if lat[i] != NO_LATTICE {
+                    // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
+                    let lb = &lattices[lat[i] as usize];
+                    let (t, tau) = unpack(&lb.box_at(i - lb.start));
+                    t * y_rest[i] + tau
+                } else {
+                    let r = g.p_offsets[i]..g.p_offsets[i + 1];
+                    let mut sum = [0.0; 12];
+                    let mut acc = Vec3::zeros();
+                    for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
+                        let k = k as usize;
+                        if g.fast[k] {
+                            add12(&mut sum, &g.fast_maps[k]);
+                        } else {
+                            let goal =
+                                g.maps[k].goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
+                            acc += g.weight[k] * goal;
+                        }
                     }
-                }
-                // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
-                let target = t * y_rest[i] + tau + acc;
+                    // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
+                    let (t, tau) = unpack(&sum);
+                    t * y_rest[i] + tau + acc
+                };
                 *x += alpha[i] * (target - g.p_wsum[i] * *x);
                 if ori[i] {
                     if let Some(qn) = orientation_from_groups(g, i, &q_rest[i], qi) {
@@ -861,37 +966,74 @@ impl World {
             });
     }
 
+    /// Moment sums Σ_{j∈k} P_j, Σ_{j∈k} s_j of every fast group: box sums on lattice bodies, a
+    /// loop over the members elsewhere.
+    fn fast_group_sums(&mut self) {
+        let g = &self.groups;
+        let pm = &self.pm;
+        let lat = &self.lat_group;
+        self.gsum
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(PAR_MIN / 8)
+            .for_each(|(k, out)| {
+                if !g.fast[k] || lat[k] != NO_LATTICE {
+                    return;
+                }
+                let mut sum = [0.0; 12];
+                for &i in &g.members[g.offsets[k]..g.offsets[k + 1]] {
+                    add12(&mut sum, &pm[i as usize]);
+                }
+                *out = sum;
+            });
+        let p = &self.particles;
+        for lb in &mut self.lattices {
+            let (start, origin) = (lb.start, self.body_origin[p.body[lb.start] as usize]);
+            lb.partial_box_sum(|l| particle_moment(p, start + l, &origin).0);
+        }
+    }
+
+    /// Σ_{k∋i} T_k and Σ_{k∋i} τ_k of every particle of a lattice body (box sums of the groups'
+    /// fast maps).
+    fn lattice_goal_sums(&mut self) {
+        let fm = &self.groups.fast_maps;
+        for lb in &mut self.lattices {
+            let gs = lb.group_start;
+            lb.partial_box_sum(|l| fm[gs + l]);
+        }
+    }
+
     /// Per-particle moment terms of the fast path (relative to each body's origin).
+    /// Lattice bodies compute theirs on the fly in their box sums.
     fn update_particle_moments(&mut self) {
         let p = &self.particles;
         let origin = &self.body_origin;
+        let lat = &self.lat_particle;
         self.pm
             .par_iter_mut()
             .zip(self.ell.par_iter_mut())
             .enumerate()
             .with_min_len(PAR_MIN)
             .for_each(|(i, (pm, ell))| {
-                let y = p.x[i] - origin[p.body[i] as usize];
-                let s = p.weight[i] * y;
-                let mut m = s * p.y_rest[i].transpose();
-                if p.oriented[i] {
-                    *ell = crate::math::rot(&p.q[i]) * p.ell_basis[i];
-                    if p.ell_on[i] {
-                        m += *ell;
-                    }
+                if lat[i] != NO_LATTICE {
+                    return;
                 }
-                *pm = ParticleMoment { p: m, s };
+                let (m, e) = particle_moment(p, i, &origin[p.body[i] as usize]);
+                *pm = m;
+                if let Some(e) = e {
+                    *ell = e;
+                }
             });
     }
 
     /// Rotation and factored goal map of every fast group.
     fn fast_group_maps(&mut self) {
         let g = &mut self.groups;
-        let pm = &self.pm;
+        let gsum = &self.gsum;
+        let lat = &self.lat_group;
+        let lattices = &self.lattices;
         let origin = &self.body_origin;
-        let (offsets, members, rest, mode, beta, weight, fast, crel, body) = (
-            &g.offsets,
-            &g.members,
+        let (rest, mode, beta, weight, fast, crel, body) = (
             &g.rest,
             &g.mode,
             &g.beta,
@@ -909,13 +1051,12 @@ impl World {
                 if !fast[k] {
                     return;
                 }
-                let mut sp = Mat3::zeros();
-                let mut ss = Vec3::zeros();
-                for &i in &members[offsets[k]..offsets[k + 1]] {
-                    let t = &pm[i as usize];
-                    sp += t.p;
-                    ss += t.s;
-                }
+                let (sp, ss) = if lat[k] != NO_LATTICE {
+                    let lb = &lattices[lat[k] as usize];
+                    unpack(&lb.box_at(k - lb.group_start))
+                } else {
+                    unpack(&gsum[k])
+                };
                 let cr = crel[k];
                 let apq = sp - ss * cr.transpose();
                 let c = origin[body[k] as usize] + ss / rest[k].mass;
@@ -928,10 +1069,7 @@ impl World {
                     _ => r,
                 };
                 let t = weight[k] * lin;
-                *fm = FastMap {
-                    t,
-                    tau: weight[k] * c - t * cr,
-                };
+                *fm = pack(&t, &(weight[k] * c - t * cr));
             });
     }
 
@@ -1090,6 +1228,120 @@ impl World {
                 acc + p.weight[i] * p.x[i].cross(&p.v[i])
             })
     }
+}
+
+/// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term,
+/// m y), and the ellipsoid term R (1/5) m D R̄ᵀ of an oriented particle.
+#[inline]
+fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> (Packed, Option<Mat3>) {
+    let y = p.x[i] - origin;
+    let s = p.weight[i] * y;
+    let mut m = s * p.y_rest[i].transpose();
+    let mut ell = None;
+    if p.oriented[i] {
+        let e = crate::math::rot(&p.q[i]) * p.ell_basis[i];
+        if p.ell_on[i] {
+            m += e;
+        }
+        ell = Some(e);
+    }
+    (pack(&m, &s), ell)
+}
+
+/// A matrix and a vector as 12 numbers (column-major matrix first).
+#[inline]
+pub fn pack(m: &Mat3, v: &Vec3) -> Packed {
+    let mut out = [0.0; 12];
+    out[..9].copy_from_slice(m.as_slice());
+    out[9..].copy_from_slice(v.as_slice());
+    out
+}
+
+/// Inverse of [`pack`].
+#[inline]
+pub fn unpack(a: &Packed) -> (Mat3, Vec3) {
+    (
+        Mat3::from_column_slice(&a[..9]),
+        Vec3::new(a[9], a[10], a[11]),
+    )
+}
+
+#[inline]
+fn add12(acc: &mut Packed, v: &Packed) {
+    for t in 0..12 {
+        acc[t] += v[t];
+    }
+}
+
+/// Lattice structure of a body for the box-sum path: its dimensions, when the particles'
+/// coordinates take n₀, n₁, n₂ distinct values along the axes with n₀ n₁ n₂ = n, particle
+/// (i₀ n₁ + i₁) n₂ + i₂ sits at level (i₀, i₁, i₂) (axis 2 fastest, as `Body.box` orders them),
+/// and every implicit group is exactly its centre's 3×3×3 stencil (clipped at the faces). None
+/// otherwise (the body takes the general fast path).
+pub fn detect_lattice(pos: &[Vec3], lists: &[Vec<u32>]) -> Option<[usize; 3]> {
+    let n = pos.len();
+    if lists.len() != n {
+        return None;
+    }
+    let mut extent: Real = 0.0;
+    for d in 0..3 {
+        let (lo, hi) = pos
+            .iter()
+            .fold((Real::INFINITY, Real::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p[d]), hi.max(p[d]))
+            });
+        extent = extent.max(hi - lo);
+    }
+    let tol = 1e-9 * extent;
+    let mut levels: [Vec<Real>; 3] = Default::default();
+    for (d, lv) in levels.iter_mut().enumerate() {
+        let mut v: Vec<Real> = pos.iter().map(|p| p[d]).collect();
+        v.sort_by(|a, b| a.total_cmp(b));
+        lv.push(v[0]);
+        for w in v.windows(2) {
+            if w[1] - w[0] > tol {
+                lv.push(w[1]);
+            }
+        }
+    }
+    let dims = [levels[0].len(), levels[1].len(), levels[2].len()];
+    if dims.iter().product::<usize>() != n {
+        return None;
+    }
+    let mut coord = vec![[0usize; 3]; n];
+    for (i, p) in pos.iter().enumerate() {
+        for d in 0..3 {
+            coord[i][d] = levels[d].partition_point(|&l| l <= p[d] + tol) - 1;
+        }
+        let [a, b, c] = coord[i];
+        let l = (a * dims[1] + b) * dims[2] + c;
+        if l != i {
+            return None;
+        }
+    }
+    let mut expect = Vec::with_capacity(27);
+    for (i, g) in lists.iter().enumerate() {
+        if g.first() != Some(&(i as u32)) {
+            return None;
+        }
+        expect.clear();
+        let c = coord[i];
+        for a in c[0].saturating_sub(1)..(c[0] + 2).min(dims[0]) {
+            for b in c[1].saturating_sub(1)..(c[1] + 2).min(dims[1]) {
+                for e in c[2].saturating_sub(1)..(c[2] + 2).min(dims[2]) {
+                    let j = ((a * dims[1] + b) * dims[2] + e) as u32;
+                    if j != i as u32 {
+                        expect.push(j);
+                    }
+                }
+            }
+        }
+        expect.sort_unstable();
+        if g[1..] != expect[..] {
+            return None;
+        }
+    }
+    Some(dims)
 }
 
 /// Orientation of particle i from the rotations of its source groups: R_k q̄_i, averaged
