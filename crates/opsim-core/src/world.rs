@@ -385,16 +385,17 @@ impl LatticeBody {
 #[inline]
 fn three_taps(src: &[Packed], out: &mut [Packed], stride: usize) {
     let len = src.len() / stride;
-    for (l, o) in out.iter_mut().enumerate() {
-        let u = l / stride;
-        let mut v = src[l];
-        if u > 0 {
-            add12(&mut v, &src[l - stride]);
+    for u in 0..len {
+        for l in u * stride..(u + 1) * stride {
+            let mut v = src[l];
+            if u > 0 {
+                add12(&mut v, &src[l - stride]);
+            }
+            if u + 1 < len {
+                add12(&mut v, &src[l + stride]);
+            }
+            out[l] = v;
         }
-        if u + 1 < len {
-            add12(&mut v, &src[l + stride]);
-        }
-        *o = v;
     }
 }
 
@@ -445,6 +446,11 @@ impl World {
             )
         };
         Ok(())
+    }
+
+    /// Number of bodies that take the lattice box-sum path (detected at [`World::add_body`]).
+    pub fn lattice_body_count(&self) -> usize {
+        self.lattices.len()
     }
 
     /// Number of particles.

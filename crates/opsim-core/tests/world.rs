@@ -201,6 +201,8 @@ fn results_are_bit_identical_for_any_thread_count() {
             Mode::Linear,
         ))
         .unwrap();
+        // The lattice box-sum path is what this exercises.
+        assert_eq!(w.lattice_body_count(), 1);
         perturb(&mut w, 13, 0.005);
         w.step(100).unwrap();
         (w.particles.x.clone(), w.particles.q.clone())
@@ -217,6 +219,86 @@ fn results_are_bit_identical_for_any_thread_count() {
             "orientations differ with {threads} threads"
         );
     }
+}
+
+/// The same body in reversed particle order (not the lattice order, so the general fast path).
+fn reversed(spec: &opsim_core::world::BodySpec) -> opsim_core::world::BodySpec {
+    let n = spec.positions.len();
+    let mut out = spec.clone();
+    out.positions.reverse();
+    out.masses.reverse();
+    out.pinned.reverse();
+    out.radii.reverse();
+    out.alpha.reverse();
+    if let Some(o) = out.orientations.as_mut() {
+        o.reverse();
+    }
+    if let opsim_core::world::GroupSpec::Implicit(edges) = &mut out.groups {
+        for e in edges.iter_mut() {
+            *e = [n as u32 - 1 - e[1], n as u32 - 1 - e[0]];
+        }
+        edges.sort_unstable();
+    }
+    out
+}
+
+#[test]
+fn lattice_path_matches_the_general_path() {
+    let h = 0.05;
+    for (dims, mode, radius) in [
+        ([7, 5, 4], Mode::Linear, 1.75),
+        ([6, 1, 3], Mode::Rigid, 1.9),
+        ([2, 2, 2], Mode::Rigid, 1.8),
+    ] {
+        let mut spec = lattice_body(dims, h, Vec3::new(0.3, -0.2, 0.1), true, mode);
+        let pos = spec.positions.clone();
+        spec.groups = opsim_core::world::GroupSpec::Implicit(
+            opsim_core::neighbors::radius_edges(&pos, radius * h).unwrap(),
+        );
+        let np = pos.len();
+        spec.pinned = pos.iter().map(|p| p.x < 0.3 + h).collect();
+        spec.masses = (0..np).map(|i| 0.1 + 0.01 * (i % 5) as f64).collect();
+        spec.alpha = (0..np).map(|i| 0.7 + 0.03 * (i % 10) as f64).collect();
+        spec.orientations = Some(
+            (0..np)
+                .map(|i| opsim_core::Quat::from_euler_angles(0.1 * i as f64, 0.2, 0.05))
+                .collect(),
+        );
+        let run = |spec: &opsim_core::world::BodySpec, lattice: usize| {
+            let mut w = world(1.0 / 60.0, 10, Vec3::new(0.0, 0.0, -9.81));
+            w.add_plane(Vec3::z(), 0.05, 0.3).unwrap();
+            w.add_body(spec).unwrap();
+            assert_eq!(w.lattice_body_count(), lattice);
+            w.step(60).unwrap();
+            w.particles.x.clone()
+        };
+        let a = run(&spec, 1);
+        let b = run(&reversed(&spec), 0);
+        let size = (pos[np - 1] - pos[0]).norm();
+        let err = (0..np)
+            .map(|i| (a[i] - b[np - 1 - i]).norm())
+            .fold(0.0, f64::max);
+        assert!(err <= 1e-12 * size, "{dims:?}: max |dx| = {err:e}");
+    }
+    // Other radii (not the 3×3×3 stencil) keep the general path.
+    let mut spec = lattice_body([4, 4, 4], h, Vec3::zeros(), true, Mode::Rigid);
+    spec.groups = opsim_core::world::GroupSpec::Implicit(
+        opsim_core::neighbors::radius_edges(&spec.positions, 1.5 * h).unwrap(),
+    );
+    let mut w = world(1.0 / 60.0, 10, Vec3::zeros());
+    w.add_body(&spec).unwrap();
+    assert_eq!(w.lattice_body_count(), 0);
+    // Quadratic mode and plasticity too.
+    let mut spec = lattice_body([4, 4, 4], h, Vec3::zeros(), true, Mode::Quadratic);
+    w.add_body(&spec).unwrap();
+    spec.mode = Mode::Rigid;
+    spec.plasticity = Some(opsim_core::world::Plasticity {
+        yield_: 0.01,
+        creep: 5.0,
+        max: 0.5,
+    });
+    w.add_body(&spec).unwrap();
+    assert_eq!(w.lattice_body_count(), 0);
 }
 
 #[test]
