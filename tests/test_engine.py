@@ -320,6 +320,7 @@ def test_momentum_conserved_and_determinism_across_threads():
         return w, p0
 
     w1, p0 = run(1)
+    assert w1.num_lattice_bodies == 1  # the box-sum path
     assert np.abs(w1.linear_momentum() - p0).max() < 1e-10 * w1.masses.sum()
     w2, _ = run(2)
     assert np.array_equal(w1.positions, w2.positions)
@@ -330,6 +331,7 @@ def test_pinned_particles_stay_and_a_cantilever_sags():
     body = opsim.Body.box((1.0, 0.2, 0.2), spacing=0.1).pin(lambda p: p[:, 0] < 0.1)
     w = opsim.World(dt=1 / 60, iterations=5)
     w.add_body(body)
+    assert w.num_lattice_bodies == 1
     x0 = w.positions
     w.step(120)
     x = w.positions

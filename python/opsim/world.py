@@ -167,6 +167,12 @@ class World:
         """Total group memberships (Σ group sizes): the work of one shape-matching round."""
         return self._w.num_memberships
 
+    @property
+    def num_lattice_bodies(self) -> int:
+        """Bodies on the lattice box-sum path: full cubic lattices whose groups are exactly the
+        3×3×3 stencils (group radius in [√3 h, 2h)), rigid or linear, without plasticity."""
+        return self._w.num_lattice_bodies
+
     # --- state --------------------------------------------------------------------------
     @property
     def positions(self) -> np.ndarray:

@@ -343,12 +343,12 @@ impl LatticeBody {
     #[inline]
     fn box_at(&self, l: usize) -> Packed {
         let s0 = self.dims[1] * self.dims[2];
-        let i0 = l / s0;
         let mut v = self.b[l];
-        if i0 > 0 {
+        // i₀ > 0 and i₀ + 1 < n₀, without a division.
+        if l >= s0 {
             add12(&mut v, &self.b[l - s0]);
         }
-        if i0 + 1 < self.dims[0] {
+        if l + s0 < self.b.len() {
             add12(&mut v, &self.b[l + s0]);
         }
         v

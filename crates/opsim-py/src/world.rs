@@ -263,6 +263,10 @@ impl PyWorld {
     fn num_memberships(&self) -> usize {
         self.inner.groups.members.len()
     }
+    #[getter]
+    fn num_lattice_bodies(&self) -> usize {
+        self.inner.lattice_body_count()
+    }
 
     #[getter]
     fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
