@@ -1,4 +1,4 @@
-"""Identification grid: (c_mu, c_lam) for 27-member stencils (surface completion), 3-5 particles across,
+"""Identification grid: (c_mu, c_lam) for 27-, 19- and 7-member stencils, 3-5 particles across,
 nu in {0, 0.25, 0.4}, on a dask LocalCluster; writes python/opsim/calibration/corrections.json.
 
 Usage: .venv/bin/python benchmarks/calibration/identify_grid.py [--workers N] [--out DIR]
@@ -19,6 +19,13 @@ def main():
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "calibration"))
     p.add_argument("--cache", default=None)
+    p.add_argument(
+        "--radii",
+        type=float,
+        nargs="+",
+        default=[1.75, 1.5, 1.0],
+        help="group radii in units of the spacing (27, 19, 7 members)",
+    )
     a = p.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -31,7 +38,7 @@ def main():
             "spacing": 0.01,
             "group_radius": r * 0.01,
         }
-        for r in (1.75,)
+        for r in a.radii
         for across in (4, 3, 5)
         for nu in (0.0, 0.25, 0.4)
     ]

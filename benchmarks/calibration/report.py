@@ -18,17 +18,18 @@ SHORT = {
 def identification():
     rows = [json.loads(line) for line in (R / "identify.jsonl").read_text().splitlines()]
     rows = sorted(
-        (r["result"] for r in rows if r["status"] == "ok"), key=lambda r: (r["across"], r["nu"])
+        (r["result"] for r in rows if r["status"] == "ok"),
+        key=lambda r: (-r["members"], r["across"], r["nu"]),
     )
     print(
-        "| across | ν | c_μ | c_λ | residual sag | residual f₁ | residual ν | "
+        "| members | across | ν | c_μ | c_λ | residual sag | residual f₁ | residual ν | "
         "∂sag/∂log c_μ | ∂sag/∂log c_λ | ∂ν/∂log c_λ |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         s, res = r["sensitivity"], r["residuals"]
         print(
-            f"| {r['across']} | {r['nu']:.2f} | {r['c_mu']:.4f} | {r['c_lam']:.4f} | "
+            f"| {r['members']} | {r['across']} | {r['nu']:.2f} | {r['c_mu']:.4f} | {r['c_lam']:.4f} | "
             f"{res['gravity_deflection']:+.1e} | {res['frequency_hz']:+.1e} | "
             f"{res['nu_eff']:+.1e} | {s['gravity_deflection']['c_mu']:+.3f} | "
             f"{s['gravity_deflection'].get('c_lam', 0):+.3f} | "
@@ -60,5 +61,13 @@ def evaluation(name):
 
 if __name__ == "__main__":
     identification()
-    for n in ("fit-24x4x4", "fit-18x3x3", "fit-30x5x5", "heldout-12x4x4", "heldout-24x4x6"):
+    for n in (
+        "fit-24x4x4",
+        "fit-18x3x3",
+        "fit-30x5x5",
+        "heldout-12x4x4",
+        "heldout-24x4x6",
+        "fit-24x4x4-19",
+        "fit-24x4x4-7",
+    ):
         evaluation(n)
