@@ -267,3 +267,12 @@ def test_bad_affine_terms_are_errors_not_crashes():
     with pytest.raises(ValueError, match="positive semi-definite"):
         w._w.set_affine_terms([0], ["rotation"], -eye, np.zeros((size, 3)))
     assert n == w.num_particles and np.isfinite(w.energy())
+
+
+def test_material_docstring_example_runs():
+    import doctest
+
+    from opsim.calibration import material
+
+    r = doctest.testmod(material)
+    assert r.attempted > 0 and r.failed == 0

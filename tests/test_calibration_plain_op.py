@@ -87,7 +87,8 @@ def test_material_sets_alpha_for_plain_op():
     world = opsim.World(integrator="position-based", dt=1 / 60, iterations=10)
     body = mat.body_box(counts=(24, 4, 4), spacing=H).pin(lambda p: p[:, 0] < H)
     h = world.add_body(body)
-    a, _ = po.alpha_for(300.0, spacing=H, dt=1 / 60, iterations=10, across=4)
+    # Material.body_box builds 19-member groups (radius 1.5 h)
+    a, _ = po.alpha_for(300.0, spacing=H, dt=1 / 60, iterations=10, across=4, group_radius=1.5 * H)
     assert np.allclose(world.alpha[h.slice], a)
 
 

@@ -5,8 +5,8 @@
 >>> world = opsim.World(integrator="physical", dt=1 / 240)
 >>> body = steel_foam.body_box(counts=(12, 4, 4), spacing=0.01).pin(lambda p: p[:, 0] < 0.01)
 >>> handle = world.add_body(body)          # stiffness and volume terms set from the material
->>> round(float(world.stiffness[0]), 1)    # k (1/s²) of an interior 27-member group
-3135.2
+>>> round(float(world.stiffness[0]))        # k (1/s²) of every 19-member group, c_μ included
+513685
 
 What the material sets (see :mod:`opsim.calibration.formulation` for the derivation):
 
@@ -33,6 +33,8 @@ from . import formulation as fm
 __all__ = ["Material", "PhysicalParameters", "CORRECTIONS", "correction_for"]
 
 _DATA = Path(__file__).with_name("corrections.json")
+#: Group radius (in spacings) of bodies built by :meth:`Material.body_box`: 19-member groups.
+DEFAULT_RADIUS = 1.5
 
 
 def _load_corrections() -> dict:
@@ -162,12 +164,12 @@ class Material:
         self, spacing: float, group_radius: float | None = None, across: float | None = None
     ) -> PhysicalParameters:
         """Parameters of a cubic-lattice body of ``spacing`` (m), groups of ``group_radius``
-        (default 1.75 × spacing) and ``across`` particles through its thinnest part (for the
+        (default :data:`DEFAULT_RADIUS` × spacing) and ``across`` particles through its thinnest part (for the
         correction factors; None: none applied)."""
         h = float(spacing)
         if not (math.isfinite(h) and h > 0):
             raise ValueError(f"spacing: must be a positive length in m, got {spacing!r}")
-        r = 1.75 * h if group_radius is None else float(group_radius)
+        r = DEFAULT_RADIUS * h if group_radius is None else float(group_radius)
         r = max(r, h * (1 + 1e-6))
         if self.nu < 0:
             raise ValueError(
@@ -201,11 +203,16 @@ class Material:
         **options,
     ):
         """:meth:`opsim.Body.box` with this material's density, point particles
-        (``oriented=False``: the calibration is for them) and the material attached, so that
-        :meth:`opsim.World.add_body` configures the solver (:meth:`configure`)."""
+        (``oriented=False``: the calibration is for them), groups of radius 1.5 × spacing
+        (19 members: the stencil that matched FEM best, within 4.4 % in every measurement on
+        held-out bars; ``docs/calibration.md``) unless ``group_radius`` is given, and the
+        material attached, so that :meth:`opsim.World.add_body` configures the solver
+        (:meth:`configure`)."""
         from ..body import Body
 
         options.setdefault("oriented", False)
+        if group_radius is None:
+            group_radius = DEFAULT_RADIUS * float(spacing)
         body = Body.box(
             size,
             spacing=spacing,
