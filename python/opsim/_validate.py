@@ -32,6 +32,17 @@ def vector(a, name: str, n: int, *, allow_scalar: bool = True) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def finite(v, name: str) -> float:
+    """A finite float."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a real number, got {v!r}") from None
+    if not np.isfinite(x):
+        raise ValueError(f"{name}: must be finite, got {v!r}")
+    return x
+
+
 def positive(v, name: str) -> float:
     """A finite float > 0."""
     try:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._validate import finite
 from . import formulation as fm
 
 __all__ = ["Material", "PhysicalParameters", "CORRECTIONS", "correction_for"]
@@ -119,14 +120,7 @@ class Material:
     def __post_init__(self):
         vals = {}
         for name in ("E", "nu", "density"):
-            v = getattr(self, name)
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name}: must be a real number, got {v!r}") from None
-            if not math.isfinite(v):
-                raise ValueError(f"{name}: must be finite, got {v!r}")
-            vals[name] = v
+            vals[name] = finite(getattr(self, name), name)
         if vals["E"] <= 0:
             raise ValueError(f"E: Young's modulus must be > 0 Pa, got {vals['E']!r}")
         if not (-1.0 < vals["nu"] < 0.5):

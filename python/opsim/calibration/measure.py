@@ -4,9 +4,9 @@ Every measurement is taken on the engine's own solver: static equilibria by
 :meth:`opsim.World.solve_static`, vibration by stepping the physical integrator, and — for
 loads the engine cannot apply (a tip force, a torque) — the linear response of the same energy,
 K u = f with K the Hessian of the spring-frame energy from central differences of its analytic
-gradient (:meth:`opsim.World.energy_gradient`). The model is rotation-invariant and smooth, so
-at small loads its static solve and K agree (tested), and K also gives the model's exact
-natural frequencies (generalised eigenproblem K φ = ω² M φ with the lumped particle masses).
+gradient (:meth:`opsim.World.energy_gradient`; :func:`linear_stiffness` densely, the coloured
+sparse assembly and the modal frequency in :mod:`.op_side`). The model is rotation-invariant
+and smooth, so at small loads its static solve and K agree (tested).
 
 Estimators (applied identically to the particle displacements and to the FEM displacement
 probed at the particles' rest positions):
@@ -29,7 +29,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 
@@ -46,8 +45,6 @@ __all__ = [
     "solve_linear",
     "tip_load",
     "torque_twist",
-    "stretch",
-    "modal_frequency",
     "free_vibration",
 ]
 
@@ -179,54 +176,30 @@ def tip_rotation(x, u) -> float:
 # ------------------------------------------------------------------ worlds
 def build_world(
     spec,
-    material=None,
+    material,
     *,
-    params=None,
     pin_tip: bool = False,
     gravity=0.0,
     integrator: str = "physical",
     **world_options,
 ):
-    """World with the specimen's bar, first layer pinned (and the last with ``pin_tip``).
-
-    Either ``material`` (an :class:`opsim.Material`, configured on add) or ``params``: a dict
-    with ``k`` (1/s², scalar or per group), optional ``lam`` (Pa), ``surface`` and ``density``
-    (raw solver parameters, for identification and maps). Returns (world, handle).
-    """
+    """World with the specimen's bar built with ``material`` (an :class:`opsim.Material`,
+    configured by :meth:`opsim.World.add_body`), first layer pinned (and the last with
+    ``pin_tip``). Returns (world, handle)."""
     from ..body import Body
     from ..world import World
-    from . import formulation as fm
 
-    density = material.density if material is not None else float(params.get("density", 1000))
-    h = spec.spacing
     body = Body.box(
         counts=spec.counts,
-        spacing=h,
-        density=density,
+        spacing=spec.spacing,
+        density=material.density,
         group_radius=spec.group_radius,
         oriented=False,
     )
-    pins = spec.layer(0) | (spec.layer(-1) if pin_tip else False)
-    body.pin(pins)
+    body.pin(spec.layer(0) | (spec.layer(-1) if pin_tip else False))
+    material.attach(body, group_radius=spec.group_radius)
     world = World(integrator=integrator, gravity=(0.0, 0.0, -float(gravity)), **world_options)
-    if material is not None:
-        material.attach(body, group_radius=spec.group_radius)
-        return world, world.add_body(body)  # World.add_body configures attached materials
-    handle = world.add_body(body)
-    k = np.broadcast_to(np.asarray(params["k"], float), (handle.group_count,)).copy()
-    world.set_stiffness(k, body=handle)
-    lam = float(params.get("lam", 0.0))
-    surface = params.get("surface", "none")
-    surface = fm.resolve_surface(surface, spec.group_radius, h)
-    if surface != "none" or lam != 0.0:
-        geom = fm.group_geometry(world, handle)
-        J = fm.interior_moment(spec.group_radius, h, density * h**3)
-        terms = fm.affine_terms(geom, k, J, lam, density, surface)
-        if len(terms["groups"]):
-            world._w.set_affine_terms(
-                [int(g) for g in terms["groups"]], terms["kinds"], terms["metrics"], terms["b"]
-            )
-    return world, handle
+    return world, world.add_body(body)
 
 
 def static_gravity(world, spec, g: float) -> dict:
@@ -278,13 +251,17 @@ def linear_stiffness(world, eps: float | None = None) -> np.ndarray:
     return 0.5 * (K + K.T)
 
 
-def solve_linear(K: np.ndarray, f: np.ndarray, pinned: np.ndarray) -> np.ndarray:
-    """u with K_ff u_f = f_f, u = 0 at pinned particles; returns (N, 3)."""
+def solve_linear(K, f: np.ndarray, pinned: np.ndarray, u_fixed: np.ndarray | None = None):
+    """u with K_ff u_f = f_f − K_fp u_p: u = ``u_fixed`` (default 0) at pinned particles;
+    K dense or sparse; returns (N, 3)."""
     n = pinned.size
     free = np.repeat(~pinned, 3)
-    u = np.zeros(3 * n)
-    Kf = K.tocsc()[free][:, free] if sp.issparse(K) else sp.csc_matrix(K[np.ix_(free, free)])
-    u[free] = spl.spsolve(Kf, f.ravel()[free])
+    Kc = K.tocsc() if sp.issparse(K) else sp.csc_matrix(K)
+    u = np.zeros(3 * n) if u_fixed is None else np.asarray(u_fixed, float).ravel().copy()
+    rhs = f.ravel()[free]
+    if u_fixed is not None:
+        rhs = rhs - Kc[free][:, ~free] @ u[~free]
+    u[free] = spl.spsolve(Kc[free][:, free], rhs)
     return u.reshape(n, 3)
 
 
@@ -318,63 +295,6 @@ def torque_twist(K, world, spec, torque: float) -> dict:
     u = solve_linear(K, f, world.pinned)
     th = tip_rotation(x[tip], u[tip])
     return {"rotation": th, "compliance": th / torque, "u": u}
-
-
-def stretch(world, spec, strain: float = 1e-4) -> dict:
-    """Pull the pinned end layers apart by ``strain`` × their distance (static solve, no
-    gravity); effective E from the reaction force over the section, ν and the strains from the
-    middle half."""
-    x0 = world.positions
-    tip = spec.layer(-1)
-    root = spec.layer(0)
-    pinned = world.pinned
-    if not (pinned[tip].all() and pinned[root].all()):
-        raise ValueError("stretch: the world needs both end layers pinned (pin_tip=True)")
-    L = (spec.counts[0] - 1) * spec.spacing
-    xs = x0.copy()
-    xs[tip, 0] += strain * L
-    # start from the affine stretch (ν = 0 guess) for a fast solve
-    xs[~pinned, 0] += strain * (x0[~pinned, 0] - x0[root, 0].mean())
-    world.positions = xs
-    world.gravity = (0.0, 0.0, 0.0)
-    area = spec.counts[1] * spec.counts[2] * spec.spacing**2
-    t0 = time.perf_counter()
-    # absolute tolerance (no gravity): relative to the expected end force
-    _, g0 = world.energy_gradient()
-    scale = max(float(np.abs(g0[tip, 0]).sum()), 1e-300)
-    r = world.solve_static(tol=1e-9 * scale, max_iterations=STATIC_MAX_IT)
-    dt = time.perf_counter() - t0
-    u = world.positions - x0
-    _, grad = world.energy_gradient()
-    force = float(grad[tip, 0].sum())  # force the springs pull the tip back with
-    ex, ey, ez = lateral_strains(x0, u)
-    world.positions = x0
-    return {
-        "E_eff": force / (area * strain),
-        "nu_eff": -(ey + ez) / (2 * ex),
-        "strains": (ex, ey, ez),
-        "iterations": r.iterations,
-        "seconds": dt,
-        "u": u,
-    }
-
-
-def modal_frequency(K, world, spec, modes: int = 6) -> dict:
-    """Lowest natural frequencies (Hz) of the linearised model with lumped masses; the first
-    mode dominated by z motion is the vertical bending mode."""
-    m = world.masses
-    pinned = world.pinned
-    free = np.repeat(~pinned, 3)
-    Kf = K[np.ix_(free, free)]
-    Mf = np.repeat(m[~pinned], 3)
-    w2, V = sla.eigh(Kf, np.diag(Mf), subset_by_index=[0, min(modes, Kf.shape[0]) - 1])
-    f = np.sqrt(np.maximum(w2, 0)) / (2 * np.pi)
-    zfrac = [
-        float(np.sum(Mf[2::3] * V[2::3, j] ** 2) / np.sum(Mf * V[:, j] ** 2))
-        for j in range(V.shape[1])
-    ]
-    jz = next((j for j, z in enumerate(zfrac) if z > 0.5), 0)
-    return {"frequencies_hz": f.tolist(), "z_fraction": zfrac, "bending_z_hz": float(f[jz])}
 
 
 def free_vibration(

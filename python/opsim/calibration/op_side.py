@@ -76,18 +76,6 @@ def sparse_stiffness(world, spacing: float, group_radius: float, eps: float | No
     return (D @ K @ D).tocsr()
 
 
-def _solve(K, f: np.ndarray, pinned: np.ndarray, u_fixed: np.ndarray | None = None):
-    n = pinned.size
-    free = np.repeat(~pinned, 3)
-    u = np.zeros(3 * n) if u_fixed is None else u_fixed.ravel().copy()
-    Kc = K.tocsc()
-    rhs = f.ravel()[free]
-    if u_fixed is not None:
-        rhs = rhs - (Kc[free][:, ~free] @ u[~free])
-    u[free] = spl.spsolve(Kc[free][:, free], rhs)
-    return u.reshape(n, 3)
-
-
 def _full_stiffness(world, spacing, group_radius):
     """K including the pinned particles' columns (for the stretch: prescribed motion)."""
     pinned = np.asarray(world.pinned)
@@ -138,7 +126,7 @@ def op_measurements(
             if need_g and not engine_static:
                 f = np.zeros((m.size, 3))
                 f[:, 2] = -LOADS["g"] * m
-                out["gravity_deflection"] = float(-_solve(K, f, pinned)[tip, 2].mean())
+                out["gravity_deflection"] = float(-ms.solve_linear(K, f, pinned)[tip, 2].mean())
             if "tip_deflection" in which:
                 F = LOADS["force_per_E"] * E
                 out["tip_deflection"] = ms.tip_load(K, world, spec, F)["deflection"]
@@ -158,7 +146,7 @@ def op_measurements(
         L = (spec.counts[0] - 1) * h
         ufix = np.zeros_like(x)
         ufix[tip, 0] = eps * L
-        u = _solve(K, np.zeros_like(x), pinned, ufix)
+        u = ms.solve_linear(K, np.zeros_like(x), pinned, ufix)
         force = (K @ u.ravel()).reshape(-1, 3)[tip, 0].sum()
         inner = ~(spec.layer(0) | tip)
         ex, ey, ez = ms.lateral_strains(x[inner], u[inner])

@@ -104,6 +104,7 @@ import time
 
 import numpy as np
 
+from .._validate import finite
 from . import formulation as fm
 from .specimen import MIN_ACROSS, Specimen
 
@@ -146,18 +147,8 @@ _GRAVITY = 1e-3  # m/s², for the FEM side and the finite-difference load (linea
 
 
 # ------------------------------------------------------------------ validation
-def _real(v, name: str) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a real number, got {v!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name}: must be finite, got {v!r}")
-    return x
-
-
 def _positive(v, name: str, unit: str) -> float:
-    x = _real(v, name)
+    x = finite(v, name)
     if x <= 0:
         raise ValueError(f"{name}: must be > 0 {unit}, got {v!r}")
     return x
@@ -174,7 +165,7 @@ def _iterations(v) -> int:
 
 
 def _alpha(v) -> float:
-    a = _real(v, "alpha")
+    a = finite(v, "alpha")
     if not 0.0 <= a <= 1.0:
         raise ValueError(f"alpha: plain OP's stiffness must lie in [0, 1], got {v!r}")
     return a
@@ -183,7 +174,7 @@ def _alpha(v) -> float:
 def _stencil(spacing, group_radius):
     """(h, r, members N_g, j = J / (m h²)) of an interior group of a cubic lattice."""
     h = _positive(spacing, "spacing", "m")
-    r = 1.75 * h if group_radius is None else _real(group_radius, "group_radius")
+    r = 1.75 * h if group_radius is None else finite(group_radius, "group_radius")
     if r < h * (1 - 1e-9):
         raise ValueError(
             f"group_radius: must be at least the spacing ({h:g} m) to link neighbours, "
@@ -198,7 +189,7 @@ def _stencil(spacing, group_radius):
 def _across(across):
     if across is None:
         return None
-    a = _real(across, "across")
+    a = finite(across, "across")
     if a < MIN_ACROSS:
         raise ValueError(
             f"across: {a:g} particle(s) through the thinnest side is too coarse to calibrate "
@@ -258,7 +249,7 @@ def alpha_for(
     ValueError when E ≤ 0, or when E needs α > 1 (plain OP cannot be stiffer than α = 1 at
     that n and Δt: the message gives the iterations or the time step that would reach it).
     """
-    E = _real(E, "E")
+    E = finite(E, "E")
     if E <= 0:
         raise ValueError(f"E: Young's modulus must be > 0 Pa, got {E!r}")
     d = _positive(dt, "dt", "s")
