@@ -265,13 +265,6 @@ impl Affine {
         Ok(())
     }
 
-    /// Remove all terms.
-    pub fn clear(&mut self) {
-        let v = self.version.wrapping_add(1);
-        *self = Affine::default();
-        self.version = v;
-    }
-
     /// Σ F_t N_t / k over the rotation terms of group `k` (stiffness `kk`): what the terms add
     /// to the group's moment matrix, so that the frame rotation minimises springs and terms
     /// together (maximises tr(Rᵀ(k A_pq + Σ F N))).
