@@ -1,7 +1,9 @@
 //! Dumps positions after a number of steps for a few lattice configurations (equivalence
 //! checks of the fast lattice path): `cargo run --release --example lattice_equiv -- OUT STEPS`.
+use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
-use opsim_core::world::{BodySpec, GroupSpec, Params, World};
+use opsim_core::state::{BodySpec, GroupSpec};
+use opsim_core::world::World;
 use opsim_core::{Quat, Vec3};
 use std::io::Write;
 
@@ -38,6 +40,7 @@ fn spec(pos: Vec<Vec3>, h: f64, radius: f64, mode: Mode, oriented: bool, pin: f6
         beta: 0.4,
         alpha: (0..np).map(|i| 0.7 + 0.03 * (i % 10) as f64).collect(),
         plasticity: None,
+        stiffness: None,
         positions: pos,
     }
 }
@@ -117,7 +120,7 @@ fn main() {
             }
         }
         w.step(steps).unwrap();
-        for x in &w.particles.x {
+        for x in &w.particles().x {
             for v in x.iter() {
                 f.write_all(&v.to_le_bytes()).unwrap();
             }

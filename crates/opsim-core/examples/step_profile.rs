@@ -1,7 +1,9 @@
 //! Steps a lattice of oriented particles with 27-member groups; for profiling the hot loop.
 //! `cargo run --release --example step_profile -- 20 200`
+use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
-use opsim_core::world::{BodySpec, GroupSpec, Params, World};
+use opsim_core::state::{BodySpec, GroupSpec};
+use opsim_core::world::World;
 use opsim_core::Vec3;
 
 fn main() {
@@ -35,6 +37,7 @@ fn main() {
         beta: 0.0,
         alpha: vec![1.0; np],
         plasticity: None,
+        stiffness: None,
         positions: pos,
     };
     let mut w = World::new(Params::default()).unwrap();
@@ -45,6 +48,6 @@ fn main() {
     let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
     println!(
         "{n}^3: {ms:.3} ms/step, {} memberships",
-        w.groups.members.len()
+        w.groups().members.len()
     );
 }

@@ -1,11 +1,23 @@
 //! # opsim-core
 //!
-//! Shape Matching [SM05] and Oriented Particles [OP11] in pure Rust: rotation extraction
-//! ([`polar`]), the one-group kernels ([`shape_match`]), connectivity ([`neighbors`]), plane
-//! collisions ([`collision`]) and the time-stepping [`world::World`].
+//! Shape Matching [SM05] and Oriented Particles [OP11] in pure Rust, with the spring-frame
+//! model that gives OP a physical meaning and a physical integrator built on it.
 //!
-//! Kernels are plain functions on slices; [`world::World`] is the thin stateful wrapper that
-//! calls them in parallel (rayon) with results independent of the thread count.
+//! Modules, in dependency order (each uses only those before it):
+//!
+//! * [`math`], [`error`], [`settings`]: vocabulary, errors, validated parameters;
+//! * [`polar`]: rotation extraction (the one restart rule); [`shape_match`]: one-group kernels;
+//!   [`neighbors`]: connectivity; [`collision`]: plane contact; [`skinning`];
+//! * [`model`]: the spring-frame model of one group; [`verify`]: its randomized verification;
+//! * [`state`]: particles, groups, bodies (validated, transactional `add_body`);
+//! * [`step`]: prediction, collisions, velocity update, plasticity shared by the integrators;
+//! * [`op`]: the position-based integrator (Jacobi, Gauss–Seidel, lattice box sums);
+//!   [`physical`]: implicit Euler on the spring-frame energy (local, global, acceleration,
+//!   affine terms);
+//! * [`world`]: the state plus the chosen integrator and the thread pool.
+//!
+//! Kernels are plain functions on slices; loops run in parallel (rayon) with results
+//! independent of the thread count.
 //!
 //! * [SM05] Müller, Heidelberger, Teschner, Gross. Meshless deformations based on shape
 //!   matching. SIGGRAPH 2005.
@@ -17,11 +29,15 @@ pub mod error;
 pub mod math;
 pub mod model;
 pub mod neighbors;
+pub mod op;
 pub mod physical;
 pub mod polar;
+pub mod settings;
 pub mod shape_match;
 pub mod skinning;
-pub mod volume;
+pub mod state;
+pub mod step;
+pub mod verify;
 pub mod world;
 
 pub use error::{Error, Result};

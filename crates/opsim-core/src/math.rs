@@ -14,14 +14,16 @@ pub type Mat3 = Matrix3<Real>;
 /// Unit quaternion (rotation).
 pub type Quat = UnitQuaternion<Real>;
 
-/// Unit quaternion from (x, y, z, w) components; normalised, identity if the norm is zero.
+/// Unit quaternion from (x, y, z, w) components; normalised (after dividing by the largest
+/// component, so that components near the ends of the f64 range normalise too), identity if all
+/// are zero or any is not finite.
 pub fn quat_from_xyzw(c: [Real; 4]) -> Quat {
-    let q = nalgebra::Quaternion::new(c[3], c[0], c[1], c[2]);
-    if q.norm() == 0.0 {
-        Quat::identity()
-    } else {
-        Quat::from_quaternion(q)
+    let m = c.iter().fold(0.0, |a: Real, v| a.max(v.abs()));
+    if !(m > 0.0 && m.is_finite()) {
+        return Quat::identity();
     }
+    let q = nalgebra::Quaternion::new(c[3] / m, c[0] / m, c[1] / m, c[2] / m);
+    Quat::from_quaternion(q)
 }
 
 /// (x, y, z, w) components of a unit quaternion.

@@ -27,26 +27,58 @@ pub const MAX_ITERATIONS: usize = 40;
 /// the same fixed point, and its error is third order in the increment.
 const SMALL_ANGLE: Real = 1e-2;
 
+/// Increment (radians) left after the iteration cap above which a warm start is abandoned
+/// for Horn's global answer.
+pub const STALL_ANGLE: Real = 1e-6;
+
+/// A with its Frobenius norm s, rescaled to norm 1 when s lies outside [1e-150, 1e150], so that
+/// every product below stays within the range of f64 (the maximiser of tr(Rᵀ A) does not depend
+/// on a positive scale). None for a zero or non-finite A.
+#[inline]
+fn scaled(a: &Mat3) -> Option<(Mat3, Real)> {
+    let s = a.norm();
+    if s > 1e-150 && s < 1e150 {
+        return Some((*a, s));
+    }
+    if s.is_finite() && s > 0.0 {
+        return Some((a / s, 1.0));
+    }
+    if s.is_infinite() && a.iter().all(|v| v.is_finite()) {
+        // The norm itself overflowed (entries near f64::MAX).
+        let m = a.amax();
+        let b = a / m;
+        return Some((b, b.norm()));
+    }
+    None
+}
+
 /// Warm-started rotation extraction (Müller et al. 2016, with a Newton step length). Updates
 /// `q` in place, iterating until the increment falls below `tol` radians or `max_iter` steps;
 /// returns the last increment (radians), below `tol` on convergence. A zero or non-finite matrix
 /// leaves `q` unchanged and returns 0.
 pub fn extract_rotation(a: &Mat3, q: &mut Quat, max_iter: usize, tol: Real) -> Real {
-    let scale = a.norm();
-    if scale == 0.0 || !scale.is_finite() {
-        return 0.0;
-    }
+    extract(a, q, max_iter, tol).0
+}
+
+/// As [`extract_rotation`], also saying whether the last increment was a Newton step (the
+/// second-order model concave there, so q is at the maximum and not at another critical point).
+fn extract(a: &Mat3, q: &mut Quat, max_iter: usize, tol: Real) -> (Real, bool) {
+    let Some((a, scale)) = scaled(a) else {
+        return (0.0, true);
+    };
     let mut w = Real::INFINITY;
+    let mut newton = false;
     for _ in 0..max_iter {
-        let omega = rotation_increment(a, q, scale);
+        let (omega, nt) = rotation_increment(&a, q, scale);
+        newton = nt;
         w = omega.norm();
         // NaN (a degenerate A) stops too.
         if w < tol || w.is_nan() {
-            return w;
+            return (w, newton);
         }
         apply_increment(q, &omega, w);
     }
-    w
+    (w, newton)
 }
 
 /// The engine's variant: stops right after a step smaller than [`ENGINE_STEP_TOL`], without
@@ -54,21 +86,21 @@ pub fn extract_rotation(a: &Mat3, q: &mut Quat, max_iter: usize, tol: Real) -> R
 /// of size w is O(w²), at most about 1e-6 rad, and the warm start carries the iteration on
 /// across rounds and steps (tested: a Jacobi round agrees with the fully converged one-group
 /// kernel to 1e-9, and angular momentum drifts at second order in Δt). Returns 0 after such a
-/// step, else the last increment.
+/// step, else the last increment, or infinity when it stopped on a critical point that is not
+/// the maximum (a non-Newton increment below the tolerance).
 pub fn extract_rotation_warm(a: &Mat3, q: &mut Quat) -> Real {
-    let scale = a.norm();
-    if scale == 0.0 || !scale.is_finite() {
+    let Some((a, scale)) = scaled(a) else {
         return 0.0;
-    }
+    };
     let mut w = Real::INFINITY;
     for _ in 0..MAX_ITERATIONS {
-        let omega = rotation_increment(a, q, scale);
+        let (omega, newton) = rotation_increment(&a, q, scale);
         w = omega.norm();
         if w < ROTATION_TOL || w.is_nan() {
-            return w;
+            return if newton { w } else { Real::INFINITY };
         }
         apply_increment(q, &omega, w);
-        if w < ENGINE_STEP_TOL {
+        if w < ENGINE_STEP_TOL && newton {
             return 0.0;
         }
     }
@@ -78,9 +110,51 @@ pub fn extract_rotation_warm(a: &Mat3, q: &mut Quat) -> Real {
 /// Step size after which [`extract_rotation_warm`] stops.
 pub const ENGINE_STEP_TOL: Real = 1e-3;
 
-/// One rotation increment ω (world frame) toward the maximiser of tr(Rᵀ A).
+/// tr(Rᵀ A) for the rotation of `q`.
 #[inline]
-fn rotation_increment(a: &Mat3, q: &Quat, scale: Real) -> crate::math::Vec3 {
+fn alignment(a: &Mat3, q: &Quat) -> Real {
+    (q.to_rotation_matrix().into_inner().transpose() * a).trace()
+}
+
+/// The maximiser of tr(Rᵀ A) over SO(3), warm-started from `q` and iterated to convergence.
+/// The one restart rule of the engine: a warm start that stalls (e.g. from the far side of a
+/// flip) or ends on a critical point that is not the maximum restarts from Horn's global answer,
+/// and Horn's answer is kept unless polishing it raised tr(Rᵀ A). A zero or non-finite A leaves
+/// `q` unchanged.
+#[inline]
+pub fn best_rotation(a: &Mat3, q: &mut Quat) {
+    let (w, newton) = extract(a, q, MAX_ITERATIONS, ROTATION_TOL);
+    if w > STALL_ANGLE || !newton {
+        restart(a, q);
+    }
+}
+
+/// [`best_rotation`] with the engine's early stop ([`extract_rotation_warm`]) on the fast path.
+#[inline]
+pub fn best_rotation_warm(a: &Mat3, q: &mut Quat) {
+    if extract_rotation_warm(a, q) > STALL_ANGLE {
+        best_rotation(a, q);
+    }
+}
+
+fn restart(a: &Mat3, q: &mut Quat) {
+    let Some((a, _)) = scaled(a) else { return };
+    let horn = horn_rotation(&a);
+    let mut polished = horn;
+    extract(&a, &mut polished, MAX_ITERATIONS, ROTATION_TOL);
+    // Polishing only refines Horn's answer; if it wandered off (a degenerate maximum, where the
+    // second-order model is flat), Horn's answer stands.
+    *q = if alignment(&a, &polished) >= alignment(&a, &horn) - 1e-12 {
+        polished
+    } else {
+        horn
+    };
+}
+
+/// One rotation increment ω (world frame) toward the maximiser of tr(Rᵀ A), and whether it is
+/// a Newton step.
+#[inline]
+fn rotation_increment(a: &Mat3, q: &Quat, scale: Real) -> (crate::math::Vec3, bool) {
     let r = q.to_rotation_matrix().into_inner();
     // C = A Rᵀ carries everything: Müller's numerator g = Σ_c r_c × a_c is the axial vector of
     // C − Cᵀ, the denominator Σ_c r_c · a_c its trace.
@@ -98,8 +172,8 @@ fn rotation_increment(a: &Mat3, q: &Quat, scale: Real) -> crate::math::Vec3 {
     // answer, or an inverted A) Müller's step is taken.
     let h = Mat3::identity() * tr - 0.5 * (cm + cm.transpose());
     match newton_solve(&h, &g, scale) {
-        Some(d) => d,
-        None => g / (tr.abs() + 1e-12 * scale),
+        Some(d) => (d, true),
+        None => (g / (tr.abs() + 1e-12 * scale), false),
     }
 }
 
@@ -135,6 +209,9 @@ fn newton_solve(h: &Mat3, g: &crate::math::Vec3, scale: Real) -> Option<crate::m
 
 /// Horn's closed-form maximiser of tr(Rᵀ A) over SO(3), as a quaternion.
 pub fn horn_rotation(a: &Mat3) -> Quat {
+    let Some((a, _)) = scaled(a) else {
+        return Quat::identity();
+    };
     // Horn's S_xy = Σ l_x r_y with l the source and r the target points; A = Σ p qᵀ maps q to p,
     // so S = Aᵀ.
     let s = a.transpose();
@@ -172,11 +249,10 @@ pub fn polar_rotation(a: &Mat3) -> Mat3 {
 
 /// As [`polar_rotation`], returned as a unit quaternion.
 pub fn polar_quat(a: &Mat3) -> Quat {
-    if a.norm() == 0.0 {
-        return Quat::identity();
+    let mut q = Quat::identity();
+    if scaled(a).is_some() {
+        restart(a, &mut q);
     }
-    let mut q = horn_rotation(a);
-    extract_rotation(a, &mut q, MAX_ITERATIONS, ROTATION_TOL);
     q
 }
 

@@ -21,7 +21,7 @@
 
 use crate::error::{Error, Result};
 use crate::math::{Mat3, Quat, Real, Vec3};
-use crate::polar::{extract_rotation, horn_rotation, MAX_ITERATIONS, ROTATION_TOL};
+use crate::polar::best_rotation;
 use nalgebra::{SMatrix, SVector};
 
 /// 3×6 block of the quadratic goal map acting on the quadratic monomials.
@@ -261,21 +261,6 @@ impl GoalMap {
     }
 }
 
-/// Increment (radians) left after the iteration cap above which the warm start is abandoned.
-const STALL_ANGLE: Real = 1e-6;
-
-/// The group rotation for moment matrix `apq`, warm-started from `rot` and iterated to
-/// convergence; a warm start that stalls (e.g. from the far side of a flip) restarts from
-/// Horn's global answer.
-#[inline]
-pub fn update_rotation(apq: &Mat3, rot: &mut Quat) {
-    let w = extract_rotation(apq, rot, MAX_ITERATIONS, ROTATION_TOL);
-    if w > STALL_ANGLE {
-        *rot = horn_rotation(apq);
-        extract_rotation(apq, rot, MAX_ITERATIONS, ROTATION_TOL);
-    }
-}
-
 /// Goal map of a group. `rot` carries the warm start in and the new rotation out.
 #[allow(clippy::too_many_arguments)]
 pub fn goal_map(
@@ -291,7 +276,7 @@ pub fn goal_map(
     rot: &mut Quat,
 ) -> GoalMap {
     let (c, apq) = moment(members, x, weights, q, ell, use_ell, rest.mass);
-    update_rotation(&apq, rot);
+    best_rotation(&apq, rot);
     let r = rot.to_rotation_matrix().into_inner();
     let mut map = GoalMap {
         center: c,
@@ -355,8 +340,22 @@ pub struct SingleMatch {
     pub moment: Mat3,
 }
 
+/// Power of two at or above `v` (1 for zero), so that dividing by it is exact.
+fn pow2_scale(v: Real) -> Real {
+    if v > 0.0 {
+        Real::powi(2.0, (v.log2().ceil() as i32).clamp(-1074, 1023))
+    } else {
+        1.0
+    }
+}
+
 /// Shape matching of one free-standing group (every member carries its ellipsoid term if
 /// orientations are given). Validates its input.
+///
+/// Any finite input computes: lengths are divided by a power of two L at or above the largest
+/// coordinate or radius and masses by one at or above the largest mass (both exact), the match
+/// runs on numbers of order one, and the results are scaled back. A result beyond the range of
+/// f64 is an error.
 #[allow(clippy::too_many_arguments)]
 pub fn match_single(
     rest: &[Vec3],
@@ -369,20 +368,70 @@ pub fn match_single(
     crate::error::check_group(rest, current, masses)?;
     let n = rest.len();
     crate::error::check_unit_interval("beta", beta)?;
+    if let Some((q_rest, q_now, radii)) = orient {
+        if q_rest.len() != n || q_now.len() != n || radii.len() != n {
+            return Err(Error::new(
+                "shapes: orientations, rest_orientations and radii need one row per particle",
+            ));
+        }
+        for r in radii {
+            if !(r.iter().all(|v| v.is_finite() && *v >= 0.0)) {
+                return Err(Error::new("radii: must be finite and non-negative"));
+            }
+        }
+    }
+    let amax = |v: &[Vec3]| v.iter().map(|p| p.amax()).fold(0.0, Real::max);
+    let mut l = amax(rest).max(amax(current));
+    if let Some((_, _, radii)) = orient {
+        l = l.max(amax(radii));
+    }
+    let ls = pow2_scale(l);
+    let ms = pow2_scale(masses.iter().cloned().fold(0.0, Real::max));
+    let rest: Vec<Vec3> = rest.iter().map(|p| p / ls).collect();
+    let current: Vec<Vec3> = current.iter().map(|p| p / ls).collect();
+    let masses: Vec<Real> = masses.iter().map(|m| m / ms).collect();
+    let orient_s = orient.map(|(a, b, r)| (a, b, r.iter().map(|v| v / ls).collect::<Vec<_>>()));
+    let out = match_scaled(
+        &rest,
+        &current,
+        &masses,
+        orient_s.as_ref().map(|(a, b, r)| (*a, *b, r.as_slice())),
+        mode,
+        beta,
+    )?;
+    let out = SingleMatch {
+        goals: out.goals.iter().map(|g| g * ls).collect(),
+        rotation: out.rotation,
+        center: out.center * ls,
+        moment: out.moment * (ms * ls * ls),
+    };
+    let finite = |v: &Vec3| v.iter().all(|c| c.is_finite());
+    if !(out.goals.iter().all(finite)
+        && finite(&out.center)
+        && out.moment.iter().all(|c| c.is_finite()))
+    {
+        return Err(Error::new(
+            "current: the goals or the moment matrix exceed the range of f64 for these \
+             magnitudes",
+        ));
+    }
+    Ok(out)
+}
+
+/// [`match_single`] on validated input of order one.
+fn match_scaled(
+    rest: &[Vec3],
+    current: &[Vec3],
+    masses: &[Real],
+    orient: Option<(&[Quat], &[Quat], &[Vec3])>,
+    mode: Mode,
+    beta: Real,
+) -> Result<SingleMatch> {
+    let n = rest.len();
     let members: Vec<u32> = (0..n as u32).collect();
     let use_ell = vec![orient.is_some(); n];
     let (ell_rest, ell_now) = match orient {
         Some((q_rest, q_now, radii)) => {
-            if q_rest.len() != n || q_now.len() != n || radii.len() != n {
-                return Err(Error::new(
-                    "shapes: orientations, rest_orientations and radii need one row per particle",
-                ));
-            }
-            for r in radii {
-                if !(r.iter().all(|v| v.is_finite() && *v >= 0.0)) {
-                    return Err(Error::new("radii: must be finite and non-negative"));
-                }
-            }
             let er: Vec<Mat3> = (0..n)
                 .map(|i| ellipsoid_moment(masses[i], &q_rest[i], &q_rest[i], &radii[i]))
                 .collect();

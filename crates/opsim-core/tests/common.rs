@@ -1,8 +1,10 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
-use opsim_core::world::{BodySpec, GroupSpec, Params, World};
+use opsim_core::state::{BodySpec, GroupSpec};
+use opsim_core::world::World;
 use opsim_core::{Mat3, Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -59,6 +61,7 @@ pub fn lattice_body(n: [usize; 3], h: f64, origin: Vec3, oriented: bool, mode: M
         beta: 0.5,
         alpha: vec![1.0; np],
         plasticity: None,
+        stiffness: None,
         positions: pos,
     }
 }

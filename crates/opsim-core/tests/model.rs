@@ -3,6 +3,7 @@
 #![allow(clippy::needless_range_loop)] // index loops read clearer over parallel state arrays
 
 use opsim_core::model::*;
+use opsim_core::verify::*;
 use opsim_core::{Mat3, Quat, Vec3};
 
 fn q(seed: u64) -> Quat {

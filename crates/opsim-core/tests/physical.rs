@@ -4,8 +4,10 @@
 
 use opsim_core::model::SplitMix64;
 use opsim_core::physical::*;
+use opsim_core::settings::{Params, Solver};
 use opsim_core::shape_match::Mode;
-use opsim_core::world::{BodySpec, GroupSpec, Params, Solver, World};
+use opsim_core::state::{BodySpec, GroupSpec};
+use opsim_core::world::World;
 use opsim_core::{Quat, Vec3};
 
 /// Lattice bar of n[0] × n[1] × n[2] particles, spacing h, groups of radius `radius`·h, the
@@ -32,6 +34,7 @@ fn bar(n: [usize; 3], h: f64, radius: f64, oriented: bool, pin: bool) -> BodySpe
         beta: 0.0,
         alpha: vec![1.0; np],
         plasticity: None,
+        stiffness: None,
         positions: pos,
     }
 }
@@ -39,7 +42,7 @@ fn bar(n: [usize; 3], h: f64, radius: f64, oriented: bool, pin: bool) -> BodySpe
 fn world(params: Params, spec: &BodySpec, k: f64) -> World {
     let mut w = World::new(params).unwrap();
     w.add_body(spec).unwrap();
-    let ng = w.groups.len();
+    let ng = w.groups().len();
     w.set_stiffness(0, ng, &[k]).unwrap();
     w
 }
@@ -56,25 +59,29 @@ fn physical(iterations: usize, dt: f64, damping: f64) -> Params {
 
 /// Mean downward displacement of the free end.
 fn sag(w: &World) -> f64 {
-    let xr = &w.particles.x_rest;
+    let xr = &w.particles().x_rest;
     let xmax = xr.iter().map(|p| p.x).fold(f64::MIN, f64::max);
     let tip: Vec<usize> = (0..w.len()).filter(|&i| xr[i].x > xmax - 1e-9).collect();
     tip.iter()
-        .map(|&i| xr[i].z - w.particles.x[i].z)
+        .map(|&i| xr[i].z - w.particles().x[i].z)
         .sum::<f64>()
         / tip.len() as f64
 }
 
 fn perturb(w: &mut World, seed: u64, s: f64) {
     let mut g = SplitMix64::new(seed);
-    for (x, pin) in w.particles.x.iter_mut().zip(&w.particles.pinned) {
+    let mut x = w.particles().x.clone();
+    for (x, pin) in x.iter_mut().zip(&w.particles().pinned) {
         if !pin {
             *x += g.vec(s);
         }
     }
-    for q in w.particles.q.iter_mut() {
+    let mut q = w.particles().q.clone();
+    for q in q.iter_mut() {
         *q = Quat::from_scaled_axis(g.vec(0.3)) * *q;
     }
+    w.set_positions(x).unwrap();
+    w.set_orientations(q).unwrap();
 }
 
 #[test]
@@ -86,12 +93,13 @@ fn energy_is_zero_for_rigid_motions_and_never_negative() {
     );
     let q = SplitMix64::new(3).quat();
     let t = Vec3::new(0.3, -2.0, 5.0);
-    let x: Vec<Vec3> = w.particles.x_rest.iter().map(|p| q * p + t).collect();
-    w.particles.x = x;
-    let qr = w.particles.q_rest.clone();
-    w.particles.q = qr.iter().map(|r| q * r).collect();
+    let x: Vec<Vec3> = w.particles().x_rest.iter().map(|p| q * p + t).collect();
+    w.set_positions(x).unwrap();
+    let qr = w.particles().q_rest.clone();
+    w.set_orientations(qr.iter().map(|r| q * r).collect())
+        .unwrap();
     let e = w.energy();
-    let scale = 1e4 * w.particles.weight.iter().sum::<f64>() * 0.1 * 0.1;
+    let scale = 1e4 * w.particles().weight.iter().sum::<f64>() * 0.1 * 0.1;
     assert!(e.abs() < 1e-24 * scale, "rigid motion: E = {e}");
     for s in 0..20 {
         perturb(&mut w, s, 0.05);
@@ -108,7 +116,7 @@ fn gradient_matches_finite_differences_and_the_goals() {
             3e3,
         );
         perturb(&mut w, 1, 0.03);
-        let ng = w.groups.len();
+        let ng = w.groups().len();
         let ks: Vec<f64> = (0..ng)
             .map(|k| 1e3 * (1.0 + k as f64 / ng as f64))
             .collect();
@@ -118,12 +126,18 @@ fn gradient_matches_finite_differences_and_the_goals() {
         let gmax = grad.iter().map(|g| g.amax()).fold(0.0, f64::max);
         for i in [0, 5, 11, 23] {
             for a in 0..3 {
-                let x0 = w.particles.x[i][a];
-                w.particles.x[i][a] = x0 + h;
+                let x0 = w.particles().x[i][a];
+                let mut x = w.particles().x.clone();
+                x[i][a] = x0 + h;
+                w.set_positions(x).unwrap();
                 let ep = w.energy();
-                w.particles.x[i][a] = x0 - h;
+                let mut x = w.particles().x.clone();
+                x[i][a] = x0 - h;
+                w.set_positions(x).unwrap();
                 let em = w.energy();
-                w.particles.x[i][a] = x0;
+                let mut x = w.particles().x.clone();
+                x[i][a] = x0;
+                w.set_positions(x).unwrap();
                 let fd = (ep - em) / (2.0 * h);
                 assert!(
                     (fd - grad[i][a]).abs() < 1e-6 * gmax,
@@ -133,14 +147,14 @@ fn gradient_matches_finite_differences_and_the_goals() {
             }
         }
         // −∂E/∂x_i = Σ_k k_k m_i (g_ik − x_i) with the goals of the OP code path (rigid mode).
-        w.compute_goal_maps();
-        let g = &w.groups;
+        let maps = w.goal_maps();
+        let g = w.groups();
         for i in 0..w.len() {
             let mut f = Vec3::zeros();
             for &m in &g.p_members[g.p_offsets[i]..g.p_offsets[i + 1]] {
                 let k = g.group_of[m as usize] as usize;
-                let goal = g.maps[k].goal(&g.q[m as usize], false);
-                f += ks[k] * w.particles.weight[i] * (goal - w.particles.x[i]);
+                let goal = maps[k].goal(&g.q[m as usize], false);
+                f += ks[k] * w.particles().weight[i] * (goal - w.particles().x[i]);
             }
             assert!((f + grad[i]).norm() < 1e-9 * gmax, "particle {i}");
         }
@@ -272,9 +286,9 @@ fn free_fall_is_exact_with_the_direct_global_step() {
         &bar([3, 3, 3], 0.1, 1.75, true, false),
         1e5,
     );
-    let c0: Vec3 = w.particles.x.iter().sum::<Vec3>() / w.len() as f64;
+    let c0: Vec3 = w.particles().x.iter().sum::<Vec3>() / w.len() as f64;
     w.step(50).unwrap();
-    let c: Vec3 = w.particles.x.iter().sum::<Vec3>() / w.len() as f64;
+    let c: Vec3 = w.particles().x.iter().sum::<Vec3>() / w.len() as f64;
     // Implicit Euler free fall: z_n = z_0 − g h² n(n+1)/2.
     let expect = -9.81 * 0.01 * 0.01 * 50.0 * 51.0 / 2.0;
     assert!(
@@ -302,7 +316,7 @@ fn physical_results_are_bit_identical_for_any_thread_count() {
             ..StaticOptions::default()
         });
         let mut h = 0u64;
-        for x in &w.particles.x {
+        for x in &w.particles().x {
             for v in x.iter() {
                 h = h.rotate_left(7) ^ v.to_bits();
             }
@@ -332,7 +346,7 @@ fn bad_input_is_refused() {
         &bar([4, 2, 2], 0.1, 1.75, false, false),
         1e4,
     );
-    let ng = w.groups.len();
+    let ng = w.groups().len();
     assert!(w.set_stiffness(0, ng, &[0.0]).is_err());
     assert!(w.set_stiffness(0, ng, &[-1.0]).is_err());
     assert!(w.set_stiffness(0, ng, &[f64::NAN]).is_err());

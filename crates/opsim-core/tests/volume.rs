@@ -1,9 +1,11 @@
 //! Affine terms of the physical solver (`volume.rs`): the energies of known deformations,
 //! rotation invariance, and input checks.
 
+use opsim_core::physical::affine::{AffineKind, AffineTerm};
+use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
-use opsim_core::volume::{AffineKind, AffineTerm};
-use opsim_core::world::{BodySpec, GroupSpec, Params, World};
+use opsim_core::state::{BodySpec, GroupSpec};
+use opsim_core::world::World;
 use opsim_core::{Mat3, Quat, Vec3};
 
 const H: f64 = 0.01;
@@ -30,6 +32,7 @@ fn cube() -> World {
         beta: 0.0,
         alpha: vec![1.0; np],
         plasticity: None,
+        stiffness: None,
         positions: pos,
     };
     let mut w = World::new(Params {
@@ -39,17 +42,17 @@ fn cube() -> World {
     })
     .unwrap();
     w.add_body(&spec).unwrap();
-    let ng = w.groups.len();
+    let ng = w.groups().len();
     w.set_stiffness(0, ng, &[100.0]).unwrap();
     w
 }
 
 /// Least-squares fit weights b_j = m Q⁻¹ q_j of group `g` (about its centroid).
 fn centroid_weights(w: &World, g: usize) -> Vec<Vec3> {
-    let r = w.groups.range(g);
-    let idx: Vec<usize> = r.map(|mm| w.groups.members[mm] as usize).collect();
-    let m = &w.particles.weight;
-    let x = &w.particles.x_rest;
+    let r = w.groups().range(g);
+    let idx: Vec<usize> = r.map(|mm| w.groups().members[mm] as usize).collect();
+    let m = &w.particles().weight;
+    let x = &w.particles().x_rest;
     let mt: f64 = idx.iter().map(|&i| m[i]).sum();
     let c = idx.iter().fold(Vec3::zeros(), |a, &i| a + m[i] * x[i]) / mt;
     let q = idx.iter().fold(Mat3::zeros(), |a, &i| {
@@ -60,10 +63,11 @@ fn centroid_weights(w: &World, g: usize) -> Vec<Vec3> {
 }
 
 fn deform(w: &mut World, f: &Mat3) {
-    let c = w.particles.x_rest[13];
-    for i in 0..w.len() {
-        w.particles.x[i] = c + f * (w.particles.x_rest[i] - c) + Vec3::new(0.3, -0.1, 0.2);
-    }
+    let c = w.particles().x_rest[13];
+    let x = (0..w.len())
+        .map(|i| c + f * (w.particles().x_rest[i] - c) + Vec3::new(0.3, -0.1, 0.2))
+        .collect();
+    w.set_positions(x).unwrap();
 }
 
 fn terms(w: &World) -> Vec<AffineTerm> {

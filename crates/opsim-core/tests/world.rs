@@ -3,19 +3,20 @@
 
 mod common;
 use common::*;
+use opsim_core::settings::Solver;
 use opsim_core::shape_match::Mode;
-use opsim_core::world::Solver;
 use opsim_core::Vec3;
 use rand::Rng;
 
 fn perturb(w: &mut opsim_core::world::World, seed: u64, s: f64) {
     let mut r = rng(seed);
-    for x in w.particles.x.iter_mut() {
+    let mut x = w.particles().x.clone();
+    for x in x.iter_mut() {
         *x += rand_vec(&mut r, s);
     }
-    for v in w.particles.v.iter_mut() {
-        *v = rand_vec(&mut r, 1.0);
-    }
+    let v = (0..x.len()).map(|_| rand_vec(&mut r, 1.0)).collect();
+    w.set_positions(x).unwrap();
+    w.set_velocities(v).unwrap();
 }
 
 #[test]
@@ -23,12 +24,12 @@ fn linear_momentum_is_conserved_exactly_without_external_forces() {
     for mode in [Mode::Rigid, Mode::Linear, Mode::Quadratic] {
         for solver in [Solver::Jacobi, Solver::GaussSeidel] {
             let mut w = world(1.0 / 60.0, 10, Vec3::zeros());
-            w.params.solver = solver;
+            w.update_params(|p| p.solver = solver).unwrap();
             w.add_body(&lattice_body([5, 4, 3], 0.1, Vec3::zeros(), true, mode))
                 .unwrap();
             perturb(&mut w, 7, 0.02);
             let p0 = w.linear_momentum();
-            let scale: f64 = w.particles.weight.iter().sum::<f64>();
+            let scale: f64 = w.particles().weight.iter().sum::<f64>();
             for _ in 0..20 {
                 w.step(1).unwrap();
                 let p = w.linear_momentum();
@@ -59,10 +60,11 @@ fn angular_momentum_drift_is_second_order_in_dt() {
         ))
         .unwrap();
         let omega = Vec3::new(0.3, -0.5, 2.0);
-        for i in 0..w.len() {
-            w.particles.v[i] = omega.cross(&w.particles.x[i]) + Vec3::new(0.1, 0.2, 0.3);
-            w.particles.omega[i] = omega;
-        }
+        let v = (0..w.len())
+            .map(|i| omega.cross(&w.particles().x[i]) + Vec3::new(0.1, 0.2, 0.3))
+            .collect();
+        w.set_velocities(v).unwrap();
+        w.set_angular_velocities(vec![omega; w.len()]).unwrap();
         let l0 = w.angular_momentum();
         w.step(1).unwrap();
         (w.angular_momentum() - l0).norm() / l0.norm()
@@ -87,19 +89,19 @@ fn pinned_particles_never_move() {
     spec.masses[5] = 0.0; // a zero mass pins too
     let mut w = world(1.0 / 60.0, 10, Vec3::new(0.0, 0.0, -9.81));
     w.add_body(&spec).unwrap();
-    let x0 = w.particles.x.clone();
+    let x0 = w.particles().x.clone();
     for _ in 0..200 {
         w.step(1).unwrap();
         for i in 0..w.len() {
-            if w.particles.pinned[i] {
-                assert_eq!(w.particles.x[i], x0[i]);
+            if w.particles().pinned[i] {
+                assert_eq!(w.particles().x[i], x0[i]);
             }
         }
     }
     // And the free end did sag.
     let tip = (0..w.len())
         .filter(|&i| x0[i].x > 0.5)
-        .map(|i| w.particles.x[i].z - x0[i].z);
+        .map(|i| w.particles().x[i].z - x0[i].z);
     assert!(tip.fold(0.0, f64::min) < -1e-3);
 }
 
@@ -115,7 +117,7 @@ fn drop_on_plane(dt: f64, alpha: f64, oriented: bool, mode: Mode) {
     for _ in 0..n_steps {
         w.step(1).unwrap();
         let zmin = w
-            .particles
+            .particles()
             .x
             .iter()
             .map(|x| x.z)
@@ -124,20 +126,20 @@ fn drop_on_plane(dt: f64, alpha: f64, oriented: bool, mode: Mode) {
         // Ellipsoids: the lowest support point stays above the plane.
         assert!(zmin > 0.0, "below the plane: {zmin}");
         let zmax = w
-            .particles
+            .particles()
             .x
             .iter()
             .map(|x| x.z)
             .fold(f64::NEG_INFINITY, f64::max);
         assert!(zmax < 1.0, "exploded upward: {zmax}");
     }
-    let vmax = w.particles.v.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let vmax = w.particles().v.iter().map(|v| v.norm()).fold(0.0, f64::max);
     assert!(
         vmax < 0.05,
         "not at rest after 4 s: |v|max = {vmax} (dt {dt}, α {alpha})"
     );
     let zmin = w
-        .particles
+        .particles()
         .x
         .iter()
         .map(|x| x.z)
@@ -175,7 +177,7 @@ fn ten_thousand_steps_of_a_thousand_particles_stay_finite() {
     for _ in 0..10_000 {
         w.step(1).unwrap();
     }
-    let p = &w.particles;
+    let p = w.particles();
     assert!(p
         .x
         .iter()
@@ -205,7 +207,7 @@ fn results_are_bit_identical_for_any_thread_count() {
         assert_eq!(w.lattice_body_count(), 1);
         perturb(&mut w, 13, 0.005);
         w.step(100).unwrap();
-        (w.particles.x.clone(), w.particles.q.clone())
+        (w.particles().x.clone(), w.particles().q.clone())
     };
     let (x1, q1) = run(1);
     for threads in [2, 3] {
@@ -222,7 +224,7 @@ fn results_are_bit_identical_for_any_thread_count() {
 }
 
 /// The same body in reversed particle order (not the lattice order, so the general fast path).
-fn reversed(spec: &opsim_core::world::BodySpec) -> opsim_core::world::BodySpec {
+fn reversed(spec: &opsim_core::state::BodySpec) -> opsim_core::state::BodySpec {
     let n = spec.positions.len();
     let mut out = spec.clone();
     out.positions.reverse();
@@ -233,7 +235,7 @@ fn reversed(spec: &opsim_core::world::BodySpec) -> opsim_core::world::BodySpec {
     if let Some(o) = out.orientations.as_mut() {
         o.reverse();
     }
-    if let opsim_core::world::GroupSpec::Implicit(edges) = &mut out.groups {
+    if let opsim_core::state::GroupSpec::Implicit(edges) = &mut out.groups {
         for e in edges.iter_mut() {
             *e = [n as u32 - 1 - e[1], n as u32 - 1 - e[0]];
         }
@@ -252,7 +254,7 @@ fn lattice_path_matches_the_general_path() {
     ] {
         let mut spec = lattice_body(dims, h, Vec3::new(0.3, -0.2, 0.1), true, mode);
         let pos = spec.positions.clone();
-        spec.groups = opsim_core::world::GroupSpec::Implicit(
+        spec.groups = opsim_core::state::GroupSpec::Implicit(
             opsim_core::neighbors::radius_edges(&pos, radius * h).unwrap(),
         );
         let np = pos.len();
@@ -264,13 +266,13 @@ fn lattice_path_matches_the_general_path() {
                 .map(|i| opsim_core::Quat::from_euler_angles(0.1 * i as f64, 0.2, 0.05))
                 .collect(),
         );
-        let run = |spec: &opsim_core::world::BodySpec, lattice: usize| {
+        let run = |spec: &opsim_core::state::BodySpec, lattice: usize| {
             let mut w = world(1.0 / 60.0, 10, Vec3::new(0.0, 0.0, -9.81));
             w.add_plane(Vec3::z(), 0.05, 0.3).unwrap();
             w.add_body(spec).unwrap();
             assert_eq!(w.lattice_body_count(), lattice);
             w.step(60).unwrap();
-            w.particles.x.clone()
+            w.particles().x.clone()
         };
         let a = run(&spec, 1);
         let b = run(&reversed(&spec), 0);
@@ -282,7 +284,7 @@ fn lattice_path_matches_the_general_path() {
     }
     // Other radii (not the 3×3×3 stencil) keep the general path.
     let mut spec = lattice_body([4, 4, 4], h, Vec3::zeros(), true, Mode::Rigid);
-    spec.groups = opsim_core::world::GroupSpec::Implicit(
+    spec.groups = opsim_core::state::GroupSpec::Implicit(
         opsim_core::neighbors::radius_edges(&spec.positions, 1.5 * h).unwrap(),
     );
     let mut w = world(1.0 / 60.0, 10, Vec3::zeros());
@@ -292,7 +294,7 @@ fn lattice_path_matches_the_general_path() {
     let mut spec = lattice_body([4, 4, 4], h, Vec3::zeros(), true, Mode::Quadratic);
     w.add_body(&spec).unwrap();
     spec.mode = Mode::Rigid;
-    spec.plasticity = Some(opsim_core::world::Plasticity {
+    spec.plasticity = Some(opsim_core::state::Plasticity {
         yield_: 0.01,
         creep: 5.0,
         max: 0.5,
@@ -305,7 +307,7 @@ fn lattice_path_matches_the_general_path() {
 fn plasticity_keeps_a_permanent_set() {
     let h = 0.1;
     let mut spec = lattice_body([8, 2, 2], h, Vec3::zeros(), false, Mode::Rigid);
-    spec.plasticity = Some(opsim_core::world::Plasticity {
+    spec.plasticity = Some(opsim_core::state::Plasticity {
         yield_: 0.01,
         creep: 5.0,
         max: 0.5,
@@ -317,15 +319,15 @@ fn plasticity_keeps_a_permanent_set() {
     w.add_body(&spec).unwrap();
     let tip = |w: &opsim_core::world::World| {
         (0..w.len())
-            .filter(|&i| w.particles.x_rest[i].x > 0.7)
-            .map(|i| w.particles.x[i].z)
+            .filter(|&i| w.particles().x_rest[i].x > 0.7)
+            .map(|i| w.particles().x[i].z)
             .sum::<f64>()
     };
     let z0 = tip(&w);
     w.step(240).unwrap();
     let loaded = tip(&w);
-    w.params.gravity = Vec3::zeros();
-    w.params.damping = 2.0;
+    w.update_params(|p| p.gravity = Vec3::zeros()).unwrap();
+    w.update_params(|p| p.damping = 2.0).unwrap();
     w.step(600).unwrap();
     let unloaded = tip(&w);
     assert!(loaded < z0 - 1e-3);
@@ -350,18 +352,21 @@ fn invalid_bodies_and_parameters_are_rejected_without_changes() {
     bad.radii[0] = Vec3::zeros();
     assert!(w.add_body(&bad).is_err());
     let mut bad = good.clone();
-    bad.groups = opsim_core::world::GroupSpec::Explicit(vec![vec![0, 1], vec![]]);
+    bad.groups = opsim_core::state::GroupSpec::Explicit(vec![vec![0, 1], vec![]]);
     assert!(w.add_body(&bad).is_err());
     let mut bad = good.clone();
-    bad.groups = opsim_core::world::GroupSpec::Implicit(vec![[0, 99]]);
+    bad.groups = opsim_core::state::GroupSpec::Implicit(vec![[0, 99]]);
     assert!(w.add_body(&bad).is_err());
     assert_eq!(w.len(), 0);
-    assert!(w.bodies.is_empty());
-    w.params.dt = 0.0;
-    assert!(w.step(1).is_err());
-    w.params.dt = 0.01;
-    w.params.iterations = 0;
-    assert!(w.step(1).is_err());
+    assert!(w.bodies().is_empty());
+    let dt = w.params().dt;
+    assert!(w.update_params(|p| p.dt = 0.0).is_err());
+    assert!(w.update_params(|p| p.iterations = 0).is_err());
+    assert!(w.update_params(|p| p.iterations = usize::MAX).is_err());
+    assert!(w.update_params(|p| p.damping = f64::NAN).is_err());
+    assert_eq!(w.params().dt, dt);
+    assert_eq!(w.params().iterations, 10);
+    assert!(w.set_threads(usize::MAX).is_err());
 }
 
 /// One Jacobi round against the one-group kernel: with v = 0, no gravity, α = 1 and one
@@ -383,15 +388,19 @@ fn a_jacobi_round_matches_the_one_group_kernel() {
             .map(|_| r.gen_range(0.5..1.5))
             .collect();
         w.add_body(&spec).unwrap();
-        let rest = w.particles.x_rest.clone();
-        for x in w.particles.x.iter_mut() {
-            *x += rand_vec(&mut r, 0.03);
-        }
-        let x0 = w.particles.x.clone();
+        let rest = w.particles().x_rest.clone();
+        let x = w
+            .particles()
+            .x
+            .iter()
+            .map(|x| x + rand_vec(&mut r, 0.03))
+            .collect();
+        w.set_positions(x).unwrap();
+        let x0 = w.particles().x.clone();
         let mut expect = x0.clone();
-        for k in 0..w.groups.len() {
-            let rg = w.groups.range(k);
-            let mem: Vec<usize> = w.groups.members[rg].iter().map(|&i| i as usize).collect();
+        for k in 0..w.groups().len() {
+            let rg = w.groups().range(k);
+            let mem: Vec<usize> = w.groups().members[rg].iter().map(|&i| i as usize).collect();
             let pr: Vec<Vec3> = mem.iter().map(|&i| rest[i]).collect();
             let pc: Vec<Vec3> = mem.iter().map(|&i| x0[i]).collect();
             let pm: Vec<f64> = mem.iter().map(|&i| spec.masses[i]).collect();
@@ -400,12 +409,12 @@ fn a_jacobi_round_matches_the_one_group_kernel() {
             let orient = oriented.then_some((&q1[..], &q1[..], &radii[..]));
             let res = match_single(&pr, &pc, &pm, orient, mode, spec.beta).unwrap();
             for (j, &i) in mem.iter().enumerate() {
-                expect[i] += w.groups.weight[k] * (res.goals[j] - x0[i]);
+                expect[i] += w.groups().weight[k] * (res.goals[j] - x0[i]);
             }
         }
         w.step(1).unwrap();
         for i in 0..w.len() {
-            let d = (w.particles.x[i] - expect[i]).norm();
+            let d = (w.particles().x[i] - expect[i]).norm();
             assert!(
                 d < 1e-9,
                 "{mode:?} oriented={oriented}: particle {i} off by {d}"

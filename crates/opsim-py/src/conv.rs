@@ -56,8 +56,9 @@ pub fn quats(a: &PyReadonlyArray2<f64>, name: &str, n: usize) -> PyResult<Vec<Qu
     (0..n)
         .map(|i| {
             let c = [v[[i, 0]], v[[i, 1]], v[[i, 2]], v[[i, 3]]];
-            let norm = c.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if !c.iter().all(|x| x.is_finite()) || norm < 1e-12 {
+            // Zero or not finite: no rotation. The scale of a quaternion does not matter, so
+            // only an all-zero row is refused (components of any finite size normalise).
+            if !c.iter().all(|x| x.is_finite()) || c.iter().all(|x| *x == 0.0) {
                 return Err(PyValueError::new_err(format!(
                     "{name}: row {i} is not a finite non-zero quaternion ({c:?})"
                 )));

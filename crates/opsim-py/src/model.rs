@@ -3,9 +3,8 @@
 
 use crate::conv::{self, err, guard};
 use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
-use opsim_core::model::{
-    self, Category, Ellipsoid, EquilibriumOptions, Rule, SpringGroup, UNIQUE_TOL,
-};
+use opsim_core::model::{self, Ellipsoid, EquilibriumOptions, Rule, SpringGroup};
+use opsim_core::verify::{self, Category, UNIQUE_TOL};
 use opsim_core::{Mat3, Quat, Real, Vec3};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -296,9 +295,9 @@ fn verify_model<'py>(
         guard("verify", || {
             let reps: Vec<_> = cats
                 .iter()
-                .map(|&c| model::verify_category(c, groups, seed))
+                .map(|&c| verify::verify_category(c, groups, seed))
                 .collect();
-            let q = model::verify_quadrature(quadrature_samples.max(1), seed, &Rule::default());
+            let q = verify::verify_quadrature(quadrature_samples.max(1), seed, &Rule::default());
             (reps, q)
         })
     })?;

@@ -3,7 +3,7 @@
 
 use crate::conv::err;
 use numpy::{PyReadonlyArray2, PyReadonlyArray3};
-use opsim_core::volume::{AffineKind, AffineTerm};
+use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::world::World;
 use opsim_core::{Mat3, Vec3};
 use pyo3::exceptions::PyValueError;
@@ -37,13 +37,13 @@ pub fn set_affine_terms(
     let mut row = 0usize;
     for t in 0..nt {
         let g = groups[t];
-        if g >= world.groups.len() {
+        if g >= world.groups().len() {
             return Err(PyValueError::new_err(format!(
                 "groups[{t}]: group {g} outside 0..{}",
-                world.groups.len()
+                world.groups().len()
             )));
         }
-        let size = world.groups.range(g).len();
+        let size = world.groups().range(g).len();
         if row + size > b.nrows() {
             return Err(PyValueError::new_err(format!(
                 "b: {} rows are too few for the members of the groups given",

@@ -2,27 +2,31 @@
 
 use crate::conv::{self, err, guard};
 use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
-use opsim_core::physical::{Acceleration, GlobalStep, Integrator, StaticOptions};
+use opsim_core::settings::{Acceleration, GlobalStep, Integrator, Params, Solver, StaticOptions};
 use opsim_core::shape_match::Mode;
-use opsim_core::world::{BodySpec, GroupSpec, Params, Plasticity, Solver, World};
+use opsim_core::state::{BodySpec, GroupSpec, Plasticity};
+use opsim_core::world::World;
 use opsim_core::Vec3;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-
-fn parse_solver(s: &str) -> PyResult<Solver> {
-    match s {
-        "jacobi" => Ok(Solver::Jacobi),
-        "gauss-seidel" | "gauss_seidel" => Ok(Solver::GaussSeidel),
-        _ => Err(PyValueError::new_err(format!(
-            "solver: unknown solver {s:?}; expected 'jacobi' or 'gauss-seidel'"
-        ))),
-    }
-}
 
 /// The engine's world. Use the Python wrapper `opsim.World`.
 #[pyclass(name = "World", module = "opsim._opsim")]
 pub struct PyWorld {
     inner: World,
+}
+
+/// An exact copy of a world's whole state (see `World.snapshot`).
+#[pyclass(name = "WorldSnapshot", module = "opsim._opsim")]
+pub struct PyWorldSnapshot {
+    inner: World,
+}
+
+impl PyWorld {
+    /// Change the parameters through the core's validation (unchanged on error).
+    fn params_with(&mut self, f: impl FnOnce(&mut Params)) -> PyResult<()> {
+        self.inner.update_params(f).map_err(err)
+    }
 }
 
 #[pymethods]
@@ -37,17 +41,12 @@ impl PyWorld {
         solver: &str,
         threads: usize,
     ) -> PyResult<Self> {
-        if iterations < 1 {
-            return Err(PyValueError::new_err(format!(
-                "iterations: must be >= 1, got {iterations}"
-            )));
-        }
         let params = Params {
             dt,
-            iterations: iterations as usize,
+            iterations: usize::try_from(iterations).unwrap_or(0),
             gravity: Vec3::from(gravity),
             damping,
-            solver: parse_solver(solver)?,
+            solver: Solver::parse(solver).map_err(err)?,
             ..Params::default()
         };
         let mut inner = World::new(params).map_err(err)?;
@@ -56,7 +55,7 @@ impl PyWorld {
     }
 
     /// Add a body; returns (start, count, group_start, group_count).
-    #[pyo3(signature = (positions, masses, pinned, radii, alpha, oriented, mode, beta, orientations=None, edges=None, groups=None, plasticity=None))]
+    #[pyo3(signature = (positions, masses, pinned, radii, alpha, oriented, mode, beta, orientations=None, edges=None, groups=None, plasticity=None, stiffness=None))]
     #[allow(clippy::too_many_arguments)]
     fn add_body(
         &mut self,
@@ -72,6 +71,7 @@ impl PyWorld {
         edges: Option<PyReadonlyArray2<i64>>,
         groups: Option<Vec<Vec<i64>>>,
         plasticity: Option<(f64, f64, f64)>,
+        stiffness: Option<PyReadonlyArray1<f64>>,
     ) -> PyResult<(usize, usize, usize, usize)> {
         let pos = conv::vec3s(&positions, "positions", None)?;
         let n = pos.len();
@@ -139,6 +139,7 @@ impl PyWorld {
                 creep: c,
                 max: m,
             }),
+            stiffness: stiffness.map(|k| k.as_array().to_vec()),
         };
         let r = guard("add_body", || self.inner.add_body(&spec))?.map_err(err)?;
         Ok((r.start, r.count, r.group_start, r.group_count))
@@ -154,7 +155,7 @@ impl PyWorld {
     /// Planes as a list of (normal, offset, friction).
     fn planes(&self) -> Vec<([f64; 3], f64, f64)> {
         self.inner
-            .planes
+            .planes()
             .iter()
             .map(|p| ([p.normal.x, p.normal.y, p.normal.z], p.offset, p.friction))
             .collect()
@@ -162,7 +163,7 @@ impl PyWorld {
 
     /// Remove every plane.
     fn clear_planes(&mut self) {
-        self.inner.planes.clear();
+        self.inner.clear_planes();
     }
 
     /// Advance n steps (GIL released).
@@ -182,74 +183,54 @@ impl PyWorld {
 
     #[getter]
     fn dt(&self) -> f64 {
-        self.inner.params.dt
+        self.inner.params().dt
     }
     #[setter]
     fn set_dt(&mut self, v: f64) -> PyResult<()> {
-        opsim_core::error::check_positive("dt", v).map_err(err)?;
-        self.inner.params.dt = v;
-        Ok(())
+        self.params_with(|p| p.dt = v)
     }
     #[getter]
     fn iterations(&self) -> usize {
-        self.inner.params.iterations
+        self.inner.params().iterations
     }
     #[setter]
     fn set_iterations(&mut self, v: i64) -> PyResult<()> {
-        if v < 1 {
-            return Err(PyValueError::new_err(format!(
-                "iterations: must be >= 1, got {v}"
-            )));
-        }
-        self.inner.params.iterations = v as usize;
-        Ok(())
+        let n = usize::try_from(v).unwrap_or(0);
+        self.params_with(|p| p.iterations = n)
     }
     #[getter]
     fn gravity(&self) -> [f64; 3] {
-        let g = self.inner.params.gravity;
+        let g = self.inner.params().gravity;
         [g.x, g.y, g.z]
     }
     #[setter]
     fn set_gravity(&mut self, v: [f64; 3]) -> PyResult<()> {
-        if !v.iter().all(|x| x.is_finite()) {
-            return Err(PyValueError::new_err("gravity: must be finite"));
-        }
-        self.inner.params.gravity = Vec3::from(v);
-        Ok(())
+        self.params_with(|p| p.gravity = Vec3::from(v))
     }
     #[getter]
     fn damping(&self) -> f64 {
-        self.inner.params.damping
+        self.inner.params().damping
     }
     #[setter]
     fn set_damping(&mut self, v: f64) -> PyResult<()> {
-        if !(v >= 0.0 && v.is_finite()) {
-            return Err(PyValueError::new_err(format!(
-                "damping: must be finite and >= 0, got {v}"
-            )));
-        }
-        self.inner.params.damping = v;
-        Ok(())
+        self.params_with(|p| p.damping = v)
     }
     #[getter]
     fn solver(&self) -> &'static str {
-        match self.inner.params.solver {
-            Solver::Jacobi => "jacobi",
-            Solver::GaussSeidel => "gauss-seidel",
-        }
+        self.inner.params().solver.name()
     }
     #[setter]
     fn set_solver(&mut self, s: &str) -> PyResult<()> {
-        self.inner.params.solver = parse_solver(s)?;
-        Ok(())
+        let solver = Solver::parse(s).map_err(err)?;
+        self.params_with(|p| p.solver = solver)
     }
     #[getter]
     fn time(&self) -> f64 {
-        self.inner.time
+        self.inner.time()
     }
     #[getter]
     fn steps(&self) -> u64 {
-        self.inner.steps
+        self.inner.steps()
     }
     #[getter]
     fn num_particles(&self) -> usize {
@@ -257,109 +238,85 @@ impl PyWorld {
     }
     #[getter]
     fn num_groups(&self) -> usize {
-        self.inner.groups.len()
+        self.inner.groups().len()
     }
     #[getter]
     fn num_memberships(&self) -> usize {
-        self.inner.groups.members.len()
+        self.inner.groups().members.len()
     }
     #[getter]
-    fn num_lattice_bodies(&self) -> usize {
+    fn num_lattice_bodies(&mut self) -> usize {
         self.inner.lattice_body_count()
     }
 
     #[getter]
     fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        conv::vec3_array(py, &self.inner.particles.x)
+        conv::vec3_array(py, &self.inner.particles().x)
     }
     #[setter]
     fn set_positions(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
         let v = conv::vec3s(&a, "positions", Some(self.inner.len()))?;
-        opsim_core::error::check_points("positions", &v).map_err(err)?;
-        self.inner.particles.x = v;
-        Ok(())
+        self.inner.set_positions(v).map_err(err)
     }
     #[getter]
     fn velocities<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        conv::vec3_array(py, &self.inner.particles.v)
+        conv::vec3_array(py, &self.inner.particles().v)
     }
     #[setter]
     fn set_velocities(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
         let v = conv::vec3s(&a, "velocities", Some(self.inner.len()))?;
-        opsim_core::error::check_points("velocities", &v).map_err(err)?;
-        self.inner.particles.v = v;
-        Ok(())
+        self.inner.set_velocities(v).map_err(err)
     }
     #[getter]
     fn orientations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        conv::quat_array(py, &self.inner.particles.q)
+        conv::quat_array(py, &self.inner.particles().q)
     }
     #[setter]
     fn set_orientations(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
-        self.inner.particles.q = conv::quats(&a, "orientations", self.inner.len())?;
-        Ok(())
+        let q = conv::quats(&a, "orientations", self.inner.len())?;
+        self.inner.set_orientations(q).map_err(err)
     }
     #[getter]
     fn rest_orientations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        conv::quat_array(py, &self.inner.particles.q_rest)
+        conv::quat_array(py, &self.inner.particles().q_rest)
     }
     #[getter]
     fn angular_velocities<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        conv::vec3_array(py, &self.inner.particles.omega)
+        conv::vec3_array(py, &self.inner.particles().omega)
     }
     #[setter]
     fn set_angular_velocities(&mut self, a: PyReadonlyArray2<f64>) -> PyResult<()> {
         let v = conv::vec3s(&a, "angular_velocities", Some(self.inner.len()))?;
-        opsim_core::error::check_points("angular_velocities", &v).map_err(err)?;
-        self.inner.particles.omega = v;
-        Ok(())
+        self.inner.set_angular_velocities(v).map_err(err)
     }
     #[getter]
     fn rest_positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        conv::vec3_array(py, &self.inner.particles.x_rest)
+        conv::vec3_array(py, &self.inner.particles().x_rest)
     }
     #[getter]
     fn radii<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        conv::vec3_array(py, &self.inner.particles.radii)
+        conv::vec3_array(py, &self.inner.particles().radii)
     }
     #[getter]
     fn masses<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, &self.inner.particles.weight)
+        PyArray1::from_slice(py, &self.inner.particles().weight)
     }
     #[getter]
     fn pinned(&self) -> Vec<bool> {
-        self.inner.particles.pinned.clone()
+        self.inner.particles().pinned.clone()
     }
     #[setter]
     fn set_pinned(&mut self, v: Vec<bool>) -> PyResult<()> {
-        if v.len() != self.inner.len() {
-            return Err(PyValueError::new_err(format!(
-                "pinned: expected {} entries, got {}",
-                self.inner.len(),
-                v.len()
-            )));
-        }
-        self.inner.particles.pinned = v;
-        Ok(())
+        self.inner.set_pinned(v).map_err(err)
     }
     #[getter]
     fn alpha<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, &self.inner.particles.alpha)
+        PyArray1::from_slice(py, &self.inner.particles().alpha)
     }
     #[setter]
     fn set_alpha(&mut self, a: PyReadonlyArray1<f64>) -> PyResult<()> {
         let v = conv::reals(&a, "alpha", self.inner.len())?;
-        if let Some((i, x)) = v
-            .iter()
-            .enumerate()
-            .find(|(_, x)| !(0.0..=1.0).contains(*x))
-        {
-            return Err(PyValueError::new_err(format!(
-                "alpha: entry {i} is {x}; stiffness must lie in [0, 1]"
-            )));
-        }
-        self.inner.particles.alpha = v;
-        Ok(())
+        self.inner.set_alpha(v).map_err(err)
     }
 
     /// Group rows: (offsets (G+1,), members (M,)).
@@ -367,7 +324,7 @@ impl PyWorld {
         &self,
         py: Python<'py>,
     ) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>) {
-        let g = &self.inner.groups;
+        let g = self.inner.groups();
         (
             PyArray1::from_vec(py, g.offsets.iter().map(|&v| v as i64).collect()),
             PyArray1::from_vec(py, g.members.iter().map(|&v| v as i64).collect()),
@@ -385,18 +342,17 @@ impl PyWorld {
         Bound<'py, PyArray2<f64>>,
     )> {
         let inner = &mut self.inner;
-        guard("goal_maps", || inner.compute_goal_maps())?;
-        let g = &self.inner.groups;
-        let rots: Vec<_> = g
-            .maps
+        let maps = guard("goal_maps", || inner.goal_maps())?;
+        let g = self.inner.groups();
+        let rots: Vec<_> = maps
             .iter()
             .map(|m| m.rotation.to_rotation_matrix().into_inner())
             .collect();
-        let centers: Vec<Vec3> = g.maps.iter().map(|m| m.center).collect();
+        let centers: Vec<Vec3> = maps.iter().map(|m| m.center).collect();
         let goals: Vec<Vec3> = (0..g.members.len())
             .map(|m| {
                 let k = g.group_of[m] as usize;
-                g.maps[k].goal(&g.q[m], g.mode[k] == Mode::Quadratic)
+                maps[k].goal(&g.q[m], g.mode[k] == Mode::Quadratic)
             })
             .collect();
         Ok((
@@ -404,6 +360,18 @@ impl PyWorld {
             conv::vec3_array(py, &centers),
             conv::vec3_array(py, &goals),
         ))
+    }
+
+    /// An exact copy of the whole engine state (particles, groups, solver caches, settings).
+    fn snapshot(&self) -> PyWorldSnapshot {
+        PyWorldSnapshot {
+            inner: self.inner.clone(),
+        }
+    }
+
+    /// Put back a state taken by `snapshot` (the snapshot stays usable).
+    fn restore(&mut self, snap: &PyWorldSnapshot) {
+        self.inner = snap.inner.clone();
     }
 
     /// Linear momentum Σ m v of the free particles.
@@ -423,27 +391,27 @@ impl PyWorld {
     /// "position-based" (OP, stiffness α) or "physical" (implicit Euler, stiffness k).
     #[getter]
     fn integrator(&self) -> &'static str {
-        self.inner.params.integrator.name()
+        self.inner.params().integrator.name()
     }
     #[setter]
     fn set_integrator(&mut self, s: &str) -> PyResult<()> {
-        self.inner.params.integrator = Integrator::parse(s).map_err(err)?;
-        Ok(())
+        let i = Integrator::parse(s).map_err(err)?;
+        self.params_with(|p| p.integrator = i)
     }
     /// Global step of the physical integrator: "jacobi", "gauss-seidel" or "direct".
     #[getter]
     fn physical_solver(&self) -> &'static str {
-        self.inner.params.physical.global.name()
+        self.inner.params().physical.global.name()
     }
     #[setter]
     fn set_physical_solver(&mut self, s: &str) -> PyResult<()> {
-        self.inner.params.physical.global = GlobalStep::parse(s).map_err(err)?;
-        Ok(())
+        let g = GlobalStep::parse(s).map_err(err)?;
+        self.params_with(|p| p.physical.global = g)
     }
     /// Acceleration of the physical integrator: (name, chebyshev_rho, anderson_depth).
     #[getter]
     fn acceleration(&self) -> (&'static str, f64, usize) {
-        match self.inner.params.physical.acceleration {
+        match self.inner.params().physical.acceleration {
             Acceleration::None => ("none", 0.0, 0),
             Acceleration::Chebyshev { rho } => ("chebyshev", rho, 0),
             Acceleration::Anderson { depth } => ("anderson", 0.0, depth),
@@ -451,12 +419,11 @@ impl PyWorld {
     }
     /// Set the acceleration: name ("none", "chebyshev", "anderson"), rho, depth.
     fn set_acceleration(&mut self, name: &str, rho: f64, depth: usize) -> PyResult<()> {
-        self.inner.params.physical.acceleration =
-            Acceleration::parse(name, rho, depth).map_err(err)?;
-        Ok(())
+        let a = Acceleration::parse(name, rho, depth).map_err(err)?;
+        self.params_with(|p| p.physical.acceleration = a)
     }
     /// Spring stiffness per group (1/s², per unit mass).
-    fn stiffness<'py>(&mut self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+    fn stiffness<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.inner.stiffness())
     }
     /// Set the stiffness of groups start..start+count (one value, or one per group).
@@ -555,5 +522,6 @@ impl PyWorld {
 /// Register the World class.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyWorld>()?;
+    m.add_class::<PyWorldSnapshot>()?;
     Ok(())
 }

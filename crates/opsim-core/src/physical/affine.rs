@@ -1,8 +1,8 @@
 //! Affine terms of the physical solver: a volume (bulk) stiffness and surface completion.
 //!
-//! The spring-frame energy of [`crate::physical`] is, for a uniform small strain ε of the
+//! The spring-frame energy of [`super`] is, for a uniform small strain ε of the
 //! lattice interior, (k/2) J |ε|² per group: linear elasticity with λ = 0, i.e. Poisson's ratio
-//! ν = 0 (`THEORY.md` §6). Two things need more than springs: a non-zero ν, and the groups at
+//! ν = 0 (`docs/theory.md` §6). Two things need more than springs: a non-zero ν, and the groups at
 //! a free surface, which have lost members (a smaller second moment Q_k = Σ m q qᵀ than the
 //! interior J I) and soften the body. Both are written here with the **linear fit** of each
 //! group,
@@ -50,8 +50,8 @@
 
 use crate::error::{Error, Result};
 use crate::math::{rot, Mat3, Quat, Real, Vec3};
-use crate::physical::best_rotation;
-use crate::world::{Groups, Particles, World};
+use crate::polar::best_rotation;
+use crate::state::{Groups, Particles};
 use rayon::prelude::*;
 
 const PAR_MIN: usize = 64;
@@ -99,7 +99,7 @@ pub struct AffineTerm {
 }
 
 /// The affine terms of a world, with their projections for the current state.
-#[derive(Default)]
+#[derive(Clone, Debug, Default)]
 pub struct Affine {
     /// Changes whenever the terms change (part of the direct solver's cache key).
     pub(crate) version: u64,
@@ -123,6 +123,18 @@ pub struct Affine {
 }
 
 impl Affine {
+    /// Extend the index rows to `np` particles and `ng` groups (bodies added after the terms
+    /// were set have no terms).
+    pub(crate) fn grow(&mut self, np: usize, ng: usize) {
+        if self.pt_off.is_empty() {
+            return;
+        }
+        let last = *self.pt_off.last().unwrap_or(&0);
+        self.pt_off.resize(np + 1, last);
+        let last = *self.gt_off.last().unwrap_or(&0);
+        self.gt_off.resize(ng + 1, last);
+    }
+
     /// Any term set.
     pub fn is_active(&self) -> bool {
         !self.group.is_empty()
@@ -425,28 +437,6 @@ impl Affine {
     /// Energy of every term (J) at the last projection.
     pub fn energies(&self) -> &[Real] {
         &self.e
-    }
-}
-
-impl World {
-    /// Set the affine terms of the physical solver (replacing any set before); see
-    /// [`crate::volume`]. An empty list removes them.
-    pub fn set_affine_terms(&mut self, terms: Vec<AffineTerm>) -> Result<()> {
-        let mut a = std::mem::take(&mut self.phys.affine);
-        let r = a.set(&self.groups, &self.particles, terms);
-        self.phys.affine = a;
-        r
-    }
-
-    /// Number of affine terms set.
-    pub fn affine_term_count(&self) -> usize {
-        self.phys.affine.len()
-    }
-
-    /// Energy of every affine term (J) for the current state.
-    pub fn affine_energies(&mut self) -> Vec<Real> {
-        let _ = self.energy();
-        self.phys.affine.energies().to_vec()
     }
 }
 

@@ -1,0 +1,451 @@
+//! The position-based integrator: Oriented Particles / shape matching with stiffness α.
+//!
+//! One step of length Δt ([OP11] §4, `docs/theory.md` §3):
+//!
+//! 1. predict: v += Δt g; x_p = x + Δt v; q_p = exp(ω Δt / 2) q;
+//! 2. `iterations` rounds of shape matching: every group's goal map from its moment matrix, each
+//!    particle moved toward its goals with stiffness α, orientations taken from the group
+//!    rotation (an implicit group's centre particle; every member of an explicit group), then
+//!    plane collisions;
+//! 3. v = (x_p − x)/Δt, ω from q_p q⁻¹ (short arc), optional damping; plastic update of rest
+//!    shapes ([SM05] §4.4).
+//!
+//! **Jacobi weights.** A particle i belonging to n_i groups is moved by
+//! Δx_i = α Σ_k w_k (g_ik − x_i) with w_k = 1 / max_{j∈k} n_j. Where every member of a group has
+//! the same count (the interior of a lattice) this is the plain average of [OP11]; at surfaces it
+//! differs slightly, because the plain average 1/n_i does not conserve linear momentum there
+//! (members of one group would take different fractions of its momentum-free correction). With a
+//! common w_k per group, each group's correction Σ_j m_j (g_jk − x_j) = 0 is applied whole, so a
+//! step without external forces conserves linear momentum exactly, and Σ_k w_k ≤ 1 keeps every
+//! update a convex step toward the goals (unconditionally stable for α ≤ 1).
+//!
+//! **Fast path.** Rigid and linear groups without plasticity keep their goal map in factored
+//! form (T, τ) relative to the body's origin, so a particle's goal sum is one 12-wide sum of its
+//! groups' maps; on full lattices with 3×3×3 stencils those sums are separable box sums
+//! ([`lattice`]).
+//!
+//! **Determinism.** Groups and particles are processed in parallel with rayon, but every sum runs
+//! over a fixed order (a particle's memberships are stored sorted by group), so results are
+//! bit-identical for any number of threads.
+//!
+//! * [SM05] Müller, Heidelberger, Teschner, Gross. Meshless deformations based on shape
+//!   matching. SIGGRAPH 2005.
+//! * [OP11] Müller, Chentanez. Solid simulation with oriented particles. ACM TOG 30(4), 2011.
+
+pub mod lattice;
+
+use crate::math::{Mat3, Quat, Vec3};
+use crate::polar::best_rotation_warm;
+use crate::settings::{Params, Solver};
+use crate::shape_match::{goal_map, linear_blend, GoalMap, Mat3x6, Mode};
+use crate::state::{add12, pack, unpack, Groups, Packed, Particles, State};
+use crate::step::{self, Prediction, StepStart, PAR_MIN};
+use lattice::{detect_lattice, LatticeBody};
+use rayon::prelude::*;
+
+/// `lat_group` / `lat_particle` entry of groups and particles outside lattice bodies.
+const NO_LATTICE: u32 = u32::MAX;
+
+/// Scratch and caches of the position-based integrator, rebuilt when the state's structure
+/// changes.
+#[derive(Clone, Debug, Default)]
+pub struct OpSolver {
+    /// Structure revision the caches were built for (`u64::MAX`: never).
+    revision: Option<u64>,
+    start: StepStart,
+    ell: Vec<Mat3>,
+    /// Per-particle moment terms of the fast path, packed (m y ȳᵀ + R (1/5) m D R̄ᵀ, m y), y
+    /// relative to the body origin.
+    pm: Vec<Packed>,
+    /// Each body's origin for this step (its first particle at the start of the step).
+    body_origin: Vec<Vec3>,
+    /// Bodies that take the box-sum path.
+    lattices: Vec<LatticeBody>,
+    /// Lattice body (index into `lattices`) whose box sums give group k's moment sums, or
+    /// `NO_LATTICE`.
+    lat_group: Vec<u32>,
+    /// Lattice body whose box sums give particle i's goal sums, or `NO_LATTICE`.
+    lat_particle: Vec<u32>,
+    /// Per-group moment sums (Σ P_j, Σ s_j) of the fast path outside lattice bodies.
+    gsum: Vec<Packed>,
+    /// Goal maps of the general groups (and of every group after [`OpSolver::goal_maps`]).
+    maps: Vec<GoalMap>,
+    /// Fast-path maps of the last round: what a group's goals contribute to one member,
+    /// Δ = T ȳ + τ, packed as (T, τ) with T = w_k R (or the linear blend) and
+    /// τ = w_k (c − T c̄), c̄ relative to the body's rest origin.
+    fast_maps: Vec<Packed>,
+}
+
+impl OpSolver {
+    /// Resize the scratch and detect lattice bodies if the structure changed.
+    pub fn prepare(&mut self, st: &State) {
+        if self.revision == Some(st.revision) {
+            return;
+        }
+        let (np, ng) = (st.len(), st.groups.len());
+        self.ell.resize(np, Mat3::zeros());
+        self.pm.resize(np, [0.0; 12]);
+        self.gsum.resize(ng, [0.0; 12]);
+        self.fast_maps.resize(ng, [0.0; 12]);
+        self.maps.resize(
+            ng,
+            GoalMap {
+                center: Vec3::zeros(),
+                rotation: Quat::identity(),
+                lin: Mat3::identity(),
+                quad: Mat3x6::zeros(),
+                shift: Vec3::zeros(),
+            },
+        );
+        self.body_origin.resize(st.bodies.len(), Vec3::zeros());
+        self.lattices.clear();
+        self.lat_group = vec![NO_LATTICE; ng];
+        self.lat_particle = vec![NO_LATTICE; np];
+        let g = &st.groups;
+        for b in &st.bodies {
+            let fast = b.implicit && b.groups().all(|k| g.fast[k]);
+            if !fast || b.group_count != b.count {
+                continue;
+            }
+            let local: Vec<Vec<u32>> = b
+                .groups()
+                .map(|k| {
+                    g.members[g.range(k)]
+                        .iter()
+                        .map(|&i| i - b.start as u32)
+                        .collect()
+                })
+                .collect();
+            let lists: Vec<&[u32]> = local.iter().map(|v| v.as_slice()).collect();
+            if let Some(dims) = detect_lattice(&st.particles.x_rest[b.particles()], &lists) {
+                let id = self.lattices.len() as u32;
+                self.lat_group[b.groups()].fill(id);
+                self.lat_particle[b.particles()].fill(id);
+                self.lattices
+                    .push(LatticeBody::new(b.start, b.group_start, dims));
+            }
+        }
+        self.revision = Some(st.revision);
+    }
+
+    /// Number of bodies on the box-sum path.
+    pub fn lattice_body_count(&self) -> usize {
+        self.lattices.len()
+    }
+
+    /// One position-based step.
+    pub fn step(&mut self, st: &mut State, params: &Params) {
+        self.prepare(st);
+        let dt = params.dt;
+        step::predict(
+            &mut st.particles,
+            &mut self.start,
+            dt,
+            params.gravity,
+            Prediction::Explicit,
+        );
+        for (b, o) in st.bodies.iter().zip(self.body_origin.iter_mut()) {
+            *o = self.start.x[b.start];
+        }
+        for _ in 0..params.iterations {
+            match params.solver {
+                Solver::Jacobi => self.jacobi_round(st),
+                Solver::GaussSeidel => self.gauss_seidel_round(st),
+            }
+            step::collide_all(st, &self.start);
+        }
+        step::finish(&mut st.particles, &self.start, dt, params.damping);
+    }
+
+    /// Goal maps of every group from the current state (warm-start rotations updated).
+    pub fn goal_maps(&mut self, st: &mut State) -> &[GoalMap] {
+        self.prepare(st);
+        self.compute_goal_maps(st);
+        &self.maps
+    }
+
+    fn compute_goal_maps(&mut self, st: &mut State) {
+        step::ellipsoid_terms(&st.particles, &mut self.ell);
+        let g = &mut st.groups;
+        let p = &st.particles;
+        let ell = &self.ell;
+        let (offsets, members, q, use_ell, rest, mode, beta) = (
+            &g.offsets, &g.members, &g.q, &g.use_ell, &g.rest, &g.mode, &g.beta,
+        );
+        self.maps
+            .par_iter_mut()
+            .zip(g.rot.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN / 8)
+            .for_each(|(k, (map, rot))| {
+                let r = offsets[k]..offsets[k + 1];
+                *map = goal_map(
+                    mode[k],
+                    beta[k],
+                    &rest[k],
+                    &members[r.clone()],
+                    &p.x,
+                    &p.weight,
+                    &q[r.clone()],
+                    Some(ell),
+                    &use_ell[r],
+                    rot,
+                );
+            });
+    }
+
+    fn jacobi_round(&mut self, st: &mut State) {
+        let all_fast = st.groups.fast.iter().all(|&f| f);
+        if all_fast {
+            self.update_particle_moments(&st.particles);
+        } else {
+            // General groups need the per-particle ellipsoid terms and full goal maps.
+            self.compute_goal_maps(st);
+            if st.groups.fast.iter().any(|&f| f) {
+                self.update_particle_moments(&st.particles);
+            }
+        }
+        self.fast_group_sums(st);
+        self.fast_group_maps(&mut st.groups);
+        self.lattice_goal_sums();
+        let g = &st.groups;
+        let (lat, lattices, maps, fast_maps) = (
+            &self.lat_particle,
+            &self.lattices,
+            &self.maps,
+            &self.fast_maps,
+        );
+        let p = &mut st.particles;
+        let (pin, alpha, ori, q_rest, y_rest) =
+            (&p.pinned, &p.alpha, &p.oriented, &p.q_rest, &p.y_rest);
+        p.x.par_iter_mut()
+            .zip(p.q.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(i, (x, qi))| {
+                if pin[i] {
+                    return;
+                }
+                let target = if lat[i] != NO_LATTICE {
+                    // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
+                    let lb = &lattices[lat[i] as usize];
+                    let (t, tau) = unpack(&lb.box_at(i - lb.start));
+                    t * y_rest[i] + tau
+                } else {
+                    let r = g.of_particle(i);
+                    let mut sum = [0.0; 12];
+                    let mut acc = Vec3::zeros();
+                    for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
+                        let k = k as usize;
+                        if g.fast[k] {
+                            add12(&mut sum, &fast_maps[k]);
+                        } else {
+                            let goal = maps[k].goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
+                            acc += g.weight[k] * goal;
+                        }
+                    }
+                    // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
+                    let (t, tau) = unpack(&sum);
+                    t * y_rest[i] + tau + acc
+                };
+                *x += alpha[i] * (target - g.p_wsum[i] * *x);
+                if ori[i] {
+                    if let Some(qn) = orientation_from_groups(g, i, &q_rest[i], qi) {
+                        *qi = qn;
+                    }
+                }
+            });
+    }
+
+    /// Moment sums Σ_{j∈k} P_j, Σ_{j∈k} s_j of every fast group: box sums on lattice bodies, a
+    /// loop over the members elsewhere.
+    fn fast_group_sums(&mut self, st: &State) {
+        let g = &st.groups;
+        let pm = &self.pm;
+        let lat = &self.lat_group;
+        self.gsum
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(PAR_MIN / 8)
+            .for_each(|(k, out)| {
+                if !g.fast[k] || lat[k] != NO_LATTICE {
+                    return;
+                }
+                let mut sum = [0.0; 12];
+                for &i in &g.members[g.range(k)] {
+                    add12(&mut sum, &pm[i as usize]);
+                }
+                *out = sum;
+            });
+        let p = &st.particles;
+        for lb in &mut self.lattices {
+            let (start, origin) = (lb.start, self.body_origin[p.body[lb.start] as usize]);
+            lb.partial_box_sum(|l| particle_moment(p, start + l, &origin).0);
+        }
+    }
+
+    /// Σ_{k∋i} T_k and Σ_{k∋i} τ_k of every particle of a lattice body (box sums of the groups'
+    /// fast maps).
+    fn lattice_goal_sums(&mut self) {
+        let fm = &self.fast_maps;
+        for lb in &mut self.lattices {
+            let gs = lb.group_start;
+            lb.partial_box_sum(|l| fm[gs + l]);
+        }
+    }
+
+    /// Per-particle moment terms of the fast path (relative to each body's origin).
+    /// Lattice bodies compute theirs on the fly in their box sums.
+    fn update_particle_moments(&mut self, p: &Particles) {
+        let origin = &self.body_origin;
+        let lat = &self.lat_particle;
+        self.pm
+            .par_iter_mut()
+            .zip(self.ell.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(i, (pm, ell))| {
+                if lat[i] != NO_LATTICE {
+                    return;
+                }
+                let (m, e) = particle_moment(p, i, &origin[p.body[i] as usize]);
+                *pm = m;
+                if let Some(e) = e {
+                    *ell = e;
+                }
+            });
+    }
+
+    /// Rotation and factored goal map of every fast group.
+    fn fast_group_maps(&mut self, g: &mut Groups) {
+        let (gsum, lat, lattices, origin) = (
+            &self.gsum,
+            &self.lat_group,
+            &self.lattices,
+            &self.body_origin,
+        );
+        let (rest, mode, beta, weight, fast, crel, body) = (
+            &g.rest,
+            &g.mode,
+            &g.beta,
+            &g.weight,
+            &g.fast,
+            &g.rest_center_rel,
+            &g.body,
+        );
+        self.fast_maps
+            .par_iter_mut()
+            .zip(g.rot.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN / 8)
+            .for_each(|(k, (fm, rot))| {
+                if !fast[k] {
+                    return;
+                }
+                let (sp, ss) = if lat[k] != NO_LATTICE {
+                    let lb = &lattices[lat[k] as usize];
+                    unpack(&lb.box_at(k - lb.group_start))
+                } else {
+                    unpack(&gsum[k])
+                };
+                let cr = crel[k];
+                let apq = sp - ss * cr.transpose();
+                let c = origin[body[k] as usize] + ss / rest[k].mass;
+                best_rotation_warm(&apq, rot);
+                let r = crate::math::rot(rot);
+                let lin = match mode[k] {
+                    Mode::Linear => linear_blend(&apq, &rest[k].aqq_inv, &r, beta[k]),
+                    _ => r,
+                };
+                let t = weight[k] * lin;
+                *fm = pack(&t, &(weight[k] * c - t * cr));
+            });
+    }
+
+    fn gauss_seidel_round(&mut self, st: &mut State) {
+        step::ellipsoid_terms(&st.particles, &mut self.ell);
+        for k in 0..st.groups.len() {
+            let r = st.groups.range(k);
+            let g = &mut st.groups;
+            let p = &mut st.particles;
+            let map = goal_map(
+                g.mode[k],
+                g.beta[k],
+                &g.rest[k],
+                &g.members[r.clone()],
+                &p.x,
+                &p.weight,
+                &g.q[r.clone()],
+                Some(&self.ell),
+                &g.use_ell[r.clone()],
+                &mut g.rot[k],
+            );
+            self.maps[k] = map;
+            let quadratic = g.mode[k] == Mode::Quadratic;
+            for m in r {
+                let i = g.members[m] as usize;
+                if p.pinned[i] {
+                    continue;
+                }
+                let goal = map.goal(&g.q[m], quadratic);
+                let d = p.alpha[i] * g.weight[k] * (goal - p.x[i]);
+                p.x[i] += d;
+            }
+        }
+        // Orientations from the final rotations of the sweep.
+        let g = &st.groups;
+        let p = &mut st.particles;
+        for i in 0..p.x.len() {
+            if p.oriented[i] && !p.pinned[i] {
+                if let Some(qn) = orientation_from_groups(g, i, &p.q_rest[i], &p.q[i]) {
+                    p.q[i] = qn;
+                }
+            }
+        }
+    }
+}
+
+/// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term,
+/// m y), and the ellipsoid term R (1/5) m D R̄ᵀ of an oriented particle.
+#[inline]
+fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> (Packed, Option<Mat3>) {
+    let y = p.x[i] - origin;
+    let s = p.weight[i] * y;
+    let mut m = s * p.y_rest[i].transpose();
+    let mut ell = None;
+    if p.oriented[i] {
+        let e = p.ellipsoid_term(i);
+        if p.ell_on[i] {
+            m += e;
+        }
+        ell = Some(e);
+    }
+    (pack(&m, &s), ell)
+}
+
+/// Orientation of particle i from the rotations of its source groups: R_k q̄_i, averaged
+/// (sign-aligned to the current orientation) when it takes the rotation of several groups.
+fn orientation_from_groups(g: &Groups, i: usize, q_rest: &Quat, q_now: &Quat) -> Option<Quat> {
+    let src = &g.o_groups[g.o_offsets[i]..g.o_offsets[i + 1]];
+    match src.len() {
+        0 => None,
+        1 => Some(g.rot[src[0] as usize] * q_rest),
+        _ => {
+            let mut sum = nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0);
+            for &k in src {
+                let c = (g.rot[k as usize] * q_rest).into_inner();
+                let sign = if c.dot(q_now.as_ref()) < 0.0 {
+                    -1.0
+                } else {
+                    1.0
+                };
+                sum += c * sign;
+            }
+            if sum.norm() == 0.0 {
+                None
+            } else {
+                Some(Quat::from_quaternion(sum))
+            }
+        }
+    }
+}

@@ -1,0 +1,394 @@
+//! The direct global step: with the frame rotations fixed, the translations eliminated, the
+//! positions solve one sparse symmetric positive definite system
+//! (M/h² + Σ_k k_k P_kᵀ M_k P_k + affine Hessian) x = b, whose matrix depends only on h, the
+//! stiffness, the pins and the affine terms. It is factored once per such change (banded
+//! Cholesky on an ordering along each body's longest extent) and solved each iteration; when
+//! the band would be too wide, preconditioned conjugate gradients take its place.
+
+use super::{Ctx, PhysSolver};
+use crate::error::{Error, Result};
+use crate::math::{Real, Vec3};
+use crate::state::{Groups, Particles, State};
+use crate::step::{det_sum, PAR_MIN};
+use rayon::prelude::*;
+
+/// Largest band (entries) the direct solver factors; wider systems use conjugate gradients.
+const MAX_BAND_ENTRIES: usize = 40_000_000;
+
+/// What the factorisation depends on.
+#[derive(Clone, PartialEq)]
+pub(crate) struct SolverKey {
+    a: u64,
+    revision: u64,
+    pinned: Vec<bool>,
+    k: Vec<Real>,
+    affine: u64,
+}
+
+#[derive(Clone)]
+pub(crate) enum LinearSolver {
+    Band(Band),
+    Cg(Vec<Real>),
+}
+
+fn dot(a: &[Vec3], b: &[Vec3]) -> Real {
+    det_sum(a.len(), |i| a[i].dot(&b[i]))
+}
+
+impl PhysSolver {
+    fn key(&self, st: &State, a: Real) -> SolverKey {
+        SolverKey {
+            a: a.to_bits(),
+            revision: st.revision,
+            pinned: st.particles.pinned.clone(),
+            k: st.groups.k.clone(),
+            affine: self.affine.version,
+        }
+    }
+
+    /// Factor the system for 1/h² = `a` unless the cached factorisation is for the same system.
+    pub(crate) fn ensure_factor(&mut self, st: &State, a: Real) -> Result<()> {
+        let key = self.key(st, a);
+        if self.solver.as_ref().is_some_and(|(k, _)| *k == key) {
+            return Ok(());
+        }
+        let solver = self.build_solver(st, a)?;
+        self.solver = Some((key, solver));
+        Ok(())
+    }
+
+    /// Direct global step into `x_new`.
+    pub(crate) fn direct(&mut self, st: &State, ctx: &Ctx) -> Result<()> {
+        self.ensure_factor(st, ctx.a)?;
+        // Right-hand side: m (a x̃ + f) + Σ_k k_k w (R_k q + c_k^pinned).
+        let g = &st.groups;
+        let p = &st.particles;
+        let cpin: Vec<Vec3> = (0..g.len())
+            .into_par_iter()
+            .with_min_len(PAR_MIN / 8)
+            .map(|k| {
+                let mut c = Vec3::zeros();
+                for m in g.range(k) {
+                    let i = g.members[m] as usize;
+                    if p.pinned[i] {
+                        c += p.weight[i] * p.x[i];
+                    }
+                }
+                c / g.rest[k].mass
+            })
+            .collect();
+        let (rots, xt, aff) = (&self.rots, &self.x_tilde, &self.affine);
+        let rhs: Vec<Vec3> = (0..p.x.len())
+            .into_par_iter()
+            .with_min_len(PAR_MIN)
+            .map(|i| {
+                if p.pinned[i] {
+                    return Vec3::zeros();
+                }
+                let m = p.weight[i];
+                let mut b = m * (ctx.f + ctx.a * xt[i]);
+                for &mm in &g.p_members[g.of_particle(i)] {
+                    let kk = g.group_of[mm as usize] as usize;
+                    b += g.k[kk] * m * (rots[kk] * g.q[mm as usize] + cpin[kk]);
+                }
+                b += aff.rhs(i);
+                b
+            })
+            .collect();
+        let Some((_, solver)) = &self.solver else {
+            return Err(Error::new("physical: internal error: no factorisation"));
+        };
+        self.x_new.copy_from_slice(&p.x);
+        match solver {
+            LinearSolver::Band(band) => {
+                let mut y: Vec<Vec3> = band.order.iter().map(|&i| rhs[i as usize]).collect();
+                band.solve(&mut y);
+                for (r, &i) in band.order.iter().enumerate() {
+                    self.x_new[i as usize] = y[r];
+                }
+            }
+            LinearSolver::Cg(diag) => {
+                cg_solve(g, p, &g.k, ctx.a, diag, &rhs, &mut self.x_new);
+            }
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::needless_range_loop)]
+    fn build_solver(&self, st: &State, a: Real) -> Result<LinearSolver> {
+        let g = &st.groups;
+        let p = &st.particles;
+        let k = &g.k;
+        let n = st.len();
+        // Order the free particles body by body along each body's longest rest extent.
+        let mut order: Vec<u32> = Vec::with_capacity(n);
+        for b in &st.bodies {
+            let r = b.start..b.start + b.count;
+            let (mut lo, mut hi) = (Vec3::repeat(Real::INFINITY), Vec3::repeat(-Real::INFINITY));
+            for i in r.clone() {
+                lo = lo.inf(&p.x_rest[i]);
+                hi = hi.sup(&p.x_rest[i]);
+            }
+            let axis = (hi - lo).imax();
+            let mut idx: Vec<u32> = r.filter(|&i| !p.pinned[i]).map(|i| i as u32).collect();
+            idx.sort_by(|&u, &v| {
+                p.x_rest[u as usize][axis]
+                    .total_cmp(&p.x_rest[v as usize][axis])
+                    .then(u.cmp(&v))
+            });
+            order.extend(idx);
+        }
+        let mut row = vec![u32::MAX; n];
+        for (r, &i) in order.iter().enumerate() {
+            row[i as usize] = r as u32;
+        }
+        let mut bw = 0usize;
+        for kk in 0..g.len() {
+            let rows = g
+                .range(kk)
+                .map(|m| row[g.members[m] as usize])
+                .filter(|&r| r != u32::MAX);
+            let (mut lo, mut hi) = (u32::MAX, 0u32);
+            for r in rows {
+                lo = lo.min(r);
+                hi = hi.max(r);
+            }
+            if lo != u32::MAX {
+                bw = bw.max((hi - lo) as usize);
+            }
+        }
+        let nf = order.len();
+        // Diagonal (always needed: CG preconditioner, and the band's diagonal).
+        let mut diag = vec![0.0; n];
+        for i in 0..n {
+            if p.pinned[i] {
+                continue;
+            }
+            let w = p.weight[i];
+            let mut d = a * w;
+            for &mm in &g.p_members[g.of_particle(i)] {
+                let kk = g.group_of[mm as usize] as usize;
+                d += k[kk] * w * (1.0 - w / g.rest[kk].mass);
+            }
+            d += self.affine.diag(i);
+            diag[i] = d;
+        }
+        if nf * (bw + 1) > MAX_BAND_ENTRIES && self.affine.is_active() {
+            return Err(Error::new(format!(
+                "physical: affine terms need the banded direct solver, but the band has {} \
+                 entries (limit {MAX_BAND_ENTRIES})",
+                nf * (bw + 1)
+            )));
+        }
+        if nf * (bw + 1) > MAX_BAND_ENTRIES {
+            return Ok(LinearSolver::Cg(diag));
+        }
+        let mut band = Band {
+            n: nf,
+            bw,
+            l: vec![0.0; nf * (bw + 1)],
+            order,
+        };
+        for r in 0..nf {
+            let ix = band.idx(r, r);
+            band.l[ix] += diag[band.order[r] as usize];
+        }
+        for kk in 0..g.len() {
+            let mass = g.rest[kk].mass;
+            let mem: Vec<(usize, Real)> = g
+                .range(kk)
+                .filter_map(|m| {
+                    let i = g.members[m] as usize;
+                    (row[i] != u32::MAX).then(|| (row[i] as usize, p.weight[i]))
+                })
+                .collect();
+            for &(ra, wa) in &mem {
+                for &(rb, wb) in &mem {
+                    if rb < ra {
+                        let ix = band.idx(ra, rb);
+                        band.l[ix] -= k[kk] * wa * wb / mass;
+                    }
+                }
+            }
+        }
+        self.affine.for_each_pair(g, |ia, ib, v| {
+            let (ra, rb) = (row[ia], row[ib]);
+            if ra != u32::MAX && rb != u32::MAX && rb < ra {
+                let ix = band.idx(ra as usize, rb as usize);
+                band.l[ix] += v;
+            }
+        });
+        band.factor().map_err(|r| {
+            let i = band.order[r] as usize;
+            Error::new(format!(
+                "physical: the system is singular at particle {i} (a body without pinned \
+                 particles has no static equilibrium under gravity)"
+            ))
+        })?;
+        Ok(LinearSolver::Band(band))
+    }
+}
+
+/// Lower band of a symmetric positive definite matrix, factored in place (L Lᵀ).
+#[derive(Clone)]
+pub(crate) struct Band {
+    n: usize,
+    bw: usize,
+    l: Vec<Real>,
+    /// Row → particle.
+    order: Vec<u32>,
+}
+
+impl Band {
+    #[inline]
+    fn idx(&self, r: usize, c: usize) -> usize {
+        r * (self.bw + 1) + (c + self.bw - r)
+    }
+
+    /// Cholesky in place; Err(row) where a pivot is not positive.
+    fn factor(&mut self) -> std::result::Result<(), usize> {
+        let (n, bw) = (self.n, self.bw);
+        for r in 0..n {
+            let r0 = r.saturating_sub(bw);
+            for c in r0..=r {
+                // Σ_{k=r0}^{c−1} L[r][k] L[c][k] (row c's band starts at c − bw ≤ r0).
+                let (ir, ic) = (self.idx(r, r0), self.idx(c, r0));
+                let mut s = self.l[self.idx(r, c)];
+                for t in 0..c - r0 {
+                    s -= self.l[ir + t] * self.l[ic + t];
+                }
+                if c == r {
+                    let scale = self.l[self.idx(r, r)].abs().max(Real::MIN_POSITIVE);
+                    if s.is_nan() || s <= 1e-13 * scale {
+                        return Err(r);
+                    }
+                    let ix = self.idx(r, r);
+                    self.l[ix] = s.sqrt();
+                } else {
+                    let ix = self.idx(r, c);
+                    self.l[ix] = s / self.l[self.idx(c, c)];
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Solve L Lᵀ y = b in place (three right-hand sides).
+    #[allow(clippy::needless_range_loop)]
+    fn solve(&self, y: &mut [Vec3]) {
+        let (n, bw) = (self.n, self.bw);
+        for r in 0..n {
+            let r0 = r.saturating_sub(bw);
+            let mut s = y[r];
+            let base = self.idx(r, r0);
+            for (t, yk) in y[r0..r].iter().enumerate() {
+                s -= self.l[base + t] * yk;
+            }
+            y[r] = s / self.l[self.idx(r, r)];
+        }
+        for r in (0..n).rev() {
+            let mut s = y[r];
+            for i in r + 1..(r + bw + 1).min(n) {
+                s -= self.l[self.idx(i, r)] * y[i];
+            }
+            y[r] = s / self.l[self.idx(r, r)];
+        }
+    }
+}
+
+/// (a M + L) v for the free particles (v zero at pinned ones).
+fn apply_system(g: &Groups, p: &Particles, k: &[Real], a: Real, v: &[Vec3], out: &mut [Vec3]) {
+    let c: Vec<Vec3> = (0..g.len())
+        .into_par_iter()
+        .with_min_len(PAR_MIN / 8)
+        .map(|kk| {
+            let mut s = Vec3::zeros();
+            for m in g.range(kk) {
+                let i = g.members[m] as usize;
+                s += p.weight[i] * v[i];
+            }
+            s / g.rest[kk].mass
+        })
+        .collect();
+    out.par_iter_mut()
+        .enumerate()
+        .with_min_len(PAR_MIN)
+        .for_each(|(i, o)| {
+            if p.pinned[i] {
+                *o = Vec3::zeros();
+                return;
+            }
+            let w = p.weight[i];
+            let mut s = a * w * v[i];
+            for &mm in &g.p_members[g.of_particle(i)] {
+                let kk = g.group_of[mm as usize] as usize;
+                s += k[kk] * w * (v[i] - c[kk]);
+            }
+            *o = s;
+        });
+}
+
+/// Jacobi-preconditioned conjugate gradients on the free particles, warm-started from `x`
+/// (pinned entries of `x` are kept and their coupling is already in `rhs`).
+fn cg_solve(
+    g: &Groups,
+    p: &Particles,
+    k: &[Real],
+    a: Real,
+    diag: &[Real],
+    rhs: &[Vec3],
+    x: &mut [Vec3],
+) {
+    let n = x.len();
+    let mut v: Vec<Vec3> = (0..n)
+        .map(|i| if p.pinned[i] { Vec3::zeros() } else { x[i] })
+        .collect();
+    let mut ax = vec![Vec3::zeros(); n];
+    apply_system(g, p, k, a, &v, &mut ax);
+    let mut r: Vec<Vec3> = (0..n)
+        .map(|i| {
+            if p.pinned[i] {
+                Vec3::zeros()
+            } else {
+                rhs[i] - ax[i]
+            }
+        })
+        .collect();
+    let pre = |r: &[Vec3], z: &mut [Vec3]| {
+        for i in 0..n {
+            z[i] = if diag[i] > 0.0 {
+                r[i] / diag[i]
+            } else {
+                Vec3::zeros()
+            };
+        }
+    };
+    let mut z = vec![Vec3::zeros(); n];
+    pre(&r, &mut z);
+    let mut d = z.clone();
+    let mut rz = dot(&r, &z);
+    let b2 = dot(rhs, rhs).max(Real::MIN_POSITIVE);
+    for _ in 0..(10 * n).max(100) {
+        if dot(&r, &r) <= 1e-26 * b2 {
+            break;
+        }
+        apply_system(g, p, k, a, &d, &mut ax);
+        let alpha = rz / dot(&d, &ax);
+        for i in 0..n {
+            v[i] += alpha * d[i];
+            r[i] -= alpha * ax[i];
+        }
+        pre(&r, &mut z);
+        let rz2 = dot(&r, &z);
+        let beta = rz2 / rz;
+        rz = rz2;
+        for i in 0..n {
+            d[i] = z[i] + beta * d[i];
+        }
+    }
+    for i in 0..n {
+        if !p.pinned[i] {
+            x[i] = v[i];
+        }
+    }
+}

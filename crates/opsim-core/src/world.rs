@@ -1,0 +1,364 @@
+//! The simulation world: the [`State`], the chosen integrator, and the thread pool.
+//!
+//! Dependencies run one way: `math → polar → shape_match → state → step → {op, physical} →
+//! world`. The world owns the state and both solvers' scratch; every change of the state from
+//! outside goes through a validated setter here, and a rejected call leaves the world exactly as
+//! it was. `World` is `Clone`: a copy is a snapshot (the bindings use it to make composite
+//! operations transactional).
+
+use crate::error::{check_points, Error, Result};
+use crate::math::{Mat3, Quat, Real, Vec3};
+use crate::op::OpSolver;
+use crate::physical::affine::AffineTerm;
+use crate::physical::PhysSolver;
+use crate::settings::{check_stiffness, Integrator, Params, StaticOptions, StaticReport};
+use crate::shape_match::GoalMap;
+use crate::state::{BodyRange, BodySpec, Groups, Particles, State};
+use std::sync::Arc;
+
+pub use crate::collision::Plane;
+
+/// Most threads a world's pool may have.
+pub const MAX_THREADS: usize = 1024;
+
+/// A simulation world.
+#[derive(Clone)]
+pub struct World {
+    params: Params,
+    state: State,
+    op: OpSolver,
+    phys: PhysSolver,
+    pool: Option<Arc<rayon::ThreadPool>>,
+    ell: Vec<Mat3>,
+    time: Real,
+    steps: u64,
+}
+
+impl Default for World {
+    fn default() -> Self {
+        World {
+            params: Params::default(),
+            state: State::default(),
+            op: OpSolver::default(),
+            phys: PhysSolver::default(),
+            pool: None,
+            ell: Vec::new(),
+            time: 0.0,
+            steps: 0,
+        }
+    }
+}
+
+impl World {
+    /// Empty world with validated parameters.
+    pub fn new(params: Params) -> Result<World> {
+        params.validate()?;
+        Ok(World {
+            params,
+            ..World::default()
+        })
+    }
+
+    /// Run the parallel loops on a pool of `n` threads (0: rayon's global pool). Results do not
+    /// depend on `n`.
+    pub fn set_threads(&mut self, n: usize) -> Result<()> {
+        if n > MAX_THREADS {
+            return Err(Error::new(format!(
+                "threads: must lie in 0..={MAX_THREADS}, got {n}"
+            )));
+        }
+        self.pool = if n == 0 {
+            None
+        } else {
+            Some(Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| Error::new(format!("threads: {e}")))?,
+            ))
+        };
+        Ok(())
+    }
+
+    fn with_pool<T: Send>(&mut self, f: impl FnOnce(&mut World) -> T + Send) -> T {
+        match self.pool.clone() {
+            Some(p) => p.install(|| f(self)),
+            None => f(self),
+        }
+    }
+
+    // --- reading -----------------------------------------------------------------------------
+
+    /// Step parameters.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+    /// Replace the step parameters (validated; unchanged on error).
+    pub fn set_params(&mut self, p: Params) -> Result<()> {
+        p.validate()?;
+        self.params = p;
+        Ok(())
+    }
+    /// Change the step parameters in place (validated; unchanged on error).
+    pub fn update_params(&mut self, f: impl FnOnce(&mut Params)) -> Result<()> {
+        let mut p = self.params;
+        f(&mut p);
+        self.set_params(p)
+    }
+    /// The simulated state.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+    /// Particles.
+    pub fn particles(&self) -> &Particles {
+        &self.state.particles
+    }
+    /// Groups.
+    pub fn groups(&self) -> &Groups {
+        &self.state.groups
+    }
+    /// Bodies (particle and group ranges).
+    pub fn bodies(&self) -> &[BodyRange] {
+        &self.state.bodies
+    }
+    /// Collision planes.
+    pub fn planes(&self) -> &[Plane] {
+        &self.state.planes
+    }
+    /// Simulated time (s).
+    pub fn time(&self) -> Real {
+        self.time
+    }
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.state.len()
+    }
+    /// True when the world has no particles.
+    pub fn is_empty(&self) -> bool {
+        self.state.is_empty()
+    }
+    /// Number of bodies that take the lattice box-sum path of the position-based integrator.
+    pub fn lattice_body_count(&mut self) -> usize {
+        self.op.prepare(&self.state);
+        self.op.lattice_body_count()
+    }
+
+    // --- building ----------------------------------------------------------------------------
+
+    /// Add a half-space plane n·x ≥ offset with friction μ.
+    pub fn add_plane(&mut self, normal: Vec3, offset: Real, friction: Real) -> Result<()> {
+        self.state.add_plane(normal, offset, friction)
+    }
+    /// Remove every plane.
+    pub fn clear_planes(&mut self) {
+        self.state.planes.clear();
+    }
+    /// Validate a body and append it; on error nothing changes.
+    pub fn add_body(&mut self, spec: &BodySpec) -> Result<BodyRange> {
+        self.state.add_body(spec)
+    }
+
+    // --- validated setters -------------------------------------------------------------------
+
+    fn check_len(&self, name: &str, len: usize) -> Result<()> {
+        if len != self.len() {
+            return Err(Error::new(format!(
+                "{name}: expected {} rows (one per particle), got {len}",
+                self.len()
+            )));
+        }
+        Ok(())
+    }
+    /// Set all positions (m).
+    pub fn set_positions(&mut self, x: Vec<Vec3>) -> Result<()> {
+        self.check_len("positions", x.len())?;
+        check_points("positions", &x)?;
+        self.state.particles.x = x;
+        Ok(())
+    }
+    /// Set all velocities (m/s).
+    pub fn set_velocities(&mut self, v: Vec<Vec3>) -> Result<()> {
+        self.check_len("velocities", v.len())?;
+        check_points("velocities", &v)?;
+        self.state.particles.v = v;
+        Ok(())
+    }
+    /// Set all orientations (unit quaternions).
+    pub fn set_orientations(&mut self, q: Vec<Quat>) -> Result<()> {
+        self.check_len("orientations", q.len())?;
+        if let Some(i) = q
+            .iter()
+            .position(|q| !q.coords.iter().all(|v| v.is_finite()) || (q.norm() - 1.0).abs() > 1e-6)
+        {
+            return Err(Error::new(format!(
+                "orientations: row {i} is not a finite unit quaternion"
+            )));
+        }
+        self.state.particles.q = q;
+        Ok(())
+    }
+    /// Set all angular velocities (rad/s).
+    pub fn set_angular_velocities(&mut self, w: Vec<Vec3>) -> Result<()> {
+        self.check_len("angular_velocities", w.len())?;
+        check_points("angular_velocities", &w)?;
+        self.state.particles.omega = w;
+        Ok(())
+    }
+    /// Set the pin flags (a particle of zero mass stays pinned).
+    pub fn set_pinned(&mut self, pinned: Vec<bool>) -> Result<()> {
+        self.check_len("pinned", pinned.len())?;
+        self.state.particles.pinned = pinned;
+        self.state.revision += 1;
+        Ok(())
+    }
+    /// Set α of every particle, each in [0, 1].
+    pub fn set_alpha(&mut self, alpha: Vec<Real>) -> Result<()> {
+        self.check_len("alpha", alpha.len())?;
+        if let Some((i, a)) = alpha
+            .iter()
+            .enumerate()
+            .find(|(_, a)| !(0.0..=1.0).contains(*a))
+        {
+            return Err(Error::new(format!(
+                "alpha: entry {i} is {a}; stiffness must lie in [0, 1]"
+            )));
+        }
+        self.state.particles.alpha = alpha;
+        Ok(())
+    }
+    /// Stiffness per group (1/s²).
+    pub fn stiffness(&self) -> &[Real] {
+        &self.state.groups.k
+    }
+    /// Set the stiffness (1/s², per unit mass) of groups `start..start + count`; a single
+    /// value applies to all `count` groups.
+    pub fn set_stiffness(&mut self, start: usize, count: usize, k: &[Real]) -> Result<()> {
+        let ng = self.state.groups.len();
+        if start.checked_add(count).is_none_or(|e| e > ng) {
+            return Err(Error::new(format!(
+                "groups: range {start}..{start}+{count} outside 0..{ng}"
+            )));
+        }
+        if k.len() != 1 && k.len() != count {
+            return Err(Error::new(format!(
+                "k: expected 1 or {count} values, got {}",
+                k.len()
+            )));
+        }
+        for (i, v) in k.iter().enumerate() {
+            check_stiffness(&format!("k[{i}]"), *v)?;
+        }
+        for j in 0..count {
+            self.state.groups.k[start + j] = if k.len() == 1 { k[0] } else { k[j] };
+        }
+        Ok(())
+    }
+    /// Set the affine terms of the physical solver (replacing any set before); see
+    /// [`crate::physical::affine`]. An empty list removes them. Unchanged on error.
+    pub fn set_affine_terms(&mut self, terms: Vec<AffineTerm>) -> Result<()> {
+        self.phys.set_affine_terms(&self.state, terms)
+    }
+    /// Number of affine terms set.
+    pub fn affine_term_count(&self) -> usize {
+        self.phys.affine_term_count()
+    }
+
+    // --- stepping ----------------------------------------------------------------------------
+
+    /// Advance `n` steps. An error (a singular physical system) is reported before the step
+    /// that would hit it changes anything.
+    pub fn step(&mut self, n: usize) -> Result<()> {
+        self.params.validate()?;
+        self.with_pool(|w| {
+            for _ in 0..n {
+                w.step_once(None)?;
+            }
+            Ok(())
+        })
+    }
+
+    fn step_once(&mut self, trace: Option<&mut Vec<Real>>) -> Result<()> {
+        match self.params.integrator {
+            Integrator::PositionBased => self.op.step(&mut self.state, &self.params),
+            Integrator::Physical => self.phys.step(&mut self.state, &self.params, trace)?,
+        }
+        crate::step::plastic_update(&mut self.state, self.params.dt, &mut self.ell);
+        self.time += self.params.dt;
+        self.steps += 1;
+        Ok(())
+    }
+
+    /// One physical step that returns Φ before the first iteration and after each one (for
+    /// checking that the local–global iteration never raises it). Counts as a step.
+    pub fn physical_step_trace(&mut self) -> Result<Vec<Real>> {
+        self.params.validate()?;
+        let mut trace = Vec::new();
+        let saved = self.params.integrator;
+        self.params.integrator = Integrator::Physical;
+        let r = self.with_pool(|w| w.step_once(Some(&mut trace)));
+        self.params.integrator = saved;
+        r.map(|_| trace)
+    }
+
+    /// Goal maps of every group from the current state (position-based; also used by the model
+    /// and tools). Updates the groups' warm-start rotations.
+    pub fn goal_maps(&mut self) -> Vec<GoalMap> {
+        self.with_pool(|w| w.op.goal_maps(&mut w.state).to_vec())
+    }
+
+    /// Total spring-frame energy E (J) of the current state, frames at equilibrium.
+    pub fn energy(&mut self) -> Real {
+        self.with_pool(|w| w.phys.energy(&mut w.state))
+    }
+
+    /// Energy E (J) and its gradient ∂E/∂x_i = Σ_k k_k m_i (x_i − g_ik) (N), every particle.
+    pub fn energy_gradient(&mut self) -> (Real, Vec<Vec3>) {
+        self.with_pool(|w| w.phys.energy_gradient(&mut w.state))
+    }
+
+    /// Energy of every affine term (J) for the current state.
+    pub fn affine_energies(&mut self) -> Vec<Real> {
+        self.with_pool(|w| w.phys.affine_energies(&mut w.state))
+    }
+
+    /// Static equilibrium under gravity with the pinned particles fixed: minimise
+    /// E(x) − Σ m g·x. Positions are updated in place, velocities set to zero.
+    /// Errors: a body without pinned particles (no equilibrium), invalid options.
+    pub fn solve_static(&mut self, opts: &StaticOptions) -> Result<StaticReport> {
+        self.solve_static_probed(opts, &[]).map(|r| r.0)
+    }
+
+    /// As [`World::solve_static`], also returning the mean position of the `probe` particles
+    /// before the first iteration and after each one (for convergence studies).
+    pub fn solve_static_probed(
+        &mut self,
+        opts: &StaticOptions,
+        probe: &[usize],
+    ) -> Result<(StaticReport, Vec<Vec3>)> {
+        let grav = self.params.gravity;
+        let opts = *opts;
+        self.with_pool(move |w| w.phys.solve_static(&mut w.state, grav, &opts, probe))
+    }
+
+    /// Linear momentum Σ m v (pinned particles excluded).
+    pub fn linear_momentum(&self) -> Vec3 {
+        let p = &self.state.particles;
+        (0..self.len())
+            .filter(|&i| !p.pinned[i])
+            .fold(Vec3::zeros(), |acc, i| acc + p.weight[i] * p.v[i])
+    }
+
+    /// Angular momentum Σ m x × v about the origin (point masses, pinned excluded).
+    pub fn angular_momentum(&self) -> Vec3 {
+        let p = &self.state.particles;
+        (0..self.len())
+            .filter(|&i| !p.pinned[i])
+            .fold(Vec3::zeros(), |acc, i| {
+                acc + p.weight[i] * p.x[i].cross(&p.v[i])
+            })
+    }
+}
