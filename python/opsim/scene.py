@@ -40,12 +40,14 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "UNITS",
     "BodySpec",
     "BuiltScene",
     "OutputSpec",
     "PinSpec",
     "PlaneSpec",
     "Scene",
+    "SceneError",
     "builtin_names",
     "load_builtin",
 ]
@@ -63,6 +65,28 @@ _SAMPLINGS = ("lattice", "blue-noise")
 _NEIGHBORS = ("radius", "knn")
 _REGIONS = {"box": ("min", "max"), "plane": ("point", "normal"), "sphere": ("center", "radius")}
 
+#: Length units a scene (or one body) may be written in, as metres per unit.
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+_UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
+_GLTF_MODES = ("skin", "morph")
+_SEQUENCES = ("obj", "ply")
+_UP = ("z", "y")
+
+# What an input may be before it is called absurd (SI units, after the unit conversion).
+_MAX_COORD = 1e6  # m: positions, pin regions, plane offsets
+_MAX_SPEED = 1e6  # m/s, rad/s
+_MAX_ACCEL = 1e6  # m/s²
+_SPACING = (1e-6, 1e4)  # m
+_DT = (1e-7, 1.0)  # s
+_MAX_STEPS = 100_000_000
+_MAX_FRAMES = 100_000
+_MAX_THREADS = 4096
+
+
+class SceneError(ValueError):
+    """A scene (file, dict or command-line override) that cannot be run; the message names the
+    file and the key. ``opsim`` prints it as one line and exits with status 2."""
+
 
 # --- value checks -------------------------------------------------------------------------
 class _Reader:
@@ -72,7 +96,7 @@ class _Reader:
         self.source = source
 
     def fail(self, path: str, msg: str):
-        raise ValueError(f"{self.source}: {path}: {msg}" if path else f"{self.source}: {msg}")
+        raise SceneError(f"{self.source}: {path}: {msg}" if path else f"{self.source}: {msg}")
 
     def table(self, v, path) -> dict:
         if not isinstance(v, dict):
@@ -86,16 +110,26 @@ class _Reader:
                     _join(path, k), f"unknown key; expected one of {', '.join(sorted(allowed))}"
                 )
 
-    def number(self, v, path, *, lo=None, hi=None, positive=False) -> float:
+    def number(self, v, path, *, lo=None, hi=None, positive=False, bound=None, unit="") -> float:
+        """A finite number; ``bound`` (b, factor): |v · factor| ≤ b, the sanity limit of an
+        SI quantity written in a unit of ``factor`` SI units."""
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self.fail(path, f"expected a number, got {_show(v)}")
-        x = float(v)
+        try:
+            x = float(v)
+        except OverflowError:
+            self.fail(path, f"must be finite, got an integer of {len(str(v))} digits")
         if not math.isfinite(x):
             self.fail(path, f"must be finite, got {v!r}")
         if positive and not x > 0:
             self.fail(path, f"must be > 0, got {v!r}")
         if lo is not None and x < lo or hi is not None and x > hi:
             self.fail(path, f"must lie in [{lo}, {hi}], got {v!r}")
+        if bound is not None:
+            b, f = bound
+            if abs(x * f) > b:
+                u = f" ({x * f:.3g} {unit})" if f != 1 else ""
+                self.fail(path, f"absurd value {v!r}{u}; must lie within ±{b:g} {unit}".rstrip())
         return x
 
     def integer(self, v, path, *, lo=None, hi=None) -> int:
@@ -103,7 +137,7 @@ class _Reader:
             self.fail(path, f"expected an integer, got {_show(v)}")
         if lo is not None and v < lo or hi is not None and v > hi:
             rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
-            self.fail(path, f"must be {rng}, got {v}")
+            self.fail(path, f"must be {rng}, got {_show(v)}")
         return int(v)
 
     def boolean(self, v, path) -> bool:
@@ -118,21 +152,29 @@ class _Reader:
             self.fail(path, f"unknown value {v!r}; expected one of {', '.join(choices)}")
         return v
 
-    def vec(self, v, path, n=3, *, positive=False) -> tuple:
+    def vec(self, v, path, n=3, *, positive=False, bound=None, unit="") -> tuple:
         if not isinstance(v, list) or len(v) != n:
             self.fail(path, f"expected {n} numbers, got {_show(v)}")
-        return tuple(self.number(x, f"{path}[{i}]", positive=positive) for i, x in enumerate(v))
+        return tuple(
+            self.number(x, f"{path}[{i}]", positive=positive, bound=bound, unit=unit)
+            for i, x in enumerate(v)
+        )
 
-    def scale(self, v, path):
+    def scale(self, v, path, *, bound=None, unit=""):
         if isinstance(v, list):
-            return self.vec(v, path, positive=True)
-        return self.number(v, path, positive=True)
+            return self.vec(v, path, positive=True, bound=bound, unit=unit)
+        return self.number(v, path, positive=True, bound=bound, unit=unit)
 
 
 def _show(v) -> str:
+    """A short repr for messages (long or deeply nested values are abbreviated)."""
+    import reprlib
+
     if isinstance(v, dict):
         return "a table"
-    return repr(v)
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxstring, r.maxother, r.maxlong = 3, 6, 60, 60, 40
+    return r.repr(v)
 
 
 def _join(path: str, key) -> str:
@@ -175,6 +217,24 @@ class PinSpec:
             return (x - np.array(self.point)) @ np.array(self.normal) >= -eps
         return np.linalg.norm(x - np.array(self.center), axis=1) <= self.radius + eps
 
+    def scaled(self, f: float) -> PinSpec:
+        """The same region with its lengths multiplied by ``f`` (a unit conversion)."""
+        if f == 1.0:
+            return self
+
+        def mul(v):
+            return None if v is None else tuple(f * float(x) for x in v)
+
+        return PinSpec(
+            region=self.region,
+            min=mul(self.min),
+            max=mul(self.max),
+            point=mul(self.point),
+            normal=self.normal,
+            center=mul(self.center),
+            radius=None if self.radius is None else f * self.radius,
+        )
+
 
 @dataclass
 class BodySpec:
@@ -182,12 +242,17 @@ class BodySpec:
 
     The shape (a ``mesh`` file, or a ``primitive`` table ``{kind = ..., params}``) is scaled
     by ``scale``, sampled in its own frame, then rotated by ``rotation`` (degrees about x,
-    then y, then z) and moved by ``position``.
+    then y, then z) and moved by ``position``. Lengths (the mesh file's coordinates, the
+    primitive's sizes, ``position``, ``spacing``, ``group_radius``, pin regions) and speeds
+    are in ``units`` (default: the scene's); ``up`` is the mesh file's up axis (default: "y"
+    for glTF, "z" otherwise).
     """
 
     name: str = "body"
     mesh: str | None = None
     primitive: dict | None = None
+    units: str | None = None
+    up: str | None = None
     repair: bool = False
     scale: float | tuple = 1.0
     rotation: tuple = (0.0, 0.0, 0.0)
@@ -219,12 +284,16 @@ class OutputSpec:
 
     fps: float = 30.0
     glb: bool = True
+    gltf_mode: str = "skin"
     npz: bool = True
     ply: bool = False
+    mesh_sequence: str | None = None
+    usd: bool = False
     preview: bool = True
     gif: bool = True
     strip_frames: int = 6
     gif_fps: float = 20.0
+    preview_frames: int = 30
     size: tuple = (480, 360)
     elevation: float = 18.0
     azimuth: float = -62.0
@@ -232,10 +301,15 @@ class OutputSpec:
 
 @dataclass
 class Scene:
-    """A scene: settings, planes, bodies and outputs. Compare with ``==``."""
+    """A scene: settings, planes, bodies and outputs. Compare with ``==``.
+
+    Lengths are in ``units`` ("m", "cm" or "mm"; a body may set its own), accelerations
+    (``gravity``) in m/s², densities in kg/m³, whatever the units.
+    """
 
     name: str = "scene"
     description: str = ""
+    units: str = "m"
     dt: float = 1.0 / 60.0
     duration: float = 2.0
     iterations: int = 10
@@ -262,7 +336,7 @@ class Scene:
         try:
             text = p.read_text(encoding="utf-8")
         except UnicodeDecodeError as exc:
-            raise ValueError(f"{s}: not a text file ({exc})") from None
+            raise SceneError(f"{s}: not a text file ({exc})") from None
         return cls.from_toml(text, source=s, base_dir=p.resolve().parent)
 
     @classmethod
@@ -271,8 +345,15 @@ class Scene:
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{source}: invalid TOML ({exc})") from None
-        return cls.from_dict(data, source=source, base_dir=base_dir)
+            raise SceneError(f"{source}: invalid TOML ({exc})") from None
+        except RecursionError:
+            raise SceneError(
+                f"{source}: invalid TOML (arrays or tables nested too deeply)"
+            ) from None
+        try:
+            return cls.from_dict(data, source=source, base_dir=base_dir)
+        except RecursionError:
+            raise SceneError(f"{source}: values nested too deeply") from None
 
     @classmethod
     def from_dict(cls, data: dict, *, source: str = "<dict>", base_dir=None) -> Scene:
@@ -286,6 +367,8 @@ class Scene:
             sc.name = r.string(d["name"], "name")
         if "description" in d:
             sc.description = r.string(d["description"], "description")
+        if "units" in d:
+            sc.units = r.string(d["units"], "units", tuple(UNITS))
         if "dt" in d:
             sc.dt = r.number(d["dt"], "dt", positive=True)
         if "duration" in d:
@@ -351,12 +434,116 @@ class Scene:
         return copy.deepcopy(self)
 
     # --- building and running ---------------------------------------------------------------
+    def length_factor(self, body=None) -> float:
+        """Metres per unit of the scene's lengths (of ``body``'s, when given)."""
+        u = self.units if body is None or body.units is None else body.units
+        if u not in UNITS:
+            where = "units" if body is None or body.units is None else "bodies[].units"
+            raise SceneError(
+                f"{self.source}: {where}: unknown value {u!r}; expected one of {', '.join(UNITS)}"
+            )
+        return UNITS[u]
+
+    def validate(self, *, duration: float | None = None, run: bool = True) -> None:
+        """Check that the scene can be run: finite values within sane limits (lengths in SI
+        after the unit conversion), at least one body and — with ``run`` — a bounded number
+        of steps and frames over ``duration`` (default: the scene's). Raises
+        :class:`SceneError` naming the key. :meth:`build` and :meth:`run` call it."""
+        r = _Reader(self.source)
+        F = self.length_factor()
+        r.number(self.dt, "dt", lo=_DT[0], hi=_DT[1])
+        r.number(self.output.fps, "output.fps", positive=True)
+        if run:
+            key = "duration" if duration is None else "--duration"
+            dur = r.number(self.duration if duration is None else duration, key, lo=0.0)
+            if dur / self.dt > _MAX_STEPS:
+                r.fail(
+                    key,
+                    f"{dur:g} s at dt = {self.dt:g} s is {dur / self.dt:.3g} steps (at most "
+                    f"{_MAX_STEPS:.0e}); shorten the duration or increase dt",
+                )
+            if dur * self.output.fps > _MAX_FRAMES:
+                r.fail(
+                    "output.fps",
+                    f"{dur:g} s at {self.output.fps:g} frames/s is {dur * self.output.fps:.3g} "
+                    f"frames (at most {_MAX_FRAMES:,}); lower fps or the duration",
+                )
+        r.integer(self.iterations, "iterations", lo=1, hi=100_000)
+        r.vec(list(self.gravity), "gravity", bound=(_MAX_ACCEL, 1.0), unit="m/s²")
+        r.number(self.damping, "damping", lo=0.0, hi=1e6)
+        for i, p in enumerate(self.planes):
+            r.number(p.offset, f"planes[{i}].offset", bound=(_MAX_COORD, F), unit="m")
+            r.number(p.friction, f"planes[{i}].friction", lo=0.0, hi=1e3)
+        if not self.bodies:
+            r.fail("bodies", "the scene has no bodies; add a [[bodies]] table (docs/scenes.md)")
+        for i, b in enumerate(self.bodies):
+            path = f"bodies[{i}]"
+            f = self.length_factor(b)
+            for key, bound, unit in (
+                ("position", (_MAX_COORD, f), "m"),
+                ("velocity", (_MAX_SPEED, f), "m/s"),
+                ("angular_velocity", (_MAX_SPEED, 1.0), "rad/s"),
+            ):
+                r.vec(list(getattr(b, key)), f"{path}.{key}", bound=bound, unit=unit)
+            for key in ("spacing", "group_radius"):
+                v = getattr(b, key)
+                if v is None:
+                    continue
+                x = r.number(v, f"{path}.{key}", positive=True)
+                if not _SPACING[0] <= x * f <= _SPACING[1]:
+                    u = self.units if b.units is None else b.units
+                    conv = f" {u} ({x * f:.3g} m)" if u != "m" else " m"
+                    r.fail(
+                        f"{path}.{key}",
+                        f"must lie in [{_SPACING[0]:g}, {_SPACING[1]:g}] m, got {v!r}{conv}",
+                    )
+            r.number(b.density, f"{path}.density", positive=True, bound=(1e6, 1.0), unit="kg/m³")
+            sc_ = list(b.scale) if isinstance(b.scale, (tuple, list)) else [b.scale]
+            for s_ in sc_:
+                r.number(s_, f"{path}.scale", lo=1e-6, hi=1e6)
+            if b.primitive is not None:
+                for key, v in b.primitive.items():
+                    if key == "kind":
+                        continue
+                    for x in v if isinstance(v, (tuple, list)) else [v]:
+                        r.number(
+                            x,
+                            f"{path}.primitive.{key}",
+                            positive=True,
+                            bound=(_MAX_COORD, f),
+                            unit="m",
+                        )
+            if b.k is not None:
+                r.integer(b.k, f"{path}.k", lo=1, hi=1000)
+            r.integer(b.seed, f"{path}.seed", lo=0, hi=2**63 - 1)
+            for j, pin in enumerate(b.pins):
+                pp = f"{path}.pins[{j}]"
+                for key in ("min", "max", "point", "center"):
+                    v = getattr(pin, key)
+                    if v is not None:
+                        r.vec(list(v), f"{pp}.{key}", bound=(_MAX_COORD, f), unit="m")
+                if pin.radius is not None:
+                    r.number(
+                        pin.radius, f"{pp}.radius", positive=True, bound=(_MAX_COORD, f), unit="m"
+                    )
+
     def build(self, *, threads: int = 0, repair: bool | None = None) -> BuiltScene:
-        """Sample every body, make the world. ``repair`` overrides every body's ``repair``."""
+        """Sample every body, make the world. ``repair`` overrides every body's ``repair``.
+
+        Lengths are converted from the scene's (or the body's) ``units`` into metres: the
+        world, and everything written out, is in SI units."""
         from .geometry import body_from_mesh, load_mesh, make_primitive, transformed
         from .skinning import Skin
         from .world import World
 
+        self.validate(run=False)
+        if (
+            isinstance(threads, bool)
+            or not isinstance(threads, int)
+            or not (0 <= threads <= _MAX_THREADS)
+        ):
+            raise SceneError(f"threads: must be an integer in 0..{_MAX_THREADS}, got {threads!r}")
+        F = self.length_factor()
         world = World(
             dt=self.dt,
             iterations=self.iterations,
@@ -366,13 +553,14 @@ class Scene:
             threads=threads,
         )
         for p in self.planes:
-            world.add_plane(p.normal, p.offset, p.friction)
+            world.add_plane(p.normal, p.offset * F, p.friction)
         handles, skins, bodies = [], [], []
         for i, b in enumerate(self.bodies):
             where = f"{self.source}: bodies[{i}]"
+            f = self.length_factor(b)
             try:
                 if b.mesh is not None:
-                    mesh = load_mesh(b.mesh, repair=b.repair if repair is None else repair)
+                    mesh = load_mesh(b.mesh, repair=b.repair if repair is None else repair, up=b.up)
                 else:
                     params = {
                         k: (list(v) if isinstance(v, tuple) else v)
@@ -384,16 +572,17 @@ class Scene:
                 raise FileNotFoundError(f"{where}.mesh: {exc}") from None
             except ValueError as exc:
                 key = "mesh" if b.mesh is not None else "primitive"
-                raise ValueError(f"{where}.{key}: {exc}") from None
-            s = np.broadcast_to(np.asarray(b.scale, float), (3,))
+                raise SceneError(f"{where}.{key}: {exc}") from None
+            s = np.broadcast_to(np.asarray(b.scale, float), (3,)) * f
+            across = float(np.max(mesh.extents)) * float(np.max(s)) / f  # in the body's units
             if not np.allclose(s, 1.0):
                 mesh.apply_transform(np.diag([*s, 1.0]))
             try:
                 body = body_from_mesh(
                     mesh,
-                    spacing=b.spacing,
+                    spacing=b.spacing * f,
                     density=b.density,
-                    group_radius=b.group_radius,
+                    group_radius=None if b.group_radius is None else b.group_radius * f,
                     neighbors=b.neighbors,
                     k=b.k,
                     oriented=b.oriented,
@@ -407,22 +596,23 @@ class Scene:
                     name=b.mesh or b.name,
                 )
             except ValueError as exc:
-                raise ValueError(f"{where} ({b.name}): {exc}") from None
+                msg = f"{where} ({b.name}): {exc}"
+                if "increase the spacing" in str(exc):
+                    msg += _unit_hint(self.units if b.units is None else b.units, across)
+                raise SceneError(msg) from None
             body.name = b.name
-            body = transformed(body, _rotation(b.rotation), b.position)
+            body = transformed(body, _rotation(b.rotation), np.asarray(b.position, float) * f)
             for j, pin in enumerate(b.pins):
-                m = pin.select(body.positions)
+                m = pin.scaled(f).select(body.positions)
                 if not m.any():
-                    raise ValueError(
+                    raise SceneError(
                         f"{where}.pins[{j}]: the {pin.region} region selects no particle of {b.name!r}"
                     )
                 body.pinned = body.pinned | m
             h = world.add_body(body)
             handles.append(h)
             bodies.append(body)
-            skins.append(
-                Skin.bind(body.extra["mesh"], world, handle=h, k=b.skin_k) if b.skin else None
-            )
+            skins.append(Skin.bind(_surface(body), world, handle=h, k=b.skin_k) if b.skin else None)
         # initial motion: v + ω × (x − centre of mass), particles spinning with ω
         v = world.velocities
         w = world.angular_velocities
@@ -431,7 +621,8 @@ class Scene:
             m = h.body.masses
             com = (m[:, None] * x).sum(0) / m.sum()
             om = np.asarray(b.angular_velocity, float)
-            v[h.slice] = np.asarray(b.velocity, float) + np.cross(om, x - com)
+            vel = np.asarray(b.velocity, float) * self.length_factor(b)
+            v[h.slice] = vel + np.cross(om, x - com)
             if b.oriented:
                 w[h.slice] = om
             v[h.slice][h.body.pinned] = 0.0
@@ -450,7 +641,11 @@ class Scene:
         progress: bool = True,
         duration: float | None = None,
         frames_ply: bool | None = None,
+        mesh_sequence: str | None = None,
+        gltf_mode: str | None = None,
+        usd: bool | None = None,
         preview: bool | None = None,
+        preview_frames: int | None = None,
         threads: int = 0,
         repair: bool | None = None,
         log=None,
@@ -458,18 +653,46 @@ class Scene:
         """Simulate and write the outputs into ``out_dir``; returns the summary.
 
         Everything is written into a temporary folder first and moved into ``out_dir`` at the
-        end, so a failure leaves no partial output. ``duration``, ``frames_ply`` and
-        ``preview`` override the scene's settings.
+        end, so a failure leaves no partial output. ``duration``, ``frames_ply`` (PLY
+        sequence), ``mesh_sequence`` ("obj" or "ply"), ``gltf_mode`` ("skin" or "morph"),
+        ``usd``, ``preview`` and ``preview_frames`` (frames in the GIF) override the scene's
+        settings. ``progress`` shows progress bars (simulation, then preview) on stderr.
         """
         from . import export
 
         t0 = time.perf_counter()
-        dur = self.duration if duration is None else float(duration)
-        if not (math.isfinite(dur) and dur >= 0):
-            raise ValueError(f"duration: must be finite and >= 0, got {duration!r}")
+        if duration is not None:
+            try:
+                duration = float(duration)
+            except (TypeError, ValueError, OverflowError):
+                raise SceneError(f"--duration: expected a number, got {duration!r}") from None
+            if not (math.isfinite(duration) and duration >= 0):
+                raise SceneError(f"--duration: must be finite and >= 0, got {duration!r}")
+        dur = self.duration if duration is None else duration
+        o = self.output
+        seq = mesh_sequence if mesh_sequence is not None else o.mesh_sequence
+        if seq is None and (o.ply if frames_ply is None else frames_ply):
+            seq = "ply"
+        if seq is not None and seq not in _SEQUENCES:
+            raise SceneError(f"mesh_sequence: expected one of {', '.join(_SEQUENCES)}, got {seq!r}")
+        mode = gltf_mode if gltf_mode is not None else o.gltf_mode
+        if mode not in _GLTF_MODES:
+            raise SceneError(f"gltf_mode: expected one of {', '.join(_GLTF_MODES)}, got {mode!r}")
+        pf = o.preview_frames if preview_frames is None else preview_frames
+        if isinstance(pf, bool) or not isinstance(pf, int) or not 1 <= pf <= 600:
+            raise SceneError(f"preview_frames: must be an integer in 1..600, got {pf!r}")
+        want_usd = o.usd if usd is None else usd
+        if want_usd:
+            try:
+                import pxr  # noqa: F401
+            except ImportError:
+                raise SceneError(
+                    "usd: needs the usd-core package (pip install usd-core, or opsim[usd])"
+                ) from None
         out = Path(os.fspath(out_dir))
         if out.exists() and not out.is_dir():
-            raise ValueError(f"{out}: exists and is not a folder")
+            raise SceneError(f"{out}: exists and is not a folder")
+        self.validate(duration=duration)
         built = self.build(threads=threads, repair=repair)
         t_build = time.perf_counter() - t0
         rec = built.simulate(dur, progress=progress)
@@ -479,20 +702,23 @@ class Scene:
         try:
             t1 = time.perf_counter()
             files = []
-            o = self.output
             finite = rec["finite"]
+            skinned = any(s is not None for s in built.skins)
             if o.npz:
                 files.append(export.write_npz(tmp / "particles.npz", built, rec))
-            if finite and o.glb and any(s is not None for s in built.skins):
-                files.append(export.write_glb(tmp / "animation.glb", built, rec))
-            if finite and (o.ply if frames_ply is None else frames_ply):
-                files += export.write_ply_frames(tmp / "frames", built, rec)
+            if finite and o.glb and skinned:
+                files.append(export.write_glb(tmp / "animation.glb", built, rec, mode=mode))
+            if finite and seq is not None:
+                files += export.write_mesh_sequence(tmp / "frames", built, rec, seq)
+            if finite and want_usd and skinned:
+                files.append(export.write_usd(tmp / "animation.usdc", built, rec))
             t_export = time.perf_counter() - t1
             t2 = time.perf_counter()
             if finite and (o.preview if preview is None else preview):
-                files += export.write_previews(tmp, built, rec)
+                files += export.write_previews(tmp, built, rec, max_frames=pf, progress=progress)
             t_preview = time.perf_counter() - t2
             summary = export.summary(built, rec, dur)
+            summary["units"] = "m"
             summary["wall_time_s"] = {
                 "build": round(t_build, 3),
                 "simulate": round(t_sim, 3),
@@ -671,6 +897,12 @@ def _parse_body(r: _Reader, v, path, base: Path) -> BodySpec:
         b.mesh = str((base / r.string(d["mesh"], j("mesh"))).resolve())
     if "primitive" in d:
         b.primitive = _parse_primitive(r, d["primitive"], j("primitive"))
+    if "units" in d:
+        b.units = r.string(d["units"], j("units"), tuple(UNITS))
+    if "up" in d:
+        b.up = r.string(d["up"], j("up"), _UP)
+        if b.mesh is None:
+            r.fail(j("up"), "only for a mesh file (primitives are z-up)")
     for k in ("name",):
         if k in d:
             b.name = r.string(d[k], j(k))
@@ -729,11 +961,17 @@ def _parse_output(r: _Reader, v, path) -> OutputSpec:
     for k in ("fps", "gif_fps"):
         if k in d:
             setattr(o, k, r.number(d[k], j(k), positive=True))
-    for k in ("glb", "npz", "ply", "preview", "gif"):
+    for k in ("glb", "npz", "ply", "usd", "preview", "gif"):
         if k in d:
             setattr(o, k, r.boolean(d[k], j(k)))
+    if "gltf_mode" in d:
+        o.gltf_mode = r.string(d["gltf_mode"], j("gltf_mode"), _GLTF_MODES)
+    if "mesh_sequence" in d:
+        o.mesh_sequence = r.string(d["mesh_sequence"], j("mesh_sequence"), _SEQUENCES)
     if "strip_frames" in d:
         o.strip_frames = r.integer(d["strip_frames"], j("strip_frames"), lo=1, hi=24)
+    if "preview_frames" in d:
+        o.preview_frames = r.integer(d["preview_frames"], j("preview_frames"), lo=1, hi=600)
     if "size" in d:
         sz = r.vec(d["size"], j("size"), 2, positive=True)
         if any(int(x) != x or x < 64 or x > 4096 for x in sz):
@@ -753,6 +991,32 @@ def _plain(v):
     if isinstance(v, list):
         return [_plain(x) for x in v]
     return v
+
+
+def _surface(body):
+    """The body's surface mesh (``body.mesh``, or ``body.extra["mesh"]`` in older bodies)."""
+    m = getattr(body, "mesh", None)
+    if m is None:
+        m = getattr(body, "extra", {}).get("mesh")
+    return m
+
+
+def _unit_hint(units: str, across: float) -> str:
+    """A hint at the likely unit mistake when a body is far too large for its spacing."""
+    f = UNITS[units]
+    metres = across * f
+    if metres < 5.0:
+        return ""
+    guesses = [u for u in ("mm", "cm") if UNITS[u] < f and 0.01 <= across * UNITS[u] <= 5.0]
+    if not guesses:
+        return ""
+    u = guesses[0]
+    also = f" (if in {_UNIT_NAMES[guesses[1]]}, units = '{guesses[1]}')" if len(guesses) > 1 else ""
+    return (
+        f"; the mesh is {across:.4g} units across ({metres:.4g} m in {_UNIT_NAMES[units]}): "
+        f"if it is in {_UNIT_NAMES[u]}, set units = '{u}' in the scene (or on the body, or "
+        f"opsim run --units {u}){also}"
+    )
 
 
 def _plasticity(d):

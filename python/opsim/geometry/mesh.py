@@ -15,10 +15,38 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-__all__ = ["SURFACE_FORMATS", "as_mesh", "check_solid", "load_mesh", "mesh_from_volume"]
+__all__ = [
+    "SURFACE_FORMATS",
+    "UP_AXES",
+    "as_mesh",
+    "check_solid",
+    "default_up",
+    "load_mesh",
+    "mesh_from_volume",
+]
 
 #: File extensions read by trimesh as surface meshes; every other extension goes to meshio.
 SURFACE_FORMATS = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
+#: Formats that are y-up by their specification (glTF); every other file is read as z-up.
+Y_UP_FORMATS = (".glb", ".gltf")
+#: The up axes a mesh file may declare (``up = "y"`` on a scene body).
+UP_AXES = ("z", "y")
+# y-up → opsim's z-up, (x, y, z) ↦ (x, −z, y): a rotation of +90° about x, the inverse of the
+# (x, y, z) ↦ (x, z, −y) that opsim.export applies when it writes glTF
+_Y_UP_TO_Z_UP = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)
+
+
+def _ext(p: Path) -> str:
+    return "".join(p.suffixes[-2:]).lower() if p.name.lower().endswith(".gz") else p.suffix.lower()
+
+
+def default_up(path) -> str:
+    """The up axis a mesh file is read with by default: "y" for glTF (its specification),
+    "z" (opsim's own convention) for everything else."""
+    return "y" if _ext(Path(os.fspath(path))) in Y_UP_FORMATS else "z"
+
 
 # Outward faces of a positively oriented tetrahedron (det[p1-p0, p2-p0, p3-p0] > 0) and of a
 # hexahedron in VTK order (bottom 0-1-2-3 counter-clockwise seen from above, top 4-5-6-7).
@@ -28,17 +56,23 @@ _HEX_QUADS = np.array(
 )
 
 
-def load_mesh(path, *, repair: bool = False) -> trimesh.Trimesh:
+def load_mesh(path, *, repair: bool = False, up: str | None = None) -> trimesh.Trimesh:
     """Read a closed surface (OBJ, STL, PLY, OFF, glTF/GLB) or the boundary of a volume mesh
     (any format meshio reads: .msh, .vtk, .vtu, .mesh, .inp, ...) and check that it is a solid.
+
+    ``up``: the file's up axis, "z" or "y"; by default "y" for glTF (its specification) and
+    "z" for everything else (:func:`default_up`). A y-up mesh is turned into opsim's z-up
+    frame by (x, y, z) ↦ (x, −z, y), the inverse of what glTF export writes.
 
     Raises FileNotFoundError for a missing file and ValueError naming the file for anything
     that is not a solid (see :func:`check_solid`).
     """
     p = Path(os.fspath(path))
+    if up is not None and up not in UP_AXES:
+        raise ValueError(f"up: expected one of {', '.join(UP_AXES)}, got {up!r}")
     if not p.is_file():
         raise FileNotFoundError(f"{p}: mesh file not found")
-    ext = "".join(p.suffixes[-2:]).lower() if p.name.lower().endswith(".gz") else p.suffix.lower()
+    ext = _ext(p)
     try:
         if ext in SURFACE_FORMATS:
             mesh = trimesh.load(str(p), force="mesh", process=True)
@@ -50,6 +84,8 @@ def load_mesh(path, *, repair: bool = False) -> trimesh.Trimesh:
         raise ValueError(f"{p}: cannot read mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"{p}: contains no triangles")
+    if (up or default_up(p)) == "y":
+        mesh.apply_transform(_Y_UP_TO_Z_UP)
     return check_solid(mesh, name=str(p), repair=repair)
 
 
