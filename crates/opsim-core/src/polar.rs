@@ -40,16 +40,14 @@ fn scaled(a: &Mat3) -> Option<(Mat3, Real)> {
     if s > 1e-150 && s < 1e150 {
         return Some((*a, s));
     }
-    if s.is_finite() && s > 0.0 {
-        return Some((a / s, 1.0));
+    // The sum of squares may have under- or overflowed: divide by the largest entry first.
+    let m = a.amax();
+    if !(m > 0.0 && m.is_finite()) {
+        return None;
     }
-    if s.is_infinite() && a.iter().all(|v| v.is_finite()) {
-        // The norm itself overflowed (entries near f64::MAX).
-        let m = a.amax();
-        let b = a / m;
-        return Some((b, b.norm()));
-    }
-    None
+    let b = a / m;
+    let n = b.norm();
+    Some((b / n, 1.0))
 }
 
 /// Warm-started rotation extraction (Müller et al. 2016, with a Newton step length). Updates
@@ -141,14 +139,25 @@ fn restart(a: &Mat3, q: &mut Quat) {
     let Some((a, _)) = scaled(a) else { return };
     let horn = horn_rotation(&a);
     let mut polished = horn;
-    extract(&a, &mut polished, MAX_ITERATIONS, ROTATION_TOL);
-    // Polishing only refines Horn's answer; if it wandered off (a degenerate maximum, where the
-    // second-order model is flat), Horn's answer stands.
-    *q = if alignment(&a, &polished) >= alignment(&a, &horn) - 1e-12 {
-        polished
-    } else {
-        horn
-    };
+    let (_, certified) = extract(&a, &mut polished, MAX_ITERATIONS, ROTATION_TOL);
+    if certified {
+        *q = polished;
+        return;
+    }
+    // A degenerate maximum (repeated singular values, e.g. a rotated reflection): the
+    // second-order model is flat there, and the eigenvector of Horn's 4×4 matrix for a repeated
+    // eigenvalue may be inaccurate. Take the best of Horn's answer, its polish and the SVD
+    // answer; polishing only refines, so it wins ties.
+    let svd = Quat::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+        polar_rotation_svd(&a),
+    ));
+    let mut best = polished;
+    for c in [horn, svd] {
+        if alignment(&a, &c) > alignment(&a, &best) + 1e-12 {
+            best = c;
+        }
+    }
+    *q = best;
 }
 
 /// One rotation increment ω (world frame) toward the maximiser of tr(Rᵀ A), and whether it is
