@@ -343,7 +343,7 @@ pub struct SingleMatch {
 /// Power of two at or above `v` (1 for zero), so that dividing by it is exact.
 fn pow2_scale(v: Real) -> Real {
     if v > 0.0 {
-        Real::powi(2.0, (v.log2().ceil() as i32).clamp(-1074, 1023))
+        v.log2().ceil().clamp(-1074.0, 1023.0).exp2()
     } else {
         1.0
     }
