@@ -1,6 +1,6 @@
 """The presentation's proof, step by step, on a random group (``docs/theory.md``).
 
-Claim (``THEORY.md`` §4): Oriented Particles simulates particles tied by zero-length springs to
+Claim (``docs/theory.md`` §4): Oriented Particles simulates particles tied by zero-length springs to
 massless rigid frames; the frame's equilibrium is OP's (c, R), so OP's goals are the springs'
 attachment points at equilibrium. Every step below is computed, and checked, numerically.
 
@@ -121,7 +121,7 @@ def main(argv=None):
         f"{checks['oriented torque zero']:.1e}; |R* − R| = {checks['oriented R* = R']:.1e}"
     )
 
-    print("\n6. Homogenised constants (a prediction, THEORY.md §6): ν = 0, E = k J n_p")
+    print("\n6. Homogenised constants (a prediction, docs/theory.md §6): ν = 0, E = k J n_p")
     h = 0.1
     body = opsim.Body.box(spacing=h, counts=(7, 7, 7), density=1000.0)
     mp = 1000.0 * h**3

@@ -137,7 +137,7 @@ def test_shape_match_agrees_with_numpy_svd_reference_with_orientations():
 
 
 def test_printed_DR_order_is_not_what_shape_match_uses():
-    """THEORY §3: the printed (1/5) m D R agrees with R D R̄ᵀ only for spheres."""
+    """docs/theory.md §3: the printed (1/5) m D R agrees with R D R̄ᵀ only for spheres."""
     rng = np.random.default_rng(4)
     q_rest, q_now = rng.normal(size=(1, 4)), rng.normal(size=(1, 4))
     radii = np.array([[0.5, 0.2, 0.1]])

@@ -1,6 +1,6 @@
 """The two pure functions of the public contract: ``polar_rotation`` and ``shape_match``.
 
-Both follow ``THEORY.md`` §2–§3 exactly and run the same Rust kernels as the engine.
+Both follow ``docs/theory.md`` §2–§3 exactly and run the same Rust kernels as the engine.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The spring-frame model (``THEORY.md`` §4): what Oriented Particles simulates, made executable.
+"""The spring-frame model (``docs/theory.md`` §4): what Oriented Particles simulates, made executable.
 
 Every shape-matching group is a **rigid frame** (R, t) carrying the group's rest shape; each member
 particle is tied to its attachment point R q_i + t by a **zero-length spring** of stiffness k per
@@ -236,7 +236,7 @@ def ellipsoid_second_moment(
 
 
 def ellipsoid_closed_forms(mass, radii, orientation, rest_orientation=(0, 0, 0, 1)):
-    """(derived (1/5) m R D R̄ᵀ, printed (1/5) m D R) — ``THEORY.md`` §3."""
+    """(derived (1/5) m R D R̄ᵀ, printed (1/5) m D R) — ``docs/theory.md`` §3."""
     r = tuple(float(v) for v in np.asarray(radii, float).reshape(3))
     return _opsim.ellipsoid_closed_forms(
         float(mass), r, _quat(orientation, "orientation"), _quat(rest_orientation, "rest")
@@ -347,7 +347,7 @@ def format_table(result: dict) -> str:
 
 # --- the body energy ------------------------------------------------------------------------
 def body_energy(world) -> float:
-    """Spring-frame energy E(x) (J) of a world's current state (``THEORY.md`` §6)."""
+    """Spring-frame energy E(x) (J) of a world's current state (``docs/theory.md`` §6)."""
     return world.energy()
 
 

@@ -1,5 +1,5 @@
 """FEM reference for opsim: linear and Neo-Hookean elasticity on scikit-fem, verified against
-beam theory (THEORY.md §5) before it is used to judge the Oriented Particles solver.
+beam theory (docs/theory.md §5) before it is used to judge the Oriented Particles solver.
 
 Quick start
 -----------

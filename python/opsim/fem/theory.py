@@ -1,4 +1,4 @@
-"""Closed-form references that the FEM solution is verified against (THEORY.md §5).
+"""Closed-form references that the FEM solution is verified against (docs/theory.md §5).
 
 Cantilever of length L, rectangular section b x h (h along the load), clamped at x = 0:
 
