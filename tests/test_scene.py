@@ -348,11 +348,11 @@ def test_cli_run_prints_what_it_wrote(tmp_path, capsys):
 def test_cli_run_errors(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     write(tmp_path, '[[bodies]]\nprimitive = "sphere"\nspacing = "abc"\n')
-    assert cli(["run", "scene.toml", "--out", "o", "-q"]) == 1
+    assert cli(["run", "scene.toml", "--out", "o", "-q"]) == 2
     err = capsys.readouterr().err
-    assert "opsim run: error: scene.toml: bodies[0].spacing: expected a number, got 'abc'" in err
-    assert cli(["run", "nothing-here", "--out", "o", "-q"]) == 1
-    assert "scene file not found" in capsys.readouterr().err
+    assert err == "opsim: error: scene.toml: bodies[0].spacing: expected a number, got 'abc'\n"
+    assert cli(["run", "nothing-here", "--out", "o", "-q"]) == 2
+    assert "opsim: error: nothing-here: scene file not found" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
     assert cli(["run", "--list"]) == 0
     assert "default" in capsys.readouterr().out

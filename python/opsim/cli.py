@@ -37,11 +37,20 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from .scene import SceneError
+
     try:
         return int(args.func(args) or 0)
+    except SceneError as exc:  # a scene (or option) that cannot be run: one line, status 2
+        print(f"opsim: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"opsim {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":

@@ -96,6 +96,8 @@ class _Reader:
         self.source = source
 
     def fail(self, path: str, msg: str):
+        if path.startswith("--"):  # a command-line option, not a key of the file
+            raise SceneError(f"{path}: {msg}")
         raise SceneError(f"{self.source}: {path}: {msg}" if path else f"{self.source}: {msg}")
 
     def table(self, v, path) -> dict:

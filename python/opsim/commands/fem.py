@@ -13,7 +13,10 @@ Examples
     opsim fem cantilever --occupancy occ.npy --spacing 0.005 --E 1e6 --nu 0.3 --density 1000
 
 The JSON object always has ``dofs`` and ``solve_seconds``; ``cantilever`` has
-``tip_deflection`` (m, positive downward) and ``frequencies_hz``.
+``tip_deflection`` (m, positive downward) and ``frequencies_hz``. The folder of ``--json PATH``
+is created if missing. A linear (small-strain) solution whose largest displacement exceeds
+10 % of the body's size is reported with a warning on stderr (and under ``warnings`` in the
+JSON): linear elasticity is not valid there, ``--nonlinear`` is.
 """
 
 from __future__ import annotations
@@ -104,13 +107,49 @@ def _domain(args):
     return VoxelDomain(occ, args.spacing, origin=args.origin, cell=args.cell)
 
 
+#: Largest displacement, as a fraction of the body's size, that small-strain theory is
+#: trusted with.
+SMALL_STRAIN_LIMIT = 0.1
+
+
+def large_displacement_warning(result) -> str | None:
+    """A warning when a linear solution's largest displacement exceeds
+    :data:`SMALL_STRAIN_LIMIT` of the body's largest extent, else None."""
+    import numpy as np
+
+    if getattr(result, "nonlinear", True) or getattr(result, "solution", None) is None:
+        return None
+    try:
+        u = np.asarray(result.solution.u, float)
+        p = np.asarray(result.solution.model.basis.mesh.p, float)
+    except AttributeError:
+        return None
+    size = float(np.max(p.max(1) - p.min(1))) if p.size else 0.0
+    disp = float(np.max(np.abs(u))) if u.size else 0.0
+    if not (size > 0 and disp > SMALL_STRAIN_LIMIT * size):
+        return None
+    return (
+        f"warning: the largest displacement, {disp:.4g} m, is {100 * disp / size:.0f}% of the "
+        f"body's size ({size:.4g} m); linear (small-strain) elasticity is only valid for small "
+        "displacements and rotations (say below 10%): rerun with --nonlinear (Neo-Hookean, "
+        "large deformation) for a physical answer"
+    )
+
+
 def _emit(args, result, summary: str) -> int:
+    from pathlib import Path
+
     data = result.to_dict()
+    warning = large_displacement_warning(result)
+    if warning:
+        data["warnings"] = [warning]
+        print(warning, file=sys.stderr)
     if args.json == "-":
         json.dump(data, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 0
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(data, fh, indent=2)
             fh.write("\n")

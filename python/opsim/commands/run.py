@@ -2,9 +2,12 @@
 
 SCENE is a scene file (TOML, see docs/scenes.md) or the name of a built-in scene
 (``opsim run --list``); the default is the built-in ``default`` scene of ``make demo``.
-Writes into DIR: ``animation.glb`` (skinned meshes, animated), ``particles.npz``,
-``summary.json``, ``preview.png`` and ``preview.gif`` (and ``frames/frame_NNNN.ply`` with
-``--frames-ply``), then prints what it wrote.
+Writes into DIR: ``animation.glb`` (the skinned meshes as a glTF skin, animated),
+``particles.npz``, ``summary.json``, ``preview.png`` and ``preview.gif`` (and
+``frames/frame_NNNN.obj|ply`` with ``--mesh-sequence``, ``animation.usdc`` with ``--usd``),
+then prints what it wrote. A scene that cannot be run prints one line
+``opsim: error: <file>: <key>: <problem>`` and exits with status 2; a simulation that blows up
+exits with status 1.
 """
 
 from __future__ import annotations
@@ -37,9 +40,33 @@ def register(sub) -> None:
         help="simulated seconds (default: the scene's)",
     )
     p.add_argument(
-        "--frames-ply", action="store_true", help="also write one PLY per frame into DIR/frames/"
+        "--units",
+        choices=("m", "cm", "mm"),
+        default=None,
+        help="length unit of the scene's lengths and meshes (default: the scene's units, m)",
     )
+    p.add_argument(
+        "--gltf-mode",
+        choices=("skin", "morph"),
+        default=None,
+        help="animation.glb as a glTF skin (default) or one morph target per frame",
+    )
+    p.add_argument(
+        "--mesh-sequence",
+        choices=("obj", "ply"),
+        default=None,
+        help="also write the skinned meshes of every frame into DIR/frames/",
+    )
+    p.add_argument("--frames-ply", action="store_true", help="same as --mesh-sequence ply")
+    p.add_argument("--usd", action="store_true", help="also write animation.usdc (needs usd-core)")
     p.add_argument("--no-preview", action="store_true", help="skip the PNG strip and GIF")
+    p.add_argument(
+        "--preview-frames",
+        type=int,
+        default=None,
+        metavar="N",
+        help="frames in preview.gif (default: the scene's output.preview_frames, 30)",
+    )
     p.add_argument(
         "--repair", action="store_true", help="try to repair meshes that are not watertight"
     )
@@ -52,29 +79,44 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    from ..scene import Scene, builtin_names, load_builtin
+    from ..scene import _MAX_THREADS, Scene, SceneError, builtin_names, load_builtin
 
     if args.list:
         for name in builtin_names():
             print(f"{name:16s} {load_builtin(name).description}")
         return 0
-    if args.threads < 0:
-        raise ValueError(f"--threads: must be >= 0, got {args.threads}")
-    scene = Scene.load(args.scene)
-    if not args.quiet:
-        print(
-            f"opsim run: scene {scene.name!r} ({scene.source}), {len(scene.bodies)} bodies",
-            file=sys.stderr,
+    if not 0 <= args.threads <= _MAX_THREADS:
+        raise SceneError(f"--threads: must be in 0..{_MAX_THREADS}, got {args.threads}")
+    if args.preview_frames is not None and not 1 <= args.preview_frames <= 600:
+        raise SceneError(f"--preview-frames: must be in 1..600, got {args.preview_frames}")
+    try:
+        scene = Scene.load(args.scene)
+        if args.units is not None:
+            scene.units = args.units
+        if not args.quiet:
+            print(
+                f"opsim run: scene {scene.name!r} ({scene.source}), {len(scene.bodies)} bodies",
+                file=sys.stderr,
+            )
+        seq = args.mesh_sequence or ("ply" if args.frames_ply else None)
+        summary = scene.run(
+            args.out,
+            progress=not args.quiet,
+            duration=args.duration,
+            mesh_sequence=seq,
+            gltf_mode=args.gltf_mode,
+            usd=True if args.usd else None,
+            preview=False if args.no_preview else None,
+            preview_frames=args.preview_frames,
+            threads=args.threads,
+            repair=True if args.repair else None,
         )
-    summary = scene.run(
-        args.out,
-        progress=not args.quiet,
-        duration=args.duration,
-        frames_ply=True if args.frames_ply else None,
-        preview=False if args.no_preview else None,
-        threads=args.threads,
-        repair=True if args.repair else None,
-    )
+    except FileNotFoundError as exc:  # a scene or mesh file that is not there
+        raise SceneError(str(exc)) from None
+    except (OverflowError, RecursionError, MemoryError) as exc:
+        raise SceneError(
+            f"{args.scene}: cannot run this scene ({type(exc).__name__}: {exc})"
+        ) from None
     _report(summary)
     return 0 if summary["finite"] else 1
 
@@ -98,10 +140,12 @@ def _report(s: dict) -> None:
         f"{s['particles']} particles, {s['groups']} groups; "
         f"simulated in {wt['simulate']:.2f} s ({s['steps_per_second']:.0f} steps/s), total {wt['total']:.2f} s"
     )
-    if s["finite"]:
+    if s["finite"] and low.get("z") is not None:
         print(
             f"finite: yes; lowest point z = {low['z']:.4f} m ({low['body']}, t = {low['time_s']:.2f} s)"
         )
+    elif s["finite"]:
+        print("finite: yes")
     else:
         print(
             "finite: NO — the simulation blew up (NaN or inf); only the states and summary were written"

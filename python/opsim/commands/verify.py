@@ -2,7 +2,7 @@
 
 For every category of random group (rigid, oriented with arbitrary rest and current
 orientations, nearly flat, flat, nearly collinear, collinear, inverted, ...), the model of
-``THEORY.md`` §4 — a rigid frame tied to the particles by zero-length springs, the ellipsoids'
+``docs/theory.md`` §4 — a rigid frame tied to the particles by zero-length springs, the ellipsoids'
 volumes integrated by quadrature — is evaluated at OP's goal frame (c, R), and its equilibrium is
 found independently by Newton's method on SO(3) × R³. The table shows, per category, the largest
 net force |F|/(k M L) and torque |τ|/(k M L²) at OP's frame, the distance between the two
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 
 def _run(args) -> int:
@@ -40,6 +41,7 @@ def _run(args) -> int:
     print(model.format_table(res))
     print(f"({args.groups} groups per category, seed {args.seed}, {res['seconds']:.1f} s)")
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w") as f:
             json.dump(res, f, indent=2)
         print(f"wrote {args.json}")
@@ -76,5 +78,10 @@ def register(subparsers) -> None:
         default=None,
         help="random ellipsoids for the quadrature check (default: --groups)",
     )
-    p.add_argument("--json", metavar="PATH", default=None, help="also write the result as JSON")
+    p.add_argument(
+        "--json",
+        metavar="PATH",
+        default=None,
+        help="also write the result as JSON (its folder is created if missing)",
+    )
     p.set_defaults(func=_run)
