@@ -143,19 +143,21 @@ def _emit(args, result, summary: str) -> int:
     warning = large_displacement_warning(result)
     if warning:
         data["warnings"] = [warning]
-        print(warning, file=sys.stderr)
     if args.json == "-":
         json.dump(data, sys.stdout, indent=2)
         sys.stdout.write("\n")
-        return 0
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-    print(summary)
-    if args.json:
-        print(f"wrote {args.json}")
+    else:
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            with open(args.json, "w", encoding="utf-8") as fh:
+                json.dump(data, fh, indent=2)
+                fh.write("\n")
+        print(summary)
+        if args.json:
+            print(f"wrote {args.json}")
+    if warning:
+        sys.stdout.flush()
+        print(warning, file=sys.stderr)
     return 0
 
 

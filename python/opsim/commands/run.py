@@ -159,4 +159,7 @@ def _report(s: dict) -> None:
         print(f"  {str(p):40s} {_size(p.stat().st_size):>10s}")
     if frames:
         total = sum((out / f).stat().st_size for f in frames)
-        print(f"  {str(out / 'frames') + '/':40s} {_size(total):>10s}  ({len(frames)} PLY files)")
+        kind = frames[0].rsplit(".", 1)[-1].upper()
+        print(
+            f"  {str(out / 'frames') + '/':40s} {_size(total):>10s}  ({len(frames)} {kind} files)"
+        )
