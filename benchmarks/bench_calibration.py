@@ -28,7 +28,7 @@ import numpy as np
 
 import opsim
 from opsim import fem
-from opsim.calibration import measure as ms
+from opsim.calibration import op_side as ms
 from opsim.calibration.fem_side import _probe
 from opsim.calibration.specimen import Specimen
 

@@ -4,13 +4,12 @@ import numpy as np
 import pytest
 
 import opsim
-from opsim.calibration import formulation as fm
-from opsim.calibration import measure as ms
 from opsim.calibration import op_side
 from opsim.calibration.fem_side import fem_measurements
 from opsim.calibration.identify import identify
 from opsim.calibration.specimen import Specimen
 from opsim.calibration.study import errors, evaluate_case
+from opsim.material import formulation as fm
 
 # --------------------------------------------------------------------------- estimators
 
@@ -18,7 +17,7 @@ from opsim.calibration.study import errors, evaluate_case
 def test_frequency_of_a_known_damped_sinusoid():
     t = np.arange(0, 4.0, 1e-3)
     y = 0.3 * np.exp(-0.4 * t) * np.cos(2 * np.pi * 2.37 * t + 0.7) + 0.05
-    est = ms.estimate_frequency(t, y)
+    est = op_side.estimate_frequency(t, y)
     assert est.f == pytest.approx(2.37, rel=1e-6)
     assert est.decay == pytest.approx(0.4, rel=1e-4)
     assert est.f_fft == pytest.approx(2.37, rel=5e-3)
@@ -27,11 +26,13 @@ def test_frequency_of_a_known_damped_sinusoid():
 
 def test_frequency_estimator_rejects_bad_signals():
     with pytest.raises(ValueError, match="constant"):
-        ms.estimate_frequency(np.arange(100.0), np.ones(100))
+        op_side.estimate_frequency(np.arange(100.0), np.ones(100))
     with pytest.raises(ValueError, match="16 samples"):
-        ms.estimate_frequency(np.arange(5.0), np.arange(5.0))
+        op_side.estimate_frequency(np.arange(5.0), np.arange(5.0))
     with pytest.raises(ValueError, match="uniformly"):
-        ms.estimate_frequency(np.r_[0.0, np.cumsum(np.linspace(1, 2, 99))], np.sin(np.arange(100)))
+        op_side.estimate_frequency(
+            np.r_[0.0, np.cumsum(np.linspace(1, 2, 99))], np.sin(np.arange(100))
+        )
 
 
 def test_implicit_euler_frequency_undoes_the_discretisation():
@@ -44,21 +45,21 @@ def test_implicit_euler_frequency_undoes_the_discretisation():
         s = A @ s
         xs.append(s[0])
     t = dt * np.arange(1, 401)
-    f_d = ms.estimate_frequency(t, np.array(xs)).f
+    f_d = op_side.estimate_frequency(t, np.array(xs)).f
     assert f_d == pytest.approx(np.arctan(w * dt) / (2 * np.pi * dt), rel=1e-5)
-    assert ms.implicit_euler_frequency(f_d, dt) == pytest.approx(3.0, rel=1e-5)
+    assert op_side.implicit_euler_frequency(f_d, dt) == pytest.approx(3.0, rel=1e-5)
 
 
 def test_effective_poisson_and_rotation_of_exact_fields():
     x = np.random.default_rng(0).uniform(0, 1, (300, 3)) * [4.0, 1.0, 0.5]
     for nu in (0.0, 0.25, 0.4):
         u = 1e-3 * np.c_[x[:, 0], -nu * x[:, 1], -nu * x[:, 2]] + [0.1, -0.2, 0.3]
-        assert ms.effective_poisson(x, u) == pytest.approx(nu, abs=1e-12)
+        assert op_side.effective_poisson(x, u) == pytest.approx(nu, abs=1e-12)
     th = 2e-4
     c = x.mean(axis=0)
     y, z = x[:, 1] - c[1], x[:, 2] - c[2]
     u = np.c_[np.zeros(len(x)), -th * z, th * y]
-    assert ms.tip_rotation(x, u) == pytest.approx(th, rel=1e-12)
+    assert op_side.tip_rotation(x, u) == pytest.approx(th, rel=1e-12)
 
 
 # --------------------------------------------------------------------------- the formulation
@@ -121,17 +122,17 @@ SPEC = Specimen((12, 3, 3), 0.01)
 
 def test_colored_stiffness_equals_the_dense_hessian_and_the_static_solve():
     mat = opsim.Material(1e5, 0.25, 1000.0, corrections=(1, 1))
-    w, _ = ms.build_world(SPEC, mat)
+    w, _ = op_side.build_world(SPEC, mat)
     K = op_side.sparse_stiffness(w, SPEC.spacing, SPEC.group_radius).toarray()
-    Kd = ms.linear_stiffness(w)
+    Kd = op_side.linear_stiffness(w)
     free = np.repeat(~np.asarray(w.pinned), 3)
     sub = np.ix_(free, free)
     assert np.abs(K[sub] - Kd[sub]).max() < 1e-6 * np.abs(Kd).max()
     # the engine's static solve (local-global) and the linear solve agree at small load
-    g = ms.static_gravity(w, SPEC, 1e-3)
+    g = op_side.static_gravity(w, SPEC, 1e-3)
     f = np.zeros((w.num_particles, 3))
     f[:, 2] = -1e-3 * w.masses
-    u = ms.solve_linear(K, f, np.asarray(w.pinned))
+    u = op_side.solve_linear(K, f, np.asarray(w.pinned))
     tip = SPEC.layer(-1)
     assert -u[tip, 2].mean() == pytest.approx(g["deflection"], rel=1e-4)
 
@@ -188,7 +189,9 @@ def test_physical_stiffness_does_not_depend_on_iterations_or_dt():
     tip = SPEC.layer(-1)
 
     def sag(iterations, dt):
-        w, _ = ms.build_world(SPEC, mat, gravity=9.81, dt=dt, iterations=iterations, damping=8.0)
+        w, _ = op_side.build_world(
+            SPEC, mat, gravity=9.81, dt=dt, iterations=iterations, damping=8.0
+        )
         x0 = w.positions
         w.step(int(round(2.5 / dt)))
         return float(-(w.positions - x0)[tip, 2].mean())
@@ -210,12 +213,21 @@ def test_physical_stiffness_does_not_depend_on_iterations_or_dt():
         ({"E": 1e5, "nu": 0.5}, "nu:"),
         ({"E": 1e5, "nu": -1.0}, "nu:"),
         ({"E": float("nan")}, "E: must be finite"),
-        ({"E": 1e5, "density": 0.0}, "density"),
+        ({"E": 1e5, "density": -1.0}, "density"),
     ],
 )
 def test_material_rejects_bad_constants(kw, match):
     with pytest.raises(ValueError, match=match):
         opsim.Material(**kw)
+
+
+def test_material_without_density_builds_no_body():
+    """Density 0 (no inertia) is a material for the FEM reference's static analyses; a body
+    of it would have no mass."""
+    mat = opsim.Material(1e5, 0.25, density=0.0)
+    assert mat.lame == pytest.approx((1e5 * 0.25 / (1.25 * 0.5), 1e5 / 2.5))
+    with pytest.raises(ValueError, match="density"):
+        mat.body_box(counts=(6, 3, 3), spacing=0.01)
 
 
 def test_too_coarse_resolution_is_an_error():
@@ -272,7 +284,7 @@ def test_bad_affine_terms_are_errors_not_crashes():
 def test_material_docstring_example_runs():
     import doctest
 
-    from opsim.calibration import material
+    from opsim.material import material
 
     r = doctest.testmod(material)
     assert r.attempted > 0 and r.failed == 0

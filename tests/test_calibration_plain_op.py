@@ -81,9 +81,7 @@ def test_bending_factor_table_and_thick_limit():
 
 
 def test_material_sets_alpha_for_plain_op():
-    from opsim.calibration.material import Material
-
-    mat = Material(E=300.0, density=1000.0)
+    mat = opsim.Material(E=300.0, density=1000.0)
     world = opsim.World(integrator="position-based", dt=1 / 60, iterations=10)
     body = mat.body_box(counts=(24, 4, 4), spacing=H).pin(lambda p: p[:, 0] < H)
     h = world.add_body(body)

@@ -125,7 +125,7 @@ def test_blue_noise_fills_the_solid_with_the_exact_mass():
     assert d[:, 1].min() > 0.5 * 0.05  # well spread: no two particles close together
     body = body_from_mesh(mesh, spacing=0.05, sampling="blue-noise", density=500.0)
     assert body.mass == pytest.approx(500.0 * mesh.volume)
-    assert body.extra["voxels"] is None
+    assert body.voxels is None
 
 
 def test_connectivity_radius_and_knn():
@@ -166,7 +166,7 @@ def test_ellipsoid_radii_are_clamped_and_flattened_along_the_surface_normal():
 def test_from_mesh_builds_a_body_that_falls_and_lands():
     body = opsim.Body.from_mesh(primitives.bear(0.4), spacing=0.04, density=1000.0)
     assert body.oriented and body.orientations is not None
-    assert body.extra["mesh"].is_watertight
+    assert body.mesh.is_watertight
     w = opsim.World(dt=1 / 60, iterations=10)
     w.add_body(opsim.geometry.transformed(body, None, (0, 0, 0.5)))
     w.add_ground()
@@ -221,7 +221,7 @@ def test_open_mesh_is_refused_with_a_repair_offer_and_repaired_on_request(tmp_pa
     ):
         opsim.Body.from_mesh(path, spacing=0.05)
     body = opsim.Body.from_mesh(path, spacing=0.05, repair=True)
-    assert body.extra["mesh"].is_watertight
+    assert body.mesh.is_watertight
     assert body.n == lattice(mesh, 0.05).n
 
 

@@ -26,7 +26,7 @@ def bear_world():
 
 def test_undeformed_body_gives_the_input_mesh(bear_world):
     w, h, body, _ = bear_world
-    mesh = body.extra["mesh"]
+    mesh = body.mesh
     skin = Skin.bind(mesh, w, handle=h)
     assert skin.start == h.start and skin.count == h.count
     v = skin.deform(w)
@@ -43,7 +43,7 @@ def test_undeformed_body_gives_the_input_mesh(bear_world):
 
 def test_rigid_motion_is_followed_exactly(bear_world):
     w, h, body, _ = bear_world
-    mesh = body.extra["mesh"]
+    mesh = body.mesh
     skin = Skin.bind(mesh, w, handle=h)
     rng = np.random.default_rng(4)
     for _ in range(3):
@@ -57,7 +57,7 @@ def test_rigid_motion_is_followed_exactly(bear_world):
 
 def test_weights_are_a_partition_of_unity_over_four_nearest(bear_world):
     w, h, body, _ = bear_world
-    mesh = body.extra["mesh"]
+    mesh = body.mesh
     ind, wt = skin_weights(mesh.vertices, body.positions, 4)
     assert ind.shape == wt.shape == (len(mesh.vertices), 4)
     assert np.all(wt >= 0) and np.allclose(wt.sum(1), 1.0)
@@ -87,24 +87,24 @@ def test_weights_change_continuously_over_the_surface():
 
 def test_deformed_mesh_follows_a_simulation_and_stays_finite(bear_world):
     w, h, body, _ = bear_world
-    skin = Skin.bind(body.extra["mesh"], w, handle=h)
+    skin = Skin.bind(body.mesh, w, handle=h)
     w2 = opsim.World(dt=1 / 60, iterations=8)
     w2.add_ground()
     h2 = w2.add_body(body)
-    skin2 = Skin.bind(body.extra["mesh"], w2, handle=h2)
+    skin2 = Skin.bind(body.mesh, w2, handle=h2)
     w2.step(60)
     v = skin2.deform(w2)
     assert np.all(np.isfinite(v))
     # the mesh moved with the body's centre of mass
     com0 = body.positions.mean(0)
     com1 = w2.positions.mean(0)
-    assert np.allclose(v.mean(0) - body.extra["mesh"].vertices.mean(0), com1 - com0, atol=0.05)
+    assert np.allclose(v.mean(0) - body.mesh.vertices.mean(0), com1 - com0, atol=0.05)
     assert skin.num_vertices == len(v)
 
 
 def test_bad_input_is_refused(bear_world):
     w, h, body, _ = bear_world
-    mesh = body.extra["mesh"]
+    mesh = body.mesh
     skin = Skin.bind(mesh, w, handle=h)
     with pytest.raises(ValueError, match="positions: expected shape"):
         skin.deform(body.positions[:-1], body.orientations[:-1])

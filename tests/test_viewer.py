@@ -149,7 +149,7 @@ def _body(sim, name):
 
 
 def test_material_mode_sets_alpha_from_e(sim):
-    from opsim.calibration.plain_op import effective_modulus
+    from opsim.material.plain_op import effective_modulus
 
     w = sim.world
     n, dt = w.iterations, w.dt

@@ -1,5 +1,5 @@
 """Identification grid: (c_mu, c_lam) for 27-, 19- and 7-member stencils, 3-5 particles across,
-nu in {0, 0.25, 0.4}, on a dask LocalCluster; writes python/opsim/calibration/corrections.json.
+nu in {0, 0.25, 0.4}, on a dask LocalCluster; writes python/opsim/material/corrections.json.
 
 Usage: .venv/bin/python benchmarks/calibration/identify_grid.py [--workers N] [--out DIR]
 """
@@ -54,7 +54,7 @@ def main():
         if r.get("status") != "ok":
             print("FAILED", r["case"], r.get("error"))
     table = study.corrections_table(ok)
-    (ROOT / "python" / "opsim" / "calibration" / "corrections.json").write_text(
+    (ROOT / "python" / "opsim" / "material" / "corrections.json").write_text(
         json.dumps(table, indent=1) + "\n"
     )
     for r in ok:

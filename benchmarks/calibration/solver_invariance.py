@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 import opsim
-from opsim.calibration import measure as ms
+from opsim.calibration import op_side as ms
 from opsim.calibration.specimen import Specimen
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "calibration" / "solver_invariance.json"

@@ -14,8 +14,8 @@ True
 
 from . import _opsim
 from .body import Body, Plasticity
-from .calibration.material import Material
 from .kernels import ShapeMatch, polar_rotation, shape_match
+from .material import Material
 from .scene import Scene
 from .world import BodyHandle, World
 

@@ -77,6 +77,9 @@ class Skin:
     num_particles: int
     num_vertices: int
 
+class WorldSnapshot:
+    """An exact copy of a world's whole engine state (``World.snapshot``)."""
+
 class World:
     def __new__(
         cls,
@@ -101,7 +104,10 @@ class World:
         edges: I | None = None,
         groups: list[list[int]] | None = None,
         plasticity: tuple[float, float, float] | None = None,
+        stiffness: F | None = None,
     ) -> tuple[int, int, int, int]: ...
+    def snapshot(self) -> WorldSnapshot: ...
+    def restore(self, snapshot: WorldSnapshot) -> None: ...
     def add_plane(self, normal: Sequence[float], offset: float, friction: float) -> None: ...
     def planes(self) -> list[tuple[tuple[float, float, float], float, float]]: ...
     def clear_planes(self) -> None: ...
@@ -140,7 +146,8 @@ class World:
     solver: str
     integrator: str
     physical_solver: str
-    acceleration: str
+    @property
+    def acceleration(self) -> tuple[str, float, int]: ...
     positions: F
     velocities: F
     orientations: F
@@ -156,3 +163,4 @@ class World:
     num_particles: int
     num_groups: int
     num_memberships: int
+    num_lattice_bodies: int

@@ -11,14 +11,30 @@ spacing h, radius h gives 7-member groups, √2 h 19 and √3 h 27 (the default,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from . import _opsim
-from ._validate import in_range, points, positive, vector
+from ._validate import (
+    in_range,
+    integer,
+    nonnegative,
+    points,
+    positive,
+    real_array,
+    stiffness,
+    vector,
+)
+from .material import Material
 
 _MODES = ("rigid", "linear", "quadratic")
+
+
+#: Most particles a body may have (about 12 GiB of engine state).
+MAX_PARTICLES = 20_000_000
 
 
 @dataclass
@@ -28,6 +44,10 @@ class Plasticity:
     yield_: float = 0.1
     creep: float = 1.0
     max: float = 0.5
+
+    def __post_init__(self):
+        for name in ("yield_", "creep", "max"):
+            setattr(self, name, nonnegative(getattr(self, name), f"plasticity.{name}"))
 
 
 @dataclass
@@ -50,6 +70,14 @@ class Body:
     spacing : lattice spacing in m when known (used by calibration and the physical solver).
     stiffness_k : spring stiffness k per unit mass (1/s², > 0) of the physical integrator, a
         scalar or one value per group; None keeps the engine default (1e4).
+    group_radius : radius (m) the implicit groups were built with, when known (a material
+        computes its stencil from it).
+    material : an :class:`opsim.Material` that :meth:`opsim.World.add_body` sets the solver
+        parameters from (:meth:`opsim.Material.attach`), or None.
+    mesh : the surface the particles fill (a ``trimesh.Trimesh``; bodies from meshes), for
+        skinning.
+    sampling : how the particles were placed (:class:`opsim.geometry.sampling.Sampling`;
+        bodies from meshes).
     """
 
     positions: np.ndarray
@@ -66,35 +94,39 @@ class Body:
     plasticity: Plasticity | None = None
     spacing: float | None = None
     name: str = "body"
-    extra: dict = field(default_factory=dict)
     stiffness_k: float | np.ndarray | None = None
+    group_radius: float | None = None
+    material: Material | None = None
+    mesh: Any = field(default=None, repr=False)
+    sampling: Any = field(default=None, repr=False)
 
     def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> Body:
+        """Check (and normalise) every field; ValueError naming the first bad one. A Body is
+        mutable, so :meth:`opsim.World.add_body` checks it again. Returns self."""
         self.positions = points(self.positions, "positions")
         n = self.n
         if n == 0:
             raise ValueError("positions: a body needs at least one particle")
+        if n > MAX_PARTICLES:
+            raise ValueError(f"positions: {n:,} particles is more than {MAX_PARTICLES:,}")
+        self.oriented = bool(self.oriented)
         self.masses = vector(self.masses, "masses", n)
         if np.any(self.masses < 0):
             raise ValueError("masses: must be >= 0 (0 pins a particle)")
         if not np.any(self.masses > 0):
             raise ValueError("masses: all masses are zero")
-        self.radii = points(np.broadcast_to(np.asarray(self.radii, float), (n, 3)), "radii", n)
+        self.radii = _radii(self.radii, n)
         if np.any(self.radii < 0) or (self.oriented and np.any(self.radii <= 0)):
             raise ValueError("radii: must be > 0 for oriented particles (>= 0 otherwise)")
         if self.orientations is not None:
             self.orientations = points(self.orientations, "orientations", n, cols=4)
-        if self.mode not in _MODES:
+        if not isinstance(self.mode, str) or self.mode not in _MODES:
             raise ValueError(f"mode: unknown mode {self.mode!r}; expected one of {_MODES}")
         self.beta = in_range(self.beta, "beta", 0.0, 1.0)
         self.alpha = vector(1.0 if self.alpha is None else self.alpha, "alpha", n)
-        if self.stiffness_k is not None:
-            k = np.asarray(self.stiffness_k, dtype=np.float64)
-            if k.ndim > 1 or k.size == 0 or not np.all(np.isfinite(k)) or np.any(k <= 0):
-                raise ValueError(
-                    "stiffness_k: must be a finite value > 0 (1/s²) or one such value per group"
-                )
-            self.stiffness_k = float(k) if k.ndim == 0 else k.copy()
         if np.any((self.alpha < 0) | (self.alpha > 1)):
             raise ValueError("alpha: stiffness must lie in [0, 1]")
         self.pinned = (
@@ -105,14 +137,43 @@ class Body:
         if (self.edges is None) == (self.groups is None):
             raise ValueError("groups: give exactly one of edges (implicit) or groups (explicit)")
         if self.edges is not None:
-            e = np.asarray(self.edges)
+            e = _indices(self.edges, "edges", n)
             if e.size == 0:
                 e = e.reshape(0, 2)
             if e.ndim != 2 or e.shape[1] != 2:
                 raise ValueError(f"edges: expected shape (m, 2), got {e.shape}")
-            if e.size and (e.min() < 0 or e.max() >= n):
-                raise ValueError(f"edges: indices must lie in 0..{n - 1}")
-            self.edges = np.ascontiguousarray(e, dtype=np.int64)
+            self.edges = np.ascontiguousarray(e)
+        else:
+            if isinstance(self.groups, np.ndarray):
+                self.groups = list(self.groups)
+            if not isinstance(self.groups, (list, tuple)) or len(self.groups) == 0:
+                raise ValueError("groups: expected a non-empty list of particle index lists")
+            out = []
+            for k, g in enumerate(self.groups):
+                idx = _indices(g, f"groups[{k}]", n)
+                if idx.ndim != 1 or idx.size == 0:
+                    raise ValueError(f"groups[{k}]: expected a non-empty list of indices")
+                out.append(idx.tolist())
+            self.groups = out
+        if self.stiffness_k is not None:
+            self.stiffness_k = stiffness(self.stiffness_k, "stiffness_k", self.num_groups)
+            if isinstance(self.stiffness_k, np.ndarray):
+                self.stiffness_k = self.stiffness_k.copy()
+        if self.plasticity is not None and not isinstance(self.plasticity, Plasticity):
+            raise ValueError(
+                f"plasticity: expected an opsim.Plasticity or None, got {self.plasticity!r}"
+            )
+        if self.plasticity is not None:
+            self.plasticity.__post_init__()  # its fields may have been changed since
+        if self.spacing is not None:
+            self.spacing = positive(self.spacing, "spacing")
+        if self.group_radius is not None:
+            self.group_radius = positive(self.group_radius, "group_radius")
+        if self.material is not None and not isinstance(self.material, Material):
+            raise ValueError(
+                f"material: expected an opsim.Material or None, got {type(self.material).__name__}"
+            )
+        return self
 
     @property
     def n(self) -> int:
@@ -123,6 +184,17 @@ class Body:
     def mass(self) -> float:
         """Total mass (kg)."""
         return float(self.masses.sum())
+
+    @property
+    def num_groups(self) -> int:
+        """Number of groups: one per particle (implicit) or the explicit ones."""
+        return self.n if self.groups is None else len(self.groups)
+
+    @property
+    def voxels(self):
+        """The voxel occupancy of a lattice-sampled mesh body (:class:`opsim.geometry.sampling.
+        Voxels`), else None."""
+        return getattr(self.sampling, "voxels", None)
 
     # --- construction -------------------------------------------------------------------
     @classmethod
@@ -165,6 +237,7 @@ class Body:
             if spacing is None:
                 raise ValueError("radii: give radii, or a spacing (spheres of radius spacing/2)")
             radii = np.full((n, 3), 0.5 * positive(spacing, "spacing"))
+        radius = None  # what the implicit groups are built from, when it is a radius
         if groups is None and edges is None:
             if group_radius is None:
                 if spacing is None:
@@ -186,6 +259,7 @@ class Body:
                         f"group_radius: {group_radius:g} leaves particle {i} "
                         f"at {pts[i].tolist()} without neighbours; increase it"
                     )
+            radius = group_radius
         return cls(
             positions=pts,
             masses=masses,
@@ -201,6 +275,7 @@ class Body:
             spacing=spacing,
             name=name,
             stiffness_k=stiffness_k,
+            group_radius=radius,
         )
 
     @classmethod
@@ -229,22 +304,29 @@ class Body:
         ``density * spacing**3``.
         """
         h = positive(spacing, "spacing")
+        # Counts and their product in Python ints: numpy's int64 product wraps (2**33 · 2**31
+        # is 0) and would slip past the size check.
         if counts is None:
-            size = np.asarray(size, float)
-            if size.shape != (3,) or np.any(~np.isfinite(size)) or np.any(size <= 0):
+            what = "spacing"
+            size = vector(size, "size", 3, allow_scalar=False)
+            if np.any(size <= 0):
                 raise ValueError(f"size: expected three positive lengths, got {size.tolist()}")
-            counts = np.maximum(1, np.rint(size / h)).astype(int)
-        counts = np.asarray(counts, int)
-        if counts.shape != (3,) or np.any(counts < 1):
-            raise ValueError(f"counts: expected three positive integers, got {counts.tolist()}")
-        total = int(np.prod(counts))
-        if total > 20_000_000:
+            q = [float(v) / h for v in size]
+            counts = [max(1, round(c)) if c <= MAX_PARTICLES else MAX_PARTICLES + 1 for c in q]
+        else:
+            what = "counts"
+            if np.ndim(counts) != 1 or len(counts) != 3:
+                raise ValueError(f"counts: expected three positive integers, got {counts!r}")
+            counts = [integer(c, "counts", lo=1) for c in counts]
+        total = math.prod(counts)
+        if total > MAX_PARTICLES:
             raise ValueError(
-                f"spacing: {total:,} particles (~{total * 600 / 2**30:.1f} GiB) is too many"
+                f"{what}: {total:,} particles (~{total * 600 / 2**30:.1f} GiB) is too many "
+                f"(at most {MAX_PARTICLES:,})"
             )
         ax = [np.arange(c) * h + 0.5 * h for c in counts]
         g = np.stack(np.meshgrid(*ax, indexing="ij"), axis=-1).reshape(-1, 3)
-        g = g + np.asarray(origin, float)
+        g = g + vector(origin, "origin", 3, allow_scalar=False)
         return cls.from_points(
             g,
             density=density,
@@ -276,8 +358,9 @@ class Body:
 
         Particles on a cubic lattice of ``spacing`` (or blue noise, ``sampling="blue-noise"``),
         masses ``density`` × their volume, ellipsoids fitted to the surface, implicit groups
-        of radius ``group_radius`` (default 1.75 × spacing). The checked surface, the sampling
-        and the voxel occupancy are kept in ``extra``. All options (``repair``, ``sampling``,
+        of radius ``group_radius`` (default 1.75 × spacing). The checked surface and the
+        sampling are kept in :attr:`mesh` and :attr:`sampling` (the voxel occupancy in
+        :attr:`voxels`). All options (``repair``, ``sampling``,
         ``neighbors``, ``k``, ``mode``, ``beta``, ``alpha``, ...):
         :func:`opsim.geometry.body_from_mesh`.
         """
@@ -306,10 +389,7 @@ class Body:
                 raise ValueError(f"pin: mask must have shape ({self.n},), got {w.shape}")
             mask = w
         else:
-            idx = w.astype(int).ravel()
-            if idx.size and (idx.min() < 0 or idx.max() >= self.n):
-                raise ValueError(f"pin: indices must lie in 0..{self.n - 1}")
-            mask[idx] = True
+            mask[_indices(w, "pin", self.n).ravel()] = True
         if not mask.any():
             raise ValueError("pin: selects no particle")
         self.pinned = self.pinned | mask
@@ -317,5 +397,39 @@ class Body:
 
     def translated(self, offset) -> Body:
         """Copy moved rigidly by ``offset``."""
-        off = np.asarray(offset, float).reshape(3)
+        off = vector(offset, "offset", 3, allow_scalar=False)
         return replace(self, positions=self.positions + off, pinned=self.pinned.copy())
+
+
+def _radii(r, n: int) -> np.ndarray:
+    """(n, 3) radii from a scalar, a (3,) row or an (n, 3) array."""
+    arr = real_array(r, "radii")
+    try:
+        arr = np.broadcast_to(arr, (n, 3))
+    except ValueError:
+        raise ValueError(
+            f"radii: expected a scalar, 3 values or shape ({n}, 3), got shape {arr.shape}"
+        ) from None
+    return points(arr, "radii", n)
+
+
+def _indices(a, name: str, n: int) -> np.ndarray:
+    """Particle indices in 0..n-1 as int64; fractional, boolean or non-numeric ones are refused
+    (a cast would truncate them silently)."""
+    try:
+        arr = np.asarray(a)
+    except ValueError as exc:
+        raise ValueError(f"{name}: cannot be read as indices ({exc})") from None
+    if arr.size == 0:
+        return arr.astype(np.int64)
+    if arr.dtype == bool or not (
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise ValueError(f"{name}: expected integer particle indices, got {arr.dtype} values")
+    if np.issubdtype(arr.dtype, np.floating) and not np.all(
+        np.isfinite(arr) & (arr == np.round(arr))
+    ):
+        raise ValueError(f"{name}: expected integer particle indices, got fractional values")
+    if arr.min() < 0 or arr.max() >= n:
+        raise ValueError(f"{name}: indices must lie in 0..{n - 1}")
+    return arr.astype(np.int64)

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _opsim
-from ._validate import points, vector
+from ._validate import points, real_array, vector
 
 _MODES = ("rigid", "linear", "quadratic")
 
@@ -28,7 +28,7 @@ def polar_rotation(A) -> np.ndarray:
     -------
     ndarray, same shape as ``A``.
     """
-    arr = np.asarray(A, dtype=np.float64)
+    arr = real_array(A, "A")
     if arr.shape == (3, 3):
         return _opsim.polar_rotation_batch(np.ascontiguousarray(arr[None]))[0]
     if arr.ndim == 3 and arr.shape[1:] == (3, 3):

@@ -17,8 +17,8 @@ surface (no seams).
 >>> from opsim.geometry import primitives
 >>> body = opsim.Body.from_mesh(primitives.sphere(0.2, subdivisions=2), spacing=0.1)
 >>> world = opsim.World(); h = world.add_body(body)
->>> skin = Skin.bind(body.extra["mesh"], world, handle=h)
->>> bool(np.allclose(skin.deform(world), body.extra["mesh"].vertices, atol=1e-12))
+>>> skin = Skin.bind(body.mesh, world, handle=h)
+>>> bool(np.allclose(skin.deform(world), body.mesh.vertices, atol=1e-12))
 True
 """
 

@@ -6,13 +6,37 @@ engine and ``docs/engine.md`` for the algorithm.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import _opsim
-from ._validate import points, positive, vector
+from ._validate import (
+    choice,
+    finite,
+    integer,
+    nonnegative,
+    points,
+    positive,
+    stiffness,
+    vector,
+)
 from .body import Body
+from .material import MaterialTerms
+
+#: Bounds the engine enforces, checked here first so that a huge value is a ValueError naming
+#: the argument (not an OverflowError, nor a pool of 2**63 threads).
+MAX_ITERATIONS = 1_000_000
+MAX_THREADS = 1024
+MAX_STATIC_ITERATIONS = 100 * MAX_ITERATIONS
+MAX_STEPS = 2**63 - 1
+MAX_ANDERSON_DEPTH = 64
+#: Names the engine accepts.
+SOLVERS = ("jacobi", "gauss-seidel", "gauss_seidel")
+INTEGRATORS = ("position-based", "position_based", "op", "physical")
+PHYSICAL_SOLVERS = ("direct", "jacobi", "gauss-seidel", "gauss_seidel")
+ACCELERATIONS = ("none", "chebyshev", "anderson")
 
 
 @dataclass(frozen=True)
@@ -38,11 +62,11 @@ class World:
     Parameters
     ----------
     dt : time step in s (> 0).
-    iterations : shape-matching rounds per step (>= 1).
+    iterations : shape-matching rounds per step (1 to 1e6).
     gravity : (3,) m/s².
     damping : velocity damping rate in 1/s (v ← v·(1 − damping·dt)).
     solver : "jacobi" (parallel) or "gauss-seidel" (serial).
-    threads : worker threads (0: all cores). Results do not depend on it.
+    threads : worker threads (0: all cores, at most 1024). Results do not depend on it.
     integrator : "position-based" (OP, stiffness α, the default) or "physical" (implicit Euler
         on the spring-frame energy, stiffness k per group in 1/s²; see :mod:`opsim.model` and
         ``docs/theory.md``). The physical integrator's steady state does not depend on
@@ -51,6 +75,10 @@ class World:
         "jacobi" or "gauss-seidel".
     acceleration : "none", "chebyshev" (with ``chebyshev_rho``) or "anderson" (with
         ``anderson_depth``) for the physical integrator.
+
+    Every call that fails raises ValueError naming the argument and leaves the world as it
+    was (:meth:`add_body` included: a body is checked, and what its material sets computed,
+    before the engine is touched).
     """
 
     def __init__(
@@ -69,58 +97,167 @@ class World:
         anderson_depth: int = 5,
     ):
         dt = positive(dt, "dt")
-        if int(iterations) != iterations or iterations < 1:
-            raise ValueError(f"iterations: must be an integer >= 1, got {iterations!r}")
+        iterations = integer(iterations, "iterations", lo=1, hi=MAX_ITERATIONS)
         g = vector(gravity, "gravity", 3, allow_scalar=False)
-        if int(threads) != threads or threads < 0:
-            raise ValueError(f"threads: must be an integer >= 0, got {threads!r}")
-        self._w = _opsim.World(dt, int(iterations), tuple(g), float(damping), solver, int(threads))
+        damping = nonnegative(damping, "damping")
+        solver = choice(solver, "solver", SOLVERS)
+        threads = integer(threads, "threads", lo=0, hi=MAX_THREADS)
+        integrator = choice(integrator, "integrator", INTEGRATORS)
+        physical_solver = choice(physical_solver, "physical_solver", PHYSICAL_SOLVERS)
+        accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
+        self._w = _opsim.World(dt, iterations, tuple(g), damping, solver, threads)
+        self._threads = threads
         self.bodies: list[BodyHandle] = []
-        self._material_terms: dict = {}  # opsim.Material's affine terms, by body index
+        self._material_terms: dict = {}  # affine terms of the material bodies, by body index
         self._w.integrator = integrator
         self._w.physical_solver = physical_solver
-        self.set_acceleration(
-            acceleration, chebyshev_rho=chebyshev_rho, anderson_depth=anderson_depth
-        )
+        self._w.set_acceleration(*accel)
+
+    def settings(self) -> dict:
+        """The solver settings as keyword arguments of :class:`World`: ``World(**w.settings())``
+        is a world stepped the same way (without bodies or planes)."""
+        name, rho, depth = self._w.acceleration
+        return {
+            "dt": self.dt,
+            "iterations": self.iterations,
+            "gravity": tuple(float(v) for v in self.gravity),
+            "damping": self.damping,
+            "solver": self.solver,
+            "threads": self._threads,
+            "integrator": self.integrator,
+            "physical_solver": self.physical_solver,
+            "acceleration": name,
+            "chebyshev_rho": rho if name == "chebyshev" else 0.95,
+            "anderson_depth": depth if name == "anderson" else 5,
+        }
 
     # --- scene --------------------------------------------------------------------------
     def add_body(self, body: Body) -> BodyHandle:
-        """Copy a body into the world; returns its handle."""
+        """Copy a body into the world; returns its handle.
+
+        Transactional: the body is checked again (:meth:`Body.validate`) and what its material
+        sets is computed (:meth:`opsim.Material.terms`) before the engine is touched, so an
+        error leaves the world exactly as it was."""
         if not isinstance(body, Body):
             raise ValueError(f"body: expected an opsim.Body, got {type(body).__name__}")
+        body.validate()
+        terms = body.material.terms(self, body) if body.material is not None else None
+        alpha, k = body.alpha, body.stiffness_k
+        if terms is not None and terms.alpha is not None:
+            alpha = np.full(body.n, terms.alpha)
+        if terms is not None and terms.stiffness is not None:
+            k = terms.stiffness
         pl = body.plasticity
-        start, count, gs, gc = self._w.add_body(
-            body.positions,
-            body.masses,
-            [bool(b) for b in body.pinned],
-            body.radii,
-            body.alpha,
-            bool(body.oriented),
-            body.mode,
-            float(body.beta),
-            body.orientations,
-            body.edges,
-            None if body.groups is None else [list(map(int, g)) for g in body.groups],
-            None if pl is None else (float(pl.yield_), float(pl.creep), float(pl.max)),
-        )
-        h = BodyHandle(len(self.bodies), start, count, gs, gc, body)
-        k = getattr(body, "stiffness_k", None)
-        if k is not None:
-            self._w.set_stiffness(gs, gc, np.atleast_1d(np.asarray(k, np.float64)))
-        self.bodies.append(h)
-        mat = body.extra.get("material") if body.extra else None
-        if mat is not None:  # opsim.Material: solver parameters from (E, nu, density)
-            mat.configure(self, h)
+        # The engine's add_body is one atomic call; material terms take more (snapshot).
+        with self._transaction(several=terms is not None and terms.affine is not None):
+            start, count, gs, gc = self._w.add_body(
+                body.positions,
+                body.masses,
+                [bool(b) for b in body.pinned],
+                body.radii,
+                alpha,
+                body.oriented,
+                body.mode,
+                body.beta,
+                body.orientations,
+                body.edges,
+                body.groups,
+                None if pl is None else (pl.yield_, pl.creep, pl.max),
+                stiffness=None if k is None else np.atleast_1d(np.asarray(k, np.float64)),
+            )
+            h = BodyHandle(len(self.bodies), start, count, gs, gc, body)
+            self.bodies.append(h)
+            if terms is not None and terms.affine is not None:
+                self._set_affine(h, terms)
         return h
+
+    def set_material_terms(self, body: BodyHandle | int, terms: MaterialTerms) -> None:
+        """Set what a material computed for one of this world's bodies
+        (:meth:`opsim.Material.terms`): α of its particles (position-based integrator), or k
+        of its groups, its affine terms and the acceleration (physical). The terms must be
+        for the world's integrator. On error nothing changes."""
+        h = self._handle(body)
+        if not isinstance(terms, MaterialTerms):
+            raise ValueError(
+                f"terms: expected opsim.material.MaterialTerms, got {type(terms).__name__}"
+            )
+        if choice(terms.integrator, "terms.integrator", INTEGRATORS) != self.integrator:
+            raise ValueError(
+                f"terms: computed for the {terms.integrator} integrator; the world runs "
+                f"{self.integrator}"
+            )
+        if terms.alpha is not None:
+            a = self.alpha
+            a[h.slice] = finite(terms.alpha, "terms.alpha")
+            self.alpha = a  # one engine call: atomic
+        if terms.stiffness is None and terms.affine is None:
+            return
+        k = None if terms.stiffness is None else stiffness(terms.stiffness, "terms.stiffness")
+        with self._transaction(several=True):
+            if terms.affine is not None:
+                self._set_affine(h, terms)  # the call most likely to refuse goes first
+            if k is not None:
+                self._w.set_stiffness(h.group_start, h.group_count, np.atleast_1d(k))
+
+    def _set_affine(self, h: BodyHandle, terms: MaterialTerms) -> None:
+        """Put the body's affine terms (its own group indices) in with those of the other
+        material bodies; the engine holds one list for the world."""
+        reg = dict(self._material_terms)
+        reg[h.index] = terms.affine
+        items = [(self.bodies[i].group_start, reg[i]) for i in sorted(reg)]
+        groups = [int(g0 + g) for g0, t in items for g in t["groups"]]
+        kinds = [s for _, t in items for s in t["kinds"]]
+        metrics = np.concatenate([t["metrics"] for _, t in items]).reshape(-1, 3, 3)
+        b = np.concatenate([t["b"] for _, t in items]).reshape(-1, 3)
+        self._w.set_affine_terms(
+            groups, kinds, np.ascontiguousarray(metrics, float), np.ascontiguousarray(b, float)
+        )
+        if terms.acceleration is not None and self.acceleration == "none":
+            self.set_acceleration(terms.acceleration)
+        self._material_terms = reg
+
+    @contextmanager
+    def _transaction(self, several: bool):
+        """Undo a change that takes ``several`` engine calls if one of them fails: the engine
+        state by its snapshot (where the extension has one; the inputs were checked before,
+        so a failure is not expected), the Python side by copies. A single engine call is
+        atomic and needs no snapshot (a snapshot copies the whole state)."""
+        take = getattr(self._w, "snapshot", None) if several else None
+        snap = take() if take is not None else None
+        bodies, terms = list(self.bodies), dict(self._material_terms)
+        try:
+            yield
+        except BaseException:
+            if snap is not None:
+                self._w.restore(snap)
+            self.bodies[:] = bodies
+            self._material_terms = terms
+            raise
+
+    def _handle(self, body) -> BodyHandle:
+        """The handle of one of this world's bodies, from a handle or an index."""
+        if isinstance(body, BodyHandle):
+            i = body.index
+            own = self.bodies[i] if 0 <= i < len(self.bodies) else None
+            span = (body.start, body.count, body.group_start, body.group_count)
+            if own is None or (own.start, own.count, own.group_start, own.group_count) != span:
+                raise ValueError("body: the handle is not one of this world's bodies")
+            return own
+        i = integer(body, "body", lo=0)
+        if i >= len(self.bodies):
+            raise ValueError(f"body: no body {i}; the world has {len(self.bodies)}")
+        return self.bodies[i]
 
     def add_plane(self, normal=(0.0, 0.0, 1.0), offset: float = 0.0, friction: float = 0.5):
         """Half-space normal·x ≥ offset (the ground by default) with friction μ."""
         n = vector(normal, "normal", 3, allow_scalar=False)
-        self._w.add_plane(tuple(n), float(offset), float(friction))
+        offset = finite(offset, "offset")
+        friction = nonnegative(friction, "friction")
+        self._w.add_plane(tuple(n), offset, friction)
 
     def add_ground(self, height: float = 0.0, friction: float = 0.5):
         """The plane z = height."""
-        self.add_plane((0.0, 0.0, 1.0), height, friction)
+        self.add_plane((0.0, 0.0, 1.0), finite(height, "height"), friction)
 
     @property
     def planes(self) -> list[tuple]:
@@ -130,25 +267,40 @@ class World:
     # --- stepping -----------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps."""
-        if int(n) != n or n < 0:
-            raise ValueError(f"n: must be an integer >= 0, got {n!r}")
-        self._w.step(int(n))
+        self._w.step(integer(n, "n", lo=0, hi=MAX_STEPS))
 
     # --- parameters ---------------------------------------------------------------------
     dt = property(lambda s: s._w.dt, lambda s, v: setattr(s._w, "dt", positive(v, "dt")))
     iterations = property(
-        lambda s: s._w.iterations, lambda s, v: setattr(s._w, "iterations", _int(v, "iterations"))
+        lambda s: s._w.iterations,
+        lambda s, v: setattr(s._w, "iterations", integer(v, "iterations", lo=1, hi=MAX_ITERATIONS)),
     )
     gravity = property(
         lambda s: np.array(s._w.gravity),
         lambda s, v: setattr(s._w, "gravity", tuple(vector(v, "gravity", 3, allow_scalar=False))),
     )
-    damping = property(lambda s: s._w.damping, lambda s, v: setattr(s._w, "damping", float(v)))
-    solver = property(lambda s: s._w.solver, lambda s, v: setattr(s._w, "solver", v))
+    damping = property(
+        lambda s: s._w.damping,
+        lambda s, v: setattr(s._w, "damping", nonnegative(v, "damping")),
+    )
+    solver = property(
+        lambda s: s._w.solver, lambda s, v: setattr(s._w, "solver", choice(v, "solver", SOLVERS))
+    )
+
+    @property
+    def threads(self) -> int:
+        """Worker threads for the parallel loops (0: all cores); assign to change them."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, n: int):
+        self.set_threads(n)
 
     def set_threads(self, n: int) -> None:
-        """Worker threads for the parallel loops (0: all cores)."""
-        self._w.set_threads(_int(n, "threads", lo=0))
+        """Worker threads for the parallel loops (0: all cores, at most 1024)."""
+        n = integer(n, "threads", lo=0, hi=MAX_THREADS)
+        self._w.set_threads(n)
+        self._threads = n
 
     @property
     def time(self) -> float:
@@ -167,6 +319,12 @@ class World:
     def num_memberships(self) -> int:
         """Total group memberships (Σ group sizes): the work of one shape-matching round."""
         return self._w.num_memberships
+
+    @property
+    def num_affine_terms(self) -> int:
+        """Affine terms of the physical solver (surface completion and volume terms that
+        materials set, :meth:`set_material_terms`)."""
+        return self._w.affine_term_count
 
     @property
     def num_lattice_bodies(self) -> int:
@@ -254,12 +412,14 @@ class World:
     # --- physical integrator (spring-frame energy, stiffness k) ---------------------------
     integrator = property(
         lambda s: s._w.integrator,
-        lambda s, v: setattr(s._w, "integrator", v),
+        lambda s, v: setattr(s._w, "integrator", choice(v, "integrator", INTEGRATORS)),
         doc='"position-based" (OP, stiffness α) or "physical" (stiffness k).',
     )
     physical_solver = property(
         lambda s: s._w.physical_solver,
-        lambda s, v: setattr(s._w, "physical_solver", v),
+        lambda s, v: setattr(
+            s._w, "physical_solver", choice(v, "physical_solver", PHYSICAL_SOLVERS)
+        ),
         doc='Global step of the physical integrator: "direct", "jacobi" or "gauss-seidel".',
     )
 
@@ -278,9 +438,7 @@ class World:
         """Acceleration of the physical integrator: "none", "chebyshev" (Wang 2015, with an
         estimate ``chebyshev_rho`` in (0, 1) of the plain iteration's spectral radius) or
         "anderson" (mixing of ``anderson_depth`` iterates, energy-safeguarded)."""
-        self._w.set_acceleration(
-            str(name), float(chebyshev_rho), _int(anderson_depth, "anderson_depth")
-        )
+        self._w.set_acceleration(*_acceleration(name, chebyshev_rho, anderson_depth))
 
     @property
     def stiffness(self) -> np.ndarray:
@@ -298,12 +456,10 @@ class World:
         if body is None:
             start, count = 0, self.num_groups
         else:
-            h = body if isinstance(body, BodyHandle) else self.bodies[int(body)]
+            h = self._handle(body)
             start, count = h.group_start, h.group_count
-        arr = np.atleast_1d(np.asarray(k, np.float64))
-        if arr.ndim != 1:
-            raise ValueError(f"k: expected a scalar or a 1-D array, got shape {arr.shape}")
-        self._w.set_stiffness(start, count, arr)
+        k = stiffness(k, "k", count)
+        self._w.set_stiffness(start, count, np.atleast_1d(k))
 
     def energy(self) -> float:
         """Spring-frame energy E(x) (J) of the current state: Σ_k (k_k/2) Σ_i m_i |x_i − g_ik|²
@@ -337,24 +493,19 @@ class World:
         (particle indices) records their mean position before and after every iteration.
         Raises ValueError for a body without pinned particles.
         """
-        it = _int(max_iterations, "max_iterations", lo=0)
-        tol = float(tol)
-        if not (np.isfinite(tol) and tol >= 0):
-            raise ValueError(f"tol: must be finite and >= 0, got {tol!r}")
+        it = integer(max_iterations, "max_iterations", lo=0, hi=MAX_STATIC_ITERATIONS)
+        tol = nonnegative(tol, "tol")
+        solver = choice(solver, "solver", PHYSICAL_SOLVERS)
+        accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
         pr = None
         if probe is not None:
-            pr = [int(i) for i in np.atleast_1d(np.asarray(probe, dtype=np.int64))]
-            if not pr or min(pr) < 0:
-                raise ValueError("probe: expected non-negative particle indices")
-        d = self._w.solve_static(
-            it,
-            tol,
-            solver,
-            acceleration,
-            float(chebyshev_rho),
-            _int(anderson_depth, "anderson_depth"),
-            pr,
-        )
+            pr = [
+                integer(i, "probe", lo=0, hi=self.num_particles - 1)
+                for i in np.atleast_1d(np.asarray(probe)).tolist()
+            ]
+            if not pr:
+                raise ValueError("probe: expected particle indices, got none")
+        d = self._w.solve_static(it, tol, solver, *accel, pr)
         return StaticResult(
             iterations=d["iterations"],
             residual=d["residual"],
@@ -380,7 +531,11 @@ class StaticResult:
     probe_history: np.ndarray | None = None
 
 
-def _int(v, name: str, lo: int = 1) -> int:
-    if int(v) != v or v < lo:
-        raise ValueError(f"{name}: must be an integer >= {lo}, got {v!r}")
-    return int(v)
+def _acceleration(name, chebyshev_rho, anderson_depth) -> tuple[str, float, int]:
+    """Checked arguments of the engine's set_acceleration."""
+    name = choice(name, "acceleration", ACCELERATIONS)
+    rho = finite(chebyshev_rho, "chebyshev_rho")
+    if name == "chebyshev" and not 0.0 < rho < 1.0:
+        raise ValueError(f"chebyshev_rho: must lie in (0, 1), got {chebyshev_rho!r}")
+    depth = integer(anderson_depth, "anderson_depth", lo=1, hi=MAX_ANDERSON_DEPTH)
+    return name, rho, depth

@@ -1,7 +1,7 @@
 """The FEM side of the calibration: the specimen's continuum solid on :mod:`opsim.fem`.
 
 Every quantity is measured with the estimator the particle side uses
-(:mod:`opsim.calibration.measure`), applied to the FEM displacement *probed at the particles'
+(:mod:`opsim.calibration.specimen`), applied to the FEM displacement *probed at the particles'
 rest positions* (skfem's ``Basis.probes``), so that both sides are read at the same points:
 
 * ``gravity_deflection``: −mean u_z of the tip layer under gravity ``g`` (m);
@@ -22,13 +22,9 @@ import time
 
 import numpy as np
 
-from .measure import lateral_strains, tip_rotation
-from .specimen import Specimen
+from .specimen import ALL, LOADS, Specimen, lateral_strains, tip_rotation
 
-__all__ = ["LOADS", "fem_resolution", "fem_measurements"]
-
-#: Load sizes per unit (E = 1 Pa is not needed: linear results are rescaled by these).
-LOADS = {"g": 1e-3, "force_per_E": 1e-9, "torque_per_E": 1e-11, "strain": 1e-4}
+__all__ = ["ALL", "LOADS", "fem_resolution", "fem_measurements"]
 
 
 def fem_resolution(spec: Specimen, resolution: int | None = None) -> int:
@@ -100,9 +96,6 @@ def _compute(spec: Specimen, E: float, nu: float, density: float, resolution: in
         out["dofs"]["stretch"] = r.dofs
         out["seconds"]["stretch"] = time.perf_counter() - t0
     return out
-
-
-ALL = ("gravity_deflection", "tip_deflection", "twist_rotation", "E_eff", "nu_eff", "frequency_hz")
 
 
 def fem_measurements(

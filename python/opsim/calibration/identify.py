@@ -1,8 +1,8 @@
 """Identification: the correction factors (c_μ, c_λ) that make OP reproduce FEM.
 
-The material map of :mod:`.material` sets k = c_μ · 2μ/(J n_p) and the volume stiffness
-c_λ · λ (with the surface completion of :mod:`.formulation`). For a target (E, ν, ρ) on a
-specimen, :func:`identify` finds (c_μ, c_λ) by least squares over the chosen measurements,
+The material map of :mod:`opsim.material` sets k = c_μ · 2μ/(J n_p) and the volume stiffness
+c_λ · λ (with the surface completion of :mod:`opsim.material.formulation`). For a target
+(E, ν, ρ) on a specimen, :func:`identify` finds (c_μ, c_λ) by least squares over the chosen measurements,
 
     r_j(c) = log(m_j^OP(c) / m_j^FEM)        (deflections, rotations, moduli, frequencies)
     r_ν(c) = ν_eff^OP(c) − ν_eff^FEM,
@@ -93,7 +93,7 @@ def identify(
     """Identify (c_μ, c_λ) for ``spec`` and the target material against FEM (or against the
     measurements ``reference`` given: e.g. a synthetic target with a known answer).
     With ν = 0 only c_μ is identified (λ = 0)."""
-    from .material import Material
+    from ..material import Material
 
     Material(E, nu, density)  # validates the constants
     names = tuple(measurements)

@@ -12,7 +12,15 @@ plane (``THEORY.md`` §6: taking the outer particle centres as the solid's faces
   both faces (``ends="clamped"``).
 
 All comparisons probe the FEM displacement at the particles' rest positions and apply the same
-estimator to both sides (:mod:`opsim.calibration.measure`).
+estimator to both sides; this module holds what the two sides share: the specimen, the load
+sizes (:data:`LOADS`), the measurement names (:data:`ALL`) and the estimators
+
+* tip deflection: −mean u_z over the tip layer;
+* twist: least-squares rotation of the tip layer about the x axis through its centroid
+  (:func:`tip_rotation`);
+* stretch: axial strain and lateral strains as least-squares slopes of u_x(x), u_y(y), u_z(z)
+  over the particles of the middle half (:func:`lateral_strains`); effective
+  ν = −(ε_y + ε_z) / (2 ε_x) (:func:`effective_poisson`).
 """
 
 from __future__ import annotations
@@ -22,12 +30,24 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .formulation import stencil_size
+from ..material.formulation import MIN_ACROSS, stencil_size
 
-__all__ = ["Specimen", "check_resolution", "MIN_ACROSS"]
+__all__ = [
+    "ALL",
+    "LOADS",
+    "MIN_ACROSS",
+    "Specimen",
+    "check_resolution",
+    "effective_poisson",
+    "lateral_strains",
+    "tip_rotation",
+]
 
-#: Fewest particles across the thinnest side for which the calibration is defined.
-MIN_ACROSS = 3
+#: Load sizes per unit (E = 1 Pa is not needed: linear results are rescaled by these).
+LOADS = {"g": 1e-3, "force_per_E": 1e-9, "torque_per_E": 1e-11, "strain": 1e-4}
+
+#: Every measurement, by the name both sides report it under.
+ALL = ("gravity_deflection", "tip_deflection", "twist_rotation", "E_eff", "nu_eff", "frequency_hz")
 
 
 def check_resolution(counts, group_radius: float, spacing: float) -> None:
@@ -132,3 +152,41 @@ class Specimen:
         d = asdict(self)
         d["counts"] = list(self.counts)
         return d
+
+
+# ------------------------------------------------------------------ estimators
+def lateral_strains(x, u, window=(0.25, 0.75)):
+    """(ε_x, ε_y, ε_z): least-squares slopes of u_x(x), u_y(y), u_z(z) over the points whose
+    x lies in the middle ``window`` fraction of the x extent."""
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    lo, hi = x[:, 0].min(), x[:, 0].max()
+    L = hi - lo
+    sel = (x[:, 0] >= lo + window[0] * L - 1e-12) & (x[:, 0] <= lo + window[1] * L + 1e-12)
+    if sel.sum() < 4:
+        raise ValueError("stretch: fewer than 4 points in the measuring window")
+    out = []
+    for a in range(3):
+        xa = x[sel, a]
+        if np.ptp(xa) == 0:
+            raise ValueError(f"stretch: the points have no extent along axis {a}")
+        out.append(float(np.polyfit(xa, u[sel, a], 1)[0]))
+    return tuple(out)
+
+
+def effective_poisson(x, u, window=(0.25, 0.75)) -> float:
+    """−(ε_y + ε_z)/(2 ε_x) from :func:`lateral_strains` (exact for an affine stretch)."""
+    ex, ey, ez = lateral_strains(x, u, window)
+    if ex == 0:
+        raise ValueError("stretch: zero axial strain")
+    return -(ey + ez) / (2 * ex)
+
+
+def tip_rotation(x, u) -> float:
+    """Least-squares rotation (rad) about the x axis through the points' centroid."""
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    c = x.mean(axis=0)
+    y, z = x[:, 1] - c[1], x[:, 2] - c[2]
+    uy, uz = u[:, 1] - u[:, 1].mean(), u[:, 2] - u[:, 2].mean()
+    return float(np.sum(y * uz - z * uy) / np.sum(y * y + z * z))

@@ -51,7 +51,7 @@ def evaluate_case(case: dict, cache_dir=None) -> dict:
     ``density`` and the specimen (:func:`specimen_for`); optional ``surface``,
     ``which`` (measurement names), ``fem_resolution`` and ``corrections`` ([c_μ, c_λ]
     instead of the identified table)."""
-    from .material import Material
+    from ..material import Material
 
     spec = specimen_for(case)
     E, nu, rho = float(case["E"]), float(case.get("nu", 0.0)), float(case.get("density", 1000))
@@ -105,7 +105,7 @@ def identify_case(case: dict, cache_dir=None) -> dict:
         fem_resolution=case.get("fem_resolution"),
         cache_dir=cache_dir,
     )
-    from .formulation import resolve_surface
+    from ..material.formulation import resolve_surface
 
     out = r.to_dict()
     out.update(

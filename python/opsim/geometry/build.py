@@ -82,8 +82,8 @@ def body_from_mesh(
     mode, beta, alpha, plasticity : solver settings, as in :meth:`opsim.Body.from_points`.
     max_particles : refuse more particles than this (default: what half the memory holds).
 
-    The body's ``extra`` holds ``"mesh"`` (the checked surface, for skinning), ``"sampling"``
-    and ``"voxels"`` (:class:`~opsim.geometry.sampling.Voxels`, lattice only).
+    The body's ``mesh`` is the checked surface (for skinning), ``sampling`` the sampling and
+    ``voxels`` its :class:`~opsim.geometry.sampling.Voxels` (lattice only).
     """
     from ..body import Body
 
@@ -133,8 +133,10 @@ def body_from_mesh(
         plasticity=plasticity,
         spacing=h,
         name=name or "body",
+        group_radius=gr if neighbors == "radius" else None,
+        mesh=m,
+        sampling=s,
     )
-    body.extra.update(mesh=m, sampling=s, voxels=s.voxels, density=float(density))
     return body
 
 
@@ -155,7 +157,7 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def transformed(body, rotation=None, translation=(0.0, 0.0, 0.0)):
     """Copy of ``body`` moved rigidly: x ← R x + t, orientations ← R q, and the same for its
-    surface mesh in ``extra["mesh"]``. ``rotation`` is a 3×3 matrix or None."""
+    surface mesh ``body.mesh``. ``rotation`` is a 3×3 matrix or None."""
     from dataclasses import replace
 
     from scipy.spatial.transform import Rotation
@@ -169,17 +171,16 @@ def transformed(body, rotation=None, translation=(0.0, 0.0, 0.0)):
         else np.tile([0.0, 0.0, 0.0, 1.0], (body.n, 1))
     )
     q = _quat_mul(qr, q0)
-    extra = dict(body.extra)
-    if "mesh" in extra and extra["mesh"] is not None:
-        mm = extra["mesh"].copy()
+    mm = body.mesh
+    if mm is not None:
+        mm = mm.copy()
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
         mm.apply_transform(T)
-        extra["mesh"] = mm
     return replace(
         body,
         positions=body.positions @ R.T + t,
         orientations=q,
         pinned=body.pinned.copy(),
-        extra=extra,
+        mesh=mm,
     )

@@ -17,7 +17,7 @@ Stiffness comes from α (plain OP, ``stiffness_from = "alpha"``) or from a mater
 :class:`opsim.Material`). In material mode every body that the calibration covers (a cubic
 lattice with a spacing, implicit groups, at least 3 particles across; oriented lattice bodies are
 rebuilt as point particles unless ``point_particles`` is off) gets its stiffness from E for the
-world's current dt and iterations (:func:`opsim.calibration.plain_op.alpha_for`); the others keep
+world's current dt and iterations (:func:`opsim.material.plain_op.alpha_for`); the others keep
 α. An E that plain OP cannot reach (α > 1) is reported and the body keeps its last parameters.
 
 A renderer is any object with the methods ``on_scene(sim)`` (a new world was built),
@@ -42,9 +42,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..calibration.material import Material
-from ..calibration.plain_op import effective_modulus
-from ..calibration.specimen import MIN_ACROSS
+from ..material import MIN_ACROSS, Material, lattice_across
+from ..material.plain_op import effective_modulus
 from ..world import World
 from . import scenes
 from .geometry import energies
@@ -297,8 +296,7 @@ class Simulation:
         for b, orig in enumerate(self._originals):
             body = replace(orig, beta=self.params["beta"], mode=self.params["mode"])
             if self.takes_material(b):
-                extra = {**orig.extra, "group_radius": self._support[b]["group_radius"]}
-                body = replace(body, oriented=False, extra=extra)
+                body = replace(body, oriented=False, group_radius=self._support[b]["group_radius"])
             out.append(body)
         return out
 
@@ -340,11 +338,9 @@ class Simulation:
                 continue
             s = self._support[b]
             mat = Material(E=E, nu=nu if physical else 0.0, density=s["density"])
-            alpha = w.alpha
             try:
-                s["info"] = mat.configure(w, h)
+                s["info"] = mat.configure(w, h)  # on error the body keeps what it had
             except ValueError as exc:
-                w.alpha = alpha  # nothing half-set
                 s["error"] = str(exc)
                 continue
             s.update(error=None, E_set=E, nu_set=nu if physical else 0.0)
@@ -418,17 +414,12 @@ class Simulation:
         """Rebuild the world from ``bodies`` (the same particles and groups as now) and copy
         the current state into it (plastic changes to the rest shape, if any, start over)."""
         old = self.world
-        new = World(
-            dt=old.dt,
-            iterations=old.iterations,
-            gravity=old.gravity,
-            damping=old.damping,
-            solver=old.solver,
-        )
+        new = World(**old.settings())
         handles = [new.add_body(body) for body in bodies]
         for normal, offset, friction in old.planes:
             new.add_plane(normal, offset, friction)
-        _copy_integrator(old, new)
+        if new.num_groups == old.num_groups:
+            new.stiffness = old.stiffness
         new.positions = old.positions
         new.velocities = old.velocities
         new.orientations = old.orientations
@@ -736,8 +727,7 @@ def material_support(body) -> dict:
     out = {"reason": None, "oriented": bool(body.oriented), "spacing": body.spacing}
     out.update(group_radius=None, across=None, density=None, error=None, E_set=None)
     h = body.spacing
-    sampling = body.extra.get("sampling") if body.extra else None
-    method = getattr(sampling, "method", sampling)
+    method = getattr(body.sampling, "method", None)
     if body.groups is not None:
         out["reason"] = "explicit groups (the calibration needs implicit ones)"
     elif h is None or not h > 0:
@@ -749,7 +739,7 @@ def material_support(body) -> dict:
     if out["reason"] is not None:
         return out
     x = np.asarray(body.positions, float)
-    across = float(np.min(x.max(axis=0) - x.min(axis=0)) / h + 1.0)  # as opsim.Material counts
+    across = lattice_across(x, h)  # as opsim.Material counts
     if across < MIN_ACROSS:
         out["reason"] = (
             f"{across:.0f} particle(s) through its thinnest side (the calibration needs "
@@ -765,15 +755,3 @@ def material_support(body) -> dict:
         density=float(np.median(m[m > 0])) / h**3,
     )
     return out
-
-
-def _copy_integrator(old: World, new: World) -> None:
-    """Carry the integrator settings of ``old`` over to ``new`` (where the engine has them)."""
-    for attr in ("integrator", "physical_solver"):
-        if hasattr(old, attr):
-            setattr(new, attr, getattr(old, attr))
-    accel = getattr(old._w, "acceleration", None)
-    if isinstance(accel, tuple) and len(accel) == 3 and accel[0] != "none":
-        new.set_acceleration(accel[0], chebyshev_rho=accel[1], anderson_depth=accel[2])
-    if hasattr(old, "stiffness") and old.num_groups == new.num_groups:
-        new.stiffness = old.stiffness

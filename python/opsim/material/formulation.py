@@ -40,7 +40,7 @@ fit (:func:`centroid_fit_weights`). Two choices of R, both measured against FEM
   R = argmax tr(Rᵀ F N). For the rank-deficient normal part this restores the normal stretch
   but not the shear, so a uniform strain is short of the continuum energy near the surface
   (0.92–0.95 of it on small boxes), yet the bar's bending (+3.9 %), torsion (−4.5 %) and
-  stretch (+1.1 %) all land within 5 % of FEM, and the identification (:mod:`.identify`)
+  stretch (+1.1 %) all land within 5 % of FEM, and the identification (:mod:`opsim.calibration.identify`)
   removes the bending part.
 
 7-member groups default to no completion (``"auto"`` → ``"none"``).
@@ -72,7 +72,9 @@ import numpy as np
 
 __all__ = [
     "SURFACE_MODES",
+    "MIN_ACROSS",
     "GroupGeometry",
+    "lattice_across",
     "interior_moment",
     "stencil_size",
     "group_geometry",
@@ -84,6 +86,8 @@ __all__ = [
 ]
 
 SURFACE_MODES = ("auto", "none", "tangential", "full", "frame")
+#: Fewest particles across the thinnest side for which the calibration is defined.
+MIN_ACROSS = 3
 #: A direction of Q_k is tangential when the group kept at least this fraction of J there.
 TANGENTIAL_FRACTION = 1.0 / 3.0
 
@@ -95,6 +99,18 @@ def stencil_offsets(group_radius: float, spacing: float) -> np.ndarray:
     ax = np.arange(-m, m + 1)
     d = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
     return d[np.sum(d * d, axis=1) <= r * r * (1 + 1e-12)]
+
+
+def lattice_across(positions: np.ndarray, spacing: float) -> float:
+    """Particles through the thinnest side of a lattice body: extent / spacing + 1, rounded to
+    the nearest integer when within 1e-6 of one. The extent of a translated body differs from
+    the untranslated one by rounding (2.9999999999999996 h instead of 3 h), so neither a floor
+    nor a strict comparison may see it; a body whose extent is not a whole number of spacings
+    keeps its fractional count."""
+    x = np.asarray(positions, float)
+    a = float(np.min(x.max(axis=0) - x.min(axis=0)) / spacing + 1.0)
+    r = round(a)
+    return float(r) if abs(a - r) <= 1e-6 * max(a, 1.0) else a
 
 
 def stencil_size(group_radius: float, spacing: float) -> int:
@@ -122,39 +138,34 @@ def spring_stiffness(mu: float, spacing: float, group_radius: float, density: fl
 
 @dataclass
 class GroupGeometry:
-    """Rest geometry of every group of one body (world indices)."""
+    """Rest geometry of every group of one body, in the body's own indices (particle 0 is the
+    body's first particle, group 0 its first group)."""
 
     offsets: np.ndarray  # (G+1,) into members
     members: np.ndarray  # (M,) particle indices
     centre: np.ndarray  # (G,) centre particle of each group
     Q: np.ndarray  # (G, 3, 3) second moment about the centroid (kg m²)
-    masses: np.ndarray  # (N,) shape-matching weights of the world
+    masses: np.ndarray  # (N,) shape-matching weights
     rest: np.ndarray  # (N, 3) rest positions
-    group_start: int = 0  # world index of the body's first group
 
 
-def group_geometry(world, handle) -> GroupGeometry:
-    """Group structure and rest moments of the body ``handle`` in ``world``."""
-    off, mem = world.group_structure()
-    off = np.asarray(off, np.int64)
-    mem = np.asarray(mem, np.int64)
-    g0, gc = handle.group_start, handle.group_count
-    sub_off = off[g0 : g0 + gc + 1]
-    members = mem[sub_off[0] : sub_off[-1]]
-    sub_off = sub_off - sub_off[0]
-    x = np.asarray(world.rest_positions, float)
-    m = np.asarray(world.masses, float)
+def group_geometry(offsets, members, rest, masses) -> GroupGeometry:
+    """Rest moments of the implicit groups of one body (group i centred on particle i) from the
+    engine's group structure (``offsets``, ``members``), rest positions and shape-matching
+    weights, all in the body's own indices."""
+    off = np.asarray(offsets, np.int64)
+    mem = np.asarray(members, np.int64)
+    x = np.asarray(rest, float)
+    m = np.asarray(masses, float)
+    gc = len(off) - 1
     Q = np.zeros((gc, 3, 3))
     for k in range(gc):
-        idx = members[sub_off[k] : sub_off[k + 1]]
+        idx = mem[off[k] : off[k + 1]]
         mm = m[idx]
         c = mm @ x[idx] / mm.sum()
         q = x[idx] - c
         Q[k] = (mm[:, None] * q).T @ q
-    centre = handle.start + np.arange(gc)
-    if handle.body.groups is not None:
-        raise ValueError("calibration: explicit groups are not supported (use implicit groups)")
-    return GroupGeometry(sub_off, members, centre, Q, m, x, int(g0))
+    return GroupGeometry(off, mem, np.arange(gc), Q, m, x)
 
 
 def centroid_fit_weights(q: np.ndarray, m: np.ndarray) -> np.ndarray | None:
@@ -225,7 +236,8 @@ def affine_terms(
     density: float,
     surface: str = "full",
 ) -> dict:
-    """Affine terms (arrays for ``World._w.set_affine_terms``) of one body.
+    """Affine terms of one body, its own group indices (:meth:`opsim.World.set_material_terms`
+    puts them in place).
 
     ``k`` (G,) spring stiffness per group (1/s²), ``J`` the interior moment (kg m²), ``lam``
     the volume stiffness λ (Pa), ``surface`` "none", "tangential" or "full". Returns a dict
@@ -253,7 +265,7 @@ def affine_terms(
         if bc is None or bt is None:
             flat += 1
             continue
-        gid = int(geom.group_start + g)
+        gid = int(g)
         if need_surface:
             lq, V = np.linalg.eigh(geom.Q[g])
             tang = lq >= TANGENTIAL_FRACTION * J

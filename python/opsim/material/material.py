@@ -1,0 +1,394 @@
+"""``opsim.Material``: an isotropic elastic material (E, ν, ρ) and the solver parameters it
+gives a body.
+
+>>> import opsim
+>>> steel_foam = opsim.Material(E=2e5, nu=0.25, density=300.0)
+>>> world = opsim.World(integrator="physical", dt=1 / 240)
+>>> body = steel_foam.body_box(counts=(12, 4, 4), spacing=0.01).pin(lambda p: p[:, 0] < 0.01)
+>>> handle = world.add_body(body)          # stiffness and volume terms set from the material
+>>> round(float(world.stiffness[0]))        # k (1/s²) of every 19-member group, c_μ included
+513685
+
+What the material sets on a body (:meth:`Material.terms`; :mod:`.formulation` derives it):
+
+* physical integrator: the spring stiffness k of every group from the shear modulus,
+  k = c_μ · 2 μ / (J n_p), the surface completion of truncated groups, and for ν > 0 the
+  volume term with λ (× c_λ); c_μ, c_λ are the identified correction factors
+  (:data:`CORRECTIONS`, measured against FEM by ``opsim calibrate``; 1 = pure homogenisation);
+* position-based (plain OP) integrator: the stiffness α of every particle from the plain-OP map
+  E ≈ (n α / (N_g Δt²)) J n_p (:func:`opsim.material.plain_op.alpha_for`), valid where
+  α ≤ 1 (ν is 0 in plain OP).
+
+The FEM reference (:mod:`opsim.fem`) takes the same class: E, ν, the density and the Lamé
+parameters (:func:`opsim.material.formulation.lame`, the one place the formula is written).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .._validate import finite
+from . import formulation as fm
+from .plain_op import alpha_for
+
+__all__ = [
+    "CORRECTIONS",
+    "Material",
+    "MaterialTerms",
+    "PhysicalParameters",
+    "correction_for",
+    "validate_elastic_constants",
+]
+
+_DATA = Path(__file__).with_name("corrections.json")
+#: Group radius (in spacings) of bodies built by :meth:`Material.body_box`: 19-member groups.
+DEFAULT_RADIUS = 1.5
+
+
+def _load_corrections() -> dict:
+    try:
+        return json.loads(_DATA.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+#: Identified correction factors by stencil size and surface mode, written by the calibration
+#: study (``opsim calibrate --identify``, ``docs/calibration.md``) into ``corrections.json``
+#: next to this module:
+#: {"27/full": [{"across": 4, "nu": 0.25, "c_mu": ..., "c_lam": ...}, ...], ...}.
+CORRECTIONS = _load_corrections()
+
+
+def correction_for(members: int, surface: str, across: float | None, nu: float) -> tuple:
+    """(c_μ, c_λ) for a stencil of ``members`` and a body ``across`` particles thick: linear
+    in ν between the identified Poisson ratios, then linear in 1/across² between the
+    identified resolutions (clamped at the ends); (1, 1) where nothing was identified."""
+    rows = CORRECTIONS.get(f"{members}/{surface}") or []
+    if not rows or across is None:
+        return 1.0, 1.0
+    by_across: dict = {}
+    for r in rows:
+        by_across.setdefault(float(r["across"]), []).append(r)
+    pts = []
+    for a, rs in sorted(by_across.items()):
+        rs = sorted(rs, key=lambda r: r["nu"])
+        nus = np.array([r["nu"] for r in rs], float)
+        cm = float(np.interp(nu, nus, [r["c_mu"] for r in rs]))
+        lam_rows = [r for r in rs if r["nu"] > 0]
+        cl = (
+            float(np.interp(nu, [r["nu"] for r in lam_rows], [r["c_lam"] for r in lam_rows]))
+            if lam_rows and nu > 0
+            else 1.0
+        )
+        pts.append((1.0 / a**2, cm, cl))
+    pts.sort()
+    xs = np.array([p[0] for p in pts])
+    x = 1.0 / max(float(across), 1.0) ** 2
+    return (
+        float(np.interp(x, xs, [p[1] for p in pts])),
+        float(np.interp(x, xs, [p[2] for p in pts])),
+    )
+
+
+@dataclass(frozen=True)
+class PhysicalParameters:
+    """Solver parameters of one body (physical integrator)."""
+
+    k: float  # spring stiffness of an interior group (1/s²), correction included
+    lam: float  # volume stiffness λ (Pa), correction included
+    surface: str  # "none", "tangential", "full" or "frame"
+    J: float  # interior second moment (kg m²)
+    members: int
+    across: float | None
+    c_mu: float
+    c_lam: float
+    affine_terms: int = 0
+    flat_groups: int = 0
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def validate_elastic_constants(E, nu, density=0.0) -> tuple[float, float, float]:
+    """(E, ν, ρ) as floats; ValueError, naming the constant and its admissible range, unless
+    they describe a stable isotropic solid: E > 0 (Pa), −1 < ν < 1/2 (a positive bulk modulus
+    K = E / (3(1 − 2ν)) and shear modulus; 1/2 is the incompressible limit, which a
+    pure-displacement formulation cannot represent), density ≥ 0 (kg/m³; 0: no inertia)."""
+    E, nu, density = finite(E, "E"), finite(nu, "nu"), finite(density, "density")
+    if E <= 0:
+        raise ValueError(f"E: Young's modulus must be > 0 Pa, got {E!r}")
+    if not -1.0 < nu < 0.5:
+        raise ValueError(
+            f"nu: Poisson's ratio must lie in (-1, 0.5) for a stable isotropic solid "
+            f"(0.5 is incompressible), got {nu!r}"
+        )
+    if density < 0:
+        raise ValueError(f"density: must be >= 0 kg/m³, got {density!r}")
+    return E, nu, density
+
+
+@dataclass(frozen=True)
+class MaterialTerms:
+    """What a material sets on one body, computed before anything is set
+    (:meth:`Material.terms`) and set by :meth:`opsim.World.add_body` or
+    :meth:`opsim.World.set_material_terms`."""
+
+    integrator: str  # the world integrator they were computed for
+    alpha: float | None = None  # position-based: α of every particle of the body
+    stiffness: float | None = None  # physical: k of every group of the body (1/s²)
+    affine: dict | None = None  # physical: affine terms, the body's own group indices
+    acceleration: str | None = None  # for the world, where it has none
+    info: dict = field(default_factory=dict)  # what was computed (for reports)
+
+
+@dataclass(frozen=True)
+class Material:
+    """An isotropic linear-elastic material: Young's modulus ``E`` (Pa, > 0), Poisson's ratio
+    ``nu`` (−1 < ν < 0.5) and ``density`` (kg/m³, ≥ 0; a body needs > 0, the FEM reference
+    takes 0 for no inertia).
+
+    ``surface`` chooses the surface completion ("auto", "none", "tangential", "full",
+    "frame"; see :mod:`opsim.material.formulation`);
+    ``corrections`` overrides the identified (c_μ, c_λ) with a pair of numbers.
+    """
+
+    E: float
+    nu: float = 0.0
+    density: float = 1000.0
+    surface: str = "auto"
+    corrections: tuple | None = field(default=None)
+
+    def __post_init__(self):
+        E, nu, density = validate_elastic_constants(self.E, self.nu, self.density)
+        if self.surface not in fm.SURFACE_MODES:
+            raise ValueError(f"surface: expected one of {fm.SURFACE_MODES}, got {self.surface!r}")
+        if self.corrections is not None:
+            try:
+                c = tuple(float(v) for v in self.corrections)
+            except (TypeError, ValueError):
+                c = ()
+            if len(c) != 2 or not all(math.isfinite(v) and v > 0 for v in c):
+                raise ValueError(
+                    f"corrections: expected two positive factors, got {self.corrections!r}"
+                )
+            object.__setattr__(self, "corrections", c)
+        object.__setattr__(self, "E", E)
+        object.__setattr__(self, "nu", nu)
+        object.__setattr__(self, "density", density)
+
+    # --- constants ----------------------------------------------------------------------
+    @property
+    def lame(self) -> tuple[float, float]:
+        """The Lamé parameters (λ, μ) in Pa."""
+        return fm.lame(self.E, self.nu)
+
+    @property
+    def lam(self) -> float:
+        """First Lamé parameter λ (Pa)."""
+        return self.lame[0]
+
+    @property
+    def mu(self) -> float:
+        """Shear modulus μ = G = E / (2(1 + ν)) (Pa)."""
+        return self.lame[1]
+
+    @property
+    def shear_modulus(self) -> float:
+        """Shear modulus G = μ (Pa)."""
+        return self.mu
+
+    @property
+    def bulk_modulus(self) -> float:
+        """Bulk modulus K = E / (3(1 − 2ν)) (Pa)."""
+        return self.E / (3.0 * (1.0 - 2.0 * self.nu))
+
+    def to_dict(self) -> dict:
+        return {"E": self.E, "nu": self.nu, "density": self.density, "surface": self.surface}
+
+    # --- parameters ---------------------------------------------------------------------
+    def physical_parameters(
+        self, spacing: float, group_radius: float | None = None, across: float | None = None
+    ) -> PhysicalParameters:
+        """Parameters of a cubic-lattice body of ``spacing`` (m), groups of ``group_radius``
+        (default :data:`DEFAULT_RADIUS` × spacing) and ``across`` particles through its
+        thinnest part (for the correction factors; None: none applied)."""
+        h = float(spacing)
+        if not (math.isfinite(h) and h > 0):
+            raise ValueError(f"spacing: must be a positive length in m, got {spacing!r}")
+        r = DEFAULT_RADIUS * h if group_radius is None else float(group_radius)
+        r = max(r, h * (1 + 1e-6))
+        self._check_density()
+        if self.nu < 0:
+            raise ValueError(
+                f"nu: {self.nu} < 0 needs a negative volume stiffness, which the physical "
+                "solver cannot represent (springs alone give nu = 0); use nu >= 0"
+            )
+        if across is not None and across < fm.MIN_ACROSS:
+            raise ValueError(
+                f"resolution: {across:g} particles across is too coarse to calibrate "
+                f"(need >= {fm.MIN_ACROSS})"
+            )
+        members = fm.stencil_size(r, h)
+        surface = fm.resolve_surface(self.surface, r, h)
+        lam, mu = self.lame
+        if self.corrections is not None:
+            c_mu, c_lam = self.corrections
+        else:
+            c_mu, c_lam = correction_for(members, surface, across, self.nu)
+        k = c_mu * fm.spring_stiffness(mu, h, r, self.density)
+        J = fm.interior_moment(r, h, self.density * h**3)
+        return PhysicalParameters(k, c_lam * lam, surface, J, members, across, c_mu, c_lam)
+
+    def _check_density(self) -> None:
+        if self.density <= 0:
+            raise ValueError(
+                f"density: a body needs a density > 0 kg/m³ (0 is for the FEM reference's "
+                f"static analyses), got {self.density!r}"
+            )
+
+    # --- bodies -------------------------------------------------------------------------
+    def body_box(
+        self,
+        size=(1.0, 1.0, 1.0),
+        *,
+        spacing: float = 0.1,
+        counts=None,
+        origin=(0.0, 0.0, 0.0),
+        group_radius: float | None = None,
+        **options,
+    ):
+        """:meth:`opsim.Body.box` with this material's density, point particles
+        (``oriented=False``: the calibration is for them), groups of radius 1.5 × spacing
+        (19 members: the stencil that matched FEM best, within 4.4 % in every measurement on
+        held-out bars; ``docs/calibration.md``) unless ``group_radius`` is given, and the
+        material attached, so that :meth:`opsim.World.add_body` sets its terms
+        (:meth:`terms`)."""
+        from ..body import Body
+
+        self._check_density()
+        options.setdefault("oriented", False)
+        if group_radius is None:
+            group_radius = DEFAULT_RADIUS * float(spacing)
+        body = Body.box(
+            size,
+            spacing=spacing,
+            counts=counts,
+            origin=origin,
+            density=self.density,
+            group_radius=group_radius,
+            **options,
+        )
+        return self.attach(body, group_radius=group_radius)
+
+    def attach(self, body, group_radius: float | None = None):
+        """Attach this material to ``body`` (returns it; ``group_radius``, when given, is the
+        radius its implicit groups were built with); the world sets its terms on add."""
+        body.material = self
+        if group_radius is not None:
+            body.group_radius = float(group_radius)
+        body.validate()
+        return body
+
+    def terms(self, world, body) -> MaterialTerms:
+        """What this material sets on ``body`` in ``world``: a :class:`opsim.Body` about to be
+        added (:meth:`opsim.World.add_body` calls this before it touches the engine) or the
+        :class:`opsim.BodyHandle` of one already there. Nothing is changed; ValueError when
+        the body cannot take the material (no lattice spacing, explicit groups, fewer than
+        :data:`~opsim.material.formulation.MIN_ACROSS` particles across, ν < 0 for the
+        physical integrator, an E plain OP cannot reach at the world's dt and iterations).
+
+        Physical integrator: k of every group, the surface completion and volume terms
+        (checked on a scratch world holding the body alone), and Anderson acceleration for
+        the world if it has none. Position-based integrator: α of every particle from the
+        plain-OP map for the world's dt and iterations.
+        """
+        from ..world import BodyHandle
+
+        handle = body if isinstance(body, BodyHandle) else None
+        b = handle.body if handle is not None else body
+        h = b.spacing
+        if h is None:
+            raise ValueError(
+                "spacing: the body has no lattice spacing; build it with one "
+                "(Body.box, Body.from_points(spacing=...)) to take a material"
+            )
+        if b.groups is not None:
+            raise ValueError("groups: a material needs implicit groups (edges), not explicit ones")
+        self._check_density()
+        across = fm.lattice_across(b.positions, h)
+        physical = world.integrator == "physical"
+        source = None  # (world, handle) whose engine holds the body's groups
+        if physical or b.group_radius is None:
+            source = (world, handle) if handle is not None else _scratch(b)
+            geom = _geometry(*source)
+        radius = b.group_radius
+        if radius is None:
+            radius = _radius_from_stencil(int(np.diff(geom.offsets).max()), h)
+        if not physical:
+            alpha, info = alpha_for(
+                self.E,
+                spacing=h,
+                dt=world.dt,
+                iterations=world.iterations,
+                group_radius=radius,
+                density=self.density,
+                across=across,
+            )
+            info = {"integrator": "position-based", "alpha": alpha, **info}
+            return MaterialTerms("position-based", alpha=alpha, info=info)
+        p = self.physical_parameters(h, radius, across)
+        k = np.full(len(geom.centre), p.k)
+        affine = fm.affine_terms(geom, k, p.J, p.lam, self.density, p.surface)
+        info = p.to_dict()
+        info.update(
+            affine_terms=len(affine["groups"]),
+            flat_groups=affine["flat_groups"],
+            integrator="physical",
+        )
+        # The volume and surface terms slow the plain local-global iteration (20 rounds
+        # per step reach 96 % of the converged frequency at ν = 0, 88 % at ν = 0.25);
+        # Anderson mixing converges them in 20 (docs/calibration.md §4).
+        out = MaterialTerms(
+            "physical", stiffness=p.k, affine=affine, acceleration="anderson", info=info
+        )
+        if handle is None:  # the engine's own checks, on the scratch world: nothing is lost
+            source[0].set_material_terms(source[1], out)
+        return out
+
+    def configure(self, world, handle) -> dict:
+        """Set this material's terms (:meth:`terms`) on the body ``handle`` already in
+        ``world``; on error nothing changes. Returns what was set."""
+        t = self.terms(world, handle)
+        world.set_material_terms(handle, t)
+        return dict(t.info)
+
+
+def _scratch(body):
+    """A physical world holding only ``body`` (without its material), and its handle: the
+    group structure the engine builds for it."""
+    from ..world import World
+
+    w = World(integrator="physical", gravity=(0.0, 0.0, 0.0), threads=1)
+    return w, w.add_body(replace(body, material=None))
+
+
+def _geometry(world, handle) -> fm.GroupGeometry:
+    """Rest geometry of the groups of body ``handle`` in ``world``, in the body's indices."""
+    off, mem = world.group_structure()
+    g0, gc = handle.group_start, handle.group_count
+    sub = np.asarray(off[g0 : g0 + gc + 1], np.int64)
+    members = np.asarray(mem[sub[0] : sub[-1]], np.int64) - handle.start
+    sl = handle.slice
+    return fm.group_geometry(sub - sub[0], members, world.rest_positions[sl], world.masses[sl])
+
+
+def _radius_from_stencil(members: int, h: float) -> float:
+    for r in (1.0, math.sqrt(2.0), math.sqrt(3.0), 2.0, math.sqrt(5.0), math.sqrt(6.0)):
+        if fm.stencil_size(r * h * (1 + 1e-6), h) >= members:
+            return r * h * (1 + 1e-6)
+    return 1.75 * h
