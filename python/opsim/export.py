@@ -595,10 +595,9 @@ def _ground(built):
 def write_previews(folder, built, rec, *, max_frames: int = 30, progress: bool = False) -> list:
     """``preview.png`` (a strip of ``output.strip_frames`` frames, 2 × 2 supersampled) and,
     if asked, ``preview.gif`` (at most ``max_frames`` frames at ``output.gif_fps``, one
-    sample per pixel: the GIF's 192 colours hide the difference). Frames are rendered on a
-    few threads; ``progress`` shows a progress bar on stderr."""
+    sample per pixel: the GIF's 192 colours hide the difference). ``progress`` shows a
+    progress bar on stderr."""
     import sys
-    from concurrent.futures import ThreadPoolExecutor
 
     from tqdm import tqdm
 
@@ -629,16 +628,11 @@ def write_previews(folder, built, rec, *, max_frames: int = 30, progress: bool =
         file=sys.stderr,
     )
 
-    def one(job):
-        kind, f = job
-        img = renderers[kind].render(f, f"t = {times[f]:.2f} s")
-        bar.update(1)
-        return img
-
+    images = []
     try:
-        workers = max(1, min(4, os.cpu_count() or 1))
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            images = list(pool.map(one, jobs))
+        for kind, f in jobs:
+            images.append(renderers[kind].render(f, f"t = {times[f]:.2f} s"))
+            bar.update(1)
     finally:
         bar.close()
     folder = Path(folder)

@@ -323,7 +323,19 @@ class Renderer:
         zoom=1.0,
         supersample=2,
     ):
+        from scipy.sparse import csr_matrix
+
         self.drawables = list(drawables)
+        # vertex × face incidence: vertex normals as one sparse product per frame
+        self._incidence = []
+        for d in self.drawables:
+            fc = np.asarray(d.faces)
+            nv = np.asarray(d.vertices).shape[1]
+            rows = fc.reshape(-1)
+            cols = np.repeat(np.arange(len(fc)), 3)
+            self._incidence.append(
+                csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(nv, len(fc)))
+            )
         self.size = (int(size[0]), int(size[1]))
         if supersample not in (1, 2):
             raise ValueError(f"supersample: expected 1 or 2, got {supersample!r}")
@@ -441,6 +453,8 @@ class Renderer:
         draw = ImageDraw.Draw(im)
         for pts in point_sets:
             pts = np.asarray(pts, float).reshape(-1, 3)
+            if len(pts) > 1500:  # a soft shadow's outline does not need every vertex
+                pts = pts[:: len(pts) // 1000]
             t = (pts[:, 2] - self.ground) / _SUN[2]
             p = pts - t[:, None] * _SUN
             p[:, 2] = self.ground
@@ -479,13 +493,15 @@ class Renderer:
                 g = self._ground_mask[pix]
                 pix, kk = pix[g], kk[g][:, None]
                 c.rgb[pix] = c.rgb[pix] * (1 - kk) + kk * _SHADOW
-        for d in self.drawables:
+        for d, inc in zip(self.drawables, self._incidence):
             v = np.asarray(d.vertices[f], float)
             faces = np.asarray(d.faces)
-            n = _vertex_normals(v, faces)
             tri = v[faces]
             fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            front = np.einsum("ij,ij->i", fn, cam.eye - tri.mean(1)) > 0
+            n = inc @ fn  # area-weighted vertex normals
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+            # keep the faces turned towards the camera (closed meshes): half the work
+            front = np.einsum("ij,ij->i", fn, cam.eye - tri[:, 0]) > 0
             faces = faces[front]
             x, y, z = cam.project(v)
             col = _shade(n, d.color, cam.dir)
