@@ -40,8 +40,8 @@ fit (:func:`centroid_fit_weights`). Two choices of R, both measured against FEM
   R = argmax tr(Rᵀ F N). For the rank-deficient normal part this restores the normal stretch
   but not the shear, so a uniform strain is short of the continuum energy near the surface
   (0.92–0.95 of it on small boxes), yet the bar's bending (+3.9 %), torsion (−4.5 %) and
-  stretch (+1.1 %) all land within 5 % of FEM, and the identification (:mod:`opsim.calibration.identify`)
-  removes the bending part.
+  stretch (+1.1 %) all land within 5 % of FEM, and the identification
+  (:mod:`opsim.calibration.identify`) removes the bending part.
 
 7-member groups default to no completion (``"auto"`` → ``"none"``).
 
