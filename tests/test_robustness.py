@@ -157,6 +157,19 @@ def test_polar_rotation_of_a_rotated_reflection_is_not_the_maximiser():
     )
 
 
+def test_quadratic_goals_of_an_undeformed_rank_deficient_group_are_not_its_positions():
+    """11 particles on 4 distinct points (rest = current): the quadratic fit is rank-deficient
+    with a clean gap (singular values 1, 0.98, 0.83, then rounding), so its pseudo-inverse fit
+    reproduces the positions exactly. Observed: goals off by 4e-6 at β = 1, exact after
+    translating everything by (1, 1, 1)."""
+    x = np.full((11, 3), 0.0625)
+    x[0], x[4], x[10] = [1.0, 0.0, 0.0625], [0.0625, 0.0625, 1.0], [0.0625, 1.0, 0.0625]
+    for t in (0.0, 1.0):
+        m = opsim.shape_match(x + t, x + t, np.ones(11), mode="quadratic", beta=1.0)
+        err = np.abs(m.goals - (x + t)).max()
+        assert err < 1e-12, f"goals of the undeformed group off by {err:.1e} (offset {t})"
+
+
 # --- magnitude dependence ---------------------------------------------------------------------
 @pytest.mark.parametrize("s", [1e-300, 1e-200, 1e-100, 1e100, 1e200, 1e300, 1.7e308])
 def test_polar_rotation_of_a_scaled_rotation_is_identity_at_extreme_scale(guarded, s):
@@ -165,6 +178,18 @@ def test_polar_rotation_of_a_scaled_rotation_is_identity_at_extreme_scale(guarde
         assert err < 1e-12, f"polar_rotation({s:g}·Rz90) is off by {err:.1e}: {R.round(3).tolist()}"
 
     _expect_value_error_or(guarded, "polar_rotation", s * RZ90, check=check)
+
+
+def test_polar_rotation_drops_a_small_entry_of_a_rank_2_matrix_at_scale_1e103():
+    """Found by test_properties: A = [[0, 0, 0], [6e-10, −1, 0], [0, 0, 1]] (rank 2, unique
+    maximiser) is exact at scales 1, 1e100 and 1e150, but at 1e103 the rotation is off by 6e-10,
+    the small entry itself."""
+    A = np.array([[0.0, 0.0, 0.0], [6.00786987e-10, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    U, _, Vt = np.linalg.svd(A)
+    ref = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    for e in (0, 50, 100, 103, 150, 200):
+        err = np.abs(opsim.polar_rotation(10.0**e * A) - ref).max()
+        assert err < 1e-13, f"polar_rotation(1e{e}·A) off the SVD answer by {err:.1e}"
 
 
 @pytest.mark.parametrize("s", [1e-200, 1e-100, 1e100, 1e160, 1e200, 1e250])
