@@ -139,3 +139,27 @@ def test_an_oversized_mesh_names_the_likely_unit_mistake(tmp_path, capsys, monke
     (tmp_path / "s.toml").write_text('units = "mm"\n[[bodies]]\nmesh = "part.stl"\nspacing = 100\n')
     built = Scene.load("s.toml").build()
     assert built.bodies[0].mass == pytest.approx(1000 * 4 / 3 * np.pi * 0.6**3, rel=0.1)
+
+
+def test_units_axes_and_output_keys_round_trip(tmp_path):
+    primitives.sphere(100.0).export(tmp_path / "b.stl")
+    text = (
+        'units = "mm"\n[[bodies]]\nmesh = "b.stl"\nup = "y"\nunits = "cm"\nspacing = 4.0\n'
+        '[output]\ngltf_mode = "morph"\nmesh_sequence = "obj"\nusd = true\npreview_frames = 12\n'
+    )
+    (tmp_path / "s.toml").write_text(text)
+    a = Scene.load(tmp_path / "s.toml")
+    assert (a.units, a.bodies[0].units, a.bodies[0].up) == ("mm", "cm", "y")
+    assert (a.output.gltf_mode, a.output.mesh_sequence, a.output.preview_frames) == (
+        "morph",
+        "obj",
+        12,
+    )
+    b = Scene.load(a.save(tmp_path / "copy.toml"))
+    assert a == b
+    # up = "y": the file's +y is opsim's +z
+    primitives.box([1.0, 3.0, 2.0]).export(tmp_path / "box.stl")
+    (tmp_path / "box.toml").write_text('[[bodies]]\nmesh = "box.stl"\nup = "y"\nspacing = 0.5\n')
+    x = Scene.load(tmp_path / "box.toml").build().world.positions
+    ext = np.ptp(x, axis=0) + 0.5
+    assert np.allclose(ext, [1.0, 2.0, 3.0])  # y (3) became z, z (2) became y
