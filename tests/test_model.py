@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -122,6 +124,89 @@ def test_quadrature_reproduces_derived_moment_not_printed_one():
         assert deg == 3
         assert np.abs(quad - derived).max() / scale <= bound
         assert np.linalg.norm(quad - printed) / scale > 1e-3
+
+
+ROOT = Path(__file__).resolve().parents[1]
+NUM = r"\d+(?:\.\d+)?(?:e[-+]?\d+)?"
+
+
+@pytest.fixture(scope="module")
+def verify_seed0():
+    """The README's run: ``opsim verify --groups 10000`` (seed 0), about 3 s."""
+    return om.verify(groups=10_000, seed=0)
+
+
+def _unique(res):
+    return [r for r in res["categories"] if r["nonunique"] == 0]
+
+
+def test_verify_errors_are_at_rounding_level(verify_seed0):
+    """Thresholds near what the runs show (seeds 0–5, 10,000 groups: force ≤ 2.7e-14, torque
+    ≤ 1.4e-13 and 5.3e-12 collinear, translation and goals ≤ 7.2e-13, rotation × curvature
+    ≤ 3.3e-16, quadrature 1.7e-15) with a margin of 3–30×, instead of the module's pass
+    thresholds 1e-9 / 1e-7, which a model wrong by a million ulps would pass."""
+    for r in verify_seed0["categories"]:
+        c = r["category"]
+        assert r["max_force"] < 1e-13, (c, r["max_force"])
+        assert r["max_torque"] < (1e-12 if r["nonunique"] == 0 else 2e-11), (c, r["max_torque"])
+        if r["nonunique"]:
+            continue
+        assert r["max_translation"] < 2e-12, (c, r["max_translation"])
+        assert r["max_goals"] < 2e-12, (c, r["max_goals"])
+        # the rotation is as well determined as the energy's curvature allows: an error ε in
+        # the torque turns it by ε / curvature (docs/theory.md §3)
+        assert r["max_rotation"] * r["min_curvature"] < 1e-14, (c, r["max_rotation"])
+        assert r["max_rotation"] < 1e-11 or c == "nearly-collinear", (c, r["max_rotation"])
+    q = verify_seed0["quadrature"]
+    assert q["max_error_derived"] < 1e-14 < q["bound"], q
+
+
+def test_readme_verification_figures_are_what_the_run_gives(verify_seed0):
+    """README: "net force and torque at OP's frame ≤ F relative, equilibrium within E of OP's
+    (c, R)" for the README's command (10,000 groups, seed 0; collinear groups apart). Each
+    figure must hold for every category with a unique rotation, and not overstate the run by
+    more than 10×."""
+    text = " ".join((ROOT / "README.md").read_text().split())
+    assert "opsim verify --groups 10000" in text
+    m = re.search(rf"net force and torque at OP's frame ≤ ({NUM}) relative", text)
+    assert m, "README: the force/torque figure is gone or reworded"
+    claimed_ft = float(m[1])
+    m = re.search(rf"equilibrium within ({NUM}) of OP's", text)
+    assert m, "README: the equilibrium figure is gone or reworded"
+    claimed_eq = float(m[1])
+    rows = _unique(verify_seed0)
+    ft = max(max(r["max_force"], r["max_torque"]) for r in rows)
+    eq = {r["category"]: max(r["max_translation"], r["max_rotation"], r["max_goals"]) for r in rows}
+    worst = max(eq, key=eq.get)
+    assert ft <= claimed_ft, f"README claims force, torque ≤ {claimed_ft:g}; the run gives {ft:.2g}"
+    assert claimed_ft <= 10 * ft, f"README's {claimed_ft:g} overstates the run's {ft:.2g}"
+    assert eq[worst] <= claimed_eq, (
+        f"README claims equilibrium within {claimed_eq:g}; the run gives {eq[worst]:.2g} ({worst})"
+    )
+    assert claimed_eq <= 10 * eq[worst], f"README's {claimed_eq:g} overstates {eq[worst]:.2g}"
+
+
+def test_theory_md_verification_table_is_the_runs_output(verify_seed0):
+    """docs/theory.md §3 prints the table of ``opsim verify`` for seed 0: its rows must be what
+    the run prints (counts exactly, rounding-level errors within 2×, curvatures within 10 %)."""
+    doc = (ROOT / "docs" / "theory.md").read_text()
+    block = doc.split("Result\nfor `--seed 0`", 1)[-1] if "Result\nfor" in doc else doc
+    table = re.search(r"```\n(category .*?)```", block, flags=re.S)
+    assert table, "docs/theory.md: the verify table is gone"
+    doc_rows = {ln.split()[0]: ln.split() for ln in table[1].splitlines()[1:] if ln[:1].isalpha()}
+    doc_rows = {k: v for k, v in doc_rows.items() if k in om.CATEGORIES}
+    run = {r["category"]: r for r in verify_seed0["categories"]}
+    assert set(doc_rows) == set(run), (set(doc_rows), set(run))
+    cols = ["max_force", "max_torque", "max_translation", "max_rotation", "max_goals"]
+    for c, cells in doc_rows.items():
+        r = run[c]
+        assert int(cells[1]) == r["groups"] and int(cells[2]) == r["nonunique"], (c, cells)
+        for name, cell in zip(cols, cells[3:8]):
+            doc_v, run_v = float(cell), r[name]
+            ok = doc_v == run_v == 0 or (run_v > 0 and 0.5 <= doc_v / run_v <= 2)
+            assert ok, f"docs/theory.md: {c} {name} {cell}, the run gives {run_v:.1e}"
+        if r["min_curvature"] is not None:
+            assert float(cells[8]) == pytest.approx(r["min_curvature"], rel=0.1), (c, cells[8])
 
 
 def test_verify_passes_and_writes_json(tmp_path):
