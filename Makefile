@@ -5,7 +5,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: help venv build browser demo test test-rust test-py bench lint fmt clean
+.PHONY: help venv build browser demo test test-rust test-py test-deep bench lint fmt clean
 
 help:  ## list targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/'
@@ -38,7 +38,10 @@ browser:  ## headless Chromium for the viewer's end-to-end test (Debian package)
 test-py: build browser  ## Python tests
 	$(VPY) -m pytest -q
 
-test: test-rust test-py  ## the whole test suite (what CI runs)
+test: test-rust test-py  ## the whole test suite (what CI runs, with make lint)
+
+test-deep: build  ## property tests with hypothesis's slow profile (2,000 examples each)
+	HYPOTHESIS_PROFILE=slow $(VPY) -m pytest -q tests/test_properties.py tests/test_robustness.py
 
 bench: build  ## benchmarks: print tables, write benchmarks/results/*.json
 	$(VPY) benchmarks/bench_step.py
