@@ -227,13 +227,19 @@ def _fragments(W: int, H: int, x, y, z, budget=1_000_000):
     A32, B32, D32 = A.astype(np.float32), B.astype(np.float32), D.astype(np.float32)
     iz = 1.0 / np.where(z > 1e-9, z, 1.0)
     start = (y0 * W + x0).astype(np.int64)
-    out_t, out_p, out_b = [], [], []
+    out_t, out_p, out_b0, out_b1 = [], [], [], []
 
-    def block(t, dx, dy):
+    def block(t, dx, dy, off):
         # triangles t against the pixels (x0 + dx, y0 + dy) of each one's block
-        b0 = A32[t, 0:1] * dx + (B32[t, 0:1] * dy + D32[t, 0:1])
-        b1 = A32[t, 1:2] * dx + (B32[t, 1:2] * dy + D32[t, 1:2])
-        m = (b0 >= -1e-6) & (b1 >= -1e-6) & (b0 + b1 <= 1 + 1e-6)
+        b0 = A32[t, 0:1] * dx
+        b0 += B32[t, 0:1] * dy
+        b0 += D32[t, 0:1]
+        b1 = A32[t, 1:2] * dx
+        b1 += B32[t, 1:2] * dy
+        b1 += D32[t, 1:2]
+        m = b0 >= -1e-6
+        m &= b1 >= -1e-6
+        m &= (b0 + b1) <= 1 + 1e-6
         if border[t].any():
             bx = x0[t][:, None] + dx
             by = y0[t][:, None] + dy
@@ -241,8 +247,9 @@ def _fragments(W: int, H: int, x, y, z, budget=1_000_000):
         r, c = np.nonzero(m)
         if len(r):
             out_t.append(t[r])
-            out_p.append(start[t][r] + (dy[c] * W + dx[c]).astype(np.int64))
-            out_b.append(np.column_stack([b0[r, c], b1[r, c]]))
+            out_p.append(start[t][r] + off[c])
+            out_b0.append(b0[r, c])
+            out_b1.append(b1[r, c])
 
     # blocks of w × h pixels (sizes rounded up to a few steps); large triangles one by one
     sizes = np.array([2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 48, 64])
@@ -255,26 +262,26 @@ def _fragments(W: int, H: int, x, y, z, budget=1_000_000):
         w_, h_ = int(kv // 1000), int(kv % 1000)
         dx = np.tile(np.arange(w_, dtype=np.float32), h_)
         dy = np.repeat(np.arange(h_, dtype=np.float32), w_)
+        off = (dy * W + dx).astype(np.int64)
         step = max(1, budget // (w_ * h_))
         for k in range(0, len(tris), step):
-            block(tris[k : k + step], dx, dy)
+            block(tris[k : k + step], dx, dy, off)
     for t in np.flatnonzero(ok & ~small):  # large ones, clipped to the picture
         xs = np.arange(max(x0[t], 0), min(x0[t] + sw[t], W)) - x0[t]
         ys = np.arange(max(y0[t], 0), min(y0[t] + sh[t], H)) - y0[t]
         rows = max(1, budget // max(len(xs), 1))
         for k in range(0, len(ys), rows):
             yy = ys[k : k + rows]
-            block(
-                np.array([t]),
-                np.tile(xs, len(yy)).astype(np.float32),
-                np.repeat(yy, len(xs)).astype(np.float32),
-            )
+            dx = np.tile(xs, len(yy)).astype(np.float32)
+            dy = np.repeat(yy, len(xs)).astype(np.float32)
+            block(np.array([t]), dx, dy, (dy.astype(np.int64) * W + dx.astype(np.int64)))
     if not out_t:
         return None
     tid = np.concatenate(out_t)
     pix = np.concatenate(out_p)
-    b2 = np.concatenate(out_b).astype(float)
-    b = np.column_stack([b2, 1.0 - b2[:, 0] - b2[:, 1]])
+    b0 = np.concatenate(out_b0).astype(float)
+    b1 = np.concatenate(out_b1).astype(float)
+    b = np.column_stack([b0, b1, 1.0 - b0 - b1])
     depth = 1.0 / np.einsum("ij,ij->i", b, iz[tid])  # 1/z is linear in screen space
     return tid, pix, b, depth
 
