@@ -18,8 +18,11 @@ its sampling, solver settings, pins and initial motion) and an ``[output]`` tabl
     alpha = 0.3
 
 :meth:`Scene.load` reads a path or a built-in name (:func:`builtin_names`); a wrong key or
-value is a ValueError naming the file and the key's path, e.g.
-``scene.toml: bodies[0].spacing: expected a number, got 'abc'``. :meth:`Scene.save` writes a
+value is a :class:`SceneError` (a ValueError) naming the file and the key's path, e.g.
+``scene.toml: bodies[0].spacing: expected a number, got 'abc'``; absurd values (a spacing of
+1e-300, a position of 1e300, no bodies at all) are refused the same way by
+:meth:`Scene.validate` before anything is built. Lengths are in the scene's ``units`` ("m",
+"cm" or "mm"; a body may set its own) and converted to metres when the scene is built. :meth:`Scene.save` writes a
 file that loads back to an equal scene. :meth:`Scene.build` makes the
 :class:`opsim.World` (with body handles and skins); :meth:`Scene.run` simulates and writes the
 outputs (:mod:`opsim.export`, :mod:`opsim.preview`).
@@ -440,7 +443,8 @@ class Scene:
         """Metres per unit of the scene's lengths (of ``body``'s, when given)."""
         u = self.units if body is None or body.units is None else body.units
         if u not in UNITS:
-            where = "units" if body is None or body.units is None else "bodies[].units"
+            i = next((k for k, b in enumerate(self.bodies) if b is body), None)
+            where = "units" if body is None or body.units is None else f"bodies[{i}].units"
             raise SceneError(
                 f"{self.source}: {where}: unknown value {u!r}; expected one of {', '.join(UNITS)}"
             )
