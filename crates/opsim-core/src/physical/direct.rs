@@ -29,6 +29,34 @@ pub(crate) struct SolverKey {
 pub(crate) enum LinearSolver {
     Band(Band),
     Cg(Vec<Real>),
+    Sparse(SparseLlt),
+}
+
+/// faer's supernodal sparse Cholesky (AMD ordering) of the free particles' system.
+#[derive(Clone)]
+pub(crate) struct SparseLlt {
+    llt: faer::sparse::linalg::solvers::Llt<usize, Real>,
+    /// Row → particle.
+    order: Vec<u32>,
+}
+
+/// Which factorisation the direct step uses (the hand-written band is kept only to measure
+/// against; see `docs/engine.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DirectMethod {
+    /// faer's sparse Cholesky with a fill-reducing ordering (the default).
+    Sparse,
+    /// Banded Cholesky on an ordering along each body's longest extent, CG when too wide.
+    Band,
+}
+
+thread_local! {
+    static METHOD: std::cell::Cell<DirectMethod> = const { std::cell::Cell::new(DirectMethod::Sparse) };
+}
+
+/// Select the factorisation for worlds factored on this thread from now on (benchmarks).
+pub fn set_direct_method(m: DirectMethod) {
+    METHOD.with(|c| c.set(m));
 }
 
 fn dot(a: &[Vec3], b: &[Vec3]) -> Real {
@@ -110,12 +138,117 @@ impl PhysSolver {
             LinearSolver::Cg(diag) => {
                 cg_solve(g, p, &g.k, ctx.a, diag, &rhs, &mut self.x_new);
             }
+            LinearSolver::Sparse(sp) => {
+                use faer::linalg::solvers::Solve;
+                let nf = sp.order.len();
+                let mut b = faer::Mat::<Real>::from_fn(nf, 3, |r, c| rhs[sp.order[r] as usize][c]);
+                sp.llt.solve_in_place(b.as_mut());
+                for (r, &i) in sp.order.iter().enumerate() {
+                    self.x_new[i as usize] = Vec3::new(b[(r, 0)], b[(r, 1)], b[(r, 2)]);
+                }
+            }
         }
         Ok(())
     }
 
+    /// The system matrix of the free particles, lower triangle in compressed columns, and the
+    /// row → particle order: (a M + Σ_k k_k P_kᵀ M_k P_k + affine Hessian), one scalar block
+    /// shared by the three coordinates.
+    fn assemble(&self, st: &State, a: Real) -> (Vec<u32>, Vec<usize>, Vec<usize>, Vec<Real>) {
+        let g = &st.groups;
+        let p = &st.particles;
+        let n = st.len();
+        let order: Vec<u32> = (0..n as u32).filter(|&i| !p.pinned[i as usize]).collect();
+        let mut row = vec![u32::MAX; n];
+        for (r, &i) in order.iter().enumerate() {
+            row[i as usize] = r as u32;
+        }
+        let nf = order.len();
+        // Affine couplings, lower part, by column.
+        let mut aff: Vec<Vec<(u32, Real)>> = Vec::new();
+        if self.affine.is_active() {
+            aff = vec![Vec::new(); nf];
+            self.affine.for_each_pair(g, |ia, ib, v| {
+                let (c, r) = (row[ia], row[ib]);
+                if c != u32::MAX && r != u32::MAX && r > c {
+                    aff[c as usize].push((r, v));
+                }
+            });
+        }
+        let mut acc = vec![0.0; nf];
+        let mut touched: Vec<u32> = Vec::new();
+        let mut col_ptr = Vec::with_capacity(nf + 1);
+        let mut row_idx = Vec::new();
+        let mut vals = Vec::new();
+        col_ptr.push(0);
+        for (c, &i) in order.iter().enumerate() {
+            let i = i as usize;
+            let w = p.weight[i];
+            let mut d = a * w + self.affine.diag(i);
+            for &mm in &g.p_members[g.of_particle(i)] {
+                let k = g.group_of[mm as usize] as usize;
+                let (kk, mass) = (g.k[k], g.rest[k].mass);
+                d += kk * w * (1.0 - w / mass);
+                for &j in &g.members[g.range(k)] {
+                    let r = row[j as usize];
+                    if r != u32::MAX && r as usize > c {
+                        if acc[r as usize] == 0.0 {
+                            touched.push(r);
+                        }
+                        acc[r as usize] -= kk * w * p.weight[j as usize] / mass;
+                    }
+                }
+            }
+            if let Some(list) = aff.get(c) {
+                for &(r, v) in list {
+                    if acc[r as usize] == 0.0 {
+                        touched.push(r);
+                    }
+                    acc[r as usize] += v;
+                }
+            }
+            touched.sort_unstable();
+            touched.dedup();
+            row_idx.push(c);
+            vals.push(d);
+            for &r in &touched {
+                row_idx.push(r as usize);
+                vals.push(acc[r as usize]);
+                acc[r as usize] = 0.0;
+            }
+            touched.clear();
+            col_ptr.push(row_idx.len());
+        }
+        (order, col_ptr, row_idx, vals)
+    }
+
+    fn build_sparse(&self, st: &State, a: Real) -> Result<LinearSolver> {
+        use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+        use faer::sparse::{SparseColMat, SymbolicSparseColMat};
+        let (order, col_ptr, row_idx, vals) = self.assemble(st, a);
+        let nf = order.len();
+        let singular = |e: String| {
+            Error::new(format!(
+                "physical: the system is singular ({e}); a body without pinned particles has \
+                 no static equilibrium under gravity"
+            ))
+        };
+        // Sequential numeric work: the factorisation is then the same for any thread count.
+        faer::set_global_parallelism(faer::Par::Seq);
+        let sym = SymbolicSparseColMat::new_checked(nf, nf, col_ptr, None, row_idx);
+        let mat = SparseColMat::<usize, Real>::new(sym, vals);
+        let symbolic = SymbolicLlt::try_new(mat.symbolic(), faer::Side::Lower)
+            .map_err(|e| Error::new(format!("physical: sparse Cholesky: {e:?}")))?;
+        let llt = Llt::try_new_with_symbolic(symbolic, mat.as_ref(), faer::Side::Lower)
+            .map_err(|e| singular(format!("{e:?}")))?;
+        Ok(LinearSolver::Sparse(SparseLlt { llt, order }))
+    }
+
     #[allow(clippy::needless_range_loop)]
     fn build_solver(&self, st: &State, a: Real) -> Result<LinearSolver> {
+        if METHOD.with(|c| c.get()) == DirectMethod::Sparse {
+            return self.build_sparse(st, a);
+        }
         let g = &st.groups;
         let p = &st.particles;
         let k = &g.k;

@@ -65,6 +65,7 @@
 mod accel;
 pub mod affine;
 mod direct;
+pub use direct::{set_direct_method, DirectMethod};
 mod local;
 
 pub use crate::settings::{
