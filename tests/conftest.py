@@ -20,20 +20,26 @@ import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
+from hypothesis.database import DirectoryBasedExampleDatabase
 
+# failing examples are replayed from here on the next run (in the git-ignored .cache/)
+_DB = DirectoryBasedExampleDatabase(Path(__file__).resolve().parents[1] / ".cache" / "hypothesis")
 settings.register_profile(
     "fast",
     max_examples=100,
     deadline=None,
+    database=_DB,
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.register_profile(
     "slow",
     max_examples=2000,
     deadline=None,
+    database=_DB,
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "fast"))
