@@ -344,12 +344,10 @@ def test_fractional_edges_are_truncated():
 
 def test_fractional_group_members_are_truncated():
     b = opsim.Body.box(spacing=0.1, counts=(2, 2, 2))
-    body = opsim.Body(
-        positions=b.positions, masses=b.masses, radii=b.radii, groups=[[0, 1.5, 2], [3, 4, 5, 6, 7]]
-    )
-    w = opsim.World()
-    with pytest.raises((ValueError, TypeError), match="groups"):
-        w.add_body(body)
+    groups = [[0, 1.5, 2], [3, 4, 5, 6, 7]]
+    with pytest.raises((ValueError, TypeError), match="groups"):  # by the Body or add_body
+        body = opsim.Body(positions=b.positions, masses=b.masses, radii=b.radii, groups=groups)
+        opsim.World().add_body(body)
 
 
 # --- instability from valid input --------------------------------------------------------------
