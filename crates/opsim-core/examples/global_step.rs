@@ -49,7 +49,9 @@ fn lattice(n: usize, h: f64) -> Vec<Vec3> {
 fn irregular(n: usize, h: f64) -> Vec<Vec3> {
     let mut s: u64 = 7;
     let mut rnd = || {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
     };
     let mut v = Vec::new();

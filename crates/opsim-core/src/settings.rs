@@ -161,6 +161,40 @@ impl Acceleration {
     }
 }
 
+/// Time discretisation of the physical integrator. Both are one minimisation of the same form
+/// (inertia + spring-frame energy) per step, so they share the local–global solver.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Scheme {
+    /// Implicit (backward) Euler: unconditionally stable, first order, and strongly damped at
+    /// dt·ω ≳ 1 (the amplitude of a mode falls by a factor 1/(1 + (ω h)²)^½ per step).
+    #[default]
+    ImplicitEuler,
+    /// Implicit midpoint: an implicit Euler half step to y = (x_n + x_{n+1})/2, then
+    /// x_{n+1} = 2y − x_n. Second order and, for a quadratic energy, energy conserving: no
+    /// numerical damping of any mode (damping comes only from `damping`).
+    Midpoint,
+}
+
+impl Scheme {
+    /// Parse "implicit-euler" or "midpoint".
+    pub fn parse(s: &str) -> Result<Scheme> {
+        match s {
+            "implicit-euler" | "euler" => Ok(Scheme::ImplicitEuler),
+            "midpoint" | "implicit-midpoint" => Ok(Scheme::Midpoint),
+            _ => Err(Error::new(format!(
+                "scheme: unknown {s:?}; expected 'implicit-euler' or 'midpoint'"
+            ))),
+        }
+    }
+    /// Name accepted by [`Scheme::parse`].
+    pub fn name(&self) -> &'static str {
+        match self {
+            Scheme::ImplicitEuler => "implicit-euler",
+            Scheme::Midpoint => "midpoint",
+        }
+    }
+}
+
 /// Settings of the physical solver (used when [`Integrator::Physical`] is selected). The number
 /// of iterations per step is [`Params::iterations`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -169,6 +203,8 @@ pub struct PhysicalParams {
     pub global: GlobalStep,
     /// Acceleration.
     pub acceleration: Acceleration,
+    /// Time discretisation.
+    pub scheme: Scheme,
 }
 
 impl Default for PhysicalParams {
@@ -176,6 +212,7 @@ impl Default for PhysicalParams {
         PhysicalParams {
             global: GlobalStep::Direct,
             acceleration: Acceleration::None,
+            scheme: Scheme::ImplicitEuler,
         }
     }
 }

@@ -69,7 +69,7 @@ pub use direct::{set_direct_method, DirectMethod};
 mod local;
 
 pub use crate::settings::{
-    check_stiffness, Acceleration, GlobalStep, Integrator, PhysicalParams, StaticOptions,
+    check_stiffness, Acceleration, GlobalStep, Integrator, PhysicalParams, Scheme, StaticOptions,
     StaticReport, DEFAULT_STIFFNESS,
 };
 
@@ -164,7 +164,14 @@ impl PhysSolver {
         trace: Option<&mut Vec<Real>>,
     ) -> Result<()> {
         self.prepare(st);
-        let h = params.dt;
+        let scheme = params.physical.scheme;
+        // The minimisation is an implicit Euler step of length hs: the whole step, or the half
+        // step to the midpoint.
+        let hs = match scheme {
+            Scheme::ImplicitEuler => params.dt,
+            Scheme::Midpoint => 0.5 * params.dt,
+        };
+        let h = hs;
         let ctx = Ctx {
             a: 1.0 / (h * h),
             f: Vec3::zeros(),
@@ -211,8 +218,67 @@ impl PhysSolver {
             trace,
             None,
         )?;
-        step::finish(&mut st.particles, &self.start, h, params.damping);
+        match scheme {
+            Scheme::ImplicitEuler => {
+                step::finish(&mut st.particles, &self.start, h, params.damping)
+            }
+            Scheme::Midpoint => self.extrapolate_midpoint(st, params),
+        }
         Ok(())
+    }
+
+    /// Implicit midpoint: from the solved midpoint y, x_{n+1} = 2y − x_n and
+    /// v_{n+1} = 2 (y − x_n)/(h/2) − v_n (orientations alike); then plane contact on x_{n+1},
+    /// where a particle that had to be pushed out takes the velocity of its whole displacement
+    /// (x_{n+1} − x_n)/h, as in the position-based step.
+    fn extrapolate_midpoint(&mut self, st: &mut State, params: &Params) {
+        let h = params.dt;
+        let damp = (1.0 - params.damping * h).max(0.0);
+        let (xs, qs) = (&self.start.x, &self.start.q);
+        {
+            let p = &mut st.particles;
+            p.x.par_iter_mut()
+                .zip(p.v.par_iter_mut())
+                .zip(p.q.par_iter_mut())
+                .zip(p.omega.par_iter_mut())
+                .zip(p.pinned.par_iter())
+                .zip(p.oriented.par_iter())
+                .enumerate()
+                .with_min_len(PAR_MIN)
+                .for_each(|(i, (((((x, v), q), w), &pin), &ori))| {
+                    if pin {
+                        *x = xs[i];
+                        *v = Vec3::zeros();
+                        *w = Vec3::zeros();
+                        return;
+                    }
+                    let y = *x;
+                    *x = 2.0 * y - xs[i];
+                    *v = (4.0 / h * (y - xs[i]) - *v) * damp;
+                    if ori {
+                        let half = *q * qs[i].inverse();
+                        let wh = crate::math::angular_velocity(&qs[i], q, 0.5 * h);
+                        *q = half * *q;
+                        *w = (2.0 * wh - *w) * damp;
+                    }
+                });
+        }
+        if st.planes.is_empty() {
+            return;
+        }
+        self.x_prev.copy_from_slice(&st.particles.x);
+        step::collide_all(st, &self.start);
+        let p = &mut st.particles;
+        let before = &self.x_prev;
+        p.x.par_iter()
+            .zip(p.v.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(i, (x, v))| {
+                if *x != before[i] {
+                    *v = (*x - xs[i]) * (damp / h);
+                }
+            });
     }
 
     fn global_step(&self, g: GlobalStep) -> GlobalStep {
