@@ -146,6 +146,7 @@ class World:
     solver: str
     integrator: str
     physical_solver: str
+    scheme: str
     @property
     def acceleration(self) -> tuple[str, float, int]: ...
     positions: F

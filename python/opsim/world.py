@@ -36,6 +36,7 @@ MAX_ANDERSON_DEPTH = 64
 SOLVERS = ("jacobi", "gauss-seidel", "gauss_seidel")
 INTEGRATORS = ("position-based", "position_based", "op", "physical")
 PHYSICAL_SOLVERS = ("direct", "jacobi", "gauss-seidel", "gauss_seidel")
+SCHEMES = ("implicit-euler", "euler", "midpoint", "implicit-midpoint")
 ACCELERATIONS = ("none", "chebyshev", "anderson")
 
 
@@ -75,6 +76,10 @@ class World:
         "jacobi" or "gauss-seidel".
     acceleration : "none", "chebyshev" (with ``chebyshev_rho``) or "anderson" (with
         ``anderson_depth``) for the physical integrator.
+    scheme : time discretisation of the physical integrator: "implicit-euler" (the default;
+        first order, strongly damps modes with ω·dt ≳ 1) or "midpoint" (implicit midpoint:
+        second order, keeps the energy of a free vibration; damping then comes only from
+        ``damping``).
 
     Every call that fails raises ValueError naming the argument and leaves the world as it
     was (:meth:`add_body` included: a body is checked, and what its material sets computed,
@@ -95,6 +100,7 @@ class World:
         acceleration: str = "none",
         chebyshev_rho: float = 0.95,
         anderson_depth: int = 5,
+        scheme: str = "implicit-euler",
     ):
         dt = positive(dt, "dt")
         iterations = integer(iterations, "iterations", lo=1, hi=MAX_ITERATIONS)
@@ -105,6 +111,7 @@ class World:
         integrator = choice(integrator, "integrator", INTEGRATORS)
         physical_solver = choice(physical_solver, "physical_solver", PHYSICAL_SOLVERS)
         accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
+        scheme = choice(scheme, "scheme", SCHEMES)
         self._w = _opsim.World(dt, iterations, tuple(g), damping, solver, threads)
         self._threads = threads
         self.bodies: list[BodyHandle] = []
@@ -112,6 +119,7 @@ class World:
         self._w.integrator = integrator
         self._w.physical_solver = physical_solver
         self._w.set_acceleration(*accel)
+        self._w.scheme = scheme
 
     def settings(self) -> dict:
         """The solver settings as keyword arguments of :class:`World`: ``World(**w.settings())``
@@ -129,6 +137,7 @@ class World:
             "acceleration": name,
             "chebyshev_rho": rho if name == "chebyshev" else 0.95,
             "anderson_depth": depth if name == "anderson" else 5,
+            "scheme": self.scheme,
         }
 
     # --- scene --------------------------------------------------------------------------
@@ -414,6 +423,11 @@ class World:
         lambda s: s._w.integrator,
         lambda s, v: setattr(s._w, "integrator", choice(v, "integrator", INTEGRATORS)),
         doc='"position-based" (OP, stiffness α) or "physical" (stiffness k).',
+    )
+    scheme = property(
+        lambda s: s._w.scheme,
+        lambda s, v: setattr(s._w, "scheme", choice(v, "scheme", SCHEMES)),
+        doc='Time scheme of the physical integrator: "implicit-euler" or "midpoint".',
     )
     physical_solver = property(
         lambda s: s._w.physical_solver,

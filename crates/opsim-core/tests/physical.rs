@@ -301,11 +301,12 @@ fn free_fall_is_exact_with_the_direct_global_step() {
 
 #[test]
 fn physical_results_are_bit_identical_for_any_thread_count() {
-    let run = |threads: usize, global: GlobalStep, acc: Acceleration| {
+    let run = |threads: usize, global: GlobalStep, acc: Acceleration, scheme: Scheme| {
         let mut p = physical(15, 1.0 / 60.0, 0.5);
         p.physical = PhysicalParams {
             global,
             acceleration: acc,
+            scheme,
         };
         let mut w = world(p, &bar([14, 4, 4], 0.1, 1.75, true, true), 1e4);
         w.set_threads(threads).unwrap();
@@ -323,12 +324,29 @@ fn physical_results_are_bit_identical_for_any_thread_count() {
         }
         h
     };
-    for (g, a) in [
-        (GlobalStep::Direct, Acceleration::None),
-        (GlobalStep::Jacobi, Acceleration::Chebyshev { rho: 0.9 }),
-        (GlobalStep::Jacobi, Acceleration::Anderson { depth: 4 }),
+    for (g, a, s) in [
+        (
+            GlobalStep::Direct,
+            Acceleration::None,
+            Scheme::ImplicitEuler,
+        ),
+        (
+            GlobalStep::Direct,
+            Acceleration::Anderson { depth: 5 },
+            Scheme::Midpoint,
+        ),
+        (
+            GlobalStep::Jacobi,
+            Acceleration::Chebyshev { rho: 0.9 },
+            Scheme::ImplicitEuler,
+        ),
+        (
+            GlobalStep::Jacobi,
+            Acceleration::Anderson { depth: 4 },
+            Scheme::ImplicitEuler,
+        ),
     ] {
-        assert_eq!(run(1, g, a), run(3, g, a), "{g:?} {a:?}");
+        assert_eq!(run(1, g, a, s), run(3, g, a, s), "{g:?} {a:?} {s:?}");
     }
 }
 

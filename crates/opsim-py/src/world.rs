@@ -2,7 +2,9 @@
 
 use crate::conv::{self, err, guard};
 use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
-use opsim_core::settings::{Acceleration, GlobalStep, Integrator, Params, Solver, StaticOptions};
+use opsim_core::settings::{
+    Acceleration, GlobalStep, Integrator, Params, Scheme, Solver, StaticOptions,
+};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec, Plasticity};
 use opsim_core::world::World;
@@ -407,6 +409,16 @@ impl PyWorld {
     fn set_physical_solver(&mut self, s: &str) -> PyResult<()> {
         let g = GlobalStep::parse(s).map_err(err)?;
         self.params_with(|p| p.physical.global = g)
+    }
+    /// Time scheme of the physical integrator: "implicit-euler" or "midpoint".
+    #[getter]
+    fn scheme(&self) -> &'static str {
+        self.inner.params().physical.scheme.name()
+    }
+    #[setter]
+    fn set_scheme(&mut self, s: &str) -> PyResult<()> {
+        let sc = Scheme::parse(s).map_err(err)?;
+        self.params_with(|p| p.physical.scheme = sc)
     }
     /// Acceleration of the physical integrator: (name, chebyshev_rho, anderson_depth).
     #[getter]
