@@ -124,16 +124,25 @@ def test_static_sag_converges_as_dt_is_refined():
     assert max(sags) - min(sags) < 1e-4 * sags[-1], sags
 
 
-def test_dynamic_tip_converges_first_order_in_dt():
-    b = _bar((8, 2, 2))
+def _tips(b, scheme, dts):
     tips = []
-    for dt in (1 / 60, 1 / 120, 1 / 240, 1 / 480):
-        w = opsim.World(integrator="physical", dt=dt, iterations=30, acceleration="anderson")
+    for dt in dts:
+        w = opsim.World(
+            integrator="physical", dt=dt, iterations=30, acceleration="anderson", scheme=scheme
+        )
         w.add_body(b)
         w.step(round(0.25 / dt))
         tips.append(_sag(w, b))
+    return np.array(tips)
+
+
+def test_dynamic_tip_converges_first_order_in_dt():
+    """Implicit Euler: successive differences of the tip at t = 0.25 s halve with dt (observed
+    orders 0.83, 0.93, 0.98); an order above 1.25 or below 0.75 fails."""
+    tips = _tips(_bar((8, 2, 2)), "implicit-euler", (1 / 60, 1 / 120, 1 / 240, 1 / 480, 1 / 960))
     d = np.abs(np.diff(tips))
-    assert np.all(d[1:] < 0.75 * d[:-1]), (tips, d)
+    p = np.log2(d[:-1] / d[1:])
+    assert np.all((0.75 < p) & (p < 1.25)) and abs(p[-1] - 1) < 0.1, (tips, p)
 
 
 def test_static_solve_probe_history_and_energy():

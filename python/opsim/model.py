@@ -252,10 +252,17 @@ def quadrature_rule(quadrature=DEFAULT_QUADRATURE):
 # --- verification ---------------------------------------------------------------------------
 CATEGORIES = tuple(_opsim.verify_categories())
 
-#: Pass thresholds of ``opsim verify`` (issue "Spring-frame model").
-FORCE_TOL = 1e-9
-TORQUE_TOL = 1e-9
-EQUILIBRIUM_TOL = 1e-7
+#: Pass thresholds of ``opsim verify``: a few times what 10,000 groups per category give over
+#: seeds 0–5 (force ≤ 2.7e-14, torque ≤ 1.4e-13, translation and goals ≤ 7.2e-13, rotation ≤ 2.1e-11
+#: where it is well determined). A rotation whose curvature c is small is determined only to
+#: rounding / c, so it is judged by max rotation error × min curvature (≤ 3.3e-16 observed).
+FORCE_TOL = 1e-13
+TORQUE_TOL = 1e-12
+#: Torque where every rotation of the group is an equilibrium (collinear groups; ≤ 5.3e-12 seen).
+TORQUE_TOL_NONUNIQUE = 2e-11
+EQUILIBRIUM_TOL = 2e-12
+ROTATION_TOL = 1e-10
+ROTATION_CURVATURE_TOL = 1e-14
 
 
 def verify(groups: int = 10_000, seed: int = 0, categories=None, quadrature_samples=None):
@@ -278,16 +285,26 @@ def verify(groups: int = 10_000, seed: int = 0, categories=None, quadrature_samp
     for r in rows:
         r["pass"] = bool(
             r["max_force"] < FORCE_TOL
-            and r["max_torque"] < TORQUE_TOL
+            and r["max_torque"] < (TORQUE_TOL if r["unique"] else TORQUE_TOL_NONUNIQUE)
             and r["max_translation"] < EQUILIBRIUM_TOL
-            and r["max_rotation"] < EQUILIBRIUM_TOL
+            and (
+                r["max_rotation"] < ROTATION_TOL
+                or r["max_rotation"] * r["min_curvature"] < ROTATION_CURVATURE_TOL
+            )
             and r["max_goals"] < EQUILIBRIUM_TOL
         )
     quad["pass"] = bool(quad["max_error_derived"] <= quad["bound"])
     return dict(
         groups=int(groups),
         seed=int(seed),
-        thresholds=dict(force=FORCE_TOL, torque=TORQUE_TOL, equilibrium=EQUILIBRIUM_TOL),
+        thresholds=dict(
+            force=FORCE_TOL,
+            torque=TORQUE_TOL,
+            torque_nonunique=TORQUE_TOL_NONUNIQUE,
+            equilibrium=EQUILIBRIUM_TOL,
+            rotation=ROTATION_TOL,
+            rotation_curvature=ROTATION_CURVATURE_TOL,
+        ),
         categories=rows,
         quadrature=quad,
         passed=all(r["pass"] for r in rows) and quad["pass"],
@@ -338,8 +355,10 @@ def format_table(result: dict) -> str:
     t = result["thresholds"]
     lines.append("")
     lines.append(
-        f"thresholds: force, torque < {t['force']:.0e}; equilibrium, goals < "
-        f"{t['equilibrium']:.0e} (unique rotations).  "
+        f"thresholds: force < {t['force']:.0e}, torque < {t['torque']:.0e} "
+        f"({t['torque_nonunique']:.0e} where the rotation is not unique); translation, goals < "
+        f"{t['equilibrium']:.0e}; rotation < {t['rotation']:.0e} or rotation × curvature < "
+        f"{t['rotation_curvature']:.0e} (unique rotations).  "
         f"{'PASSED' if result['passed'] else 'FAILED'}"
     )
     return "\n".join(lines)

@@ -477,7 +477,7 @@ class World:
 
     def energy(self) -> float:
         """Spring-frame energy E(x) (J) of the current state: Σ_k (k_k/2) Σ_i m_i |x_i − g_ik|²
-        plus the ellipsoid terms, every frame at its equilibrium (``THEORY.md`` §6)."""
+        plus the ellipsoid terms, every frame at its equilibrium (``docs/theory.md`` §6)."""
         return self._w.energy()
 
     def energy_gradient(self):

@@ -1,7 +1,7 @@
 //! Frequency and amplitude decay of a cantilever's first mode for the physical integrator's
 //! time schemes and round counts, against the same model at a small time step.
 //! `cargo run --release --example scheme_response`
-use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, Scheme};
+use opsim_core::settings::{Acceleration, GlobalStep, Integrator, Params, PhysicalParams, Scheme};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec};
 use opsim_core::world::World;
@@ -35,12 +35,14 @@ fn bar(k: f64) -> BodySpec {
     }
 }
 
-/// (frequency Hz, amplitude ratio per cycle, mean tip deflection) of the tip's vertical motion.
+/// (frequency Hz, amplitude ratio per cycle, mean tip deflection over 2–4 s / static) of the
+/// tip's vertical motion after gravity is switched on at rest.
 fn response(
     scheme: Scheme,
     dt: f64,
     rounds: usize,
     accel: Acceleration,
+    global: GlobalStep,
     k: f64,
 ) -> (f64, f64, f64) {
     let mut w = World::new(Params {
@@ -50,7 +52,7 @@ fn response(
         physical: PhysicalParams {
             scheme,
             acceleration: accel,
-            ..PhysicalParams::default()
+            global,
         },
         ..Params::default()
     })
@@ -111,23 +113,33 @@ fn response(
 
 fn main() {
     let k = 3e5;
-    let (f_ref, r_ref, sag_ref) =
-        response(Scheme::Midpoint, 1.0 / 1200.0, 100, Acceleration::None, k);
+    let (f_ref, r_ref, sag_ref) = response(
+        Scheme::Midpoint,
+        1.0 / 1200.0,
+        100,
+        Acceleration::None,
+        GlobalStep::Direct,
+        k,
+    );
     println!("reference (midpoint, dt = 1/1200, 100 rounds): f = {f_ref:.3} Hz, amplitude/cycle = {r_ref:.3}, settled/static = {sag_ref:.3}");
-    println!("| scheme | dt | rounds | accel | f (Hz) | f err | amplitude/cycle | mean of 2–4 s / static |");
-    println!("|---|---|---:|---|---:|---:|---:|---:|");
+    println!("| scheme | global | dt | rounds | accel | f (Hz) | f err | amplitude/cycle | mean of 2–4 s / static |");
+    println!("|---|---|---|---:|---|---:|---:|---:|---:|");
     for scheme in [Scheme::ImplicitEuler, Scheme::Midpoint] {
-        for (rounds, accel) in [
-            (200, Acceleration::None),
-            (20, Acceleration::None),
-            (10, Acceleration::None),
-            (10, Acceleration::Anderson { depth: 5 }),
-            (3, Acceleration::None),
+        for (global, rounds, accel) in [
+            (GlobalStep::Direct, 200, Acceleration::None),
+            (GlobalStep::Direct, 20, Acceleration::None),
+            (GlobalStep::Direct, 10, Acceleration::None),
+            (GlobalStep::Direct, 10, Acceleration::Anderson { depth: 5 }),
+            (GlobalStep::Direct, 5, Acceleration::Anderson { depth: 5 }),
+            (GlobalStep::Direct, 3, Acceleration::None),
+            (GlobalStep::Jacobi, 20, Acceleration::Anderson { depth: 5 }),
+            (GlobalStep::Jacobi, 20, Acceleration::Chebyshev { rho: 0.9 }),
         ] {
-            let (f, r, sag) = response(scheme, 1.0 / 60.0, rounds, accel, k);
+            let (f, r, sag) = response(scheme, 1.0 / 60.0, rounds, accel, global, k);
             println!(
-                "| {} | 1/60 | {rounds} | {} | {f:.3} | {:+.1}% | {r:.3} | {sag:.3} |",
+                "| {} | {} | 1/60 | {rounds} | {} | {f:.3} | {:+.1}% | {r:.3} | {sag:.3} |",
                 scheme.name(),
+                global.name(),
                 accel.name(),
                 100.0 * (f / f_ref - 1.0)
             );

@@ -1,4 +1,4 @@
-//! The spring-frame model of `THEORY.md` §4, made executable and kept independent of the
+//! The spring-frame model of `docs/theory.md` §4, made executable and kept independent of the
 //! Oriented Particles code path.
 //!
 //! A group is a **rigid frame** (R, t) that carries the group's rest shape: the rest offset
@@ -24,7 +24,7 @@
 //!   SO(3) × R³ (a rotation vector applied on the left, R ← exp([θ]×) R, plus the translation)
 //!   from several starting rotations, keeping the lowest energy;
 //! * [`ellipsoid_second_moment`] integrates ∫ρ (R_i y)(R̄_i y)ᵀ dV numerically, the term that
-//!   `THEORY.md` §3 derives as (1/5) m R_i D R̄_iᵀ and the paper prints as (1/5) m D R.
+//!   `docs/theory.md` §3 derives as (1/5) m R_i D R̄_iᵀ and the paper prints as (1/5) m D R.
 //!
 //! [`SpringGroup::op_frame`] runs the engine's shape matching ([`crate::shape_match`]) on the
 //! same group, and [`verify`] compares the two on many random groups (the `opsim verify` CLI).
@@ -189,7 +189,7 @@ pub fn ellipsoid_second_moment(
     out
 }
 
-/// (1/5) m R D R̄ᵀ, the ellipsoid term derived in `THEORY.md` §3.
+/// (1/5) m R D R̄ᵀ, the ellipsoid term derived in `docs/theory.md` §3.
 pub fn closed_form_moment(m: Real, radii: &Vec3, q: &Quat, q_rest: &Quat) -> Mat3 {
     crate::shape_match::ellipsoid_moment(m, q, q_rest, radii)
 }

@@ -1,12 +1,12 @@
 //! Shape matching kernels for one group: rest data, the moment matrix, and the goal map.
 //!
-//! Notation of `THEORY.md` §2–§3. A group has members i with masses m_i, rest positions x̄_i and
+//! Notation of `docs/theory.md` §2–§3. A group has members i with masses m_i, rest positions x̄_i and
 //! current positions x_i:
 //!
 //! * c̄ = Σ m_i x̄_i / M, q_i = x̄_i − c̄ (rest offsets, precomputed), c = Σ m_i x_i / M;
 //! * A_pq = Σ m_i (x_i − c) q_iᵀ + Σ_i A_i, with the oriented-particle term of [OP11]
 //!   A_i = (1/5) m_i R_i D_i R̄_iᵀ, D_i = diag(a², b², c²) — the second moment of a solid
-//!   ellipsoid mapped from its rest to its current orientation (`THEORY.md` §3 derives this order;
+//!   ellipsoid mapped from its rest to its current orientation (`docs/theory.md` §3 derives this order;
 //!   the printed D R agrees only for spheres). The origin-relative form
 //!   Σ(A_i + m_i x_i x̄_iᵀ) − M c c̄ᵀ is the same matrix because Σ m_i q_i = 0;
 //! * R = rotation factor of A_pq ([`crate::polar`]); goals g_i = T q_i + c with T = R (rigid),

@@ -1,4 +1,4 @@
-//! The spring-frame model (`THEORY.md` §4): quadrature, the independent equilibrium, and its
+//! The spring-frame model (`docs/theory.md` §4): quadrature, the independent equilibrium, and its
 //! agreement with OP's goal frame.
 #![allow(clippy::needless_range_loop)] // index loops read clearer over parallel state arrays
 

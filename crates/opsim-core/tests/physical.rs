@@ -1,4 +1,4 @@
-//! The physical solver (`THEORY.md` §6): the energy and its gradient, monotone local–global
+//! The physical solver (`docs/theory.md` §6): the energy and its gradient, monotone local–global
 //! iterations, iteration-count independence, static solves, determinism.
 #![allow(clippy::needless_range_loop)] // index loops read clearer over parallel state arrays
 

@@ -3,7 +3,7 @@
 Each lattice particle stands for a cube cell of side h centred on it, so a bar of
 ``counts = (nx, ny, nz)`` particles is the solid [0, nx h] × [0, ny h] × [0, nz h]. A clamped
 end is a pinned layer of particles; its continuum counterpart is a clamp on the layer's centre
-plane (``THEORY.md`` §6: taking the outer particle centres as the solid's faces instead was
+plane (``docs/theory.md`` §6: taking the outer particle centres as the solid's faces instead was
 22–43 % off). So:
 
 * cantilever (bending, tip load, twist, vibration): first layer pinned, FEM solid

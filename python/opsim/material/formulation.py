@@ -1,6 +1,6 @@
 """From (E, ν) to the physical solver's parameters: homogenisation, surface completion, volume.
 
-Homogenisation (``THEORY.md`` §6)
+Homogenisation (``docs/theory.md`` §6)
 ---------------------------------
 The spring-frame energy of a group k with stiffness k (1/s², per unit mass) under a uniform
 small strain ε is (k/2) tr(ε² Q_k), Q_k = Σ_{j∈k} m_j q_j q_jᵀ its rest second moment about
@@ -17,7 +17,7 @@ So for a target (E, ν): μ = E / (2(1 + ν)) sets k = 2 μ / (J n_p), and the b
 Surface completion
 ------------------
 A group at a free surface has lost members, so Q_k < J I and the surface layer is soft
-(`THEORY.md` §6: bending stiffness 0.59–0.74 of the prediction for 27-member groups). A
+(`docs/theory.md` §6: bending stiffness 0.59–0.74 of the prediction for 27-member groups). A
 constant factor cannot fix a layer whose share of the section depends on the geometry. The
 completion adds to each such group the energy of the missing second moment, as if virtual
 members completed the stencil and followed the group's own fitted deformation F:

@@ -13,7 +13,7 @@ Why E ∝ n α / Δt²
 A step predicts x_p = x + Δt v + Δt² g, runs n rounds x_i ← x_i + α Σ_k w_k (g_ik − x_i) with
 w_k = 1/max_{j∈k} n_j (``docs/engine.md``), and sets v = (x − x_start)/Δt (then damping).
 Since Σ_k w_k m_i (g_ik − x_i) = −∂E_w/∂x_i, with E_w the spring-frame energy of
-``THEORY.md`` §6 at group stiffness w_k, one round is the gradient step x ← x − α M⁻¹∇E_w.
+``docs/theory.md`` §6 at group stiffness w_k, one round is the gradient step x ← x − α M⁻¹∇E_w.
 A steady state has v = 0 after the step, so it is a fixed point of one step entered at rest
 (whatever the damping); linearised, with B = I − α M⁻¹K_w (K_w the Hessian of E_w),
 
@@ -82,7 +82,7 @@ References
 * [SM05] Müller, Heidelberger, Teschner, Gross. Meshless deformations based on shape
   matching. SIGGRAPH 2005.
 * [OP11] Müller, Chentanez. Solid simulation with oriented particles. ACM TOG 30(4), 2011.
-* ``THEORY.md`` §6 (the spring-frame energy and its homogenisation).
+* ``docs/theory.md`` §6 (the spring-frame energy and its homogenisation).
 """
 
 from __future__ import annotations
