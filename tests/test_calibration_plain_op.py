@@ -71,13 +71,20 @@ def test_more_iterations_and_smaller_dt_are_stiffer():
     )
 
 
-def test_bending_factor_table_and_thick_limit():
-    for members, rows in po.BENDING_FACTOR.items():
-        for a, c in rows:
-            err = po.bending_factor(members, a) / c - 1
-            assert abs(err) <= po.FIT["bending_fit_max_rel_error"]
+def test_bending_factor_limits():
+    for members in po.BENDING_FACTOR:
         assert po.bending_factor(members, None) == 1.0
         assert abs(po.bending_factor(members, 1e6) - 1) < 1e-4
+
+
+@pytest.mark.parametrize("members, radius, a", [(7, 1.0 * H, 4), (27, None, 3)])
+def test_bending_factor_matches_a_fresh_cantilever_measurement(members, radius, a):
+    """The closed form (fitted to the stored table) against a new measurement: plain OP's
+    effective modulus of a 6a × a × a cantilever against FEM, within the fit's stated error."""
+    kw = {} if radius is None else dict(group_radius=radius)
+    m = po.measure_effective_modulus(1.0, counts=(6 * a, a, a), dt=1 / 60, iterations=1, **kw)
+    assert m["members"] == members
+    assert abs(m["ratio"] - 1) <= po.FIT["max_rel_error"], m["ratio"]
 
 
 def test_material_sets_alpha_for_plain_op():
