@@ -31,13 +31,13 @@ const SMALL_ANGLE: Real = 1e-2;
 /// for Horn's global answer.
 pub const STALL_ANGLE: Real = 1e-6;
 
-/// A with its Frobenius norm s, rescaled to norm 1 when s lies outside [1e-150, 1e150], so that
-/// every product below stays within the range of f64 (the maximiser of tr(Rᵀ A) does not depend
+/// A with its Frobenius norm s, rescaled to norm 1 when s lies outside [1e-100, 1e100], so that
+/// every product below (up to s³ in the Newton test) stays within the range of f64 (the maximiser of tr(Rᵀ A) does not depend
 /// on a positive scale). None for a zero or non-finite A.
 #[inline]
 fn scaled(a: &Mat3) -> Option<(Mat3, Real)> {
     let s = a.norm();
-    if s > 1e-150 && s < 1e150 {
+    if s > 1e-100 && s < 1e100 {
         return Some((*a, s));
     }
     // The sum of squares may have under- or overflowed: divide by the largest entry first.

@@ -184,6 +184,11 @@ pub fn rest_from_offsets(
     }
 }
 
+/// Relative eigenvalue below which a quadratic moment mode counts as absent: rounding in the
+/// centred monomials leaves such modes near 1e-12 of the largest, and inverting them would
+/// amplify rounding in the fit by as much.
+pub const QUAD_RANK_TOL: Real = 1e-10;
+
 /// (Σ m q̃ q̃ᵀ)⁻¹, a pseudo-inverse where the group cannot resolve all nine modes.
 pub fn quad_inverse(
     members: &[u32],
@@ -191,14 +196,54 @@ pub fn quad_inverse(
     q: &[Vec3],
     mean: &SVector<Real, 6>,
 ) -> Mat9 {
+    // The monomials have two degrees (lengths and squared lengths), so the spectrum of
+    // Σ m q̃ q̃ᵀ depends on the unit of length. The pseudo-inverse is taken of the moment of the
+    // dimensionless monomials D q̃, D = diag(1/s ×3, 1/s² ×6) with s the group's RMS radius,
+    // and mapped back: (Σ m q̃ q̃ᵀ)⁺ := D (D Σ m q̃ q̃ᵀ D)⁺ D, the same for any unit.
+    let (mut m_sum, mut r2) = (0.0, 0.0);
+    for (j, &i) in members.iter().enumerate() {
+        let m = weights[i as usize];
+        m_sum += m;
+        r2 += m * q[j].norm_squared();
+    }
+    let sc = if m_sum > 0.0 && r2 > 0.0 {
+        (r2 / m_sum).sqrt()
+    } else {
+        1.0
+    };
+    let d = SVector::<Real, 9>::from_fn(|k, _| if k < 3 { 1.0 / sc } else { 1.0 / (sc * sc) });
     let mut aqq = Mat9::zeros();
     for (j, &i) in members.iter().enumerate() {
-        let t = qtilde(&q[j], mean);
+        let t = qtilde(&q[j], mean).component_mul(&d);
         aqq += weights[i as usize] * t * t.transpose();
     }
-    let smax = aqq.norm();
-    aqq.pseudo_inverse(1e-12 * smax.max(Real::MIN_POSITIVE))
-        .unwrap_or_else(|_| Mat9::zeros())
+    let dm = Mat9::from_diagonal(&d);
+    // Symmetric positive semi-definite: full rank takes the Cholesky inverse; otherwise the
+    // eigen-decomposition (which is the SVD here) drops the absent modes.
+    let eig = aqq.symmetric_eigen();
+    let lmax = eig.eigenvalues.iter().cloned().fold(0.0, Real::max);
+    let lmin = eig
+        .eigenvalues
+        .iter()
+        .cloned()
+        .fold(Real::INFINITY, Real::min);
+    let mut out = Mat9::zeros();
+    if !(lmax > 0.0 && lmax.is_finite()) {
+        return out;
+    }
+    if lmin > QUAD_RANK_TOL * lmax {
+        if let Some(ch) = aqq.cholesky() {
+            return dm * ch.inverse() * dm;
+        }
+    }
+    for k in 0..9 {
+        let l = eig.eigenvalues[k];
+        if l > QUAD_RANK_TOL * lmax {
+            let v = eig.eigenvectors.column(k);
+            out += v * v.transpose() / l;
+        }
+    }
+    dm * out * dm
 }
 
 /// Centre of mass c and moment matrix A_pq of a group in its current state. `ell[i]` is particle
@@ -307,14 +352,22 @@ pub fn goal_map(
     map
 }
 
+/// Smallest volume ratio det A that the linear mode normalises away; a more compressed fit is
+/// scaled as if it had this volume.
+pub const MIN_VOLUME_RATIO: Real = 0.125;
+
 /// Linear-mode map β A/cbrt(det A) + (1−β) R with A = A_pq A_qq⁻¹ [SM05 §4.2]. An inverted or
-/// flattened group (det A ≤ 0) has no volume-preserving linear fit and keeps R.
+/// flattened group (det A ≤ 0) has no volume-preserving linear fit and keeps R. The
+/// normalisation divides by cbrt(max(det A, [`MIN_VOLUME_RATIO`])): for a nearly collapsed fit
+/// (det A → 0⁺, e.g. a thin group squeezed flat) 1/cbrt(det A) grows without bound and would
+/// throw the goals far beyond the current positions, feeding energy into the body step after
+/// step; bounding the gain at 2 keeps the goals within twice the fit.
 #[inline]
 pub fn linear_blend(apq: &Mat3, aqq_inv: &Mat3, r: &Mat3, beta: Real) -> Mat3 {
     let a = apq * aqq_inv;
     let det = a.determinant();
     if det > 1e-9 && det.is_finite() {
-        beta * (a / det.cbrt()) + (1.0 - beta) * r
+        beta * (a / det.max(MIN_VOLUME_RATIO).cbrt()) + (1.0 - beta) * r
     } else {
         *r
     }
@@ -352,9 +405,10 @@ fn pow2_scale(v: Real) -> Real {
 /// Shape matching of one free-standing group (every member carries its ellipsoid term if
 /// orientations are given). Validates its input.
 ///
-/// Any finite input computes: lengths are divided by a power of two L at or above the largest
-/// coordinate or radius and masses by one at or above the largest mass (both exact), the match
-/// runs on numbers of order one, and the results are scaled back. A result beyond the range of
+/// Any finite input computes: positions are taken relative to each set's first point, lengths
+/// divided by a power of two L at or above the largest offset or radius and masses by one at
+/// or above the largest mass (both exact), the match runs on numbers of order one, and the
+/// results are scaled and moved back. A result beyond the range of
 /// f64 is an error.
 #[allow(clippy::too_many_arguments)]
 pub fn match_single(
@@ -380,10 +434,21 @@ pub fn match_single(
             }
         }
     }
+    // Each point set relative to its first point (a translation of either set changes nothing
+    // but rounding), then divided by the same power of two.
+    let (o_rest, o_cur) = (rest[0], current[0]);
+    let rest: Vec<Vec3> = rest.iter().map(|p| p - o_rest).collect();
+    let current: Vec<Vec3> = current.iter().map(|p| p - o_cur).collect();
     let amax = |v: &[Vec3]| v.iter().map(|p| p.amax()).fold(0.0, Real::max);
-    let mut l = amax(rest).max(amax(current));
+    let mut l = amax(&rest).max(amax(&current));
     if let Some((_, _, radii)) = orient {
         l = l.max(amax(radii));
+    }
+    if !l.is_finite() {
+        return Err(Error::new(
+            "current: the group's extent exceeds the range of f64 (rest or current positions \
+             span more than 1.8e308)",
+        ));
     }
     let ls = pow2_scale(l);
     let ms = pow2_scale(masses.iter().cloned().fold(0.0, Real::max));
@@ -400,9 +465,9 @@ pub fn match_single(
         beta,
     )?;
     let out = SingleMatch {
-        goals: out.goals.iter().map(|g| g * ls).collect(),
+        goals: out.goals.iter().map(|g| o_cur + g * ls).collect(),
         rotation: out.rotation,
-        center: out.center * ls,
+        center: o_cur + out.center * ls,
         moment: out.moment * (ms * ls * ls),
     };
     let finite = |v: &Vec3| v.iter().all(|c| c.is_finite());

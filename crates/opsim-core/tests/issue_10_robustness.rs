@@ -147,3 +147,36 @@ fn quaternions_with_huge_components_normalise_instead_of_vanishing() {
     let q = quat_from_xyzw([1e-320, 0.0, 0.0, 0.0]);
     assert!((q.coords[0] - 1.0).abs() < 1e-15);
 }
+
+#[test]
+fn quadratic_pseudo_inverse_does_not_depend_on_the_unit_of_length() {
+    // A clipped 2×3×3 corner stencil: the quadratic fit is rank-deficient. Metres and
+    // millimetres must give the same goals (relative to the size), deformed or not.
+    let mut r = rng(8);
+    let mut rest = Vec::new();
+    for i in 0..2 {
+        for j in 0..3 {
+            for k in 0..3 {
+                rest.push(Vec3::new(i as f64, j as f64, k as f64) * 0.01);
+            }
+        }
+    }
+    let cur: Vec<Vec3> = rest.iter().map(|p| p + rand_vec(&mut r, 0.002)).collect();
+    let m = vec![1.0; rest.len()];
+    let a = match_single(&rest, &cur, &m, None, Mode::Quadratic, 1.0).unwrap();
+    let s = 1000.0;
+    let rs: Vec<Vec3> = rest.iter().map(|p| p * s).collect();
+    let cs: Vec<Vec3> = cur.iter().map(|p| p * s).collect();
+    let b = match_single(&rs, &cs, &m, None, Mode::Quadratic, 1.0).unwrap();
+    for (ga, gb) in a.goals.iter().zip(&b.goals) {
+        assert!(
+            (ga * s - gb).norm() < 1e-12 * s,
+            "{:e}",
+            (ga * s - gb).norm()
+        );
+    }
+    let u = match_single(&rest, &rest, &m, None, Mode::Quadratic, 1.0).unwrap();
+    for (g, x) in u.goals.iter().zip(&rest) {
+        assert!((g - x).norm() < 1e-14, "undeformed: {:e}", (g - x).norm());
+    }
+}
