@@ -28,11 +28,14 @@ from hypothesis.database import DirectoryBasedExampleDatabase
 
 # failing examples are replayed from here on the next run (in the git-ignored .cache/)
 _DB = DirectoryBasedExampleDatabase(Path(__file__).resolve().parents[1] / ".cache" / "hypothesis")
+# The default profile is derandomized: the same examples every run, so CI is reproducible; the
+# slow profile searches afresh each time.
 settings.register_profile(
     "fast",
     max_examples=100,
     deadline=None,
-    database=_DB,
+    derandomize=True,
+    database=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.register_profile(
