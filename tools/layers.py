@@ -22,7 +22,7 @@ RUST_LAYERS = [
     ["math"],
     ["error"],
     ["settings", "polar"],
-    ["shape_match", "neighbors", "collision", "skinning"],
+    ["shape_match", "neighbors", "collision", "skinning", "polar_simd"],
     ["model"],
     ["verify", "state"],
     ["step"],

@@ -1,20 +1,21 @@
-//! Steps a lattice of oriented particles with 27-member groups; for profiling the hot loop.
-//! `cargo run --release --example step_profile -- 20 200`
+//! Steps a lattice of oriented particles with 27-member groups and prints where a step's time
+//! goes (phase timers of the position-based solver); for profiling the hot loop.
+//!
+//! `cargo run --release --example step_profile -- [n] [steps] [threads] [mesh]`
+//!
+//! `mesh` (any fourth argument) samples the same box irregularly (jittered, shuffled particle
+//! order), so that no body takes the lattice box-sum path.
+use opsim_core::op::{OpSolver, PHASES};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
-use opsim_core::state::{BodySpec, GroupSpec};
-use opsim_core::world::World;
+use opsim_core::state::{BodySpec, GroupSpec, State};
 use opsim_core::Vec3;
 
 fn main() {
-    let args: Vec<usize> = std::env::args()
-        .skip(1)
-        .map(|a| a.parse().unwrap())
-        .collect();
-    let (n, steps) = (
-        args.first().copied().unwrap_or(20),
-        args.get(1).copied().unwrap_or(100),
-    );
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let num = |i: usize, d: usize| args.get(i).map(|a| a.parse().unwrap()).unwrap_or(d);
+    let (n, steps, threads) = (num(0, 20), num(1, 100), num(2, 1));
+    let mesh = args.len() > 3;
     let h = 0.05;
     let mut pos = Vec::new();
     for i in 0..n {
@@ -24,11 +25,28 @@ fn main() {
             }
         }
     }
+    if mesh {
+        // Deterministic jitter and shuffle (a linear congruential generator).
+        let mut s: u64 = 12345;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for p in pos.iter_mut() {
+            *p += Vec3::new(rnd() - 0.5, rnd() - 0.5, rnd() - 0.5) * (0.2 * h);
+        }
+        for i in (1..pos.len()).rev() {
+            let j = (rnd() * (i + 1) as f64) as usize;
+            pos.swap(i, j);
+        }
+    }
     let np = pos.len();
     let edges = opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap();
     let spec = BodySpec {
         masses: vec![0.125; np],
-        pinned: (0..np).map(|i| i < n * n).collect(),
+        pinned: pos.iter().map(|p| p.x < h).collect(),
         orientations: None,
         radii: vec![Vec3::repeat(0.5 * h); np],
         oriented: true,
@@ -40,14 +58,38 @@ fn main() {
         stiffness: None,
         positions: pos,
     };
-    let mut w = World::new(Params::default()).unwrap();
-    w.set_threads(1).unwrap();
-    w.add_body(&spec).unwrap();
-    let t = std::time::Instant::now();
-    w.step(steps).unwrap();
-    let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
-    println!(
-        "{n}^3: {ms:.3} ms/step, {} memberships",
-        w.groups().members.len()
-    );
+    let mut st = State::default();
+    st.add_body(&spec).unwrap();
+    let params = Params::default();
+    let mut op = OpSolver::default();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        op.step(&mut st, &params);
+        op.set_profiling(true);
+        let t = std::time::Instant::now();
+        for _ in 0..steps {
+            op.step(&mut st, &params);
+        }
+        let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+        println!(
+            "{n}^3{}: {ms:.3} ms/step, {threads} threads, {} memberships, {} lattice bodies",
+            if mesh { " (mesh)" } else { "" },
+            st.groups.members.len(),
+            op.lattice_body_count()
+        );
+        let times = op.phase_times().unwrap();
+        let total: f64 = times.seconds.iter().sum();
+        for (name, s) in PHASES.iter().zip(times.seconds) {
+            if s > 0.0 {
+                println!(
+                    "  {name:<18} {:8.3} ms/step {:5.1}%",
+                    s * 1e3 / steps as f64,
+                    100.0 * s / total
+                );
+            }
+        }
+    });
 }

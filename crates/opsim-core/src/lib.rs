@@ -32,6 +32,7 @@ pub mod neighbors;
 pub mod op;
 pub mod physical;
 pub mod polar;
+pub mod polar_simd;
 pub mod settings;
 pub mod shape_match;
 pub mod skinning;

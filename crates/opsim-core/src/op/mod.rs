@@ -33,6 +33,7 @@
 //! * [OP11] Müller, Chentanez. Solid simulation with oriented particles. ACM TOG 30(4), 2011.
 
 pub mod lattice;
+pub mod simd;
 
 use crate::math::{Mat3, Quat, Vec3};
 use crate::polar::best_rotation_warm;
@@ -42,6 +43,7 @@ use crate::state::{add12, pack, unpack, Groups, Packed, Particles, State};
 use crate::step::{self, Prediction, StepStart, PAR_MIN};
 use lattice::{detect_lattice, LatticeBody};
 use rayon::prelude::*;
+pub use simd::Kernel;
 
 /// `lat_group` / `lat_particle` entry of groups and particles outside lattice bodies.
 const NO_LATTICE: u32 = u32::MAX;
@@ -74,6 +76,42 @@ pub struct OpSolver {
     /// Δ = T ȳ + τ, packed as (T, τ) with T = w_k R (or the linear blend) and
     /// τ = w_k (c − T c̄), c̄ relative to the body's rest origin.
     fast_maps: Vec<Packed>,
+    /// Wall time per phase of the Jacobi rounds, when profiling is on ([`OpSolver::set_profiling`]).
+    profile: Option<Box<PhaseTimes>>,
+    /// Implementation of the per-group phase.
+    kernel: Kernel,
+}
+
+/// Phases of a position-based step, for profiling ([`OpSolver::phase_times`]).
+pub const PHASES: [&str; 8] = [
+    "predict+finish",
+    "particle moments",
+    "group sums",
+    "group maps",
+    "goal sums",
+    "particle update",
+    "collisions",
+    "general maps",
+];
+
+/// Accumulated wall time (s) of each of [`PHASES`].
+#[derive(Clone, Debug, Default)]
+pub struct PhaseTimes {
+    /// Seconds per phase, in the order of [`PHASES`].
+    pub seconds: [f64; PHASES.len()],
+    last: Option<std::time::Instant>,
+}
+
+impl PhaseTimes {
+    /// Charge the time since the last mark to phase `p`.
+    #[inline]
+    fn mark(&mut self, p: usize) {
+        let now = std::time::Instant::now();
+        if let Some(t) = self.last {
+            self.seconds[p] += (now - t).as_secs_f64();
+        }
+        self.last = Some(now);
+    }
 }
 
 impl OpSolver {
@@ -128,6 +166,33 @@ impl OpSolver {
         self.revision = Some(st.revision);
     }
 
+    /// Select the implementation of the per-group phase (default: [`Kernel::from_env`]).
+    pub fn set_kernel(&mut self, kernel: Kernel) {
+        self.kernel = kernel;
+    }
+
+    /// The implementation of the per-group phase.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
+    /// Turn the per-phase timers on (reset) or off.
+    pub fn set_profiling(&mut self, on: bool) {
+        self.profile = on.then(Box::default);
+    }
+
+    /// Accumulated seconds per phase ([`PHASES`]) since profiling was turned on.
+    pub fn phase_times(&self) -> Option<&PhaseTimes> {
+        self.profile.as_deref()
+    }
+
+    #[inline]
+    fn mark(&mut self, phase: usize) {
+        if let Some(p) = self.profile.as_deref_mut() {
+            p.mark(phase);
+        }
+    }
+
     /// Number of bodies on the box-sum path.
     pub fn lattice_body_count(&self) -> usize {
         self.lattices.len()
@@ -137,6 +202,9 @@ impl OpSolver {
     pub fn step(&mut self, st: &mut State, params: &Params) {
         self.prepare(st);
         let dt = params.dt;
+        if let Some(p) = self.profile.as_deref_mut() {
+            p.last = Some(std::time::Instant::now());
+        }
         step::predict(
             &mut st.particles,
             &mut self.start,
@@ -152,9 +220,12 @@ impl OpSolver {
                 Solver::Jacobi => self.jacobi_round(st),
                 Solver::GaussSeidel => self.gauss_seidel_round(st),
             }
+            self.mark(0);
             step::collide_all(st, &self.start);
+            self.mark(6);
         }
         step::finish(&mut st.particles, &self.start, dt, params.damping);
+        self.mark(0);
     }
 
     /// Goal maps of every group from the current state (warm-start rotations updated).
@@ -195,19 +266,25 @@ impl OpSolver {
     }
 
     fn jacobi_round(&mut self, st: &mut State) {
+        self.mark(0);
         let all_fast = st.groups.fast.iter().all(|&f| f);
         if all_fast {
             self.update_particle_moments(&st.particles);
         } else {
             // General groups need the per-particle ellipsoid terms and full goal maps.
             self.compute_goal_maps(st);
+            self.mark(7);
             if st.groups.fast.iter().any(|&f| f) {
                 self.update_particle_moments(&st.particles);
             }
         }
+        self.mark(1);
         self.fast_group_sums(st);
+        self.mark(2);
         self.fast_group_maps(&mut st.groups);
+        self.mark(3);
         self.lattice_goal_sums();
+        self.mark(4);
         let g = &st.groups;
         let (lat, lattices, maps, fast_maps) = (
             &self.lat_particle,
@@ -255,6 +332,7 @@ impl OpSolver {
                     }
                 }
             });
+        self.mark(5);
     }
 
     /// Moment sums Σ_{j∈k} P_j, Σ_{j∈k} s_j of every fast group: box sums on lattice bodies, a
@@ -318,6 +396,39 @@ impl OpSolver {
 
     /// Rotation and factored goal map of every fast group.
     fn fast_group_maps(&mut self, g: &mut Groups) {
+        if self.kernel == Kernel::Scalar {
+            return self.fast_group_maps_scalar(g);
+        }
+        let data = simd::GroupData {
+            gsum: &self.gsum,
+            lat_group: &self.lat_group,
+            lattices: &self.lattices,
+            origin: &self.body_origin,
+            rest: &g.rest,
+            mode: &g.mode,
+            beta: &g.beta,
+            weight: &g.weight,
+            fast: &g.fast,
+            crel: &g.rest_center_rel,
+            body: &g.body,
+        };
+        let kernel = self.kernel;
+        self.fast_maps
+            .par_chunks_mut(simd::CHUNK)
+            .zip(g.rot.par_chunks_mut(simd::CHUNK))
+            .enumerate()
+            .for_each(|(c, (fm, rot))| {
+                kernel.run(simd::Chunk {
+                    data: &data,
+                    k0: c * simd::CHUNK,
+                    fm,
+                    rot,
+                })
+            });
+    }
+
+    /// [`OpSolver::fast_group_maps`] one group at a time (the scalar path).
+    fn fast_group_maps_scalar(&mut self, g: &mut Groups) {
         let (gsum, lat, lattices, origin) = (
             &self.gsum,
             &self.lat_group,

@@ -1,0 +1,280 @@
+//! The per-group phase of the fast path in SIMD lanes: several groups' moment matrices,
+//! rotations ([`crate::polar_simd::warm_rotation`]) and factored goal maps (T, τ) at once.
+//!
+//! A batch is `S::F64_LANES` consecutive groups (8 on AVX-512, 4 on AVX2, 1 on the portable
+//! backend); batches start at fixed multiples of the lane count inside fixed chunks of
+//! [`CHUNK`] groups, so which groups share a batch does not depend on the thread count, and
+//! lanes never interact, so it does not matter either. Each lane computes what
+//! `OpSolver::fast_group_maps_scalar` computes for its group, in the same operation order (see
+//! [`crate::polar_simd`] for the rotation); lanes whose rotation leaves the SIMD iteration and
+//! linear-mode groups (whose volume normalisation needs a cube root) are finished by the scalar
+//! code from the lane's state.
+
+use super::{LatticeBody, NO_LATTICE};
+use crate::math::{rot, Quat, Vec3};
+use crate::polar::{best_rotation, best_rotation_warm};
+use crate::polar_simd::{quat_to_mat, warm_rotation, LMat3, LQuat, L, MAX_LANES};
+use crate::shape_match::{linear_blend, Mode, RestShape};
+use crate::state::{pack, unpack, Packed};
+use pulp::{Simd, WithSimd};
+
+/// Groups per parallel work item (a multiple of every backend's lane count).
+pub(super) const CHUNK: usize = 64;
+
+/// Which implementation of the per-group phase runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// The widest SIMD backend this CPU has (AVX-512, else AVX2+FMA, else one lane), picked at
+    /// run time.
+    Simd,
+    /// AVX2 (4 lanes) where available, else one lane.
+    Avx2,
+    /// The lane code with one lane (pulp's scalar backend).
+    Portable,
+    /// The scalar path (one group at a time through [`crate::polar::best_rotation_warm`]).
+    Scalar,
+}
+
+impl Default for Kernel {
+    /// [`Kernel::from_env`].
+    fn default() -> Kernel {
+        Kernel::from_env()
+    }
+}
+
+impl Kernel {
+    /// `OPSIM_KERNEL` (`simd`, `avx2`, `portable` or `scalar`), else [`Kernel::Simd`].
+    pub fn from_env() -> Kernel {
+        match std::env::var("OPSIM_KERNEL").as_deref() {
+            Ok("scalar") => Kernel::Scalar,
+            Ok("portable") => Kernel::Portable,
+            Ok("avx2") => Kernel::Avx2,
+            _ => Kernel::Simd,
+        }
+    }
+
+    /// Lanes per batch of this kernel on this CPU.
+    pub fn lanes(self) -> usize {
+        struct Lanes;
+        impl WithSimd for Lanes {
+            type Output = usize;
+            #[inline(always)]
+            fn with_simd<S: Simd>(self, _: S) -> usize {
+                S::F64_LANES
+            }
+        }
+        match self {
+            Kernel::Scalar => 1,
+            k => k.run(Lanes),
+        }
+    }
+
+    /// Run `op` on this kernel's backend.
+    #[inline]
+    pub(super) fn run<Op: WithSimd>(self, op: Op) -> Op::Output {
+        match self {
+            Kernel::Simd => pulp::Arch::new().dispatch(op),
+            #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+            Kernel::Avx2 => match pulp::x86::V3::try_new() {
+                Some(v3) => Simd::vectorize(v3, op),
+                None => Simd::vectorize(pulp::Scalar::new(), op),
+            },
+            _ => Simd::vectorize(pulp::Scalar::new(), op),
+        }
+    }
+}
+
+/// What the per-group phase reads.
+pub(super) struct GroupData<'a> {
+    pub gsum: &'a [Packed],
+    pub lat_group: &'a [u32],
+    pub lattices: &'a [LatticeBody],
+    pub origin: &'a [Vec3],
+    pub rest: &'a [RestShape],
+    pub mode: &'a [Mode],
+    pub beta: &'a [f64],
+    pub weight: &'a [f64],
+    pub fast: &'a [bool],
+    pub crel: &'a [Vec3],
+    pub body: &'a [u32],
+}
+
+impl GroupData<'_> {
+    /// Σ P_j and Σ s_j of fast group k, packed.
+    #[inline]
+    fn sums(&self, k: usize) -> Packed {
+        if self.lat_group[k] != NO_LATTICE {
+            let lb = &self.lattices[self.lat_group[k] as usize];
+            lb.box_at(k - lb.group_start)
+        } else {
+            self.gsum[k]
+        }
+    }
+
+    /// The scalar path's goal map of group k from its moment matrix and rotation.
+    #[inline]
+    pub fn map(&self, k: usize, apq: &crate::math::Mat3, q: &Quat, ss: &Vec3) -> Packed {
+        let cr = self.crel[k];
+        let c = self.origin[self.body[k] as usize] + ss / self.rest[k].mass;
+        let r = rot(q);
+        let lin = match self.mode[k] {
+            Mode::Linear => linear_blend(apq, &self.rest[k].aqq_inv, &r, self.beta[k]),
+            _ => r,
+        };
+        let t = self.weight[k] * lin;
+        pack(&t, &(self.weight[k] * c - t * cr))
+    }
+}
+
+/// One chunk of groups starting at group `k0`: their fast maps and rotations.
+pub(super) struct Chunk<'a, 'b> {
+    pub data: &'b GroupData<'a>,
+    pub k0: usize,
+    pub fm: &'b mut [Packed],
+    pub rot: &'b mut [Quat],
+}
+
+impl WithSimd for Chunk<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, s: S) {
+        let n = S::F64_LANES;
+        let len = self.fm.len();
+        let mut base = 0;
+        while base < len {
+            let lanes = n.min(len - base);
+            batch(
+                s,
+                self.data,
+                self.k0 + base,
+                &mut self.fm[base..base + lanes],
+                &mut self.rot[base..base + lanes],
+            );
+            base += lanes;
+        }
+    }
+}
+
+/// One batch of up to `S::F64_LANES` groups starting at group `k0`.
+#[inline(always)]
+fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [Quat]) {
+    let lanes = fm.len();
+    // Gather (inactive lanes: identity moment, identity rotation, zero weight).
+    let mut sp = [[[0.0; MAX_LANES]; 3]; 3];
+    let mut ss = [[0.0; MAX_LANES]; 3];
+    let mut cr = [[0.0; MAX_LANES]; 3];
+    let mut org = [[0.0; MAX_LANES]; 3];
+    let mut mass = [1.0; MAX_LANES];
+    let mut w = [0.0; MAX_LANES];
+    let mut qa = [[0.0; MAX_LANES]; 4];
+    let mut active = 0u32;
+    let mut linear = 0u32;
+    for l in 0..S::F64_LANES {
+        let k = k0 + l;
+        if l >= lanes || !d.fast[k] {
+            for (i, row) in sp.iter_mut().enumerate() {
+                row[i][l] = 1.0;
+            }
+            qa[3][l] = 1.0;
+            continue;
+        }
+        active |= 1 << l;
+        if d.mode[k] == Mode::Linear {
+            linear |= 1 << l;
+        }
+        let p = d.sums(k);
+        for (i, row) in sp.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                v[l] = p[i + 3 * j];
+            }
+        }
+        let (c, o) = (d.crel[k], d.origin[d.body[k] as usize]);
+        for i in 0..3 {
+            ss[i][l] = p[9 + i];
+            cr[i][l] = c[i];
+            org[i][l] = o[i];
+        }
+        mass[l] = d.rest[k].mass;
+        w[l] = d.weight[k];
+        let qc = rot[l].coords;
+        for (c, v) in qa.iter_mut().enumerate() {
+            v[l] = qc[c];
+        }
+    }
+    let ld = |a: &[f64; MAX_LANES]| L::load(s, a);
+    let ss_l = ss.map(|v| ld(&v));
+    let cr_l = cr.map(|v| ld(&v));
+    // A_pq = Σ P − (Σ s) c̄ᵀ.
+    let mut apq: LMat3<S> = [[L::splat(s, 0.0); 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            apq[i][j] = ld(&sp[i][j]) - ss_l[i] * cr_l[j];
+        }
+    }
+    let mut q: LQuat<S> = qa.map(|v| ld(&v));
+    let exits = warm_rotation(s, &apq, &mut q, active);
+    let scalar = exits.unscaled | exits.restart;
+    if scalar != 0 {
+        // Finish these lanes with the scalar rotation functions.
+        let aa = apq.map(|row| row.map(|v| v.to_array()));
+        let mut qn = q.map(|v| v.to_array());
+        for l in 0..lanes {
+            if scalar >> l & 1 == 0 {
+                continue;
+            }
+            let a = crate::math::Mat3::from_fn(|i, j| aa[i][j][l]);
+            let mut ql = lane_quat(&qn, l);
+            if exits.unscaled >> l & 1 != 0 {
+                ql = rot[l];
+                best_rotation_warm(&a, &mut ql);
+            } else {
+                best_rotation(&a, &mut ql);
+            }
+            for (c, v) in qn.iter_mut().enumerate() {
+                v[l] = ql.coords[c];
+            }
+        }
+        q = qn.map(|v| ld(&v));
+    }
+    // T = w R, τ = w c − T c̄ with c = origin + Σ s / M.
+    let r = quat_to_mat(&q);
+    let wl = ld(&w);
+    let ml = ld(&mass);
+    let c = [0, 1, 2].map(|i| ld(&org[i]) + ss_l[i] / ml);
+    let t = r.map(|row| row.map(|v| wl * v));
+    let tau =
+        [0, 1, 2].map(|i| wl * c[i] - (t[i][0] * cr_l[0] + t[i][1] * cr_l[1] + t[i][2] * cr_l[2]));
+    // Scatter.
+    let ta = t.map(|row| row.map(|v| v.to_array()));
+    let taua = tau.map(|v| v.to_array());
+    let qn = q.map(|v| v.to_array());
+    for l in 0..lanes {
+        if active >> l & 1 == 0 {
+            continue;
+        }
+        let ql = lane_quat(&qn, l);
+        rot[l] = ql;
+        if linear >> l & 1 != 0 {
+            let k = k0 + l;
+            let (sp, ss) = unpack(&d.sums(k));
+            let apq = sp - ss * d.crel[k].transpose();
+            fm[l] = d.map(k, &apq, &ql, &ss);
+            continue;
+        }
+        let out = &mut fm[l];
+        for i in 0..3 {
+            for j in 0..3 {
+                out[i + 3 * j] = ta[i][j][l];
+            }
+            out[9 + i] = taua[i][l];
+        }
+    }
+}
+
+#[inline(always)]
+fn lane_quat(q: &[[f64; MAX_LANES]; 4], l: usize) -> Quat {
+    Quat::new_unchecked(nalgebra::Quaternion::new(
+        q[3][l], q[0][l], q[1][l], q[2][l],
+    ))
+}
