@@ -69,19 +69,32 @@ fn main() {
     pool.install(|| {
         op.step(&mut st, &params);
         op.set_profiling(true);
-        let t = std::time::Instant::now();
+        let (mut wall, mut cpu) = (Vec::new(), Vec::new());
         for _ in 0..steps {
+            let (t, c) = (std::time::Instant::now(), cpu_seconds());
             op.step(&mut st, &params);
+            wall.push(t.elapsed().as_secs_f64() * 1e3);
+            cpu.push((cpu_seconds() - c) * 1e3);
         }
-        let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+        let (total, med_wall, min_wall) = (
+            wall.iter().sum::<f64>() / steps as f64,
+            median(&mut wall),
+            wall[0],
+        );
         println!(
-            "{n}^3{}: {ms:.3} ms/step, {threads} threads, {} memberships, {} lattice bodies",
+            "{n}^3{}: {total:.3} ms/step (median {med_wall:.3}, min {min_wall:.3}, CPU {:.3}), \
+             {threads} threads, {} memberships, {} lattice bodies, kernel {:?}",
             if mesh { " (mesh)" } else { "" },
+            median(&mut cpu),
             st.groups.members.len(),
-            op.lattice_body_count()
+            op.lattice_body_count(),
+            op.kernel()
         );
         let times = op.phase_times().unwrap();
         let total: f64 = times.seconds.iter().sum();
+        if std::env::var_os("QUIET").is_some() {
+            return;
+        }
         for (name, s) in PHASES.iter().zip(times.seconds) {
             if s > 0.0 {
                 println!(
@@ -92,4 +105,21 @@ fn main() {
             }
         }
     });
+}
+
+/// Median (sorts `v`).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+/// CPU time of every thread of this process (s), from /proc (0 where it cannot be read).
+fn cpu_seconds() -> f64 {
+    let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
+        return 0.0;
+    };
+    dir.filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .sum::<f64>()
+        * 1e-9
 }

@@ -266,8 +266,11 @@ pub const SMALL_ANGLE: f64 = 1e-2;
 pub fn warm_rotation<S: Simd>(s: S, a: &LMat3<S>, q: &mut LQuat<S>, active: u32) -> Exits {
     let zero = L::splat(s, 0.0);
     // Frobenius norm in nalgebra's order: per column ((a₀² + a₁²) + a₂²), columns in order.
-    let col = |c: usize| a[0][c] * a[0][c] + a[1][c] * a[1][c] + a[2][c] * a[2][c];
-    let scale = (col(0) + col(1) + col(2)).sqrt();
+    let mut n2 = [zero; 3];
+    for (c, v) in n2.iter_mut().enumerate() {
+        *v = a[0][c] * a[0][c] + a[1][c] * a[1][c] + a[2][c] * a[2][c];
+    }
+    let scale = (n2[0] + n2[1] + n2[2]).sqrt();
     let ok = scale.gt(L::splat(s, 1e-150)) & scale.lt(L::splat(s, 1e150));
     let ok_bits = ok.bits() & active;
     let mut exits = Exits {
@@ -382,8 +385,14 @@ pub fn warm_rotation<S: Simd>(s: S, a: &LMat3<S>, q: &mut LQuat<S>, active: u32)
 #[cold]
 #[inline(never)]
 fn large_steps<S: Simd>(s: S, q: &mut LQuat<S>, om: &[L<S>; 3], w: L<S>, lanes: u32) {
-    let mut qa = q.map(|c| c.to_array());
-    let oa = om.map(|c| c.to_array());
+    let mut qa = [[0.0; MAX_LANES]; 4];
+    for c in 0..4 {
+        q[c].store(&mut qa[c]);
+    }
+    let mut oa = [[0.0; MAX_LANES]; 3];
+    for c in 0..3 {
+        om[c].store(&mut oa[c]);
+    }
     let wa = w.to_array();
     for l in 0..S::F64_LANES {
         if lanes >> l & 1 == 0 {

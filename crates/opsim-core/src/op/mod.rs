@@ -80,6 +80,8 @@ pub struct OpSolver {
     profile: Option<Box<PhaseTimes>>,
     /// Implementation of the per-group phase.
     kernel: Kernel,
+    /// Each group's total mass (compact copy of `rest[k].mass`).
+    group_mass: Vec<f64>,
 }
 
 /// Phases of a position-based step, for profiling ([`OpSolver::phase_times`]).
@@ -136,6 +138,7 @@ impl OpSolver {
             },
         );
         self.body_origin.resize(st.bodies.len(), Vec3::zeros());
+        self.group_mass = st.groups.rest.iter().map(|r| r.mass).collect();
         self.lattices.clear();
         self.lat_group = vec![NO_LATTICE; ng];
         self.lat_particle = vec![NO_LATTICE; np];
@@ -405,6 +408,7 @@ impl OpSolver {
             lattices: &self.lattices,
             origin: &self.body_origin,
             rest: &g.rest,
+            mass: &self.group_mass,
             mode: &g.mode,
             beta: &g.beta,
             weight: &g.weight,

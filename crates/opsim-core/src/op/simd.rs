@@ -91,6 +91,8 @@ pub(super) struct GroupData<'a> {
     pub lattices: &'a [LatticeBody],
     pub origin: &'a [Vec3],
     pub rest: &'a [RestShape],
+    /// Each group's total mass (`rest[k].mass`, kept compact).
+    pub mass: &'a [f64],
     pub mode: &'a [Mode],
     pub beta: &'a [f64],
     pub weight: &'a [f64],
@@ -195,71 +197,74 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
             cr[i][l] = c[i];
             org[i][l] = o[i];
         }
-        mass[l] = d.rest[k].mass;
+        mass[l] = d.mass[k];
         w[l] = d.weight[k];
         let qc = rot[l].coords;
         for (c, v) in qa.iter_mut().enumerate() {
             v[l] = qc[c];
         }
     }
-    let ld = |a: &[f64; MAX_LANES]| L::load(s, a);
-    let ss_l = ss.map(|v| ld(&v));
-    let cr_l = cr.map(|v| ld(&v));
+    // No closures below: a closure handed to a generic function (array::map) is compiled
+    // without the backend's target features, and every SIMD operation in it becomes a call.
+    let mut ss_l = [L::splat(s, 0.0); 3];
+    let mut cr_l = [L::splat(s, 0.0); 3];
+    for i in 0..3 {
+        ss_l[i] = L::load(s, &ss[i]);
+        cr_l[i] = L::load(s, &cr[i]);
+    }
     // A_pq = Σ P − (Σ s) c̄ᵀ.
     let mut apq: LMat3<S> = [[L::splat(s, 0.0); 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
-            apq[i][j] = ld(&sp[i][j]) - ss_l[i] * cr_l[j];
+            apq[i][j] = L::load(s, &sp[i][j]) - ss_l[i] * cr_l[j];
         }
     }
-    let mut q: LQuat<S> = qa.map(|v| ld(&v));
+    let mut q: LQuat<S> = [L::splat(s, 0.0); 4];
+    for c in 0..4 {
+        q[c] = L::load(s, &qa[c]);
+    }
     let exits = warm_rotation(s, &apq, &mut q, active);
     let scalar = exits.unscaled | exits.restart;
     if scalar != 0 {
-        // Finish these lanes with the scalar rotation functions.
-        let aa = apq.map(|row| row.map(|v| v.to_array()));
-        let mut qn = q.map(|v| v.to_array());
-        for l in 0..lanes {
-            if scalar >> l & 1 == 0 {
-                continue;
-            }
-            let a = crate::math::Mat3::from_fn(|i, j| aa[i][j][l]);
-            let mut ql = lane_quat(&qn, l);
-            if exits.unscaled >> l & 1 != 0 {
-                ql = rot[l];
-                best_rotation_warm(&a, &mut ql);
-            } else {
-                best_rotation(&a, &mut ql);
-            }
-            for (c, v) in qn.iter_mut().enumerate() {
-                v[l] = ql.coords[c];
-            }
-        }
-        q = qn.map(|v| ld(&v));
+        finish_scalar(s, &apq, &mut q, rot, exits, lanes);
     }
     // T = w R, τ = w c − T c̄ with c = origin + Σ s / M.
     let r = quat_to_mat(&q);
-    let wl = ld(&w);
-    let ml = ld(&mass);
-    let c = [0, 1, 2].map(|i| ld(&org[i]) + ss_l[i] / ml);
-    let t = r.map(|row| row.map(|v| wl * v));
-    let tau =
-        [0, 1, 2].map(|i| wl * c[i] - (t[i][0] * cr_l[0] + t[i][1] * cr_l[1] + t[i][2] * cr_l[2]));
+    let wl = L::load(s, &w);
+    let ml = L::load(s, &mass);
+    let mut ta = [[[0.0; MAX_LANES]; 3]; 3];
+    let mut taua = [[0.0; MAX_LANES]; 3];
+    for i in 0..3 {
+        let t0 = wl * r[i][0];
+        let t1 = wl * r[i][1];
+        let t2 = wl * r[i][2];
+        let c = L::load(s, &org[i]) + ss_l[i] / ml;
+        (wl * c - (t0 * cr_l[0] + t1 * cr_l[1] + t2 * cr_l[2])).store(&mut taua[i]);
+        t0.store(&mut ta[i][0]);
+        t1.store(&mut ta[i][1]);
+        t2.store(&mut ta[i][2]);
+    }
+    let mut qn = [[0.0; MAX_LANES]; 4];
+    for c in 0..4 {
+        q[c].store(&mut qn[c]);
+    }
     // Scatter.
-    let ta = t.map(|row| row.map(|v| v.to_array()));
-    let taua = tau.map(|v| v.to_array());
-    let qn = q.map(|v| v.to_array());
     for l in 0..lanes {
         if active >> l & 1 == 0 {
             continue;
         }
-        let ql = lane_quat(&qn, l);
-        rot[l] = ql;
+        {
+            // In place (a quaternion built on the stack and copied stalls on store forwarding).
+            let c = &mut rot[l].as_mut_unchecked().coords;
+            for (i, v) in qn.iter().enumerate() {
+                c[i] = v[l];
+            }
+        }
         if linear >> l & 1 != 0 {
             let k = k0 + l;
             let (sp, ss) = unpack(&d.sums(k));
             let apq = sp - ss * d.crel[k].transpose();
-            fm[l] = d.map(k, &apq, &ql, &ss);
+            fm[l] = d.map(k, &apq, &rot[l], &ss);
             continue;
         }
         let out = &mut fm[l];
@@ -269,6 +274,49 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
             }
             out[9 + i] = taua[i][l];
         }
+    }
+}
+
+/// The lanes in `exits` through the scalar rotation functions (from the lane's quaternion, or
+/// from the group's stored one for an unscaled matrix).
+#[cold]
+#[inline(never)]
+fn finish_scalar<S: Simd>(
+    s: S,
+    apq: &LMat3<S>,
+    q: &mut LQuat<S>,
+    rot: &[Quat],
+    exits: crate::polar_simd::Exits,
+    lanes: usize,
+) {
+    let mut aa = [[[0.0; MAX_LANES]; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            apq[i][j].store(&mut aa[i][j]);
+        }
+    }
+    let mut qn = [[0.0; MAX_LANES]; 4];
+    for c in 0..4 {
+        q[c].store(&mut qn[c]);
+    }
+    for l in 0..lanes {
+        if (exits.unscaled | exits.restart) >> l & 1 == 0 {
+            continue;
+        }
+        let a = crate::math::Mat3::from_fn(|i, j| aa[i][j][l]);
+        let mut ql = lane_quat(&qn, l);
+        if exits.unscaled >> l & 1 != 0 {
+            ql = rot[l];
+            best_rotation_warm(&a, &mut ql);
+        } else {
+            best_rotation(&a, &mut ql);
+        }
+        for (c, v) in qn.iter_mut().enumerate() {
+            v[l] = ql.coords[c];
+        }
+    }
+    for c in 0..4 {
+        q[c] = L::load(s, &qn[c]);
     }
 }
 
