@@ -51,15 +51,17 @@ impl<S: Simd> L<S> {
     /// Lanes from the first `S::F64_LANES` values of `a`.
     #[inline(always)]
     pub fn load(s: S, a: &[f64; MAX_LANES]) -> Self {
+        // An unaligned full-width load (pulp's partial loads go through an out-of-line helper).
         L {
             s,
-            v: s.partial_load_f64s(&a[..S::F64_LANES]),
+            v: bytemuck::pod_read_unaligned(bytemuck::cast_slice(&a[..S::F64_LANES])),
         }
     }
     /// The lanes into the first `S::F64_LANES` values of `a`.
     #[inline(always)]
     pub fn store(self, a: &mut [f64; MAX_LANES]) {
-        self.s.partial_store_f64s(&mut a[..S::F64_LANES], self.v);
+        bytemuck::cast_slice_mut::<f64, u8>(&mut a[..S::F64_LANES])
+            .copy_from_slice(bytemuck::bytes_of(&self.v));
     }
     /// The lanes as an array (the rest zero).
     #[inline(always)]

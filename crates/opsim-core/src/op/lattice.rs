@@ -3,6 +3,7 @@
 //! (clipped at the faces), per-group moment sums and per-particle goal sums are box sums,
 //! computed separably (three 1-D passes of 3 taps) instead of 27 taps per membership.
 
+use super::Kernel;
 use crate::math::{Real, Vec3};
 use crate::state::{add12, Packed};
 use rayon::prelude::*;
@@ -37,7 +38,7 @@ impl LatticeBody {
 
     /// The full 3×3×3 box sum at lattice index l: the last pass (along axis 0) over `b`, centre
     /// first, then the lower and upper neighbour.
-    #[inline]
+    #[inline(always)]
     pub fn box_at(&self, l: usize) -> Packed {
         let s0 = self.dims[1] * self.dims[2];
         let mut v = self.b[l];
@@ -52,8 +53,10 @@ impl LatticeBody {
     }
 
     /// Sums over axes 2 and 1 of `value(l)` (l: lattice index = local particle or group index)
-    /// into `b`, slab by slab (fixed i₀), so that each slab's intermediate stays in cache.
-    pub fn partial_box_sum(&mut self, value: impl Fn(usize) -> Packed + Sync) {
+    /// into `b`, slab by slab (fixed i₀), so that each slab's intermediate stays in cache. Each
+    /// slab runs on `kernel`'s SIMD backend (compiled with its target features; the sums are
+    /// the same).
+    pub fn partial_box_sum(&mut self, kernel: Kernel, value: impl Fn(usize) -> Packed + Sync) {
         let [_, n1, n2] = self.dims;
         let s0 = n1 * n2;
         self.a
@@ -61,17 +64,22 @@ impl LatticeBody {
             .zip(self.b.par_chunks_mut(s0))
             .enumerate()
             .for_each(|(i0, (a, b))| {
-                let mut row = vec![[0.0; 12]; n2];
-                // Along axis 2, row by row.
-                for i1 in 0..n1 {
-                    let base = i0 * s0 + i1 * n2;
-                    for (c, v) in row.iter_mut().enumerate() {
-                        *v = value(base + c);
-                    }
-                    three_taps(&row, &mut a[i1 * n2..(i1 + 1) * n2], 1);
-                }
-                // Along axis 1, within the slab.
-                three_taps(a, b, n2);
+                kernel.run(
+                    #[inline(always)]
+                    || {
+                        let mut row = vec![[0.0; 12]; n2];
+                        // Along axis 2, row by row.
+                        for i1 in 0..n1 {
+                            let base = i0 * s0 + i1 * n2;
+                            for (c, v) in row.iter_mut().enumerate() {
+                                *v = value(base + c);
+                            }
+                            three_taps(&row, &mut a[i1 * n2..(i1 + 1) * n2], 1);
+                        }
+                        // Along axis 1, within the slab.
+                        three_taps(a, b, n2);
+                    },
+                )
             });
     }
 }
@@ -79,7 +87,7 @@ impl LatticeBody {
 /// One pass of the separable 3×3×3 box sum (zero outside the lattice) over a block of
 /// `src.len() / stride` lines: out[l] = src[l] + src[l − stride] + src[l + stride], in this fixed
 /// order (so results do not depend on the thread count), neighbours outside the block left out.
-#[inline]
+#[inline(always)]
 fn three_taps(src: &[Packed], out: &mut [Packed], stride: usize) {
     let len = src.len() / stride;
     for u in 0..len {

@@ -298,42 +298,52 @@ impl OpSolver {
         let p = &mut st.particles;
         let (pin, alpha, ori, q_rest, y_rest) =
             (&p.pinned, &p.alpha, &p.oriented, &p.q_rest, &p.y_rest);
-        p.x.par_iter_mut()
-            .zip(p.q.par_iter_mut())
+        let kernel = self.kernel;
+        p.x.par_chunks_mut(PAR_MIN)
+            .zip(p.q.par_chunks_mut(PAR_MIN))
             .enumerate()
-            .with_min_len(PAR_MIN)
-            .for_each(|(i, (x, qi))| {
-                if pin[i] {
-                    return;
-                }
-                let target = if lat[i] != NO_LATTICE {
-                    // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
-                    let lb = &lattices[lat[i] as usize];
-                    let (t, tau) = unpack(&lb.box_at(i - lb.start));
-                    t * y_rest[i] + tau
-                } else {
-                    let r = g.of_particle(i);
-                    let mut sum = [0.0; 12];
-                    let mut acc = Vec3::zeros();
-                    for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
-                        let k = k as usize;
-                        if g.fast[k] {
-                            add12(&mut sum, &fast_maps[k]);
-                        } else {
-                            let goal = maps[k].goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
-                            acc += g.weight[k] * goal;
+            .for_each(|(c, (xs, qs))| {
+                kernel.run(
+                    #[inline(always)]
+                    || {
+                        for (j, (x, qi)) in xs.iter_mut().zip(qs.iter_mut()).enumerate() {
+                            let i = c * PAR_MIN + j;
+                            if pin[i] {
+                                continue;
+                            }
+                            let target = if lat[i] != NO_LATTICE {
+                                // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
+                                let lb = &lattices[lat[i] as usize];
+                                let (t, tau) = unpack(&lb.box_at(i - lb.start));
+                                t * y_rest[i] + tau
+                            } else {
+                                let r = g.of_particle(i);
+                                let mut sum = [0.0; 12];
+                                let mut acc = Vec3::zeros();
+                                for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
+                                    let k = k as usize;
+                                    if g.fast[k] {
+                                        add12(&mut sum, &fast_maps[k]);
+                                    } else {
+                                        let goal = maps[k]
+                                            .goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
+                                        acc += g.weight[k] * goal;
+                                    }
+                                }
+                                // Σ_k w_k (g_ik − x_i), the fast groups' goals summed in factored
+                                // form.
+                                let (t, tau) = unpack(&sum);
+                                t * y_rest[i] + tau + acc
+                            };
+                            *x += alpha[i] * (target - g.p_wsum[i] * *x);
+                            if ori[i] {
+                                if let Some(qn) = orientation_from_groups(g, i, &q_rest[i], qi) {
+                                    *qi = qn;
+                                }
+                            }
                         }
-                    }
-                    // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
-                    let (t, tau) = unpack(&sum);
-                    t * y_rest[i] + tau + acc
-                };
-                *x += alpha[i] * (target - g.p_wsum[i] * *x);
-                if ori[i] {
-                    if let Some(qn) = orientation_from_groups(g, i, &q_rest[i], qi) {
-                        *qi = qn;
-                    }
-                }
+                    },
+                )
             });
         self.mark(5);
     }
@@ -359,9 +369,10 @@ impl OpSolver {
                 *out = sum;
             });
         let p = &st.particles;
+        let kernel = self.kernel;
         for lb in &mut self.lattices {
             let (start, origin) = (lb.start, self.body_origin[p.body[lb.start] as usize]);
-            lb.partial_box_sum(|l| particle_moment(p, start + l, &origin).0);
+            lb.partial_box_sum(kernel, |l| particle_moment(p, start + l, &origin).0);
         }
     }
 
@@ -369,9 +380,10 @@ impl OpSolver {
     /// fast maps).
     fn lattice_goal_sums(&mut self) {
         let fm = &self.fast_maps;
+        let kernel = self.kernel;
         for lb in &mut self.lattices {
             let gs = lb.group_start;
-            lb.partial_box_sum(|l| fm[gs + l]);
+            lb.partial_box_sum(kernel, |l| fm[gs + l]);
         }
     }
 

@@ -272,7 +272,7 @@ pub fn unpack(a: &Packed) -> (Mat3, Vec3) {
 }
 
 /// acc += v, entry by entry.
-#[inline]
+#[inline(always)]
 pub fn add12(acc: &mut Packed, v: &Packed) {
     for t in 0..12 {
         acc[t] += v[t];
