@@ -1,10 +1,12 @@
 //! Steps a lattice of oriented particles with 27-member groups and prints where a step's time
 //! goes (phase timers of the position-based solver); for profiling the hot loop.
 //!
-//! `cargo run --release --example step_profile -- [n] [steps] [threads] [mesh]`
+//! `cargo run --release --example step_profile -- [n] [steps] [threads] [box|ball|jitter]`
 //!
-//! `mesh` (any fourth argument) samples the same box irregularly (jittered, shuffled particle
-//! order), so that no body takes the lattice box-sum path.
+//! `box` (default): the n³ lattice. `ball`: the lattice sites inside the ball of diameter n h
+//! (a mesh filled on a lattice: a partial lattice, box sums over its bounding lattice).
+//! `jitter`: the n³ box sampled irregularly (jittered, shuffled particle order), so that no
+//! body takes the box-sum path.
 use opsim_core::op::{OpSolver, PHASES};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
@@ -15,7 +17,8 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let num = |i: usize, d: usize| args.get(i).map(|a| a.parse().unwrap()).unwrap_or(d);
     let (n, steps, threads) = (num(0, 20), num(1, 100), num(2, 1));
-    let mesh = args.len() > 3;
+    let shape = args.get(3).map(String::as_str).unwrap_or("box").to_string();
+    let mesh = shape == "jitter";
     let h = 0.05;
     let mut pos = Vec::new();
     for i in 0..n {
@@ -24,6 +27,10 @@ fn main() {
                 pos.push(Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h);
             }
         }
+    }
+    if shape == "ball" {
+        let c = Vec3::repeat(0.5 * n as f64 * h);
+        pos.retain(|p| (p - c).norm() < 0.5 * n as f64 * h);
     }
     if mesh {
         // Deterministic jitter and shuffle (a linear congruential generator).
@@ -84,7 +91,11 @@ fn main() {
         println!(
             "{n}^3{}: {total:.3} ms/step (median {med_wall:.3}, min {min_wall:.3}, CPU {:.3}), \
              {threads} threads, {} memberships, {} lattice bodies, kernel {:?}",
-            if mesh { " (mesh)" } else { "" },
+            if shape == "box" {
+                String::new()
+            } else {
+                format!(" ({shape})")
+            },
             median(&mut cpu),
             st.groups.members.len(),
             op.lattice_body_count(),

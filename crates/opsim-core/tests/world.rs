@@ -223,7 +223,7 @@ fn results_are_bit_identical_for_any_thread_count() {
     }
 }
 
-/// The same body in reversed particle order (not the lattice order, so the general fast path).
+/// The same body in reversed particle order (the box-sum path maps particles to lattice sites).
 fn reversed(spec: &opsim_core::state::BodySpec) -> opsim_core::state::BodySpec {
     let n = spec.positions.len();
     let mut out = spec.clone();
@@ -242,6 +242,95 @@ fn reversed(spec: &opsim_core::state::BodySpec) -> opsim_core::state::BodySpec {
         edges.sort_unstable();
     }
     out
+}
+
+/// 60 steps of `spec` on a plane, with or without the box-sum path (expecting `lattice`
+/// bodies on it); the positions.
+fn run_op(spec: &opsim_core::state::BodySpec, box_sums: bool, lattice: usize) -> Vec<Vec3> {
+    let mut st = opsim_core::state::State::default();
+    st.add_plane(Vec3::z(), 0.05, 0.3).unwrap();
+    st.add_body(spec).unwrap();
+    let mut op = opsim_core::op::OpSolver::default();
+    op.set_box_sums(box_sums);
+    op.prepare(&st);
+    assert_eq!(op.lattice_body_count(), lattice);
+    let params = opsim_core::settings::Params {
+        dt: 1.0 / 60.0,
+        iterations: 10,
+        gravity: Vec3::new(0.0, 0.0, -9.81),
+        ..Default::default()
+    };
+    for _ in 0..60 {
+        op.step(&mut st, &params);
+    }
+    st.particles.x
+}
+
+/// A lattice filled only inside a ball (a mesh sampled on a lattice), in shuffled order, takes
+/// the box-sum path over its bounding lattice and matches the membership loop.
+#[test]
+fn partial_lattices_take_the_box_sum_path() {
+    let h = 0.05;
+    let mut r = rng(5);
+    for (dims, mode) in [([9, 8, 7], Mode::Rigid), ([6, 6, 6], Mode::Linear)] {
+        let full = lattice_body(dims, h, Vec3::new(0.1, 0.2, 0.3), true, mode);
+        let c = full.positions.iter().sum::<Vec3>() / full.positions.len() as f64;
+        let rad = 0.5 * h * dims[1] as f64;
+        let mut pos: Vec<Vec3> = full
+            .positions
+            .iter()
+            .filter(|p| (*p - c).norm() < rad)
+            .copied()
+            .collect();
+        for i in (1..pos.len()).rev() {
+            pos.swap(i, r.gen_range(0..=i));
+        }
+        let np = pos.len();
+        let mut spec = full.clone();
+        spec.groups = opsim_core::state::GroupSpec::Implicit(
+            opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap(),
+        );
+        spec.masses = (0..np).map(|i| 0.1 + 0.01 * (i % 7) as f64).collect();
+        spec.pinned = pos.iter().map(|p| p.x < c.x - 0.5 * rad).collect();
+        spec.radii = (0..np)
+            .map(|i| Vec3::new(0.02, 0.025, 0.015 + 0.001 * (i % 3) as f64))
+            .collect();
+        spec.alpha = vec![0.9; np];
+        spec.orientations = Some((0..np).map(|_| rand_quat(&mut r)).collect());
+        spec.beta = 0.3;
+        spec.positions = pos;
+        let a = run_op(&spec, true, 1);
+        let b = run_op(&spec, false, 0);
+        let err = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).norm())
+            .fold(0.0, f64::max);
+        assert!(err <= 1e-12 * rad, "{dims:?}: max |dx| = {err:e}");
+    }
+    // A thin shell in a large box has too many empty sites.
+    let full = lattice_body([12, 12, 12], h, Vec3::zeros(), false, Mode::Rigid);
+    let pos: Vec<Vec3> = full
+        .positions
+        .iter()
+        .filter(|p| p.x < h || p.y < h)
+        .copied()
+        .collect();
+    let mut spec = full.clone();
+    let np = pos.len();
+    spec.groups = opsim_core::state::GroupSpec::Implicit(
+        opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap(),
+    );
+    spec.masses = vec![0.1; np];
+    spec.pinned = vec![false; np];
+    spec.radii = vec![Vec3::repeat(0.02); np];
+    spec.alpha = vec![1.0; np];
+    spec.positions = pos;
+    let mut st = opsim_core::state::State::default();
+    st.add_body(&spec).unwrap();
+    let mut op = opsim_core::op::OpSolver::default();
+    op.prepare(&st);
+    assert_eq!(op.lattice_body_count(), 0);
 }
 
 #[test]
@@ -266,21 +355,18 @@ fn lattice_path_matches_the_general_path() {
                 .map(|i| opsim_core::Quat::from_euler_angles(0.1 * i as f64, 0.2, 0.05))
                 .collect(),
         );
-        let run = |spec: &opsim_core::state::BodySpec, lattice: usize| {
-            let mut w = world(1.0 / 60.0, 10, Vec3::new(0.0, 0.0, -9.81));
-            w.add_plane(Vec3::z(), 0.05, 0.3).unwrap();
-            w.add_body(spec).unwrap();
-            assert_eq!(w.lattice_body_count(), lattice);
-            w.step(60).unwrap();
-            w.particles().x.clone()
-        };
-        let a = run(&spec, 1);
-        let b = run(&reversed(&spec), 0);
+        let a = run_op(&spec, true, 1);
+        let b = run_op(&reversed(&spec), true, 1);
+        let general = run_op(&spec, false, 0);
         let size = (pos[np - 1] - pos[0]).norm();
         let err = (0..np)
             .map(|i| (a[i] - b[np - 1 - i]).norm())
             .fold(0.0, f64::max);
-        assert!(err <= 1e-12 * size, "{dims:?}: max |dx| = {err:e}");
+        assert!(err <= 1e-12 * size, "{dims:?} reversed: max |dx| = {err:e}");
+        let err = (0..np)
+            .map(|i| (a[i] - general[i]).norm())
+            .fold(0.0, f64::max);
+        assert!(err <= 1e-12 * size, "{dims:?} general: max |dx| = {err:e}");
     }
     // Other radii (not the 3×3×3 stencil) keep the general path.
     let mut spec = lattice_body([4, 4, 4], h, Vec3::zeros(), true, Mode::Rigid);

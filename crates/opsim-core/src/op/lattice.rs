@@ -1,12 +1,35 @@
-//! The box-sum path of the Jacobi rounds: on a body whose particles form a full n₀×n₁×n₂
-//! lattice and whose implicit groups are exactly the 3×3×3 stencils around each particle
-//! (clipped at the faces), per-group moment sums and per-particle goal sums are box sums,
-//! computed separably (three 1-D passes of 3 taps) instead of 27 taps per membership.
+//! The box-sum path of the Jacobi rounds: on a body whose particles sit on the sites of an
+//! n₀×n₁×n₂ lattice (all of them, or a part, as a mesh filled on a lattice) and whose implicit
+//! groups are exactly the occupied sites of the 3×3×3 stencils around each particle, per-group
+//! moment sums and per-particle goal sums are box sums over the lattice (empty sites adding
+//! zero), computed separably (three 1-D passes of 3 taps) instead of 27 taps per membership.
 
 use super::Kernel;
 use crate::math::{Real, Vec3};
 use crate::state::{add12, Packed};
 use rayon::prelude::*;
+
+/// Marks an empty lattice site.
+const EMPTY: u32 = u32::MAX;
+
+/// The map between a body's particles and its lattice sites.
+#[derive(Clone, Debug)]
+pub struct Sites {
+    /// Site of local particle l.
+    pub of_particle: Vec<u32>,
+    /// Local particle at each site, or `EMPTY`.
+    pub particle: Vec<u32>,
+}
+
+/// A body's lattice: dimensions and, unless particle l sits at site l, the map between
+/// particles and sites.
+#[derive(Clone, Debug)]
+pub struct Grid {
+    /// Lattice dimensions.
+    pub dims: [usize; 3],
+    /// See [`LatticeBody`].
+    pub sites: Option<Sites>,
+}
 
 /// A body on the box-sum path.
 #[derive(Clone, Debug)]
@@ -17,6 +40,9 @@ pub struct LatticeBody {
     pub group_start: usize,
     /// Lattice dimensions (axis 2 varies fastest in the lattice index).
     pub dims: [usize; 3],
+    /// Site of each local particle and particle at each site (`EMPTY` where none), for a
+    /// partial lattice or one in another order; `None` when particle l sits at site l.
+    sites: Option<Sites>,
     /// Scratch of the first box-sum pass (along axis 2).
     a: Vec<Packed>,
     /// Sums over axes 2 and 1; the last pass (axis 0) is done by the consumer.
@@ -24,22 +50,32 @@ pub struct LatticeBody {
 }
 
 impl LatticeBody {
-    /// A lattice body of `dims` starting at particle `start` and group `group_start`.
-    pub fn new(start: usize, group_start: usize, dims: [usize; 3]) -> LatticeBody {
-        let n = dims.iter().product();
+    /// A lattice body on `grid` starting at particle `start` and group `group_start`.
+    pub fn new(start: usize, group_start: usize, grid: Grid) -> LatticeBody {
+        let n = grid.dims.iter().product();
         LatticeBody {
             start,
             group_start,
-            dims,
+            dims: grid.dims,
+            sites: grid.sites,
             a: vec![[0.0; 12]; n],
             b: vec![[0.0; 12]; n],
         }
     }
 
-    /// The full 3×3×3 box sum at lattice index l: the last pass (along axis 0) over `b`, centre
-    /// first, then the lower and upper neighbour.
+    /// Number of lattice sites (occupied or not).
+    pub fn site_count(&self) -> usize {
+        self.b.len()
+    }
+
+    /// The full 3×3×3 box sum around local particle (or group) l: the last pass (along axis 0)
+    /// over `b`, centre first, then the lower and upper neighbour.
     #[inline(always)]
     pub fn box_at(&self, l: usize) -> Packed {
+        let l = match &self.sites {
+            Some(s) => s.of_particle[l] as usize,
+            None => l,
+        };
         let s0 = self.dims[1] * self.dims[2];
         let mut v = self.b[l];
         // i₀ > 0 and i₀ + 1 < n₀, without a division.
@@ -59,6 +95,7 @@ impl LatticeBody {
     pub fn partial_box_sum(&mut self, kernel: Kernel, value: impl Fn(usize) -> Packed + Sync) {
         let [_, n1, n2] = self.dims;
         let s0 = n1 * n2;
+        let at = self.sites.as_ref().map(|s| &s.particle[..]);
         self.a
             .par_chunks_mut(s0)
             .zip(self.b.par_chunks_mut(s0))
@@ -71,8 +108,22 @@ impl LatticeBody {
                         // Along axis 2, row by row.
                         for i1 in 0..n1 {
                             let base = i0 * s0 + i1 * n2;
-                            for (c, v) in row.iter_mut().enumerate() {
-                                *v = value(base + c);
+                            match at {
+                                None => {
+                                    for (c, v) in row.iter_mut().enumerate() {
+                                        *v = value(base + c);
+                                    }
+                                }
+                                Some(at) => {
+                                    for (c, v) in row.iter_mut().enumerate() {
+                                        let p = at[base + c];
+                                        *v = if p == EMPTY {
+                                            [0.0; 12]
+                                        } else {
+                                            value(p as usize)
+                                        };
+                                    }
+                                }
                             }
                             three_taps(&row, &mut a[i1 * n2..(i1 + 1) * n2], 1);
                         }
@@ -104,14 +155,20 @@ fn three_taps(src: &[Packed], out: &mut [Packed], stride: usize) {
     }
 }
 
-/// Lattice structure of a body for the box-sum path: its dimensions, when the particles'
-/// coordinates take n₀, n₁, n₂ distinct values along the axes with n₀ n₁ n₂ = n, particle
-/// (i₀ n₁ + i₁) n₂ + i₂ sits at level (i₀, i₁, i₂) (axis 2 fastest, as `Body.box` orders them),
-/// and every group (`lists[i]`, local indices, centre first) is exactly particle i's 3×3×3
-/// stencil (clipped at the faces). None otherwise (the body takes the general fast path).
-pub fn detect_lattice(pos: &[Vec3], lists: &[&[u32]]) -> Option<[usize; 3]> {
+/// Most lattice sites per particle for the box-sum path (a sparser body, e.g. a thin shell in
+/// a large box, sums more empty sites than the membership loop saves).
+pub const MAX_SITES_PER_PARTICLE: usize = 4;
+
+/// Lattice structure of a body for the box-sum path: its grid, when the particles' coordinates
+/// take n₀, n₁, n₂ distinct values along the axes (levels), the particles sit on distinct sites
+/// of that grid, the grid has at most [`MAX_SITES_PER_PARTICLE`] sites per particle, and every
+/// group (`lists[i]`, local indices, centre first, then ascending) is exactly the occupied sites
+/// of particle i's 3×3×3 stencil of levels. None otherwise (the body takes the general fast
+/// path). Which sites neighbour each other is decided by the groups themselves, so any mismatch
+/// (uneven spacing, another radius) falls back.
+pub fn detect_lattice(pos: &[Vec3], lists: &[&[u32]]) -> Option<Grid> {
     let n = pos.len();
-    if lists.len() != n {
+    if lists.len() != n || n == 0 {
         return None;
     }
     let mut extent: Real = 0.0;
@@ -136,19 +193,26 @@ pub fn detect_lattice(pos: &[Vec3], lists: &[&[u32]]) -> Option<[usize; 3]> {
         }
     }
     let dims = [levels[0].len(), levels[1].len(), levels[2].len()];
-    if dims.iter().product::<usize>() != n {
+    let sites = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d))?;
+    if sites > MAX_SITES_PER_PARTICLE.saturating_mul(n) || sites >= EMPTY as usize {
         return None;
     }
     let mut coord = vec![[0usize; 3]; n];
+    let mut of_particle = vec![0u32; n];
+    let mut particle = vec![EMPTY; sites];
+    let mut in_order = true;
     for (i, p) in pos.iter().enumerate() {
         for d in 0..3 {
             coord[i][d] = levels[d].partition_point(|&l| l <= p[d] + tol) - 1;
         }
         let [a, b, c] = coord[i];
         let l = (a * dims[1] + b) * dims[2] + c;
-        if l != i {
+        if particle[l] != EMPTY {
             return None;
         }
+        particle[l] = i as u32;
+        of_particle[i] = l as u32;
+        in_order &= l == i;
     }
     let mut expect = Vec::with_capacity(27);
     for (i, g) in lists.iter().enumerate() {
@@ -160,8 +224,8 @@ pub fn detect_lattice(pos: &[Vec3], lists: &[&[u32]]) -> Option<[usize; 3]> {
         for a in c[0].saturating_sub(1)..(c[0] + 2).min(dims[0]) {
             for b in c[1].saturating_sub(1)..(c[1] + 2).min(dims[1]) {
                 for e in c[2].saturating_sub(1)..(c[2] + 2).min(dims[2]) {
-                    let j = ((a * dims[1] + b) * dims[2] + e) as u32;
-                    if j != i as u32 {
+                    let j = particle[(a * dims[1] + b) * dims[2] + e];
+                    if j != EMPTY && j != i as u32 {
                         expect.push(j);
                     }
                 }
@@ -172,5 +236,11 @@ pub fn detect_lattice(pos: &[Vec3], lists: &[&[u32]]) -> Option<[usize; 3]> {
             return None;
         }
     }
-    Some(dims)
+    Some(Grid {
+        dims,
+        sites: (!in_order).then_some(Sites {
+            of_particle,
+            particle,
+        }),
+    })
 }

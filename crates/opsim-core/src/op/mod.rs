@@ -82,6 +82,8 @@ pub struct OpSolver {
     kernel: Kernel,
     /// Each group's total mass (compact copy of `rest[k].mass`).
     group_mass: Vec<f64>,
+    /// Never take the box-sum path (for comparisons).
+    no_box_sums: bool,
 }
 
 /// Phases of a position-based step, for profiling ([`OpSolver::phase_times`]).
@@ -145,7 +147,7 @@ impl OpSolver {
         let g = &st.groups;
         for b in &st.bodies {
             let fast = b.implicit && b.groups().all(|k| g.fast[k]);
-            if !fast || b.group_count != b.count {
+            if !fast || b.group_count != b.count || self.no_box_sums {
                 continue;
             }
             let local: Vec<Vec<u32>> = b
@@ -158,12 +160,15 @@ impl OpSolver {
                 })
                 .collect();
             let lists: Vec<&[u32]> = local.iter().map(|v| v.as_slice()).collect();
-            if let Some(dims) = detect_lattice(&st.particles.x_rest[b.particles()], &lists) {
+            let grid = detect_lattice(&st.particles.x_rest[b.particles()], &lists);
+            // The scalar kernel is the previous engine: full lattices in lattice order only.
+            let grid = grid.filter(|g| self.kernel != Kernel::Scalar || g.sites.is_none());
+            if let Some(grid) = grid {
                 let id = self.lattices.len() as u32;
                 self.lat_group[b.groups()].fill(id);
                 self.lat_particle[b.particles()].fill(id);
                 self.lattices
-                    .push(LatticeBody::new(b.start, b.group_start, dims));
+                    .push(LatticeBody::new(b.start, b.group_start, grid));
             }
         }
         self.revision = Some(st.revision);
@@ -172,6 +177,14 @@ impl OpSolver {
     /// Select the implementation of the per-group phase (default: [`Kernel::from_env`]).
     pub fn set_kernel(&mut self, kernel: Kernel) {
         self.kernel = kernel;
+        self.revision = None;
+    }
+
+    /// Allow the box-sum path (the default) or not (every body takes the membership loop; for
+    /// comparisons).
+    pub fn set_box_sums(&mut self, on: bool) {
+        self.no_box_sums = !on;
+        self.revision = None;
     }
 
     /// The implementation of the per-group phase.

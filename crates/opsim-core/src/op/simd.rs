@@ -31,7 +31,9 @@ pub enum Kernel {
     Avx2,
     /// The lane code with one lane (pulp's scalar backend).
     Portable,
-    /// The scalar path (one group at a time through [`crate::polar::best_rotation_warm`]).
+    /// The previous engine, for comparisons: the scalar per-group path (one group at a time
+    /// through [`crate::polar::best_rotation_warm`]), box sums for full lattices in lattice
+    /// order only, everything compiled for the baseline target.
     Scalar,
 }
 
