@@ -106,18 +106,21 @@ fn main() {
         if std::env::var_os("QUIET").is_some() {
             return;
         }
-        for (name, s) in PHASES.iter().zip(times.seconds) {
+        let cpu_total: f64 = times.cpu_seconds.iter().sum();
+        println!("  phase              wall ms/step        CPU ms/step (this thread)");
+        for ((name, s), c) in PHASES.iter().zip(times.seconds).zip(times.cpu_seconds) {
             if s > 0.0 {
                 println!(
-                    "  {name:<18} {:8.3} ms/step {:5.1}%",
+                    "  {name:<18} {:8.3} {:5.1}%   {:8.3} {:5.1}%",
                     s * 1e3 / steps as f64,
-                    100.0 * s / total
+                    100.0 * s / total,
+                    c * 1e3 / steps as f64,
+                    100.0 * c / cpu_total.max(1e-30)
                 );
             }
         }
     });
 }
-
 /// Median (sorts `v`).
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));

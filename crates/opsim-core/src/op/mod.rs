@@ -35,7 +35,7 @@
 pub mod lattice;
 pub mod simd;
 
-use crate::math::{Mat3, Quat, Vec3};
+use crate::math::{Mat3, Quat, Real, Vec3};
 use crate::polar::best_rotation_warm;
 use crate::settings::{Params, Solver};
 use crate::shape_match::{goal_map, linear_blend, GoalMap, Mat3x6, Mode};
@@ -98,21 +98,39 @@ pub const PHASES: [&str; 8] = [
     "general maps",
 ];
 
-/// Accumulated wall time (s) of each of [`PHASES`].
+/// Accumulated wall time (s) of each of [`PHASES`], and the CPU time of the thread that runs
+/// the step (meaningful on one thread; from /proc where it exists, on a noisy machine a better
+/// measure than the wall time).
 #[derive(Clone, Debug, Default)]
 pub struct PhaseTimes {
-    /// Seconds per phase, in the order of [`PHASES`].
+    /// Wall seconds per phase, in the order of [`PHASES`].
     pub seconds: [f64; PHASES.len()],
-    last: Option<std::time::Instant>,
+    /// CPU seconds of the stepping thread per phase (zeros where /proc is missing).
+    pub cpu_seconds: [f64; PHASES.len()],
+    last: Option<(std::time::Instant, f64)>,
+}
+
+/// CPU time (s) of the calling thread, from /proc/thread-self/schedstat (0 where missing).
+fn thread_cpu() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(0.0, |ns| ns * 1e-9)
 }
 
 impl PhaseTimes {
+    /// Start timing.
+    fn start(&mut self) {
+        self.last = Some((std::time::Instant::now(), thread_cpu()));
+    }
+
     /// Charge the time since the last mark to phase `p`.
     #[inline]
     fn mark(&mut self, p: usize) {
-        let now = std::time::Instant::now();
-        if let Some(t) = self.last {
-            self.seconds[p] += (now - t).as_secs_f64();
+        let now = (std::time::Instant::now(), thread_cpu());
+        if let Some((t, c)) = self.last {
+            self.seconds[p] += (now.0 - t).as_secs_f64();
+            self.cpu_seconds[p] += now.1 - c;
         }
         self.last = Some(now);
     }
@@ -219,7 +237,7 @@ impl OpSolver {
         self.prepare(st);
         let dt = params.dt;
         if let Some(p) = self.profile.as_deref_mut() {
-            p.last = Some(std::time::Instant::now());
+            p.start();
         }
         step::predict(
             &mut st.particles,
@@ -302,15 +320,19 @@ impl OpSolver {
         self.lattice_goal_sums();
         self.mark(4);
         let g = &st.groups;
-        let (lat, lattices, maps, fast_maps) = (
-            &self.lat_particle,
-            &self.lattices,
-            &self.maps,
-            &self.fast_maps,
-        );
         let p = &mut st.particles;
-        let (pin, alpha, ori, q_rest, y_rest) =
-            (&p.pinned, &p.alpha, &p.oriented, &p.q_rest, &p.y_rest);
+        let u = Update {
+            g,
+            lat: &self.lat_particle,
+            lattices: &self.lattices,
+            maps: &self.maps,
+            fast_maps: &self.fast_maps,
+            pin: &p.pinned,
+            alpha: &p.alpha,
+            ori: &p.oriented,
+            q_rest: &p.q_rest,
+            y_rest: &p.y_rest,
+        };
         let kernel = self.kernel;
         p.x.par_chunks_mut(PAR_MIN)
             .zip(p.q.par_chunks_mut(PAR_MIN))
@@ -320,40 +342,7 @@ impl OpSolver {
                     #[inline(always)]
                     || {
                         for (j, (x, qi)) in xs.iter_mut().zip(qs.iter_mut()).enumerate() {
-                            let i = c * PAR_MIN + j;
-                            if pin[i] {
-                                continue;
-                            }
-                            let target = if lat[i] != NO_LATTICE {
-                                // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
-                                let lb = &lattices[lat[i] as usize];
-                                let (t, tau) = unpack(&lb.box_at(i - lb.start));
-                                t * y_rest[i] + tau
-                            } else {
-                                let r = g.of_particle(i);
-                                let mut sum = [0.0; 12];
-                                let mut acc = Vec3::zeros();
-                                for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
-                                    let k = k as usize;
-                                    if g.fast[k] {
-                                        add12(&mut sum, &fast_maps[k]);
-                                    } else {
-                                        let goal = maps[k]
-                                            .goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
-                                        acc += g.weight[k] * goal;
-                                    }
-                                }
-                                // Σ_k w_k (g_ik − x_i), the fast groups' goals summed in factored
-                                // form.
-                                let (t, tau) = unpack(&sum);
-                                t * y_rest[i] + tau + acc
-                            };
-                            *x += alpha[i] * (target - g.p_wsum[i] * *x);
-                            if ori[i] {
-                                if let Some(qn) = orientation_from_groups(g, i, &q_rest[i], qi) {
-                                    *qi = qn;
-                                }
-                            }
+                            u.particle(c * PAR_MIN + j, x, qi);
                         }
                     },
                 )
@@ -367,19 +356,21 @@ impl OpSolver {
         let g = &st.groups;
         let pm = &self.pm;
         let lat = &self.lat_group;
+        let sum = |k: usize| {
+            let mut sum = [0.0; 12];
+            for &i in &g.members[g.range(k)] {
+                add12(&mut sum, &pm[i as usize]);
+            }
+            sum
+        };
         self.gsum
             .par_iter_mut()
             .enumerate()
             .with_min_len(PAR_MIN / 8)
             .for_each(|(k, out)| {
-                if !g.fast[k] || lat[k] != NO_LATTICE {
-                    return;
+                if g.fast[k] && lat[k] == NO_LATTICE {
+                    *out = sum(k);
                 }
-                let mut sum = [0.0; 12];
-                for &i in &g.members[g.range(k)] {
-                    add12(&mut sum, &pm[i as usize]);
-                }
-                *out = sum;
             });
         let p = &st.particles;
         let kernel = self.kernel;
@@ -540,6 +531,59 @@ impl OpSolver {
                 if let Some(qn) = orientation_from_groups(g, i, &p.q_rest[i], &p.q[i]) {
                     p.q[i] = qn;
                 }
+            }
+        }
+    }
+}
+
+/// What a particle's update reads.
+struct Update<'a> {
+    g: &'a Groups,
+    lat: &'a [u32],
+    lattices: &'a [LatticeBody],
+    maps: &'a [GoalMap],
+    fast_maps: &'a [Packed],
+    pin: &'a [bool],
+    alpha: &'a [Real],
+    ori: &'a [bool],
+    q_rest: &'a [Quat],
+    y_rest: &'a [Vec3],
+}
+
+impl Update<'_> {
+    /// Move particle i toward its goals; its orientation from its groups.
+    #[inline(always)]
+    fn particle(&self, i: usize, x: &mut Vec3, qi: &mut Quat) {
+        let g = self.g;
+        if self.pin[i] {
+            return;
+        }
+        let target = if self.lat[i] != NO_LATTICE {
+            // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
+            let lb = &self.lattices[self.lat[i] as usize];
+            let (t, tau) = unpack(&lb.box_at(i - lb.start));
+            t * self.y_rest[i] + tau
+        } else {
+            let r = g.of_particle(i);
+            let mut sum = [0.0; 12];
+            let mut acc = Vec3::zeros();
+            for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
+                let k = k as usize;
+                if g.fast[k] {
+                    add12(&mut sum, &self.fast_maps[k]);
+                } else {
+                    let goal = self.maps[k].goal(&g.q[m as usize], g.mode[k] == Mode::Quadratic);
+                    acc += g.weight[k] * goal;
+                }
+            }
+            // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
+            let (t, tau) = unpack(&sum);
+            t * self.y_rest[i] + tau + acc
+        };
+        *x += self.alpha[i] * (target - g.p_wsum[i] * *x);
+        if self.ori[i] {
+            if let Some(qn) = orientation_from_groups(g, i, &self.q_rest[i], qi) {
+                *qi = qn;
             }
         }
     }
