@@ -1,15 +1,24 @@
 """Step throughput of opsim against PositionBasedDynamics (``pypbd``) on the same groups.
 
-Lattices of n³ oriented particles (n = 10, 20, 40), 27-member implicit groups (radius 1.75 h),
-10 iterations per step, dt = 1/60 s, one face pinned so the body keeps deforming (a cantilever
-sagging under gravity). The baseline is pypbd's ``addShapeMatchingConstraint`` with one cluster
-per particle neighbourhood (the same groups), one sub-step of 10 iterations.
+Bodies of about n³ oriented particles (n = 10, 20, 30), 27-member implicit groups (radius
+1.75 h), 10 iterations per step, dt = 1/60 s, one face pinned so the body keeps deforming (a
+cantilever sagging under gravity):
 
-Both run in this process, interleaved, ``--repeat`` times; the table reports medians and the
-ratio of memberships processed per second (Σ group sizes × iterations / time). Writes
+* ``box``: the n³ lattice (``Body.box``; the lattice box-sum path);
+* ``mesh``: a ball of the same particle count filled on a lattice (``Body.from_mesh``, lattice
+  sampling: a partial lattice, box sums over its bounding lattice);
+* ``blue-noise``: the same ball sampled with blue noise (irregular: the membership loop).
+
+The baseline is pypbd's ``addShapeMatchingConstraint`` with one cluster per particle
+neighbourhood (the same groups), one sub-step of 10 iterations. Each engine runs in its own
+process (pypbd keeps global state), interleaved, ``--repeat`` times: opsim, opsim's previous
+engine (``OPSIM_KERNEL=scalar``: the scalar per-group path, box sums on full lattices in lattice
+order only — what the engine did before the SIMD lanes) and pypbd. The tables report medians
+and the ratio of memberships processed per second (Σ group sizes × iterations / time). Writes
 ``benchmarks/results/step.json``.
 
-    python benchmarks/bench_step.py [--sizes 10 20 40] [--threads 1 2] [--repeat 5]
+    python benchmarks/bench_step.py [--sizes 10 20 30] [--threads 1 2] [--repeat 3]
+        [--bodies box mesh blue-noise]
 """
 
 from __future__ import annotations
@@ -30,11 +39,6 @@ ITERATIONS = 10
 DT = 1 / 60
 
 
-def lattice(n: int, h: float) -> np.ndarray:
-    g = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    return (g + 0.5) * h
-
-
 def time_steps(step, min_seconds: float, min_steps: int = 3) -> float:
     """Seconds per step: steps until both limits are reached."""
     step()
@@ -46,24 +50,47 @@ def time_steps(step, min_seconds: float, min_steps: int = 3) -> float:
     return (time.perf_counter() - t0) / k
 
 
-def run_opsim(n: int, threads: int, seconds: float) -> tuple[float, int]:
+H = 0.05
+BODIES = ("box", "mesh", "blue-noise")
+
+
+def make_body(kind: str, n: int):
+    """The benchmark body of about n³ particles, one face pinned."""
     import opsim
 
-    h = 0.05
-    body = opsim.Body.box(counts=(n, n, n), spacing=h, oriented=True).pin(lambda p: p[:, 0] < h)
+    h = H
+    if kind == "box":
+        body = opsim.Body.box(counts=(n, n, n), spacing=h, oriented=True)
+    else:
+        import trimesh
+
+        # A ball of volume n³ h³.
+        radius = n * h * (3 / (4 * np.pi)) ** (1 / 3)
+        ball = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+        sampling = "lattice" if kind == "mesh" else "blue-noise"
+        body = opsim.Body.from_mesh(ball, spacing=h, sampling=sampling, oriented=True)
+    x0 = body.positions[:, 0].min()
+    return body.pin(lambda p: p[:, 0] < x0 + 0.5 * h)
+
+
+def run_opsim(kind: str, n: int, threads: int, seconds: float) -> tuple[float, int, int]:
+    import opsim
+
     world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads)
-    world.add_body(body)
-    return time_steps(lambda: world.step(1), seconds), world.num_memberships
+    world.add_body(make_body(kind, n))
+    t = time_steps(lambda: world.step(1), seconds)
+    return t, world.num_memberships, world.num_lattice_bodies, world.num_particles
 
 
-def run_pypbd(n: int, seconds: float) -> tuple[float, int]:
-    """pypbd's shape matching on the same lattice and groups (gravity along −y there)."""
+def run_pypbd(kind: str, n: int, seconds: float) -> tuple[float, int, int]:
+    """pypbd's shape matching on the same particles and groups (gravity along −y there)."""
     import pypbd as pbd
 
     import opsim
 
-    h = 0.05
-    pts = lattice(n, h)
+    h = H
+    body = make_body(kind, n)
+    pts = body.positions
     sim = pbd.Simulation.getCurrent()
     sim.initDefault()
     model = sim.getModel()
@@ -71,7 +98,7 @@ def run_pypbd(n: int, seconds: float) -> tuple[float, int]:
     for i, p in enumerate(pts):
         pd.addVertex(p)
         # Pin the same face (mass 0 is static in PBD).
-        pd.setMass(i, 0.0 if p[0] < h else 1000 * h**3)
+        pd.setMass(i, 0.0 if body.pinned[i] else 1000 * h**3)
     edges = opsim._opsim.radius_edges(pts, 1.75 * h)
     groups = [[i] for i in range(len(pts))]
     for a, b in edges:
@@ -84,34 +111,63 @@ def run_pypbd(n: int, seconds: float) -> tuple[float, int]:
     ts.setValueUInt(pbd.TimeStepController.MAX_ITERATIONS, ITERATIONS)
     ts.setValueUInt(pbd.TimeStepController.NUM_SUB_STEPS, 1)
     pbd.TimeManager.getCurrent().setTimeStepSize(DT)
-    return time_steps(lambda: ts.step(model), seconds), sum(counts)
+    return time_steps(lambda: ts.step(model), seconds), sum(counts), 0, len(pts)
+
+
+ENGINES = ("opsim", "opsim-old", "pypbd")
 
 
 def child(args) -> None:
     """One measurement in a fresh process (pypbd keeps global state; threads via env)."""
-    if args.engine == "opsim":
-        t, m = run_opsim(args.n, args.threads, args.seconds)
+    if args.engine == "pypbd":
+        t, m, lat, n = run_pypbd(args.body, args.n, args.seconds)
     else:
-        t, m = run_pypbd(args.n, args.seconds)
-    print(json.dumps({"seconds_per_step": t, "memberships": m}))
+        t, m, lat, n = run_opsim(args.body, args.n, args.threads, args.seconds)
+    out = {"seconds_per_step": t, "memberships": m, "lattice_bodies": lat, "particles": n}
+    print(json.dumps(out))
 
 
-def measure(engine: str, n: int, threads: int, seconds: float) -> dict:
+def measure(engine: str, body: str, n: int, threads: int, seconds: float) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), RAYON_NUM_THREADS=str(threads))
-    cmd = [sys.executable, __file__, "--child", engine, "--n", str(n), "--threads", str(threads)]
-    cmd += ["--seconds", str(seconds)]
+    env.pop("OPSIM_KERNEL", None)
+    if engine == "opsim-old":
+        env["OPSIM_KERNEL"] = "scalar"
+    cmd = [sys.executable, __file__, "--child", engine, "--body", body, "--n", str(n)]
+    cmd += ["--threads", str(threads), "--seconds", str(seconds)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def cpu_info() -> dict:
+    """CPU model, clock and SIMD flags from /proc/cpuinfo (Linux)."""
+    info = {"model": platform.processor() or platform.machine(), "mhz": None, "simd": []}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return info
+    for line in text.splitlines():
+        key, _, val = line.partition(":")
+        key, val = key.strip(), val.strip()
+        if key == "model name":
+            info["model"] = val
+        elif key == "cpu MHz" and info["mhz"] is None:
+            info["mhz"] = float(val)
+        elif key == "flags" and not info["simd"]:
+            want = ("avx512f", "avx2", "fma", "sse4_2")
+            info["simd"] = [f for f in val.split() if f in want]
+    return info
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 40])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 30])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=1.0, help="minimum timing per sample")
+    ap.add_argument("--bodies", nargs="+", choices=BODIES, default=list(BODIES))
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "step.json"))
-    ap.add_argument("--child", choices=["opsim", "pypbd"])
+    ap.add_argument("--child", choices=ENGINES)
+    ap.add_argument("--body", choices=BODIES, default="box")
     ap.add_argument("--n", type=int)
     args = ap.parse_args()
     if args.child:
@@ -121,46 +177,63 @@ def main() -> None:
         return
 
     rows = []
-    for n in args.sizes:
-        for th in args.threads:
-            samples = {"opsim": [], "pypbd": []}
-            memberships = {}
-            for _ in range(args.repeat):
-                for engine in ("opsim", "pypbd"):
-                    r = measure(engine, n, th, args.seconds)
-                    samples[engine].append(r["seconds_per_step"])
-                    memberships[engine] = r["memberships"]
-            med = {e: statistics.median(v) for e, v in samples.items()}
-            rate = {e: memberships[e] * ITERATIONS / med[e] for e in med}
-            row = {
-                "particles": n**3,
-                "threads": th,
-                "memberships_per_iteration": memberships["opsim"],
-                "opsim_ms_per_step": med["opsim"] * 1e3,
-                "pypbd_ms_per_step": med["pypbd"] * 1e3,
-                "opsim_memberships_per_s": rate["opsim"],
-                "pypbd_memberships_per_s": rate["pypbd"],
-                "ratio": rate["opsim"] / rate["pypbd"],
-                "opsim_steps_per_s": 1.0 / med["opsim"],
-                "samples_s": samples,
-            }
-            rows.append(row)
-            print(
-                f"{n:>3}³ {th} thr | opsim {row['opsim_ms_per_step']:8.2f} ms "
-                f"({row['opsim_steps_per_s']:6.1f} steps/s, {rate['opsim'] / 1e6:7.1f} M memb/s) | "
-                f"pypbd {row['pypbd_ms_per_step']:8.2f} ms ({rate['pypbd'] / 1e6:7.1f} M memb/s) | "
-                f"ratio {row['ratio']:5.2f}×",
-                flush=True,
-            )
+    for body in args.bodies:
+        print(
+            f"\n{body}: ms/step (steps/s) | old engine (OPSIM_KERNEL=scalar) | pypbd | "
+            "ratio (memberships/s vs pypbd) | new / old",
+            flush=True,
+        )
+        for n in args.sizes:
+            for th in args.threads:
+                samples = {e: [] for e in ENGINES}
+                info = {}
+                for _ in range(args.repeat):
+                    for engine in ENGINES:
+                        r = measure(engine, body, n, th, args.seconds)
+                        samples[engine].append(r["seconds_per_step"])
+                        info[engine] = r
+                med = {e: statistics.median(v) for e, v in samples.items()}
+                rate = {e: info[e]["memberships"] * ITERATIONS / med[e] for e in med}
+                row = {
+                    "body": body,
+                    "n": n,
+                    "particles": info["opsim"]["particles"],
+                    "threads": th,
+                    "memberships_per_iteration": info["opsim"]["memberships"],
+                    "lattice_bodies": info["opsim"]["lattice_bodies"],
+                    "opsim_ms_per_step": med["opsim"] * 1e3,
+                    "opsim_old_ms_per_step": med["opsim-old"] * 1e3,
+                    "pypbd_ms_per_step": med["pypbd"] * 1e3,
+                    "opsim_memberships_per_s": rate["opsim"],
+                    "opsim_old_memberships_per_s": rate["opsim-old"],
+                    "pypbd_memberships_per_s": rate["pypbd"],
+                    "ratio": rate["opsim"] / rate["pypbd"],
+                    "ratio_old": rate["opsim-old"] / rate["pypbd"],
+                    "new_over_old": med["opsim"] / med["opsim-old"],
+                    "opsim_steps_per_s": 1.0 / med["opsim"],
+                    "samples_s": samples,
+                }
+                rows.append(row)
+                print(
+                    f"{body:>10} {n:>3}³ ({row['particles']:>5}) {th} thr | {row['opsim_ms_per_step']:8.2f} ms "
+                    f"({row['opsim_steps_per_s']:6.1f}/s) | old {row['opsim_old_ms_per_step']:8.2f} "
+                    f"| pypbd {row['pypbd_ms_per_step']:8.2f} | ratio {row['ratio']:5.2f}× "
+                    f"(old {row['ratio_old']:5.2f}×) | new/old {row['new_over_old']:4.2f}",
+                    flush=True,
+                )
+    cpu = cpu_info()
     meta = {
         "machine": platform.node(),
-        "processor": platform.processor() or platform.machine(),
+        "processor": cpu["model"],
+        "cpu_mhz": cpu["mhz"],
+        "simd_flags": cpu["simd"],
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
         "iterations": ITERATIONS,
         "dt": DT,
         "repeat": args.repeat,
-        "note": "medians of interleaved fresh-process samples; ratio of memberships/s",
+        "note": "medians of interleaved fresh-process samples (opsim, opsim's previous engine "
+        "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s",
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))

@@ -7,6 +7,7 @@
 use super::Kernel;
 use crate::math::{Real, Vec3};
 use crate::state::{add12, Packed};
+use pulp::{Simd, WithSimd};
 use rayon::prelude::*;
 
 /// Marks an empty lattice site.
@@ -92,7 +93,7 @@ impl LatticeBody {
     /// into `b`, slab by slab (fixed i₀), so that each slab's intermediate stays in cache. Each
     /// slab runs on `kernel`'s SIMD backend (compiled with its target features; the sums are
     /// the same).
-    pub fn partial_box_sum(&mut self, kernel: Kernel, value: impl Fn(usize) -> Packed + Sync) {
+    pub fn partial_box_sum<V: SiteValue>(&mut self, kernel: Kernel, value: &V) {
         let [_, n1, n2] = self.dims;
         let s0 = n1 * n2;
         let at = self.sites.as_ref().map(|s| &s.particle[..]);
@@ -101,57 +102,103 @@ impl LatticeBody {
             .zip(self.b.par_chunks_mut(s0))
             .enumerate()
             .for_each(|(i0, (a, b))| {
-                kernel.run(
-                    #[inline(always)]
-                    || {
-                        let mut row = vec![[0.0; 12]; n2];
-                        // Along axis 2, row by row.
-                        for i1 in 0..n1 {
-                            let base = i0 * s0 + i1 * n2;
-                            match at {
-                                None => {
-                                    for (c, v) in row.iter_mut().enumerate() {
-                                        *v = value(base + c);
-                                    }
-                                }
-                                Some(at) => {
-                                    for (c, v) in row.iter_mut().enumerate() {
-                                        let p = at[base + c];
-                                        *v = if p == EMPTY {
-                                            [0.0; 12]
-                                        } else {
-                                            value(p as usize)
-                                        };
-                                    }
-                                }
-                            }
-                            three_taps(&row, &mut a[i1 * n2..(i1 + 1) * n2], 1);
-                        }
-                        // Along axis 1, within the slab.
-                        three_taps(a, b, n2);
-                    },
-                )
+                kernel.run(Slab {
+                    value,
+                    at,
+                    base: i0 * s0,
+                    n1,
+                    n2,
+                    a,
+                    b,
+                })
             });
+    }
+}
+
+/// What a box sum sums: the value of local particle (or group) l.
+pub trait SiteValue: Sync {
+    /// The value at local index l.
+    fn value(&self, l: usize) -> Packed;
+}
+
+/// The first two passes of one slab (fixed i₀), as a [`WithSimd`] so that everything inlines
+/// into the backend's target features (a closure handed to `Kernel::run` would not).
+struct Slab<'a, V> {
+    value: &'a V,
+    at: Option<&'a [u32]>,
+    base: usize,
+    n1: usize,
+    n2: usize,
+    a: &'a mut [Packed],
+    b: &'a mut [Packed],
+}
+
+impl<V: SiteValue> WithSimd for Slab<'_, V> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, _: S) {
+        let (n1, n2) = (self.n1, self.n2);
+        let mut row = vec![[0.0; 12]; n2];
+        // Along axis 2, row by row.
+        for i1 in 0..n1 {
+            let base = self.base + i1 * n2;
+            match self.at {
+                None => {
+                    for (c, v) in row.iter_mut().enumerate() {
+                        *v = self.value.value(base + c);
+                    }
+                }
+                Some(at) => {
+                    for (c, v) in row.iter_mut().enumerate() {
+                        let p = at[base + c];
+                        *v = if p == EMPTY {
+                            [0.0; 12]
+                        } else {
+                            self.value.value(p as usize)
+                        };
+                    }
+                }
+            }
+            three_taps(&row, &mut self.a[i1 * n2..(i1 + 1) * n2], 1);
+        }
+        // Along axis 1, within the slab.
+        three_taps(self.a, self.b, n2);
     }
 }
 
 /// One pass of the separable 3×3×3 box sum (zero outside the lattice) over a block of
 /// `src.len() / stride` lines: out[l] = src[l] + src[l − stride] + src[l + stride], in this fixed
 /// order (so results do not depend on the thread count), neighbours outside the block left out.
+/// Written over the flat f64 entries, so that it vectorises (the order of the additions per
+/// entry is that of [`add12`]).
 #[inline(always)]
 fn three_taps(src: &[Packed], out: &mut [Packed], stride: usize) {
     let len = src.len() / stride;
-    for u in 0..len {
-        for l in u * stride..(u + 1) * stride {
-            let mut v = src[l];
-            if u > 0 {
-                add12(&mut v, &src[l - stride]);
-            }
-            if u + 1 < len {
-                add12(&mut v, &src[l + stride]);
-            }
-            out[l] = v;
-        }
+    let (src, out) = (src.as_flattened(), out.as_flattened_mut());
+    let w = 12 * stride;
+    if len == 1 {
+        out.copy_from_slice(src);
+        return;
+    }
+    // First line: itself and the one above.
+    for ((o, &c), &u) in out[..w].iter_mut().zip(&src[..w]).zip(&src[w..2 * w]) {
+        *o = c + u;
+    }
+    // Interior lines: centre, below, above.
+    let n = (len - 2) * w;
+    for (((o, &c), &d), &u) in out[w..w + n]
+        .iter_mut()
+        .zip(&src[w..w + n])
+        .zip(&src[..n])
+        .zip(&src[2 * w..2 * w + n])
+    {
+        *o = c + d + u;
+    }
+    // Last line: itself and the one below.
+    let l0 = (len - 1) * w;
+    for ((o, &c), &d) in out[l0..].iter_mut().zip(&src[l0..]).zip(&src[l0 - w..l0]) {
+        *o = c + d;
     }
 }
 

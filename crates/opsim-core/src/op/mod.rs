@@ -337,15 +337,13 @@ impl OpSolver {
         p.x.par_chunks_mut(PAR_MIN)
             .zip(p.q.par_chunks_mut(PAR_MIN))
             .enumerate()
-            .for_each(|(c, (xs, qs))| {
-                kernel.run(
-                    #[inline(always)]
-                    || {
-                        for (j, (x, qi)) in xs.iter_mut().zip(qs.iter_mut()).enumerate() {
-                            u.particle(c * PAR_MIN + j, x, qi);
-                        }
-                    },
-                )
+            .for_each(|(c, (x, q))| {
+                kernel.run(UpdateChunk {
+                    u: &u,
+                    first: c * PAR_MIN,
+                    x,
+                    q,
+                })
             });
         self.mark(5);
     }
@@ -376,7 +374,7 @@ impl OpSolver {
         let kernel = self.kernel;
         for lb in &mut self.lattices {
             let (start, origin) = (lb.start, self.body_origin[p.body[lb.start] as usize]);
-            lb.partial_box_sum(kernel, |l| particle_moment(p, start + l, &origin).0);
+            lb.partial_box_sum(kernel, &Moments { p, start, origin });
         }
     }
 
@@ -387,7 +385,7 @@ impl OpSolver {
         let kernel = self.kernel;
         for lb in &mut self.lattices {
             let gs = lb.group_start;
-            lb.partial_box_sum(kernel, |l| fm[gs + l]);
+            lb.partial_box_sum(kernel, &Maps { fm, start: gs });
         }
     }
 
@@ -536,6 +534,53 @@ impl OpSolver {
     }
 }
 
+/// A lattice body's per-particle moment terms, for its box sums.
+struct Moments<'a> {
+    p: &'a Particles,
+    start: usize,
+    origin: Vec3,
+}
+
+impl lattice::SiteValue for Moments<'_> {
+    #[inline(always)]
+    fn value(&self, l: usize) -> Packed {
+        particle_moment(self.p, self.start + l, &self.origin).0
+    }
+}
+
+/// A lattice body's group maps, for its box sums.
+struct Maps<'a> {
+    fm: &'a [Packed],
+    start: usize,
+}
+
+impl lattice::SiteValue for Maps<'_> {
+    #[inline(always)]
+    fn value(&self, l: usize) -> Packed {
+        self.fm[self.start + l]
+    }
+}
+
+/// One chunk of the particle update, as a [`pulp::WithSimd`] (everything inlined into the
+/// backend's target features).
+struct UpdateChunk<'a, 'b> {
+    u: &'b Update<'a>,
+    first: usize,
+    x: &'b mut [Vec3],
+    q: &'b mut [Quat],
+}
+
+impl pulp::WithSimd for UpdateChunk<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        for (j, (x, qi)) in self.x.iter_mut().zip(self.q.iter_mut()).enumerate() {
+            self.u.particle(self.first + j, x, qi);
+        }
+    }
+}
+
 /// What a particle's update reads.
 struct Update<'a> {
     g: &'a Groups,
@@ -591,7 +636,7 @@ impl Update<'_> {
 
 /// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term,
 /// m y), and the ellipsoid term R (1/5) m D R̄ᵀ of an oriented particle.
-#[inline]
+#[inline(always)]
 fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> (Packed, Option<Mat3>) {
     let y = p.x[i] - origin;
     let s = p.weight[i] * y;
@@ -609,6 +654,7 @@ fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> (Packed, Option<Ma
 
 /// Orientation of particle i from the rotations of its source groups: R_k q̄_i, averaged
 /// (sign-aligned to the current orientation) when it takes the rotation of several groups.
+#[inline(always)]
 fn orientation_from_groups(g: &Groups, i: usize, q_rest: &Quat, q_now: &Quat) -> Option<Quat> {
     let src = &g.o_groups[g.o_offsets[i]..g.o_offsets[i + 1]];
     match src.len() {

@@ -105,7 +105,7 @@ pub(super) struct GroupData<'a> {
 
 impl GroupData<'_> {
     /// Σ P_j and Σ s_j of fast group k, packed.
-    #[inline]
+    #[inline(always)]
     fn sums(&self, k: usize) -> Packed {
         if self.lat_group[k] != NO_LATTICE {
             let lb = &self.lattices[self.lat_group[k] as usize];

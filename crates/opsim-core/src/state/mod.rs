@@ -138,7 +138,7 @@ impl Particles {
         self.x.is_empty()
     }
     /// Current ellipsoid term (1/5) m R D R̄ᵀ of particle i (oriented particles).
-    #[inline]
+    #[inline(always)]
     pub fn ellipsoid_term(&self, i: usize) -> Mat3 {
         crate::math::rot(&self.q[i]) * self.ell_basis[i]
     }
