@@ -55,8 +55,16 @@ BODIES = ("box", "mesh", "blue-noise")
 
 
 def make_body(kind: str, n: int):
-    """The benchmark body of about n³ particles, one face pinned."""
+    """The benchmark body of about n³ particles, one face pinned (the sampled ones cached in
+    the temporary directory: blue-noise sampling takes seconds)."""
+    import pickle
+    import tempfile
+
     import opsim
+
+    cache = Path(tempfile.gettempdir()) / f"opsim_bench_{kind}_{n}_v{opsim.__version__}.pkl"
+    if kind != "box" and cache.exists():
+        return pickle.loads(cache.read_bytes())
 
     h = H
     if kind == "box":
@@ -70,7 +78,12 @@ def make_body(kind: str, n: int):
         sampling = "lattice" if kind == "mesh" else "blue-noise"
         body = opsim.Body.from_mesh(ball, spacing=h, sampling=sampling, oriented=True)
     x0 = body.positions[:, 0].min()
-    return body.pin(lambda p: p[:, 0] < x0 + 0.5 * h)
+    body = body.pin(lambda p: p[:, 0] < x0 + 0.5 * h)
+    if kind != "box":
+        tmp = cache.with_suffix(f".{os.getpid()}")
+        tmp.write_bytes(pickle.dumps(body))
+        tmp.replace(cache)
+    return body
 
 
 def run_opsim(kind: str, n: int, threads: int, seconds: float) -> tuple[float, int, int]:

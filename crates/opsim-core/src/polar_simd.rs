@@ -22,9 +22,9 @@
 //! cos) leave the lanes: the caller finishes them with the scalar functions, from the state the
 //! lane reached, exactly where the scalar path branches.
 
-use crate::math::{Quat, Vec3};
+use crate::math::{Mat3, Quat, Vec3};
 use crate::polar::{ENGINE_STEP_TOL, MAX_ITERATIONS, ROTATION_TOL};
-use pulp::Simd;
+use pulp::{Simd, WithSimd};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// Most lanes of any backend (AVX-512: 8 f64).
@@ -414,5 +414,81 @@ fn large_steps<S: Simd>(s: S, q: &mut LQuat<S>, om: &[L<S>; 3], w: L<S>, lanes: 
     }
     for (k, v) in q.iter_mut().enumerate() {
         *v = L::load(s, &qa[k]);
+    }
+}
+
+/// [`crate::polar::best_rotation_warm`] for every matrix of `a` (warm starts and results in
+/// `q`), `S::F64_LANES` at a time; `exits[i]` says how matrix i left the lanes (bit 0 of its
+/// batch's masks shifted to it: `unscaled` / `restart` as 0 or 1). For tests and batch callers.
+pub struct Batch<'a> {
+    /// The matrices.
+    pub a: &'a [Mat3],
+    /// Warm starts in, rotations out.
+    pub q: &'a mut [Quat],
+    /// Per matrix: (left unscaled, restarted).
+    pub exits: &'a mut [(bool, bool)],
+}
+
+impl WithSimd for Batch<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lanes × components, read clearer as indices
+    fn with_simd<S: Simd>(self, s: S) {
+        let n = S::F64_LANES;
+        let mut base = 0;
+        while base < self.a.len() {
+            let lanes = n.min(self.a.len() - base);
+            let mut aa = [[[0.0; MAX_LANES]; 3]; 3];
+            let mut qa = [[0.0; MAX_LANES]; 4];
+            for l in 0..MAX_LANES {
+                if l < lanes {
+                    let m = &self.a[base + l];
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            aa[i][j][l] = m[(i, j)];
+                        }
+                    }
+                    for c in 0..4 {
+                        qa[c][l] = self.q[base + l].coords[c];
+                    }
+                } else {
+                    qa[3][l] = 1.0;
+                }
+            }
+            let mut al: LMat3<S> = [[L::splat(s, 0.0); 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    al[i][j] = L::load(s, &aa[i][j]);
+                }
+            }
+            let mut ql: LQuat<S> = [L::splat(s, 0.0); 4];
+            for c in 0..4 {
+                ql[c] = L::load(s, &qa[c]);
+            }
+            let active = (1u32 << lanes) - 1;
+            let ex = warm_rotation(s, &al, &mut ql, active);
+            let mut qn = [[0.0; MAX_LANES]; 4];
+            for c in 0..4 {
+                ql[c].store(&mut qn[c]);
+            }
+            for l in 0..lanes {
+                let k = base + l;
+                let (unscaled, restart) = (ex.unscaled >> l & 1 != 0, ex.restart >> l & 1 != 0);
+                self.exits[k] = (unscaled, restart);
+                if unscaled {
+                    crate::polar::best_rotation_warm(&self.a[k], &mut self.q[k]);
+                    continue;
+                }
+                let c = &mut self.q[k].as_mut_unchecked().coords;
+                for (i, v) in qn.iter().enumerate() {
+                    c[i] = v[l];
+                }
+                if restart {
+                    crate::polar::best_rotation(&self.a[k], &mut self.q[k]);
+                }
+            }
+            base += lanes;
+        }
     }
 }

@@ -110,3 +110,89 @@ fn lane_kernels_match_the_scalar_path_on_random_bodies() {
         }
     }
 }
+
+/// Matrices of every category: near rotations (the warm regime), random, flat (rank 2),
+/// collinear (rank 1), inverted (det < 0), rotated reflections, zero, tiny and huge norms.
+fn matrices(seed: u64, count: usize) -> Vec<(opsim_core::Mat3, Quat)> {
+    use opsim_core::Mat3;
+    let mut r = rng(seed);
+    let mut out = Vec::new();
+    for i in 0..count {
+        let q0 = rand_quat(&mut r);
+        let rot = q0.to_rotation_matrix().into_inner();
+        let u = rand_vec(&mut r, 1.0).normalize();
+        let v = rand_vec(&mut r, 1.0).normalize();
+        let a = match i % 9 {
+            0 => rot * (Mat3::identity() + 0.1 * rand_mat(&mut r)),
+            1 => rand_mat(&mut r),
+            2 => rot * Mat3::from_diagonal(&Vec3::new(1.0, 0.5, 0.0)),
+            3 => u * v.transpose(),
+            4 => rot * Mat3::from_diagonal(&Vec3::new(1.0, 0.8, -0.6)),
+            5 => rot * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, -1.0)),
+            6 => Mat3::zeros(),
+            7 => 1e-160 * rand_mat(&mut r),
+            _ => 1e155 * rand_mat(&mut r),
+        };
+        // Warm starts: close to the answer, or anywhere.
+        let warm = if i % 2 == 0 {
+            Quat::from_scaled_axis(rand_vec(&mut r, 0.01)) * q0
+        } else {
+            rand_quat(&mut r)
+        };
+        out.push((a, warm));
+    }
+    out
+}
+
+/// Every matrix category takes the same fallback in lanes as in the scalar
+/// `best_rotation_warm`, and ends on the same rotation, bit for bit, on every backend.
+#[test]
+fn degenerate_matrices_take_the_same_fallback_in_lanes() {
+    use opsim_core::polar::{best_rotation_warm, extract_rotation_warm, STALL_ANGLE};
+    use opsim_core::polar_simd::Batch;
+    use pulp::Simd;
+    let cases = matrices(11, 900);
+    let a: Vec<_> = cases.iter().map(|c| c.0).collect();
+    let warm: Vec<_> = cases.iter().map(|c| c.1).collect();
+    // The scalar decisions.
+    let mut expect = Vec::new();
+    let mut q_scalar = warm.clone();
+    let mut restarts = 0;
+    for (k, q) in q_scalar.iter_mut().enumerate() {
+        let s = a[k].norm();
+        let unscaled = !(s > 1e-150 && s < 1e150);
+        let mut probe = *q;
+        let restart = !unscaled && extract_rotation_warm(&a[k], &mut probe) > STALL_ANGLE;
+        restarts += restart as usize;
+        expect.push((unscaled, restart));
+        best_rotation_warm(&a[k], q);
+    }
+    assert!(restarts > 50, "too few restarts exercised: {restarts}");
+    let check = |name: &str, exits: &[(bool, bool)], q: &[Quat]| {
+        for k in 0..a.len() {
+            assert_eq!(
+                exits[k],
+                expect[k],
+                "{name}: matrix {k} ({}) fallback",
+                k % 9
+            );
+            assert_eq!(q[k], q_scalar[k], "{name}: matrix {k} ({}) rotation", k % 9);
+        }
+    };
+    let mut run = |name: &str, f: &dyn Fn(Batch)| {
+        let mut q = warm.clone();
+        let mut exits = vec![(false, false); a.len()];
+        f(Batch {
+            a: &a,
+            q: &mut q,
+            exits: &mut exits,
+        });
+        check(name, &exits, &q);
+    };
+    run("portable", &|b| pulp::Scalar::new().vectorize(b));
+    run("best", &|b| pulp::Arch::new().dispatch(b));
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v3) = pulp::x86::V3::try_new() {
+        run("avx2", &|b| Simd::vectorize(v3, b));
+    }
+}
