@@ -179,7 +179,7 @@ fn degenerate_matrices_take_the_same_fallback_in_lanes() {
             assert_eq!(q[k], q_scalar[k], "{name}: matrix {k} ({}) rotation", k % 9);
         }
     };
-    let mut run = |name: &str, f: &dyn Fn(Batch)| {
+    let run = |name: &str, f: &dyn Fn(Batch)| {
         let mut q = warm.clone();
         let mut exits = vec![(false, false); a.len()];
         f(Batch {
