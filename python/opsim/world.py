@@ -328,8 +328,10 @@ class World:
 
     @property
     def num_lattice_bodies(self) -> int:
-        """Bodies on the lattice box-sum path: full cubic lattices whose groups are exactly the
-        3×3×3 stencils (group radius in [√3 h, 2h)), rigid or linear, without plasticity."""
+        """Bodies on the lattice box-sum path: particles on the sites of a cubic lattice (all of
+        them, or a part, as a mesh filled on a lattice; any order) whose groups are exactly the
+        occupied sites of the 3×3×3 stencils (group radius in [√3 h, 2h)), rigid or linear,
+        without plasticity."""
         return self._w.num_lattice_bodies
 
     # --- state --------------------------------------------------------------------------

@@ -84,6 +84,8 @@ pub struct OpSolver {
     group_mass: Vec<f64>,
     /// Never take the box-sum path (for comparisons).
     no_box_sums: bool,
+    /// Every particle is on a lattice body (no per-particle moment terms to store).
+    all_lattice: bool,
 }
 
 /// Phases of a position-based step, for profiling ([`OpSolver::phase_times`]).
@@ -189,6 +191,7 @@ impl OpSolver {
                     .push(LatticeBody::new(b.start, b.group_start, grid));
             }
         }
+        self.all_lattice = self.lat_particle.iter().all(|&l| l != NO_LATTICE);
         self.revision = Some(st.revision);
     }
 
@@ -392,6 +395,9 @@ impl OpSolver {
     /// Per-particle moment terms of the fast path (relative to each body's origin).
     /// Lattice bodies compute theirs on the fly in their box sums.
     fn update_particle_moments(&mut self, p: &Particles) {
+        if self.all_lattice {
+            return;
+        }
         let origin = &self.body_origin;
         let lat = &self.lat_particle;
         self.pm
