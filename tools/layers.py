@@ -26,6 +26,7 @@ RUST_LAYERS = [
     ["model"],
     ["verify", "state"],
     ["step"],
+    ["contact"],
     ["op", "physical"],
     ["world"],
 ]

@@ -11,6 +11,7 @@
 //! * [`model`]: the spring-frame model of one group; [`verify`]: its randomized verification;
 //! * [`state`]: particles, groups, bodies (validated, transactional `add_body`);
 //! * [`step`]: prediction, collisions, velocity update, plasticity shared by the integrators;
+//! * [`contact`]: particle–particle contact (broad phase, projection, friction) and colliders;
 //! * [`op`]: the position-based integrator (Jacobi, Gauss–Seidel, lattice box sums);
 //!   [`physical`]: implicit Euler on the spring-frame energy (local, global, acceleration,
 //!   affine terms);
@@ -25,6 +26,7 @@
 #![warn(missing_docs)]
 
 pub mod collision;
+pub mod contact;
 pub mod error;
 pub mod math;
 pub mod model;

@@ -204,6 +204,8 @@ pub struct Params {
     pub integrator: Integrator,
     /// Settings of the physical integrator.
     pub physical: PhysicalParams,
+    /// Particle–particle contact ([`crate::contact`]).
+    pub contact: ContactParams,
 }
 
 impl Default for Params {
@@ -216,6 +218,7 @@ impl Default for Params {
             solver: Solver::Jacobi,
             integrator: Integrator::PositionBased,
             physical: PhysicalParams::default(),
+            contact: ContactParams::default(),
         }
     }
 }
@@ -234,7 +237,81 @@ impl Params {
                 self.damping
             )));
         }
-        self.physical.validate()
+        self.physical.validate()?;
+        self.contact.validate()
+    }
+}
+
+/// Particle–particle contact between bodies and within them ([`crate::contact`]); colliders
+/// and planes carry their own friction and act whatever `enabled` says.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactParams {
+    /// Particle–particle contact on (the default) or off.
+    pub enabled: bool,
+    /// Static friction coefficient μ_s ≥ 0 between particles.
+    pub friction_static: Real,
+    /// Kinetic friction coefficient μ_k ≥ 0 between particles (at most μ_s).
+    pub friction_kinetic: Real,
+    /// Coefficient of restitution e in [0, 1] of particle–particle and collider contacts
+    /// (a velocity pass after the step; 0: inelastic, the default).
+    pub restitution: Real,
+    /// Over-relaxation ω in (0, 2) of the averaged (Jacobi) contact corrections.
+    pub relaxation: Real,
+    /// Particle–particle passes per projection (after every round or iteration), 1..=64.
+    pub passes: usize,
+}
+
+impl Default for ContactParams {
+    fn default() -> Self {
+        ContactParams {
+            enabled: true,
+            friction_static: 0.5,
+            friction_kinetic: 0.4,
+            restitution: 0.0,
+            relaxation: 1.5,
+            passes: 1,
+        }
+    }
+}
+
+impl ContactParams {
+    /// Check every field; errors name the field.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("contact_friction_static", self.friction_static),
+            ("contact_friction_kinetic", self.friction_kinetic),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::new(format!(
+                    "{name}: must be finite and >= 0, got {v}"
+                )));
+            }
+        }
+        if self.friction_kinetic > self.friction_static {
+            return Err(Error::new(format!(
+                "contact_friction_kinetic: must not exceed the static coefficient {}, got {}",
+                self.friction_static, self.friction_kinetic
+            )));
+        }
+        if !(0.0..=1.0).contains(&self.restitution) {
+            return Err(Error::new(format!(
+                "contact_restitution: must lie in [0, 1], got {}",
+                self.restitution
+            )));
+        }
+        if !(1..=64).contains(&self.passes) {
+            return Err(Error::new(format!(
+                "contact_passes: must lie in 1..=64, got {}",
+                self.passes
+            )));
+        }
+        if !(self.relaxation > 0.0 && self.relaxation < 2.0) {
+            return Err(Error::new(format!(
+                "contact_relaxation: must lie in (0, 2), got {}",
+                self.relaxation
+            )));
+        }
+        Ok(())
     }
 }
 

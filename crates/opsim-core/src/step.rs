@@ -24,6 +24,15 @@ pub(crate) fn det_sum<F: Fn(usize) -> Real + Sync>(n: usize, f: F) -> Real {
     parts.iter().sum()
 }
 
+/// Largest `f(i)` for i in 0..n (0 when n = 0); the maximum does not depend on the order.
+pub(crate) fn det_max<F: Fn(usize) -> Real + Sync + Send>(n: usize, f: F) -> Real {
+    (0..n)
+        .into_par_iter()
+        .with_min_len(PAR_MIN)
+        .map(f)
+        .reduce(|| 0.0, Real::max)
+}
+
 /// Start-of-step positions and orientations, kept by the step for the velocity update,
 /// friction and pins.
 #[derive(Clone, Debug, Default)]

@@ -6,6 +6,8 @@
 //! it was. `World` is `Clone`: a copy is a snapshot (the bindings use it to make composite
 //! operations transactional).
 
+use crate::contact::colliders::{Collider, ColliderDesc};
+use crate::contact::{ContactSolver, ContactStats};
 use crate::error::{check_points, Error, Result};
 use crate::math::{Mat3, Quat, Real, Vec3};
 use crate::op::OpSolver;
@@ -28,6 +30,7 @@ pub struct World {
     state: State,
     op: OpSolver,
     phys: PhysSolver,
+    contact: ContactSolver,
     pool: Option<Arc<rayon::ThreadPool>>,
     ell: Vec<Mat3>,
     time: Real,
@@ -41,6 +44,7 @@ impl Default for World {
             state: State::default(),
             op: OpSolver::default(),
             phys: PhysSolver::default(),
+            contact: ContactSolver::default(),
             pool: None,
             ell: Vec::new(),
             time: 0.0,
@@ -160,6 +164,39 @@ impl World {
     /// Validate a body and append it; on error nothing changes.
     pub fn add_body(&mut self, spec: &BodySpec) -> Result<BodyRange> {
         self.state.add_body(spec)
+    }
+
+    // --- contact -----------------------------------------------------------------------------
+
+    /// Validate a collider and add it (its motion's clock starts now); returns its index.
+    /// Unchanged on error.
+    pub fn add_collider(&mut self, desc: ColliderDesc) -> Result<usize> {
+        self.contact.add_collider(desc, self.time)
+    }
+    /// The colliders, in the order they were added.
+    pub fn colliders(&self) -> &[Collider] {
+        self.contact.colliders()
+    }
+    /// Remove every collider.
+    pub fn clear_colliders(&mut self) {
+        self.contact.clear_colliders();
+    }
+    /// Particle–particle contact of body `body` (with the others and itself) on or off.
+    pub fn set_body_contact(&mut self, body: usize, on: bool) -> Result<()> {
+        crate::contact::check_body(&self.state, body)?;
+        if self.state.bodies[body].contact != on {
+            self.state.bodies[body].contact = on;
+            self.state.revision += 1;
+        }
+        Ok(())
+    }
+    /// What the last contact pass found, and the seconds spent in contact so far.
+    pub fn contact_stats(&self) -> ContactStats {
+        self.contact.stats()
+    }
+    /// Set the accumulated contact time to zero.
+    pub fn reset_contact_timer(&mut self) {
+        self.contact.reset_timer();
     }
 
     // --- validated setters -------------------------------------------------------------------
@@ -283,8 +320,17 @@ impl World {
 
     fn step_once(&mut self, trace: Option<&mut Vec<Real>>) -> Result<()> {
         match self.params.integrator {
-            Integrator::PositionBased => self.op.step(&mut self.state, &self.params),
-            Integrator::Physical => self.phys.step(&mut self.state, &self.params, trace)?,
+            Integrator::PositionBased => {
+                self.op
+                    .step(&mut self.state, &self.params, &mut self.contact, self.time)
+            }
+            Integrator::Physical => self.phys.step(
+                &mut self.state,
+                &self.params,
+                &mut self.contact,
+                self.time,
+                trace,
+            )?,
         }
         crate::step::plastic_update(&mut self.state, self.params.dt, &mut self.ell);
         self.time += self.params.dt;

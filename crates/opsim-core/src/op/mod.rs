@@ -6,7 +6,7 @@
 //! 2. `iterations` rounds of shape matching: every group's goal map from its moment matrix, each
 //!    particle moved toward its goals with stiffness α, orientations taken from the group
 //!    rotation (an implicit group's centre particle; every member of an explicit group), then
-//!    plane collisions;
+//!    contact ([`crate::contact`]: particle pairs, planes, colliders);
 //! 3. v = (x_p − x)/Δt, ω from q_p q⁻¹ (short arc), optional damping; plastic update of rest
 //!    shapes ([SM05] §4.4).
 //!
@@ -34,7 +34,8 @@
 
 pub mod lattice;
 
-use crate::math::{Mat3, Quat, Vec3};
+use crate::contact::ContactSolver;
+use crate::math::{Mat3, Quat, Real, Vec3};
 use crate::polar::best_rotation_warm;
 use crate::settings::{Params, Solver};
 use crate::shape_match::{goal_map, linear_blend, GoalMap, Mat3x6, Mode};
@@ -133,10 +134,11 @@ impl OpSolver {
         self.lattices.len()
     }
 
-    /// One position-based step.
-    pub fn step(&mut self, st: &mut State, params: &Params) {
+    /// One position-based step starting at world time `t`.
+    pub fn step(&mut self, st: &mut State, params: &Params, contact: &mut ContactSolver, t: Real) {
         self.prepare(st);
         let dt = params.dt;
+        contact.begin_step(st, params, t);
         step::predict(
             &mut st.particles,
             &mut self.start,
@@ -152,9 +154,10 @@ impl OpSolver {
                 Solver::Jacobi => self.jacobi_round(st),
                 Solver::GaussSeidel => self.gauss_seidel_round(st),
             }
-            step::collide_all(st, &self.start);
+            contact.project(st, &self.start, params);
         }
         step::finish(&mut st.particles, &self.start, dt, params.damping);
+        contact.end_step(st, params);
     }
 
     /// Goal maps of every group from the current state (warm-start rotations updated).

@@ -72,6 +72,7 @@ pub use crate::settings::{
     StaticReport, DEFAULT_STIFFNESS,
 };
 
+use crate::contact::ContactSolver;
 use crate::error::{Error, Result};
 use crate::math::{Mat3, Quat, Real, Vec3};
 use crate::settings::Params;
@@ -106,7 +107,6 @@ pub struct PhysSolver {
 pub(crate) struct Ctx {
     pub a: Real,
     pub f: Vec3,
-    pub dynamic: bool,
 }
 
 impl PhysSolver {
@@ -155,11 +155,14 @@ impl PhysSolver {
         self.affine.energies().to_vec()
     }
 
-    /// One physical time step. Errors (a singular system) are found before anything moves.
+    /// One physical time step starting at world time `t`. Errors (a singular system) are found
+    /// before anything moves.
     pub fn step(
         &mut self,
         st: &mut State,
         params: &Params,
+        contact: &mut ContactSolver,
+        t: Real,
         trace: Option<&mut Vec<Real>>,
     ) -> Result<()> {
         self.prepare(st);
@@ -167,12 +170,12 @@ impl PhysSolver {
         let ctx = Ctx {
             a: 1.0 / (h * h),
             f: Vec3::zeros(),
-            dynamic: true,
         };
         let global = self.global_step(params.physical.global);
         if global == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
         }
+        contact.begin_step(st, params, t);
         step::predict(
             &mut st.particles,
             &mut self.start,
@@ -209,8 +212,10 @@ impl PhysSolver {
             None,
             trace,
             None,
+            Some((contact, params)),
         )?;
         step::finish(&mut st.particles, &self.start, h, params.damping);
+        contact.end_step(st, params);
         Ok(())
     }
 
@@ -270,11 +275,7 @@ impl PhysSolver {
             }
         }
         self.prepare(st);
-        let ctx = Ctx {
-            a: 0.0,
-            f: grav,
-            dynamic: false,
-        };
+        let ctx = Ctx { a: 0.0, f: grav };
         if self.global_step(opts.global) == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
         }
@@ -289,6 +290,7 @@ impl PhysSolver {
             Some(opts.tol),
             None,
             (!probe.is_empty()).then_some((probe, &mut hist)),
+            None,
         )?;
         let report = StaticReport {
             iterations: it,
@@ -320,6 +322,7 @@ impl PhysSolver {
         tol: Option<Real>,
         mut trace: Option<&mut Vec<Real>>,
         mut probe: Option<(&[usize], &mut Vec<Vec3>)>,
+        mut contact: Option<(&mut ContactSolver, &Params)>,
     ) -> Result<(usize, Real)> {
         let global = self.global_step(global);
         let accel = if global == GlobalStep::GaussSeidel {
@@ -433,8 +436,8 @@ impl PhysSolver {
                     }
                 }
             }
-            if ctx.dynamic {
-                step::collide_all(st, &self.start);
+            if let Some((c, params)) = contact.as_mut() {
+                c.project(st, &self.start, params);
             }
             self.local(st);
             if let Some(aa) = anderson.as_mut() {
@@ -445,8 +448,8 @@ impl PhysSolver {
                     if any_oriented {
                         st.particles.q.copy_from_slice(&q_plain);
                     }
-                    if ctx.dynamic {
-                        step::collide_all(st, &self.start);
+                    if let Some((c, params)) = contact.as_mut() {
+                        c.project(st, &self.start, params);
                     }
                     self.local(st);
                     obj = self.objective(st, ctx);

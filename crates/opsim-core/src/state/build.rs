@@ -179,6 +179,7 @@ impl State {
             group_start: gbase,
             group_count: lists.len(),
             implicit,
+            contact: true,
         };
         self.bodies.push(range);
         self.revision += 1;

@@ -77,6 +77,8 @@ pub struct BodyRange {
     pub group_count: usize,
     /// Implicit groups (one per particle, centred on it) rather than explicit ones.
     pub implicit: bool,
+    /// Takes part in particle–particle contact (with other bodies and itself); on by default.
+    pub contact: bool,
 }
 
 impl BodyRange {

@@ -1,0 +1,470 @@
+//! Contact: particles against each other (between bodies and within a body) and against
+//! static or kinematic colliders ([`colliders`]).
+//!
+//! Both integrators call [`ContactSolver::project`] where they project onto the planes: after
+//! every shape-matching round (position-based) or local–global iteration (physical). One pass:
+//!
+//! 1. **particle–particle** ([`pairs`]): every candidate pair's correction from the positions
+//!    at the start of the pass (Jacobi), then every particle moves by its weighted sum, pairs in
+//!    a fixed order: no result depends on the thread count;
+//! 2. **planes** ([`crate::collision`]);
+//! 3. **colliders**, each particle against every collider in the order they were added, with a
+//!    swept test from the particle's start-of-step position: hard, world-fixed constraints
+//!    last, so that no particle ends a pass inside one.
+//!
+//! **Which pairs.** Particles of bodies whose contact flag is off, particles of radius zero and
+//! pairs of pinned particles take no part. Within a body a pair is skipped when the two share a
+//! group (the shape match holds them apart already; in [OP11] self-collision is between
+//! particles of different groups) or when their bounding spheres touch or overlap in the rest
+//! shape (they could never be separated).
+//!
+//! **Broad phase** ([`broad`]): a spatial hash of cells sized by the largest bounding radius,
+//! built into a Verlet list: candidates are the pairs within the sum of their bounding radii
+//! plus a skin of half the largest radius, rebuilt when some particle has moved more than half
+//! the skin since the last build (at most once per pass, so fast bodies rebuild every step and
+//! resting piles seldom).
+//!
+//! **Restitution** (optional, e > 0): after the step's velocity update, every contact active in
+//! the step's last pass whose normal approach speed at the start of the step v⁻ exceeded
+//! 2|g|Δt (slower ones are resting contact) gets its separating speed raised to e v⁻ (the same
+//! mass shares and weights as the positions).
+
+pub mod broad;
+pub mod colliders;
+pub mod pairs;
+
+use crate::error::{Error, Result};
+use crate::math::{rot, Mat3, Real, Vec3};
+use crate::settings::Params;
+use crate::state::State;
+use crate::step::{self, StepStart, PAR_MIN};
+use colliders::{Collider, ColliderDesc};
+use pairs::{Incidence, PairParams, Shapes};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Skin of the Verlet list, as a fraction of the largest bounding radius.
+const SKIN: Real = 0.5;
+
+/// What the last contact pass found, and the time spent in contact.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ContactStats {
+    /// Candidate pairs of the Verlet list.
+    pub candidates: usize,
+    /// Pairs in contact in some pass of the last step.
+    pub active_pairs: usize,
+    /// Particles touching a collider in some pass of the last step.
+    pub collider_contacts: usize,
+    /// Verlet list rebuilds since the world was made.
+    pub rebuilds: u64,
+    /// Wall-clock seconds spent in contact (broad phase, pair and collider passes,
+    /// restitution) since the world was made or [`ContactSolver::reset_timer`].
+    pub seconds: f64,
+}
+
+/// Colliders, per-body switches and the scratch of the contact passes.
+#[derive(Clone, Debug, Default)]
+pub struct ContactSolver {
+    colliders: Vec<Collider>,
+    revision: Option<u64>,
+    /// Largest radius of each particle (0 for a point): collider reach.
+    reach: Vec<Real>,
+    /// Bounding radius for particle–particle contact (0: takes no part).
+    bound: Vec<Real>,
+    pairs: Vec<[u32; 2]>,
+    inc: Incidence,
+    /// Positions at the last build of the Verlet list.
+    x_build: Vec<Vec3>,
+    built: bool,
+    skin: Real,
+    sigma: Vec<Mat3>,
+    /// Per pair, this step's accumulated normal depth and friction (see
+    /// [`pairs::correction_along`]).
+    acc: Vec<[Real; 2]>,
+    d: Vec<Vec3>,
+    n: Vec<Vec3>,
+    active: Vec<bool>,
+    count: Vec<u32>,
+    /// Start-of-step velocities (restitution only).
+    v0: Vec<Vec3>,
+    /// Last collider contact of each particle in the step: (collider, normal).
+    touch: Vec<Option<(u32, Vec3)>>,
+    /// Per particle, this step's normal depth and friction against colliders.
+    col_acc: Vec<[Real; 2]>,
+    h: Real,
+    stats: ContactStats,
+}
+
+impl ContactSolver {
+    /// The colliders, in the order they were added.
+    pub fn colliders(&self) -> &[Collider] {
+        &self.colliders
+    }
+
+    /// Validate and add a collider at world time `t`; returns its index. Unchanged on error.
+    pub fn add_collider(&mut self, desc: ColliderDesc, t: Real) -> Result<usize> {
+        let c = Collider::new(desc, t)?;
+        self.colliders.push(c);
+        Ok(self.colliders.len() - 1)
+    }
+
+    /// Remove every collider.
+    pub fn clear_colliders(&mut self) {
+        self.colliders.clear();
+    }
+
+    /// Statistics of the last pass and the accumulated time.
+    pub fn stats(&self) -> ContactStats {
+        self.stats
+    }
+
+    /// Set the accumulated contact time to zero.
+    pub fn reset_timer(&mut self) {
+        self.stats.seconds = 0.0;
+    }
+
+    fn prepare(&mut self, st: &State, enabled: bool) {
+        let key = st.revision.wrapping_mul(2) + enabled as u64;
+        if self.revision == Some(key) {
+            return;
+        }
+        let p = &st.particles;
+        let n = st.len();
+        self.reach = (0..n)
+            .map(|i| {
+                if p.oriented[i] {
+                    p.radii[i].max()
+                } else {
+                    p.radii[i].x
+                }
+            })
+            .collect();
+        self.bound = (0..n)
+            .map(|i| {
+                let on = enabled && st.bodies[p.body[i] as usize].contact;
+                if on {
+                    self.reach[i]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let r_max = self.bound.iter().cloned().fold(0.0, Real::max);
+        self.skin = SKIN * r_max;
+        self.sigma.resize(n, Mat3::zeros());
+        self.count.resize(n, 0);
+        self.touch.resize(n, None);
+        self.col_acc.resize(n, [0.0; 2]);
+        self.built = false;
+        self.revision = Some(key);
+    }
+
+    /// Record the start of a step of length `h` at world time `t` (before the prediction).
+    pub(crate) fn begin_step(&mut self, st: &State, params: &Params, t: Real) {
+        let t0 = Instant::now();
+        self.prepare(st, params.contact.enabled);
+        self.h = params.dt;
+        for c in &mut self.colliders {
+            c.set_step(t, t + params.dt);
+        }
+        if params.contact.restitution > 0.0 {
+            self.v0.clone_from(&st.particles.v);
+        }
+        self.acc.fill([0.0; 2]);
+        self.touch.fill(None);
+        self.col_acc.fill([0.0; 2]);
+        self.stats.seconds += t0.elapsed().as_secs_f64();
+    }
+
+    /// One contact pass: particle pairs, planes, colliders.
+    pub(crate) fn project(&mut self, st: &mut State, start: &StepStart, params: &Params) {
+        let t0 = Instant::now();
+        self.prepare(st, params.contact.enabled);
+        if self.bound.iter().any(|&b| b > 0.0) {
+            for _ in 0..params.contact.passes {
+                self.pair_pass(st, &start.x, params);
+            }
+        } else if !self.pairs.is_empty() {
+            self.pairs.clear();
+            self.acc.clear();
+            self.built = false;
+            self.stats.candidates = 0;
+        }
+        let pairs_time = t0.elapsed();
+        step::collide_all(st, start);
+        let t1 = Instant::now();
+        self.collider_pass(st, &start.x);
+        // The planes are timed with the step, as before contact existed.
+        self.stats.seconds += (pairs_time + t1.elapsed()).as_secs_f64();
+    }
+
+    fn rebuild_if_needed(&mut self, st: &State) {
+        let x = &st.particles.x;
+        if self.built {
+            let lim = 0.5 * self.skin;
+            let xb = &self.x_build;
+            let moved = step::det_max(x.len(), |i| {
+                if self.bound[i] > 0.0 {
+                    (x[i] - xb[i]).norm_squared()
+                } else {
+                    0.0
+                }
+            });
+            if moved <= lim * lim {
+                return;
+            }
+        }
+        let p = &st.particles;
+        let g = &st.groups;
+        let bound = &self.bound;
+        let keep = |i: usize, j: usize| {
+            if p.pinned[i] && p.pinned[j] {
+                return false;
+            }
+            if p.body[i] != p.body[j] {
+                return true;
+            }
+            let rest = bound[i] + bound[j];
+            if (p.x_rest[i] - p.x_rest[j]).norm_squared() <= rest * rest {
+                return false;
+            }
+            !share_group(&g.p_groups[g.of_particle(i)], &g.p_groups[g.of_particle(j)])
+        };
+        let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
+        // Carry the step's accumulators of the pairs that stay (both lists are sorted).
+        let mut acc = vec![[0.0; 2]; pairs.len()];
+        let mut k = 0;
+        for (q, pr) in pairs.iter().enumerate() {
+            while k < self.pairs.len() && self.pairs[k] < *pr {
+                k += 1;
+            }
+            if k < self.pairs.len() && self.pairs[k] == *pr {
+                acc[q] = self.acc[k];
+            }
+        }
+        self.pairs = pairs;
+        self.acc = acc;
+        self.inc.build(x.len(), &self.pairs);
+        self.x_build.clone_from(x);
+        self.built = true;
+        self.stats.rebuilds += 1;
+        let np = self.pairs.len();
+        self.d.resize(np, Vec3::zeros());
+        self.n.resize(np, Vec3::zeros());
+        self.active.resize(np, false);
+        self.stats.candidates = np;
+    }
+
+    fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) {
+        self.rebuild_if_needed(st);
+        if self.pairs.is_empty() {
+            return;
+        }
+        let cp = &params.contact;
+        {
+            let p = &st.particles;
+            let bound = &self.bound;
+            self.sigma
+                .par_iter_mut()
+                .enumerate()
+                .with_min_len(PAR_MIN)
+                .for_each(|(i, s)| {
+                    if p.oriented[i] && bound[i] > 0.0 {
+                        let r = rot(&p.q[i]);
+                        let d = Mat3::from_diagonal(&p.radii[i].component_mul(&p.radii[i]));
+                        *s = r * d * r.transpose();
+                    }
+                });
+            let shapes = Shapes {
+                oriented: &p.oriented,
+                radii: &p.radii,
+                sigma: &self.sigma,
+            };
+            let pp = PairParams {
+                mu_s: cp.friction_static,
+                mu_k: cp.friction_kinetic,
+                omega: cp.relaxation,
+            };
+            pairs::all_corrections(
+                &self.pairs,
+                &p.x,
+                xs,
+                &shapes,
+                &pp,
+                &mut self.acc,
+                &mut self.d,
+                &mut self.n,
+                &mut self.active,
+            );
+        }
+        if !self.active.iter().any(|&a| a) {
+            return;
+        }
+        pairs::active_counts(&self.inc, &self.active, &mut self.count);
+        let (prs, inc, active, count, d) =
+            (&self.pairs, &self.inc, &self.active, &self.count, &self.d);
+        let p = &mut st.particles;
+        let (mass, pinned) = (&p.weight, &p.pinned);
+        p.x.par_iter_mut()
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(i, x)| {
+                if count[i] > 0 && !pinned[i] {
+                    *x += pairs::gather(i, prs, inc, active, count, mass, pinned, 1.0, d);
+                }
+            });
+    }
+
+    fn collider_pass(&mut self, st: &mut State, xs: &[Vec3]) {
+        if self.colliders.is_empty() {
+            return;
+        }
+        let cs = &self.colliders;
+        let reach = &self.reach;
+        let p = &mut st.particles;
+        let (q, radii, ori, pin) = (&p.q, &p.radii, &p.oriented, &p.pinned);
+        p.x.par_iter_mut()
+            .zip(self.touch.par_iter_mut())
+            .zip(self.col_acc.par_iter_mut())
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(i, ((x, touch), acc))| {
+                if pin[i] {
+                    return;
+                }
+                let sigma = if ori[i] {
+                    let r = rot(&q[i]);
+                    Some(
+                        r * Mat3::from_diagonal(&radii[i].component_mul(&radii[i])) * r.transpose(),
+                    )
+                } else {
+                    None
+                };
+                let support = |n: &Vec3| match &sigma {
+                    Some(s) => n.dot(&(s * n)).max(0.0).sqrt(),
+                    None => radii[i].x,
+                };
+                for (k, c) in cs.iter().enumerate() {
+                    if let Some(t) =
+                        colliders::project_particle(c, x, &xs[i], support, reach[i], acc)
+                    {
+                        *touch = Some((k as u32, t.normal));
+                    }
+                }
+            });
+    }
+
+    /// After the step's velocity update: friction and restitution at the velocity level.
+    pub(crate) fn end_step(&mut self, st: &mut State, params: &Params) {
+        let t0 = Instant::now();
+        let cp = params.contact;
+        let e = cp.restitution;
+        let h = self.h;
+        let thr = 2.0 * params.gravity.norm() * h;
+        let v0_ok = e > 0.0 && self.v0.len() == st.len();
+        // Particle pairs touched in any pass of the step.
+        let touched: Vec<bool> = self.acc.iter().map(|a| a[0] > 0.0).collect();
+        self.stats.active_pairs = touched.iter().filter(|&&t| t).count();
+        if self.stats.active_pairs > 0 {
+            pairs::active_counts(&self.inc, &touched, &mut self.count);
+            let (v, v0) = (&st.particles.v, &self.v0);
+            let (prs, n, acc) = (&self.pairs, &self.n, &self.acc);
+            let dv: Vec<Vec3> = prs
+                .par_iter()
+                .enumerate()
+                .with_min_len(PAR_MIN)
+                .map(|(k, pr)| {
+                    if acc[k][0] <= 0.0 {
+                        return Vec3::zeros();
+                    }
+                    let (i, j) = (pr[0] as usize, pr[1] as usize);
+                    let nk = n[k];
+                    let rel = v[i] - v[j];
+                    let vn = rel.dot(&nk);
+                    let mut out = pairs::velocity_friction(
+                        &(rel - vn * nk),
+                        acc[k],
+                        cp.friction_static,
+                        cp.friction_kinetic,
+                        h,
+                    );
+                    if v0_ok {
+                        let vn0 = (v0[i] - v0[j]).dot(&nk);
+                        let gain = -e * vn0 - vn;
+                        if vn0 < -thr && gain > 0.0 {
+                            out += gain * nk;
+                        }
+                    }
+                    out
+                })
+                .collect();
+            let (inc, count) = (&self.inc, &self.count);
+            let p = &mut st.particles;
+            let (mass, pinned) = (&p.weight, &p.pinned);
+            let touched = &touched;
+            p.v.par_iter_mut()
+                .enumerate()
+                .with_min_len(PAR_MIN)
+                .for_each(|(i, vi)| {
+                    if count[i] > 0 && !pinned[i] {
+                        *vi += pairs::gather(i, prs, inc, touched, count, mass, pinned, 1.0, &dv);
+                    }
+                });
+        }
+        // Colliders: friction and restitution against the collider's surface velocity.
+        self.stats.collider_contacts = self.touch.iter().filter(|t| t.is_some()).count();
+        if self.stats.collider_contacts > 0 {
+            let cs = &self.colliders;
+            let (v0, touch, acc) = (&self.v0, &self.touch, &self.col_acc);
+            let p = &mut st.particles;
+            let (x, pinned) = (&p.x, &p.pinned);
+            p.v.par_iter_mut()
+                .enumerate()
+                .with_min_len(PAR_MIN)
+                .for_each(|(i, vi)| {
+                    let Some((k, n)) = touch[i] else { return };
+                    if pinned[i] {
+                        return;
+                    }
+                    let c = &cs[k as usize];
+                    let u = c.point_velocity(&x[i], h);
+                    let rel = *vi - u;
+                    let vn = rel.dot(&n);
+                    let mu = c.desc().friction;
+                    *vi += pairs::velocity_friction(&(rel - vn * n), acc[i], mu, mu, h);
+                    if v0_ok {
+                        let vn0 = (v0[i] - u).dot(&n);
+                        let gain = -e * vn0 - vn;
+                        if vn0 < -thr && gain > 0.0 {
+                            *vi += gain * n;
+                        }
+                    }
+                });
+        }
+        self.stats.seconds += t0.elapsed().as_secs_f64();
+    }
+}
+
+/// Two sorted lists of group ids share an entry.
+fn share_group(a: &[u32], b: &[u32]) -> bool {
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        match a[i].cmp(&b[j]) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => return true,
+        }
+    }
+    false
+}
+
+/// Check a per-body contact switch's body index.
+pub fn check_body(st: &State, body: usize) -> Result<()> {
+    if body >= st.bodies.len() {
+        return Err(Error::new(format!(
+            "body: no body {body}; the world has {}",
+            st.bodies.len()
+        )));
+    }
+    Ok(())
+}

@@ -1,0 +1,272 @@
+//! Narrow phase and projection of particle–particle contacts (plain kernels on slices).
+//!
+//! **Distance.** A pair (i, j) along a unit normal n is separated when
+//! (x_i − x_j)·n ≥ s_i(n) + s_j(n), s the support distance (the radius of a sphere,
+//! √(nᵀ R D² Rᵀ n) of an ellipsoid with rotation R and radii D). The half-spaces
+//! {n·y ≤ n·x_i + s_i(n)} and {n·y ≥ n·x_j − s_j(n)} contain the two shapes, so the constraint
+//! always separates them: the distance is conservative (it may push apart ellipsoids whose
+//! closest points are off the normal and that touch nowhere), exact for spheres.
+//!
+//! **Normal.** n is the centre line at the start of the step, n₀ = (x_s,i − x_s,j)/|…|, kept for
+//! the whole step: the pair is the half-space constraint above, active while the centres are
+//! also within s_i + s_j of each other across n₀ ([`pair_correction`]). A normal fixed for the
+//! step keeps pushing the right way when a fast particle has gone past its partner's centre
+//! within the step, which the current centre line would pull through (a 4×4×4 box dropped
+//! from 30 cm on another sank into it with the current line; it rests with n₀). For resting and
+//! slow contacts n₀ is the current line.
+//!
+//! **Friction** (Macklin et al. 2014, §6.1), on the tangential part t of the pair's relative
+//! displacement over the step (what the step's earlier passes left): removed if
+//! F + |t| ≤ μ_s Λ (static), shortened by at most μ_k Λ − F (kinetic), where Λ is the pair's
+//! normal depth accumulated over the step's passes and F the friction they applied: the step's
+//! friction is bounded by μ times its whole normal correction, as an impulse by the normal
+//! impulse. With the pass's own depth alone, which is tiny after the first pass, resting
+//! bodies creep; comparing |t| alone with μ_s Λ would let a sliding contact stick once the
+//! first pass has taken most of t. After the velocity update [`velocity_friction`] spends what
+//! is left of the budget on the relative tangential velocity.
+//!
+//! **Weights.** The correction D (ω times the depth along n, minus friction; ω the
+//! over-relaxation) acts on x_i − x_j: i moves by + m_j/(m_i + m_j) λ D and j by
+//! − m_i/(m_i + m_j) λ D, with one weight λ = 1/max(n_i, n_j) per pair (n the particles'
+//! numbers of touching pairs in the pass). m_i Δx_i + m_j Δx_j = 0: contact conserves linear
+//! momentum to rounding; Σ_pairs λ ≤ 1 at every particle keeps the averaged (Jacobi) step
+//! bounded, as the groups' weights do.
+
+use crate::math::{Mat3, Real, Vec3};
+use crate::step::PAR_MIN;
+use rayon::prelude::*;
+
+/// The particles' shapes for contact.
+pub struct Shapes<'a> {
+    /// Oriented (ellipsoid) particles.
+    pub oriented: &'a [bool],
+    /// Ellipsoid radii; `radii.x` is a sphere's radius.
+    pub radii: &'a [Vec3],
+    /// R D² Rᵀ of the oriented particles (anything for the others).
+    pub sigma: &'a [Mat3],
+}
+
+impl Shapes<'_> {
+    /// Support distance of particle i along a unit vector n.
+    #[inline]
+    pub fn support(&self, i: usize, n: &Vec3) -> Real {
+        if self.oriented[i] {
+            n.dot(&(self.sigma[i] * n)).max(0.0).sqrt()
+        } else {
+            self.radii[i].x
+        }
+    }
+}
+
+/// Friction and over-relaxation of the pair corrections.
+#[derive(Clone, Copy, Debug)]
+pub struct PairParams {
+    /// Static coefficient μ_s.
+    pub mu_s: Real,
+    /// Kinetic coefficient μ_k.
+    pub mu_k: Real,
+    /// Over-relaxation ω of the normal correction.
+    pub omega: Real,
+}
+
+/// Correction D of one pair and its normal, when it touches. `acc` holds the pair's normal
+/// depth Λ and friction F accumulated over the step's earlier passes, and is updated.
+#[inline]
+pub fn pair_correction(
+    i: usize,
+    j: usize,
+    x: &[Vec3],
+    xs: &[Vec3],
+    shapes: &Shapes,
+    pp: &PairParams,
+    acc: &mut [Real; 2],
+) -> Option<(Vec3, Vec3)> {
+    let d = x[i] - x[j];
+    let d0 = xs[i] - xs[j];
+    let len0 = d0.norm();
+    let n = if len0 > 0.0 {
+        d0 / len0
+    } else {
+        let len = d.norm();
+        if len == 0.0 {
+            return None; // no direction; the shape-matching round separates coincident centres
+        }
+        d / len
+    };
+    let reach = shapes.support(i, &n) + shapes.support(j, &n);
+    let along = d.dot(&n);
+    let depth = reach - along;
+    if depth <= 0.0 || (d - along * n).norm_squared() >= reach * reach {
+        return None;
+    }
+    let mut corr = (pp.omega * depth) * n;
+    acc[0] += depth;
+    if pp.mu_s > 0.0 {
+        let rel = (x[i] - xs[i]) - (x[j] - xs[j]);
+        let t = rel - rel.dot(&n) * n;
+        let tl = t.norm();
+        if acc[1] + tl <= pp.mu_s * acc[0] {
+            corr -= t;
+            acc[1] += tl;
+        } else if tl > 0.0 {
+            let r = (pp.mu_k * acc[0] - acc[1]).clamp(0.0, tl);
+            corr -= t * (r / tl);
+            acc[1] += r;
+        }
+    }
+    Some((corr, n))
+}
+
+/// Corrections of every pair from the same positions (Jacobi): `d[p]`, `n[p]` and `active[p]`
+/// out, `acc[p]` the step's accumulated depth and friction.
+#[allow(clippy::too_many_arguments)]
+pub fn all_corrections(
+    pairs: &[[u32; 2]],
+    x: &[Vec3],
+    xs: &[Vec3],
+    shapes: &Shapes,
+    pp: &PairParams,
+    acc: &mut [[Real; 2]],
+    d: &mut [Vec3],
+    n: &mut [Vec3],
+    active: &mut [bool],
+) {
+    pairs
+        .par_iter()
+        .zip(d.par_iter_mut())
+        .zip(n.par_iter_mut())
+        .zip(active.par_iter_mut())
+        .zip(acc.par_iter_mut())
+        .with_min_len(PAR_MIN)
+        .for_each(|((((pr, d), n), a), acc)| {
+            match pair_correction(pr[0] as usize, pr[1] as usize, x, xs, shapes, pp, acc) {
+                Some((c, nn)) => {
+                    *d = c;
+                    *n = nn;
+                    *a = true;
+                }
+                None => *a = false,
+            }
+        });
+}
+
+/// Velocity-level friction of a pair after the step (as in Müller et al. 2020, "Detailed rigid
+/// body simulation with extended position based dynamics"): the change of the relative
+/// tangential velocity v_t with what the step's positional friction F left of its Coulomb
+/// budget μ Λ (Λ the step's accumulated normal depth): v_t removed if
+/// |v_t| h ≤ μ_s Λ − F, else reduced by (μ_k Λ − F)/h. A sliding contact has spent its budget
+/// in the positions (exact Coulomb friction there); a sticking one removes what the passes
+/// after its last correction let slip.
+#[inline]
+pub fn velocity_friction(vt: &Vec3, acc: [Real; 2], mu_s: Real, mu_k: Real, h: Real) -> Vec3 {
+    let l = vt.norm();
+    if l == 0.0 || mu_s <= 0.0 {
+        return Vec3::zeros();
+    }
+    let [lam, f] = acc;
+    if l * h <= mu_s * lam - f {
+        -vt
+    } else {
+        let r = ((mu_k * lam - f) / h).clamp(0.0, l);
+        -vt * (r / l)
+    }
+}
+
+/// Incidence of the pairs on the particles: row offsets, then (pair index, other particle)
+/// in pair order.
+#[derive(Clone, Debug, Default)]
+pub struct Incidence {
+    /// Row offsets (len = particles + 1).
+    pub offsets: Vec<usize>,
+    /// Pair index of each incidence.
+    pub pair: Vec<u32>,
+}
+
+impl Incidence {
+    /// Build from pairs sorted by (i, j).
+    pub fn build(&mut self, n: usize, pairs: &[[u32; 2]]) {
+        self.offsets.clear();
+        self.offsets.resize(n + 1, 0);
+        for p in pairs {
+            self.offsets[p[0] as usize + 1] += 1;
+            self.offsets[p[1] as usize + 1] += 1;
+        }
+        for i in 0..n {
+            self.offsets[i + 1] += self.offsets[i];
+        }
+        self.pair.resize(self.offsets[n], 0);
+        let mut fill = self.offsets[..n].to_vec();
+        for (k, p) in pairs.iter().enumerate() {
+            for &e in p {
+                self.pair[fill[e as usize]] = k as u32;
+                fill[e as usize] += 1;
+            }
+        }
+    }
+    /// Incidences of particle i.
+    #[inline]
+    pub fn of(&self, i: usize) -> &[u32] {
+        &self.pair[self.offsets[i]..self.offsets[i + 1]]
+    }
+}
+
+/// Number of active pairs of every particle.
+pub fn active_counts(inc: &Incidence, active: &[bool], count: &mut [u32]) {
+    count
+        .par_iter_mut()
+        .enumerate()
+        .with_min_len(PAR_MIN)
+        .for_each(|(i, c)| {
+            *c = inc.of(i).iter().filter(|&&p| active[p as usize]).count() as u32;
+        });
+}
+
+/// Share of a pair's correction that particle `i` takes, with the sign for x_i − x_j: the
+/// first particle takes m_j/(m_i + m_j), the second −m_i/(m_i + m_j); a pinned particle takes
+/// none and its partner all.
+#[inline]
+pub fn share(first: bool, mi: Real, mj: Real, pin_i: bool, pin_j: bool) -> Real {
+    let s = if pin_i {
+        0.0
+    } else if pin_j {
+        1.0
+    } else {
+        mj / (mi + mj)
+    };
+    if first {
+        s
+    } else {
+        -s
+    }
+}
+
+/// Sum of the weighted corrections `val` of the active pairs of particle i (pair order):
+/// Σ_p share · ω / max(n_i, n_j) · val[p].
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn gather(
+    i: usize,
+    pairs: &[[u32; 2]],
+    inc: &Incidence,
+    active: &[bool],
+    count: &[u32],
+    mass: &[Real],
+    pinned: &[bool],
+    omega: Real,
+    val: &[Vec3],
+) -> Vec3 {
+    let mut acc = Vec3::zeros();
+    for &p in inc.of(i) {
+        let p = p as usize;
+        if !active[p] {
+            continue;
+        }
+        let [a, b] = pairs[p];
+        let first = a as usize == i;
+        let j = if first { b as usize } else { a as usize };
+        let (mi, mj) = (mass[i], mass[j]);
+        let lam = omega / count[i].max(count[j]) as Real;
+        acc += (share(first, mi, mj, pinned[i], pinned[j]) * lam) * val[p];
+    }
+    acc
+}
