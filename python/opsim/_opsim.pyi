@@ -164,3 +164,39 @@ class World:
     num_groups: int
     num_memberships: int
     num_lattice_bodies: int
+
+# --- contact (crates/opsim-py/src/contact.rs) ---------------------------------------------------
+def contact_settings(world: World) -> tuple[bool, float, float, float, float, int]: ...
+def set_contact_settings(
+    world: World,
+    enabled: bool,
+    friction_static: float,
+    friction_kinetic: float,
+    restitution: float,
+    relaxation: float,
+    passes: int,
+) -> None: ...
+def body_contact(world: World) -> list[bool]: ...
+def set_body_contact(world: World, body: int, on: bool) -> None: ...
+def add_collider(
+    world: World,
+    kind: str,
+    dims: Sequence[float],
+    position: Sequence[float],
+    rotation: Sequence[float],
+    friction: float,
+    motion: str = "fixed",
+    vertices: F | None = None,
+    triangles: I | None = None,
+    solid: bool = False,
+    velocity: Sequence[float] = ...,
+    angular_velocity: Sequence[float] = ...,
+    times: F | None = None,
+    key_positions: F | None = None,
+    key_rotations: F | None = None,
+) -> int: ...
+def colliders(world: World) -> list[dict[str, Any]]: ...
+def collider_pose(world: World, i: int, t: float) -> tuple[list[float], list[float]]: ...
+def clear_colliders(world: World) -> None: ...
+def contact_stats(world: World) -> dict[str, Any]: ...
+def reset_contact_timer(world: World) -> None: ...

@@ -78,6 +78,8 @@ class Body:
         skinning.
     sampling : how the particles were placed (:class:`opsim.geometry.sampling.Sampling`;
         bodies from meshes).
+    contact : takes part in particle–particle contact (with other bodies and itself); planes
+        and colliders act on it either way.
     """
 
     positions: np.ndarray
@@ -99,6 +101,7 @@ class Body:
     material: Material | None = None
     mesh: Any = field(default=None, repr=False)
     sampling: Any = field(default=None, repr=False)
+    contact: bool = True
 
     def __post_init__(self):
         self.validate()
@@ -113,6 +116,9 @@ class Body:
         if n > MAX_PARTICLES:
             raise ValueError(f"positions: {n:,} particles is more than {MAX_PARTICLES:,}")
         self.oriented = bool(self.oriented)
+        if not isinstance(self.contact, (bool, np.bool_)):
+            raise ValueError(f"contact: expected True or False, got {self.contact!r}")
+        self.contact = bool(self.contact)
         self.masses = vector(self.masses, "masses", n)
         if np.any(self.masses < 0):
             raise ValueError("masses: must be >= 0 (0 pins a particle)")

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _opsim
+from . import colliders as _col
 from ._validate import (
     choice,
     finite,
@@ -75,6 +76,14 @@ class World:
         "jacobi" or "gauss-seidel".
     acceleration : "none", "chebyshev" (with ``chebyshev_rho``) or "anderson" (with
         ``anderson_depth``) for the physical integrator.
+    contact : particle–particle contact between bodies and within them (on by default;
+        ``Body.contact`` turns it off for one body). Planes and colliders act either way.
+    contact_friction : Coulomb friction between particles: μ, or (μ_static, μ_kinetic).
+    contact_restitution : coefficient of restitution e in [0, 1] of particle and collider
+        contacts (0: inelastic).
+    contact_passes : particle–particle projection passes per round (1 to 64; more resolve deep
+        impacts better, each costs a pass).
+    contact_relaxation : over-relaxation ω in (0, 2) of the averaged contact corrections.
 
     Every call that fails raises ValueError naming the argument and leaves the world as it
     was (:meth:`add_body` included: a body is checked, and what its material sets computed,
@@ -95,6 +104,11 @@ class World:
         acceleration: str = "none",
         chebyshev_rho: float = 0.95,
         anderson_depth: int = 5,
+        contact: bool = True,
+        contact_friction=(0.5, 0.4),
+        contact_restitution: float = 0.0,
+        contact_passes: int = 1,
+        contact_relaxation: float = 1.5,
     ):
         dt = positive(dt, "dt")
         iterations = integer(iterations, "iterations", lo=1, hi=MAX_ITERATIONS)
@@ -112,6 +126,13 @@ class World:
         self._w.integrator = integrator
         self._w.physical_solver = physical_solver
         self._w.set_acceleration(*accel)
+        self.set_contact(
+            enabled=contact,
+            friction=contact_friction,
+            restitution=contact_restitution,
+            passes=contact_passes,
+            relaxation=contact_relaxation,
+        )
 
     def settings(self) -> dict:
         """The solver settings as keyword arguments of :class:`World`: ``World(**w.settings())``
@@ -129,6 +150,7 @@ class World:
             "acceleration": name,
             "chebyshev_rho": rho if name == "chebyshev" else 0.95,
             "anderson_depth": depth if name == "anderson" else 5,
+            **self._contact_settings(),
         }
 
     # --- scene --------------------------------------------------------------------------
@@ -149,7 +171,8 @@ class World:
             k = terms.stiffness
         pl = body.plasticity
         # The engine's add_body is one atomic call; material terms take more (snapshot).
-        with self._transaction(several=terms is not None and terms.affine is not None):
+        several = (terms is not None and terms.affine is not None) or not body.contact
+        with self._transaction(several=several):
             start, count, gs, gc = self._w.add_body(
                 body.positions,
                 body.masses,
@@ -167,6 +190,8 @@ class World:
             )
             h = BodyHandle(len(self.bodies), start, count, gs, gc, body)
             self.bodies.append(h)
+            if not body.contact:
+                _opsim.set_body_contact(self._w, h.index, False)
             if terms is not None and terms.affine is not None:
                 self._set_affine(h, terms)
         return h
@@ -247,6 +272,129 @@ class World:
         if i >= len(self.bodies):
             raise ValueError(f"body: no body {i}; the world has {len(self.bodies)}")
         return self.bodies[i]
+
+    # --- contact ----------------------------------------------------------------------------
+    def _contact_settings(self) -> dict:
+        on, fs, fk, e, relax, passes = _opsim.contact_settings(self._w)
+        return {
+            "contact": on,
+            "contact_friction": (fs, fk),
+            "contact_restitution": e,
+            "contact_passes": passes,
+            "contact_relaxation": relax,
+        }
+
+    def set_contact(
+        self, *, enabled=None, friction=None, restitution=None, passes=None, relaxation=None
+    ) -> None:
+        """Change the particle–particle contact settings (see :class:`World`); arguments left
+        None keep their value. On error nothing changes."""
+        on, fs, fk, e, relax, n = _opsim.contact_settings(self._w)
+        if enabled is not None:
+            if not isinstance(enabled, (bool, np.bool_)):
+                raise ValueError(f"contact: expected True or False, got {enabled!r}")
+            on = bool(enabled)
+        if friction is not None:
+            f = np.atleast_1d(np.asarray(friction, dtype=object))
+            if f.shape not in ((1,), (2,)):
+                raise ValueError(
+                    f"contact_friction: expected μ or (μ_static, μ_kinetic), got {friction!r}"
+                )
+            fs = nonnegative(f[0], "contact_friction")
+            fk = nonnegative(f[-1], "contact_friction")
+            if fk > fs:
+                raise ValueError(
+                    f"contact_friction: the kinetic coefficient {fk} exceeds the static {fs}"
+                )
+        if restitution is not None:
+            e = finite(restitution, "contact_restitution")
+            if not 0.0 <= e <= 1.0:
+                raise ValueError(f"contact_restitution: must lie in [0, 1], got {restitution!r}")
+        if passes is not None:
+            n = integer(passes, "contact_passes", lo=1, hi=64)
+        if relaxation is not None:
+            relax = finite(relaxation, "contact_relaxation")
+            if not 0.0 < relax < 2.0:
+                raise ValueError(f"contact_relaxation: must lie in (0, 2), got {relaxation!r}")
+        _opsim.set_contact_settings(self._w, on, fs, fk, e, relax, n)
+
+    @property
+    def contact(self) -> bool:
+        """Particle–particle contact on or off (planes and colliders act either way)."""
+        return bool(_opsim.contact_settings(self._w)[0])
+
+    @contact.setter
+    def contact(self, on):
+        self.set_contact(enabled=on)
+
+    def set_body_contact(self, body: BodyHandle | int, on: bool) -> None:
+        """Particle–particle contact of one body (with the others and with itself)."""
+        h = self._handle(body)
+        if not isinstance(on, (bool, np.bool_)):
+            raise ValueError(f"on: expected True or False, got {on!r}")
+        _opsim.set_body_contact(self._w, h.index, bool(on))
+
+    @property
+    def body_contact(self) -> list:
+        """Per-body particle–particle contact switches."""
+        return _opsim.body_contact(self._w)
+
+    def add_collider(
+        self,
+        shape,
+        *,
+        position=(0.0, 0.0, 0.0),
+        rotation=None,
+        scale=1.0,
+        friction: float = 0.5,
+        velocity=None,
+        angular_velocity=None,
+        keyframes=None,
+    ) -> int:
+        """Add a static or scripted collider; returns its index.
+
+        ``shape``: a ``trimesh.Trimesh`` (solid if watertight and consistently wound, else a
+        two-sided surface) or a primitive dict (:mod:`opsim.colliders`). ``rotation``: a
+        quaternion (x, y, z, w), a (3, 3) matrix or a scipy ``Rotation``; ``scale`` multiplies
+        the shape's lengths before it is placed. Motion: fixed, or ``velocity`` (m/s) and
+        ``angular_velocity`` (rad/s, about ``position``) from now on, or ``keyframes``
+        [(time, position[, rotation]), ...] at world times. Particles are pushed out to their
+        radius (their ellipsoid's extent along the surface normal), with friction μ, and a
+        particle that crossed the surface during the step is put back on its side."""
+        args = _col.shape_args(shape, scale)
+        motion = _col.motion_args(velocity, angular_velocity, keyframes)
+        pos = tuple(vector(position, "position", 3, allow_scalar=False))
+        q = _col.quaternion(rotation)
+        mu = nonnegative(friction, "friction")
+        return _opsim.add_collider(self._w, position=pos, rotation=q, friction=mu, **args, **motion)
+
+    @property
+    def colliders(self) -> list:
+        """The colliders as dicts: kind, position, rotation (x, y, z, w), friction, solid,
+        motion."""
+        return _opsim.colliders(self._w)
+
+    def collider_pose(self, index: int, t: float | None = None):
+        """(position, quaternion (x, y, z, w)) of collider ``index`` at world time ``t``
+        (default: now)."""
+        i = integer(index, "index", lo=0)
+        t = self.time if t is None else finite(t, "t")
+        p, q = _opsim.collider_pose(self._w, i, t)
+        return np.array(p), np.array(q)
+
+    def clear_colliders(self) -> None:
+        """Remove every collider."""
+        _opsim.clear_colliders(self._w)
+
+    def contact_stats(self) -> dict:
+        """The last step's contact: candidate pairs, pairs in contact, particles touching a
+        collider, Verlet-list rebuilds so far, and ``seconds`` spent in contact (broad phase,
+        pair and collider passes, velocity pass) since the world was made or the timer reset."""
+        return _opsim.contact_stats(self._w)
+
+    def reset_contact_timer(self) -> None:
+        """Set the accumulated contact time of :meth:`contact_stats` to zero."""
+        _opsim.reset_contact_timer(self._w)
 
     def add_plane(self, normal=(0.0, 0.0, 1.0), offset: float = 0.0, friction: float = 0.5):
         """Half-space normal·x ≥ offset (the ground by default) with friction μ."""

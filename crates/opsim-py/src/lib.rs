@@ -1,6 +1,7 @@
 //! Python bindings of opsim-core (module `opsim._opsim`): array conversion, errors, and GIL
 //! release around heavy calls. No physics here.
 
+mod contact;
 mod conv;
 mod kernels;
 mod model;
@@ -16,5 +17,6 @@ fn _opsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     model::register(m)?;
     world::register(m)?;
     skinning::register(m)?;
+    contact::register(m)?;
     Ok(())
 }

@@ -13,7 +13,7 @@ use pyo3::prelude::*;
 /// The engine's world. Use the Python wrapper `opsim.World`.
 #[pyclass(name = "World", module = "opsim._opsim")]
 pub struct PyWorld {
-    inner: World,
+    pub(crate) inner: World,
 }
 
 /// An exact copy of a world's whole state (see `World.snapshot`).
