@@ -282,3 +282,84 @@ def test_a_stack_of_three_soft_boxes_rests():
     w.step(600)
     assert z0 - top() < 0.01 * H
     assert np.allclose(w.positions[hs[-1].slice][:, :2].mean(0), (0.1, 0.1), atol=1e-3)
+
+
+# --- scenes ----------------------------------------------------------------------------------
+SCENE = """
+name = "contact"
+duration = 0.5
+contact = {{ friction = [0.6, 0.5], passes = 2 }}
+
+[[planes]]
+
+[[colliders]]
+name = "bowl"
+mesh = "{mesh}"
+scale = 2.0
+position = [0.0, 0.0, 0.3]
+friction = 0.3
+
+[[colliders]]
+primitive = {{ kind = "box", size = [0.4, 0.4, 0.02] }}
+rotation = [0.0, 10.0, 0.0]
+position = [1.0, 0.0, 0.2]
+
+[[colliders]]
+primitive = {{ kind = "capsule", radius = 0.05, length = 0.3 }}
+keyframes = [{{ time = 0.0, position = [2.0, 0.0, 0.1] }}, {{ time = 1.0, position = [2.0, 1.0, 0.1], rotation = [0.0, 0.0, 90.0] }}]
+
+[[bodies]]
+primitive = {{ kind = "box", size = [0.1, 0.1, 0.1] }}
+position = [0.0, 0.0, 0.9]
+spacing = 0.025
+"""
+
+
+def test_scene_colliders_load_build_and_round_trip(tmp_path):
+    from opsim.scene import Scene
+
+    trimesh.creation.icosphere(2, radius=0.2).export(tmp_path / "bowl.obj")  # closed: solid
+    sc = Scene.from_toml(SCENE.format(mesh="bowl.obj"), base_dir=tmp_path)
+    assert [c.name for c in sc.colliders] == ["bowl", "collider", "collider"]
+    assert sc.contact == {"friction": (0.6, 0.5), "passes": 2}
+    built = sc.build()
+    w = built.world
+    cs = w.colliders
+    assert [c["kind"] for c in cs] == ["mesh", "box", "capsule"] and cs[0]["solid"]
+    assert cs[2]["motion"] == "keyframes"
+    assert w.settings()["contact_friction"] == (0.6, 0.5)
+    p, _ = w.collider_pose(2, 0.5)
+    assert np.allclose(p, (2.0, 0.5, 0.1))
+    w.step(30)
+    # the body landed on the sphere of radius 0.4 (scaled) centred at z = 0.3
+    assert w.positions[:, 2].min() > 0.3 + 0.4 - 0.02
+    again = Scene.from_toml(sc.to_toml(base_dir=tmp_path), base_dir=tmp_path)
+    assert again == sc
+
+
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ('[[colliders]]\nprimitive = { kind = "cone" }', "colliders[0].primitive.kind"),
+        ('[[colliders]]\nprimitive = { kind = "sphere" }', "colliders[0].primitive.radius"),
+        (
+            '[[colliders]]\nprimitive = { kind = "box", size = [1, 1] }',
+            "colliders[0].primitive.size",
+        ),
+        ('[[colliders]]\nprimitive = { kind = "plane" }\nfriction = -1', "colliders[0].friction"),
+        ('[[colliders]]\nprimitive = { kind = "plane" }\ncolour = 1', "colliders[0].colour"),
+        ("[[colliders]]\nposition = [0, 0, 0]", "colliders[0]"),
+        (
+            '[[colliders]]\nprimitive = { kind = "plane" }\nkeyframes = [{ time = 1.0 }, { time = 0.5 }]',
+            "colliders[0].keyframes[1].time",
+        ),
+        ("contact = { passes = 0 }", "contact.passes"),
+        ("contact = { friction = [0.1, 0.5] }", "contact.friction"),
+    ],
+)
+def test_bad_scene_colliders_name_the_key(text, key):
+    from opsim.scene import Scene, SceneError
+
+    body = '\n[[bodies]]\nprimitive = { kind = "box", size = [0.1, 0.1, 0.1] }\n'
+    with pytest.raises(SceneError, match=re.escape(key)):
+        Scene.from_toml(text + body)

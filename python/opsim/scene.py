@@ -43,6 +43,7 @@ __all__ = [
     "UNITS",
     "BodySpec",
     "BuiltScene",
+    "ColliderSpec",
     "OutputSpec",
     "PinSpec",
     "PlaneSpec",
@@ -196,6 +197,29 @@ class PlaneSpec:
 
 
 @dataclass
+class ColliderSpec:
+    """A static or scripted collider (:meth:`opsim.World.add_collider`): a ``mesh`` file or
+    a ``primitive`` table (``box`` with ``size``, ``sphere`` with ``radius``, ``capsule`` with
+    ``radius`` and ``length``, ``plane`` with an optional ``size``), scaled by ``scale``,
+    rotated by ``rotation`` (degrees about x, then y, then z), moved to ``position``; fixed, or
+    moving with ``velocity`` / ``angular_velocity`` (rad/s), or along ``keyframes`` (a list of
+    ``{time, position, rotation}`` tables, world times in s). Lengths and speeds in the
+    scene's ``units``."""
+
+    name: str = "collider"
+    mesh: str | None = None
+    primitive: dict | None = None
+    up: str | None = None
+    scale: float | tuple = 1.0
+    rotation: tuple = (0.0, 0.0, 0.0)
+    position: tuple = (0.0, 0.0, 0.0)
+    friction: float = 0.5
+    velocity: tuple | None = None
+    angular_velocity: tuple | None = None
+    keyframes: list | None = None
+
+
+@dataclass
 class PinSpec:
     """A region whose particles are pinned (world coordinates, after the body is placed).
 
@@ -320,6 +344,9 @@ class Scene:
     solver: str = "jacobi"
     planes: list = field(default_factory=list)
     bodies: list = field(default_factory=list)
+    colliders: list = field(default_factory=list)
+    #: particle–particle contact: enabled, friction (μ or [μ_s, μ_k]), restitution, passes
+    contact: dict = field(default_factory=dict)
     output: OutputSpec = field(default_factory=OutputSpec)
     #: where the scene came from (a path or "builtin:NAME"); not part of equality
     source: str = field(default="<memory>", compare=False, repr=False)
@@ -383,7 +410,13 @@ class Scene:
             sc.damping = r.number(d["damping"], "damping", lo=0.0)
         if "solver" in d:
             sc.solver = r.string(d["solver"], "solver", _SOLVERS)
-        for key, parse in (("planes", _parse_plane), ("bodies", _parse_body)):
+        if "contact" in d:
+            sc.contact = _parse_contact(r, d["contact"], "contact")
+        for key, parse in (
+            ("planes", _parse_plane),
+            ("bodies", _parse_body),
+            ("colliders", _parse_collider),
+        ):
             if key in d:
                 if not isinstance(d[key], list):
                     r.fail(key, f"expected an array of tables ([[{key}]]), got {_show(d[key])}")
@@ -402,7 +435,7 @@ class Scene:
         """The TOML-ready dict (mesh paths relative to ``base_dir`` when given)."""
         out = {}
         for f in fields(self):
-            if f.name in ("planes", "bodies", "output", "source"):
+            if f.name in ("planes", "bodies", "colliders", "contact", "output", "source"):
                 continue
             out[f.name] = _plain(getattr(self, f.name))
         out["planes"] = [_plain(asdict(p)) for p in self.planes]
@@ -416,6 +449,10 @@ class Scene:
             ]
             bodies.append(d)
         out["bodies"] = bodies
+        if self.contact:
+            out["contact"] = _plain(self.contact)
+        if self.colliders:
+            out["colliders"] = [_collider_dict(c, base_dir) for c in self.colliders]
         out["output"] = _plain(asdict(self.output))
         return out
 
@@ -556,6 +593,10 @@ class Scene:
         )
         for p in self.planes:
             world.add_plane(p.normal, p.offset * F, p.friction)
+        if self.contact:
+            world.set_contact(**self.contact)
+        for i, c in enumerate(self.colliders):
+            _add_collider(world, c, F, f"{self.source}: colliders[{i}]")
         handles, skins, bodies = [], [], []
         for i, b in enumerate(self.bodies):
             where = f"{self.source}: bodies[{i}]"
@@ -844,6 +885,149 @@ def _parse_plane(r: _Reader, v, path, base) -> PlaneSpec:
     if "friction" in d:
         p.friction = r.number(d["friction"], _join(path, "friction"), lo=0.0)
     return p
+
+
+_COLLIDER_PRIMITIVES = {
+    "box": {"size"},
+    "sphere": {"radius"},
+    "capsule": {"radius", "length"},
+    "plane": {"size"},
+}
+
+
+def _parse_contact(r: _Reader, v, path) -> dict:
+    d = r.table(v, path)
+    r.keys(d, {"enabled", "friction", "restitution", "passes"}, path)
+    out = {}
+    if "enabled" in d:
+        out["enabled"] = r.boolean(d["enabled"], _join(path, "enabled"))
+    if "friction" in d:
+        f = d["friction"]
+        if isinstance(f, list):
+            if len(f) != 2:
+                r.fail(_join(path, "friction"), f"expected μ or [μ_static, μ_kinetic], got {f}")
+            out["friction"] = tuple(r.number(x, _join(path, "friction"), lo=0.0, hi=1e3) for x in f)
+            if out["friction"][1] > out["friction"][0]:
+                r.fail(_join(path, "friction"), "the kinetic coefficient exceeds the static one")
+        else:
+            out["friction"] = r.number(f, _join(path, "friction"), lo=0.0, hi=1e3)
+    if "restitution" in d:
+        out["restitution"] = r.number(d["restitution"], _join(path, "restitution"), lo=0.0, hi=1.0)
+    if "passes" in d:
+        out["passes"] = r.integer(d["passes"], _join(path, "passes"), lo=1, hi=64)
+    return out
+
+
+def _parse_collider(r: _Reader, v, path, base: Path) -> ColliderSpec:
+    d = r.table(v, path)
+    r.keys(d, {f.name for f in fields(ColliderSpec)}, path)
+    c = ColliderSpec()
+    j = lambda k: _join(path, k)  # noqa: E731
+    if ("mesh" in d) == ("primitive" in d):
+        r.fail(path, "give exactly one of mesh (a file) or primitive (box, sphere, capsule, plane)")
+    if "name" in d:
+        c.name = r.string(d["name"], j("name"))
+    if "mesh" in d:
+        c.mesh = str((base / r.string(d["mesh"], j("mesh"))).resolve())
+    if "up" in d:
+        c.up = r.string(d["up"], j("up"), _UP)
+    if "primitive" in d:
+        pd = r.table(d["primitive"], j("primitive"))
+        jp = lambda k: _join(j("primitive"), k)  # noqa: E731
+        kind = r.string(pd.get("kind"), jp("kind"), tuple(_COLLIDER_PRIMITIVES))
+        r.keys(pd, {"kind", *_COLLIDER_PRIMITIVES[kind]}, j("primitive"))
+        prim = {"kind": kind}
+        for k, val in pd.items():
+            if k == "size":
+                n = 3 if kind == "box" else 2
+                prim[k] = r.vec(val, jp(k), n, positive=True, bound=(_MAX_COORD, 1.0), unit="m")
+            elif k != "kind":
+                lo = {"length": 0.0}.get(k)
+                prim[k] = r.number(
+                    val, jp(k), lo=lo, positive=lo is None, bound=(_MAX_COORD, 1.0), unit="m"
+                )
+        for k in _COLLIDER_PRIMITIVES[kind] - {"size"} if kind != "box" else {"size"}:
+            if k not in prim:
+                r.fail(
+                    jp(k),
+                    f"missing (a {kind} needs {', '.join(sorted(_COLLIDER_PRIMITIVES[kind]))})",
+                )
+        c.primitive = prim
+    if "scale" in d:
+        c.scale = r.scale(d["scale"], j("scale"))
+    for k in ("rotation", "position"):
+        if k in d:
+            setattr(c, k, r.vec(d[k], j(k)))
+    for k in ("velocity", "angular_velocity"):
+        if k in d:
+            setattr(c, k, r.vec(d[k], j(k), bound=(_MAX_SPEED, 1.0)))
+    if "friction" in d:
+        c.friction = r.number(d["friction"], j("friction"), lo=0.0, hi=1e3)
+    if "keyframes" in d:
+        if "velocity" in d or "angular_velocity" in d:
+            r.fail(j("keyframes"), "give either keyframes or velocity/angular_velocity")
+        ks = d["keyframes"]
+        if not isinstance(ks, list) or not ks:
+            r.fail(j("keyframes"), f"expected a non-empty array of tables, got {_show(ks)}")
+        c.keyframes = []
+        for i, k in enumerate(ks):
+            kp = _join(j("keyframes"), i)
+            kd = r.table(k, kp)
+            r.keys(kd, {"time", "position", "rotation"}, kp)
+            if "time" not in kd:
+                r.fail(_join(kp, "time"), "missing")
+            frame = {"time": r.number(kd["time"], _join(kp, "time"))}
+            frame["position"] = r.vec(kd.get("position", list(c.position)), _join(kp, "position"))
+            frame["rotation"] = r.vec(kd.get("rotation", list(c.rotation)), _join(kp, "rotation"))
+            if c.keyframes and frame["time"] <= c.keyframes[-1]["time"]:
+                r.fail(_join(kp, "time"), "keyframe times must increase strictly")
+            c.keyframes.append(frame)
+    return c
+
+
+def _collider_dict(c: ColliderSpec, base_dir) -> dict:
+    d = {k: _plain(v) for k, v in asdict(c).items() if v is not None}
+    if c.mesh is not None and base_dir is not None:
+        d["mesh"] = os.path.relpath(c.mesh, base_dir)
+    return d
+
+
+def _add_collider(world, c: ColliderSpec, F: float, where: str) -> None:
+    """Put one collider into the world, lengths times ``F`` (metres per scene unit)."""
+    from scipy.spatial.transform import Rotation
+
+    from .geometry import load_mesh
+
+    quat = lambda deg: Rotation.from_euler("xyz", deg, degrees=True).as_quat()  # noqa: E731
+    if c.mesh is not None:
+        try:
+            shape = load_mesh(c.mesh, up=c.up)
+        except FileNotFoundError as exc:
+            raise FileNotFoundError(f"{where}.mesh: {exc}") from None
+        except ValueError as exc:
+            raise SceneError(f"{where}.mesh: {exc}") from None
+    else:
+        shape = dict(c.primitive)
+    scale = np.broadcast_to(np.asarray(c.scale, float), (3,)) * F
+    if c.keyframes is not None:
+        frames = [
+            (k["time"], np.asarray(k["position"]) * F, quat(k["rotation"])) for k in c.keyframes
+        ]
+    else:
+        frames = None
+    try:
+        world.add_collider(
+            shape,
+            position=np.asarray(c.position, float) * F,
+            rotation=quat(c.rotation),
+            scale=scale if np.ptp(scale) > 0 else float(scale[0]),
+            friction=c.friction,
+            velocity=None if c.velocity is None else np.asarray(c.velocity) * F,
+            angular_velocity=c.angular_velocity,
+            keyframes=frames,
+        )
+    except ValueError as exc:
+        raise SceneError(f"{where} ({c.name}): {exc}") from None
 
 
 def _parse_pin(r: _Reader, v, path) -> PinSpec:
