@@ -33,7 +33,8 @@ fn main() {
     let mut st = lattice_state(n);
     let mut op = OpSolver::default();
     let params = Params::default();
-    op.step(&mut st, &params);
+    let mut contact = opsim_core::contact::ContactSolver::default();
+    op.step(&mut st, &params, &mut contact, 0.0);
     let mut t = [
         [Vec::new(), Vec::new()],
         [Vec::new(), Vec::new()],
@@ -70,7 +71,7 @@ fn main() {
                 // The step.
                 let c = Instant::now();
                 for _ in 0..5 {
-                    op.step(&mut st, &params);
+                    op.step(&mut st, &params, &mut contact, 0.0);
                 }
                 t[2][p].push(c.elapsed().as_secs_f64() / 5.0);
             });

@@ -69,17 +69,18 @@ fn main() {
     st.add_body(&spec).unwrap();
     let params = Params::default();
     let mut op = OpSolver::default();
+    let mut contact = opsim_core::contact::ContactSolver::default();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
     pool.install(|| {
-        op.step(&mut st, &params);
+        op.step(&mut st, &params, &mut contact, 0.0);
         op.set_profiling(true);
         let (mut wall, mut cpu) = (Vec::new(), Vec::new());
         for _ in 0..steps {
             let (t, c) = (std::time::Instant::now(), cpu_seconds());
-            op.step(&mut st, &params);
+            op.step(&mut st, &params, &mut contact, 0.0);
             wall.push(t.elapsed().as_secs_f64() * 1e3);
             cpu.push((cpu_seconds() - c) * 1e3);
         }

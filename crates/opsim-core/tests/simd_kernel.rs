@@ -33,8 +33,9 @@ fn run(specs: &[BodySpec], kernel: Kernel, steps: usize, seed: u64) -> (Vec<Vec3
         iterations: 10,
         ..Params::default()
     };
-    for _ in 0..steps {
-        op.step(&mut st, &params);
+    let mut contact = opsim_core::contact::ContactSolver::default();
+    for k in 0..steps {
+        op.step(&mut st, &params, &mut contact, k as f64 * params.dt);
     }
     (st.particles.x.clone(), st.particles.q.clone())
 }

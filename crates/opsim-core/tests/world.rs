@@ -260,8 +260,9 @@ fn run_op(spec: &opsim_core::state::BodySpec, box_sums: bool, lattice: usize) ->
         gravity: Vec3::new(0.0, 0.0, -9.81),
         ..Default::default()
     };
+    let mut contact = opsim_core::contact::ContactSolver::default();
     for _ in 0..60 {
-        op.step(&mut st, &params);
+        op.step(&mut st, &params, &mut contact, 0.0);
     }
     st.particles.x
 }

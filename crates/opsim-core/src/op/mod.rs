@@ -6,7 +6,7 @@
 //! 2. `iterations` rounds of shape matching: every group's goal map from its moment matrix, each
 //!    particle moved toward its goals with stiffness α, orientations taken from the group
 //!    rotation (an implicit group's centre particle; every member of an explicit group), then
-//!    plane collisions;
+//!    contact ([`crate::contact`]: particle pairs, planes, colliders);
 //! 3. v = (x_p − x)/Δt, ω from q_p q⁻¹ (short arc), optional damping; plastic update of rest
 //!    shapes ([SM05] §4.4).
 //!
@@ -35,6 +35,7 @@
 pub mod lattice;
 pub mod simd;
 
+use crate::contact::ContactSolver;
 use crate::math::{Mat3, Quat, Real, Vec3};
 use crate::polar::best_rotation_warm;
 use crate::settings::{Params, Solver};
@@ -235,13 +236,14 @@ impl OpSolver {
         self.lattices.len()
     }
 
-    /// One position-based step.
-    pub fn step(&mut self, st: &mut State, params: &Params) {
+    /// One position-based step starting at world time `t`.
+    pub fn step(&mut self, st: &mut State, params: &Params, contact: &mut ContactSolver, t: Real) {
         self.prepare(st);
         let dt = params.dt;
         if let Some(p) = self.profile.as_deref_mut() {
             p.start();
         }
+        contact.begin_step(st, params, t);
         step::predict(
             &mut st.particles,
             &mut self.start,
@@ -258,10 +260,11 @@ impl OpSolver {
                 Solver::GaussSeidel => self.gauss_seidel_round(st),
             }
             self.mark(0);
-            step::collide_all(st, &self.start);
+            contact.project(st, &self.start, params);
             self.mark(6);
         }
         step::finish(&mut st.particles, &self.start, dt, params.damping);
+        contact.end_step(st, params);
         self.mark(0);
     }
 

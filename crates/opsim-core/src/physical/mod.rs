@@ -73,6 +73,7 @@ pub use crate::settings::{
     StaticReport, DEFAULT_STIFFNESS,
 };
 
+use crate::contact::ContactSolver;
 use crate::error::{Error, Result};
 use crate::math::{Mat3, Quat, Real, Vec3};
 use crate::settings::Params;
@@ -107,7 +108,6 @@ pub struct PhysSolver {
 pub(crate) struct Ctx {
     pub a: Real,
     pub f: Vec3,
-    pub dynamic: bool,
 }
 
 impl PhysSolver {
@@ -156,11 +156,14 @@ impl PhysSolver {
         self.affine.energies().to_vec()
     }
 
-    /// One physical time step. Errors (a singular system) are found before anything moves.
+    /// One physical time step starting at world time `t`. Errors (a singular system) are found
+    /// before anything moves.
     pub fn step(
         &mut self,
         st: &mut State,
         params: &Params,
+        contact: &mut ContactSolver,
+        t: Real,
         trace: Option<&mut Vec<Real>>,
     ) -> Result<()> {
         self.prepare(st);
@@ -175,12 +178,12 @@ impl PhysSolver {
         let ctx = Ctx {
             a: 1.0 / (h * h),
             f: Vec3::zeros(),
-            dynamic: true,
         };
         let global = self.global_step(params.physical.global);
         if global == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
         }
+        contact.begin_step(st, params, t);
         step::predict(
             &mut st.particles,
             &mut self.start,
@@ -217,6 +220,7 @@ impl PhysSolver {
             None,
             trace,
             None,
+            Some((contact, params)),
         )?;
         match scheme {
             Scheme::ImplicitEuler => {
@@ -224,6 +228,7 @@ impl PhysSolver {
             }
             Scheme::Midpoint => self.extrapolate_midpoint(st, params),
         }
+        contact.end_step(st, params);
         Ok(())
     }
 
@@ -337,11 +342,7 @@ impl PhysSolver {
             }
         }
         self.prepare(st);
-        let ctx = Ctx {
-            a: 0.0,
-            f: grav,
-            dynamic: false,
-        };
+        let ctx = Ctx { a: 0.0, f: grav };
         if self.global_step(opts.global) == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
         }
@@ -356,6 +357,7 @@ impl PhysSolver {
             Some(opts.tol),
             None,
             (!probe.is_empty()).then_some((probe, &mut hist)),
+            None,
         )?;
         let report = StaticReport {
             iterations: it,
@@ -387,6 +389,7 @@ impl PhysSolver {
         tol: Option<Real>,
         mut trace: Option<&mut Vec<Real>>,
         mut probe: Option<(&[usize], &mut Vec<Vec3>)>,
+        mut contact: Option<(&mut ContactSolver, &Params)>,
     ) -> Result<(usize, Real)> {
         let global = self.global_step(global);
         let accel = if global == GlobalStep::GaussSeidel {
@@ -500,8 +503,8 @@ impl PhysSolver {
                     }
                 }
             }
-            if ctx.dynamic {
-                step::collide_all(st, &self.start);
+            if let Some((c, params)) = contact.as_mut() {
+                c.project(st, &self.start, params);
             }
             self.local(st);
             if let Some(aa) = anderson.as_mut() {
@@ -512,8 +515,8 @@ impl PhysSolver {
                     if any_oriented {
                         st.particles.q.copy_from_slice(&q_plain);
                     }
-                    if ctx.dynamic {
-                        step::collide_all(st, &self.start);
+                    if let Some((c, params)) = contact.as_mut() {
+                        c.project(st, &self.start, params);
                     }
                     self.local(st);
                     obj = self.objective(st, ctx);
