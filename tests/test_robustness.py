@@ -354,7 +354,7 @@ def test_fractional_group_members_are_truncated():
 # --- instability from valid input --------------------------------------------------------------
 def _radial_linear_run(steps=100):
     b = opsim.Body.box(spacing=0.1, counts=(1, 5, 4), mode="linear", beta=1.0, alpha=0.2)
-    w = opsim.World(gravity=(0, 0, 0))
+    w = opsim.World(gravity=(0, 0, 0), contact=False)
     w.add_body(b)
     d = b.positions - b.positions.mean(0)
     w.velocities = 10.0 * d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -373,16 +373,26 @@ def test_linear_body_with_beta_1_does_not_run_away():
     assert k.max() <= 10 * k[0] and k[-1] <= k[0], (k[0], k.max(), k[-1])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: with β = 1 the position-based linear mode still overshoots transiently "
-    "(kinetic energy peaks at 2.6× its start, then decays); see the issue-10 closing note",
+@pytest.mark.parametrize(
+    "contact",
+    [
+        True,
+        pytest.param(
+            False,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="open: without self-contact the β = 1 linear mode overshoots transiently "
+                "(kinetic energy peaks at 2.6× its start, then decays); see the issue-10 note",
+            ),
+        ),
+    ],
 )
-def test_linear_body_with_beta_1_gains_kinetic_energy_without_forces():
+def test_linear_body_with_beta_1_gains_kinetic_energy_without_forces(contact):
     """1×5×4 linear body, β = 1, α = 0.2, every particle moving radially out at 10 m/s, no gravity,
-    no ground, the default 10 iterations: observed ×4.2 in 100 steps (×2e5 with 1 iteration)."""
+    no ground, the default 10 iterations: observed ×4.2 in 100 steps (×2e5 with 1 iteration).
+    With self-contact (the default) the collapse that feeds the overshoot cannot happen."""
     b = opsim.Body.box(spacing=0.1, counts=(1, 5, 4), mode="linear", beta=1.0, alpha=0.2)
-    w = opsim.World(gravity=(0, 0, 0))
+    w = opsim.World(gravity=(0, 0, 0), contact=contact)
     w.add_body(b)
     d = b.positions - b.positions.mean(0)
     w.velocities = 10.0 * d / np.linalg.norm(d, axis=1, keepdims=True)
