@@ -119,6 +119,14 @@ impl LatticeBody {
 pub trait SiteValue: Sync {
     /// The value at local index l.
     fn value(&self, l: usize) -> Packed;
+
+    /// The values at local indices first, first + 1, … into `out`.
+    #[inline(always)]
+    fn fill(&self, first: usize, out: &mut [Packed]) {
+        for (j, v) in out.iter_mut().enumerate() {
+            *v = self.value(first + j);
+        }
+    }
 }
 
 /// The first two passes of one slab (fixed i₀), as a [`WithSimd`] so that everything inlines
@@ -144,19 +152,24 @@ impl<V: SiteValue> WithSimd for Slab<'_, V> {
         for i1 in 0..n1 {
             let base = self.base + i1 * n2;
             match self.at {
-                None => {
-                    for (c, v) in row.iter_mut().enumerate() {
-                        *v = self.value.value(base + c);
-                    }
-                }
+                None => self.value.fill(base, &mut row),
                 Some(at) => {
-                    for (c, v) in row.iter_mut().enumerate() {
-                        let p = at[base + c];
-                        *v = if p == EMPTY {
-                            [0.0; 12]
-                        } else {
-                            self.value.value(p as usize)
-                        };
+                    // Runs of consecutive particles (a body filled row by row) in one go.
+                    let at = &at[base..base + n2];
+                    let mut c = 0;
+                    while c < n2 {
+                        let p = at[c];
+                        if p == EMPTY {
+                            row[c] = [0.0; 12];
+                            c += 1;
+                            continue;
+                        }
+                        let mut e = c + 1;
+                        while e < n2 && at[e] == p + (e - c) as u32 {
+                            e += 1;
+                        }
+                        self.value.fill(p as usize, &mut row[c..e]);
+                        c = e;
                     }
                 }
             }

@@ -565,6 +565,12 @@ impl lattice::SiteValue for Maps<'_> {
     fn value(&self, l: usize) -> Packed {
         self.fm[self.start + l]
     }
+
+    #[inline(always)]
+    fn fill(&self, first: usize, out: &mut [Packed]) {
+        let s = self.start + first;
+        out.copy_from_slice(&self.fm[s..s + out.len()]);
+    }
 }
 
 /// One chunk of the particle update, as a [`pulp::WithSimd`] (everything inlined into the
