@@ -335,6 +335,7 @@ impl OpSolver {
             ori: &p.oriented,
             q_rest: &p.q_rest,
             y_rest: &p.y_rest,
+            all_fast,
         };
         let kernel = self.kernel;
         p.x.par_chunks_mut(PAR_MIN)
@@ -605,6 +606,8 @@ struct Update<'a> {
     ori: &'a [bool],
     q_rest: &'a [Quat],
     y_rest: &'a [Vec3],
+    /// Every group is fast (the membership loop needs no per-group test).
+    all_fast: bool,
 }
 
 impl Update<'_> {
@@ -623,6 +626,13 @@ impl Update<'_> {
         } else {
             let r = g.of_particle(i);
             let mut sum = [0.0; 12];
+            if self.all_fast {
+                for &k in &g.p_groups[r] {
+                    add12(&mut sum, &self.fast_maps[k as usize]);
+                }
+                let (t, tau) = unpack(&sum);
+                return self.finish(i, x, qi, t * self.y_rest[i] + tau);
+            }
             let mut acc = Vec3::zeros();
             for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
                 let k = k as usize;
@@ -637,6 +647,13 @@ impl Update<'_> {
             let (t, tau) = unpack(&sum);
             t * self.y_rest[i] + tau + acc
         };
+        self.finish(i, x, qi, target);
+    }
+
+    /// x += α (Σ_k w_k g_ik − (Σ_k w_k) x); the orientation from the groups.
+    #[inline(always)]
+    fn finish(&self, i: usize, x: &mut Vec3, qi: &mut Quat, target: Vec3) {
+        let g = self.g;
         *x += self.alpha[i] * (target - g.p_wsum[i] * *x);
         if self.ori[i] {
             if let Some(qn) = orientation_from_groups(g, i, &self.q_rest[i], qi) {
