@@ -401,19 +401,15 @@ impl OpSolver {
         }
         let origin = &self.body_origin;
         let lat = &self.lat_particle;
+        // (The general groups' ellipsoid terms come from `compute_goal_maps`, which runs first
+        // and recomputes them every round.)
         self.pm
             .par_iter_mut()
-            .zip(self.ell.par_iter_mut())
             .enumerate()
             .with_min_len(PAR_MIN)
-            .for_each(|(i, (pm, ell))| {
-                if lat[i] != NO_LATTICE {
-                    return;
-                }
-                let (m, e) = particle_moment(p, i, &origin[p.body[i] as usize]);
-                *pm = m;
-                if let Some(e) = e {
-                    *ell = e;
+            .for_each(|(i, pm)| {
+                if lat[i] == NO_LATTICE {
+                    *pm = particle_moment(p, i, &origin[p.body[i] as usize]);
                 }
             });
     }
@@ -551,7 +547,7 @@ struct Moments<'a> {
 impl lattice::SiteValue for Moments<'_> {
     #[inline(always)]
     fn value(&self, l: usize) -> Packed {
-        particle_moment(self.p, self.start + l, &self.origin).0
+        particle_moment(self.p, self.start + l, &self.origin)
     }
 }
 
@@ -663,22 +659,17 @@ impl Update<'_> {
     }
 }
 
-/// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term,
-/// m y), and the ellipsoid term R (1/5) m D R̄ᵀ of an oriented particle.
+/// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term
+/// R (1/5) m D R̄ᵀ of an oriented particle, m y).
 #[inline(always)]
-fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> (Packed, Option<Mat3>) {
+fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> Packed {
     let y = p.x[i] - origin;
     let s = p.weight[i] * y;
     let mut m = s * p.y_rest[i].transpose();
-    let mut ell = None;
-    if p.oriented[i] {
-        let e = p.ellipsoid_term(i);
-        if p.ell_on[i] {
-            m += e;
-        }
-        ell = Some(e);
+    if p.oriented[i] && p.ell_on[i] {
+        m += p.ellipsoid_term(i);
     }
-    (pack(&m, &s), ell)
+    pack(&m, &s)
 }
 
 /// Orientation of particle i from the rotations of its source groups: R_k q̄_i, averaged
