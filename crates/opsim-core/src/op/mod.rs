@@ -355,25 +355,24 @@ impl OpSolver {
     /// Moment sums Σ_{j∈k} P_j, Σ_{j∈k} s_j of every fast group: box sums on lattice bodies, a
     /// loop over the members elsewhere.
     fn fast_group_sums(&mut self, st: &State) {
-        let g = &st.groups;
-        let pm = &self.pm;
-        let lat = &self.lat_group;
-        let sum = |k: usize| {
-            let mut sum = [0.0; 12];
-            for &i in &g.members[g.range(k)] {
-                add12(&mut sum, &pm[i as usize]);
-            }
-            sum
+        let sums = GroupSums {
+            g: &st.groups,
+            pm: &self.pm,
+            lat: &self.lat_group,
         };
-        self.gsum
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(PAR_MIN / 8)
-            .for_each(|(k, out)| {
-                if g.fast[k] && lat[k] == NO_LATTICE {
-                    *out = sum(k);
-                }
-            });
+        let kernel = self.kernel;
+        if !self.all_lattice {
+            self.gsum
+                .par_chunks_mut(PAR_MIN / 8)
+                .enumerate()
+                .for_each(|(c, out)| {
+                    kernel.run(SumChunk {
+                        s: &sums,
+                        first: c * (PAR_MIN / 8),
+                        out,
+                    })
+                });
+        }
         let p = &st.particles;
         let kernel = self.kernel;
         for lb in &mut self.lattices {
@@ -399,18 +398,25 @@ impl OpSolver {
         if self.all_lattice {
             return;
         }
-        let origin = &self.body_origin;
-        let lat = &self.lat_particle;
+        let m = MomentChunk {
+            p,
+            origin: &self.body_origin,
+            lat: &self.lat_particle,
+            first: 0,
+            out: &mut [],
+        };
+        let kernel = self.kernel;
         // (The general groups' ellipsoid terms come from `compute_goal_maps`, which runs first
         // and recomputes them every round.)
         self.pm
-            .par_iter_mut()
+            .par_chunks_mut(PAR_MIN)
             .enumerate()
-            .with_min_len(PAR_MIN)
-            .for_each(|(i, pm)| {
-                if lat[i] == NO_LATTICE {
-                    *pm = particle_moment(p, i, &origin[p.body[i] as usize]);
-                }
+            .for_each(|(c, out)| {
+                kernel.run(MomentChunk {
+                    first: c * PAR_MIN,
+                    out,
+                    ..m
+                })
             });
     }
 
@@ -532,6 +538,64 @@ impl OpSolver {
                 if let Some(qn) = orientation_from_groups(g, i, &p.q_rest[i], &p.q[i]) {
                     p.q[i] = qn;
                 }
+            }
+        }
+    }
+}
+
+/// Moment sums of the fast groups off the box-sum path (a loop over the members).
+struct GroupSums<'a> {
+    g: &'a Groups,
+    pm: &'a [Packed],
+    lat: &'a [u32],
+}
+
+/// One chunk of [`GroupSums`] on the kernel's backend.
+struct SumChunk<'a, 'b> {
+    s: &'b GroupSums<'a>,
+    first: usize,
+    out: &'b mut [Packed],
+}
+
+impl pulp::WithSimd for SumChunk<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let (g, pm, lat) = (self.s.g, self.s.pm, self.s.lat);
+        for (j, out) in self.out.iter_mut().enumerate() {
+            let k = self.first + j;
+            if g.fast[k] && lat[k] == NO_LATTICE {
+                let mut sum = [0.0; 12];
+                for &i in &g.members[g.range(k)] {
+                    add12(&mut sum, &pm[i as usize]);
+                }
+                *out = sum;
+            }
+        }
+    }
+}
+
+/// One chunk of per-particle moment terms (particles off the box-sum path) on the kernel's
+/// backend.
+struct MomentChunk<'a, 'b> {
+    p: &'a Particles,
+    origin: &'a [Vec3],
+    lat: &'a [u32],
+    first: usize,
+    out: &'b mut [Packed],
+}
+
+impl pulp::WithSimd for MomentChunk<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let p = self.p;
+        for (j, pm) in self.out.iter_mut().enumerate() {
+            let i = self.first + j;
+            if self.lat[i] == NO_LATTICE {
+                *pm = particle_moment(p, i, &self.origin[p.body[i] as usize]);
             }
         }
     }
