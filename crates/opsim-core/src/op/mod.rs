@@ -338,6 +338,7 @@ impl OpSolver {
             ori: &p.oriented,
             q_rest: &p.q_rest,
             y_rest: &p.y_rest,
+            all_fast,
         };
         let kernel = self.kernel;
         p.x.par_chunks_mut(PAR_MIN)
@@ -357,25 +358,24 @@ impl OpSolver {
     /// Moment sums Σ_{j∈k} P_j, Σ_{j∈k} s_j of every fast group: box sums on lattice bodies, a
     /// loop over the members elsewhere.
     fn fast_group_sums(&mut self, st: &State) {
-        let g = &st.groups;
-        let pm = &self.pm;
-        let lat = &self.lat_group;
-        let sum = |k: usize| {
-            let mut sum = [0.0; 12];
-            for &i in &g.members[g.range(k)] {
-                add12(&mut sum, &pm[i as usize]);
-            }
-            sum
+        let sums = GroupSums {
+            g: &st.groups,
+            pm: &self.pm,
+            lat: &self.lat_group,
         };
-        self.gsum
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(PAR_MIN / 8)
-            .for_each(|(k, out)| {
-                if g.fast[k] && lat[k] == NO_LATTICE {
-                    *out = sum(k);
-                }
-            });
+        let kernel = self.kernel;
+        if !self.all_lattice {
+            self.gsum
+                .par_chunks_mut(PAR_MIN / 8)
+                .enumerate()
+                .for_each(|(c, out)| {
+                    kernel.run(SumChunk {
+                        s: &sums,
+                        first: c * (PAR_MIN / 8),
+                        out,
+                    })
+                });
+        }
         let p = &st.particles;
         let kernel = self.kernel;
         for lb in &mut self.lattices {
@@ -401,22 +401,25 @@ impl OpSolver {
         if self.all_lattice {
             return;
         }
-        let origin = &self.body_origin;
-        let lat = &self.lat_particle;
+        let m = MomentChunk {
+            p,
+            origin: &self.body_origin,
+            lat: &self.lat_particle,
+            first: 0,
+            out: &mut [],
+        };
+        let kernel = self.kernel;
+        // (The general groups' ellipsoid terms come from `compute_goal_maps`, which runs first
+        // and recomputes them every round.)
         self.pm
-            .par_iter_mut()
-            .zip(self.ell.par_iter_mut())
+            .par_chunks_mut(PAR_MIN)
             .enumerate()
-            .with_min_len(PAR_MIN)
-            .for_each(|(i, (pm, ell))| {
-                if lat[i] != NO_LATTICE {
-                    return;
-                }
-                let (m, e) = particle_moment(p, i, &origin[p.body[i] as usize]);
-                *pm = m;
-                if let Some(e) = e {
-                    *ell = e;
-                }
+            .for_each(|(c, out)| {
+                kernel.run(MomentChunk {
+                    first: c * PAR_MIN,
+                    out,
+                    ..m
+                })
             });
     }
 
@@ -543,6 +546,64 @@ impl OpSolver {
     }
 }
 
+/// Moment sums of the fast groups off the box-sum path (a loop over the members).
+struct GroupSums<'a> {
+    g: &'a Groups,
+    pm: &'a [Packed],
+    lat: &'a [u32],
+}
+
+/// One chunk of [`GroupSums`] on the kernel's backend.
+struct SumChunk<'a, 'b> {
+    s: &'b GroupSums<'a>,
+    first: usize,
+    out: &'b mut [Packed],
+}
+
+impl pulp::WithSimd for SumChunk<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let (g, pm, lat) = (self.s.g, self.s.pm, self.s.lat);
+        for (j, out) in self.out.iter_mut().enumerate() {
+            let k = self.first + j;
+            if g.fast[k] && lat[k] == NO_LATTICE {
+                let mut sum = [0.0; 12];
+                for &i in &g.members[g.range(k)] {
+                    add12(&mut sum, &pm[i as usize]);
+                }
+                *out = sum;
+            }
+        }
+    }
+}
+
+/// One chunk of per-particle moment terms (particles off the box-sum path) on the kernel's
+/// backend.
+struct MomentChunk<'a, 'b> {
+    p: &'a Particles,
+    origin: &'a [Vec3],
+    lat: &'a [u32],
+    first: usize,
+    out: &'b mut [Packed],
+}
+
+impl pulp::WithSimd for MomentChunk<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let p = self.p;
+        for (j, pm) in self.out.iter_mut().enumerate() {
+            let i = self.first + j;
+            if self.lat[i] == NO_LATTICE {
+                *pm = particle_moment(p, i, &self.origin[p.body[i] as usize]);
+            }
+        }
+    }
+}
+
 /// A lattice body's per-particle moment terms, for its box sums.
 struct Moments<'a> {
     p: &'a Particles,
@@ -553,7 +614,7 @@ struct Moments<'a> {
 impl lattice::SiteValue for Moments<'_> {
     #[inline(always)]
     fn value(&self, l: usize) -> Packed {
-        particle_moment(self.p, self.start + l, &self.origin).0
+        particle_moment(self.p, self.start + l, &self.origin)
     }
 }
 
@@ -567,6 +628,12 @@ impl lattice::SiteValue for Maps<'_> {
     #[inline(always)]
     fn value(&self, l: usize) -> Packed {
         self.fm[self.start + l]
+    }
+
+    #[inline(always)]
+    fn fill(&self, first: usize, out: &mut [Packed]) {
+        let s = self.start + first;
+        out.copy_from_slice(&self.fm[s..s + out.len()]);
     }
 }
 
@@ -602,6 +669,8 @@ struct Update<'a> {
     ori: &'a [bool],
     q_rest: &'a [Quat],
     y_rest: &'a [Vec3],
+    /// Every group is fast (the membership loop needs no per-group test).
+    all_fast: bool,
 }
 
 impl Update<'_> {
@@ -620,6 +689,13 @@ impl Update<'_> {
         } else {
             let r = g.of_particle(i);
             let mut sum = [0.0; 12];
+            if self.all_fast {
+                for &k in &g.p_groups[r] {
+                    add12(&mut sum, &self.fast_maps[k as usize]);
+                }
+                let (t, tau) = unpack(&sum);
+                return self.finish(i, x, qi, t * self.y_rest[i] + tau);
+            }
             let mut acc = Vec3::zeros();
             for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
                 let k = k as usize;
@@ -634,6 +710,13 @@ impl Update<'_> {
             let (t, tau) = unpack(&sum);
             t * self.y_rest[i] + tau + acc
         };
+        self.finish(i, x, qi, target);
+    }
+
+    /// x += α (Σ_k w_k g_ik − (Σ_k w_k) x); the orientation from the groups.
+    #[inline(always)]
+    fn finish(&self, i: usize, x: &mut Vec3, qi: &mut Quat, target: Vec3) {
+        let g = self.g;
         *x += self.alpha[i] * (target - g.p_wsum[i] * *x);
         if self.ori[i] {
             if let Some(qn) = orientation_from_groups(g, i, &self.q_rest[i], qi) {
@@ -643,22 +726,17 @@ impl Update<'_> {
     }
 }
 
-/// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term,
-/// m y), and the ellipsoid term R (1/5) m D R̄ᵀ of an oriented particle.
+/// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term
+/// R (1/5) m D R̄ᵀ of an oriented particle, m y).
 #[inline(always)]
-fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> (Packed, Option<Mat3>) {
+fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> Packed {
     let y = p.x[i] - origin;
     let s = p.weight[i] * y;
     let mut m = s * p.y_rest[i].transpose();
-    let mut ell = None;
-    if p.oriented[i] {
-        let e = p.ellipsoid_term(i);
-        if p.ell_on[i] {
-            m += e;
-        }
-        ell = Some(e);
+    if p.oriented[i] && p.ell_on[i] {
+        m += p.ellipsoid_term(i);
     }
-    (pack(&m, &s), ell)
+    pack(&m, &s)
 }
 
 /// Orientation of particle i from the rotations of its source groups: R_k q̄_i, averaged
