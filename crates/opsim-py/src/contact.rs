@@ -284,6 +284,10 @@ fn contact_stats<'py>(py: Python<'py>, w: PyRef<'_, PyWorld>) -> PyResult<Bound<
     d.set_item("collider_contacts", s.collider_contacts)?;
     d.set_item("rebuilds", s.rebuilds)?;
     d.set_item("seconds", s.seconds)?;
+    d.set_item("broad_seconds", s.broad_seconds)?;
+    d.set_item("pair_seconds", s.pair_seconds)?;
+    d.set_item("collider_seconds", s.collider_seconds)?;
+    d.set_item("velocity_seconds", s.velocity_seconds)?;
     Ok(d)
 }
 

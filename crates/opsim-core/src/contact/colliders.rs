@@ -171,6 +171,8 @@ pub struct Collider {
     /// Pose at the start of the step and at its end.
     pub(crate) pose0: Pose,
     pub(crate) pose1: Pose,
+    /// World bounding box of the collider at both poses (None: unbounded).
+    world_box: Option<(Vec3, Vec3)>,
 }
 
 impl std::fmt::Debug for Collider {
@@ -417,9 +419,9 @@ impl Collider {
             t_added: t,
             pose0: Pose::identity(),
             pose1: Pose::identity(),
+            world_box: None,
         };
-        c.pose0 = c.pose_at(t);
-        c.pose1 = c.pose0;
+        c.set_step(t, t);
         Ok(c)
     }
 
@@ -473,6 +475,34 @@ impl Collider {
     pub(crate) fn set_step(&mut self, t0: Real, t1: Real) {
         self.pose0 = self.pose_at(t0);
         self.pose1 = self.pose_at(t1);
+        self.world_box = self.aabb.map(|(lo, hi)| {
+            let (mut wlo, mut whi) = (Vec3::repeat(Real::INFINITY), Vec3::repeat(-Real::INFINITY));
+            for pose in [&self.pose0, &self.pose1] {
+                for k in 0..8 {
+                    let c = Vec3::new(
+                        if k & 1 == 0 { lo.x } else { hi.x },
+                        if k & 2 == 0 { lo.y } else { hi.y },
+                        if k & 4 == 0 { lo.z } else { hi.z },
+                    );
+                    let w = pose.transform_point(&c.into()).coords;
+                    wlo = wlo.inf(&w);
+                    whi = whi.sup(&w);
+                }
+            }
+            (wlo, whi)
+        });
+    }
+
+    /// False when the segment from `a` to `b` grown by `bound` misses the collider's world box
+    /// for this step (both poses; a collider turning far within one step may be missed).
+    #[inline]
+    pub(crate) fn may_touch(&self, a: &Vec3, b: &Vec3, bound: Real) -> bool {
+        match &self.world_box {
+            None => true,
+            Some((lo, hi)) => {
+                (0..3).all(|k| a[k].max(b[k]) + bound >= lo[k] && a[k].min(b[k]) - bound <= hi[k])
+            }
+        }
     }
 
     /// Velocity (m/s) of the collider's material point at world position p during this step.

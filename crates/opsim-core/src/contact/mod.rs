@@ -20,9 +20,13 @@
 //!
 //! **Broad phase** ([`broad`]): a spatial hash of cells sized by the largest bounding radius,
 //! built into a Verlet list: candidates are the pairs within the sum of their bounding radii
-//! plus a skin of half the largest radius, rebuilt when some particle has moved more than half
-//! the skin since the last build (at most once per pass, so fast bodies rebuild every step and
-//! resting piles seldom).
+//! plus a skin of one largest radius. The list is rebuilt at a step's first pass when some
+//! particle has moved more than half the skin since the last build (then no touching pair can
+//! be missing), at later passes of the step only when one has moved more than the whole skin:
+//! a pair that comes within reach by the passes' own jitter may wait for the next step. Fast
+//! bodies rebuild once per step, resting piles seldom; checking every pass at half the skin
+//! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
+//! passes per round), 894 of its 994 ms of contact per step.
 //!
 //! **Restitution** (optional, e > 0): after the step's velocity update, every contact active in
 //! the step's last pass whose normal approach speed at the start of the step v⁻ exceeded
@@ -43,8 +47,12 @@ use pairs::{Incidence, PairParams, Shapes};
 use rayon::prelude::*;
 use std::time::Instant;
 
-/// Skin of the Verlet list, as a fraction of the largest bounding radius.
-const SKIN: Real = 0.5;
+/// Skin of the Verlet list, as a fraction of the largest bounding radius: the list is rebuilt
+/// when a particle has moved half of it, so one radius makes a falling pile rebuild about once
+/// per step (at its first pass, which sees the step's predicted motion) instead of in most
+/// passes (measured with half a radius on the 20-box pile of `benchmarks/bench_contact.py`:
+/// 5.8 rebuilds per step).
+const SKIN: Real = 1.0;
 
 /// What the last contact pass found, and the time spent in contact.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -60,6 +68,14 @@ pub struct ContactStats {
     /// Wall-clock seconds spent in contact (broad phase, pair and collider passes,
     /// restitution) since the world was made or [`ContactSolver::reset_timer`].
     pub seconds: f64,
+    /// Of which: building the Verlet list (broad phase).
+    pub broad_seconds: f64,
+    /// Of which: the particle–particle passes (without the broad phase).
+    pub pair_seconds: f64,
+    /// Of which: the collider passes.
+    pub collider_seconds: f64,
+    /// Of which: the velocity pass after the step (friction, restitution).
+    pub velocity_seconds: f64,
 }
 
 /// Colliders, per-body switches and the scratch of the contact passes.
@@ -73,6 +89,8 @@ pub struct ContactSolver {
     bound: Vec<Real>,
     pairs: Vec<[u32; 2]>,
     inc: Incidence,
+    /// Per particle, the particles it shares a group with (the broad phase's exclusion).
+    partners: Partners,
     /// Positions at the last build of the Verlet list.
     x_build: Vec<Vec3>,
     built: bool,
@@ -92,6 +110,8 @@ pub struct ContactSolver {
     /// Per particle, this step's normal depth and friction against colliders.
     col_acc: Vec<[Real; 2]>,
     h: Real,
+    /// The next pair pass is the step's first.
+    first_pass: bool,
     stats: ContactStats,
 }
 
@@ -121,6 +141,10 @@ impl ContactSolver {
     /// Set the accumulated contact time to zero.
     pub fn reset_timer(&mut self) {
         self.stats.seconds = 0.0;
+        self.stats.broad_seconds = 0.0;
+        self.stats.pair_seconds = 0.0;
+        self.stats.collider_seconds = 0.0;
+        self.stats.velocity_seconds = 0.0;
     }
 
     fn prepare(&mut self, st: &State, enabled: bool) {
@@ -151,6 +175,7 @@ impl ContactSolver {
             .collect();
         let r_max = self.bound.iter().cloned().fold(0.0, Real::max);
         self.skin = SKIN * r_max;
+        self.partners = Partners::build(st, &self.bound);
         self.sigma.resize(n, Mat3::zeros());
         self.count.resize(n, 0);
         self.touch.resize(n, None);
@@ -164,6 +189,7 @@ impl ContactSolver {
         let t0 = Instant::now();
         self.prepare(st, params.contact.enabled);
         self.h = params.dt;
+        self.first_pass = true;
         for c in &mut self.colliders {
             c.set_step(t, t + params.dt);
         }
@@ -190,18 +216,31 @@ impl ContactSolver {
             self.built = false;
             self.stats.candidates = 0;
         }
-        let pairs_time = t0.elapsed();
+        let pairs_time = t0.elapsed().as_secs_f64();
         step::collide_all(st, start);
         let t1 = Instant::now();
         self.collider_pass(st, &start.x);
+        let col_time = t1.elapsed().as_secs_f64();
         // The planes are timed with the step, as before contact existed.
-        self.stats.seconds += (pairs_time + t1.elapsed()).as_secs_f64();
+        self.stats.seconds += pairs_time + col_time;
+        self.stats.pair_seconds += pairs_time;
+        self.stats.collider_seconds += col_time;
     }
 
     fn rebuild_if_needed(&mut self, st: &State) {
+        let t0 = Instant::now();
+        self.rebuild_inner(st);
+        let dt = t0.elapsed().as_secs_f64();
+        self.stats.broad_seconds += dt;
+        self.stats.pair_seconds -= dt; // counted in the pass's time by `project`
+    }
+
+    fn rebuild_inner(&mut self, st: &State) {
         let x = &st.particles.x;
         if self.built {
-            let lim = 0.5 * self.skin;
+            // Half the skin keeps the list exact; later passes of a step allow the whole skin
+            // (see the module docs).
+            let lim = if self.first_pass { 0.5 } else { 1.0 } * self.skin;
             let xb = &self.x_build;
             let moved = step::det_max(x.len(), |i| {
                 if self.bound[i] > 0.0 {
@@ -216,7 +255,7 @@ impl ContactSolver {
         }
         let p = &st.particles;
         let g = &st.groups;
-        let bound = &self.bound;
+        let (bound, partners) = (&self.bound, &self.partners);
         let keep = |i: usize, j: usize| {
             if p.pinned[i] && p.pinned[j] {
                 return false;
@@ -228,7 +267,10 @@ impl ContactSolver {
             if (p.x_rest[i] - p.x_rest[j]).norm_squared() <= rest * rest {
                 return false;
             }
-            !share_group(&g.p_groups[g.of_particle(i)], &g.p_groups[g.of_particle(j)])
+            match partners.of(i) {
+                Some(list) => list.binary_search(&(j as u32)).is_err(),
+                None => !share_group(&g.p_groups[g.of_particle(i)], &g.p_groups[g.of_particle(j)]),
+            }
         };
         let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
         // Carry the step's accumulators of the pairs that stay (both lists are sorted).
@@ -257,19 +299,20 @@ impl ContactSolver {
 
     fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) {
         self.rebuild_if_needed(st);
+        self.first_pass = false;
         if self.pairs.is_empty() {
             return;
         }
         let cp = &params.contact;
         {
             let p = &st.particles;
-            let bound = &self.bound;
+            let (bound, inc) = (&self.bound, &self.inc);
             self.sigma
                 .par_iter_mut()
                 .enumerate()
                 .with_min_len(PAR_MIN)
                 .for_each(|(i, s)| {
-                    if p.oriented[i] && bound[i] > 0.0 {
+                    if p.oriented[i] && bound[i] > 0.0 && !inc.of(i).is_empty() {
                         let r = rot(&p.q[i]);
                         let d = Mat3::from_diagonal(&p.radii[i].component_mul(&p.radii[i]));
                         *s = r * d * r.transpose();
@@ -329,7 +372,7 @@ impl ContactSolver {
             .enumerate()
             .with_min_len(PAR_MIN)
             .for_each(|(i, ((x, touch), acc))| {
-                if pin[i] {
+                if pin[i] || !cs.iter().any(|c| c.may_touch(&xs[i], x, reach[i])) {
                     return;
                 }
                 let sigma = if ori[i] {
@@ -345,6 +388,9 @@ impl ContactSolver {
                     None => radii[i].x,
                 };
                 for (k, c) in cs.iter().enumerate() {
+                    if !c.may_touch(&xs[i], x, reach[i]) {
+                        continue;
+                    }
                     if let Some(t) =
                         colliders::project_particle(c, x, &xs[i], support, reach[i], acc)
                     {
@@ -441,7 +487,67 @@ impl ContactSolver {
                     }
                 });
         }
-        self.stats.seconds += t0.elapsed().as_secs_f64();
+        let dt = t0.elapsed().as_secs_f64();
+        self.stats.seconds += dt;
+        self.stats.velocity_seconds += dt;
+    }
+}
+
+/// Largest Σ of group sizes over a particle's groups for which its partner list is stored
+/// (larger explicit groups fall back to merging the two particles' group lists).
+const MAX_PARTNERS: usize = 1024;
+
+/// The particles each particle shares a group with, sorted (compressed rows); a particle whose
+/// groups are too large has none stored and is tested by merging group lists.
+#[derive(Clone, Debug, Default)]
+struct Partners {
+    offsets: Vec<usize>,
+    list: Vec<u32>,
+    stored: Vec<bool>,
+}
+
+impl Partners {
+    fn build(st: &State, bound: &[Real]) -> Partners {
+        let g = &st.groups;
+        let n = st.len();
+        let rows: Vec<Option<Vec<u32>>> = (0..n)
+            .into_par_iter()
+            .with_min_len(PAR_MIN)
+            .map(|i| {
+                if bound[i] <= 0.0 {
+                    return Some(Vec::new());
+                }
+                let gs = &g.p_groups[g.of_particle(i)];
+                let total: usize = gs.iter().map(|&k| g.range(k as usize).len()).sum();
+                if total > MAX_PARTNERS {
+                    return None;
+                }
+                let mut v: Vec<u32> = gs
+                    .iter()
+                    .flat_map(|&k| g.members[g.range(k as usize)].iter().copied())
+                    .collect();
+                v.sort_unstable();
+                v.dedup();
+                Some(v)
+            })
+            .collect();
+        let mut out = Partners {
+            offsets: Vec::with_capacity(n + 1),
+            list: Vec::new(),
+            stored: Vec::with_capacity(n),
+        };
+        out.offsets.push(0);
+        for r in rows {
+            out.stored.push(r.is_some());
+            out.list.extend(r.unwrap_or_default());
+            out.offsets.push(out.list.len());
+        }
+        out
+    }
+
+    #[inline]
+    fn of(&self, i: usize) -> Option<&[u32]> {
+        self.stored[i].then(|| &self.list[self.offsets[i]..self.offsets[i + 1]])
     }
 }
 
