@@ -8,10 +8,14 @@ and settle for ``--settle`` steps (10 iterations, dt = 1/60 s).
 Then ``--steps`` steps are timed: the wall-clock time per step, and the core's own contact timer
 (``World.contact_stats()["seconds"]``: broad phase, pair passes, collider passes, velocity pass).
 The same settled state is then stepped with particle–particle contact off (colliders still on)
-for the difference. Samples alternate between the thread counts, ``--repeat`` times, in fresh
-processes; the table reports medians and writes ``benchmarks/results/contact.json``.
+for the difference. The pile's state is reported with the timings: the upper layer's mean
+height and the pairs of particles of different bodies closer than 0.9 of their radii sum. Each
+number of pair passes per round (``--passes``) and thread count is sampled ``--repeat`` times,
+alternating, in fresh processes; the table reports medians and writes
+``benchmarks/results/contact.json``.
 
-    python benchmarks/bench_contact.py [--threads 1 2] [--repeat 3] [--settle 180] [--steps 60]
+    python benchmarks/bench_contact.py [--passes 1 4] [--threads 1 2] [--repeat 3]
+        [--settle 180] [--steps 60]
 
 The peer asked for, PositionBasedDynamics (``pypbd``), collides rigid bodies and tetrahedral
 solids through signed distance fields; its shape-matching particles (the peer of
@@ -90,7 +94,7 @@ def pile_quality(w) -> dict:
 
 
 def child(args) -> None:
-    w = build(args.threads[0], args.passes)
+    w = build(args.threads[0], args.passes[0])
     w.step(args.settle)
     st0 = w.contact_stats()
     t0 = time.perf_counter()
@@ -137,38 +141,40 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--settle", type=int, default=180)
     ap.add_argument("--steps", type=int, default=60)
-    ap.add_argument("--passes", type=int, default=PASSES)
+    ap.add_argument("--passes", type=int, nargs="+", default=[1, 4])
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "contact.json"))
     ap.add_argument("--child", action="store_true")
     args = ap.parse_args()
     if args.child:
         child(args)
         return
-    samples = {t: [] for t in args.threads}
+    combos = [(p, t) for p in args.passes for t in args.threads]
+    samples = {c: [] for c in combos}
     for _ in range(args.repeat):
-        for t in args.threads:
+        for p, t in combos:
             env = dict(os.environ, RAYON_NUM_THREADS=str(t))
             cmd = [sys.executable, __file__, "--child", "--threads", str(t)]
             cmd += ["--settle", str(args.settle), "--steps", str(args.steps)]
-            cmd += ["--passes", str(args.passes)]
+            cmd += ["--passes", str(p)]
             out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
-            samples[t].append(json.loads(out.stdout.strip().splitlines()[-1]))
+            samples[(p, t)].append(json.loads(out.stdout.strip().splitlines()[-1]))
     rows = []
     print(
-        f"{'threads':>7} {'ms/step':>9} {'steps/s':>8} {'contact ms':>11} {'share':>6} "
-        f"{'pairs off ms':>13} {'pairs':>7} {'collider':>9} {'overlaps':>9}"
+        f"{'passes':>6} {'threads':>7} {'ms/step':>9} {'steps/s':>8} {'contact ms':>11} "
+        f"{'share':>6} {'pairs off ms':>13} {'pairs':>7} {'overlaps':>9} {'min gap':>8}"
     )
-    for t in args.threads:
-        med = {k: statistics.median(s[k] for s in samples[t]) for k in samples[t][0]}
-        row = {"threads": t, **med, "steps_per_s": 1e3 / med["ms_per_step"]}
+    for p, t in combos:
+        ss = samples[(p, t)]
+        med = {k: statistics.median(s[k] for s in ss) for k in ss[0]}
+        row = {"passes": p, "threads": t, **med, "steps_per_s": 1e3 / med["ms_per_step"]}
         row["contact_share"] = med["contact_ms_per_step"] / med["ms_per_step"]
-        row["samples"] = samples[t]
+        row["samples"] = ss
         rows.append(row)
         print(
-            f"{t:>7} {med['ms_per_step']:9.2f} {row['steps_per_s']:8.1f} "
+            f"{p:>6} {t:>7} {med['ms_per_step']:9.2f} {row['steps_per_s']:8.1f} "
             f"{med['contact_ms_per_step']:11.2f} {100 * row['contact_share']:5.1f}% "
             f"{med['ms_per_step_pairs_off']:13.2f} {int(med['active_pairs']):7d} "
-            f"{int(med['collider_contacts']):9d} {int(med['overlapping_pairs']):9d}"
+            f"{int(med['overlapping_pairs']):9d} {med['min_gap_ratio']:8.3f}"
         )
     meta = {
         "machine": platform.node(),
@@ -180,6 +186,7 @@ def main() -> None:
         "spacing_m": H,
         "iterations": ITERATIONS,
         "dt": DT,
+        "passes": args.passes,
         "settle_steps": args.settle,
         "timed_steps": args.steps,
         "repeat": args.repeat,

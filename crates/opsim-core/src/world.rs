@@ -1,10 +1,11 @@
 //! The simulation world: the [`State`], the chosen integrator, and the thread pool.
 //!
-//! Dependencies run one way: `math → polar → shape_match → state → step → {op, physical} →
-//! world`. The world owns the state and both solvers' scratch; every change of the state from
-//! outside goes through a validated setter here, and a rejected call leaves the world exactly as
-//! it was. `World` is `Clone`: a copy is a snapshot (the bindings use it to make composite
-//! operations transactional).
+//! Dependencies run one way: `math → polar → shape_match → state → step → contact →
+//! {op, physical} → world`. The world owns the state, both solvers' scratch and the contact
+//! solver (colliders included); every change of the state from outside goes through a
+//! validated setter here, and a rejected call leaves the world exactly as it was. `World` is
+//! `Clone`: a copy is a snapshot (the bindings use it to make composite operations
+//! transactional).
 
 use crate::contact::colliders::{Collider, ColliderDesc};
 use crate::contact::{ContactSolver, ContactStats};

@@ -620,16 +620,23 @@ fn ramp(mu: Real) -> (Real, Real) {
 #[test]
 fn friction_on_a_30_degree_mesh_ramp() {
     let theta = 30f64.to_radians();
-    for mu in [0.6, 0.8, 1.0] {
+    // μ ≥ tan 30° = 0.577: after settling the bottom layer stays (measured 0.76 mm for μ = 0.6,
+    // which decelerates slowly from the settling; 0.07 and 0.05 mm for 0.8 and 1).
+    for (mu, tol) in [(0.6, 1e-3), (0.8, 1e-4), (1.0, 1e-4)] {
         let (_, slid) = ramp(mu);
+        eprintln!("μ = {mu}: slid {slid} m");
         assert!(
-            slid.abs() < 1e-4 || mu < 0.7,
+            slid.abs() < tol,
             "μ = {mu} ≥ tan 30°: the box slid {slid} m in 1.5 s"
         );
     }
     for mu in [0.0, 0.1, 0.3, 0.5] {
         let (a, _) = ramp(mu);
         let want = 9.81 * (theta.sin() - mu * theta.cos());
+        eprintln!(
+            "μ = {mu}: a = {a}, analytic {want}, relative {:e}",
+            (a - want) / want
+        );
         assert!(
             (a - want).abs() < 0.05 * want,
             "μ = {mu}: a = {a}, analytic {want}"
@@ -965,4 +972,100 @@ fn bad_colliders_are_refused_and_change_nothing() {
         assert!(e.0.contains("outward"), "{e}");
     }
     assert_eq!(w.colliders().len(), 1);
+}
+
+/// Cost of one particle's projection against a collider (parry queries included), on one
+/// thread: `cargo test --release --test contact time_collider -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn time_collider_queries() {
+    use opsim_core::contact::colliders::{project_particle, Collider};
+    // A closed UV sphere of radius 0.5 (64 × 32 facets, 4,032 triangles), outward.
+    let (nu, nv, r) = (64usize, 32usize, 0.5);
+    let mut v = vec![Vec3::new(0.0, 0.0, -r)];
+    for j in 1..nv {
+        let phi = std::f64::consts::PI * j as Real / nv as Real;
+        for i in 0..nu {
+            let th = std::f64::consts::TAU * i as Real / nu as Real;
+            v.push(Vec3::new(
+                r * phi.sin() * th.cos(),
+                r * phi.sin() * th.sin(),
+                -r * phi.cos(),
+            ));
+        }
+    }
+    v.push(Vec3::new(0.0, 0.0, r));
+    let ring = |j: usize, i: usize| (1 + (j - 1) * nu + i % nu) as u32;
+    let top = v.len() as u32 - 1;
+    let mut t = Vec::new();
+    for i in 0..nu {
+        t.push([0, ring(1, i + 1), ring(1, i)]);
+        t.push([top, ring(nv - 1, i), ring(nv - 1, i + 1)]);
+    }
+    for j in 1..nv - 1 {
+        for i in 0..nu {
+            t.push([ring(j, i), ring(j, i + 1), ring(j + 1, i + 1)]);
+            t.push([ring(j, i), ring(j + 1, i + 1), ring(j + 1, i)]);
+        }
+    }
+    let shapes = [
+        ("sphere primitive", ColliderShape::Sphere { radius: r }),
+        (
+            "box primitive",
+            ColliderShape::Box {
+                half_extents: Vec3::repeat(r),
+            },
+        ),
+        (
+            "UV-sphere mesh, solid",
+            ColliderShape::Mesh {
+                vertices: v.clone(),
+                triangles: t.clone(),
+                solid: true,
+            },
+        ),
+        (
+            "UV-sphere mesh, shell",
+            ColliderShape::Mesh {
+                vertices: v,
+                triangles: t,
+                solid: false,
+            },
+        ),
+    ];
+    // 20,000 particles of radius 1 cm in a shell 0.45..0.55 around the centre, each moved 5 mm.
+    let mut s: u64 = 7;
+    let mut rnd = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let pts: Vec<(Vec3, Vec3)> = (0..20_000)
+        .map(|_| {
+            let d = Vec3::new(rnd() - 0.5, rnd() - 0.5, rnd() - 0.5).normalize();
+            let x = d * (0.45 + 0.1 * rnd());
+            (x + d * 0.005, x)
+        })
+        .collect();
+    for (name, shape) in shapes {
+        let c = Collider::new(
+            ColliderDesc::fixed(shape, Vec3::zeros(), Quat::identity(), 0.5),
+            0.0,
+        )
+        .unwrap();
+        let t0 = std::time::Instant::now();
+        let mut touched = 0;
+        for (xs, x) in &pts {
+            let mut y = *x;
+            let mut acc = [0.0; 2];
+            touched +=
+                project_particle(&c, &mut y, xs, |_| 0.01, 0.01, &mut acc).is_some() as usize;
+        }
+        let us = t0.elapsed().as_secs_f64() * 1e6 / pts.len() as f64;
+        eprintln!(
+            "{name}: {us:.3} µs per particle ({touched} of {} touching)",
+            pts.len()
+        );
+    }
 }

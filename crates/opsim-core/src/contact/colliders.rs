@@ -29,7 +29,7 @@
 //! collider's surface) is removed if F + |t| ≤ μ Λ (static), otherwise shortened by at most
 //! μ Λ − F (kinetic), Λ the particle's depth corrected over the step's passes so far and F the
 //! friction they applied. On a 30° mesh ramp a sliding box's acceleration matches
-//! g (sin θ − μ cos θ) (tested to 5%, measured to 1e-7 relative); with the pass's own depth as
+//! g (sin θ − μ cos θ) (tested to 5 %, measured within 2e-4 relative); with the pass's own depth as
 //! the budget (the planes' rule) a box with μ = 0.8 crept 0.4 mm in 1.5 s.
 
 use crate::error::{Error, Result};

@@ -1,7 +1,7 @@
 //! Contact: particles against each other (between bodies and within a body) and against
 //! static or kinematic colliders ([`colliders`]).
 //!
-//! Both integrators call [`ContactSolver::project`] where they project onto the planes: after
+//! Both integrators call `ContactSolver::project` where they project onto the planes: after
 //! every shape-matching round (position-based) or local–global iteration (physical). One pass:
 //!
 //! 1. **particle–particle** ([`pairs`]): every candidate pair's correction from the positions
@@ -14,7 +14,7 @@
 //!
 //! **Which pairs.** Particles of bodies whose contact flag is off, particles of radius zero and
 //! pairs of pinned particles take no part. Within a body a pair is skipped when the two share a
-//! group (the shape match holds them apart already; in [OP11] self-collision is between
+//! group (the shape match holds them apart already; in \[OP11\] self-collision is between
 //! particles of different groups) or when their bounding spheres touch or overlap in the rest
 //! shape (they could never be separated).
 //!
@@ -28,10 +28,16 @@
 //! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
 //! passes per round), 894 of its 994 ms of contact per step.
 //!
-//! **Restitution** (optional, e > 0): after the step's velocity update, every contact active in
-//! the step's last pass whose normal approach speed at the start of the step v⁻ exceeded
-//! 2|g|Δt (slower ones are resting contact) gets its separating speed raised to e v⁻ (the same
-//! mass shares and weights as the positions).
+//! **Velocity pass** (`ContactSolver::end_step`), after the step's velocity update, for every
+//! pair and every collider contact touched in some pass of the step: friction spends what the
+//! step's positional friction left of its Coulomb budget on the relative tangential velocity
+//! ([`pairs::velocity_friction`]); restitution (optional, e > 0) raises the separating speed of
+//! a contact whose normal approach speed at the start of the step v⁻ exceeded 2|g|Δt (slower
+//! ones are resting contact) to e v⁻. Pairs use the same mass shares and weights as the
+//! positions.
+//!
+//! **Timing.** [`ContactStats`] accumulates the wall-clock time of all of this (and of its
+//! parts), so that a benchmark can report the share of a step spent in contact.
 
 pub mod broad;
 pub mod colliders;

@@ -241,7 +241,7 @@ pub fn share(first: bool, mi: Real, mj: Real, pin_i: bool, pin_j: bool) -> Real 
 }
 
 /// Sum of the weighted corrections `val` of the active pairs of particle i (pair order):
-/// Σ_p share · ω / max(n_i, n_j) · val[p].
+/// Σ_p share · ω / max(n_i, n_j) · val\[p\].
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn gather(
