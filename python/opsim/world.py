@@ -37,6 +37,7 @@ MAX_ANDERSON_DEPTH = 64
 SOLVERS = ("jacobi", "gauss-seidel", "gauss_seidel")
 INTEGRATORS = ("position-based", "position_based", "op", "physical")
 PHYSICAL_SOLVERS = ("direct", "jacobi", "gauss-seidel", "gauss_seidel")
+SCHEMES = ("implicit-euler", "euler", "midpoint", "implicit-midpoint")
 ACCELERATIONS = ("none", "chebyshev", "anderson")
 
 
@@ -76,6 +77,10 @@ class World:
         "jacobi" or "gauss-seidel".
     acceleration : "none", "chebyshev" (with ``chebyshev_rho``) or "anderson" (with
         ``anderson_depth``) for the physical integrator.
+    scheme : time discretisation of the physical integrator: "implicit-euler" (the default;
+        first order, strongly damps modes with ω·dt ≳ 1) or "midpoint" (implicit midpoint:
+        second order, keeps the energy of a free vibration; damping then comes only from
+        ``damping``).
     contact : particle–particle contact between bodies and within them (on by default;
         ``Body.contact`` turns it off for one body). Planes and colliders act either way.
     contact_friction : Coulomb friction between particles: μ, or (μ_static, μ_kinetic).
@@ -104,6 +109,7 @@ class World:
         acceleration: str = "none",
         chebyshev_rho: float = 0.95,
         anderson_depth: int = 5,
+        scheme: str = "implicit-euler",
         contact: bool = True,
         contact_friction=(0.5, 0.4),
         contact_restitution: float = 0.0,
@@ -119,6 +125,7 @@ class World:
         integrator = choice(integrator, "integrator", INTEGRATORS)
         physical_solver = choice(physical_solver, "physical_solver", PHYSICAL_SOLVERS)
         accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
+        scheme = choice(scheme, "scheme", SCHEMES)
         self._w = _opsim.World(dt, iterations, tuple(g), damping, solver, threads)
         self._threads = threads
         self.bodies: list[BodyHandle] = []
@@ -126,6 +133,7 @@ class World:
         self._w.integrator = integrator
         self._w.physical_solver = physical_solver
         self._w.set_acceleration(*accel)
+        self._w.scheme = scheme
         self.set_contact(
             enabled=contact,
             friction=contact_friction,
@@ -150,6 +158,7 @@ class World:
             "acceleration": name,
             "chebyshev_rho": rho if name == "chebyshev" else 0.95,
             "anderson_depth": depth if name == "anderson" else 5,
+            "scheme": self.scheme,
             **self._contact_settings(),
         }
 
@@ -476,8 +485,10 @@ class World:
 
     @property
     def num_lattice_bodies(self) -> int:
-        """Bodies on the lattice box-sum path: full cubic lattices whose groups are exactly the
-        3×3×3 stencils (group radius in [√3 h, 2h)), rigid or linear, without plasticity."""
+        """Bodies on the lattice box-sum path: particles on the sites of a cubic lattice (all of
+        them, or a part, as a mesh filled on a lattice; any order) whose groups are exactly the
+        occupied sites of the 3×3×3 stencils (group radius in [√3 h, 2h)), rigid or linear,
+        without plasticity."""
         return self._w.num_lattice_bodies
 
     # --- state --------------------------------------------------------------------------
@@ -563,6 +574,11 @@ class World:
         lambda s, v: setattr(s._w, "integrator", choice(v, "integrator", INTEGRATORS)),
         doc='"position-based" (OP, stiffness α) or "physical" (stiffness k).',
     )
+    scheme = property(
+        lambda s: s._w.scheme,
+        lambda s, v: setattr(s._w, "scheme", choice(v, "scheme", SCHEMES)),
+        doc='Time scheme of the physical integrator: "implicit-euler" or "midpoint".',
+    )
     physical_solver = property(
         lambda s: s._w.physical_solver,
         lambda s, v: setattr(
@@ -611,7 +627,7 @@ class World:
 
     def energy(self) -> float:
         """Spring-frame energy E(x) (J) of the current state: Σ_k (k_k/2) Σ_i m_i |x_i − g_ik|²
-        plus the ellipsoid terms, every frame at its equilibrium (``THEORY.md`` §6)."""
+        plus the ellipsoid terms, every frame at its equilibrium (``docs/theory.md`` §6)."""
         return self._w.energy()
 
     def energy_gradient(self):

@@ -140,7 +140,7 @@ impl Particles {
         self.x.is_empty()
     }
     /// Current ellipsoid term (1/5) m R D R̄ᵀ of particle i (oriented particles).
-    #[inline]
+    #[inline(always)]
     pub fn ellipsoid_term(&self, i: usize) -> Mat3 {
         crate::math::rot(&self.q[i]) * self.ell_basis[i]
     }
@@ -274,7 +274,7 @@ pub fn unpack(a: &Packed) -> (Mat3, Vec3) {
 }
 
 /// acc += v, entry by entry.
-#[inline]
+#[inline(always)]
 pub fn add12(acc: &mut Packed, v: &Packed) {
     for t in 0..12 {
         acc[t] += v[t];
