@@ -879,7 +879,22 @@ def machine():
         load = os.getloadavg()
     except OSError:
         load = None
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE
+        ).stdout.strip()
+    except OSError:
+        commit = None
+    try:
+        import opsim
+
+        ext = Path(opsim._opsim.__file__)
+        built = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(ext.stat().st_mtime))
+    except (ImportError, OSError, AttributeError):
+        built = None
     return {
+        "git_commit": commit or None,
+        "extension_built_utc": built,
         "cpu_model": model,
         "cores": os.cpu_count(),
         "machine": platform.machine(),
