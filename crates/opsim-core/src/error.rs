@@ -1,7 +1,7 @@
 //! Errors of the engine: every invalid input is reported with the argument it concerns, before
 //! any state changes.
 
-use crate::math::{Real, Vec3};
+use crate::math::{Quat, Real, Vec3};
 use std::fmt;
 
 /// An input the engine refuses, with a message naming the argument and the problem.
@@ -86,4 +86,17 @@ pub fn check_group(rest: &[Vec3], current: &[Vec3], masses: &[Real]) -> Result<(
     check_points("rest", rest)?;
     check_points("current", current)?;
     check_masses(masses)
+}
+
+/// Every quaternion finite and of unit norm (to 1e-6).
+pub fn check_unit_quats(name: &str, q: &[Quat]) -> Result<()> {
+    if let Some(i) = q
+        .iter()
+        .position(|q| !q.coords.iter().all(|v| v.is_finite()) || (q.norm() - 1.0).abs() > 1e-6)
+    {
+        return Err(Error::new(format!(
+            "{name}: row {i} is not a finite unit quaternion"
+        )));
+    }
+    Ok(())
 }

@@ -33,6 +33,11 @@ pub(crate) fn det_max<F: Fn(usize) -> Real + Sync + Send>(n: usize, f: F) -> Rea
         .reduce(|| 0.0, Real::max)
 }
 
+/// Σ a_i · b_i in a fixed order whatever the thread count.
+pub(crate) fn det_dot(a: &[Vec3], b: &[Vec3]) -> Real {
+    det_sum(a.len(), |i| a[i].dot(&b[i]))
+}
+
 /// Start-of-step positions and orientations, kept by the step for the velocity update,
 /// friction and pins.
 #[derive(Clone, Debug, Default)]

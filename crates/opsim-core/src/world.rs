@@ -228,14 +228,7 @@ impl World {
     /// Set all orientations (unit quaternions).
     pub fn set_orientations(&mut self, q: Vec<Quat>) -> Result<()> {
         self.check_len("orientations", q.len())?;
-        if let Some(i) = q
-            .iter()
-            .position(|q| !q.coords.iter().all(|v| v.is_finite()) || (q.norm() - 1.0).abs() > 1e-6)
-        {
-            return Err(Error::new(format!(
-                "orientations: row {i} is not a finite unit quaternion"
-            )));
-        }
+        crate::error::check_unit_quats("orientations", &q)?;
         self.state.particles.q = q;
         Ok(())
     }

@@ -4,11 +4,7 @@
 //!   simulation. SIGGRAPH 2018.
 
 use crate::math::{Real, Vec3};
-use crate::step::det_sum;
-
-fn dot(a: &[Vec3], b: &[Vec3]) -> Real {
-    det_sum(a.len(), |i| a[i].dot(&b[i]))
-}
+use crate::step::det_dot as dot;
 
 /// Anderson mixing (type II) on the particle positions.
 pub(crate) struct Anderson {

@@ -9,7 +9,7 @@ use super::{Ctx, PhysSolver};
 use crate::error::{Error, Result};
 use crate::math::{Real, Vec3};
 use crate::state::{Groups, Particles, State};
-use crate::step::{det_sum, PAR_MIN};
+use crate::step::{det_dot as dot, PAR_MIN};
 use rayon::prelude::*;
 
 /// Largest band (entries) the direct solver factors; wider systems use conjugate gradients.
@@ -57,10 +57,6 @@ thread_local! {
 /// Select the factorisation for worlds factored on this thread from now on (benchmarks).
 pub fn set_direct_method(m: DirectMethod) {
     METHOD.with(|c| c.set(m));
-}
-
-fn dot(a: &[Vec3], b: &[Vec3]) -> Real {
-    det_sum(a.len(), |i| a[i].dot(&b[i]))
 }
 
 impl PhysSolver {

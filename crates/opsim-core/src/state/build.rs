@@ -332,14 +332,7 @@ fn check_spec(spec: &BodySpec) -> Result<()> {
                 o.len()
             )));
         }
-        if let Some(i) = o
-            .iter()
-            .position(|q| !q.coords.iter().all(|v| v.is_finite()) || (q.norm() - 1.0).abs() > 1e-6)
-        {
-            return Err(Error::new(format!(
-                "orientations: row {i} is not a finite unit quaternion"
-            )));
-        }
+        crate::error::check_unit_quats("orientations", o)?;
     }
     Ok(())
 }
