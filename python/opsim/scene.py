@@ -15,9 +15,14 @@ its sampling, solver settings, pins and initial motion) and an ``[output]`` tabl
     primitive = { kind = "bear", height = 0.5 }
     position = [0.0, 0.0, 0.6]
     spacing = 0.04
-    alpha = 0.3
+    material = { E = 1e4, nu = 0.45, density = 1100 }   # Pa, -, kg/m³: a gelatin gel
 
-:meth:`Scene.load` reads a path or a built-in name (:func:`builtin_names`); a wrong key or
+A body's stiffness comes from a ``material`` (Young's modulus E, Poisson's ratio ν, density;
+:class:`opsim.Material` maps them to the solver's parameters, ``docs/calibration.md``) or from
+plain OP's ``alpha``; the scene's ``integrator`` is "physical" (implicit Euler on the
+spring-frame energy, the default when any body has a material) or "position-based" (plain OP,
+the default otherwise, where a material sets α through plain OP's map and a stiff material is
+refused). :meth:`Scene.load` reads a path or a built-in name (:func:`builtin_names`); a wrong key or
 value is a :class:`SceneError` (a ValueError) naming the file and the key's path, e.g.
 ``scene.toml: bodies[0].spacing: expected a number, got 'abc'``; absurd values (a spacing of
 1e-300, a position of 1e300, no bodies at all) are refused the same way by
@@ -75,6 +80,11 @@ _UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
 _GLTF_MODES = ("skin", "morph")
 _SEQUENCES = ("obj", "ply")
 _UP = ("z", "y")
+_INTEGRATORS = ("physical", "position-based")
+#: Scene ``scheme`` -> the World's name for it (the physical integrator's time scheme).
+_SCHEMES = {"euler": "implicit-euler", "midpoint": "midpoint"}
+_MATERIAL_KEYS = ("E", "nu", "density")
+_MAX_E = 1e12  # Pa: above diamond's 1.2e12
 
 # What an input may be before it is called absurd (SI units, after the unit conversion).
 _MAX_COORD = 1e6  # m: positions, pin regions, plane offsets
@@ -302,6 +312,8 @@ class BodySpec:
     beta: float = 0.0
     plasticity: dict | None = None
     pins: list = field(default_factory=list)
+    #: {"E": Pa, "nu": -, "density": kg/m³ (overrides ``density``)}, or None: stiffness α
+    material: dict | None = None
     skin: bool = True
     skin_k: int = 4
     color: tuple | None = None
@@ -345,6 +357,10 @@ class Scene:
     gravity: tuple = (0.0, 0.0, -9.81)
     damping: float = 0.0
     solver: str = "jacobi"
+    #: "physical" or "position-based"; None: physical when any body has a material
+    integrator: str | None = None
+    #: physical integrator's time scheme, "euler" (implicit) or "midpoint"; None: "euler"
+    scheme: str | None = None
     planes: list = field(default_factory=list)
     bodies: list = field(default_factory=list)
     colliders: list = field(default_factory=list)
@@ -413,6 +429,10 @@ class Scene:
             sc.damping = r.number(d["damping"], "damping", lo=0.0)
         if "solver" in d:
             sc.solver = r.string(d["solver"], "solver", _SOLVERS)
+        if "integrator" in d:
+            sc.integrator = r.string(d["integrator"], "integrator", _INTEGRATORS)
+        if "scheme" in d:
+            sc.scheme = r.string(d["scheme"], "scheme", tuple(_SCHEMES))
         if "contact" in d:
             sc.contact = _parse_contact(r, d["contact"], "contact")
         for key, parse in (
@@ -431,7 +451,41 @@ class Scene:
         for i, nm in enumerate(names):
             if nm in names[:i]:
                 r.fail(f"bodies[{i}].name", f"duplicate body name {nm!r}")
+        sc._check_integrator(r)
         return sc
+
+    @property
+    def resolved_integrator(self) -> str:
+        """The integrator the scene runs: ``integrator``, or "physical" when any body has a
+        material and "position-based" otherwise."""
+        if self.integrator is not None:
+            return self.integrator
+        return "physical" if any(b.material for b in self.bodies) else "position-based"
+
+    def _check_integrator(self, r: _Reader) -> None:
+        """The physical integrator takes every body's stiffness from its material (α means
+        nothing there); ``scheme`` is the physical integrator's."""
+        if self.integrator is not None and self.integrator not in _INTEGRATORS:
+            r.fail(
+                "integrator",
+                f"unknown value {self.integrator!r}; expected one of {', '.join(_INTEGRATORS)}",
+            )
+        if self.scheme is not None and self.scheme not in _SCHEMES:
+            r.fail(
+                "scheme", f"unknown value {self.scheme!r}; expected one of {', '.join(_SCHEMES)}"
+            )
+        physical = self.resolved_integrator == "physical"
+        if self.scheme is not None and not physical:
+            r.fail("scheme", "only for the physical integrator (integrator = 'physical')")
+        if physical:
+            for i, b in enumerate(self.bodies):
+                if not b.material:
+                    r.fail(
+                        f"bodies[{i}]",
+                        f"{b.name!r} has no material, and the physical integrator takes the "
+                        "stiffness from one: give it material = {E = ..., nu = ..., density = ...} "
+                        "or set integrator = 'position-based' (plain OP, stiffness alpha)",
+                    )
 
     # --- writing ----------------------------------------------------------------------------
     def to_dict(self, base_dir=None) -> dict:
@@ -440,11 +494,15 @@ class Scene:
         for f in fields(self):
             if f.name in ("planes", "bodies", "colliders", "contact", "output", "source"):
                 continue
+            if getattr(self, f.name) is None:  # integrator, scheme: not set
+                continue
             out[f.name] = _plain(getattr(self, f.name))
         out["planes"] = [_plain(asdict(p)) for p in self.planes]
         bodies = []
         for b in self.bodies:
             d = {k: _plain(v) for k, v in asdict(b).items() if v is not None and k != "pins"}
+            if b.material:  # the stiffness comes from E: alpha is not written (nor allowed)
+                d.pop("alpha", None)
             if b.mesh is not None and base_dir is not None:
                 d["mesh"] = os.path.relpath(b.mesh, base_dir)
             d["pins"] = [
@@ -556,6 +614,8 @@ class Scene:
                             bound=(_MAX_COORD, f),
                             unit="m",
                         )
+            if b.material is not None:
+                _check_material(r, b.material, f"{path}.material")
             if b.k is not None:
                 r.integer(b.k, f"{path}.k", lo=1, hi=1000)
             r.integer(b.seed, f"{path}.seed", lo=0, hi=2**63 - 1)
@@ -580,6 +640,8 @@ class Scene:
         from .world import World
 
         self.validate(run=False)
+        self._check_integrator(_Reader(self.source))
+        integrator = self.resolved_integrator
         if (
             isinstance(threads, bool)
             or not isinstance(threads, int)
@@ -594,6 +656,8 @@ class Scene:
             damping=self.damping,
             solver=self.solver,
             threads=threads,
+            integrator=integrator,
+            scheme=_SCHEMES[self.scheme or "euler"],
         )
         for p in self.planes:
             world.add_plane(p.normal, p.offset * F, p.friction)
@@ -601,7 +665,7 @@ class Scene:
             world.set_contact(**self.contact)
         for i, c in enumerate(self.colliders):
             _add_collider(world, c, F, f"{self.source}: colliders[{i}]")
-        handles, skins, bodies = [], [], []
+        handles, skins, bodies, materials = [], [], [], []
         for i, b in enumerate(self.bodies):
             where = f"{self.source}: bodies[{i}]"
             f = self.length_factor(b)
@@ -624,11 +688,12 @@ class Scene:
             across = float(np.max(mesh.extents)) * float(np.max(s)) / f  # in the body's units
             if not np.allclose(s, 1.0):
                 mesh.apply_transform(np.diag([*s, 1.0]))
+            mat = _material(b.material, b.density)
             try:
                 body = body_from_mesh(
                     mesh,
                     spacing=b.spacing * f,
-                    density=b.density,
+                    density=b.density if mat is None else mat.density,
                     group_radius=None if b.group_radius is None else b.group_radius * f,
                     neighbors=b.neighbors,
                     k=b.k,
@@ -656,9 +721,23 @@ class Scene:
                         f"{where}.pins[{j}]: the {pin.region} region selects no particle of {b.name!r}"
                     )
                 body.pinned = body.pinned | m
-            h = world.add_body(body)
+            if mat is not None:
+                body.material = mat  # World.add_body sets what it gives (Material.terms)
+            try:
+                h = world.add_body(body)
+            except ValueError as exc:
+                if mat is None:
+                    raise SceneError(f"{where} ({b.name}): {exc}") from None
+                hint = (
+                    "; the position-based integrator takes E through plain OP's alpha map, "
+                    "which cannot reach a stiff material: use integrator = 'physical'"
+                    if integrator == "position-based" and "alpha" in str(exc)
+                    else ""
+                )
+                raise SceneError(f"{where}.material ({b.name}): {exc}{hint}") from None
             handles.append(h)
             bodies.append(body)
+            materials.append(_material_report(world, h))
             skins.append(Skin.bind(_surface(body), world, handle=h, k=b.skin_k) if b.skin else None)
         # initial motion: v + ω × (x − centre of mass), particles spinning with ω
         v = world.velocities
@@ -675,7 +754,7 @@ class Scene:
             v[h.slice][h.body.pinned] = 0.0
         world.velocities = v
         world.angular_velocities = w
-        return BuiltScene(self, world, handles, skins, bodies)
+        return BuiltScene(self, world, handles, skins, bodies, materials)
 
     @property
     def steps_per_frame(self) -> int:
@@ -766,6 +845,12 @@ class Scene:
             t_preview = time.perf_counter() - t2
             summary = export.summary(built, rec, dur)
             summary["units"] = "m"
+            summary["integrator"] = built.world.integrator
+            if built.world.integrator == "physical":
+                summary["scheme"] = built.world.scheme
+                summary["acceleration"] = built.world.acceleration
+            for entry, rep in zip(summary["bodies"], built.materials):
+                entry["stiffness"] = rep
             summary["wall_time_s"] = {
                 "build": round(t_build, 3),
                 "simulate": round(t_sim, 3),
@@ -797,6 +882,8 @@ class BuiltScene:
     handles: list
     skins: list
     bodies: list
+    #: per body, what sets its stiffness (:func:`_material_report`): for summary.json
+    materials: list = field(default_factory=list)
 
     @property
     def dt(self) -> float:
@@ -1116,6 +1203,14 @@ def _parse_body(r: _Reader, v, path, base: Path) -> BodySpec:
     for k in ("alpha", "beta"):
         if k in d:
             setattr(b, k, r.number(d[k], j(k), lo=0.0, hi=1.0))
+    if "material" in d:
+        if "alpha" in d:
+            r.fail(
+                j("alpha"),
+                "give either alpha (plain OP's stiffness) or material (E, nu, density), not "
+                "both: with a material the stiffness comes from E",
+            )
+        b.material = _parse_material(r, d["material"], j("material"))
     if "k" in d:
         b.k = r.integer(d["k"], j("k"), lo=1)
     if "seed" in d:
@@ -1141,6 +1236,73 @@ def _parse_body(r: _Reader, v, path, base: Path) -> BodySpec:
             )
         b.pins = [_parse_pin(r, p, f"{j('pins')}[{i}]") for i, p in enumerate(d["pins"])]
     return b
+
+
+def _parse_material(r: _Reader, v, path) -> dict:
+    """``{E = Pa, nu = -, density = kg/m³}``: E required, ν 0 and the body's density when
+    left out; checked like :class:`opsim.Material` checks them."""
+    d = r.table(v, path)
+    r.keys(d, set(_MATERIAL_KEYS), path)
+    if "E" not in d:
+        r.fail(_join(path, "E"), "missing (Young's modulus in Pa, e.g. E = 1e6 for rubber)")
+    out = {k: r.number(d[k], _join(path, k)) for k in _MATERIAL_KEYS if k in d}
+    _check_material(r, out, path)
+    return out
+
+
+def _check_material(r: _Reader, m: dict, path) -> None:
+    """E, ν, density as :class:`opsim.Material` takes them (E > 0 and ≤ 1e12 Pa, −1 < ν < ½,
+    density > 0 and ≤ 1e6 kg/m³), or a SceneError naming the key."""
+    from .material import validate_elastic_constants
+
+    if not isinstance(m, dict):
+        r.fail(path, f"expected a table {{E, nu, density}}, got {_show(m)}")
+    r.keys(m, set(_MATERIAL_KEYS), path)
+    if "E" not in m:
+        r.fail(_join(path, "E"), "missing (Young's modulus in Pa)")
+    for k in m:
+        r.number(m[k], _join(path, k))
+    try:
+        validate_elastic_constants(m["E"], m.get("nu", 0.0), m.get("density", 1.0))
+    except ValueError as exc:
+        key, _, msg = str(exc).partition(": ")
+        key = key if key in _MATERIAL_KEYS else ""
+        r.fail(_join(path, key) if key else path, msg or str(exc))
+    r.number(m["E"], _join(path, "E"), bound=(_MAX_E, 1.0), unit="Pa")
+    if "density" in m:
+        r.number(
+            m["density"], _join(path, "density"), positive=True, bound=(1e6, 1.0), unit="kg/m³"
+        )
+
+
+def _material(d: dict | None, density: float):
+    """The :class:`opsim.Material` of a body's ``material`` table (None: none); its
+    ``density`` overrides the body's."""
+    if not d:
+        return None
+    from .material import Material
+
+    return Material(E=d["E"], nu=d.get("nu", 0.0), density=d.get("density", density))
+
+
+def _material_report(world, h) -> dict:
+    """What sets body ``h``'s stiffness in ``world``: its material (E, ν, density) and what
+    :meth:`opsim.Material.terms` gave it (k, the corrections c_μ, c_λ, λ, the stencil…; or α
+    in a position-based world), or plain OP's α when it has none."""
+    mat = h.body.material
+    a = world.alpha[h.slice]
+    if mat is None:
+        return {"from": "alpha", "alpha": float(np.mean(a))}
+    out = {"from": "material", "material": mat.to_dict()}
+    if world.integrator == "physical":
+        k = world.stiffness[h.group_start : h.group_start + h.group_count]
+        out["k_1_s2"] = float(np.mean(k))
+    else:
+        out["alpha"] = float(np.mean(a))
+    # what the material computed, recomputed from the body in the world (nothing is set)
+    info = mat.terms(world, h).info
+    out["terms"] = {k: v for k, v in info.items() if isinstance(v, (int, float, str, type(None)))}
+    return out
 
 
 def _parse_output(r: _Reader, v, path) -> OutputSpec:
