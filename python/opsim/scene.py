@@ -1083,8 +1083,10 @@ def _collider_dict(c: ColliderSpec, base_dir) -> dict:
     return d
 
 
-def _add_collider(world, c: ColliderSpec, F: float, where: str) -> None:
-    """Put one collider into the world, lengths times ``F`` (metres per scene unit)."""
+def _add_collider(world, c: ColliderSpec, F: float, where: str, t0: float = 0.0) -> None:
+    """Put one collider into the world, lengths times ``F`` (metres per scene unit); ``t0``:
+    the scene time at which the world's clock starts (a world rebuilt mid-run, as the viewer
+    does): the collider is put where its motion has brought it by then."""
     from scipy.spatial.transform import Rotation
 
     from .geometry import load_mesh
@@ -1100,17 +1102,26 @@ def _add_collider(world, c: ColliderSpec, F: float, where: str) -> None:
     else:
         shape = dict(c.primitive)
     scale = np.broadcast_to(np.asarray(c.scale, float), (3,)) * F
+    position = np.asarray(c.position, float) * F
+    rotation = quat(c.rotation)
     if c.keyframes is not None:
         frames = [
-            (k["time"], np.asarray(k["position"]) * F, quat(k["rotation"])) for k in c.keyframes
+            (k["time"] - t0, np.asarray(k["position"]) * F, quat(k["rotation"]))
+            for k in c.keyframes
         ]
     else:
         frames = None
+        if t0:
+            if c.velocity is not None:
+                position = position + np.asarray(c.velocity, float) * F * t0
+            if c.angular_velocity is not None:
+                spin = Rotation.from_rotvec(np.asarray(c.angular_velocity, float) * t0)
+                rotation = (spin * Rotation.from_quat(rotation)).as_quat()
     try:
         world.add_collider(
             shape,
-            position=np.asarray(c.position, float) * F,
-            rotation=quat(c.rotation),
+            position=position,
+            rotation=rotation,
             scale=scale if np.ptp(scale) > 0 else float(scale[0]),
             friction=c.friction,
             velocity=None if c.velocity is None else np.asarray(c.velocity) * F,
