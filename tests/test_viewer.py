@@ -148,60 +148,62 @@ def _body(sim, name):
     return next(r for r in sim.material_status()["bodies"] if r["name"] == name)
 
 
-def test_material_mode_sets_alpha_from_e(sim):
-    from opsim.material.plain_op import effective_modulus
-
-    w = sim.world
-    n, dt = w.iterations, w.dt
+def test_material_mode_runs_the_physical_integrator(sim):
+    assert sim.world.integrator == "position-based"
     assert _body(sim, "box")["material"] is False  # α mode: nothing takes the material
     sim.set_param("E", 2e3)  # stored, not applied in α mode
     assert np.allclose(sim.world.alpha, [1.0] * 64 + [0.5] * 8)
     sim.set_param("stiffness_from", "material")
+    assert sim.world.integrator == "physical"
     box, softer = _body(sim, "box"), _body(sim, "softer")
-    # The 4-particle box takes the material, as point particles; the 2-across one keeps α.
+    # The 4-particle box takes the material, as point particles; the 2-across one cannot.
     assert box["material"] and box["point_particles"] and box["error"] is None
+    assert box["E"] == 2e3 and box["E_set"] == 2e3
     assert not softer["material"] and "needs >= 3" in softer["reason"]
-    assert softer["alpha"] == pytest.approx(0.5)
+    assert not sim.scene.handles[0].body.oriented and sim.scene.handles[1].body.oriented
+    k = box["k"]
+    sim.set_param("E", 8e3)  # k ∝ μ ∝ E at a fixed ν
+    assert _body(sim, "box")["k"] == pytest.approx(4 * k, rel=1e-9)
     h = sim.scene.handles[0]
-    assert not h.body.oriented and sim.scene.handles[1].body.oriented
-    a_soft = box["alpha"]
-    assert box["E"] == pytest.approx(2e3, rel=1e-9) and 0 < a_soft < 1
-    opts = dict(spacing=0.1, dt=dt, iterations=n, density=1000.0, across=4.0)
-    assert effective_modulus(a_soft, **opts) == pytest.approx(2e3, rel=1e-6)
-    sim.set_param("E", 8e3)  # stiffer material: larger α, in proportion
-    assert _body(sim, "box")["alpha"] == pytest.approx(4 * a_soft, rel=1e-9)
-    assert np.allclose(sim.world.alpha[h.slice], 4 * a_soft)
-    # dt and iterations change plain OP's modulus: α follows to keep E.
-    sim.set_param("iterations", 2 * n)
-    assert _body(sim, "box")["alpha"] == pytest.approx(2 * a_soft, rel=1e-9)
-    # The α slider now only sets the bodies without a material.
-    sim.set_param("alpha", 0.3)
-    assert _body(sim, "softer")["alpha"] == pytest.approx(0.3)
-    assert _body(sim, "box")["alpha"] == pytest.approx(2 * a_soft, rel=1e-9)
+    assert np.allclose(sim.world.stiffness[h.group_start : h.group_start + h.group_count], 4 * k)
     sim.step(5)
     assert np.all(np.isfinite(sim.world.positions))
 
 
-def test_unreachable_e_keeps_the_last_parameters(sim):
+def _width_after_settling(scene_path, nu):
+    """Lateral extent and height of the box resting on the ground, squashed by its weight."""
+    s = Simulation(scene_path)
+    s.set_param("stiffness_from", "material")
+    s.set_param("E", 2e4)
+    s.set_param("nu", nu)
+    s.step(90)
+    x = s.world.positions[s.scene.handles[0].slice]
+    return float(np.ptp(x[:, 0])), float(np.ptp(x[:, 2]))
+
+
+def test_nu_has_a_visible_effect(box_scene):
+    """The Poisson effect: a block squashed by its own weight (E = 20 kPa, ρgH/2E ≈ 0.1)
+    keeps its width with ν = 0 (springs alone) and bulges sideways, more with larger ν."""
+    (w0, h0), (w1, _), (w2, _) = (_width_after_settling(box_scene, nu) for nu in (0, 0.25, 0.45))
+    assert h0 < 0.3 * 0.95  # it sags (rest height 0.3 m)
+    assert w0 == pytest.approx(0.3, abs=0.005)  # ν = 0: no lateral strain
+    assert w0 + 0.01 < w1 < w2 - 0.01  # wider with ν, by more than a tenth of a spacing
+
+
+def test_out_of_range_material_values_change_nothing(sim):
     sim.set_param("stiffness_from", "material")
     sim.set_param("E", 5e3)
-    before = sim.world.alpha.copy()
-    sim.set_param("E", 1e9)  # far beyond α = 1 at this n and dt: no exception
-    status = sim.material_status()
-    box = _body(sim, "box")
-    assert box["error"] and "needs alpha" in box["error"] and "iterations >=" in box["error"]
-    assert status["error"].startswith("box: E: 1e+09 Pa needs alpha")
-    assert box["E_set"] == 5e3 and box["E"] == pytest.approx(5e3)
-    assert np.array_equal(sim.world.alpha, before)
-    assert sim.params["E"] == 1e9 and sim.error is None
-    sim.step(10)
-    assert np.all(np.isfinite(sim.world.positions))
-    sim.set_param("E", 1e4)  # reachable again: applied, message gone
-    assert _body(sim, "box")["error"] is None and sim.material_status()["error"] is None
+    k = sim.world.stiffness.copy()
     with pytest.raises(ValueError, match="E: must lie in"):
         sim.set_param("E", -1.0)
+    with pytest.raises(ValueError, match="nu: must lie in"):
+        sim.set_param("nu", 0.5)
     with pytest.raises(ValueError, match="stiffness_from"):
         sim.set_param("stiffness_from", "steel")
+    assert np.array_equal(sim.world.stiffness, k) and sim.params["E"] == 5e3
+    sim.set_param("E", 1e9)  # stiff as glass at dt = 1/60 s: implicit Euler stays finite
+    sim.step(10)
+    assert np.all(np.isfinite(sim.world.positions)) and sim.material_status()["error"] is None
 
 
 def test_material_mode_survives_rebuilds_reset_and_back(sim):
@@ -209,29 +211,85 @@ def test_material_mode_survives_rebuilds_reset_and_back(sim):
     sim.step(10)
     sim.set_param("E", 3e3)
     sim.set_param("stiffness_from", "material")
-    a = _body(sim, "box")["alpha"]
-    sim.set_param("beta", 0.5)  # a rebuild keeps the point particles and their α
+    k = _body(sim, "box")["k"]
+    sim.set_param("beta", 0.5)  # a rebuild keeps the point particles and their k
     sim.set_param("mode", "linear")
     assert not sim.scene.handles[0].body.oriented
     assert sim.scene.handles[0].body.beta == 0.5
-    assert _body(sim, "box")["alpha"] == pytest.approx(a)
+    assert _body(sim, "box")["k"] == pytest.approx(k) and sim.world.integrator == "physical"
     sim.reset()  # parameters changed since the scene loaded stay, material mode included
     assert sim.params["stiffness_from"] == "material" and sim.params["E"] == 3e3
-    assert _body(sim, "box")["alpha"] == pytest.approx(a)
-    sim.set_param("point_particles", False)  # oriented bodies keep α then
+    assert _body(sim, "box")["k"] == pytest.approx(k)
+    sim.set_param("point_particles", False)  # oriented bodies keep their orientations then
     box = _body(sim, "box")
-    assert not box["material"] and "oriented" in box["reason"]
-    assert sim.scene.handles[0].body.oriented
+    assert box["material"] and "point-particle calibration" in box["note"]
+    assert sim.scene.handles[0].body.oriented and box["k"] == pytest.approx(k)
     sim.set_param("point_particles", True)
     sim.set_param("stiffness_from", "alpha")  # back: oriented particles, the scene's α
+    assert sim.world.integrator == "position-based"
     assert all(h.body.oriented for h in sim.scene.handles)
     assert np.allclose(sim.world.alpha, alpha0)
     sim.load(sim.scene_arg)  # a fresh load takes the scene's own parameters
     assert sim.params["stiffness_from"] == "alpha"
 
 
+MATERIAL_SCENE = """
+name = "test-materials"
+dt = 0.016666666666666666
+damping = 1.0
+[[planes]]
+[[bodies]]
+name = "gel"
+primitive = { kind = "box", size = [0.4, 0.4, 0.4] }
+position = [0.0, 0.0, 0.3]
+spacing = 0.1
+oriented = false
+material = { E = 2e4, nu = 0.3, density = 1000 }
+[[bodies]]
+name = "rubber"
+primitive = { kind = "box", size = [0.4, 0.4, 0.4] }
+position = [1.0, 0.0, 0.3]
+spacing = 0.1
+oriented = false
+material = { E = 1e6, nu = 0.4, density = 1100 }
+[[colliders]]
+name = "paddle"
+primitive = { kind = "box", size = [0.2, 0.6, 0.05] }
+position = [-1.0, 0.0, 0.6]
+velocity = [0.5, 0.0, 0.0]
+"""
+
+
+def test_a_scene_with_materials_opens_in_material_mode(tmp_path):
+    path = tmp_path / "materials.toml"
+    path.write_text(MATERIAL_SCENE)
+    sim = Simulation(str(path))
+    assert sim.params["stiffness_from"] == "material" and sim.world.integrator == "physical"
+    gel, rubber = _body(sim, "gel"), _body(sim, "rubber")
+    assert (gel["E"], gel["nu"], rubber["E"], rubber["nu"]) == (2e4, 0.3, 1e6, 0.4)
+    assert sim.params["E"] == 2e4 and sim.params["nu"] == 0.3  # the first body's
+    # the same ν, density and stencil: k ∝ E / ρ between the two bodies
+    sim.set_param("nu", 0.3)  # now every body takes the controls' ν (E not moved yet)
+    gel, rubber = _body(sim, "gel"), _body(sim, "rubber")
+    assert rubber["E"] == 1e6 and rubber["nu"] == 0.3
+    assert rubber["k"] / gel["k"] == pytest.approx((1e6 / 1100) / (2e4 / 1000), rel=1e-9)
+    sim.set_param("E", 5e4)  # the E control sets every body's E
+    assert _body(sim, "rubber")["E"] == 5e4 == _body(sim, "gel")["E"]
+    # Through α mode and back, a scripted collider keeps its place on the scene's clock.
+    sim.step(30)
+    sim.set_param("stiffness_from", "alpha")
+    sim.step(30)
+    sim.set_param("stiffness_from", "material")
+    sim.step(30)
+    (p, _q), t = sim.world.collider_pose(0), sim.time
+    assert sim.world.integrator == "physical" and t == pytest.approx(1.5)
+    assert np.allclose(p, [-1.0 + 0.5 * t, 0.0, 0.6])
+    assert sim.collider_status()[0]["position"] == pytest.approx(list(p))
+    sim.load(str(path))  # a fresh load: the scene's own materials again
+    assert _body(sim, "rubber")["E"] == 1e6
+
+
 def test_material_mode_with_the_physical_integrator(sim):
-    sim.world.integrator = "physical"
     sim.set_param("nu", 0.3)
     sim.set_param("stiffness_from", "material")
     status = sim.material_status()
@@ -250,19 +308,19 @@ def test_material_controls_in_an_in_process_viewer(box_scene):
     try:
         sim, r = viewer.sim, viewer.renderer
         assert r.e_slider.disabled and r.nu_slider.disabled  # α mode
-        assert "apply in material mode to: box" in r.material_note.content
+        assert "applies to: box" in r.material_note.content
         sim.set_param("stiffness_from", "material")
         r._update_material_widgets()
-        assert not r.e_slider.disabled and r.nu_slider.disabled  # ν: plain OP has none
-        r._set_e(1e9, "slider")
-        assert r.e_number.value == 1e9
+        assert not r.e_slider.disabled and not r.nu_slider.disabled  # physical: ν acts
+        r._set_e(1e6, "slider")
+        assert r.e_number.value == 1e6
         note = r.material_note.content
-        assert "box: ⚠ out of reach, keeps α" in note and "needs alpha" in note
-        assert "softer: keeps α = 0.5 (2 particle(s)" in note
+        assert "**physical integrator**" in note and "box: E = 1 MPa" in note
+        assert "softer: no material, default k" in note and "2 particle(s)" in note
         r._set_e(2e3, "number")
         assert r.e_slider.value == pytest.approx(np.log10(2e3), abs=0.01)
         r.on_stats(sim, sim.stats())
-        assert "⚠" not in r.material_note.content and "box: α = " in r.material_note.content
+        assert "⚠" not in r.material_note.content and "box: E = 2 kPa" in r.material_note.content
     finally:
         viewer.close()
 

@@ -19,6 +19,7 @@ MEMBER = (60, 170, 95)
 HELD = (190, 60, 200)
 GOAL = (200, 40, 200)
 PLANE = (214, 219, 228)
+COLLIDER = (40, 165, 175)  # teal: apart from the palette, pins and the group colours
 
 # "Stiffness from" dropdown label -> Simulation parameter value.
 STIFFNESS_LABELS = {"α/β (plain OP)": "alpha", "material (E, ν)": "material"}
@@ -80,7 +81,8 @@ class ViserRenderer:
                 "Stiffness from",
                 list(STIFFNESS_LABELS),
                 initial_value=self._stiffness_label(p),
-                hint="α of plain OP, or Young's modulus E and Poisson's ratio ν (opsim.Material)",
+                hint="α of plain OP (position-based integrator), or Young's modulus E and "
+                "Poisson's ratio ν (opsim.Material, physical integrator)",
             )
             self.e_slider = gui.add_slider(
                 "log₁₀ E (Pa)",
@@ -102,13 +104,13 @@ class ViserRenderer:
                 *PARAM_RANGES["nu"],
                 0.01,
                 round(p["nu"], 2),
-                hint="Poisson's ratio (the physical integrator only: plain OP has ν = 0)",
+                hint="Poisson's ratio (material mode: the physical integrator's volume term)",
             )
             self.point_box = gui.add_checkbox(
                 "As point particles",
                 bool(p["point_particles"]),
-                hint="Material mode rebuilds oriented lattice bodies as point particles, "
-                "which the calibration is for; off: they keep α",
+                hint="Material mode rebuilds oriented bodies as point particles, which the "
+                "calibration is for; off: they keep their orientations",
             )
             self.material_note = gui.add_markdown("")
             self.sliders = {
@@ -158,6 +160,7 @@ class ViserRenderer:
             )
             self.show_pins = gui.add_checkbox("Pins", True)
             self.show_planes = gui.add_checkbox("Planes", True)
+            self.show_colliders = gui.add_checkbox("Colliders", True)
         with gui.add_folder("Mouse"):
             gui.add_markdown(
                 "Click a particle to pick it. Drag the body to pull a particle; "
@@ -243,7 +246,13 @@ class ViserRenderer:
         for key, handle in self.sliders.items():
             slider_callback(key, handle)
 
-        for box in (self.show_mesh, self.show_particles, self.show_pins, self.show_planes):
+        for box in (
+            self.show_mesh,
+            self.show_particles,
+            self.show_pins,
+            self.show_planes,
+            self.show_colliders,
+        ):
             box.on_update(lambda _e: post(self._apply_visibility))
         self.show_groups.on_update(lambda _e: post(self._mark_dirty))
         self.drag_grabs.on_update(lambda _e: post(self._bind_drags))
@@ -276,7 +285,7 @@ class ViserRenderer:
         self.e_slider.disabled = not on
         self.e_number.disabled = not on
         self.point_box.disabled = not on
-        self.nu_slider.disabled = not (on and sim.world.integrator == "physical")
+        self.nu_slider.disabled = not on
         self._update_material_note(sim.material_status())
 
     def _update_material_note(self, status: dict) -> None:
@@ -287,13 +296,13 @@ class ViserRenderer:
         if error and error != self._last_material_error:
             names = ", ".join(r["name"] for r in status["bodies"] if r.get("error"))
             message = (
-                f"E = {_pa(self.sim.params['E'])} is out of reach for {names} at this dt and "
-                "iterations (plain OP needs α ≤ 1); they keep their last α. See Material."
+                f"{names} refused E = {_pa(self.sim.params['E'])}, ν = "
+                f"{self.sim.params['nu']:.2f} and keep their last stiffness. See Material."
             )
             for client in list(self.server.get_clients().values()):
                 try:
                     client.add_notification(
-                        "E out of reach", message, color="yellow", auto_close_seconds=8.0
+                        "Material refused", message, color="yellow", auto_close_seconds=8.0
                     )
                 except Exception:  # a client that left meanwhile
                     pass
@@ -365,6 +374,20 @@ class ViserRenderer:
                 position=plane_anchor(normal, offset, self.center),
                 wxyz=rotation_to_wxyz(normal),
             )
+        self._moving = []
+        for k, (verts, faces) in enumerate(collider_meshes(sim.scene.spec, self.extent)):
+            p, q = w.collider_pose(k)
+            self.nodes[f"collider{k}"] = scene.add_mesh_simple(
+                f"/opsim/colliders/{k}",
+                vertices=verts,
+                faces=faces,
+                color=COLLIDER,
+                side="double",
+                position=np.asarray(p, float),
+                wxyz=xyzw_to_wxyz(np.asarray(q, float)[None])[0],
+            )
+            if w.colliders[k]["motion"] != "fixed":
+                self._moving.append(k)
         for i, skin in enumerate(sim.scene.skins):
             if skin is None:
                 continue
@@ -455,6 +478,8 @@ class ViserRenderer:
                 node.visible = bool(self.show_mesh.value)
             elif key.startswith("plane"):
                 node.visible = bool(self.show_planes.value)
+            elif key.startswith("collider"):
+                node.visible = bool(self.show_colliders.value)
         self.nodes["particles"].visible = bool(self.show_particles.value) or not self.has_skin
         if self.sim is not None:
             self.sim._dirty = True
@@ -528,6 +553,11 @@ class ViserRenderer:
         pos = w.positions
         scene = self.server.scene
         with self.server.atomic():
+            for k in self._moving:  # scripted colliders move with the world's clock
+                p, q = w.collider_pose(k)
+                node = self.nodes[f"collider{k}"]
+                node.position = np.asarray(p, float)
+                node.wxyz = xyzw_to_wxyz(np.asarray(q, float)[None])[0]
             self._draw_body(sim, pos)
             self._draw_pins(scene, pos, w.pinned)
             self._draw_groups(scene, sim, pos)
@@ -680,32 +710,68 @@ def _material_note(status: dict, params: dict, world) -> str:
         able = [r["name"] for r in rows if r["reason"] is None]
         if not able:
             return "E, ν: no body here can take a material (α applies)."
-        return f"E, ν apply in material mode to: {', '.join(able)}."
-    physical = status["integrator"] == "physical"
-    if physical:
-        head = f"**physical integrator** · E = {_pa(params['E'])}, ν = {params['nu']:.2f}"
-    else:
-        head = (
-            f"**plain OP** (n = {world.iterations}, dt = {1e3 * world.dt:.1f} ms) · "
-            f"E = {_pa(params['E'])} · ν = 0: plain OP has no Poisson effect"
+        return (
+            f"**plain OP** (position-based, α). Material mode (physical integrator) "
+            f"applies to: {', '.join(able)}."
         )
+    head = (
+        f"**physical integrator** ({world.scheme}) · controls: E = {_pa(params['E'])}, "
+        f"ν = {params['nu']:.2f}"
+    )
     lines = []
     for r in rows:
         name = r["name"]
         if not r["material"]:
-            lines.append(f"- {name}: keeps α = {r['alpha']:.3g} ({r['reason']})")
+            lines.append(
+                f"- {name}: no material, default k = {r.get('k', 0):.4g} 1/s² ({r['reason']})"
+            )
             continue
-        if physical:
-            text = f"k = {r['k']:.4g} 1/s²"
-        else:
-            text = f"α = {r['alpha']:.3g} → E = {_pa(r['E'])} (≤ {_pa(r['E_max'])} at α = 1)"
+        text = f"E = {_pa(r['E'])}, ν = {r['nu']:.2f}, ρ = {r['density']:.4g} kg/m³ → k = {r['k']:.4g} 1/s²"
         if r.get("error"):
-            text = f"⚠ out of reach, keeps {text}"
+            text = f"⚠ refused, keeps k = {r['k']:.4g} 1/s²"
+        if r.get("note"):
+            text += f" ({r['note']})"
         lines.append(f"- {name}: {text}")
     parts = [head, "\n".join(lines)]
     if status.get("error"):
         parts.append(f"⚠ {status['error']}")
     return "\n\n".join(parts)
+
+
+def collider_meshes(spec, extent: float) -> list:
+    """One (vertices (V, 3) float32, faces (F, 3) uint32) per collider of the scene ``spec``,
+    in the collider's own frame and in metres (the world's pose places it): boxes, spheres,
+    capsules (axis z, ``length`` between the cap centres), finite planes as a quad in z = 0,
+    infinite planes as a quad ``6 × extent`` wide, meshes as loaded; times ``scale``."""
+    import trimesh
+
+    from ..geometry import load_mesh
+
+    out = []
+    if spec is None:
+        return out
+    F = spec.length_factor()
+    for c in spec.colliders:
+        if c.mesh is not None:
+            m = load_mesh(c.mesh, up=c.up)
+            v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
+        else:
+            p = c.primitive
+            kind = p["kind"]
+            if kind == "box":
+                m = trimesh.creation.box(extents=p["size"])
+            elif kind == "sphere":
+                m = trimesh.creation.icosphere(subdivisions=3, radius=p["radius"])
+            elif kind == "capsule":
+                m = trimesh.creation.capsule(height=p["length"], radius=p["radius"], count=[24, 24])
+            else:  # a plane: finite (size) or the half-space z <= 0, drawn as a large quad
+                sx, sy = p.get("size") or (6.0 * extent / F, 6.0 * extent / F)
+                v = np.array([[-sx, -sy, 0], [sx, -sy, 0], [sx, sy, 0], [-sx, sy, 0]]) / 2
+                m = trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False)
+            v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
+        s = np.broadcast_to(np.asarray(c.scale, float), (3,)) * F
+        out.append((np.asarray(v * s, np.float32), np.asarray(f, np.uint32)))
+    return out
 
 
 def _nice_cell(x: float) -> float:
@@ -717,4 +783,4 @@ def _nice_cell(x: float) -> float:
     return float(10 * e)
 
 
-__all__ = ["ViserRenderer"]
+__all__ = ["ViserRenderer", "collider_meshes"]

@@ -22,6 +22,7 @@ class LoadedScene:
     skins: list = field(default_factory=list)  # one per body: an opsim.skinning.Skin or None
     colors: list = field(default_factory=list)  # one per body: (r, g, b) in 0..255
     description: str = ""
+    spec: object = None  # the opsim.scene.Scene it was built from (colliders, units)
 
 
 def builtin_names() -> list[str]:
@@ -63,6 +64,7 @@ def load(name_or_path: str) -> LoadedScene:
         skins=list(built.skins) if built.skins else [None] * n,
         colors=colors if len(colors) == n else [DEFAULT_COLOR] * n,
         description=getattr(sc, "description", "") or "",
+        spec=sc,
     )
 
 

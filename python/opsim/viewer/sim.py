@@ -12,13 +12,18 @@ rewrites the status file. GUI callbacks and browser clients never touch the worl
 closures to a queue. A client that disconnects or misbehaves therefore cannot stop or corrupt the
 simulation, and an exception in a command or a step is reported and survived.
 
-Stiffness comes from α (plain OP, ``stiffness_from = "alpha"``) or from a material
-(``stiffness_from = "material"``: Young's modulus ``E`` and Poisson's ratio ``nu`` through
-:class:`opsim.Material`). In material mode every body that the calibration covers (a cubic
-lattice with a spacing, implicit groups, at least 3 particles across; oriented lattice bodies are
-rebuilt as point particles unless ``point_particles`` is off) gets its stiffness from E for the
-world's current dt and iterations (:func:`opsim.material.plain_op.alpha_for`); the others keep
-α. An E that plain OP cannot reach (α > 1) is reported and the body keeps its last parameters.
+Stiffness comes from α (plain OP, ``stiffness_from = "alpha"``: the position-based
+integrator) or from a material (``stiffness_from = "material"``: Young's modulus ``E`` and
+Poisson's ratio ``nu`` through :class:`opsim.Material`, on the physical integrator — implicit
+Euler on the spring-frame energy, where ν acts through the volume term). A scene whose bodies
+have materials (``material = {E, nu, density}``, :mod:`opsim.scene`) opens in material mode with
+their own E and ν; moving the E or ν control sets it on every body that takes a material.
+Switching mode rebuilds the world with the other integrator, keeping the state. A body takes a
+material when :meth:`opsim.Material.terms` accepts it (a spacing, implicit groups, at least 3
+particles across); oriented bodies are rebuilt as point particles (the calibration is for them)
+unless ``point_particles`` is off, when they keep their orientations and take the material
+anyway (``note`` says the calibration is for point particles). A body that cannot take one gets
+the engine's default stiffness in material mode and says why.
 
 A renderer is any object with the methods ``on_scene(sim)`` (a new world was built),
 ``on_frame(sim)`` (draw the current state), ``on_stats(sim, stats)`` (live readout) and
@@ -43,7 +48,6 @@ from typing import Any, Callable
 import numpy as np
 
 from ..material import MIN_ACROSS, Material, lattice_across
-from ..material.plain_op import effective_modulus
 from ..world import World
 from . import scenes
 from .geometry import energies
@@ -51,7 +55,7 @@ from .geometry import energies
 MODES = ("rigid", "linear", "quadratic")
 #: Where the bodies' stiffness comes from: plain OP's α, or a material (E, ν).
 STIFFNESS_FROM = ("alpha", "material")
-DEFAULT_E = 1e4  # Pa
+DEFAULT_E = 1e4  # Pa, for scenes without materials
 
 # Parameter name -> (lowest, highest) accepted by set_param.
 PARAM_RANGES: dict[str, tuple[float, float]] = {
@@ -61,7 +65,7 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "dt": (1e-5, 0.1),
     "damping": (0.0, 100.0),
     "E": (1.0, 1e10),  # Pa
-    "nu": (0.0, 0.45),
+    "nu": (0.0, 0.49),
 }
 OTHER_PARAMS = ("mode", "stiffness_from", "point_particles")
 
@@ -150,10 +154,14 @@ class Simulation:
         self.error = None
         w = loaded.world
         bodies = [h.body for h in loaded.handles]
-        self._originals = list(bodies)  # the scene's bodies: rebuilds start from them
+        # The scene's bodies, without their materials: rebuilds start from them, and
+        # _apply_material sets the materials (the scene's or the controls').
+        self._materials = [h.body.material for h in loaded.handles]
+        self._originals = [replace(b, material=None) for b in bodies]
         self._support = [material_support(b) for b in bodies]
         self._alpha_saved = None
-        self._k_saved = None
+        first = next((m for m in self._materials if m is not None), None)
+        physical = w.integrator == "physical"
         self.params = {
             "alpha": float(np.mean(w.alpha)),
             "beta": float(bodies[0].beta) if bodies else 0.0,
@@ -161,11 +169,14 @@ class Simulation:
             "iterations": int(w.iterations),
             "dt": float(w.dt),
             "damping": float(w.damping),
-            "stiffness_from": "alpha",
-            "E": DEFAULT_E,
-            "nu": 0.0,
+            "stiffness_from": "material" if physical else "alpha",
+            "E": first.E if first is not None else DEFAULT_E,
+            "nu": min(first.nu, PARAM_RANGES["nu"][1]) if first is not None else 0.0,
             "point_particles": True,
         }
+        if physical:  # the scene's own materials, set as material mode sets them
+            for s, m in zip(self._support, self._materials):
+                s.update(error=None, E_set=None if m is None else m.E)
         offsets, members = w.group_structure()
         self._offsets = np.asarray(offsets, np.int64)
         self._members = np.asarray(members, np.int64)
@@ -267,8 +278,8 @@ class Simulation:
             w.damping = value
         self.params[name] = value
         self.overrides.add(name)
-        if self.material_mode and name in ("iterations", "dt", "E", "nu"):
-            self._apply_material()  # plain OP's α for E depends on dt and iterations
+        if self.material_mode and name in ("E", "nu"):
+            self._apply_material()
 
     @property
     def material_mode(self) -> bool:
@@ -276,9 +287,16 @@ class Simulation:
 
     def takes_material(self, b: int) -> bool:
         """Whether body ``b`` gets its stiffness from the material now."""
-        s = self._support[b]
-        ok = s["reason"] is None and (not s["oriented"] or self.params["point_particles"])
-        return self.material_mode and ok
+        return self.material_mode and self._support[b]["reason"] is None
+
+    def material_of(self, b: int) -> Material:
+        """The material body ``b`` takes in material mode: the scene's, with E and ν from the
+        controls once they were moved (for a body without one: E, ν of the controls)."""
+        s, m = self._support[b], self._materials[b]
+        E = self.params["E"] if m is None or "E" in self.overrides else m.E
+        nu = self.params["nu"] if m is None or "nu" in self.overrides else m.nu
+        density = m.density if m is not None else s["density"]
+        return Material(E=E, nu=min(nu, s["nu_max"]), density=density)
 
     def _alpha_mask(self) -> np.ndarray:
         """Particles whose α the α slider sets: all of them, in material mode those of the
@@ -290,68 +308,66 @@ class Simulation:
         return mask
 
     def _bodies(self) -> list:
-        """The scene's bodies with the current goal mode and β; in material mode the bodies
-        that take a material as point particles, with their group radius for the material."""
+        """The scene's bodies with the current goal mode and β; in material mode the oriented
+        bodies that take a material as point particles (unless ``point_particles`` is off),
+        with their group radius for the material."""
         out = []
         for b, orig in enumerate(self._originals):
             body = replace(orig, beta=self.params["beta"], mode=self.params["mode"])
             if self.takes_material(b):
-                body = replace(body, oriented=False, group_radius=self._support[b]["group_radius"])
+                oriented = body.oriented and not self.params["point_particles"]
+                body = replace(
+                    body, oriented=oriented, group_radius=self._support[b]["group_radius"]
+                )
             out.append(body)
         return out
 
     def _set_stiffness_from(self, value: str) -> None:
+        """Material mode: the world is rebuilt on the physical integrator and the materials
+        set; α mode: rebuilt on the position-based one with the α it had before."""
         w = self.world
         if value == "material":
-            self._alpha_saved = w.alpha.copy()
-            self._k_saved = w.stiffness.copy() if w.integrator == "physical" else None
+            if w.integrator != "physical":
+                self._alpha_saved = w.alpha.copy()
             self.params["stiffness_from"] = "material"
             for s in self._support:
                 s.update(error=None, E_set=None)
-            self._rebuild(self._bodies())
+            self._rebuild(self._bodies(), integrator="physical")
             self._apply_material()
             return
-        taken = [b for b in range(len(self._support)) if self.takes_material(b)]
         self.params["stiffness_from"] = "alpha"
-        self._rebuild(self._bodies())
+        self._rebuild(self._bodies(), integrator="position-based")
         w = self.world
         if self._alpha_saved is not None and len(self._alpha_saved) == w.num_particles:
-            a = w.alpha
-            for b in taken:
-                sl = self.scene.handles[b].slice
-                a[sl] = self._alpha_saved[sl]
-            w.alpha = a
-        if self._k_saved is not None and len(self._k_saved) == w.num_groups:
-            w.stiffness = self._k_saved  # (a rebuilt world has no volume terms)
+            w.alpha = self._alpha_saved
         for s in self._support:
             s.update(error=None, E_set=None)
 
     def _apply_material(self) -> None:
-        """Set the stiffness of every body that takes the material from (E, ν), for the
-        world's integrator, dt and iterations. A body whose E plain OP cannot reach (α > 1)
+        """Set the material (:meth:`material_of`) of every body that takes one, on the world's
+        integrator (physical in material mode). A body that refuses it (:meth:`Material.terms`)
         keeps its last parameters and records why."""
         w = self.world
-        physical = w.integrator == "physical"
-        E, nu = self.params["E"], self.params["nu"]
         for b, h in enumerate(self.scene.handles):
             if not self.takes_material(b):
                 continue
             s = self._support[b]
-            mat = Material(E=E, nu=nu if physical else 0.0, density=s["density"])
+            mat = self.material_of(b)
             try:
                 s["info"] = mat.configure(w, h)  # on error the body keeps what it had
             except ValueError as exc:
                 s["error"] = str(exc)
                 continue
-            s.update(error=None, E_set=E, nu_set=nu if physical else 0.0)
+            s.update(error=None, E_set=mat.E, nu_set=mat.nu)
         self._dirty = True
 
     def material_status(self) -> dict:
         """Where the stiffness comes from, body by body: ``bodies`` lists each body's name,
-        whether it takes the material (else ``reason``), its mean α, and in material mode the
-        modulus E its α gives now (plain OP; ``E_max`` at α = 1) or its k (physical
-        integrator), the last E applied (``E_set``) and an ``error`` when the E asked for is
-        out of reach. ``error`` joins the bodies' errors."""
+        whether it takes the material (else ``reason``), its mean α, its mean k (1/s²) on the
+        physical integrator, and in material mode the material it takes (``E``, ``nu``,
+        ``density``), the last E applied (``E_set``), a ``note`` (oriented or blue-noise
+        bodies: the calibration is for point particles on a cubic lattice) and an ``error``
+        when the material was refused. ``error`` joins the bodies' errors."""
         w = self.world
         physical = w.integrator == "physical"
         alpha = w.alpha
@@ -360,35 +376,29 @@ class Simulation:
         for b, h in enumerate(self.scene.handles):
             s = self._support[b]
             takes = self.takes_material(b)
-            reason = s["reason"]
-            if reason is None and s["oriented"] and not self.params["point_particles"]:
-                reason = "oriented particles (the calibration is for point particles)"
             row = {
                 "name": getattr(self._originals[b], "name", f"body {b}"),
                 "material": takes,
-                "reason": reason,
+                "reason": s["reason"],
                 "point_particles": not h.body.oriented,
                 "alpha": float(np.mean(alpha[h.slice])),
             }
+            if physical:
+                gs = slice(h.group_start, h.group_start + h.group_count)
+                row["k"] = float(np.mean(k[gs]))
             if takes:
-                row.update(E_set=s.get("E_set"), error=s.get("error"))
-                if physical:
-                    gs = slice(h.group_start, h.group_start + h.group_count)
-                    row["k"] = float(np.mean(k[gs]))
-                else:
-                    opts = {
-                        "spacing": s["spacing"],
-                        "dt": w.dt,
-                        "iterations": w.iterations,
-                        "group_radius": s["group_radius"],
-                        "density": s["density"],
-                        "across": s["across"],
-                    }
-                    try:
-                        row["E"] = effective_modulus(min(max(row["alpha"], 0.0), 1.0), **opts)
-                        row["E_max"] = effective_modulus(1.0, **opts)
-                    except ValueError:  # a readout must not stop the status
-                        row.update(E=None, E_max=None)
+                m = self.material_of(b)
+                notes = [s["note"]] if s.get("note") else []
+                if h.body.oriented:
+                    notes.append("oriented particles: k from the point-particle calibration")
+                row.update(
+                    E=m.E,
+                    nu=m.nu,
+                    density=m.density,
+                    E_set=s.get("E_set"),
+                    error=s.get("error"),
+                    note="; ".join(notes) or None,
+                )
                 info = s.get("info") or {}
                 row["members"] = info.get("members")
             rows.append(row)
@@ -410,15 +420,28 @@ class Simulation:
         if self.material_mode:  # α is carried over; the physical solver's terms are not
             self._apply_material()
 
-    def _rebuild(self, bodies: list) -> None:
-        """Rebuild the world from ``bodies`` (the same particles and groups as now) and copy
-        the current state into it (plastic changes to the rest shape, if any, start over)."""
+    def _rebuild(self, bodies: list, integrator: str | None = None) -> None:
+        """Rebuild the world from ``bodies`` (the same particles and groups as now), on
+        ``integrator`` (default: the world's), and copy the current state into it (plastic
+        changes to the rest shape, if any, start over). Planes and the scene's colliders come
+        along, scripted colliders where their motion has brought them."""
         old = self.world
-        new = World(**old.settings())
+        settings = old.settings()
+        if integrator is not None:
+            settings["integrator"] = integrator
+        new = World(**settings)
         handles = [new.add_body(body) for body in bodies]
         for normal, offset, friction in old.planes:
             new.add_plane(normal, offset, friction)
-        if new.num_groups == old.num_groups:
+        spec = self.scene.spec
+        if spec is not None:
+            from ..scene import _add_collider
+
+            F = spec.length_factor()
+            t0 = self.time_offset + old.time
+            for i, c in enumerate(spec.colliders):
+                _add_collider(new, c, F, f"colliders[{i}]", t0=t0)
+        if new.num_groups == old.num_groups and new.integrator == old.integrator:
             new.stiffness = old.stiffness
         new.positions = old.positions
         new.velocities = old.velocities
@@ -581,8 +604,43 @@ class Simulation:
             "state_digest": self.digest(),
             "finite": bool(np.all(np.isfinite(w.positions))),
             "material": self.material_status(),
+            "bodies": self.body_status(),
+            "colliders": self.collider_status(),
             **self.extra_status,
         }
+
+    def body_status(self) -> list:
+        """Per body: name, centre of mass and lowest particle height (m) — the sag readout."""
+        w = self.world
+        x, m = w.positions, w.masses
+        out = []
+        for b, h in enumerate(self.scene.handles):
+            xs, ms = x[h.slice], m[h.slice]
+            com = (ms[:, None] * xs).sum(0) / max(ms.sum(), 1e-300)
+            out.append(
+                {
+                    "name": getattr(self._originals[b], "name", f"body {b}"),
+                    "com": [float(v) for v in com],
+                    "lowest_z": float(xs[:, 2].min()),
+                }
+            )
+        return out
+
+    def collider_status(self) -> list:
+        """Per collider: kind, motion and its pose now (position, quaternion x, y, z, w)."""
+        w = self.world
+        out = []
+        for i, c in enumerate(w.colliders):
+            p, q = w.collider_pose(i)
+            out.append(
+                {
+                    "kind": c["kind"],
+                    "motion": c["motion"],
+                    "position": [float(v) for v in p],
+                    "rotation": [float(v) for v in q],
+                }
+            )
+        return out
 
     def write_status(self, stats: dict | None = None) -> None:
         if self.status_file is None:
@@ -717,23 +775,23 @@ class Simulation:
 def material_support(body) -> dict:
     """Whether ``body`` can take an :class:`opsim.Material` and the numbers the material needs.
 
-    ``reason`` is None for a body the calibration covers: a cubic lattice (a ``spacing``, lattice
-    sampling), implicit groups and at least 3 particles through its thinnest side; otherwise it
-    says why not. Oriented particles are allowed here (``oriented`` is set): the viewer rebuilds
-    them as point particles, which the calibration assumes. ``group_radius`` is the longest
+    ``reason`` is None for a body :meth:`opsim.Material.terms` accepts: a ``spacing``, implicit
+    groups and at least 3 particles through its thinnest side; otherwise it says why not.
+    Blue-noise bodies take the cubic-lattice formula (``note`` says so). Oriented particles are
+    allowed (``oriented`` is set): the viewer rebuilds them as point particles, which the
+    calibration assumes, unless ``point_particles`` is off. ``group_radius`` is the longest
     link of the body's groups (the stencil the material is computed for), ``density`` that of
     its masses, ``across`` the particles through its thinnest side.
     """
     out = {"reason": None, "oriented": bool(body.oriented), "spacing": body.spacing}
-    out.update(group_radius=None, across=None, density=None, error=None, E_set=None)
+    out.update(group_radius=None, across=None, density=None, error=None, E_set=None, note=None)
+    out["nu_max"] = PARAM_RANGES["nu"][1]
     h = body.spacing
     method = getattr(body.sampling, "method", None)
     if body.groups is not None:
         out["reason"] = "explicit groups (the calibration needs implicit ones)"
     elif h is None or not h > 0:
         out["reason"] = "no lattice spacing"
-    elif method not in (None, "lattice"):
-        out["reason"] = f"not a cubic lattice ({method} sampling)"
     elif body.edges is None or len(body.edges) == 0:
         out["reason"] = "no groups"
     if out["reason"] is not None:
@@ -754,4 +812,9 @@ def material_support(body) -> dict:
         across=across,
         density=float(np.median(m[m > 0])) / h**3,
     )
+    if method not in (None, "lattice"):
+        # The volume term assumes a cubic lattice: with ν > 0 a blue-noise body diverges on
+        # impact (the duck-drop throw), so it takes ν = 0 until opsim.Material handles it.
+        out["nu_max"] = 0.0
+        out["note"] = f"{method} sampling: k from the cubic-lattice calibration, ν = 0"
     return out
