@@ -609,11 +609,11 @@ class _Server:
     """``opsim view`` as a subprocess, stopped (and if need be killed) on exit."""
 
     # Software WebGL is slow: fewer frames, and no shadows or image-based light.
-    def __init__(self, tmp_path: Path, options=("--fps", "15", "--lite")):
+    def __init__(self, tmp_path: Path, options=("--fps", "15", "--lite"), scene="default"):
         self.status = tmp_path / "status.json"
         self.port = free_port()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "opsim.cli", "view", "default", "--port", str(self.port)]
+            [sys.executable, "-m", "opsim.cli", "view", scene, "--port", str(self.port)]
             + ["--status-file", str(self.status), *options],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -769,22 +769,44 @@ def _choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option).click()
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(240)
 def test_material_controls_in_headless_chromium(tmp_path):
-    """The Material folder in a real browser: material mode, the log-scale E slider makes the
-    bodies stiffer (α up), an E out of plain OP's reach is reported and the run goes on."""
+    """The Material folder in a real browser on the default scene (materials: the physical
+    integrator): the log-scale E slider sets E on every body (k ∝ E), and the clamped
+    cantilever sags less when E goes up; α mode switches to plain OP."""
     chromium = _chromium()
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
         pytest.fail("playwright (Python) is missing: pip install -e '.[test]'")
 
-    def alphas(state):
-        return {r["name"]: r["alpha"] for r in state["material"]["bodies"] if r["material"]}
+    def row(state, name):
+        return next(r for r in state["material"]["bodies"] if r["name"] == name)
+
+    def com_z(state, name="cantilever"):
+        return next(b for b in state["bodies"] if b["name"] == name)["com"][2]
+
+    def settled(E_range, after: float):
+        """A state with E in E_range, at least ``after`` s of simulated time after it came."""
+        seen = {}
+
+        def check():
+            s = server.state()
+            if not E_range[0] < s["params"]["E"] < E_range[1]:
+                return None
+            seen.setdefault("t", s["time"])
+            return s if s["time"] > seen["t"] + after else None
+
+        return check
 
     server = _Server(tmp_path)
     try:
         _wait(lambda: server.state()["steps"] > 0, 30, "the first steps")
+        start = server.state()
+        assert start["material"]["stiffness_from"] == "material"
+        assert start["material"]["integrator"] == "physical"
+        assert row(start, "cantilever")["E"] == 1e6 and row(start, "jelly bear")["E"] == 5e4
+        z_rest = com_z(start)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_FLAGS)
             try:
@@ -796,41 +818,121 @@ def test_material_controls_in_headless_chromium(tmp_path):
                     content=".mantine-Notifications-root,canvas{display:none!important}"
                 )
                 _wait(lambda: server.state()["clients"] >= 1, 15, "the browser to connect")
-                assert server.state()["material"]["stiffness_from"] == "alpha"
+                # log10 E on 3..7: 0.25 of the track is 10 kPa, 0.9 is ~4 MPa.
+                _slider_click(page, "log₁₀ E (Pa)", 0.25)
+                soft = _wait(settled((5e3, 2e4), 1.0), 90, "a low E and 1 s of motion")
+                _slider_click(page, "log₁₀ E (Pa)", 0.9)
+                stiff = _wait(settled((2e6, 8e6), 1.0), 90, "a high E and 1 s of motion")
+                ratio = stiff["params"]["E"] / soft["params"]["E"]
+                for name in ("jelly bear", "cantilever"):  # every body takes the E control
+                    assert row(soft, name)["E"] == soft["params"]["E"]
+                    assert row(stiff, name)["k"] == pytest.approx(ratio * row(soft, name)["k"])
+                # Softer material, more sag: 10 kPa lets the 0.58 m cantilever droop (the
+                # Euler-Bernoulli estimate, far beyond its range, is metres); 4 MPa holds it
+                # within a centimetre or so of its rest height (estimate 1.2 cm at the tip).
+                z_soft, z_stiff = com_z(soft), com_z(stiff)
+                assert z_soft < z_rest - 0.05, (z_rest, z_soft)
+                assert z_stiff > z_soft + 0.04 and z_stiff > z_rest - 0.03, (z_soft, z_stiff)
+                assert page.get_by_text("cantilever: E = ").is_visible()
 
-                _choose(page, "Stiffness from", "material (E, ν)")
-                _wait(lambda: alphas(server.state()), 15, "material mode to reach the simulation")
-                # log10 E on 3..7: 0.2 of the track is ~6.3 kPa, 0.4 is ~40 kPa (both within
-                # reach of plain OP at the default scene's n = 20, dt = 1/60 s).
-                _slider_click(page, "log₁₀ E (Pa)", 0.2)
-                soft = _wait(
-                    lambda: (s := server.state())["params"]["E"] < 1e4 and s, 10, "a low E"
+                _choose(page, "Stiffness from", "α/β (plain OP)")
+                back = _wait(
+                    lambda: (
+                        (s := server.state())["material"]["integrator"] == "position-based" and s
+                    ),
+                    15,
+                    "plain OP",
                 )
-                _slider_click(page, "log₁₀ E (Pa)", 0.4)
-                stiff = _wait(
-                    lambda: (s := server.state())["params"]["E"] > 2e4 and s, 10, "a higher E"
-                )
-                assert 3e3 < soft["params"]["E"] < 1e4 < 2e4 < stiff["params"]["E"] < 6e4
-                a_soft, a_stiff = alphas(soft), alphas(stiff)
-                assert set(a_soft) == {"jelly bear", "cantilever"}  # both as point particles
-                for name in a_soft:  # stiffer material, stiffer bodies, α ∝ E in plain OP
-                    ratio = stiff["params"]["E"] / soft["params"]["E"]
-                    assert a_stiff[name] == pytest.approx(ratio * a_soft[name], rel=1e-6)
-                assert all(r["error"] is None for r in stiff["material"]["bodies"])
-                assert page.get_by_text("cantilever: α = ").is_visible()
-
-                # Far right (~8 MPa): beyond α = 1. The panel says so; α and the run go on.
-                _slider_click(page, "log₁₀ E (Pa)", 0.95)
-                out = _wait(
-                    lambda: (s := server.state())["material"]["error"] and s, 10, "the message"
-                )
-                assert "needs alpha" in out["material"]["error"]
-                assert alphas(out) == pytest.approx(a_stiff)  # the last valid parameters
-                page.get_by_text("out of reach, keeps α").first.wait_for(timeout=10_000)
-                n = out["steps"]
-                _wait(lambda: server.state()["steps"] > n + 20, 10, "steps after the message")
+                assert back["material"]["stiffness_from"] == "alpha"
+                n = back["steps"]
+                _wait(lambda: server.state()["steps"] > n + 10, 20, "steps after the switch")
                 final = server.state()
                 assert final["playing"] and final["finite"] and final["error"] is None
+                page.close()
+            finally:
+                browser.close()
+        assert server.close() == 0, "".join(server.output)
+    finally:
+        server.close()
+
+
+COLLIDER_SCENE = """
+name = "collider-test"
+dt = 0.016666666666666666
+[[planes]]
+[[bodies]]
+name = "gel"
+primitive = { kind = "box", size = [0.3, 0.3, 0.3] }
+position = [0.0, 0.0, 0.9]
+spacing = 0.1
+oriented = false
+color = [0.9, 0.2, 0.2]
+material = { E = 3e4, nu = 0.3, density = 1000 }
+[[colliders]]
+name = "table"
+primitive = { kind = "box", size = [0.9, 0.9, 0.1] }
+position = [0.0, 0.0, 0.35]
+[[colliders]]
+name = "ball"
+primitive = { kind = "sphere", radius = 0.15 }
+position = [0.6, 0.0, 0.2]
+velocity = [0.0, 0.1, 0.0]
+"""
+
+
+@pytest.mark.timeout(180)
+def test_colliders_are_drawn_in_headless_chromium(tmp_path):
+    """A scene with colliders: they show on the canvas in their colour, the body lands on
+    the box collider rather than the ground, and the Colliders checkbox hides them."""
+    from opsim.viewer.app import COLLIDER
+
+    chromium = _chromium()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.fail("playwright (Python) is missing: pip install -e '.[test]'")
+    from PIL import Image
+
+    path = tmp_path / "colliders.toml"
+    path.write_text(COLLIDER_SCENE)
+    server = _Server(tmp_path, scene=str(path))
+    try:
+        _wait(lambda: server.state()["steps"] > 0, 30, "the first steps")
+        st = server.state()
+        assert [c["kind"] for c in st["colliders"]] == ["box", "sphere"]
+        assert [c["motion"] for c in st["colliders"]] == ["fixed", "velocity"]
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_FLAGS)
+            try:
+                page = browser.new_page(viewport={"width": 900, "height": 560})
+                page.goto(f"http://127.0.0.1:{server.port}", timeout=30_000)
+                page.wait_for_selector("canvas", timeout=30_000)
+                page.add_style_tag(content=".mantine-Notifications-root{display:none!important}")
+                _wait(lambda: server.state()["clients"] >= 1, 15, "the browser to connect")
+                panel_x = int(page.get_by_role("button", name="Pause").bounding_box()["x"]) - 30
+                shot = tmp_path / "colliders.png"
+
+                def collider_share():
+                    page.screenshot(path=str(shot))
+                    rgb = np.asarray(Image.open(shot).convert("RGB"))
+                    mask = body_mask(rgb, COLLIDER)
+                    mask[:, panel_x:] = False
+                    return float(mask.mean())
+
+                share = _wait(lambda: (f := collider_share()) > 0.01 and f, 60, "the colliders")
+                ARTIFACTS.mkdir(exist_ok=True)
+                shutil.copy(shot, ARTIFACTS / "viewer-colliders.png")
+                # The gel came to rest on the box (its top at z = 0.4 m), not on the ground.
+                low = _wait(
+                    lambda: (s := server.state())["time"] > 1.5 and s["bodies"][0]["lowest_z"],
+                    60,
+                    "1.5 s of simulated time",
+                )
+                assert 0.4 < low < 0.5, low  # a particle radius (0.05 m) above the top
+                box = page.locator("label", has_text="Colliders")
+                box.scroll_into_view_if_needed()
+                box.click()
+                _wait(lambda: collider_share() < 0.1 * share, 20, "the colliders to hide")
                 page.close()
             finally:
                 browser.close()

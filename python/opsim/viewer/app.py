@@ -360,6 +360,18 @@ class ViserRenderer:
         scene = self.server.scene
         pos = w.positions
         self._measure(pos, w.radii)
+        shapes = collider_meshes(sim.scene.spec, self.extent)
+        # Frame the colliders too (not infinite planes: they have no size).
+        finite = [
+            _placed(v, *w.collider_pose(k))
+            for k, (v, _f) in enumerate(shapes)
+            if not (
+                w.colliders[k]["kind"] == "plane"
+                and not sim.scene.spec.colliders[k].primitive.get("size")
+            )
+        ]
+        if finite:
+            self._measure(np.vstack([pos, *finite]), w.radii)
         for k, (normal, offset, _friction) in enumerate(w.planes):
             size = max(6.0 * self.extent, 4.0)
             self.nodes[f"plane{k}"] = scene.add_grid(
@@ -375,7 +387,7 @@ class ViserRenderer:
                 wxyz=rotation_to_wxyz(normal),
             )
         self._moving = []
-        for k, (verts, faces) in enumerate(collider_meshes(sim.scene.spec, self.extent)):
+        for k, (verts, faces) in enumerate(shapes):
             p, q = w.collider_pose(k)
             self.nodes[f"collider{k}"] = scene.add_mesh_simple(
                 f"/opsim/colliders/{k}",
@@ -736,6 +748,13 @@ def _material_note(status: dict, params: dict, world) -> str:
     if status.get("error"):
         parts.append(f"⚠ {status['error']}")
     return "\n\n".join(parts)
+
+
+def _placed(v, p, q) -> np.ndarray:
+    """Vertices ``v`` (collider frame) in the world: rotated by ``q`` (x, y, z, w), moved by ``p``."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(np.asarray(q, float)).apply(np.asarray(v, float)) + np.asarray(p)
 
 
 def collider_meshes(spec, extent: float) -> list:
