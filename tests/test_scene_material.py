@@ -226,7 +226,7 @@ def test_the_silicone_cantilever_does_not_fold():
 def test_a_rubber_sphere_keeps_its_shape_on_the_ground():
     """bridge's rubber sphere (E = 1 MPa, r = 0.12 m) dropped on the ground: under its weight
     it should flatten by ρ g r / E ≈ 0.3 %; at the scenes' dt = 1/240 s plane contact
-    squashes it by about 4 % once the impact has rung down (at 1/60 s: 38 %, docs/scenes.md).
+    squashes it by about 5 % once the impact has rung down (at 1/60 s: 42 %, docs/scenes.md).
     Less than 8 % after 2.5 s is asserted."""
     sc = load_builtin("bridge")
     sc.bodies = [sc.bodies[3]]
