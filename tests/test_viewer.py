@@ -79,6 +79,68 @@ def test_energies():
     assert np.isclose(potential, 2.0 * 10 * 2)
 
 
+COLLIDERS_CM = """
+name = "colliders-cm"
+units = "cm"
+[[planes]]
+[[bodies]]
+name = "gel"
+primitive = { kind = "box", size = [30, 30, 30] }
+position = [0, 0, 90]
+spacing = 10
+[[colliders]]
+primitive = { kind = "box", size = [90, 60, 10] }
+position = [0, 0, 35]
+rotation = [0, 0, 90]
+[[colliders]]
+primitive = { kind = "sphere", radius = 15 }
+scale = 2.0
+position = [60, 0, 20]
+[[colliders]]
+primitive = { kind = "capsule", radius = 10, length = 30 }
+position = [-60, 0, 30]
+velocity = [0, 20, 0]
+[[colliders]]
+primitive = { kind = "plane", size = [40, 20] }
+position = [0, 80, 5]
+"""
+
+
+def test_collider_meshes_have_the_colliders_sizes_in_metres(tmp_path):
+    from opsim.scene import Scene
+
+    sc = Scene.from_toml(COLLIDERS_CM)
+    (box, _), (ball, _), (cap, _), (quad, qf) = geometry.collider_meshes(sc, 1.0)
+    assert np.allclose(np.ptp(box, axis=0), [0.9, 0.6, 0.1])  # cm → m, own frame
+    assert np.allclose(np.linalg.norm(ball, axis=1), 0.3, rtol=1e-6)  # 15 cm × scale 2
+    assert np.allclose(np.ptp(cap, axis=0), [0.2, 0.2, 0.5])  # 30 cm between cap centres
+    assert np.allclose(np.ptp(quad, axis=0), [0.4, 0.2, 0.0]) and len(qf) == 2
+    w = sc.build().world
+    world_box = geometry.placed(box, *w.collider_pose(0))  # rotated 90° about z
+    assert np.allclose(np.ptp(world_box, axis=0), [0.6, 0.9, 0.1])
+    assert np.allclose(world_box.mean(0), [0.0, 0.0, 0.35])
+
+
+def test_previews_draw_the_colliders(tmp_path):
+    """The preview strip shows the colliders in their colour, the moving one where it is."""
+    from PIL import Image
+
+    from opsim.preview import COLLIDER_COLOR
+    from opsim.scene import Scene
+
+    sc = Scene.from_toml(COLLIDERS_CM)
+    sc.output.gif = sc.output.glb = sc.output.npz = False
+    sc.output.strip_frames = 2
+    sc.run(tmp_path / "out", progress=False, duration=1.0)
+    rgb = np.asarray(Image.open(tmp_path / "out" / "preview.png").convert("RGB"))
+    mask = body_mask(rgb, tuple(int(255 * c) for c in COLLIDER_COLOR))
+    half = rgb.shape[1] // 2
+    first, last = mask[:, :half], mask[:, half:]
+    assert first.mean() > 0.02 and last.mean() > 0.02  # colliders cover part of each frame
+    # the frames differ: the capsule moved 20 cm along y (and the gel fell onto the box)
+    assert (first != last).mean() > 0.001
+
+
 # --- simulation core ------------------------------------------------------------------------
 BOX_SCENE = """
 name = "test-box"
@@ -156,11 +218,13 @@ def test_material_mode_runs_the_physical_integrator(sim):
     sim.set_param("stiffness_from", "material")
     assert sim.world.integrator == "physical"
     box, softer = _body(sim, "box"), _body(sim, "softer")
-    # The 4-particle box takes the material, as point particles; the 2-across one cannot.
-    assert box["material"] and box["point_particles"] and box["error"] is None
+    # The 4-particle box takes the material, oriented as the scene has it; the 2-across one
+    # cannot.
+    assert box["material"] and not box["point_particles"] and box["error"] is None
+    assert "point-particle calibration" in box["note"]
     assert box["E"] == 2e3 and box["E_set"] == 2e3
     assert not softer["material"] and "needs >= 3" in softer["reason"]
-    assert not sim.scene.handles[0].body.oriented and sim.scene.handles[1].body.oriented
+    assert sim.scene.handles[0].body.oriented and sim.scene.handles[1].body.oriented
     k = box["k"]
     sim.set_param("E", 8e3)  # k ∝ μ ∝ E at a fixed ν
     assert _body(sim, "box")["k"] == pytest.approx(4 * k, rel=1e-9)
@@ -210,6 +274,7 @@ def test_material_mode_survives_rebuilds_reset_and_back(sim):
     alpha0 = sim.world.alpha.copy()
     sim.step(10)
     sim.set_param("E", 3e3)
+    sim.set_param("point_particles", True)  # material mode: oriented bodies as points
     sim.set_param("stiffness_from", "material")
     k = _body(sim, "box")["k"]
     sim.set_param("beta", 0.5)  # a rebuild keeps the point particles and their k
@@ -224,7 +289,6 @@ def test_material_mode_survives_rebuilds_reset_and_back(sim):
     box = _body(sim, "box")
     assert box["material"] and "point-particle calibration" in box["note"]
     assert sim.scene.handles[0].body.oriented and box["k"] == pytest.approx(k)
-    sim.set_param("point_particles", True)
     sim.set_param("stiffness_from", "alpha")  # back: oriented particles, the scene's α
     assert sim.world.integrator == "position-based"
     assert all(h.body.oriented for h in sim.scene.handles)

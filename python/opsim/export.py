@@ -553,7 +553,9 @@ def _drawables(built, rec):
                 rec["positions"][:, sl], rec["orientations"][:, sl], built.world.radii[sl]
             )
             out.append(Drawable(v, f, colors[k], pb, body.name))
-    return out
+    from .preview import collider_drawables
+
+    return out + collider_drawables(built, rec["times"])
 
 
 def _pedestals(body) -> list:

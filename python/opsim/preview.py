@@ -41,6 +41,10 @@ PALETTE = [
 ]
 
 
+#: Colour of colliders in the previews (the viewer draws them in the same hue).
+COLLIDER_COLOR = (0.16, 0.65, 0.69)
+
+
 @dataclass
 class Drawable:
     """One body as drawn: its faces and per-frame vertices (F, V, 3), colour, and the boxes
@@ -621,6 +625,27 @@ def write_gif(path, drawables, times, *, fps=20, ground=0.0, max_frames=60, **kw
         drawables, frames, ground=ground, labels=[f"t = {times[f]:.2f} s" for f in frames], **kw
     )
     return compose_gif(path, imgs, times, frames)
+
+
+def collider_drawables(built, times) -> list:
+    """The scene's colliders as :class:`Drawable` (grey-teal, no pedestals) at each frame's
+    pose (:meth:`opsim.World.collider_pose` at ``times``): boxes, spheres, capsules, finite
+    planes and meshes. Infinite plane colliders are left out (they have no outline to draw)."""
+    from .viewer.geometry import collider_meshes, placed
+
+    spec, w = built.scene, built.world
+    out = []
+    for k, (v, f) in enumerate(collider_meshes(spec, 1.0)):
+        c = spec.colliders[k]
+        if (
+            c.primitive is not None
+            and c.primitive["kind"] == "plane"
+            and not c.primitive.get("size")
+        ):
+            continue
+        frames = np.stack([placed(v, *w.collider_pose(k, float(t))) for t in times])
+        out.append(Drawable(frames, f, COLLIDER_COLOR, [], c.name))
+    return out
 
 
 def particle_mesh(X: np.ndarray, Q: np.ndarray, radii: np.ndarray):

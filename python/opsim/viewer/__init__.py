@@ -1,9 +1,10 @@
 """Interactive browser viewer for opsim scenes, built on viser (``opsim view``).
 
 The viewer runs a scene in its own thread and serves a page that shows the skinned mesh, the
-particles as their ellipsoids, the groups of a picked particle, planes and pins, with controls
-for play / pause / step / reset, the scene, α, the goal mode and β, a material (Young's modulus E
-and Poisson's ratio ν through :class:`opsim.Material`), iterations, dt and damping.
+particles as their ellipsoids, the groups of a picked particle, planes, colliders and pins, with
+controls for play / pause / step / reset, the scene, α (plain OP), the goal mode and β, a
+material (Young's modulus E and Poisson's ratio ν through :class:`opsim.Material`, on the
+physical integrator), iterations, dt and damping.
 Drag the body to pull a particle; click a particle to pick it. See ``docs/viewer.md``.
 
 >>> from opsim.viewer import serve            # doctest: +SKIP

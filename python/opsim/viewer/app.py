@@ -10,7 +10,16 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from .geometry import icosphere, pick_along_ray, plane_anchor, rotation_to_wxyz, xyzw_to_wxyz
+from ..preview import COLLIDER_COLOR
+from .geometry import (
+    collider_meshes,
+    icosphere,
+    pick_along_ray,
+    placed,
+    plane_anchor,
+    rotation_to_wxyz,
+    xyzw_to_wxyz,
+)
 from .sim import MODES, PARAM_RANGES, Simulation
 
 PINNED = (48, 48, 58)  # dark "nails", apart from any body colour
@@ -19,7 +28,8 @@ MEMBER = (60, 170, 95)
 HELD = (190, 60, 200)
 GOAL = (200, 40, 200)
 PLANE = (214, 219, 228)
-COLLIDER = (40, 165, 175)  # teal: apart from the palette, pins and the group colours
+# teal, as in the previews: apart from the palette, pins and the group colours
+COLLIDER = tuple(int(round(255 * c)) for c in COLLIDER_COLOR)
 
 # "Stiffness from" dropdown label -> Simulation parameter value.
 STIFFNESS_LABELS = {"α/β (plain OP)": "alpha", "material (E, ν)": "material"}
@@ -109,7 +119,7 @@ class ViserRenderer:
             self.point_box = gui.add_checkbox(
                 "As point particles",
                 bool(p["point_particles"]),
-                hint="Material mode rebuilds oriented bodies as point particles, which the "
+                hint="On: material mode rebuilds oriented bodies as point particles, which the "
                 "calibration is for; off: they keep their orientations",
             )
             self.material_note = gui.add_markdown("")
@@ -363,7 +373,7 @@ class ViserRenderer:
         shapes = collider_meshes(sim.scene.spec, self.extent)
         # Frame the colliders too (not infinite planes: they have no size).
         finite = [
-            _placed(v, *w.collider_pose(k))
+            placed(v, *w.collider_pose(k))
             for k, (v, _f) in enumerate(shapes)
             if not (
                 w.colliders[k]["kind"] == "plane"
@@ -750,49 +760,6 @@ def _material_note(status: dict, params: dict, world) -> str:
     return "\n\n".join(parts)
 
 
-def _placed(v, p, q) -> np.ndarray:
-    """Vertices ``v`` (collider frame) in the world: rotated by ``q`` (x, y, z, w), moved by ``p``."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_quat(np.asarray(q, float)).apply(np.asarray(v, float)) + np.asarray(p)
-
-
-def collider_meshes(spec, extent: float) -> list:
-    """One (vertices (V, 3) float32, faces (F, 3) uint32) per collider of the scene ``spec``,
-    in the collider's own frame and in metres (the world's pose places it): boxes, spheres,
-    capsules (axis z, ``length`` between the cap centres), finite planes as a quad in z = 0,
-    infinite planes as a quad ``6 × extent`` wide, meshes as loaded; times ``scale``."""
-    import trimesh
-
-    from ..geometry import load_mesh
-
-    out = []
-    if spec is None:
-        return out
-    F = spec.length_factor()
-    for c in spec.colliders:
-        if c.mesh is not None:
-            m = load_mesh(c.mesh, up=c.up)
-            v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
-        else:
-            p = c.primitive
-            kind = p["kind"]
-            if kind == "box":
-                m = trimesh.creation.box(extents=p["size"])
-            elif kind == "sphere":
-                m = trimesh.creation.icosphere(subdivisions=3, radius=p["radius"])
-            elif kind == "capsule":
-                m = trimesh.creation.capsule(height=p["length"], radius=p["radius"], count=[24, 24])
-            else:  # a plane: finite (size) or the half-space z <= 0, drawn as a large quad
-                sx, sy = p.get("size") or (6.0 * extent / F, 6.0 * extent / F)
-                v = np.array([[-sx, -sy, 0], [sx, -sy, 0], [sx, sy, 0], [-sx, sy, 0]]) / 2
-                m = trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False)
-            v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
-        s = np.broadcast_to(np.asarray(c.scale, float), (3,)) * F
-        out.append((np.asarray(v * s, np.float32), np.asarray(f, np.uint32)))
-    return out
-
-
 def _nice_cell(x: float) -> float:
     """Round up to 1, 2 or 5 × a power of ten."""
     e = 10.0 ** np.floor(np.log10(x))
@@ -802,4 +769,4 @@ def _nice_cell(x: float) -> float:
     return float(10 * e)
 
 
-__all__ = ["ViserRenderer", "collider_meshes"]
+__all__ = ["ViserRenderer"]

@@ -1,4 +1,4 @@
-"""Pure-numpy helpers for the viewer: instanced ellipsoids, planes, picking, energy.
+"""Pure-numpy helpers for the viewer: instanced ellipsoids, planes, colliders, picking, energy.
 
 Nothing here imports viser, so these pieces are unit-tested without a browser.
 """
@@ -110,3 +110,46 @@ def energies(positions, velocities, masses, gravity) -> tuple[float, float]:
     kinetic = 0.5 * float(m @ np.einsum("ij,ij->i", v, v))
     potential = -float(m @ (np.asarray(positions, float) @ np.asarray(gravity, float)))
     return kinetic, potential
+
+
+def placed(v, p, q) -> np.ndarray:
+    """Vertices ``v`` (collider frame) in the world: rotated by ``q`` (x, y, z, w), moved by ``p``."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(np.asarray(q, float)).apply(np.asarray(v, float)) + np.asarray(p)
+
+
+def collider_meshes(spec, extent: float) -> list:
+    """One (vertices (V, 3) float32, faces (F, 3) uint32) per collider of the scene ``spec``,
+    in the collider's own frame and in metres (the world's pose places it): boxes, spheres,
+    capsules (axis z, ``length`` between the cap centres), finite planes as a quad in z = 0,
+    infinite planes as a quad ``6 × extent`` wide, meshes as loaded; times ``scale``."""
+    import trimesh
+
+    from ..geometry import load_mesh
+
+    out = []
+    if spec is None:
+        return out
+    F = spec.length_factor()
+    for c in spec.colliders:
+        if c.mesh is not None:
+            m = load_mesh(c.mesh, up=c.up)
+            v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
+        else:
+            p = c.primitive
+            kind = p["kind"]
+            if kind == "box":
+                m = trimesh.creation.box(extents=p["size"])
+            elif kind == "sphere":
+                m = trimesh.creation.icosphere(subdivisions=3, radius=p["radius"])
+            elif kind == "capsule":
+                m = trimesh.creation.capsule(height=p["length"], radius=p["radius"], count=[24, 24])
+            else:  # a plane: finite (size) or the half-space z <= 0, drawn as a large quad
+                sx, sy = p.get("size") or (6.0 * extent / F, 6.0 * extent / F)
+                v = np.array([[-sx, -sy, 0], [sx, -sy, 0], [sx, sy, 0], [-sx, sy, 0]]) / 2
+                m = trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False)
+            v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
+        s = np.broadcast_to(np.asarray(c.scale, float), (3,)) * F
+        out.append((np.asarray(v * s, np.float32), np.asarray(f, np.uint32)))
+    return out

@@ -23,6 +23,7 @@ class LoadedScene:
     colors: list = field(default_factory=list)  # one per body: (r, g, b) in 0..255
     description: str = ""
     spec: object = None  # the opsim.scene.Scene it was built from (colliders, units)
+    materials: list = field(default_factory=list)  # per body, what sets its stiffness
 
 
 def builtin_names() -> list[str]:
@@ -65,6 +66,7 @@ def load(name_or_path: str) -> LoadedScene:
         colors=colors if len(colors) == n else [DEFAULT_COLOR] * n,
         description=getattr(sc, "description", "") or "",
         spec=sc,
+        materials=list(getattr(built, "materials", []) or []),
     )
 
 

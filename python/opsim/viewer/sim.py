@@ -20,9 +20,10 @@ have materials (``material = {E, nu, density}``, :mod:`opsim.scene`) opens in ma
 their own E and ν; moving the E or ν control sets it on every body that takes a material.
 Switching mode rebuilds the world with the other integrator, keeping the state. A body takes a
 material when :meth:`opsim.Material.terms` accepts it (a spacing, implicit groups, at least 3
-particles across); oriented bodies are rebuilt as point particles (the calibration is for them)
-unless ``point_particles`` is off, when they keep their orientations and take the material
-anyway (``note`` says the calibration is for point particles). A body that cannot take one gets
+particles across); oriented bodies keep their orientations, as the scene has them, and take the
+material anyway (``note`` says the calibration is for point particles), unless
+``point_particles`` is on: then they are rebuilt as point particles (the calibration is for
+them). A body that cannot take one gets
 the engine's default stiffness in material mode and says why.
 
 A renderer is any object with the methods ``on_scene(sim)`` (a new world was built),
@@ -172,11 +173,12 @@ class Simulation:
             "stiffness_from": "material" if physical else "alpha",
             "E": first.E if first is not None else DEFAULT_E,
             "nu": min(first.nu, PARAM_RANGES["nu"][1]) if first is not None else 0.0,
-            "point_particles": True,
+            "point_particles": False,
         }
         if physical:  # the scene's own materials, set as material mode sets them
-            for s, m in zip(self._support, self._materials):
-                s.update(error=None, E_set=None if m is None else m.E)
+            reports = getattr(loaded, "materials", None) or [{}] * len(bodies)
+            for s, m, rep in zip(self._support, self._materials, reports):
+                s.update(error=None, E_set=None if m is None else m.E, info=rep.get("terms"))
         offsets, members = w.group_structure()
         self._offsets = np.asarray(offsets, np.int64)
         self._members = np.asarray(members, np.int64)
