@@ -18,11 +18,14 @@ its sampling, solver settings, pins and initial motion) and an ``[output]`` tabl
     material = { E = 1e4, nu = 0.45, density = 1100 }   # Pa, -, kg/m³: a gelatin gel
 
 A body's stiffness comes from a ``material`` (Young's modulus E, Poisson's ratio ν, density;
-:class:`opsim.Material` maps them to the solver's parameters, ``docs/calibration.md``) or from
-plain OP's ``alpha``; the scene's ``integrator`` is "physical" (implicit Euler on the
-spring-frame energy, the default when any body has a material) or "position-based" (plain OP,
-the default otherwise, where a material sets α through plain OP's map and a stiff material is
-refused). :meth:`Scene.load` reads a path or a built-in name (:func:`builtin_names`); a wrong key or
+:class:`opsim.Material` maps them to the solver's parameters by homogenising the spring-frame
+energy with corrections identified against FEM, ``docs/calibration.md``) or from plain OP's
+``alpha`` ([OP11]); the scene's ``integrator`` is "physical" (implicit Euler on
+the spring-frame energy, the default when any body has a material) or "position-based" (plain
+OP, the default otherwise, where a material sets α through plain OP's map and a stiff material
+is refused).
+
+:meth:`Scene.load` reads a path or a built-in name (:func:`builtin_names`); a wrong key or
 value is a :class:`SceneError` (a ValueError) naming the file and the key's path, e.g.
 ``scene.toml: bodies[0].spacing: expected a number, got 'abc'``; absurd values (a spacing of
 1e-300, a position of 1e300, no bodies at all) are refused the same way by
