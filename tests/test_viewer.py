@@ -555,9 +555,14 @@ def test_every_builtin_scene_loads_into_the_viewer():
             skins = [i for i, s in enumerate(sim.scene.skins) if s is not None]
             assert {f"skin{i}" for i in skins} <= set(r.nodes)
             assert (r._pin_handle is not None) == bool(w.pinned.any())
+            assert sum(k.startswith("collider") for k in r.nodes) == len(w.colliders)
             assert np.all(np.isfinite(w.positions)), name
-            # Material mode: the lattice bodies take E, the others say why they keep α.
+            # A scene with materials opens in material mode, on the physical integrator.
+            has = any(b.material for b in sim.scene.spec.bodies)
+            assert sim.material_mode == has and (w.integrator == "physical") == has, name
+            # Material mode: the bodies take E, the others say why they cannot.
             sim.set_param("stiffness_from", "material")
+            assert sim.world.integrator == "physical"
             sim.step(2)
             r.on_frame(sim)
             r.on_stats(sim, sim.stats())
