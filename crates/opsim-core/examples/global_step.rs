@@ -1,17 +1,21 @@
 //! Candidates for the physical solver's direct global step, on lattices and an irregular body:
 //! factorisation time, solve time per iteration, and a whole physical step.
-//! `cargo run --release --example global_step`
-use opsim_core::physical::{set_direct_method, DirectMethod};
-use opsim_core::settings::{Integrator, Params};
+//! `cargo run --release --example global_step [table|profile] [threads]`
+//!
+//! `profile`: where a 20³ physical step's time goes (19- and 27-member groups, implicit Euler,
+//! 10 rounds, Anderson), against a plain-OP step of the same lattice in the same run.
+use opsim_core::physical::{profile, set_direct_method, DirectMethod};
+use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec};
 use opsim_core::world::World;
 use opsim_core::Vec3;
 use std::time::Instant;
 
-fn body(pos: Vec<Vec3>, h: f64) -> BodySpec {
+/// Group radius `r` spacings: 1.5 gives 19-member groups (as `Material.body_box`), 1.75 gives 27.
+fn body_r(pos: Vec<Vec3>, h: f64, r: f64) -> BodySpec {
     let n = pos.len();
-    let edges = opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap();
+    let edges = opsim_core::neighbors::radius_edges(&pos, r * h).unwrap();
     let mut pinned = vec![false; n];
     let xmin = pos.iter().map(|p| p.x).fold(f64::INFINITY, f64::min);
     for (i, p) in pos.iter().enumerate() {
@@ -74,41 +78,182 @@ fn irregular(n: usize, h: f64) -> Vec<Vec3> {
     v
 }
 
-fn main() {
+/// Implicit Euler, direct global step, 10 rounds, Anderson (depth 5, Python's default).
+fn phys_params() -> Params {
+    Params {
+        integrator: Integrator::Physical,
+        physical: PhysicalParams {
+            acceleration: Acceleration::Anderson { depth: 5 },
+            ..PhysicalParams::default()
+        },
+        ..Params::default()
+    }
+}
+
+/// CPU time of this process (ms; user + system, from /proc/self/stat): what a step costs
+/// regardless of how the shared machine's cores were time-sliced between jobs.
+fn cpu_ms() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // Fields after the command name (which is in parentheses): utime is the 14th field.
+    let rest = &stat[stat.rfind(')').map_or(0, |i| i + 2)..];
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .map(|v| v.parse().unwrap_or(0.0))
+        .collect();
+    // SAFETY-free: clock ticks are 100 per second on Linux.
+    (f[11] + f[12]) * 10.0
+}
+
+fn median_step(w: &mut World, reps: usize) -> f64 {
+    let mut times = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        w.step(1).unwrap();
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+fn profile_main(threads: usize) {
     let h = 0.01;
+    let n = 20;
+    println!("20³ lattice, {threads} thread(s), implicit Euler, 10 rounds, Anderson; ms per step");
+    let radii: Vec<f64> = match std::env::var("GS_MEMBERS").as_deref() {
+        Ok("19") => vec![1.5],
+        Ok("27") => vec![1.75],
+        _ => vec![1.5, 1.75],
+    };
+    for r in radii {
+        let spec = body_r(lattice(n, h), h, r);
+        let mut op = World::new(Params::default()).unwrap();
+        op.set_threads(threads).unwrap();
+        op.add_body(&spec).unwrap();
+        op.step(2).unwrap();
+        let op_ms = median_step(&mut op, 7);
+        let mut w = World::new(phys_params()).unwrap();
+        w.set_threads(threads).unwrap();
+        w.add_body(&spec).unwrap();
+        w.step(2).unwrap();
+        let reps = 7;
+        profile::take();
+        profile::take_iterations();
+        let t = Instant::now();
+        let c0 = cpu_ms();
+        w.step(reps).unwrap();
+        let cpu = (cpu_ms() - c0) / reps as f64;
+        let total = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
+        let ph = profile::take();
+        let (solves, iters) = profile::take_iterations();
+        let members = if r < 1.6 { 19 } else { 27 };
+        println!(
+            "{members}-member groups, {:?}: physical {total:.1} ms/step ({cpu:.0} CPU ms), \
+             plain OP {op_ms:.1} ms/step, {:.1} CG iterations per round",
+            opsim_core::physical::direct_method(),
+            iters as f64 / solves.max(1) as f64
+        );
+        let mut acc = 0.0;
+        for (name, s) in profile::PHASES.iter().zip(ph) {
+            let ms = s * 1e3 / reps as f64;
+            acc += ms;
+            println!("  {name:<16} {ms:8.2} ms  {:5.1}%", 100.0 * ms / total);
+        }
+        println!("  {:<16} {:8.2} ms", "other", total - acc);
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let threads: usize = args.get(1).map(|a| a.parse().unwrap()).unwrap_or(1);
+    let methods: Vec<DirectMethod> = match args.get(2).map(String::as_str) {
+        Some("sparse") => vec![DirectMethod::Sparse],
+        Some("band") => vec![DirectMethod::Band],
+        Some("twolevel") => vec![DirectMethod::TwoLevel],
+        Some("auto") => vec![DirectMethod::Auto],
+        _ => vec![
+            DirectMethod::Sparse,
+            DirectMethod::TwoLevel,
+            DirectMethod::Band,
+        ],
+    };
+    if args.first().map(String::as_str) == Some("profile") {
+        for m in methods {
+            set_direct_method(m);
+            profile_main(threads);
+        }
+        return;
+    }
+    let h = 0.01;
+    let r = if std::env::var("GS_MEMBERS").as_deref() == Ok("27") {
+        1.75
+    } else {
+        1.5
+    };
+    let only = std::env::var("GS_CASES").unwrap_or_default();
     let cases: Vec<(String, Vec<Vec3>)> = vec![
-        ("lattice 10^3".into(), lattice(10, h)),
-        ("lattice 20^3".into(), lattice(20, h)),
-        ("lattice 30^3".into(), lattice(30, h)),
+        ("lattice 10³".into(), lattice(10, h)),
+        ("lattice 20³".into(), lattice(20, h)),
+        ("lattice 30³".into(), lattice(30, h)),
         ("irregular cylinder".into(), irregular(12, h)),
     ];
-    println!("| body | particles | method | factor ms | step ms (10 rounds) |");
-    println!("|---|---:|---|---:|---:|");
-    for (name, pos) in cases {
+    println!(
+        "{} thread(s), {}-member groups, implicit Euler, 10 rounds, Anderson; wall ms: median \
+         of 5 steps; CPU ms: mean per step",
+        threads,
+        if r > 1.6 { 27 } else { 19 }
+    );
+    println!(
+        "| body | particles | global solve | setup ms | step ms | step CPU ms | CG its/round \
+         | max Δx vs sparse (m) | plain OP ms |"
+    );
+    println!("|---|---:|---|---:|---:|---:|---:|---:|---:|");
+    for (ci, (name, pos)) in cases.into_iter().enumerate() {
+        if !only.is_empty() && !only.contains(&ci.to_string()) {
+            continue;
+        }
         let n = pos.len();
-        for method in [DirectMethod::Sparse, DirectMethod::Band] {
+        let spec = body_r(pos, h, r);
+        let mut op = World::new(Params::default()).unwrap();
+        op.set_threads(threads).unwrap();
+        op.add_body(&spec).unwrap();
+        op.step(1).unwrap();
+        let op_ms = median_step(&mut op, 5);
+        let mut reference: Option<Vec<Vec3>> = None;
+        for &method in &methods {
             set_direct_method(method);
-            let mut w = World::new(Params {
-                integrator: Integrator::Physical,
-                ..Params::default()
-            })
-            .unwrap();
-            w.set_threads(1).unwrap();
-            w.add_body(&body(pos.clone(), h)).unwrap();
+            let mut w = World::new(phys_params()).unwrap();
+            w.set_threads(threads).unwrap();
+            w.add_body(&spec).unwrap();
             let t = Instant::now();
-            w.step(1).unwrap(); // factors, then one step
+            w.step(1).unwrap(); // builds the solver, then one step
             let first = t.elapsed().as_secs_f64() * 1e3;
-            let mut times = Vec::new();
-            for _ in 0..5 {
-                let t = Instant::now();
-                w.step(1).unwrap();
-                times.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-            times.sort_by(f64::total_cmp);
-            let step = times[times.len() / 2];
+            profile::take_iterations();
+            let c0 = cpu_ms();
+            let step = median_step(&mut w, 5);
+            let cpu = (cpu_ms() - c0) / 5.0;
+            let (solves, its) = profile::take_iterations();
+            let x = w.particles().x.clone();
+            let dx = match (&reference, method) {
+                (None, DirectMethod::Sparse) => {
+                    reference = Some(x);
+                    "0".to_string()
+                }
+                (Some(x0), _) => format!(
+                    "{:.1e}",
+                    x.iter()
+                        .zip(x0)
+                        .map(|(a, b)| (a - b).norm())
+                        .fold(0.0, f64::max)
+                ),
+                _ => "—".to_string(),
+            };
             println!(
-                "| {name} | {n} | {method:?} | {:.1} | {step:.1} |",
-                first - step
+                "| {name} | {n} | {method:?} | {:.1} | {step:.1} | {cpu:.0} | {:.1} | {dx} | \
+                 {op_ms:.1} |",
+                first - step,
+                its as f64 / solves.max(1) as f64
             );
         }
     }

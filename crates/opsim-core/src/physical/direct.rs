@@ -1,9 +1,11 @@
 //! The direct global step: with the frame rotations fixed, the translations eliminated, the
 //! positions solve one sparse symmetric positive definite system
 //! (M/h² + Σ_k k_k P_kᵀ M_k P_k + affine Hessian) x = b, whose matrix depends only on h, the
-//! stiffness, the pins and the affine terms. It is factored once per such change (banded
-//! Cholesky on an ordering along each body's longest extent) and solved each iteration; when
-//! the band would be too wide, preconditioned conjugate gradients take its place.
+//! stiffness, the pins and the affine terms. Its solver is built once per such change and used
+//! every iteration: faer's sparse Cholesky (AMD ordering) below [`AUTO_MIN_ROWS`] free
+//! particles, above it conjugate gradients with a two-level preconditioner
+//! ([`super::multigrid`], whose setup is a factorisation of a coarse matrix only); a banded
+//! Cholesky (Jacobi-preconditioned CG when the band is too wide) is kept to measure against.
 
 use super::{Ctx, PhysSolver};
 use crate::error::{Error, Result};
@@ -30,6 +32,15 @@ pub(crate) enum LinearSolver {
     Band(Band),
     Cg(Vec<Real>),
     Sparse(SparseLlt),
+    TwoLevel(Box<TwoLevelSolver>),
+}
+
+/// Two-level preconditioned CG ([`super::multigrid`]) on the free particles' system.
+#[derive(Clone)]
+pub(crate) struct TwoLevelSolver {
+    mg: super::multigrid::TwoLevel,
+    /// Row → particle.
+    order: Vec<u32>,
 }
 
 /// faer's supernodal sparse Cholesky (AMD ordering) of the free particles' system.
@@ -48,15 +59,46 @@ pub enum DirectMethod {
     Sparse,
     /// Banded Cholesky on an ordering along each body's longest extent, CG when too wide.
     Band,
+    /// Conjugate gradients with a two-level preconditioner, warm-started, to a residual
+    /// reduction per round ([`super::multigrid`]).
+    TwoLevel,
+    /// TwoLevel for systems of at least [`AUTO_MIN_ROWS`] free particles, Sparse below (the
+    /// default: where the factor is small its solves are cheaper than the iteration).
+    Auto,
 }
 
-thread_local! {
-    static METHOD: std::cell::Cell<DirectMethod> = const { std::cell::Cell::new(DirectMethod::Sparse) };
+/// Smallest system (free particles) that [`DirectMethod::Auto`] solves iteratively: the
+/// crossover measured in `docs/theory.md` §6.2 lies between 2,688 (faer faster) and 8,000
+/// (two-level faster) particles.
+pub const AUTO_MIN_ROWS: usize = 5_000;
+
+/// Process-wide (a world steps on its own thread pool, so a thread-local would not reach it).
+static METHOD: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(3);
+
+fn method() -> DirectMethod {
+    match METHOD.load(std::sync::atomic::Ordering::Relaxed) {
+        0 => DirectMethod::Sparse,
+        1 => DirectMethod::Band,
+        2 => DirectMethod::TwoLevel,
+        _ => DirectMethod::Auto,
+    }
 }
 
-/// Select the factorisation for worlds factored on this thread from now on (benchmarks).
+/// Select the linear solver of the direct global step for systems factored from now on, in
+/// every world of the process (benchmarks and tests; the default is [`DirectMethod::Auto`]).
 pub fn set_direct_method(m: DirectMethod) {
-    METHOD.with(|c| c.set(m));
+    let v = match m {
+        DirectMethod::Sparse => 0,
+        DirectMethod::Band => 1,
+        DirectMethod::TwoLevel => 2,
+        DirectMethod::Auto => 3,
+    };
+    METHOD.store(v, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The linear solver systems are factored with now.
+pub fn direct_method() -> DirectMethod {
+    method()
 }
 
 impl PhysSolver {
@@ -84,6 +126,7 @@ impl PhysSolver {
     /// Direct global step into `x_new`.
     pub(crate) fn direct(&mut self, st: &State, ctx: &Ctx) -> Result<()> {
         self.ensure_factor(st, ctx.a)?;
+        let t0 = super::profile::now();
         // Right-hand side: m (a x̃ + f) + Σ_k k_k w (R_k q + c_k^pinned).
         let g = &st.groups;
         let p = &st.particles;
@@ -122,6 +165,8 @@ impl PhysSolver {
         let Some((_, solver)) = &self.solver else {
             return Err(Error::new("physical: internal error: no factorisation"));
         };
+        super::profile::add(super::profile::RHS, t0);
+        let t0 = super::profile::now();
         self.x_new.copy_from_slice(&p.x);
         match solver {
             LinearSolver::Band(band) => {
@@ -143,7 +188,17 @@ impl PhysSolver {
                     self.x_new[i as usize] = Vec3::new(b[(r, 0)], b[(r, 1)], b[(r, 2)]);
                 }
             }
+            LinearSolver::TwoLevel(tl) => {
+                let b: Vec<Vec3> = tl.order.iter().map(|&i| rhs[i as usize]).collect();
+                let mut y: Vec<Vec3> = tl.order.iter().map(|&i| p.x[i as usize]).collect();
+                let it = tl.mg.solve(&b, &mut y, super::multigrid::REL_TOL);
+                super::profile::count_iterations(it);
+                for (r, &i) in tl.order.iter().enumerate() {
+                    self.x_new[i as usize] = y[r];
+                }
+            }
         }
+        super::profile::add(super::profile::SOLVE, t0);
         Ok(())
     }
 
@@ -218,6 +273,27 @@ impl PhysSolver {
         (order, col_ptr, row_idx, vals)
     }
 
+    fn build_two_level(&self, st: &State, a: Real) -> Result<LinearSolver> {
+        let (order, col_ptr, row_idx, vals) = self.assemble(st, a);
+        if order.is_empty() {
+            return self.build_sparse(st, a);
+        }
+        match super::multigrid::TwoLevel::new(st, &order, &col_ptr, &row_idx, &vals) {
+            Ok(mg) => Ok(LinearSolver::TwoLevel(Box::new(TwoLevelSolver {
+                mg,
+                order,
+            }))),
+            // A singular system (or a degenerate coarse grid): the direct factorisation
+            // reports it, or solves it.
+            Err(e) => {
+                if std::env::var_os("OPSIM_MG_DEBUG").is_some() {
+                    eprintln!("two-level: {e}");
+                }
+                self.build_sparse(st, a)
+            }
+        }
+    }
+
     fn build_sparse(&self, st: &State, a: Real) -> Result<LinearSolver> {
         use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
         use faer::sparse::{SparseColMat, SymbolicSparseColMat};
@@ -240,10 +316,24 @@ impl PhysSolver {
         Ok(LinearSolver::Sparse(SparseLlt { llt, order }))
     }
 
-    #[allow(clippy::needless_range_loop)]
     fn build_solver(&self, st: &State, a: Real) -> Result<LinearSolver> {
-        if METHOD.with(|c| c.get()) == DirectMethod::Sparse {
-            return self.build_sparse(st, a);
+        self.build_with(st, a, method())
+    }
+
+    #[allow(clippy::needless_range_loop)]
+    fn build_with(&self, st: &State, a: Real, m: DirectMethod) -> Result<LinearSolver> {
+        match m {
+            DirectMethod::Sparse => return self.build_sparse(st, a),
+            DirectMethod::TwoLevel => return self.build_two_level(st, a),
+            DirectMethod::Auto => {
+                let free = st.particles.pinned.iter().filter(|&&p| !p).count();
+                return if free >= AUTO_MIN_ROWS {
+                    self.build_two_level(st, a)
+                } else {
+                    self.build_sparse(st, a)
+                };
+            }
+            DirectMethod::Band => {}
         }
         let g = &st.groups;
         let p = &st.particles;
@@ -518,6 +608,67 @@ fn cg_solve(
     for i in 0..n {
         if !p.pinned[i] {
             x[i] = v[i];
+        }
+    }
+}
+
+/// Solve the direct step's system (a M + Σ_k k_k P_kᵀ M_k P_k + affine Hessian) x = b with the
+/// given solver, warm-started from `x` (one entry per particle; pinned entries of `x` are kept,
+/// their coupling must be in `b`, which is ignored at pinned particles). The two-level solve
+/// stops at the residual reduction `tol`. Returns the iterations (0 for factorisations).
+/// For tests against an independent reference.
+#[doc(hidden)]
+pub fn solve_global_system(
+    st: &State,
+    a: Real,
+    method: DirectMethod,
+    b: &[Vec3],
+    x: &mut [Vec3],
+    tol: Real,
+) -> Result<usize> {
+    let n = st.len();
+    if b.len() != n || x.len() != n {
+        return Err(Error::new(format!(
+            "b, x: expected {n} entries, got {} and {}",
+            b.len(),
+            x.len()
+        )));
+    }
+    let mut ps = PhysSolver::default();
+    ps.prepare(st);
+    let solver = ps.build_with(st, a, method)?;
+    match solver {
+        LinearSolver::Sparse(sp) => {
+            use faer::linalg::solvers::Solve;
+            let nf = sp.order.len();
+            let mut m = faer::Mat::<Real>::from_fn(nf, 3, |r, c| b[sp.order[r] as usize][c]);
+            sp.llt.solve_in_place(m.as_mut());
+            for (r, &i) in sp.order.iter().enumerate() {
+                x[i as usize] = Vec3::new(m[(r, 0)], m[(r, 1)], m[(r, 2)]);
+            }
+            Ok(0)
+        }
+        LinearSolver::TwoLevel(tl) => {
+            let bb: Vec<Vec3> = tl.order.iter().map(|&i| b[i as usize]).collect();
+            let mut y: Vec<Vec3> = tl.order.iter().map(|&i| x[i as usize]).collect();
+            let it = tl.mg.solve(&bb, &mut y, tol);
+            for (r, &i) in tl.order.iter().enumerate() {
+                x[i as usize] = y[r];
+            }
+            Ok(it)
+        }
+        LinearSolver::Band(band) => {
+            let mut y: Vec<Vec3> = band.order.iter().map(|&i| b[i as usize]).collect();
+            band.solve(&mut y);
+            for (r, &i) in band.order.iter().enumerate() {
+                x[i as usize] = y[r];
+            }
+            Ok(0)
+        }
+        LinearSolver::Cg(diag) => {
+            let g = &st.groups;
+            cg_solve(g, &st.particles, &g.k, a, &diag, b, x);
+            Ok(0)
         }
     }
 }

@@ -30,7 +30,8 @@
 //!   x_i = (x̃_i/h² + Σ_k k_k g_ik) / (1/h² + Σ_k k_k)), Gauss–Seidel (frame by frame, each
 //!   followed by its members), or Direct (rotations fixed, translations eliminated: the sparse
 //!   system (M/h² + Σ_k k_k P_kᵀ M_k P_k) x = M x̃/h² + Σ_k k_k M_k R_k q_k, a constant matrix,
-//!   factored once ([`direct`])).
+//!   factored once ([`direct`]), or for large bodies solved by two-level preconditioned CG
+//!   warm-started from the current iterate ([`multigrid`]), which keeps the fixed point).
 //!
 //! Each block step is an exact minimisation, so Φ never increases (Jacobi, Gauss–Seidel,
 //! Direct). [`Acceleration`] adds Chebyshev (Wang 2015) or Anderson mixing (with an energy
@@ -65,8 +66,12 @@
 mod accel;
 pub mod affine;
 mod direct;
-pub use direct::{set_direct_method, DirectMethod};
+pub use direct::{
+    direct_method, set_direct_method, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
+};
 mod local;
+mod multigrid;
+pub mod profile;
 
 pub use crate::settings::{
     check_stiffness, Acceleration, GlobalStep, Integrator, PhysicalParams, Scheme, StaticOptions,
@@ -439,7 +444,9 @@ impl PhysSolver {
             if any_oriented {
                 q_cur.clone_from(&st.particles.q);
             }
+            let t0 = profile::now();
             self.orientations(st, ctx);
+            profile::add(profile::ORIENT, t0);
             match global {
                 GlobalStep::GaussSeidel => self.gauss_seidel(st, ctx),
                 GlobalStep::Jacobi | GlobalStep::Direct => {
@@ -471,6 +478,7 @@ impl PhysSolver {
                                 });
                         }
                         Acceleration::Anderson { .. } => {
+                            let t0 = profile::now();
                             let aa = anderson.as_mut().expect("set for Anderson");
                             if any_oriented {
                                 q_plain.clone_from(&st.particles.q);
@@ -499,16 +507,23 @@ impl PhysSolver {
                                 let cand = aa.mix(&st.particles.x, &self.x_new);
                                 st.particles.x.copy_from_slice(&cand);
                             }
+                            profile::add(profile::ACCEL, t0);
                         }
                     }
                 }
             }
             if let Some((c, params)) = contact.as_mut() {
+                let t0 = profile::now();
                 c.project(st, &self.start, params);
+                profile::add(profile::CONTACT, t0);
             }
+            let t0 = profile::now();
             self.local(st);
+            profile::add(profile::LOCAL, t0);
             if let Some(aa) = anderson.as_mut() {
+                let t0 = profile::now();
                 let o = self.objective(st, ctx);
+                profile::add(profile::OBJECTIVE, t0);
                 if o > obj + 1e-12 * obj.abs().max(Real::MIN_POSITIVE) || !o.is_finite() {
                     // Safeguard: the plain iterate never raises Φ.
                     st.particles.x.copy_from_slice(&self.x_new);
