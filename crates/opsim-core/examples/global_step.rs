@@ -164,6 +164,52 @@ fn profile_main(threads: usize) {
     }
 }
 
+/// How much the iterative solve changes a trajectory: a 20³ cube (19-member groups, k = 1e5,
+/// one face pinned) released at rest under gravity, 120 steps of implicit Euler at dt = 1/60,
+/// 10 rounds, Anderson; the far face's mean vertical displacement with each solver.
+fn accuracy_main(threads: usize) {
+    let h = 0.01;
+    let spec = body_r(lattice(20, h), h, 1.5);
+    let far: Vec<usize> = (0..spec.positions.len())
+        .filter(|&i| spec.positions[i].x > 19.5 * h)
+        .collect();
+    let mut runs = Vec::new();
+    for m in [DirectMethod::Sparse, DirectMethod::TwoLevel] {
+        set_direct_method(m);
+        let mut w = World::new(phys_params()).unwrap();
+        w.set_threads(threads).unwrap();
+        w.add_body(&spec).unwrap();
+        let z0: f64 = far.iter().map(|&i| w.particles().x[i].z).sum::<f64>() / far.len() as f64;
+        let mut zs = Vec::new();
+        for _ in 0..120 {
+            w.step(1).unwrap();
+            let z: f64 = far.iter().map(|&i| w.particles().x[i].z).sum::<f64>() / far.len() as f64;
+            zs.push(z0 - z);
+        }
+        runs.push(zs);
+    }
+    let peak = runs[0].iter().cloned().fold(0.0, f64::max);
+    let dmax = runs[0]
+        .iter()
+        .zip(&runs[1])
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    let last = |v: &[f64]| v[60..].iter().sum::<f64>() / 60.0;
+    println!(
+        "far-face sag over 2 s: peak {:.4e} m (sparse); largest difference two-level − sparse \
+         {:.2e} m = {:.3}% of the peak; mean over the last second {:.6e} vs {:.6e} m \
+         ({:+.2e} relative); final {:.6e} vs {:.6e}",
+        peak,
+        dmax,
+        100.0 * dmax / peak,
+        last(&runs[0]),
+        last(&runs[1]),
+        last(&runs[1]) / last(&runs[0]) - 1.0,
+        runs[0][119],
+        runs[1][119]
+    );
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let threads: usize = args.get(1).map(|a| a.parse().unwrap()).unwrap_or(1);
@@ -178,6 +224,10 @@ fn main() {
             DirectMethod::Band,
         ],
     };
+    if args.first().map(String::as_str) == Some("accuracy") {
+        accuracy_main(threads);
+        return;
+    }
     if args.first().map(String::as_str) == Some("profile") {
         for m in methods {
             set_direct_method(m);

@@ -281,6 +281,9 @@ impl TwoLevel {
     }
 }
 
+/// A coarse node: (body, grid indices).
+type NodeKey = (u32, i64, i64, i64);
+
 /// Trilinear interpolation from a grid of spacing COARSEN × h per body to the rest positions of
 /// the rows' particles. Returns P (rows × coarse nodes) and the number of coarse nodes.
 fn prolongation(st: &State, order: &[u32]) -> (Csr, usize) {
@@ -288,9 +291,7 @@ fn prolongation(st: &State, order: &[u32]) -> (Csr, usize) {
     let g = &st.groups;
     let mut body_of = vec![0u32; st.len()];
     for (b, r) in st.bodies.iter().enumerate() {
-        for i in r.start..r.start + r.count {
-            body_of[i] = b as u32;
-        }
+        body_of[r.start..r.start + r.count].fill(b as u32);
     }
     // h: median distance from a particle to its nearest other group member (rest shape).
     let mut near: Vec<Real> = order
@@ -319,28 +320,28 @@ fn prolongation(st: &State, order: &[u32]) -> (Csr, usize) {
         lo[b] = lo[b].inf(&p.x_rest[i as usize]);
     }
     // Node keys (body, ix, iy, iz) → coarse index, numbered in key order (deterministic).
-    let mut rows: Vec<[(u32, i64, i64, i64, Real); 8]> = Vec::with_capacity(order.len());
-    let mut keys: BTreeMap<(u32, i64, i64, i64), u32> = BTreeMap::new();
+    let mut rows: Vec<[(NodeKey, Real); 8]> = Vec::with_capacity(order.len());
+    let mut keys: BTreeMap<NodeKey, u32> = BTreeMap::new();
     for &i in order {
         let b = body_of[i as usize];
         let u = (p.x_rest[i as usize] - lo[b as usize]) / hc;
         let base = u.map(|v| v.floor());
         let f = u - base;
-        let mut e = [(0u32, 0i64, 0i64, 0i64, 0.0); 8];
+        let mut e = [((0u32, 0i64, 0i64, 0i64), 0.0); 8];
         for (c, ec) in e.iter_mut().enumerate() {
             let (dx, dy, dz) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
             let w = (if dx == 1 { f.x } else { 1.0 - f.x })
                 * (if dy == 1 { f.y } else { 1.0 - f.y })
                 * (if dz == 1 { f.z } else { 1.0 - f.z });
-            *ec = (
+            let key = (
                 b,
                 base.x as i64 + dx as i64,
                 base.y as i64 + dy as i64,
                 base.z as i64 + dz as i64,
-                w,
             );
+            *ec = (key, w);
             if w > 0.0 {
-                keys.insert((ec.0, ec.1, ec.2, ec.3), 0);
+                keys.insert(key, 0);
             }
         }
         rows.push(e);
@@ -348,10 +349,10 @@ fn prolongation(st: &State, order: &[u32]) -> (Csr, usize) {
     // A node that carries almost no weight (a particle barely inside its cell) would make
     // A_c nearly singular: drop nodes whose weights sum below MIN_NODE_WEIGHT and renormalise
     // each row to a partition of unity (every row keeps its heaviest node, weight ≥ 1/8).
-    let mut total: BTreeMap<(u32, i64, i64, i64), Real> = BTreeMap::new();
+    let mut total: BTreeMap<NodeKey, Real> = BTreeMap::new();
     for e in &rows {
-        for t in e.iter().filter(|t| t.4 > 0.0) {
-            *total.entry((t.0, t.1, t.2, t.3)).or_insert(0.0) += t.4;
+        for t in e.iter().filter(|t| t.1 > 0.0) {
+            *total.entry(t.0).or_insert(0.0) += t.1;
         }
     }
     let mut nc = 0usize;
@@ -368,8 +369,8 @@ fn prolongation(st: &State, order: &[u32]) -> (Csr, usize) {
     for e in &rows {
         let mut ent: Vec<(u32, Real)> = e
             .iter()
-            .filter(|t| t.4 > 0.0)
-            .map(|t| (keys[&(t.0, t.1, t.2, t.3)], t.4))
+            .filter(|t| t.1 > 0.0)
+            .map(|t| (keys[&t.0], t.1))
             .filter(|t| t.0 != u32::MAX)
             .collect();
         ent.sort_by_key(|t| t.0);
