@@ -171,7 +171,7 @@ fn accuracy_main(threads: usize) {
     let h = 0.01;
     let spec = body_r(lattice(20, h), h, 1.5);
     let far: Vec<usize> = (0..spec.positions.len())
-        .filter(|&i| spec.positions[i].x > 19.5 * h)
+        .filter(|&i| spec.positions[i].x > 18.5 * h)
         .collect();
     let mut runs = Vec::new();
     for m in [DirectMethod::Sparse, DirectMethod::TwoLevel] {
@@ -256,9 +256,9 @@ fn main() {
     );
     println!(
         "| body | particles | global solve | setup ms | step ms | step CPU ms | CG its/round \
-         | max Δx vs sparse (m) | plain OP ms |"
+         | max Δx vs sparse (m) | plain OP ms | plain OP CPU ms |"
     );
-    println!("|---|---:|---|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|");
     for (ci, (name, pos)) in cases.into_iter().enumerate() {
         if !only.is_empty() && !only.contains(&ci.to_string()) {
             continue;
@@ -269,7 +269,9 @@ fn main() {
         op.set_threads(threads).unwrap();
         op.add_body(&spec).unwrap();
         op.step(1).unwrap();
+        let c0 = cpu_ms();
         let op_ms = median_step(&mut op, 5);
+        let op_cpu = (cpu_ms() - c0) / 5.0;
         let mut reference: Option<Vec<Vec3>> = None;
         for &method in &methods {
             set_direct_method(method);
@@ -301,7 +303,7 @@ fn main() {
             };
             println!(
                 "| {name} | {n} | {method:?} | {:.1} | {step:.1} | {cpu:.0} | {:.1} | {dx} | \
-                 {op_ms:.1} |",
+                 {op_ms:.1} | {op_cpu:.0} |",
                 first - step,
                 its as f64 / solves.max(1) as f64
             );
