@@ -1,9 +1,14 @@
-//! Candidates for the physical solver's direct global step, on lattices and an irregular body:
-//! factorisation time, solve time per iteration, and a whole physical step.
-//! `cargo run --release --example global_step [table|profile] [threads]`
+//! Candidates for the physical solver's direct global step, on lattices and an irregular body
+//! (19-member groups; `GS_MEMBERS=27` for 27): solver build time, wall and CPU ms per step, CG
+//! iterations per round, and how far the positions move from faer's after six steps; plain OP
+//! on the same body for comparison.
 //!
-//! `profile`: where a 20³ physical step's time goes (19- and 27-member groups, implicit Euler,
-//! 10 rounds, Anderson), against a plain-OP step of the same lattice in the same run.
+//! `cargo run --release --example global_step -- [table|profile|accuracy] [threads] [sparse|band|twolevel|auto]`
+//!
+//! `table` (default): the candidates on 10³, 20³, 30³ and the irregular body (`GS_CASES=12`
+//! picks cases by index). `profile`: where a 20³ physical step's time goes (phase timers of
+//! [`opsim_core::physical::profile`]), against a plain-OP step of the same lattice.
+//! `accuracy`: a 20³ cube's far-face sag over 2 s with faer's solve and the two-level one.
 use opsim_core::physical::{profile, set_direct_method, DirectMethod};
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams};
 use opsim_core::shape_match::Mode;
