@@ -7,7 +7,7 @@
 //! lattice spacings; the factor of an n³ lattice has O(n⁴)–O(n⁵) entries with AMD), so each
 //! round's triangular solves cost far more than a product with A. A multigrid-preconditioned
 //! Krylov method costs a few products with A per iteration and needs an iteration count that
-//! does not grow with the body [TW01, ch. 2; BHM00].
+//! does not grow with the body [TW01; BHM00].
 //!
 //! **Preconditioner** (built once per system, with the cache key of the direct step): a coarse
 //! grid of spacing H = [`COARSEN`] × h over each body's rest positions (h: the median distance
@@ -15,10 +15,10 @@
 //! to the particles' rest positions (any particle layout: lattice or mesh-sampled; P reproduces
 //! constants, so rigid translations — gravity's first effect — are corrected on the coarse
 //! grid), the Galerkin coarse matrix A_c = Pᵀ A P factored once by faer's sparse Cholesky, and
-//! the additive two-level cycle B = ω D⁻¹ + P A_c⁻¹ Pᵀ [TW01 §A.3 (additive Schwarz);
-//! BHM00 ch. 5], symmetric positive definite for any ω > 0. The multiplicative cycle with
-//! Chebyshev smoothing [ABHT03] converges in fewer iterations (1.4 against 4 per round at 20³)
-//! but costs 5–7 products with A per iteration against 1, and was slower in the measurements
+//! the additive two-level preconditioner B = ω D⁻¹ + P A_c⁻¹ Pᵀ (a two-level additive
+//! Schwarz method with point-Jacobi subdomains [TW05]), symmetric positive definite for any
+//! ω > 0. A multiplicative cycle with Chebyshev smoothing [ABHT03] needs fewer iterations but
+//! several products with A per iteration against one, and was slower in exploratory runs
 //! (`docs/theory.md` §6.2).
 //!
 //! **Tolerance and fixed point.** Each round's solve starts from the current positions and
@@ -35,6 +35,8 @@
 //!
 //! * [TW01] Trottenberg, Oosterlee, Schüller. Multigrid. Academic Press, 2001.
 //! * [BHM00] Briggs, Henson, McCormick. A Multigrid Tutorial, 2nd ed. SIAM, 2000.
+//! * [TW05] Toselli, Widlund. Domain Decomposition Methods — Algorithms and Theory. Springer,
+//!   2005.
 //! * [ABHT03] Adams, Brezina, Hu, Tuminaro. Parallel multigrid smoothing: polynomial versus
 //!   Gauss–Seidel. J. Comput. Phys. 188 (2003).
 
