@@ -27,13 +27,15 @@ def sample_mesh(
     repair: bool = False,
     name: str | None = None,
     max_particles: int | None = None,
+    cut: bool = True,
 ):
     """Check ``mesh`` (a path, a Trimesh or (vertices, faces)) and fill it: returns
-    ``(mesh, Sampling)``."""
+    ``(mesh, Sampling)``. ``cut``: lattice cells cut by the surface get the volume they hold
+    (:func:`opsim.geometry.sampling.lattice`)."""
     label = name or (os.fspath(mesh) if isinstance(mesh, (str, os.PathLike)) else "mesh")
     m = as_mesh(mesh, repair=repair, name=label)
     if sampling == "lattice":
-        s = lattice(m, spacing, origin=origin, name=label, max_particles=max_particles)
+        s = lattice(m, spacing, origin=origin, name=label, max_particles=max_particles, cut=cut)
     elif sampling in ("blue-noise", "blue_noise"):
         s = blue_noise(m, spacing, seed=seed, name=label, max_particles=max_particles)
     else:
@@ -61,6 +63,7 @@ def body_from_mesh(
     plasticity=None,
     name: str | None = None,
     max_particles: int | None = None,
+    cut: bool = True,
 ):
     """A soft body filling a closed surface.
 
@@ -69,7 +72,9 @@ def body_from_mesh(
     mesh : path (OBJ, STL, PLY, OFF, glTF/GLB, or a volume mesh meshio reads), a
         :class:`trimesh.Trimesh`, or ``(vertices, faces)``.
     spacing : lattice spacing h in m; each particle stands for a cube of side h.
-    density : kg/m³; a particle's mass is density × the volume it stands for.
+    density : kg/m³; a particle's mass is density × the volume it stands for: on a lattice
+        the part of its cell inside the mesh (``cut=True``, the default; the particle sits at
+        that part's centroid), or h³ at the cell centre (``cut=False``); with blue noise V/N.
     group_radius : implicit groups link particles closer than this (default 1.75 h: 27
         members on a lattice); with ``neighbors="knn"``, each particle links its ``k``
         nearest (default 26) instead.
@@ -103,6 +108,7 @@ def body_from_mesh(
         repair=repair,
         name=name,
         max_particles=max_particles,
+        cut=cut,
     )
     r = 0.5 * h
     if oriented and fit_ellipsoids:
@@ -113,7 +119,10 @@ def body_from_mesh(
         gr = 1.75 * h if group_radius is None else float(group_radius)
         if not (np.isfinite(gr) and gr > 0):
             raise ValueError(f"group_radius: must be finite and > 0, got {group_radius!r}")
-        edges = connectivity(s.positions, radius=gr)
+        # on a lattice the groups are the stencils of the cells (7, 19, 27 members), whatever
+        # the cut cells' particles moved to
+        at = s.cells if s.cells is not None else s.positions
+        edges = connectivity(at, radius=gr)
         if s.n > 1 and len(edges) == 0:
             raise ValueError(
                 f"group_radius: {gr:g} links no two particles; increase it (spacing is {h:g})"

@@ -11,10 +11,24 @@ through an edge or a vertex of an axis-aligned mesh; the lattice itself is not m
 
 Lattice
 -------
-Each particle stands for a cube of side ``spacing`` (the voxel), at its centre; a voxel is
+A particle stands for the cube of side ``spacing`` (the voxel) around its cell centre; a voxel is
 solid when its centre is inside. The lattice is centred on the mesh's bounding box unless an
 ``origin`` (corner of voxel (0, 0, 0)) is given. The particle count matches the volume up to
 the cells cut by the surface: |N h³ − V| is of order (surface area) × h × (a small fraction).
+
+Cut cells (``cut=True``, the default)
+-------------------------------------
+A particle's volume is the part of its cell that lies inside the solid, not h³: a cell next
+to the surface (one whose 26-neighbourhood is not all solid or all empty) is split into
+``subcells``³ sub-cells, each classified by the same ray parity at its centre (midpoint
+quadrature of the cell's inside volume, error O((h/s)²) per unit area for a smooth surface).
+Its particle moves to the centroid of the inside part, so the boundary of the particle set
+lies where the surface is. Cells whose centre is outside but which hold a share of the solid
+give that share (volume and first moment) to the nearest solid cell's particle, so nothing is
+lost: the volumes add up to the mesh's volume to the quadrature error (``tests/
+test_mass_volume.py``: within 1 % for a sphere, a capsule and a torus). Cells far from the
+surface keep volume h³ at their exact centre, so a box aligned with the lattice is unchanged.
+Features thinner than a cell that lie between cell centres are not seen (as without cuts).
 """
 
 from __future__ import annotations
@@ -84,6 +98,9 @@ class Sampling:
     spacing: float
     method: str
     voxels: Voxels | None = None
+    #: (n, 3) the lattice cell centres of the particles (a cut cell's particle sits at the
+    #: centroid of its inside part instead); None for blue noise
+    cells: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -203,14 +220,26 @@ def _bytes(n: float) -> str:
 
 
 def lattice(
-    mesh, spacing: float, *, origin=None, name: str = "mesh", max_particles: int | None = None
+    mesh,
+    spacing: float,
+    *,
+    origin=None,
+    name: str = "mesh",
+    max_particles: int | None = None,
+    cut: bool = True,
+    subcells: int = 6,
 ) -> Sampling:
-    """Particles at the centres of the voxels of side ``spacing`` whose centre is inside.
+    """One particle per voxel of side ``spacing`` whose centre is inside.
 
-    ``origin``: corner of voxel (0, 0, 0); by default the lattice is centred on the bounding
-    box. Raises ValueError naming ``name`` when the spacing gives no particle or more than fit
-    in memory (``max_particles`` overrides the memory-based limit).
+    ``cut`` (default): volumes and positions of the cells cut by the surface from ``subcells``³
+    sub-cells each (module docstring); ``cut=False``: every particle at its cell centre with
+    volume h³. ``origin``: corner of voxel (0, 0, 0); by default the lattice is centred on the
+    bounding box. Raises ValueError naming ``name`` when the spacing gives no particle or more
+    than fit in memory (``max_particles`` overrides the memory-based limit).
     """
+    subcells = int(subcells)
+    if subcells < 1:
+        raise ValueError(f"subcells: must be an integer >= 1, got {subcells!r}")
     h = float(spacing)
     if not (np.isfinite(h) and h > 0):
         raise ValueError(f"spacing: must be finite and > 0, got {spacing!r}")
@@ -248,7 +277,102 @@ def lattice(
         )
     _memory_check(count, h, name, max_particles)
     pos = vox.centers()
-    return Sampling(pos, np.full(count, h**3), h, "lattice", vox)
+    vol = np.full(count, h**3)
+    centres = pos
+    if cut and subcells > 1:
+        pos, vol = _cut_cells(tri, occ, org, h, subcells, float(np.max(hi - lo)))
+    return Sampling(pos, vol, h, "lattice", vox, centres)
+
+
+def _near_surface(occ: np.ndarray) -> np.ndarray:
+    """Cells whose 26-neighbourhood (padded with empty cells) is not uniform: the only ones the
+    surface can cut, short of features thinner than a cell."""
+    p = np.pad(occ, 1)
+    any_ = np.zeros(occ.shape, bool)
+    all_ = np.ones(occ.shape, bool)
+    n = occ.shape
+    for di in range(3):
+        for dj in range(3):
+            for dk in range(3):
+                v = p[di : di + n[0], dj : dj + n[1], dk : dk + n[2]]
+                any_ |= v
+                all_ &= v
+    return any_ & ~all_
+
+
+def _cut_cells(tri, occ, org, h, s, scale, chunk_cells: int = 8192):
+    """Positions and volumes of the solid cells (``np.argwhere(occ)`` order) with the cells
+    near the surface integrated on s³ sub-cells, and the shares of empty cells given to the
+    nearest solid cell."""
+    from scipy.spatial import cKDTree
+
+    solid = np.argwhere(occ)
+    count = len(solid)
+    pos = org + h * (solid + 0.5)
+    vol = np.full(count, h**3)
+    moment = pos * vol[:, None]
+    near = _near_surface(occ)
+    cand = np.argwhere(near)
+    if len(cand) == 0:
+        return pos, vol
+    index = -np.ones(occ.shape, np.int64)
+    index[tuple(solid.T)] = np.arange(count)
+    # sub-cell offsets in units of h, from the cell's lower corner
+    ai = np.arange(s)
+    isub = np.stack(np.meshgrid(ai, ai, ai, indexing="ij"), -1).reshape(-1, 3)
+    sub = (isub + 0.5) / s
+    sub_xy = (np.stack(np.meshgrid(ai, ai, indexing="ij"), -1).reshape(-1, 2) + 0.5) / s
+    col_of_sub = isub[:, 0] * s + isub[:, 1]  # s² fine columns per coarse column
+    jit = _jitter(scale)
+    give_v, give_m, give_at = [], [], []
+    for c0 in range(0, len(cand), chunk_cells):
+        cc = cand[c0 : c0 + chunk_cells]
+        cols, inv = np.unique(cc[:, :2], axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        # the crossings of every fine column of these coarse columns, sorted within a column
+        xy = (org[:2] + h * (cols[:, None, :] + sub_xy[None, :, :])).reshape(-1, 2)
+        pid, z = _crossings(tri, xy + jit, h / s)
+        nfine = len(xy)
+        order = np.lexsort((z, pid))
+        pid, z = pid[order], z[order]
+        start = np.searchsorted(pid, np.arange(nfine + 1))
+        zlo, zhi = org[2] - h, org[2] + h * (occ.shape[2] + 1)
+        key = pid + (z - zlo) / (zhi - zlo)  # column index + position in [0, 1)
+        # sub-cell centres of every candidate cell: (cells, s³, 3)
+        p = org + h * (cc[:, None, :] + sub[None, :, :])
+        fcol = inv[:, None] * len(sub_xy) + col_of_sub[None, :]
+        qk = fcol + (p[..., 2] - zlo) / (zhi - zlo)
+        above = start[fcol + 1] - np.searchsorted(key, qk)  # crossings above the point
+        inside = (above % 2).astype(bool)
+        n_in = inside.sum(1)
+        v = n_in * (h / s) ** 3
+        m1 = np.einsum("cs,csk->ck", inside, p) * (h / s) ** 3
+        own = index[tuple(cc.T)]
+        keep = own >= 0
+        # a solid cell keeps its particle even if no sub-cell centre is inside (a sliver)
+        full = keep & (n_in == len(sub))
+        part = keep & ~full & (n_in > 0)
+        vol[own[part]] = v[part]
+        moment[own[part]] = m1[part]
+        tiny = keep & (n_in == 0)
+        if tiny.any():  # keep a token volume at the cell centre rather than a massless particle
+            vol[own[tiny]] = (h / s) ** 3
+            moment[own[tiny]] = pos[own[tiny]] * (h / s) ** 3
+        spill = ~keep & (n_in > 0)
+        give_v.append(v[spill])
+        give_m.append(m1[spill])
+        give_at.append(m1[spill] / v[spill, None])
+    gv = np.concatenate(give_v)
+    if len(gv):
+        gm = np.concatenate(give_m)
+        at = np.concatenate(give_at)
+        _, j = cKDTree(pos).query(at)
+        np.add.at(vol, j, gv)
+        np.add.at(moment, j, gm)
+    moved = vol != h**3
+    pos = pos.copy()
+    pos[moved] = moment[moved] / vol[moved, None]
+    return pos, vol
 
 
 # --- blue noise ----------------------------------------------------------------------------
@@ -260,6 +384,7 @@ def blue_noise(
     name: str = "mesh",
     oversample: int = 5,
     max_particles: int | None = None,
+    lloyd: int = 32,
 ) -> Sampling:
     """About V / spacing³ particles spread as blue noise inside the solid: random candidates
     inside (``oversample`` times as many) thinned by weighted sample elimination (Yuksel 2015),
@@ -322,6 +447,22 @@ def blue_noise(
                 w[j] -= wij
                 heapq.heappush(heap, (-w[j], j))
     pos = cand[alive]
+    # One Lloyd step (Du, Faber, Gunzburger 1999) on the solid: each particle moves to the
+    # centroid of its Voronoi cell clipped to the mesh (Monte Carlo, ``lloyd`` points per
+    # particle), so particles by the surface sit half a cell inside it, where the volume they
+    # stand for is: without it the particle set's second moment is 4-13 % above the solid's.
+    if lloyd > 0:
+        m = lloyd * len(pos)
+        pts = np.zeros((0, 3))
+        while len(pts) < m:
+            p = lo + (hi - lo) * rng.random((int(1.3 * (m - len(pts)) / frac) + 16, 3))
+            pts = np.vstack([pts, p[contains(mesh, p)]])
+        _, j = cKDTree(pos).query(pts[:m])
+        cnt = np.bincount(j, minlength=len(pos))
+        has = cnt > 0
+        cen = np.stack([np.bincount(j, pts[:m, d], minlength=len(pos)) for d in range(3)], 1)
+        pos = pos.copy()
+        pos[has] = cen[has] / cnt[has, None]
     return Sampling(pos, np.full(len(pos), V / len(pos)), h, "blue-noise", None)
 
 

@@ -45,6 +45,35 @@ fit (:func:`centroid_fit_weights`). Two choices of R, both measured against FEM
 
 7-member groups default to no completion (``"auto"`` → ``"none"``).
 
+Any body (no lattice)
+---------------------
+Nothing above needs a lattice once each group's volume and reference moment are known
+(``docs/calibration.md``, "Any body"). Group k stands for its centre particle's volume
+V_k = m_k / ρ, so the homogenisation reads μ V_k = k_k J_k / 2 group by group:
+
+    k_k = 2 μ V_k / J_k,
+
+with J_k the moment of a *complete* group (:func:`body_reference`). On a lattice J_k is the
+stencil's interior moment J for every group (m = ρh³), and V_k = h³ away from the surface, so
+this is the formula above; cut surface cells (:func:`opsim.geometry.sampling.lattice`) get
+their own smaller V_k. On an irregular sampling (blue noise) a group whose centre lies deeper
+than the group radius below the surface (the distance to the body's mesh,
+:func:`surface_depth`) is complete and uses its own J_k = tr Q_k / 3, so it stores μ V_k |ε|²
+on average; a shallower group is completed to the median J of the complete ones (or, with
+fewer than :data:`MIN_INTERIOR` of them, to the continuum ball's ρ 4π r⁵ / 15). The body's
+thickness ("across", for the correction factors and :data:`MIN_ACROSS`) is the diameter of the
+largest ball inside the mesh in spacings, 2 max depth / h, where a mesh is known; a lattice
+box without one keeps :func:`lattice_across`.
+
+Fits on irregular groups. The one-sided quadratic centre fit needs a well-spread group; a
+blue-noise group of 1.5 h holds 3–18 particles and its fit can amplify the members'
+displacements a thousandfold (Σ|b_j|² J/m up to 1e5, where the lattice stencils stay below
+81 < :data:`MAX_AMPLIFICATION`). Such a term is a nearly singular, very stiff constraint: the
+local–global iteration of ``solve_static`` stalls on it (residual 0.27 after 3,000 iterations
+on a blue-noise cylinder at ν = 0.3). A fit above the bound falls back to the centroid's
+linear fit, and a group for which that is also above the bound gets no term (counted as
+``flat_groups``).
+
 Volume term
 -----------
 With F = R S (polar), the term (w/2) ‖F − T‖², T = F − ((tr S − 3)/3) R the closest matrix
@@ -74,6 +103,11 @@ __all__ = [
     "SURFACE_MODES",
     "MIN_ACROSS",
     "GroupGeometry",
+    "BodyReference",
+    "body_reference",
+    "group_stiffness",
+    "surface_depth",
+    "amplification",
     "lattice_across",
     "interior_moment",
     "stencil_size",
@@ -86,6 +120,12 @@ __all__ = [
 ]
 
 SURFACE_MODES = ("auto", "none", "tangential", "full", "frame")
+#: Largest amplification Σ_j |b_j|² J / m of a fit that gets a term (m the body's median
+#: particle mass; the stencils of 7, 19 and 27 members on boxes reach 12, 60 and 81, at their
+#: corners: ``tests/test_material_any_body.py``).
+MAX_AMPLIFICATION = 100.0
+#: Fewest complete groups whose median moment is the reference of an irregular body.
+MIN_INTERIOR = 10
 #: Fewest particles across the thinnest side for which the calibration is defined.
 MIN_ACROSS = 3
 #: A direction of Q_k is tangential when the group kept at least this fraction of J there.
@@ -158,14 +198,45 @@ def group_geometry(offsets, members, rest, masses) -> GroupGeometry:
     x = np.asarray(rest, float)
     m = np.asarray(masses, float)
     gc = len(off) - 1
+    gid = np.repeat(np.arange(gc), np.diff(off))
+    mm = m[mem]
+    msum = np.bincount(gid, mm, minlength=gc)
+    c = np.stack([np.bincount(gid, mm * x[mem, d], minlength=gc) for d in range(3)], 1)
+    c /= msum[:, None]
+    q = x[mem] - c[gid]
     Q = np.zeros((gc, 3, 3))
-    for k in range(gc):
-        idx = mem[off[k] : off[k + 1]]
-        mm = m[idx]
-        c = mm @ x[idx] / mm.sum()
-        q = x[idx] - c
-        Q[k] = (mm[:, None] * q).T @ q
+    np.add.at(Q, gid, mm[:, None, None] * q[:, :, None] * q[:, None, :])
     return GroupGeometry(off, mem, np.arange(gc), Q, m, x)
+
+
+def surface_depth(mesh, points, spacing: float) -> np.ndarray:
+    """(P,) distance (m) from each point inside ``mesh`` to its surface, to about
+    spacing / 100: the nearest of surface samples spaced h / 8 apart (an error δ²/(2d) at depth
+    d for a sample spacing δ), refined to the nearest face's plane."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, float).reshape(-1, 3)
+    tri = np.asarray(mesh.triangles, float)
+    area = np.asarray(mesh.area_faces, float)
+    h = float(spacing) / 8.0
+    # per face, barycentric samples on a grid of about (edge / h)² points
+    n_f = np.maximum(1, np.ceil(np.sqrt(2.0 * area) / h)).astype(np.int64)
+    samples, owner = [], []
+    for n in np.unique(n_f):
+        f = np.nonzero(n_f == n)[0]
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u, v = i[keep] / n, j[keep] / n
+        w = np.stack([1 - u - v, u, v], 1)  # (S, 3)
+        samples.append(np.einsum("sk,fkd->fsd", w, tri[f]).reshape(-1, 3))
+        owner.append(np.repeat(f, len(w)))
+    S = np.concatenate(samples)
+    own = np.concatenate(owner)
+    d, j = cKDTree(S).query(pts)
+    # the nearest sample's face: the distance to its plane where that is closer (flat faces)
+    nrm = np.asarray(mesh.face_normals, float)[own[j]]
+    plane = np.abs(np.einsum("ij,ij->i", pts - S[j], nrm))
+    return np.minimum(d, np.maximum(plane, d - h))
 
 
 def centroid_fit_weights(q: np.ndarray, m: np.ndarray) -> np.ndarray | None:
@@ -213,6 +284,73 @@ def centre_fit_weights(p: np.ndarray, m: np.ndarray) -> np.ndarray | None:
     return coef[1:4].T / s
 
 
+@dataclass
+class BodyReference:
+    """What the formulation needs from a body besides its groups (:func:`body_reference`)."""
+
+    J: np.ndarray  # (G,) moment of each group when complete (kg m²)
+    V: np.ndarray  # (G,) volume each group stands for: its centre particle's m / ρ (m³)
+    complete: np.ndarray | None  # (G,) bool, groups that need no completion; None: from Q
+    J_surface: float  # the moment surface groups are completed to (kg m²)
+    across: float | None  # particles through the thinnest part (diameter of inscribed ball)
+    regular: bool  # a cubic lattice (J the stencil's interior moment)
+    interior_groups: int = 0
+
+
+def body_reference(
+    geom: GroupGeometry,
+    density: float,
+    spacing: float,
+    group_radius: float,
+    *,
+    regular: bool,
+    depth: np.ndarray | None = None,
+    across: float | None = None,
+) -> BodyReference:
+    """Per-group reference moment and volume of one body (module docstring, "Any body").
+
+    ``regular``: a cubic lattice of ``spacing`` (J = :func:`interior_moment` with m = ρh³,
+    completion decided by Q_k < J I as for a box); else irregular: ``depth`` (N,) the distance
+    of each particle to the surface (None: a group is complete when its centroid lies within
+    a tenth of the radius of its centre particle)."""
+    h, r = float(spacing), float(group_radius)
+    V = geom.masses[geom.centre] / density
+    G = len(geom.centre)
+    if regular:
+        J = interior_moment(r, h, density * h**3)
+        return BodyReference(np.full(G, J), V, None, J, across, True)
+    trQ = np.trace(geom.Q, axis1=1, axis2=2) / 3.0
+    if depth is not None:
+        complete = np.asarray(depth, float)[geom.centre] >= r
+    else:
+        off = geom.offsets
+        gid = np.repeat(np.arange(G), np.diff(off))
+        mm = geom.masses[geom.members]
+        c = np.stack(
+            [np.bincount(gid, mm * geom.rest[geom.members, d], minlength=G) for d in range(3)], 1
+        ) / np.bincount(gid, mm, minlength=G)[:, None]
+        complete = np.linalg.norm(c - geom.rest[geom.centre], axis=1) <= 0.1 * r
+    n_in = int(complete.sum())
+    if n_in >= MIN_INTERIOR:
+        Js = float(np.median(trQ[complete]))
+    else:  # the continuum ball of radius r: ∫ ρ x² dV = ρ 4π r⁵ / 15
+        Js = density * 4.0 * math.pi * r**5 / 15.0
+        complete = np.zeros(G, bool)
+    J = np.where(complete, trQ, Js)
+    return BodyReference(J, V, complete, Js, across, False, n_in)
+
+
+def group_stiffness(mu: float, ref: BodyReference) -> np.ndarray:
+    """(G,) k_k = 2 μ V_k / J_k (1/s²): each group stores μ V_k |ε|² under a uniform strain."""
+    return 2.0 * mu * ref.V / ref.J
+
+
+def amplification(b: np.ndarray, J: float, m: float) -> float:
+    """Σ_j |b_j|² J / m: how much a fit F = Σ x_j b_jᵀ amplifies the members' noise (3 for the
+    centroid fit of a complete lattice group)."""
+    return float(np.sum(b * b) * J / m)
+
+
 def _psd(M: np.ndarray) -> np.ndarray:
     M = 0.5 * (M + M.T)
     ev, V = np.linalg.eigh(M)
@@ -231,18 +369,22 @@ def resolve_surface(surface: str, group_radius: float, spacing: float) -> str:
 def affine_terms(
     geom: GroupGeometry,
     k: np.ndarray,
-    J: float,
+    J,
     lam: float,
     density: float,
     surface: str = "full",
+    complete: np.ndarray | None = None,
 ) -> dict:
     """Affine terms of one body, its own group indices (:meth:`opsim.World.set_material_terms`
     puts them in place).
 
-    ``k`` (G,) spring stiffness per group (1/s²), ``J`` the interior moment (kg m²), ``lam``
-    the volume stiffness λ (Pa), ``surface`` "none", "tangential" or "full". Returns a dict
-    with ``groups``, ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
+    ``k`` (G,) spring stiffness per group (1/s²), ``J`` the moment surface groups are
+    completed to (kg m²; a scalar, or (G,)), ``lam`` the volume stiffness λ (Pa), ``surface``
+    "none", "tangential" or "full", ``complete`` (G,) bool the groups that need no completion
+    (None: those with Q_k ≥ J I, a lattice's interior). Returns a dict with ``groups``,
+    ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
     """
+    Jg = np.broadcast_to(np.asarray(J, float), (len(geom.centre),))
     if surface not in ("none", "tangential", "full", "frame"):
         raise ValueError(
             f"surface: expected 'none', 'tangential', 'full' or 'frame', got {surface!r}"
@@ -252,16 +394,28 @@ def affine_terms(
     flat = 0
     completed = 0
     m_all, x_all = geom.masses, geom.rest
+    ill = 0
+    m_c = float(np.median(m_all))
+    if complete is None:
+        need = np.linalg.eigvalsh(geom.Q)[:, 0] < Jg * (1 - 1e-9)
+    else:
+        need = ~np.asarray(complete, bool)
     for g in range(len(geom.centre)):
         idx = geom.members[geom.offsets[g] : geom.offsets[g + 1]]
         mm = m_all[idx]
         xc = x_all[geom.centre[g]]
-        need_surface = surface != "none" and np.linalg.eigvalsh(geom.Q[g])[0] < J * (1 - 1e-9)
+        J = float(Jg[g])
+        need_surface = surface != "none" and bool(need[g])
         if not need_surface and lam == 0.0:
             continue
         c = mm @ x_all[idx] / mm.sum()
         bc = centroid_fit_weights(x_all[idx] - c, mm)
         bt = centre_fit_weights(x_all[idx] - xc, mm)
+        if bc is not None and amplification(bc, J, m_c) > MAX_AMPLIFICATION:
+            bc = None
+        if bc is not None and (bt is None or amplification(bt, J, m_c) > MAX_AMPLIFICATION):
+            bt = bc  # an ill-conditioned centre fit: the centroid's linear fit instead
+            ill += 1
         if bc is None or bt is None:
             flat += 1
             continue
@@ -290,5 +444,6 @@ def affine_terms(
         "metrics": np.asarray(metrics, float).reshape(-1, 3, 3),
         "b": np.concatenate(bs) if bs else np.zeros((0, 3)),
         "flat_groups": flat,
+        "linear_fit_groups": ill,
         "completed_groups": completed,
     }

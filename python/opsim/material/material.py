@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -48,6 +49,9 @@ __all__ = [
 _DATA = Path(__file__).with_name("corrections.json")
 #: Group radius (in spacings) of bodies built by :meth:`Material.body_box`: 19-member groups.
 DEFAULT_RADIUS = 1.5
+#: What the ellipsoid terms do to a calibrated body, measured (``docs/calibration.md``, "Any
+#: body"), for the warning of :meth:`Material.attach`.
+ORIENTED_EFFECT = "they cut a calibrated lattice cylinder's static sag by 3.4 %"
 
 
 def _load_corrections() -> dict:
@@ -212,11 +216,19 @@ class Material:
 
     # --- parameters ---------------------------------------------------------------------
     def physical_parameters(
-        self, spacing: float, group_radius: float | None = None, across: float | None = None
+        self,
+        spacing: float,
+        group_radius: float | None = None,
+        across: float | None = None,
+        *,
+        regular: bool = True,
     ) -> PhysicalParameters:
-        """Parameters of a cubic-lattice body of ``spacing`` (m), groups of ``group_radius``
-        (default :data:`DEFAULT_RADIUS` × spacing) and ``across`` particles through its
-        thinnest part (for the correction factors; None: none applied)."""
+        """Parameters of a body of ``spacing`` (m), groups of ``group_radius`` (default
+        :data:`DEFAULT_RADIUS` × spacing) and ``across`` particles through its thinnest part
+        (for the correction factors; None: none applied). ``regular``: a cubic lattice, which
+        the identified factors are for; an irregular (blue-noise) body gets none (c = 1, the
+        homogenised prediction). ValueError for a ν beyond the identified ones (no
+        extrapolation of the factors)."""
         h = float(spacing)
         if not (math.isfinite(h) and h > 0):
             raise ValueError(f"spacing: must be a positive length in m, got {spacing!r}")
@@ -238,7 +250,17 @@ class Material:
         lam, mu = self.lame
         if self.corrections is not None:
             c_mu, c_lam = self.corrections
+        elif not regular:
+            c_mu, c_lam = 1.0, 1.0
         else:
+            rows = CORRECTIONS.get(f"{members}/{surface}") or []
+            top = _top_nu(rows)
+            if top is not None and self.nu > top + 1e-12:
+                raise ValueError(
+                    f"nu: {self.nu:g} is beyond the Poisson ratios the {members}-member "
+                    f"'{surface}' correction factors were identified for (up to {top:g}); "
+                    "pass corrections=(c_mu, c_lam) to use chosen factors instead"
+                )
             c_mu, c_lam = correction_for(members, surface, across, self.nu)
         k = c_mu * fm.spring_stiffness(mu, h, r, self.density)
         J = fm.interior_moment(r, h, self.density * h**3)
@@ -285,13 +307,58 @@ class Material:
         )
         return self.attach(body, group_radius=group_radius)
 
+    def body_mesh(
+        self,
+        mesh,
+        *,
+        spacing: float,
+        sampling: str = "lattice",
+        group_radius: float | None = None,
+        **options,
+    ):
+        """:meth:`opsim.Body.from_mesh` with this material's density, point particles
+        (``oriented=False``), groups of radius 1.5 × spacing unless ``group_radius`` is given
+        (19 members on a lattice, as :meth:`body_box`), and the material attached.
+        ``sampling``: "lattice" (masses from the cells' volume inside the mesh) or
+        "blue-noise"; other options as :func:`opsim.geometry.body_from_mesh`."""
+        from ..body import Body
+
+        self._check_density()
+        options.setdefault("oriented", False)
+        h = float(spacing)
+        if group_radius is None:
+            group_radius = DEFAULT_RADIUS * h
+        body = Body.from_mesh(
+            mesh,
+            spacing=h,
+            density=self.density,
+            group_radius=group_radius,
+            sampling=sampling,
+            **options,
+        )
+        return self.attach(body, group_radius=group_radius)
+
     def attach(self, body, group_radius: float | None = None):
         """Attach this material to ``body`` (returns it; ``group_radius``, when given, is the
-        radius its implicit groups were built with); the world sets its terms on add."""
+        radius its implicit groups were built with); the world sets its terms on add.
+
+        The material calibrates the physical energy's point-mass springs. On an oriented
+        body (``oriented=True``) the engine adds each particle's ellipsoid term, which the
+        calibration does not include: a :class:`UserWarning` says so (build the body with
+        ``oriented=False``, as :meth:`body_box` and :meth:`body_mesh` do, to match E and ν)."""
         body.material = self
         if group_radius is not None:
             body.group_radius = float(group_radius)
         body.validate()
+        if body.oriented:
+            warnings.warn(
+                "attach: the body has oriented particles; the material calibrates the "
+                "point-mass springs only, and the physical integrator's ellipsoid terms "
+                f"({ORIENTED_EFFECT}) are not part of E and nu. Build it with "
+                "oriented=False to match the material",
+                UserWarning,
+                stacklevel=2,
+            )
         return body
 
     def terms(self, world, body) -> MaterialTerms:
@@ -320,7 +387,12 @@ class Material:
         if b.groups is not None:
             raise ValueError("groups: a material needs implicit groups (edges), not explicit ones")
         self._check_density()
-        across = fm.lattice_across(b.positions, h)
+        regular = getattr(b.sampling, "method", "lattice") == "lattice"
+        depth = _depth(b, h)
+        if depth is not None:
+            across = _mesh_across(b, depth, h)
+        else:
+            across = fm.lattice_across(b.positions, h)
         physical = world.integrator == "physical"
         source = None  # (world, handle) whose engine holds the body's groups
         if physical or b.group_radius is None:
@@ -341,20 +413,33 @@ class Material:
             )
             info = {"integrator": "position-based", "alpha": alpha, **info}
             return MaterialTerms("position-based", alpha=alpha, info=info)
-        p = self.physical_parameters(h, radius, across)
-        k = np.full(len(geom.centre), p.k)
-        affine = fm.affine_terms(geom, k, p.J, p.lam, self.density, p.surface)
+        p = self.physical_parameters(h, radius, across, regular=regular)
+        ref = fm.body_reference(
+            geom, self.density, h, radius, regular=regular, depth=depth, across=across
+        )
+        k = p.c_mu * fm.group_stiffness(self.mu, ref)
+        # whole cells of a lattice take p.k itself, bit for bit (a box is unchanged)
+        k = np.where(np.abs(ref.V / h**3 - 1.0) <= 1e-9, p.k, k) if regular else k
+        affine = fm.affine_terms(
+            geom, k, ref.J, p.lam, self.density, p.surface, complete=ref.complete
+        )
         info = p.to_dict()
         info.update(
             affine_terms=len(affine["groups"]),
             flat_groups=affine["flat_groups"],
+            linear_fit_groups=affine["linear_fit_groups"],
+            sampling="lattice" if regular else "irregular",
+            J_surface=ref.J_surface,
+            interior_groups=ref.interior_groups,
+            k_range=(float(k.min()), float(k.max())),
             integrator="physical",
         )
+        stiff = p.k if np.all(k == p.k) else k
         # The volume and surface terms slow the plain local-global iteration (20 rounds
         # per step reach 96 % of the converged frequency at ν = 0, 88 % at ν = 0.25);
         # Anderson mixing converges them in 20 (docs/calibration.md §4).
         out = MaterialTerms(
-            "physical", stiffness=p.k, affine=affine, acceleration="anderson", info=info
+            "physical", stiffness=stiff, affine=affine, acceleration="anderson", info=info
         )
         if handle is None:  # the engine's own checks, on the scratch world: nothing is lost
             source[0].set_material_terms(source[1], out)
@@ -385,6 +470,41 @@ def _geometry(world, handle) -> fm.GroupGeometry:
     members = np.asarray(mem[sub[0] : sub[-1]], np.int64) - handle.start
     sl = handle.slice
     return fm.group_geometry(sub - sub[0], members, world.rest_positions[sl], world.masses[sl])
+
+
+def _top_nu(rows) -> float | None:
+    """The largest ν identified at every resolution (beyond it some resolution would
+    extrapolate)."""
+    by: dict = {}
+    for r in rows:
+        by.setdefault(float(r["across"]), []).append(float(r["nu"]))
+    return min(max(v) for v in by.values()) if by else None
+
+
+def _depth(body, h: float):
+    """(N,) depth of each particle below the body's mesh, or None without a mesh or when the
+    mesh does not hold the particles (a body moved without its mesh)."""
+    mesh = getattr(body, "mesh", None)
+    if mesh is None:
+        return None
+    from ..geometry.sampling import contains
+
+    if contains(mesh, body.positions).mean() < 0.99:
+        return None
+    return fm.surface_depth(mesh, body.positions, h)
+
+
+def _mesh_across(body, depth, h: float) -> float:
+    """Particles across the thinnest part of a mesh body: the diameter of the largest ball
+    inside, 2 max depth / h, over the particles and the midpoints of their edges (so that an
+    even number of rows, whose middle lies between particles, counts whole)."""
+    d = float(depth.max())
+    if body.edges is not None and len(body.edges):
+        e = body.edges
+        mid = 0.5 * (body.positions[e[:, 0]] + body.positions[e[:, 1]])
+        cand = np.argsort(-0.5 * (depth[e[:, 0]] + depth[e[:, 1]]))[:256]
+        d = max(d, float(fm.surface_depth(body.mesh, mid[cand], h).max()))
+    return 2.0 * d / h
 
 
 def _radius_from_stencil(members: int, h: float) -> float:

@@ -1,0 +1,172 @@
+"""opsim.Material on bodies sampled from meshes (lattice with cut cells, blue noise): static
+sag of a round cantilever against Timoshenko beam theory (an analytic reference), convergence
+of the static solve, the conditioning bound that keeps a box's terms unchanged, the ν range
+and the warning for oriented particles."""
+
+import math
+import time
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+import opsim
+from opsim.geometry import primitives
+from opsim.material import formulation as fm
+from opsim.material import material as mm
+
+R, L, E, RHO = 0.05, 0.5, 1e5, 1000.0
+
+
+def _cylinder():
+    m = trimesh.creation.cylinder(radius=R, height=L, sections=64)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([L / 2, 0, 0])
+    return m
+
+
+def _timoshenko_tip(nu, g, h):
+    """Tip deflection of a round cantilever under its weight (clamp at the pinned layer's
+    centre x = h/2, deflection read at x = L − h/2): Euler–Bernoulli plus the shear term
+    with Cowper's κ = 6(1 + ν)/(7 + 6ν) for a circle."""
+    A, II = math.pi * R**2, math.pi * R**4 / 4
+    q = RHO * g * A
+    ell, x = L - h / 2, L - h
+    eb = q * x * x * (6 * ell**2 - 4 * ell * x + x * x) / (24 * E * II)
+    kappa = 6 * (1 + nu) / (7 + 6 * nu)
+    return eb + q * (ell * x - x * x / 2) / (kappa * E / (2 * (1 + nu)) * A)
+
+
+def _sag(sampling, nu, *, g, radius=1.5, iterations=3000):
+    h = R / 3
+    mat = opsim.Material(E=E, nu=nu, density=RHO)
+    body = mat.body_mesh(_cylinder(), spacing=h, sampling=sampling, group_radius=radius * h)
+    body.pin(lambda p: p[:, 0] < 0.75 * h)
+    w = opsim.World(integrator="physical", dt=1 / 60, gravity=(0.0, 0.0, -g))
+    w.add_body(body)
+    res = w.solve_static(tol=1e-6, max_iterations=iterations)
+    x0 = body.positions
+    tip = x0[:, 0] > x0[:, 0].max() - 0.75 * h
+    sag = -np.average(w.positions[tip, 2] - x0[tip, 2], weights=body.masses[tip])
+    return res, sag, h
+
+
+@pytest.mark.parametrize("sampling", ["lattice", "blue-noise"])
+def test_round_cantilever_sags_as_timoshenko(sampling):
+    """Small load (g / 100: tip sag 2 % of the length). Before cut cells the 6-across lattice
+    cylinder sagged 12 % less than the beam (its cells had too much area); now within 6 %."""
+    res, sag, h = _sag(sampling, 0.0, g=0.0981, radius=1.5 if sampling == "lattice" else 2.0)
+    assert res.converged
+    ref = _timoshenko_tip(0.0, 0.0981, h)
+    assert sag / ref - 1 == pytest.approx(0.0, abs=0.06), sag / ref
+
+
+@pytest.mark.parametrize("nu", [0.3, 0.45])
+def test_static_solve_converges_on_a_blue_noise_cylinder(nu):
+    """Before the conditioning bound on the fits the blue-noise cylinder at ν = 0.3 stalled at
+    residual 0.27 after 3,000 iterations (fits amplifying the members' motion by up to 1e5)."""
+    res, sag, h = _sag("blue-noise", nu, g=0.981, iterations=3000)
+    assert res.converged, res
+    assert sag / _timoshenko_tip(nu, 0.981, h) == pytest.approx(1.0, abs=0.25)
+
+
+def test_lattice_stencils_stay_below_the_conditioning_bound():
+    """The bound only touches irregular groups: on boxes every fit of 7, 19 and 27 members,
+    corners included, amplifies by at most 81 (so a box's terms are today's)."""
+    worst = 0.0
+    for r in (1.0, 1.5, 1.75):
+        b = opsim.Body.box(
+            counts=(5, 4, 3), spacing=0.01, group_radius=r * 0.01 * (1 + 1e-6), oriented=False
+        )
+        w, hd = mm._scratch(b)
+        g = mm._geometry(w, hd)
+        J = fm.interior_moment(r * 0.01 * (1 + 1e-6), 0.01, 1000 * 1e-6)
+        for k in range(len(g.centre)):
+            idx = g.members[g.offsets[k] : g.offsets[k + 1]]
+            x, m = g.rest[idx], g.masses[idx]
+            for bb in (
+                fm.centroid_fit_weights(x - m @ x / m.sum(), m),
+                fm.centre_fit_weights(x - g.rest[k], m),
+            ):
+                if bb is not None:
+                    worst = max(worst, fm.amplification(bb, J, 1000 * 1e-6))
+    assert 60 < worst < fm.MAX_AMPLIFICATION
+
+
+def test_blue_noise_groups_store_the_continuum_energy_of_a_uniform_strain():
+    """Homogenisation per group: under a uniform small strain ε the springs of the complete
+    (deep) groups store Σ (k_g/2) tr(ε Q_g ε) = μ Σ V_g |ε|² (continuum: μ|ε|² per volume)."""
+    h = 0.02
+    mat = opsim.Material(E=E, nu=0.0, density=RHO)
+    body = mat.body_mesh(primitives.sphere(0.12), spacing=h, sampling="blue-noise")
+    w, hd = mm._scratch(body)
+    g = mm._geometry(w, hd)
+    depth = fm.surface_depth(body.mesh, body.positions, h)
+    ref = fm.body_reference(g, RHO, h, 1.5 * h, regular=False, depth=depth)
+    assert ref.interior_groups >= fm.MIN_INTERIOR
+    k = fm.group_stiffness(mat.mu, ref)
+    eps = np.array([[1.0, 0.3, 0.0], [0.3, -0.5, 0.2], [0.0, 0.2, 0.4]]) * 1e-3
+    c = ref.complete
+    springs = 0.5 * np.einsum("g,ij,gjk,ki->", k[c], eps, g.Q[c], eps)
+    assert springs == pytest.approx(mat.mu * ref.V[c].sum() * np.sum(eps * eps), rel=0.1)
+
+
+def test_surface_depth_and_across_from_the_mesh():
+    """Depth below a sphere's surface is R − |x| (analytic); a cylinder 6 spacings wide is 6
+    across."""
+    mesh = primitives.sphere(0.3, subdivisions=4)
+    rng = np.random.default_rng(2)
+    p = rng.normal(size=(400, 3))
+    p *= (0.28 * rng.random(400) ** (1 / 3) / np.linalg.norm(p, axis=1))[:, None]
+    d = fm.surface_depth(mesh, p, 0.03)
+    # the mesh is inscribed in the sphere: its faces lie up to 0.3 (1 - cos) inside
+    assert np.allclose(d, 0.3 - np.linalg.norm(p, axis=1), atol=2e-3)
+    h = R / 3
+    mat = opsim.Material(E=E, nu=0.25, density=RHO)
+    for sampling in ("lattice", "blue-noise"):
+        body = mat.body_mesh(_cylinder(), spacing=h, sampling=sampling)
+        w = opsim.World(integrator="physical")
+        t = mat.terms(w, body)
+        assert t.info["across"] == pytest.approx(2 * R / h, rel=0.08)
+
+
+def test_nu_beyond_the_identified_factors_is_refused():
+    rows = mm.CORRECTIONS["7/none"]
+    top = min(max(r["nu"] for r in rows if r["across"] == a) for a in {r["across"] for r in rows})
+    mat = opsim.Material(E=E, nu=min(top + 0.02, 0.49), density=RHO)
+    with pytest.raises(ValueError, match=r"nu: .* identified for \(up to"):
+        mat.physical_parameters(0.01, 1.0 * 0.01, across=4)
+    w = opsim.World(integrator="physical")
+    body = opsim.Body.box(counts=(6, 4, 4), spacing=0.01, group_radius=0.01 * 1.000001)
+    body.oriented = False
+    mat.attach(body)
+    n0 = w.num_particles
+    with pytest.raises(ValueError, match="nu: "):
+        w.add_body(body)
+    assert w.num_particles == n0
+    # chosen factors are the user's to give
+    chosen = opsim.Material(E=E, nu=top + 0.02, density=RHO, corrections=(1.0, 1.0))
+    assert chosen.physical_parameters(0.01, 0.01, across=4).c_lam == 1.0
+
+
+def test_attach_warns_that_oriented_particles_are_not_calibrated():
+    mat = opsim.Material(E=E, nu=0.2, density=RHO)
+    body = opsim.Body.from_mesh(primitives.sphere(0.1), spacing=0.04)
+    with pytest.warns(UserWarning, match="oriented particles"):
+        mat.attach(body)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mat.body_mesh(primitives.sphere(0.1), spacing=0.04)
+
+
+def test_terms_of_a_10k_particle_mesh_body_take_seconds():
+    mesh = primitives.sphere(0.5, subdivisions=3)
+    h = (mesh.volume / 10_000) ** (1 / 3)
+    mat = opsim.Material(E=E, nu=0.3, density=RHO)
+    body = mat.body_mesh(mesh, spacing=h)
+    assert body.n > 9_000
+    w = opsim.World(integrator="physical")
+    t0 = time.perf_counter()
+    w.add_body(body)
+    assert time.perf_counter() - t0 < 60.0
