@@ -51,8 +51,8 @@ def test_sphere_lattice_matches_volume_and_mass_within_the_lattice_error(h):
     shell = mesh.area * h * np.sqrt(3)
     assert abs(body.n * h**3 - V) < shell
     assert abs(body.n * h**3 - V) < 0.12 * mesh.area * h
-    assert body.mass == pytest.approx(rho * body.n * h**3)
-    assert abs(body.mass - rho * V) < rho * 0.12 * mesh.area * h
+    # masses from the cells' volume inside the mesh (cut cells): ρV to the quadrature error
+    assert body.mass == pytest.approx(rho * V, rel=0.01)
 
 
 def test_lattice_error_shrinks_with_the_spacing():
@@ -105,7 +105,7 @@ def test_voxels_describe_the_particles_and_mesh_for_fem():
     v = s.voxels
     assert isinstance(v, Voxels) and v.occupancy.dtype == bool
     assert v.count == s.n and v.volume == pytest.approx(s.n * 0.04**3)
-    assert np.allclose(v.centers(), s.positions)
+    assert np.allclose(v.centers(), s.cells)  # cut cells' particles sit at their centroids
     dom = pytest.importorskip("opsim.fem.mesh").VoxelDomain(v.occupancy, v.spacing, tuple(v.origin))
     assert dom is not None
     dom2 = v.to_domain()

@@ -326,9 +326,13 @@ def body_reference(
         off = geom.offsets
         gid = np.repeat(np.arange(G), np.diff(off))
         mm = geom.masses[geom.members]
-        c = np.stack(
-            [np.bincount(gid, mm * geom.rest[geom.members, d], minlength=G) for d in range(3)], 1
-        ) / np.bincount(gid, mm, minlength=G)[:, None]
+        c = (
+            np.stack(
+                [np.bincount(gid, mm * geom.rest[geom.members, d], minlength=G) for d in range(3)],
+                1,
+            )
+            / np.bincount(gid, mm, minlength=G)[:, None]
+        )
         complete = np.linalg.norm(c - geom.rest[geom.centre], axis=1) <= 0.1 * r
     n_in = int(complete.sum())
     if n_in >= MIN_INTERIOR:
