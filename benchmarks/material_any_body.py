@@ -4,7 +4,8 @@ sampled as a lattice (h = r/3, 19-member groups) with and without cut cells and 
 noise (groups of 2 h), against Timoshenko beam theory (Cowper's κ for a circle).
 
 Usage: PYTHONPATH=python .venv/bin/python benchmarks/material_any_body.py
-Prints the table of docs/calibration.md, "Any body".
+Prints the table of docs/calibration.md, "Any body" ("add" includes computing the terms twice:
+once for the table's counts, once in add_body).
 """
 
 import math
@@ -36,14 +37,15 @@ def timoshenko(nu, h):
     return eb, eb + q * (ell * x - x * x / 2) / (kappa * E / (2 * (1 + nu)) * A)
 
 
-def run(sampling, nu, radius, cut=True):
+def run(sampling, nu, radius, cut=True, corrections=None):
     h = R / 3
-    mat = opsim.Material(E=E, nu=nu, density=RHO)
+    mat = opsim.Material(E=E, nu=nu, density=RHO, corrections=corrections)
     kw = {"cut": cut} if sampling == "lattice" else {}
     body = mat.body_mesh(cylinder(), spacing=h, sampling=sampling, group_radius=radius * h, **kw)
     body.pin(lambda p: p[:, 0] < 0.75 * h)
     w = opsim.World(integrator="physical", dt=1 / 60, gravity=(0.0, 0.0, -G))
     t0 = time.perf_counter()
+    info = mat.terms(w, body).info
     w.add_body(body)
     t_add = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -52,31 +54,32 @@ def run(sampling, nu, radius, cut=True):
     x0 = body.positions
     tip = x0[:, 0] > x0[:, 0].max() - 0.75 * h
     sag = -np.average(w.positions[tip, 2] - x0[tip, 2], weights=body.masses[tip])
-    return body, res, sag, h, t_add, t_solve
+    return body, res, sag, h, t_add, t_solve, info
 
 
 def main():
     warnings.simplefilter("ignore", UserWarning)
     print(
         "| sampling | ν | particles | mass / ρV | sag (mm) | vs Timoshenko | vs Euler–Bernoulli "
-        "| iterations | add (s) | solve (s) |"
+        "| iterations | linear-fit / no-term groups | add (s) | solve (s) |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     V = math.pi * R**2 * L
-    for label, sampling, radius, cut in (
-        ("lattice, cut cells, 1.5 h", "lattice", 1.5, True),
-        ("lattice, whole cells (before), 1.5 h", "lattice", 1.5, False),
-        ("blue noise, 2 h", "blue-noise", 2.0, True),
-        ("blue noise, 1.5 h", "blue-noise", 1.5, True),
+    for label, sampling, radius, cut, corr in (
+        ("lattice, cut cells, 1.5 h", "lattice", 1.5, True, None),
+        ("lattice, cut cells, 1.5 h, c = 1", "lattice", 1.5, True, (1.0, 1.0)),
+        ("lattice, whole cells (before), 1.5 h", "lattice", 1.5, False, None),
+        ("blue noise, 2 h", "blue-noise", 2.0, True, None),
+        ("blue noise, 1.5 h", "blue-noise", 1.5, True, None),
     ):
         for nu in (0.2, 0.45):
-            body, res, sag, h, ta, ts = run(sampling, nu, radius, cut)
+            body, res, sag, h, ta, ts, info = run(sampling, nu, radius, cut, corr)
             eb, tim = timoshenko(nu, h)
             print(
                 f"| {label} | {nu:.2f} | {body.n} | {body.mass / (RHO * V):.3f} | "
                 f"{sag * 1e3:.3f} | {sag / tim - 1:+.1%} | {sag / eb - 1:+.1%} | "
                 f"{res.iterations}{'' if res.converged else ' (not converged)'} | "
-                f"{ta:.2f} | {ts:.1f} |",
+                f"{info['linear_fit_groups']} / {info['flat_groups']} | {ta:.2f} | {ts:.1f} |",
                 flush=True,
             )
     print(

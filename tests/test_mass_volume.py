@@ -89,3 +89,18 @@ def test_lattice_groups_keep_their_stencils_when_cut_cells_move():
 def test_bad_subcells_is_refused():
     with pytest.raises(ValueError, match="subcells"):
         lattice(primitives.sphere(0.3), 0.1, subcells=0)
+
+
+def test_particle_radii_follow_the_volume_they_stand_for():
+    """A whole cell's particle is a sphere of radius h/2; a cut cell's is smaller, in
+    proportion to the cube root of its share, and the fitted ellipsoids stay within [r/2, r]."""
+    mesh = primitives.sphere(0.3, subdivisions=4)
+    h = 0.06
+    plain = opsim.Body.from_mesh(mesh, spacing=h, oriented=True, fit_ellipsoids=False)
+    share = plain.masses / (1000.0 * h**3)
+    whole = share == 1.0
+    assert np.all(plain.radii[whole] == h / 2)
+    assert np.allclose(plain.radii[~whole] ** 3, (h / 2) ** 3 * share[~whole, None])
+    fitted = opsim.Body.from_mesh(mesh, spacing=h, oriented=True)
+    r = plain.radii[:, :1]
+    assert np.all(fitted.radii >= 0.5 * r - 1e-12) and np.all(fitted.radii <= r + 1e-12)

@@ -57,8 +57,8 @@ def test_round_cantilever_sags_as_timoshenko(sampling):
     """Small load (g / 100: tip sag 2 % of the length). Before cut cells the 6-across lattice
     cylinder sagged 12 % less than the beam (its cells had 13 % too much area); with them it
     sags 5 % (ν = 0) to 8 % (ν = 0.2) more — too soft, a known miss (docs/calibration.md,
-    "Any body"). Blue noise with 2 h groups: within 3 %."""
-    res, sag, h = _sag(sampling, 0.0, g=0.0981, radius=1.5 if sampling == "lattice" else 2.0)
+    "Any body"). Blue noise: within 4 % (−3.2 % at ν = 0; +0.8 %, +1.5 % at ν = 0.2, 0.45)."""
+    res, sag, h = _sag(sampling, 0.0, g=0.0981)
     assert res.converged
     err = sag / _timoshenko_tip(0.0, 0.0981, h) - 1
     if sampling == "lattice":
@@ -69,13 +69,14 @@ def test_round_cantilever_sags_as_timoshenko(sampling):
 
 @pytest.mark.parametrize("nu", [0.3, 0.45])
 def test_static_solve_converges_on_a_blue_noise_cylinder(nu):
-    """Before the conditioning bound on the fits the blue-noise cylinder at ν = 0.3 stalled at
-    residual 0.27 after 3,000 iterations (fits amplifying the members' motion by up to 1e5).
-    Small load (g / 100); at ν = 0.45 and g / 10 it still does not converge (a known miss,
-    docs/calibration.md "Any body")."""
-    res, sag, h = _sag("blue-noise", nu, g=0.0981, iterations=3000)
+    """Full gravity (a sag of 80 % of the length). Before the conditioning bound on the fits
+    the blue-noise cylinder at ν = 0.3 stalled at residual 0.27 after 3,000 iterations (fits
+    amplifying the members' motion by up to 1e5); with the lattice's bound of 100 ν = 0.45
+    still stalled (0.93)."""
+    res, sag, h = _sag("blue-noise", nu, g=9.81, iterations=3000)
     assert res.converged, res
-    assert sag / _timoshenko_tip(nu, 0.0981, h) == pytest.approx(1.0, abs=0.25)
+    # large deflection: below the linear beam's (3.1× the length) but of the length's order
+    assert 0.5 * L < sag < L
 
 
 def test_lattice_stencils_stay_below_the_conditioning_bound():

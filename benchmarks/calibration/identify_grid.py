@@ -1,5 +1,5 @@
 """Identification grid: (c_mu, c_lam) for 27-, 19- and 7-member stencils, 3-5 particles across,
-nu in {0, 0.25, 0.4}, on a dask LocalCluster; writes python/opsim/material/corrections.json.
+nu in {0, 0.25, 0.4, 0.45}, on a dask LocalCluster; writes python/opsim/material/corrections.json.
 
 Usage: .venv/bin/python benchmarks/calibration/identify_grid.py [--workers N] [--out DIR]
 """
@@ -40,7 +40,7 @@ def main():
         }
         for r in a.radii
         for across in (4, 3, 5)
-        for nu in (0.0, 0.25, 0.4)
+        for nu in (0.0, 0.25, 0.4, 0.45)
     ]
     res = run_sweep(
         study.identify_case,

@@ -79,7 +79,8 @@ def body_from_mesh(
         members on a lattice); with ``neighbors="knn"``, each particle links its ``k``
         nearest (default 26) instead.
     oriented, fit_ellipsoids : Oriented Particles, with ellipsoids fitted to the surface
-        (radii in [h/4, h/2]); without the fit every particle is a sphere of radius h/2.
+        (radii in [r/2, r], r = (h/2)(V_i/h³)^{1/3} from the particle's volume V_i: h/2 for
+        a whole cell); without the fit every particle is a sphere of radius r.
     sampling : "lattice" (cubic, with a voxel occupancy for the FEM reference) or
         "blue-noise" (``seed``).
     origin : corner of the lattice's voxel (0, 0, 0); default: centred on the bounding box.
@@ -110,11 +111,12 @@ def body_from_mesh(
         max_particles=max_particles,
         cut=cut,
     )
-    r = 0.5 * h
+    # nominal radius from the volume each particle stands for (h/2 for a whole cell)
+    r = 0.5 * h * np.cbrt(s.volumes / h**3)
     if oriented and fit_ellipsoids:
         radii, q = _fit_ellipsoids(m, s.positions, r)
     else:
-        radii, q = np.full((s.n, 3), r), None
+        radii, q = np.repeat(r[:, None], 3, axis=1), None
     if neighbors == "radius":
         gr = 1.75 * h if group_radius is None else float(group_radius)
         if not (np.isfinite(gr) and gr > 0):

@@ -1,7 +1,9 @@
 """Per-particle ellipsoids fitted to the nearby surface ([OP11] §3, sampling).
 
-A particle of nominal radius r (half the spacing) far from the surface is a sphere of radius
-r. Near the surface its ellipsoid is flattened so that it follows the surface:
+A particle of nominal radius r far from the surface is a sphere of radius r; a body from a mesh
+gives each particle r = (h/2)(V_i/h³)^{1/3}, half the spacing scaled to the volume V_i it
+stands for (a cut cell's smaller share, blue noise's V/N), so its ellipsoid's size follows its
+mass. Near the surface its ellipsoid is flattened so that it follows the surface:
 
 1. the faces closer than r are found (exact point–triangle distances);
 2. the ellipsoid's axes are the eigenvectors of the weighted normal covariance
@@ -36,15 +38,16 @@ def fit_ellipsoids(mesh, positions, radius: float, *, chunk: int = 4096):
     """Fit ellipsoids to particles at ``positions`` inside ``mesh``.
 
     Returns ``(radii (n, 3), orientations (n, 4) as (x, y, z, w))``. ``radius`` is the nominal
-    radius r; radii lie in [r/2, r].
+    radius r, one for all or (n,) one per particle; radii lie in [r/2, r].
     """
     import trimesh
     from scipy.spatial import cKDTree
 
     pts = np.asarray(positions, float)
     n = len(pts)
-    r = float(radius)
-    radii = np.full((n, 3), r)
+    rad = np.broadcast_to(np.asarray(radius, float), (n,)).copy()
+    r = float(rad.max()) if n else 0.0
+    radii = np.repeat(rad[:, None], 3, axis=1)
     R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     tri = np.asarray(mesh.triangles, float)
     normals = np.asarray(mesh.face_normals, float)
@@ -55,10 +58,10 @@ def fit_ellipsoids(mesh, positions, radius: float, *, chunk: int = 4096):
     # only particles within r of some face matter: their distance to the nearest centroid is
     # below r + reach
     dmin, _ = tree.query(pts, k=1)
-    near = np.nonzero(dmin < r + reach)[0]
+    near = np.nonzero(dmin < rad + reach)[0]
     for s in range(0, len(near), chunk):
         ids = near[s : s + chunk]
-        lists = tree.query_ball_point(pts[ids], r + reach)
+        lists = tree.query_ball_point(pts[ids], rad[ids] + reach)
         cnt = np.array([len(x) for x in lists])
         if cnt.sum() == 0:
             continue
@@ -66,12 +69,13 @@ def fit_ellipsoids(mesh, positions, radius: float, *, chunk: int = 4096):
         fi = np.concatenate([np.asarray(x, int) for x in lists if len(x)])
         cp = trimesh.triangles.closest_point(tri[fi], pts[ids][pi])
         d = np.linalg.norm(cp - pts[ids][pi], axis=1)
-        m = d < r
+        rp = rad[ids][pi]
+        m = d < rp
         if not m.any():
             continue
-        pi, fi, cp, d = pi[m], fi[m], cp[m], d[m]
+        pi, fi, cp, d, rp = pi[m], fi[m], cp[m], d[m], rp[m]
         nf = normals[fi]
-        w = np.minimum(areas[fi], np.pi * r * r) * (1.0 - d / r)
+        w = np.minimum(areas[fi], np.pi * rp * rp) * (1.0 - d / rp)
         M = np.zeros((len(ids), 3, 3))
         np.add.at(M, pi, w[:, None, None] * nf[:, :, None] * nf[:, None, :])
         has = np.bincount(pi, minlength=len(ids)) > 0
@@ -92,8 +96,9 @@ def fit_ellipsoids(mesh, positions, radius: float, *, chunk: int = 4096):
         )
         best = np.full((len(ids), 3), np.inf)
         np.minimum.at(best, pi, along)
-        rad = np.clip(np.where(np.isfinite(best), best, r), 0.5 * r, r)
+        ri = rad[ids][:, None]
+        fit = np.clip(np.where(np.isfinite(best), best, ri), 0.5 * ri, ri)
         sel = ids[has]
-        radii[sel] = rad[has]
+        radii[sel] = fit[has]
         R[sel] = vec[has]
     return radii, _matrix_to_quat(R)

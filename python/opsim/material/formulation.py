@@ -72,7 +72,8 @@ displacements a thousandfold (Σ|b_j|² J/m up to 1e5, where the lattice stencil
 local–global iteration of ``solve_static`` stalls on it (residual 0.27 after 3,000 iterations
 on a blue-noise cylinder at ν = 0.3). A fit above the bound falls back to the centroid's
 linear fit, and a group for which that is also above the bound gets no term (counted as
-``flat_groups``).
+``flat_groups``). Irregular samplings take the tighter :data:`IRREGULAR_AMPLIFICATION`, which
+the near-incompressible case (ν = 0.45) needs.
 
 Volume term
 -----------
@@ -124,6 +125,9 @@ SURFACE_MODES = ("auto", "none", "tangential", "full", "frame")
 #: particle mass; the stencils of 7, 19 and 27 members on boxes reach 12, 60 and 81, at their
 #: corners: ``tests/test_material_any_body.py``).
 MAX_AMPLIFICATION = 100.0
+#: The tighter bound for irregular samplings: at 100 the blue-noise cylinder at ν = 0.45
+#: still stalls under g/10 and full gravity; at 30 it converges (1,400 and 1,300 iterations).
+IRREGULAR_AMPLIFICATION = 30.0
 #: Fewest complete groups whose median moment is the reference of an irregular body.
 MIN_INTERIOR = 10
 #: Fewest particles across the thinnest side for which the calibration is defined.
@@ -355,6 +359,74 @@ def amplification(b: np.ndarray, J: float, m: float) -> float:
     return float(np.sum(b * b) * J / m)
 
 
+def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096):
+    """:func:`centroid_fit_weights` and :func:`centre_fit_weights` of the groups ``sel`` at
+    once (members padded with zero weights; a quadratic column left out is a zero column with
+    a unit diagonal in the normal equations, so its coefficient is 0, as if omitted).
+    Returns (bc, ok_c, bt, ok_t, size): weights (S, M, 3) and validity flags (S,)."""
+    off, mem = geom.offsets, geom.members
+    sizes = np.diff(off)[sel]
+    S = len(sel)
+    Mx = max(int(sizes.max()) if S else 1, 10)
+    bc = np.zeros((S, Mx, 3))
+    bt = np.zeros((S, Mx, 3))
+    ok_c = np.zeros(S, bool)
+    ok_t = np.zeros(S, bool)
+    for a in range(0, S, chunk):
+        g = sel[a : a + chunk]
+        n = sizes[a : a + chunk]
+        G = len(g)
+        slot = np.arange(Mx)[None, :]
+        valid = slot < n[:, None]
+        idx = np.where(valid, off[g][:, None] + np.minimum(slot, n[:, None] - 1), 0)
+        pidx = mem[idx]
+        X = geom.rest[pidx] * valid[..., None]
+        m = geom.masses[pidx] * valid
+        # centroid fit: b_j = m_j Q⁻¹ q_j
+        c = np.einsum("gj,gjd->gd", m, X) / m.sum(1)[:, None]
+        q = (X - c[:, None, :]) * valid[..., None]
+        Q = np.einsum("gj,gjd,gje->gde", m, q, q)
+        ev = np.linalg.eigvalsh(Q)
+        okc = ev[:, 0] > 1e-9 * ev[:, -1]
+        Qs = np.where(okc[:, None, None], Q, np.eye(3))
+        bc[a : a + G] = m[..., None] * np.linalg.solve(Qs[:, None], q[..., None])[..., 0]
+        ok_c[a : a + G] = okc
+        # centre fit: gradient at the centre particle of a quadratic least-squares fit
+        p = (X - geom.rest[geom.centre[g]][:, None, :]) * valid[..., None]
+        sc = np.abs(p).reshape(G, -1).max(1)
+        oks = sc > 0
+        u = p / np.where(oks, sc, 1.0)[:, None, None]
+        w = m / m.max(1)[:, None]
+        sw = np.sqrt(w)[..., None]
+        one = valid.astype(float)
+        cols = [one, u[..., 0], u[..., 1], u[..., 2]]
+        cols += [u[..., 0] ** 2, u[..., 1] ** 2, u[..., 2] ** 2]
+        cols += [u[..., 0] * u[..., 1], u[..., 1] * u[..., 2], u[..., 2] * u[..., 0]]
+        phi = np.stack(cols, -1)  # (G, Mx, 10)
+        base = phi[..., :4] * sw
+        sv = np.linalg.svd(base, compute_uv=False)
+        rank = np.sum(sv > 1e-8 * np.linalg.norm(base, axis=(1, 2))[:, None], axis=1)
+        okt = oks & (rank >= 4)
+        inc = np.zeros((G, 10), bool)
+        inc[:, :4] = True
+        for col in range(4, 10):
+            trial = inc.copy()
+            trial[:, col] = True
+            sv = np.linalg.svd(phi * sw * trial[:, None, :], compute_uv=False)
+            na = trial.sum(1)
+            last = np.take_along_axis(sv, (na - 1)[:, None], 1)[:, 0]
+            inc[:, col] = (n >= na) & (last > 1e-8 * sv[:, 0])
+        ph = phi * inc[:, None, :]
+        A = np.einsum("gjc,gj,gjd->gcd", ph, w, ph) + np.eye(10) * (~inc)[:, :, None]
+        A = np.where(okt[:, None, None], A, np.eye(10))
+        coef = np.linalg.solve(A, np.transpose(ph * w[..., None], (0, 2, 1)))
+        bt[a : a + G] = (
+            np.transpose(coef[:, 1:4, :], (0, 2, 1)) / np.where(oks, sc, 1.0)[:, None, None]
+        )
+        ok_t[a : a + G] = okt
+    return bc, ok_c, bt, ok_t, sizes
+
+
 def _psd(M: np.ndarray) -> np.ndarray:
     M = 0.5 * (M + M.T)
     ev, V = np.linalg.eigh(M)
@@ -378,6 +450,7 @@ def affine_terms(
     density: float,
     surface: str = "full",
     complete: np.ndarray | None = None,
+    max_amplification: float = MAX_AMPLIFICATION,
 ) -> dict:
     """Affine terms of one body, its own group indices (:meth:`opsim.World.set_material_terms`
     puts them in place).
@@ -385,7 +458,8 @@ def affine_terms(
     ``k`` (G,) spring stiffness per group (1/s²), ``J`` the moment surface groups are
     completed to (kg m²; a scalar, or (G,)), ``lam`` the volume stiffness λ (Pa), ``surface``
     "none", "tangential" or "full", ``complete`` (G,) bool the groups that need no completion
-    (None: those with Q_k ≥ J I, a lattice's interior). Returns a dict with ``groups``,
+    (None: those with Q_k ≥ J I, a lattice's interior), ``max_amplification`` the bound on
+    a fit's :func:`amplification` (module docstring). Returns a dict with ``groups``,
     ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
     """
     Jg = np.broadcast_to(np.asarray(J, float), (len(geom.centre),))
@@ -404,20 +478,19 @@ def affine_terms(
         need = np.linalg.eigvalsh(geom.Q)[:, 0] < Jg * (1 - 1e-9)
     else:
         need = ~np.asarray(complete, bool)
-    for g in range(len(geom.centre)):
-        idx = geom.members[geom.offsets[g] : geom.offsets[g + 1]]
-        mm = m_all[idx]
-        xc = x_all[geom.centre[g]]
+    todo = np.arange(len(geom.centre))
+    if lam == 0.0:
+        todo = todo[need] if surface != "none" else todo[:0]
+    BC, OKC, BT, OKT, SIZE = _batched_fits(geom, todo)
+    for i, g in enumerate(todo):
+        n = int(SIZE[i])
         J = float(Jg[g])
         need_surface = surface != "none" and bool(need[g])
-        if not need_surface and lam == 0.0:
-            continue
-        c = mm @ x_all[idx] / mm.sum()
-        bc = centroid_fit_weights(x_all[idx] - c, mm)
-        bt = centre_fit_weights(x_all[idx] - xc, mm)
-        if bc is not None and amplification(bc, J, m_c) > MAX_AMPLIFICATION:
+        bc = BC[i, :n] if OKC[i] else None
+        bt = BT[i, :n] if OKT[i] else None
+        if bc is not None and amplification(bc, J, m_c) > max_amplification:
             bc = None
-        if bc is not None and (bt is None or amplification(bt, J, m_c) > MAX_AMPLIFICATION):
+        if bc is not None and (bt is None or amplification(bt, J, m_c) > max_amplification):
             bt = bc  # an ill-conditioned centre fit: the centroid's linear fit instead
             ill += 1
         if bc is None or bt is None:

@@ -12,9 +12,14 @@ gives a body.
 What the material sets on a body (:meth:`Material.terms`; :mod:`.formulation` derives it):
 
 * physical integrator: the spring stiffness k of every group from the shear modulus,
-  k = c_μ · 2 μ / (J n_p), the surface completion of truncated groups, and for ν > 0 the
-  volume term with λ (× c_λ); c_μ, c_λ are the identified correction factors
-  (:data:`CORRECTIONS`, measured against FEM by ``opsim calibrate``; 1 = pure homogenisation);
+  k_g = c_μ · 2 μ V_g / J_g (V_g the volume the group's centre particle stands for, J_g the
+  moment of a complete group; k = c_μ · 2 μ / (J n_p) on a box), the surface completion of
+  truncated groups, and for ν > 0 the volume term with λ (× c_λ); c_μ, c_λ are the identified
+  correction factors (:data:`CORRECTIONS`, measured against FEM by ``opsim calibrate`` on
+  lattice boxes; 1 = pure homogenisation, what blue-noise bodies get);
+* any body: boxes (:meth:`Material.body_box`) and bodies sampled from a mesh
+  (:meth:`Material.body_mesh`, lattice with cut cells or blue noise), whose reference moments
+  and thickness come from the mesh (:mod:`.formulation`, "Any body");
 * position-based (plain OP) integrator: the stiffness α of every particle from the plain-OP map
   E ≈ (n α / (N_g Δt²)) J n_p (:func:`opsim.material.plain_op.alpha_for`), valid where
   α ≤ 1 (ν is 0 in plain OP).
@@ -365,9 +370,11 @@ class Material:
         """What this material sets on ``body`` in ``world``: a :class:`opsim.Body` about to be
         added (:meth:`opsim.World.add_body` calls this before it touches the engine) or the
         :class:`opsim.BodyHandle` of one already there. Nothing is changed; ValueError when
-        the body cannot take the material (no lattice spacing, explicit groups, fewer than
-        :data:`~opsim.material.formulation.MIN_ACROSS` particles across, ν < 0 for the
-        physical integrator, an E plain OP cannot reach at the world's dt and iterations).
+        the body cannot take the material (no spacing, explicit groups, fewer than
+        :data:`~opsim.material.formulation.MIN_ACROSS` particles across — on a mesh body the
+        diameter of the largest ball inside, in spacings —, ν < 0 or ν beyond the identified
+        factors for the physical integrator, an E plain OP cannot reach at the world's dt and
+        iterations).
 
         Physical integrator: k of every group, the surface completion and volume terms
         (checked on a scratch world holding the body alone), and Anderson acceleration for
@@ -421,7 +428,14 @@ class Material:
         # whole cells of a lattice take p.k itself, bit for bit (a box is unchanged)
         k = np.where(np.abs(ref.V / h**3 - 1.0) <= 1e-9, p.k, k) if regular else k
         affine = fm.affine_terms(
-            geom, k, ref.J, p.lam, self.density, p.surface, complete=ref.complete
+            geom,
+            k,
+            ref.J,
+            p.lam,
+            self.density,
+            p.surface,
+            complete=ref.complete,
+            max_amplification=fm.MAX_AMPLIFICATION if regular else fm.IRREGULAR_AMPLIFICATION,
         )
         info = p.to_dict()
         info.update(
