@@ -46,7 +46,6 @@ def fit_ellipsoids(mesh, positions, radius: float, *, chunk: int = 4096):
     pts = np.asarray(positions, float)
     n = len(pts)
     rad = np.broadcast_to(np.asarray(radius, float), (n,)).copy()
-    r = float(rad.max()) if n else 0.0
     radii = np.repeat(rad[:, None], 3, axis=1)
     R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     tri = np.asarray(mesh.triangles, float)

@@ -471,7 +471,7 @@ def affine_terms(
     groups, kinds, metrics, bs = [], [], [], []
     flat = 0
     completed = 0
-    m_all, x_all = geom.masses, geom.rest
+    m_all = geom.masses
     ill = 0
     m_c = float(np.median(m_all))
     if complete is None:
