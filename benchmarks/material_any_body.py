@@ -3,8 +3,9 @@
 sampled as a lattice (h = r/3, 19-member groups) with and without cut cells and as blue
 noise (groups of 2 h), against Timoshenko beam theory (Cowper's κ for a circle).
 
-Usage: PYTHONPATH=python .venv/bin/python benchmarks/material_any_body.py
-Prints the table of docs/calibration.md, "Any body" ("add" includes computing the terms twice:
+Usage: PYTHONPATH=python .venv/bin/python benchmarks/material_any_body.py [--held-out]
+Prints the table of docs/calibration.md, "Any body"; ``--held-out`` also the errors against
+FEM of the 24×4×4 and 12×4×4 boxes at ν = 0 and 0.45 (19 members; a few minutes) ("add" includes computing the terms twice:
 once for the table's counts, once in add_body).
 """
 
@@ -37,10 +38,10 @@ def timoshenko(nu, h):
     return eb, eb + q * (ell * x - x * x / 2) / (kappa * E / (2 * (1 + nu)) * A)
 
 
-def run(sampling, nu, radius, cut=True, corrections=None):
+def run(sampling, nu, radius, cut=True, corrections=None, oriented=False):
     h = R / 3
     mat = opsim.Material(E=E, nu=nu, density=RHO, corrections=corrections)
-    kw = {"cut": cut} if sampling == "lattice" else {}
+    kw = {"cut": cut, "oriented": oriented} if sampling == "lattice" else {}
     body = mat.body_mesh(cylinder(), spacing=h, sampling=sampling, group_radius=radius * h, **kw)
     body.pin(lambda p: p[:, 0] < 0.75 * h)
     w = opsim.World(integrator="physical", dt=1 / 60, gravity=(0.0, 0.0, -G))
@@ -65,15 +66,16 @@ def main():
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     V = math.pi * R**2 * L
-    for label, sampling, radius, cut, corr in (
-        ("lattice, cut cells, 1.5 h", "lattice", 1.5, True, None),
-        ("lattice, cut cells, 1.5 h, c = 1", "lattice", 1.5, True, (1.0, 1.0)),
-        ("lattice, whole cells (before), 1.5 h", "lattice", 1.5, False, None),
-        ("blue noise, 2 h", "blue-noise", 2.0, True, None),
-        ("blue noise, 1.5 h", "blue-noise", 1.5, True, None),
+    for label, sampling, radius, cut, corr, ori in (
+        ("lattice, cut cells, 1.5 h", "lattice", 1.5, True, None, False),
+        ("lattice, cut cells, 1.5 h, c = 1", "lattice", 1.5, True, (1.0, 1.0), False),
+        ("lattice, cut cells, 1.5 h, oriented", "lattice", 1.5, True, None, True),
+        ("lattice, whole cells (before), 1.5 h", "lattice", 1.5, False, None, False),
+        ("blue noise, 2 h", "blue-noise", 2.0, True, None, False),
+        ("blue noise, 1.5 h", "blue-noise", 1.5, True, None, False),
     ):
         for nu in (0.2, 0.45):
-            body, res, sag, h, ta, ts, info = run(sampling, nu, radius, cut, corr)
+            body, res, sag, h, ta, ts, info = run(sampling, nu, radius, cut, corr, ori)
             eb, tim = timoshenko(nu, h)
             print(
                 f"| {label} | {nu:.2f} | {body.n} | {body.mass / (RHO * V):.3f} | "
@@ -86,7 +88,53 @@ def main():
         f"Timoshenko: ν = 0.2 {timoshenko(0.2, R / 3)[1] * 1e3:.3f} mm, "
         f"ν = 0.45 {timoshenko(0.45, R / 3)[1] * 1e3:.3f} mm"
     )
+    amplification()
+
+
+def amplification():
+    """How much the one-sided quadratic centre fit amplifies the members' motion on the
+    blue-noise cylinder's groups (1.5 h), before the bound: Σ|b|² J / m."""
+    from opsim.material import formulation as fm
+    from opsim.material import material as mm
+
+    h = R / 3
+    mat = opsim.Material(E=E, nu=0.3, density=RHO)
+    body = mat.body_mesh(cylinder(), spacing=h, sampling="blue-noise")
+    g = mm._geometry(*mm._scratch(body))
+    _, _, bt, ok, n = fm._batched_fits(g, np.arange(body.n))
+    J = fm.interior_moment(1.5 * h, h, RHO * h**3)
+    m = float(np.median(body.masses))
+    a = np.array([fm.amplification(bt[i, : n[i]], J, m) for i in np.nonzero(ok)[0]])
+    print(
+        f"blue-noise cylinder (1.5 h, {n.min()}-{n.max()} members, median {np.median(n):.0f}): "
+        f"centre-fit amplification median {np.median(a):.0f}, 90th percentile "
+        f"{np.percentile(a, 90):.0f}, max {a.max():.2g}"
+    )
+
+
+def held_out():
+    """OP (through opsim.Material) against FEM P2 on two boxes, ν = 0 and 0.45."""
+    from opsim.calibration import study
+
+    for counts in ((24, 4, 4), (12, 4, 4)):
+        for nu in (0.0, 0.45):
+            case = {
+                "E": 1e5,
+                "nu": nu,
+                "density": 1000.0,
+                "counts": counts,
+                "spacing": 0.01,
+                "group_radius": 0.015,
+            }
+            err = study.evaluate_case(case)["error"]
+            print(
+                "x".join(map(str, counts)), f"ν = {nu}:", {k: f"{v:+.2%}" for k, v in err.items()}
+            )
 
 
 if __name__ == "__main__":
+    import sys
+
     main()
+    if "--held-out" in sys.argv:
+        held_out()

@@ -54,25 +54,22 @@ def _sag(sampling, nu, *, g, radius=1.5, iterations=3000):
 
 @pytest.mark.parametrize("sampling", ["lattice", "blue-noise"])
 def test_round_cantilever_sags_as_timoshenko(sampling):
-    """Small load (g / 100: tip sag 2 % of the length). Before cut cells the 6-across lattice
-    cylinder sagged 12 % less than the beam (its cells had 13 % too much area); with them it
-    sags 5 % (ν = 0) to 8 % (ν = 0.2) more — too soft, a known miss (docs/calibration.md,
-    "Any body"). Blue noise: within 4 % (−3.2 % at ν = 0; +0.8 %, +1.5 % at ν = 0.2, 0.45)."""
+    """Small load (g / 100: tip sag 2 % of the length), ν = 0. Before cut cells the 6-across
+    lattice cylinder sagged 12 % less than the beam (its cells had 13 % too much area); with
+    cut cells but ill-conditioned surface fits falling back to linear ones it sagged 5 % more;
+    now within 1 %. Blue noise: within 4 % (−3.6 %; +0.1 % at ν = 0.2 and 0.45)."""
     res, sag, h = _sag(sampling, 0.0, g=0.0981)
     assert res.converged
     err = sag / _timoshenko_tip(0.0, 0.0981, h) - 1
-    if sampling == "lattice":
-        assert 0.0 < err < 0.08, err
-    else:
-        assert abs(err) < 0.04, err
+    assert abs(err) < (0.015 if sampling == "lattice" else 0.04), err
 
 
 @pytest.mark.parametrize("nu", [0.3, 0.45])
 def test_static_solve_converges_on_a_blue_noise_cylinder(nu):
     """Full gravity (a sag of 80 % of the length). Before the conditioning bound on the fits
     the blue-noise cylinder at ν = 0.3 stalled at residual 0.27 after 3,000 iterations (fits
-    amplifying the members' motion by up to 1e5); with the lattice's bound of 100 ν = 0.45
-    still stalled (0.93)."""
+    amplifying the members' motion by up to 4e8); with the bound but a plain fall-back to the
+    linear fit, ν = 0.45 still stalled (residual 0.93)."""
     res, sag, h = _sag("blue-noise", nu, g=9.81, iterations=3000)
     assert res.converged, res
     # large deflection: below the linear beam's (3.1× the length) but of the length's order

@@ -70,10 +70,13 @@ blue-noise group of 1.5 h holds 3–18 particles and its fit can amplify the mem
 displacements a thousandfold (Σ|b_j|² J/m up to 1e5, where the lattice stencils stay below
 81 < :data:`MAX_AMPLIFICATION`). Such a term is a nearly singular, very stiff constraint: the
 local–global iteration of ``solve_static`` stalls on it (residual 0.27 after 3,000 iterations
-on a blue-noise cylinder at ν = 0.3). A fit above the bound falls back to the centroid's
-linear fit, and a group for which that is also above the bound gets no term (counted as
-``flat_groups``). Irregular samplings take the tighter :data:`IRREGULAR_AMPLIFICATION`, which
-the near-incompressible case (ν = 0.45) needs.
+on a blue-noise cylinder at ν = 0.3). The same happens on a lattice's cut cells, whose
+members' light masses and moved positions leave some quadratic terms barely determined. A
+centre fit above the bound keeps fewer quadratic terms: the basis is rebuilt with a stricter
+column threshold (a column is kept while the smallest singular value stays above 1e-4, 1e-3,
+1e-2, 1e-1 of the largest, the first that brings the fit within the bound). A group whose fit
+is still above it takes the centroid's linear fit (``linear_fit_groups``), and one whose linear
+fit is above it too gets no term (``flat_groups``).
 
 Volume term
 -----------
@@ -125,9 +128,6 @@ SURFACE_MODES = ("auto", "none", "tangential", "full", "frame")
 #: particle mass; the stencils of 7, 19 and 27 members on boxes reach 12, 60 and 81, at their
 #: corners: ``tests/test_material_any_body.py``).
 MAX_AMPLIFICATION = 100.0
-#: The tighter bound for irregular samplings: at 100 the blue-noise cylinder at ν = 0.45
-#: still stalls under g/10 and full gravity; at 30 it converges (1,400 and 1,300 iterations).
-IRREGULAR_AMPLIFICATION = 30.0
 #: Fewest complete groups whose median moment is the reference of an irregular body.
 MIN_INTERIOR = 10
 #: Fewest particles across the thinnest side for which the calibration is defined.
@@ -359,10 +359,12 @@ def amplification(b: np.ndarray, J: float, m: float) -> float:
     return float(np.sum(b * b) * J / m)
 
 
-def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096):
+def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096, tol: float = 1e-8):
     """:func:`centroid_fit_weights` and :func:`centre_fit_weights` of the groups ``sel`` at
     once (members padded with zero weights; a quadratic column left out is a zero column with
-    a unit diagonal in the normal equations, so its coefficient is 0, as if omitted).
+    a unit diagonal in the normal equations, so its coefficient is 0, as if omitted). ``tol``:
+    a quadratic column is kept while the basis' smallest singular value stays above ``tol``
+    times its largest (1e-8: :func:`centre_fit_weights`).
     Returns (bc, ok_c, bt, ok_t, size): weights (S, M, 3) and validity flags (S,)."""
     off, mem = geom.offsets, geom.members
     sizes = np.diff(off)[sel]
@@ -415,7 +417,7 @@ def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096):
             sv = np.linalg.svd(phi * sw * trial[:, None, :], compute_uv=False)
             na = trial.sum(1)
             last = np.take_along_axis(sv, (na - 1)[:, None], 1)[:, 0]
-            inc[:, col] = (n >= na) & (last > 1e-8 * sv[:, 0])
+            inc[:, col] = (n >= na) & (last > tol * sv[:, 0])
         ph = phi * inc[:, None, :]
         A = np.einsum("gjc,gj,gjd->gcd", ph, w, ph) + np.eye(10) * (~inc)[:, :, None]
         A = np.where(okt[:, None, None], A, np.eye(10))
@@ -482,6 +484,19 @@ def affine_terms(
     if lam == 0.0:
         todo = todo[need] if surface != "none" else todo[:0]
     BC, OKC, BT, OKT, SIZE = _batched_fits(geom, todo)
+    # an ill-conditioned centre fit keeps fewer quadratic terms: the first stricter column
+    # threshold whose fit stays within the bound (a lattice box never gets here)
+    amp = np.sum(BT * BT, axis=(1, 2)) * Jg[todo] / m_c
+    for tol in (1e-4, 1e-3, 1e-2, 1e-1):
+        bad = np.nonzero(OKT & (amp > max_amplification))[0]
+        if len(bad) == 0:
+            break
+        bc2, okc2, bt2, okt2, _ = _batched_fits(geom, todo[bad], tol=tol)
+        a2 = np.sum(bt2 * bt2, axis=(1, 2)) * Jg[todo[bad]] / m_c
+        better = okt2 & (a2 <= max_amplification)
+        w = bt2.shape[1]
+        BT[bad[better], :w] = bt2[better, : BT.shape[1]]
+        amp[bad[better]] = a2[better]
     for i, g in enumerate(todo):
         n = int(SIZE[i])
         J = float(Jg[g])

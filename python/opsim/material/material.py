@@ -56,7 +56,7 @@ _DATA = Path(__file__).with_name("corrections.json")
 DEFAULT_RADIUS = 1.5
 #: What the ellipsoid terms do to a calibrated body, measured (``docs/calibration.md``, "Any
 #: body"), for the warning of :meth:`Material.attach`.
-ORIENTED_EFFECT = "they cut a calibrated lattice cylinder's static sag by 3.4 %"
+ORIENTED_EFFECT = "they cut a calibrated lattice cylinder's static sag by 2-3 %"
 
 
 def _load_corrections() -> dict:
@@ -435,7 +435,6 @@ class Material:
             self.density,
             p.surface,
             complete=ref.complete,
-            max_amplification=fm.MAX_AMPLIFICATION if regular else fm.IRREGULAR_AMPLIFICATION,
         )
         info = p.to_dict()
         info.update(
