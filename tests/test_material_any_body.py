@@ -129,6 +129,10 @@ def test_surface_depth_and_across_from_the_mesh():
     assert np.allclose(d, 0.3 - np.linalg.norm(p, axis=1), atol=2e-3)
     h = R / 3
     mat = opsim.Material(E=E, nu=0.25, density=RHO)
+    w = opsim.World(integrator="physical")
+    # an even number of rows counts whole: the middle lies between particles
+    bar = mat.body_mesh(primitives.box((0.24, 0.04, 0.06)), spacing=0.01)
+    assert mat.terms(w, bar).info["across"] == pytest.approx(4.0, abs=0.05)
     for sampling in ("lattice", "blue-noise"):
         body = mat.body_mesh(_cylinder(), spacing=h, sampling=sampling)
         w = opsim.World(integrator="physical")
@@ -155,14 +159,16 @@ def test_nu_beyond_the_identified_factors_is_refused():
     assert chosen.physical_parameters(0.01, 0.01, across=4).c_lam == 1.0
 
 
-def test_attach_warns_that_oriented_particles_are_not_calibrated():
+def test_physical_terms_warn_that_oriented_particles_are_not_calibrated():
     mat = opsim.Material(E=E, nu=0.2, density=RHO)
-    body = opsim.Body.from_mesh(primitives.sphere(0.1), spacing=0.04)
+    body = mat.attach(opsim.Body.from_mesh(primitives.sphere(0.1), spacing=0.04))
+    assert body.oriented
     with pytest.warns(UserWarning, match="oriented particles"):
-        mat.attach(body)
+        mat.terms(opsim.World(integrator="physical"), body)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        mat.body_mesh(primitives.sphere(0.1), spacing=0.04)
+        point = mat.body_mesh(primitives.sphere(0.1), spacing=0.04)
+        mat.terms(opsim.World(integrator="physical"), point)
 
 
 def test_terms_of_a_10k_particle_mesh_body_take_seconds():

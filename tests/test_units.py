@@ -121,7 +121,8 @@ def test_per_body_units_override_the_scene(tmp_path):
     n = w.num_particles // 2
     assert w.num_particles == 2 * n  # same sphere, same spacing in metres
     x = w.positions
-    assert x[:n, 2].mean() == pytest.approx(0.5, abs=1e-6)
+    # centre of mass (cut cells' particles are not symmetric one by one, their masses are)
+    assert np.average(x[:n, 2], weights=w.masses[:n]) == pytest.approx(0.5, abs=1e-6)
     assert np.ptp(x[:n], axis=0).max() == pytest.approx(np.ptp(x[n:], axis=0).max(), abs=1e-9)
 
 

@@ -347,23 +347,16 @@ class Material:
         """Attach this material to ``body`` (returns it; ``group_radius``, when given, is the
         radius its implicit groups were built with); the world sets its terms on add.
 
-        The material calibrates the physical energy's point-mass springs. On an oriented
-        body (``oriented=True``) the engine adds each particle's ellipsoid term, which the
-        calibration does not include: a :class:`UserWarning` says so (build the body with
-        ``oriented=False``, as :meth:`body_box` and :meth:`body_mesh` do, to match E and ν)."""
+        The material calibrates the physical energy's point-mass springs: on an oriented
+        body (``oriented=True``) the physical integrator adds each particle's ellipsoid term,
+        which the calibration does not include, and :meth:`terms` warns
+        (:class:`UserWarning`) when it computes the physical terms of such a body. Build it
+        with ``oriented=False``, as :meth:`body_box` and :meth:`body_mesh` do, to match E
+        and ν."""
         body.material = self
         if group_radius is not None:
             body.group_radius = float(group_radius)
         body.validate()
-        if body.oriented:
-            warnings.warn(
-                "attach: the body has oriented particles; the material calibrates the "
-                "point-mass springs only, and the physical integrator's ellipsoid terms "
-                f"({ORIENTED_EFFECT}) are not part of E and nu. Build it with "
-                "oriented=False to match the material",
-                UserWarning,
-                stacklevel=2,
-            )
         return body
 
     def terms(self, world, body) -> MaterialTerms:
@@ -456,6 +449,15 @@ class Material:
         )
         if handle is None:  # the engine's own checks, on the scratch world: nothing is lost
             source[0].set_material_terms(source[1], out)
+        if b.oriented:
+            warnings.warn(
+                "material: the body has oriented particles; the material calibrates the "
+                "point-mass springs only, and the physical integrator's ellipsoid terms "
+                f"({ORIENTED_EFFECT}) are not part of E and nu. Build it with "
+                "oriented=False to match the material",
+                UserWarning,
+                stacklevel=3,
+            )
         return out
 
     def configure(self, world, handle) -> dict:
