@@ -45,6 +45,39 @@ fit (:func:`centroid_fit_weights`). Two choices of R, both measured against FEM
 
 7-member groups default to no completion (``"auto"`` → ``"none"``).
 
+Any body (no lattice)
+---------------------
+Nothing above needs a lattice once each group's volume and reference moment are known
+(``docs/calibration.md``, "Any body"). Group k stands for its centre particle's volume
+V_k = m_k / ρ, so the homogenisation reads μ V_k = k_k J_k / 2 group by group:
+
+    k_k = 2 μ V_k / J_k,
+
+with J_k the moment of a *complete* group (:func:`body_reference`). On a lattice J_k is the
+stencil's interior moment J for every group (m = ρh³), and V_k = h³ away from the surface, so
+this is the formula above; cut surface cells (:func:`opsim.geometry.sampling.lattice`) get
+their own smaller V_k. On an irregular sampling (blue noise) a group whose centre lies deeper
+than the group radius below the surface (the distance to the body's mesh,
+:func:`surface_depth`) is complete and uses its own J_k = tr Q_k / 3, so it stores μ V_k |ε|²
+on average; a shallower group is completed to the median J of the complete ones (or, with
+fewer than :data:`MIN_INTERIOR` of them, to the continuum ball's ρ 4π r⁵ / 15). The body's
+thickness ("across", for the correction factors and :data:`MIN_ACROSS`) is the diameter of the
+largest ball inside the mesh in spacings, 2 max depth / h, where a mesh is known; a lattice
+box without one keeps :func:`lattice_across`.
+
+Fits on irregular groups. The one-sided quadratic centre fit needs a well-spread group; a
+blue-noise group of 1.5 h holds 3–18 particles and its fit can amplify the members'
+displacements a thousandfold (Σ|b_j|² J/m up to 1e5, where the lattice stencils stay below
+81 < :data:`MAX_AMPLIFICATION`). Such a term is a nearly singular, very stiff constraint: the
+local–global iteration of ``solve_static`` stalls on it (residual 0.27 after 3,000 iterations
+on a blue-noise cylinder at ν = 0.3). The same happens on a lattice's cut cells, whose
+members' light masses and moved positions leave some quadratic terms barely determined. A
+centre fit above the bound keeps fewer quadratic terms: the basis is rebuilt with a stricter
+column threshold (a column is kept while the smallest singular value stays above 1e-4, 1e-3,
+1e-2, 1e-1 of the largest, the first that brings the fit within the bound). A group whose fit
+is still above it takes the centroid's linear fit (``linear_fit_groups``), and one whose linear
+fit is above it too gets no term (``flat_groups``).
+
 Volume term
 -----------
 With F = R S (polar), the term (w/2) ‖F − T‖², T = F − ((tr S − 3)/3) R the closest matrix
@@ -74,6 +107,11 @@ __all__ = [
     "SURFACE_MODES",
     "MIN_ACROSS",
     "GroupGeometry",
+    "BodyReference",
+    "body_reference",
+    "group_stiffness",
+    "surface_depth",
+    "amplification",
     "lattice_across",
     "interior_moment",
     "stencil_size",
@@ -86,6 +124,12 @@ __all__ = [
 ]
 
 SURFACE_MODES = ("auto", "none", "tangential", "full", "frame")
+#: Largest amplification Σ_j |b_j|² J / m of a fit that gets a term (m the body's median
+#: particle mass; the stencils of 7, 19 and 27 members on boxes reach 12, 60 and 81, at their
+#: corners: ``tests/test_material_any_body.py``).
+MAX_AMPLIFICATION = 100.0
+#: Fewest complete groups whose median moment is the reference of an irregular body.
+MIN_INTERIOR = 10
 #: Fewest particles across the thinnest side for which the calibration is defined.
 MIN_ACROSS = 3
 #: A direction of Q_k is tangential when the group kept at least this fraction of J there.
@@ -158,14 +202,45 @@ def group_geometry(offsets, members, rest, masses) -> GroupGeometry:
     x = np.asarray(rest, float)
     m = np.asarray(masses, float)
     gc = len(off) - 1
+    gid = np.repeat(np.arange(gc), np.diff(off))
+    mm = m[mem]
+    msum = np.bincount(gid, mm, minlength=gc)
+    c = np.stack([np.bincount(gid, mm * x[mem, d], minlength=gc) for d in range(3)], 1)
+    c /= msum[:, None]
+    q = x[mem] - c[gid]
     Q = np.zeros((gc, 3, 3))
-    for k in range(gc):
-        idx = mem[off[k] : off[k + 1]]
-        mm = m[idx]
-        c = mm @ x[idx] / mm.sum()
-        q = x[idx] - c
-        Q[k] = (mm[:, None] * q).T @ q
+    np.add.at(Q, gid, mm[:, None, None] * q[:, :, None] * q[:, None, :])
     return GroupGeometry(off, mem, np.arange(gc), Q, m, x)
+
+
+def surface_depth(mesh, points, spacing: float) -> np.ndarray:
+    """(P,) distance (m) from each point inside ``mesh`` to its surface, to about
+    spacing / 100: the nearest of surface samples spaced h / 8 apart (an error δ²/(2d) at depth
+    d for a sample spacing δ), refined to the nearest face's plane."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, float).reshape(-1, 3)
+    tri = np.asarray(mesh.triangles, float)
+    area = np.asarray(mesh.area_faces, float)
+    h = float(spacing) / 8.0
+    # per face, barycentric samples on a grid of about (edge / h)² points
+    n_f = np.maximum(1, np.ceil(np.sqrt(2.0 * area) / h)).astype(np.int64)
+    samples, owner = [], []
+    for n in np.unique(n_f):
+        f = np.nonzero(n_f == n)[0]
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u, v = i[keep] / n, j[keep] / n
+        w = np.stack([1 - u - v, u, v], 1)  # (S, 3)
+        samples.append(np.einsum("sk,fkd->fsd", w, tri[f]).reshape(-1, 3))
+        owner.append(np.repeat(f, len(w)))
+    S = np.concatenate(samples)
+    own = np.concatenate(owner)
+    d, j = cKDTree(S).query(pts)
+    # the nearest sample's face: the distance to its plane where that is closer (flat faces)
+    nrm = np.asarray(mesh.face_normals, float)[own[j]]
+    plane = np.abs(np.einsum("ij,ij->i", pts - S[j], nrm))
+    return np.minimum(d, np.maximum(plane, d - h))
 
 
 def centroid_fit_weights(q: np.ndarray, m: np.ndarray) -> np.ndarray | None:
@@ -213,6 +288,147 @@ def centre_fit_weights(p: np.ndarray, m: np.ndarray) -> np.ndarray | None:
     return coef[1:4].T / s
 
 
+@dataclass
+class BodyReference:
+    """What the formulation needs from a body besides its groups (:func:`body_reference`)."""
+
+    J: np.ndarray  # (G,) moment of each group when complete (kg m²)
+    V: np.ndarray  # (G,) volume each group stands for: its centre particle's m / ρ (m³)
+    complete: np.ndarray | None  # (G,) bool, groups that need no completion; None: from Q
+    J_surface: float  # the moment surface groups are completed to (kg m²)
+    across: float | None  # particles through the thinnest part (diameter of inscribed ball)
+    regular: bool  # a cubic lattice (J the stencil's interior moment)
+    interior_groups: int = 0
+
+
+def body_reference(
+    geom: GroupGeometry,
+    density: float,
+    spacing: float,
+    group_radius: float,
+    *,
+    regular: bool,
+    depth: np.ndarray | None = None,
+    across: float | None = None,
+) -> BodyReference:
+    """Per-group reference moment and volume of one body (module docstring, "Any body").
+
+    ``regular``: a cubic lattice of ``spacing`` (J = :func:`interior_moment` with m = ρh³,
+    completion decided by Q_k < J I as for a box); else irregular: ``depth`` (N,) the distance
+    of each particle to the surface (None: a group is complete when its centroid lies within
+    a tenth of the radius of its centre particle)."""
+    h, r = float(spacing), float(group_radius)
+    V = geom.masses[geom.centre] / density
+    G = len(geom.centre)
+    if regular:
+        J = interior_moment(r, h, density * h**3)
+        return BodyReference(np.full(G, J), V, None, J, across, True)
+    trQ = np.trace(geom.Q, axis1=1, axis2=2) / 3.0
+    if depth is not None:
+        complete = np.asarray(depth, float)[geom.centre] >= r
+    else:
+        off = geom.offsets
+        gid = np.repeat(np.arange(G), np.diff(off))
+        mm = geom.masses[geom.members]
+        c = (
+            np.stack(
+                [np.bincount(gid, mm * geom.rest[geom.members, d], minlength=G) for d in range(3)],
+                1,
+            )
+            / np.bincount(gid, mm, minlength=G)[:, None]
+        )
+        complete = np.linalg.norm(c - geom.rest[geom.centre], axis=1) <= 0.1 * r
+    n_in = int(complete.sum())
+    if n_in >= MIN_INTERIOR:
+        Js = float(np.median(trQ[complete]))
+    else:  # the continuum ball of radius r: ∫ ρ x² dV = ρ 4π r⁵ / 15
+        Js = density * 4.0 * math.pi * r**5 / 15.0
+        complete = np.zeros(G, bool)
+    J = np.where(complete, trQ, Js)
+    return BodyReference(J, V, complete, Js, across, False, n_in)
+
+
+def group_stiffness(mu: float, ref: BodyReference) -> np.ndarray:
+    """(G,) k_k = 2 μ V_k / J_k (1/s²): each group stores μ V_k |ε|² under a uniform strain."""
+    return 2.0 * mu * ref.V / ref.J
+
+
+def amplification(b: np.ndarray, J: float, m: float) -> float:
+    """Σ_j |b_j|² J / m: how much a fit F = Σ x_j b_jᵀ amplifies the members' noise (3 for the
+    centroid fit of a complete lattice group)."""
+    return float(np.sum(b * b) * J / m)
+
+
+def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096, tol: float = 1e-8):
+    """:func:`centroid_fit_weights` and :func:`centre_fit_weights` of the groups ``sel`` at
+    once (members padded with zero weights; a quadratic column left out is a zero column with
+    a unit diagonal in the normal equations, so its coefficient is 0, as if omitted). ``tol``:
+    a quadratic column is kept while the basis' smallest singular value stays above ``tol``
+    times its largest (1e-8: :func:`centre_fit_weights`).
+    Returns (bc, ok_c, bt, ok_t, size): weights (S, M, 3) and validity flags (S,)."""
+    off, mem = geom.offsets, geom.members
+    sizes = np.diff(off)[sel]
+    S = len(sel)
+    Mx = max(int(sizes.max()) if S else 1, 10)
+    bc = np.zeros((S, Mx, 3))
+    bt = np.zeros((S, Mx, 3))
+    ok_c = np.zeros(S, bool)
+    ok_t = np.zeros(S, bool)
+    for a in range(0, S, chunk):
+        g = sel[a : a + chunk]
+        n = sizes[a : a + chunk]
+        G = len(g)
+        slot = np.arange(Mx)[None, :]
+        valid = slot < n[:, None]
+        idx = np.where(valid, off[g][:, None] + np.minimum(slot, n[:, None] - 1), 0)
+        pidx = mem[idx]
+        X = geom.rest[pidx] * valid[..., None]
+        m = geom.masses[pidx] * valid
+        # centroid fit: b_j = m_j Q⁻¹ q_j
+        c = np.einsum("gj,gjd->gd", m, X) / m.sum(1)[:, None]
+        q = (X - c[:, None, :]) * valid[..., None]
+        Q = np.einsum("gj,gjd,gje->gde", m, q, q)
+        ev = np.linalg.eigvalsh(Q)
+        okc = ev[:, 0] > 1e-9 * ev[:, -1]
+        Qs = np.where(okc[:, None, None], Q, np.eye(3))
+        bc[a : a + G] = m[..., None] * np.linalg.solve(Qs[:, None], q[..., None])[..., 0]
+        ok_c[a : a + G] = okc
+        # centre fit: gradient at the centre particle of a quadratic least-squares fit
+        p = (X - geom.rest[geom.centre[g]][:, None, :]) * valid[..., None]
+        sc = np.abs(p).reshape(G, -1).max(1)
+        oks = sc > 0
+        u = p / np.where(oks, sc, 1.0)[:, None, None]
+        w = m / m.max(1)[:, None]
+        sw = np.sqrt(w)[..., None]
+        one = valid.astype(float)
+        cols = [one, u[..., 0], u[..., 1], u[..., 2]]
+        cols += [u[..., 0] ** 2, u[..., 1] ** 2, u[..., 2] ** 2]
+        cols += [u[..., 0] * u[..., 1], u[..., 1] * u[..., 2], u[..., 2] * u[..., 0]]
+        phi = np.stack(cols, -1)  # (G, Mx, 10)
+        base = phi[..., :4] * sw
+        sv = np.linalg.svd(base, compute_uv=False)
+        rank = np.sum(sv > 1e-8 * np.linalg.norm(base, axis=(1, 2))[:, None], axis=1)
+        okt = oks & (rank >= 4)
+        inc = np.zeros((G, 10), bool)
+        inc[:, :4] = True
+        for col in range(4, 10):
+            trial = inc.copy()
+            trial[:, col] = True
+            sv = np.linalg.svd(phi * sw * trial[:, None, :], compute_uv=False)
+            na = trial.sum(1)
+            last = np.take_along_axis(sv, (na - 1)[:, None], 1)[:, 0]
+            inc[:, col] = (n >= na) & (last > tol * sv[:, 0])
+        ph = phi * inc[:, None, :]
+        A = np.einsum("gjc,gj,gjd->gcd", ph, w, ph) + np.eye(10) * (~inc)[:, :, None]
+        A = np.where(okt[:, None, None], A, np.eye(10))
+        coef = np.linalg.solve(A, np.transpose(ph * w[..., None], (0, 2, 1)))
+        bt[a : a + G] = (
+            np.transpose(coef[:, 1:4, :], (0, 2, 1)) / np.where(oks, sc, 1.0)[:, None, None]
+        )
+        ok_t[a : a + G] = okt
+    return bc, ok_c, bt, ok_t, sizes
+
+
 def _psd(M: np.ndarray) -> np.ndarray:
     M = 0.5 * (M + M.T)
     ev, V = np.linalg.eigh(M)
@@ -231,18 +447,24 @@ def resolve_surface(surface: str, group_radius: float, spacing: float) -> str:
 def affine_terms(
     geom: GroupGeometry,
     k: np.ndarray,
-    J: float,
+    J,
     lam: float,
     density: float,
     surface: str = "full",
+    complete: np.ndarray | None = None,
+    max_amplification: float = MAX_AMPLIFICATION,
 ) -> dict:
     """Affine terms of one body, its own group indices (:meth:`opsim.World.set_material_terms`
     puts them in place).
 
-    ``k`` (G,) spring stiffness per group (1/s²), ``J`` the interior moment (kg m²), ``lam``
-    the volume stiffness λ (Pa), ``surface`` "none", "tangential" or "full". Returns a dict
-    with ``groups``, ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
+    ``k`` (G,) spring stiffness per group (1/s²), ``J`` the moment surface groups are
+    completed to (kg m²; a scalar, or (G,)), ``lam`` the volume stiffness λ (Pa), ``surface``
+    "none", "tangential" or "full", ``complete`` (G,) bool the groups that need no completion
+    (None: those with Q_k ≥ J I, a lattice's interior), ``max_amplification`` the bound on
+    a fit's :func:`amplification` (module docstring). Returns a dict with ``groups``,
+    ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
     """
+    Jg = np.broadcast_to(np.asarray(J, float), (len(geom.centre),))
     if surface not in ("none", "tangential", "full", "frame"):
         raise ValueError(
             f"surface: expected 'none', 'tangential', 'full' or 'frame', got {surface!r}"
@@ -251,17 +473,41 @@ def affine_terms(
     groups, kinds, metrics, bs = [], [], [], []
     flat = 0
     completed = 0
-    m_all, x_all = geom.masses, geom.rest
-    for g in range(len(geom.centre)):
-        idx = geom.members[geom.offsets[g] : geom.offsets[g + 1]]
-        mm = m_all[idx]
-        xc = x_all[geom.centre[g]]
-        need_surface = surface != "none" and np.linalg.eigvalsh(geom.Q[g])[0] < J * (1 - 1e-9)
-        if not need_surface and lam == 0.0:
-            continue
-        c = mm @ x_all[idx] / mm.sum()
-        bc = centroid_fit_weights(x_all[idx] - c, mm)
-        bt = centre_fit_weights(x_all[idx] - xc, mm)
+    m_all = geom.masses
+    ill = 0
+    m_c = float(np.median(m_all))
+    if complete is None:
+        need = np.linalg.eigvalsh(geom.Q)[:, 0] < Jg * (1 - 1e-9)
+    else:
+        need = ~np.asarray(complete, bool)
+    todo = np.arange(len(geom.centre))
+    if lam == 0.0:
+        todo = todo[need] if surface != "none" else todo[:0]
+    BC, OKC, BT, OKT, SIZE = _batched_fits(geom, todo)
+    # an ill-conditioned centre fit keeps fewer quadratic terms: the first stricter column
+    # threshold whose fit stays within the bound (a lattice box never gets here)
+    amp = np.sum(BT * BT, axis=(1, 2)) * Jg[todo] / m_c
+    for tol in (1e-4, 1e-3, 1e-2, 1e-1):
+        bad = np.nonzero(OKT & (amp > max_amplification))[0]
+        if len(bad) == 0:
+            break
+        bc2, okc2, bt2, okt2, _ = _batched_fits(geom, todo[bad], tol=tol)
+        a2 = np.sum(bt2 * bt2, axis=(1, 2)) * Jg[todo[bad]] / m_c
+        better = okt2 & (a2 <= max_amplification)
+        w = bt2.shape[1]
+        BT[bad[better], :w] = bt2[better, : BT.shape[1]]
+        amp[bad[better]] = a2[better]
+    for i, g in enumerate(todo):
+        n = int(SIZE[i])
+        J = float(Jg[g])
+        need_surface = surface != "none" and bool(need[g])
+        bc = BC[i, :n] if OKC[i] else None
+        bt = BT[i, :n] if OKT[i] else None
+        if bc is not None and amplification(bc, J, m_c) > max_amplification:
+            bc = None
+        if bc is not None and (bt is None or amplification(bt, J, m_c) > max_amplification):
+            bt = bc  # an ill-conditioned centre fit: the centroid's linear fit instead
+            ill += 1
         if bc is None or bt is None:
             flat += 1
             continue
@@ -290,5 +536,6 @@ def affine_terms(
         "metrics": np.asarray(metrics, float).reshape(-1, 3, 3),
         "b": np.concatenate(bs) if bs else np.zeros((0, 3)),
         "flat_groups": flat,
+        "linear_fit_groups": ill,
         "completed_groups": completed,
     }
