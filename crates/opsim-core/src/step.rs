@@ -65,10 +65,15 @@ pub(crate) fn predict(p: &mut Particles, start: &mut StepStart, h: Real, g: Vec3
         .zip(p.omega.par_iter())
         .zip(p.pinned.par_iter())
         .zip(p.oriented.par_iter())
+        .zip(p.pin_v.par_iter())
         .with_min_len(PAR_MIN)
-        .for_each(|(((((x, v), q), w), &pin), &ori)| {
+        .for_each(|((((((x, v), q), w), &pin), &ori), &u)| {
             if pin {
-                *v = Vec3::zeros();
+                // Along its path (kinematic pins, crate::state::kinematic); a fixed pin stays.
+                *v = u;
+                if u != Vec3::zeros() {
+                    *x += h * u;
+                }
                 return;
             }
             if how == Prediction::Explicit {
@@ -81,8 +86,9 @@ pub(crate) fn predict(p: &mut Particles, start: &mut StepStart, h: Real, g: Vec3
         });
 }
 
-/// Velocities from the step's displacement, damped by max(0, 1 − damping h); pinned particles
-/// return to their start.
+/// Velocities from the step's displacement, damped by max(0, 1 − damping h); fixed pinned
+/// particles return to their start, moving ones keep their path's position and velocity (the
+/// world then puts them exactly on their target).
 pub(crate) fn finish(p: &mut Particles, start: &StepStart, h: Real, damping: Real) {
     let damp = (1.0 - damping * h).max(0.0);
     let (xs, qs) = (&start.x, &start.q);
@@ -91,12 +97,15 @@ pub(crate) fn finish(p: &mut Particles, start: &StepStart, h: Real, damping: Rea
         .zip(p.q.par_iter())
         .zip(p.omega.par_iter_mut())
         .zip(p.pinned.par_iter())
+        .zip(p.pin_v.par_iter())
         .enumerate()
         .with_min_len(PAR_MIN)
-        .for_each(|(i, ((((x, v), q), w), &pin))| {
+        .for_each(|(i, (((((x, v), q), w), &pin), &u))| {
             if pin {
-                *x = xs[i];
-                *v = Vec3::zeros();
+                if u == Vec3::zeros() {
+                    *x = xs[i];
+                }
+                *v = u;
                 *w = Vec3::zeros();
                 return;
             }

@@ -7,6 +7,7 @@
 //! `Clone`: a copy is a snapshot (the bindings use it to make composite operations
 //! transactional).
 
+use crate::contact::colliders::Motion;
 use crate::contact::colliders::{Collider, ColliderDesc};
 use crate::contact::{ContactSolver, ContactStats};
 use crate::error::{check_points, Error, Result};
@@ -16,6 +17,7 @@ use crate::physical::affine::AffineTerm;
 use crate::physical::PhysSolver;
 use crate::settings::{check_stiffness, Integrator, Params, StaticOptions, StaticReport};
 use crate::shape_match::GoalMap;
+use crate::state::kinematic::{self, Link, PinDriver, PinGroup};
 use crate::state::{BodyRange, BodySpec, Groups, Particles, State};
 use std::sync::Arc;
 
@@ -178,9 +180,13 @@ impl World {
     pub fn colliders(&self) -> &[Collider] {
         self.contact.colliders()
     }
-    /// Remove every collider.
+    /// Remove every collider; particles attached to one stay pinned where they are.
     pub fn clear_colliders(&mut self) {
         self.contact.clear_colliders();
+        self.state
+            .kin
+            .groups
+            .retain(|g| !matches!(g.driver, PinDriver::Collider { .. }));
     }
     /// Particle–particle contact of body `body` (with the others and itself) on or off.
     pub fn set_body_contact(&mut self, body: usize, on: bool) -> Result<()> {
@@ -198,6 +204,197 @@ impl World {
     /// Set the accumulated contact time to zero.
     pub fn reset_contact_timer(&mut self) {
         self.contact.reset_timer();
+    }
+
+    // --- kinematic pins and attachments ([`crate::state::kinematic`]) ------------------------
+
+    fn check_particles(&self, name: &str, idx: &[usize], distinct: bool) -> Result<()> {
+        let n = self.len();
+        if idx.is_empty() {
+            return Err(Error::new(format!("{name}: no particle given")));
+        }
+        if let Some(&i) = idx.iter().find(|&&i| i >= n) {
+            return Err(Error::new(format!("{name}: particle {i} outside 0..{n}")));
+        }
+        if distinct {
+            let mut s = idx.to_vec();
+            s.sort_unstable();
+            if let Some(w) = s.windows(2).find(|w| w[0] == w[1]) {
+                return Err(Error::new(format!(
+                    "{name}: particle {} is given twice",
+                    w[0]
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    fn add_pin_group(&mut self, idx: &[usize], driver: PinDriver) -> Result<usize> {
+        self.check_particles("particles", idx, true)?;
+        let moving: Vec<bool> = {
+            let mut m = vec![false; self.len()];
+            for g in &self.state.kin.groups {
+                for &i in &g.particles {
+                    m[i as usize] = true;
+                }
+            }
+            m
+        };
+        if let Some(&i) = idx.iter().find(|&&i| moving[i]) {
+            return Err(Error::new(format!(
+                "particles: particle {i} already follows a pin motion (clear_pin_motions first)"
+            )));
+        }
+        let p = &mut self.state.particles;
+        let group = PinGroup {
+            particles: idx.iter().map(|&i| i as u32).collect(),
+            x0: idx.iter().map(|&i| p.x[i]).collect(),
+            q0: idx.iter().map(|&i| p.q[i]).collect(),
+            driver,
+        };
+        let mut changed = false;
+        for &i in idx {
+            changed |= !p.pinned[i];
+            p.pinned[i] = true;
+        }
+        if changed {
+            self.state.revision += 1;
+        }
+        self.state.kin.groups.push(group);
+        Ok(self.state.kin.groups.len() - 1)
+    }
+
+    /// Pin particles `idx` and move them rigidly from now on: `motion` a constant velocity
+    /// (from the current time) or keyframes (world times; positions are displacements of
+    /// `pivot`, rotations about it); `pivot` defaults to their centroid. Returns the motion's
+    /// index. Unchanged on error (a particle out of range, given twice or already moving, an
+    /// invalid motion).
+    pub fn pin_motion(
+        &mut self,
+        idx: &[usize],
+        motion: Motion,
+        pivot: Option<Vec3>,
+    ) -> Result<usize> {
+        kinematic::check_motion(&motion)?;
+        self.check_particles("particles", idx, true)?;
+        let pivot = match pivot {
+            Some(c) => {
+                check_points("pivot", &[c])?;
+                c
+            }
+            None => {
+                let p = &self.state.particles;
+                idx.iter().fold(Vec3::zeros(), |a, &i| a + p.x[i]) / idx.len() as Real
+            }
+        };
+        let t0 = self.time;
+        self.add_pin_group(idx, PinDriver::Motion { motion, pivot, t0 })
+    }
+
+    /// Pin particles `idx` to collider `collider`: from now on they move rigidly with it.
+    /// Returns the motion's index; unchanged on error.
+    pub fn attach_to_collider(&mut self, idx: &[usize], collider: usize) -> Result<usize> {
+        let nc = self.contact.colliders().len();
+        let Some(c) = self.contact.colliders().get(collider) else {
+            return Err(Error::new(format!(
+                "collider: no collider {collider}; the world has {nc}"
+            )));
+        };
+        let pose0 = c.pose_at(self.time);
+        self.add_pin_group(idx, PinDriver::Collider { collider, pose0 })
+    }
+
+    /// The pin motions, in the order they were set.
+    pub fn pin_motions(&self) -> &[PinGroup] {
+        &self.state.kin.groups
+    }
+
+    /// Remove every pin motion; the particles stay pinned where they are.
+    pub fn clear_pin_motions(&mut self) {
+        self.state.kin.groups.clear();
+        self.state.kin.once.clear();
+    }
+
+    /// Targets for the next step only: pinned particle `idx[k]` ends the step at `targets[k]`
+    /// (moving along the straight line there, velocity (target − x)/Δt), overriding its
+    /// motion for that step. Unchanged on error (a particle out of range, given twice or not
+    /// pinned, a target not finite).
+    pub fn set_pin_targets(&mut self, idx: &[usize], targets: &[Vec3]) -> Result<()> {
+        self.check_particles("indices", idx, true)?;
+        if targets.len() != idx.len() {
+            return Err(Error::new(format!(
+                "positions: expected {} rows (one per index), got {}",
+                idx.len(),
+                targets.len()
+            )));
+        }
+        check_points("positions", targets)?;
+        if let Some(&i) = idx.iter().find(|&&i| !self.state.particles.pinned[i]) {
+            return Err(Error::new(format!(
+                "indices: particle {i} is not pinned (pin it first)"
+            )));
+        }
+        let kin = &mut self.state.kin;
+        kin.once.clear();
+        kin.once
+            .extend(idx.iter().zip(targets).map(|(&i, &y)| (i as u32, y)));
+        Ok(())
+    }
+
+    /// Attach particle `a[k]` to particle `b[k]` for every k: a distance constraint at their
+    /// current distance, with compliance `compliance` (m/N, ≥ 0; 0 hard). Returns the index of
+    /// the first new link. Unchanged on error.
+    pub fn attach(&mut self, a: &[usize], b: &[usize], compliance: Real) -> Result<usize> {
+        self.check_particles("a", a, false)?;
+        self.check_particles("b", b, false)?;
+        if a.len() != b.len() {
+            return Err(Error::new(format!(
+                "b: expected {} particles (one per particle of a), got {}",
+                a.len(),
+                b.len()
+            )));
+        }
+        if let Some(k) = (0..a.len()).find(|&k| a[k] == b[k]) {
+            return Err(Error::new(format!(
+                "b: entry {k} attaches particle {} to itself",
+                a[k]
+            )));
+        }
+        if !(compliance.is_finite() && compliance >= 0.0) {
+            return Err(Error::new(format!(
+                "compliance: must be finite and >= 0 (m/N), got {compliance}"
+            )));
+        }
+        let x = &self.state.particles.x;
+        let first = self.state.kin.links.len();
+        self.state
+            .kin
+            .links
+            .extend(a.iter().zip(b).map(|(&i, &j)| Link {
+                a: i as u32,
+                b: j as u32,
+                rest: (x[i] - x[j]).norm(),
+                compliance,
+            }));
+        let nl = self.state.kin.links.len();
+        self.state.kin.lambda.resize(nl, Vec3::zeros());
+        Ok(first)
+    }
+
+    /// The attachments, in the order they were made.
+    pub fn attachments(&self) -> &[Link] {
+        &self.state.kin.links
+    }
+
+    /// Tension (N) of every attachment in the last step (see [`kinematic::tensions`]).
+    pub fn attachment_tensions(&self) -> Vec<Real> {
+        kinematic::tensions(&self.state.kin, self.params.dt)
+    }
+
+    /// Remove every attachment.
+    pub fn clear_attachments(&mut self) {
+        self.state.kin.links.clear();
+        self.state.kin.lambda.clear();
     }
 
     // --- validated setters -------------------------------------------------------------------
@@ -313,6 +510,80 @@ impl World {
     }
 
     fn step_once(&mut self, trace: Option<&mut Vec<Real>>) -> Result<()> {
+        let moving = self.begin_pins();
+        let r = self.integrate(trace);
+        self.end_pins(&moving, r.is_ok());
+        r
+    }
+
+    /// Targets of the moving pins at the end of the coming step; their path velocity goes into
+    /// `pin_v` (see [`crate::state::kinematic`]). Returns (particle, start, target, target q).
+    fn begin_pins(&mut self) -> Vec<(u32, Vec3, Vec3, Quat)> {
+        let kin = &mut self.state.kin;
+        kin.lambda.clear();
+        kin.lambda.resize(kin.links.len(), Vec3::zeros());
+        if kin.groups.is_empty() && kin.once.is_empty() {
+            return Vec::new();
+        }
+        let t1 = self.time + self.params.dt;
+        let mut tg = Vec::new();
+        for g in &kin.groups {
+            g.targets(self.contact.colliders(), t1, &mut tg);
+        }
+        let p = &mut self.state.particles;
+        // A target set for this step overrides the particle's motion.
+        for &(i, y) in &kin.once {
+            tg.push((i, y, p.q[i as usize]));
+        }
+        let mut out: Vec<(u32, Vec3, Vec3, Quat)> = Vec::with_capacity(tg.len());
+        let mut slot = vec![usize::MAX; p.len()];
+        for (i, y, q) in tg {
+            let iu = i as usize;
+            if !p.pinned[iu] {
+                continue; // unpinned since the motion was set: the solver moves it
+            }
+            let e = (i, p.x[iu], y, q);
+            if slot[iu] == usize::MAX {
+                slot[iu] = out.len();
+                out.push(e);
+            } else {
+                out[slot[iu]] = e; // the later one wins
+            }
+        }
+        let dt = self.params.dt;
+        for &(i, x, y, _) in &out {
+            p.pin_v[i as usize] = (y - x) / dt;
+        }
+        out
+    }
+
+    /// Put the moving pins exactly on their targets with the velocity of their displacement
+    /// (`done`), or leave them as they were (the step failed), and clear `pin_v`.
+    fn end_pins(&mut self, moving: &[(u32, Vec3, Vec3, Quat)], done: bool) {
+        let dt = self.params.dt;
+        if done {
+            self.state.kin.once.clear();
+        }
+        let p = &mut self.state.particles;
+        for &(i, x, y, q) in moving {
+            let i = i as usize;
+            p.pin_v[i] = Vec3::zeros();
+            if done {
+                p.v[i] = (y - x) / dt;
+                p.omega[i] = if p.oriented[i] {
+                    crate::math::angular_velocity(&p.q[i], &q, dt)
+                } else {
+                    Vec3::zeros()
+                };
+                p.x[i] = y;
+                if p.oriented[i] {
+                    p.q[i] = q;
+                }
+            }
+        }
+    }
+
+    fn integrate(&mut self, trace: Option<&mut Vec<Real>>) -> Result<()> {
         match self.params.integrator {
             Integrator::PositionBased => {
                 self.op

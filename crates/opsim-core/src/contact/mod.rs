@@ -4,6 +4,7 @@
 //! Both integrators call `ContactSolver::project` where they project onto the planes: after
 //! every shape-matching round (position-based) or local–global iteration (physical). One pass:
 //!
+//! 0. **attachments** between particles ([`crate::state::kinematic`]), if any;
 //! 1. **particle–particle** ([`pairs`]): every candidate pair's correction from the positions
 //!    at the start of the pass (Jacobi), then every particle moves by its weighted sum, pairs in
 //!    a fixed order: no result depends on the thread count;
@@ -45,7 +46,7 @@ pub mod pairs;
 
 use crate::error::{Error, Result};
 use crate::math::{rot, Mat3, Real, Vec3};
-use crate::settings::Params;
+use crate::settings::{Integrator, Params};
 use crate::state::State;
 use crate::step::{self, StepStart, PAR_MIN};
 use colliders::{Collider, ColliderDesc};
@@ -212,6 +213,8 @@ impl ContactSolver {
     pub(crate) fn project(&mut self, st: &mut State, start: &StepStart, params: &Params) {
         let t0 = Instant::now();
         self.prepare(st, params.contact.enabled);
+        // Attachments first: contact has the last word.
+        st.project_links(params.dt, params.integrator == Integrator::Physical);
         if self.bound.iter().any(|&b| b > 0.0) {
             for _ in 0..params.contact.passes {
                 self.pair_pass(st, &start.x, params);

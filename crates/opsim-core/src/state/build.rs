@@ -127,6 +127,7 @@ impl State {
         p.x.extend_from_slice(&spec.positions);
         p.x_rest.extend_from_slice(&spec.positions);
         p.v.extend(std::iter::repeat_n(Vec3::zeros(), n));
+        p.pin_v.extend(std::iter::repeat_n(Vec3::zeros(), n));
         p.weight.extend_from_slice(&weight);
         p.pinned
             .extend((0..n).map(|i| spec.pinned[i] || spec.masses[i] == 0.0));

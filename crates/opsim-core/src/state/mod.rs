@@ -6,6 +6,7 @@
 //! velocities, orientations and the groups' warm-start rotations and plastic rest shapes.
 
 mod build;
+pub mod kinematic;
 
 use crate::collision::Plane;
 use crate::math::{Mat3, Quat, Real, Vec3};
@@ -103,8 +104,11 @@ pub struct Particles {
     pub x_rest: Vec<Vec3>,
     /// Shape-matching weights (kg): the mass, or the body's mean mass for a pinned particle.
     pub weight: Vec<Real>,
-    /// Pinned particles never move.
+    /// Pinned particles are moved only by their pin motion ([`kinematic`]), if any.
     pub pinned: Vec<bool>,
+    /// Velocity of a pinned particle along its path during the current step (zero for a fixed
+    /// pin and outside a step).
+    pub pin_v: Vec<Vec3>,
     /// Orientations.
     pub q: Vec<Quat>,
     /// Rest orientations.
@@ -234,6 +238,8 @@ pub struct State {
     pub bodies: Vec<BodyRange>,
     /// Collision planes.
     pub planes: Vec<Plane>,
+    /// Pin motions and attachments.
+    pub kin: kinematic::Kinematics,
     /// Incremented whenever the structure changes (bodies, pins, stiffness): solvers key their
     /// caches on it.
     pub revision: u64,
@@ -247,6 +253,23 @@ impl State {
     /// True when there are no particles.
     pub fn is_empty(&self) -> bool {
         self.particles.is_empty()
+    }
+    /// One projection of the attachments ([`kinematic`]) for a step of length h (`fresh`: see
+    /// [`kinematic::project_links`]).
+    pub(crate) fn project_links(&mut self, h: Real, fresh: bool) {
+        if self.kin.links.is_empty() {
+            return;
+        }
+        let p = &mut self.particles;
+        kinematic::project_links(
+            &self.kin.links,
+            &mut self.kin.lambda,
+            &mut p.x,
+            &p.weight,
+            &p.pinned,
+            h,
+            fresh,
+        );
     }
     /// Rest origin of body b (its first particle's rest position).
     #[inline]
