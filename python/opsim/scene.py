@@ -45,6 +45,7 @@ import numpy as np
 __all__ = [
     "UNITS",
     "BodySpec",
+    "AttachmentSpec",
     "BuiltScene",
     "ColliderSpec",
     "OutputSpec",
@@ -68,6 +69,7 @@ _MODES = ("rigid", "linear", "quadratic")
 _SAMPLINGS = ("lattice", "blue-noise")
 _NEIGHBORS = ("radius", "knn")
 _REGIONS = {"box": ("min", "max"), "plane": ("point", "normal"), "sphere": ("center", "radius")}
+_PIN_MOTION = ("velocity", "angular_velocity", "keyframes", "pivot")
 
 #: Length units a scene (or one body) may be written in, as metres per unit.
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -228,6 +230,12 @@ class PinSpec:
 
     ``box``: min ≤ x ≤ max; ``plane``: (x − point)·normal ≥ 0 (the side the normal points
     to); ``sphere``: |x − center| ≤ radius.
+
+    Motion (:meth:`opsim.World.pin_motion`), at most one of: ``velocity`` (units/s) with
+    an optional ``angular_velocity`` (rad/s, about ``pivot``), or ``keyframes``, a list of
+    ``[t, dx, dy, dz]`` or ``[t, dx, dy, dz, rx, ry, rz]``: at world time t the pinned
+    particles are displaced by d (units) and rotated by (rx, ry, rz) (degrees about x, then
+    y, then z) about ``pivot`` (default: their centroid at the start).
     """
 
     region: str = "box"
@@ -237,6 +245,16 @@ class PinSpec:
     normal: tuple | None = None
     center: tuple | None = None
     radius: float | None = None
+    velocity: tuple | None = None
+    angular_velocity: tuple | None = None
+    keyframes: list | None = None
+    pivot: tuple | None = None
+
+    @property
+    def moving(self) -> bool:
+        return (
+            self.velocity is not None or self.angular_velocity is not None or bool(self.keyframes)
+        )
 
     def select(self, x: np.ndarray) -> np.ndarray:
         eps = 1e-9
@@ -262,6 +280,46 @@ class PinSpec:
             normal=self.normal,
             center=mul(self.center),
             radius=None if self.radius is None else f * self.radius,
+            velocity=mul(self.velocity),
+            angular_velocity=self.angular_velocity,
+            keyframes=None
+            if self.keyframes is None
+            else [[k[0], *(f * x for x in k[1:4]), *k[4:]] for k in self.keyframes],
+            pivot=mul(self.pivot),
+        )
+
+
+@dataclass
+class AttachmentSpec:
+    """Particles of ``body`` in a region (the keys of :class:`PinSpec`'s regions, world
+    coordinates) attached to ``to``: a collider's name (they move rigidly with it,
+    :meth:`opsim.World.attach_to_collider`) or another body's (each is linked to the nearest
+    particle of that body within ``reach`` — default 1.5 times the larger spacing — by a
+    distance constraint of compliance ``compliance`` m/N, 0 hard; :meth:`opsim.World.attach`).
+    """
+
+    body: str = ""
+    to: str = ""
+    region: str = "box"
+    min: tuple | None = None
+    max: tuple | None = None
+    point: tuple | None = None
+    normal: tuple | None = None
+    center: tuple | None = None
+    radius: float | None = None
+    compliance: float = 0.0
+    reach: float | None = None
+
+    def pin(self) -> PinSpec:
+        """The region as a :class:`PinSpec` (for selecting particles)."""
+        return PinSpec(
+            region=self.region,
+            min=self.min,
+            max=self.max,
+            point=self.point,
+            normal=self.normal,
+            center=self.center,
+            radius=self.radius,
         )
 
 
@@ -348,6 +406,8 @@ class Scene:
     planes: list = field(default_factory=list)
     bodies: list = field(default_factory=list)
     colliders: list = field(default_factory=list)
+    #: particles attached to a collider or to another body (:class:`AttachmentSpec`)
+    attachments: list = field(default_factory=list)
     #: particle–particle contact: enabled, friction (μ or [μ_s, μ_k]), restitution, passes
     contact: dict = field(default_factory=dict)
     output: OutputSpec = field(default_factory=OutputSpec)
@@ -419,6 +479,7 @@ class Scene:
             ("planes", _parse_plane),
             ("bodies", _parse_body),
             ("colliders", _parse_collider),
+            ("attachments", _parse_attachment),
         ):
             if key in d:
                 if not isinstance(d[key], list):
@@ -431,6 +492,18 @@ class Scene:
         for i, nm in enumerate(names):
             if nm in names[:i]:
                 r.fail(f"bodies[{i}].name", f"duplicate body name {nm!r}")
+        cnames = [c.name for c in sc.colliders]
+        for i, a in enumerate(sc.attachments):
+            if a.body not in names:
+                r.fail(f"attachments[{i}].body", f"no body named {a.body!r}")
+            if a.to in names and a.to in cnames:
+                r.fail(f"attachments[{i}].to", f"{a.to!r} names both a body and a collider")
+            if a.to not in names and a.to not in cnames:
+                r.fail(f"attachments[{i}].to", f"no body or collider named {a.to!r}")
+            if a.to in cnames and cnames.count(a.to) > 1:
+                r.fail(f"attachments[{i}].to", f"{cnames.count(a.to)} colliders are named {a.to!r}")
+            if a.to == a.body:
+                r.fail(f"attachments[{i}].to", "a body cannot be attached to itself here")
         return sc
 
     # --- writing ----------------------------------------------------------------------------
@@ -438,7 +511,15 @@ class Scene:
         """The TOML-ready dict (mesh paths relative to ``base_dir`` when given)."""
         out = {}
         for f in fields(self):
-            if f.name in ("planes", "bodies", "colliders", "contact", "output", "source"):
+            if f.name in (
+                "planes",
+                "bodies",
+                "colliders",
+                "attachments",
+                "contact",
+                "output",
+                "source",
+            ):
                 continue
             out[f.name] = _plain(getattr(self, f.name))
         out["planes"] = [_plain(asdict(p)) for p in self.planes]
@@ -456,6 +537,11 @@ class Scene:
             out["contact"] = _plain(self.contact)
         if self.colliders:
             out["colliders"] = [_collider_dict(c, base_dir) for c in self.colliders]
+        if self.attachments:
+            out["attachments"] = [
+                {k: _plain(v) for k, v in asdict(a).items() if v is not None}
+                for a in self.attachments
+            ]
         out["output"] = _plain(asdict(self.output))
         return out
 
@@ -569,6 +655,26 @@ class Scene:
                     r.number(
                         pin.radius, f"{pp}.radius", positive=True, bound=(_MAX_COORD, f), unit="m"
                     )
+                if pin.pivot is not None:
+                    r.vec(list(pin.pivot), f"{pp}.pivot", bound=(_MAX_COORD, f), unit="m")
+                if pin.velocity is not None:
+                    r.vec(list(pin.velocity), f"{pp}.velocity", bound=(_MAX_SPEED, f), unit="m/s")
+                if pin.angular_velocity is not None:
+                    r.vec(
+                        list(pin.angular_velocity),
+                        f"{pp}.angular_velocity",
+                        bound=(_MAX_SPEED, 1.0),
+                        unit="rad/s",
+                    )
+                for n, k in enumerate(pin.keyframes or []):
+                    kp = f"{pp}.keyframes[{n}]"
+                    r.vec(list(k[1:4]), kp, bound=(_MAX_COORD, f), unit="m")
+        for i, a in enumerate(self.attachments):
+            f = self.length_factor()
+            ap = f"attachments[{i}]"
+            r.number(a.compliance, f"{ap}.compliance", lo=0.0, hi=1e6)
+            if a.reach is not None:
+                r.number(a.reach, f"{ap}.reach", positive=True, bound=(_MAX_COORD, f), unit="m")
 
     def build(self, *, threads: int = 0, repair: bool | None = None) -> BuiltScene:
         """Sample every body, make the world. ``repair`` overrides every body's ``repair``.
@@ -657,6 +763,9 @@ class Scene:
                     )
                 body.pinned = body.pinned | m
             h = world.add_body(body)
+            for j, pin in enumerate(b.pins):
+                if pin.moving:
+                    _pin_motion(world, h, pin.scaled(f), f"{where}.pins[{j}]")
             handles.append(h)
             bodies.append(body)
             skins.append(Skin.bind(_surface(body), world, handle=h, k=b.skin_k) if b.skin else None)
@@ -675,6 +784,8 @@ class Scene:
             v[h.slice][h.body.pinned] = 0.0
         world.velocities = v
         world.angular_velocities = w
+        for i, a in enumerate(self.attachments):
+            _attach(self, world, handles, a, f"{self.source}: attachments[{i}]")
         return BuiltScene(self, world, handles, skins, bodies)
 
     @property
@@ -1038,8 +1149,37 @@ def _parse_pin(r: _Reader, v, path) -> PinSpec:
     d = r.table(v, path)
     region = r.string(d.get("region", "box"), _join(path, "region"), tuple(_REGIONS))
     need = _REGIONS[region]
-    r.keys(d, {"region", *need}, path)
+    r.keys(d, {"region", *need, *_PIN_MOTION}, path)
     p = PinSpec(region=region)
+    _parse_region(r, d, path, p, region, need)
+    for k in ("velocity", "angular_velocity"):
+        if k in d:
+            setattr(p, k, r.vec(d[k], _join(path, k), bound=(_MAX_SPEED, 1.0)))
+    if "pivot" in d:
+        p.pivot = r.vec(d["pivot"], _join(path, "pivot"))
+    if "keyframes" in d:
+        kp = _join(path, "keyframes")
+        if "velocity" in d or "angular_velocity" in d:
+            r.fail(kp, "give either keyframes or velocity/angular_velocity")
+        ks = d["keyframes"]
+        if not isinstance(ks, list) or not ks:
+            r.fail(kp, f"expected a non-empty array of [t, dx, dy, dz], got {_show(ks)}")
+        p.keyframes = []
+        for n, k in enumerate(ks):
+            if not isinstance(k, list) or len(k) not in (4, 7):
+                r.fail(
+                    _join(kp, n),
+                    f"expected [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz], got {_show(k)}",
+                )
+            row = [r.number(x, f"{_join(kp, n)}[{c}]") for c, x in enumerate(k)]
+            if p.keyframes and row[0] <= p.keyframes[-1][0]:
+                r.fail(_join(kp, n), "keyframe times must increase strictly")
+            p.keyframes.append(row)
+    return p
+
+
+def _parse_region(r: _Reader, d: dict, path, p, region, need) -> None:
+    """The region keys of a pin or an attachment into ``p``."""
     for k in need:
         if k not in d:
             r.fail(_join(path, k), f"missing (a {region} region needs {' and '.join(need)})")
@@ -1051,7 +1191,78 @@ def _parse_pin(r: _Reader, v, path) -> PinSpec:
         r.fail(_join(path, "max"), "must be >= min in every coordinate")
     if region == "plane" and np.linalg.norm(p.normal) == 0:
         r.fail(_join(path, "normal"), "must not be zero")
-    return p
+
+
+def _parse_attachment(r: _Reader, v, path, base) -> AttachmentSpec:
+    d = r.table(v, path)
+    region = r.string(d.get("region", "box"), _join(path, "region"), tuple(_REGIONS))
+    need = _REGIONS[region]
+    r.keys(d, {"body", "to", "region", "compliance", "reach", *need}, path)
+    a = AttachmentSpec(region=region)
+    for k in ("body", "to"):
+        if k not in d:
+            what = "a body" if k == "body" else "a body or a collider"
+            r.fail(_join(path, k), f"missing (the name of {what})")
+        setattr(a, k, r.string(d[k], _join(path, k)))
+    _parse_region(r, d, path, a, region, need)
+    if "compliance" in d:
+        a.compliance = r.number(d["compliance"], _join(path, "compliance"), lo=0.0)
+    if "reach" in d:
+        a.reach = r.number(d["reach"], _join(path, "reach"), positive=True)
+    return a
+
+
+def _pin_motion(world, h, pin: PinSpec, where: str) -> None:
+    """Give the pinned particles of ``pin`` (lengths already in metres) their motion."""
+    from scipy.spatial.transform import Rotation
+
+    idx = h.start + np.flatnonzero(pin.select(h.body.positions))
+    if pin.keyframes:
+        frames = [
+            (
+                k[0],
+                k[1:4],
+                Rotation.from_euler("xyz", k[4:7], degrees=True).as_quat() if len(k) == 7 else None,
+            )
+            for k in pin.keyframes
+        ]
+        kw = {"keyframes": frames}
+    else:
+        kw = {"velocity": pin.velocity, "angular_velocity": pin.angular_velocity}
+    try:
+        world.pin_motion(idx, pivot=pin.pivot, **kw)
+    except ValueError as exc:
+        raise SceneError(f"{where}: {exc}") from None
+
+
+def _attach(scene, world, handles, a: AttachmentSpec, where: str) -> None:
+    """Make one attachment (the bodies and colliders are in the world)."""
+    from scipy.spatial import cKDTree
+
+    names = [b.name for b in scene.bodies]
+    i = names.index(a.body)
+    h, F = handles[i], scene.length_factor()
+    x = world.positions
+    sel = a.pin().scaled(F).select(x[h.slice])
+    if not sel.any():
+        raise SceneError(f"{where}: the {a.region} region selects no particle of {a.body!r}")
+    idx = h.start + np.flatnonzero(sel)
+    if a.to not in names:
+        c = [cs.name for cs in scene.colliders].index(a.to)
+        world.attach_to_collider(idx, c)
+        return
+    j = names.index(a.to)
+    g = handles[j]
+    spacing = max(scene.bodies[k].spacing * scene.length_factor(scene.bodies[k]) for k in (i, j))
+    reach = 1.5 * spacing if a.reach is None else a.reach * F
+    dist, near = cKDTree(x[g.slice]).query(x[idx], distance_upper_bound=reach)
+    ok = np.isfinite(dist)
+    if not ok.any():
+        raise SceneError(
+            f"{where}: no particle of {a.to!r} within {reach:.3g} m of the selected particles "
+            f"of {a.body!r}; move the region or increase reach"
+        )
+    world.attach(idx[ok], g.start + near[ok], compliance=a.compliance)
 
 
 def _parse_primitive(r: _Reader, v, path) -> dict:

@@ -421,10 +421,120 @@ class World:
         """Planes as (normal, offset, friction)."""
         return self._w.planes()
 
+    # --- kinematic pins and attachments -----------------------------------------------------
+    def _particles(self, particles, name: str = "particles") -> list:
+        """Particle indices from indices or a boolean mask over the world's particles."""
+        a = np.asarray(particles)
+        if a.dtype == bool:
+            if a.shape != (self.num_particles,):
+                raise ValueError(
+                    f"{name}: a mask needs {self.num_particles} entries, got shape {a.shape}"
+                )
+            a = np.flatnonzero(a)
+        a = np.atleast_1d(a)
+        if a.ndim != 1 or (a.size and not np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{name}: expected particle indices or a boolean mask")
+        if a.size == 0:
+            raise ValueError(f"{name}: no particle given")
+        if a.min() < 0 or a.max() >= self.num_particles:
+            bad = int(a[(a < 0) | (a >= self.num_particles)][0])
+            raise ValueError(f"{name}: particle {bad} outside 0..{self.num_particles}")
+        return [int(i) for i in a]
+
+    def pin_motion(
+        self, particles, *, velocity=None, angular_velocity=None, keyframes=None, pivot=None
+    ) -> int:
+        """Pin ``particles`` (indices or a boolean mask) and move them rigidly from now on.
+
+        ``velocity`` (m/s) and ``angular_velocity`` (rad/s, about ``pivot``): constant, from
+        the current time; or ``keyframes`` ``[(time, displacement[, rotation]), ...]`` at world
+        times (strictly increasing): the displacement of ``pivot`` from where it is now and a
+        rotation about it (quaternion (x, y, z, w), (3, 3) matrix or scipy ``Rotation``),
+        interpolated linearly and by slerp, the first before the first time and the last after
+        the last. ``pivot`` defaults to the particles' centroid. A keyframe that only
+        translates is hit exactly. Each step ends with the particles on their path and with
+        the velocity of their displacement, which contact and friction see. Returns the
+        motion's index; a particle follows one motion at a time (:meth:`clear_pin_motions`)."""
+        idx = self._particles(particles)
+        motion = _col.motion_args(velocity, angular_velocity, keyframes)
+        c = None if pivot is None else tuple(vector(pivot, "pivot", 3, allow_scalar=False))
+        return _opsim.pin_motion(self._w, idx, pivot=c, **motion)
+
+    def attach_to_collider(self, particles, collider: int) -> int:
+        """Pin ``particles`` (indices or a boolean mask) to collider ``collider``: from now
+        on they move rigidly with it (its velocity or keyframes). Returns the motion's index;
+        :meth:`clear_colliders` releases them (they stay pinned where they are)."""
+        idx = self._particles(particles)
+        c = integer(collider, "collider", lo=0)
+        return _opsim.attach_to_collider(self._w, idx, c)
+
+    @property
+    def pin_motions(self) -> list:
+        """The pin motions as dicts: ``particles``, ``kind`` ("fixed", "velocity",
+        "keyframes" or "collider"), ``collider`` and ``pivot``."""
+        return _opsim.pin_motions(self._w)
+
+    def clear_pin_motions(self) -> None:
+        """Stop every pin motion; the particles stay pinned where they are."""
+        _opsim.clear_pin_motions(self._w)
+
+    def set_pin_targets(self, indices, positions) -> None:
+        """Where pinned particles ``indices`` are at the end of the next step (m): they move
+        there along a straight line, with velocity (target − x)/dt, overriding their motion
+        for that step; afterwards they stay put. For a path computed in Python each step, see
+        ``step(n, pin_callback=...)``."""
+        idx = self._particles(indices, "indices")
+        y = points(positions, "positions", len(idx))
+        _opsim.set_pin_targets(self._w, idx, y)
+
+    def attach(self, a, b, *, compliance: float = 0.0) -> int:
+        """Attach particle ``a[k]`` to particle ``b[k]`` (of another body, or the same):
+        a distance constraint at their current distance (zero length where they coincide),
+        ``compliance`` c = 1/k in m/N (0: hard). Solved by XPBD in every contact pass of both
+        integrators: stable for any compliance; at rest a link carries the weight hanging from
+        it and stretches by c times that. Returns the index of the first new attachment."""
+        ia, ib = self._particles(a, "a"), self._particles(b, "b")
+        c = nonnegative(compliance, "compliance")
+        return _opsim.attach(self._w, ia, ib, c)
+
+    @property
+    def attachments(self) -> dict:
+        """The attachments as arrays: ``a``, ``b``, ``rest`` (m) and ``compliance`` (m/N)."""
+        a, b, rest, c = _opsim.attachments(self._w)
+        return {"a": a, "b": b, "rest": rest, "compliance": c}
+
+    def attachment_tensions(self) -> np.ndarray:
+        """Tension (N) of every attachment in the last step (negative: it pushes)."""
+        return np.asarray(_opsim.attachment_tensions(self._w))
+
+    def clear_attachments(self) -> None:
+        """Remove every attachment."""
+        _opsim.clear_attachments(self._w)
+
     # --- stepping -----------------------------------------------------------------------
-    def step(self, n: int = 1) -> None:
-        """Advance ``n`` steps."""
-        self._w.step(integer(n, "n", lo=0, hi=MAX_STEPS))
+    def step(self, n: int = 1, *, pin_callback=None) -> None:
+        """Advance ``n`` steps.
+
+        ``pin_callback(world, t)``, if given, is called before each step with the time ``t``
+        the step ends at and returns ``(indices, positions)`` of pinned particles — where they
+        are at ``t`` (as :meth:`set_pin_targets`) — or None to leave them to their motion."""
+        n = integer(n, "n", lo=0, hi=MAX_STEPS)
+        if pin_callback is None:
+            self._w.step(n)
+            return
+        if not callable(pin_callback):
+            raise ValueError(f"pin_callback: expected a function, got {pin_callback!r}")
+        for _ in range(n):
+            got = pin_callback(self, self.time + self.dt)
+            if got is not None:
+                try:
+                    idx, pos = got
+                except (TypeError, ValueError):
+                    raise ValueError(
+                        "pin_callback: must return (indices, positions) or None"
+                    ) from None
+                self.set_pin_targets(idx, pos)
+            self._w.step(1)
 
     # --- parameters ---------------------------------------------------------------------
     dt = property(lambda s: s._w.dt, lambda s, v: setattr(s._w, "dt", positive(v, "dt")))

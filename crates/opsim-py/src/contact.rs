@@ -77,6 +77,49 @@ fn quat(name: &str, q: [f64; 4]) -> PyResult<Quat> {
     Ok(quat_from_xyzw(q))
 }
 
+/// A motion from the bindings' arguments: "fixed", "velocity" (`velocity`, `angular_velocity`)
+/// or "keyframes" (`times`, `key_positions`, `key_rotations` (x, y, z, w)).
+pub(crate) fn parse_motion(
+    motion: &str,
+    velocity: [f64; 3],
+    angular_velocity: [f64; 3],
+    times: Option<PyReadonlyArray1<f64>>,
+    key_positions: Option<PyReadonlyArray2<f64>>,
+    key_rotations: Option<PyReadonlyArray2<f64>>,
+) -> PyResult<Motion> {
+    Ok(match motion {
+        "fixed" => Motion::Fixed,
+        "velocity" => Motion::Velocity {
+            linear: vec3(velocity),
+            angular: vec3(angular_velocity),
+        },
+        "keyframes" => {
+            let (Some(t), Some(p), Some(q)) = (times, key_positions, key_rotations) else {
+                return Err(PyValueError::new_err(
+                    "keyframes: give times (k,), positions (k, 3) and rotations (k, 4)",
+                ));
+            };
+            let t = t.as_array().to_vec();
+            let p = conv::vec3s(&p, "keyframes.positions", Some(t.len()))?;
+            let q = conv::quats(&q, "keyframes.rotations", t.len())?;
+            Motion::Keyframes(
+                (0..t.len())
+                    .map(|i| Keyframe {
+                        time: t[i],
+                        position: p[i],
+                        rotation: q[i],
+                    })
+                    .collect(),
+            )
+        }
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "motion: unknown {motion:?}; expected fixed, velocity or keyframes"
+            )))
+        }
+    })
+}
+
 /// Add a collider; returns its index. `kind` is "sphere" (dims = [radius]), "box"
 /// ([hx, hy, hz] half-extents), "capsule" ([half_length, radius], axis z), "plane" (no dims;
 /// the half-space z ≤ 0 of its frame), "rect" ([half_x, half_y], two-sided, in z = 0) or "mesh"
@@ -181,37 +224,14 @@ fn add_collider(
             )))
         }
     };
-    let motion = match motion {
-        "fixed" => Motion::Fixed,
-        "velocity" => Motion::Velocity {
-            linear: vec3(velocity),
-            angular: vec3(angular_velocity),
-        },
-        "keyframes" => {
-            let (Some(t), Some(p), Some(q)) = (times, key_positions, key_rotations) else {
-                return Err(PyValueError::new_err(
-                    "keyframes: give times (k,), positions (k, 3) and rotations (k, 4)",
-                ));
-            };
-            let t = t.as_array().to_vec();
-            let p = conv::vec3s(&p, "keyframes.positions", Some(t.len()))?;
-            let q = conv::quats(&q, "keyframes.rotations", t.len())?;
-            Motion::Keyframes(
-                (0..t.len())
-                    .map(|i| Keyframe {
-                        time: t[i],
-                        position: p[i],
-                        rotation: q[i],
-                    })
-                    .collect(),
-            )
-        }
-        _ => {
-            return Err(PyValueError::new_err(format!(
-                "motion: unknown {motion:?}; expected fixed, velocity or keyframes"
-            )))
-        }
-    };
+    let motion = parse_motion(
+        motion,
+        velocity,
+        angular_velocity,
+        times,
+        key_positions,
+        key_rotations,
+    )?;
     let desc = ColliderDesc {
         shape,
         position: vec3(position),

@@ -4,6 +4,7 @@
 mod contact;
 mod conv;
 mod kernels;
+mod kinematic;
 mod model;
 mod skinning;
 mod volume;
@@ -18,5 +19,6 @@ fn _opsim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     world::register(m)?;
     skinning::register(m)?;
     contact::register(m)?;
+    kinematic::register(m)?;
     Ok(())
 }
