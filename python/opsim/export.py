@@ -553,6 +553,42 @@ def _drawables(built, rec):
                 rec["positions"][:, sl], rec["orientations"][:, sl], built.world.radii[sl]
             )
             out.append(Drawable(v, f, colors[k], pb, body.name))
+    return out + _collider_drawables(built, rec)
+
+
+def _collider_drawables(built, rec) -> list:
+    """The scene's colliders (infinite planes excepted) at their pose in every frame."""
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    from .preview import Drawable
+    from .scene import _collider_mesh
+
+    sc, out = built.scene, []
+    F = sc.length_factor()
+    for i, c in enumerate(sc.colliders):
+        p = c.primitive or {}
+        kind = p.get("kind")
+        if c.mesh is not None:
+            m = _collider_mesh(c.mesh, c.up)
+        elif kind == "box":
+            m = trimesh.creation.box(np.broadcast_to(np.asarray(p["size"], float), (3,)))
+        elif kind == "sphere":
+            m = trimesh.creation.icosphere(3, radius=p["radius"])
+        elif kind == "capsule":
+            m = trimesh.creation.capsule(height=p["length"], radius=p["radius"])
+        elif kind == "plane" and p.get("size"):
+            sx, sy = 0.5 * np.broadcast_to(np.asarray(p["size"], float), (2,))
+            v = [[-sx, -sy, 0], [sx, -sy, 0], [sx, sy, 0], [-sx, sy, 0]]
+            m = trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False)
+        else:
+            continue  # an infinite half-space: drawn like a plane, if at all
+        v = np.asarray(m.vertices) * (np.broadcast_to(np.asarray(c.scale, float), (3,)) * F)
+        frames = []
+        for t in rec["times"]:
+            pos, q = built.world.collider_pose(i, float(t))
+            frames.append(Rotation.from_quat(q).apply(v) + pos)
+        out.append(Drawable(np.array(frames), np.asarray(m.faces), (0.72, 0.72, 0.75), [], c.name))
     return out
 
 

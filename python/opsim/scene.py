@@ -1107,16 +1107,35 @@ def _collider_dict(c: ColliderSpec, base_dir) -> dict:
     return d
 
 
+def _collider_mesh(path, up):
+    """A collider's surface: any mesh trimesh reads, open ones included (``load_mesh`` would
+    insist on a solid), turned z-up like a body's mesh."""
+    import trimesh
+
+    from .geometry import mesh as _mesh
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: mesh file not found")
+    try:
+        m = trimesh.load(str(p), force="mesh", process=True)
+    except Exception as exc:  # parsers raise anything: report it as unreadable
+        raise ValueError(f"{p}: cannot read mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise ValueError(f"{p}: contains no triangles")
+    if (up or _mesh.default_up(p)) == "y":
+        m.apply_transform(_mesh._Y_UP_TO_Z_UP)
+    return m
+
+
 def _add_collider(world, c: ColliderSpec, F: float, where: str) -> None:
     """Put one collider into the world, lengths times ``F`` (metres per scene unit)."""
     from scipy.spatial.transform import Rotation
 
-    from .geometry import load_mesh
-
     quat = lambda deg: Rotation.from_euler("xyz", deg, degrees=True).as_quat()  # noqa: E731
     if c.mesh is not None:
         try:
-            shape = load_mesh(c.mesh, up=c.up)
+            shape = _collider_mesh(c.mesh, c.up)
         except FileNotFoundError as exc:
             raise FileNotFoundError(f"{where}.mesh: {exc}") from None
         except ValueError as exc:
