@@ -49,6 +49,7 @@ bench: build  ## benchmarks: print tables, write benchmarks/results/*.json
 	$(VPY) benchmarks/bench_physical.py
 	$(VPY) benchmarks/bench_calibration.py
 	$(VPY) benchmarks/bench_materials.py
+	$(VPY) benchmarks/bench_contact.py
 
 lint: $(STAMP)  ## clippy -D warnings, cargo fmt --check, ruff
 	cargo clippy --workspace --all-targets -q -- -D warnings

@@ -51,7 +51,7 @@ def frames(z, every=8):
     return sorted(set(range(0, nf, every)) | {nf - 1})
 
 
-def check_pairs(z, f):
+def check_pairs(z, f, least=0.9):
     x = z["positions"][f].astype(float)
     q = z["orientations"][f].astype(float)
     radii = z["radii"].astype(float)
@@ -67,7 +67,7 @@ def check_pairs(z, f):
         q[pairs[:, 1]], radii[pairs[:, 1]], n
     )
     worst = np.min(dist / reach)
-    assert worst >= 0.9, f"frame {f}: two bodies' particles at {worst:.3f} of their reach"
+    assert worst >= least, f"frame {f}: two bodies' particles at {worst:.3f} of their reach"
     return len(pairs)
 
 
@@ -170,8 +170,10 @@ def test_jelly_bowl_pile_stays_in_the_bowl_and_nothing_interpenetrates(tmp_path)
     for f in frames(z):
         near += check_mesh(bowl, z, f, inside=in_wall)
         check_ground(z, f)
-    # Bodies meet at speed while they fall in (measured: pairs down to 0.58 of their contact
-    # distance for a step or two); the pile they form rests apart.
+    # Bodies meet at speed while they fall in and overlap more for a step or two (measured:
+    # down to 0.58 of their contact distance), never by half; the pile they form rests apart.
+    for f in range(len(z["times"])):
+        check_pairs(z, f, least=0.5)
     settled = np.flatnonzero(z["times"] >= 1.0)
     assert sum(check_pairs(z, f) for f in settled) > 0  # the bodies do meet
     assert near > 0  # and the bowl
