@@ -196,6 +196,8 @@ def test_bad_input_is_a_value_error_naming_the_argument_and_changes_nothing():
         (lambda: w.attach([0, 1], [2], compliance=0), "b"),
         (lambda: w.attach([0], [0]), "b"),
         (lambda: w.attach([0], [1], compliance=-1), "compliance"),
+        (lambda: w.attach([0], [1], compliance=1e300), "compliance"),
+        (lambda: w.set_pin_targets(root[:1], [[1e300, 0, 0]]), "positions"),
         (lambda: w.step(1, pin_callback=lambda world, t: 3), "pin_callback"),
         (lambda: w.step(1, pin_callback=5), "pin_callback"),
     ]

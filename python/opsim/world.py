@@ -481,7 +481,8 @@ class World:
     def set_pin_targets(self, indices, positions) -> None:
         """Where pinned particles ``indices`` are at the end of the next step (m): they move
         there along a straight line, with velocity (target − x)/dt, overriding their motion
-        for that step; afterwards they stay put. For a path computed in Python each step, see
+        for that step; afterwards they stay put. Calls before a step add up (a later target for
+        the same particle wins). For a path computed in Python each step, see
         ``step(n, pin_callback=...)``."""
         idx = self._particles(indices, "indices")
         y = points(positions, "positions", len(idx))

@@ -279,7 +279,7 @@ impl World {
         self.check_particles("particles", idx, true)?;
         let pivot = match pivot {
             Some(c) => {
-                check_points("pivot", &[c])?;
+                kinematic::check_bounded("pivot", &[c])?;
                 c
             }
             None => {
@@ -317,8 +317,9 @@ impl World {
 
     /// Targets for the next step only: pinned particle `idx[k]` ends the step at `targets[k]`
     /// (moving along the straight line there, velocity (target − x)/Δt), overriding its
-    /// motion for that step. Unchanged on error (a particle out of range, given twice or not
-    /// pinned, a target not finite).
+    /// motion for that step. Calls before a step add up (a later target for the same particle
+    /// wins). Unchanged on error (a particle out of range, given twice or not pinned, a target
+    /// not finite or beyond ±1e15 m).
     pub fn set_pin_targets(&mut self, idx: &[usize], targets: &[Vec3]) -> Result<()> {
         self.check_particles("indices", idx, true)?;
         if targets.len() != idx.len() {
@@ -328,15 +329,15 @@ impl World {
                 targets.len()
             )));
         }
-        check_points("positions", targets)?;
+        kinematic::check_bounded("positions", targets)?;
         if let Some(&i) = idx.iter().find(|&&i| !self.state.particles.pinned[i]) {
             return Err(Error::new(format!(
                 "indices: particle {i} is not pinned (pin it first)"
             )));
         }
-        let kin = &mut self.state.kin;
-        kin.once.clear();
-        kin.once
+        self.state
+            .kin
+            .once
             .extend(idx.iter().zip(targets).map(|(&i, &y)| (i as u32, y)));
         Ok(())
     }
@@ -360,9 +361,10 @@ impl World {
                 a[k]
             )));
         }
-        if !(compliance.is_finite() && compliance >= 0.0) {
+        if !(0.0..=kinematic::MAX_COMPLIANCE).contains(&compliance) {
             return Err(Error::new(format!(
-                "compliance: must be finite and >= 0 (m/N), got {compliance}"
+                "compliance: must lie in [0, {:e}] m/N, got {compliance}",
+                kinematic::MAX_COMPLIANCE
             )));
         }
         let x = &self.state.particles.x;

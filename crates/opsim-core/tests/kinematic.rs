@@ -159,6 +159,15 @@ fn per_step_targets_move_a_pin_and_then_it_stays() {
     w.step(1).unwrap(); // the target was for one step: it stays where it is
     assert_eq!(w.particles().x[0], y);
     assert_eq!(w.particles().v[0], Vec3::zeros());
+    // Calls before a step add up; a later target for the same particle wins.
+    w.set_pinned((0..w.len()).map(|i| i < 2).collect()).unwrap();
+    let (y0, y1) = (y + Vec3::x() * 0.01, w.particles().x[1] + Vec3::y() * 0.01);
+    w.set_pin_targets(&[0], &[y + Vec3::z()]).unwrap();
+    w.set_pin_targets(&[1], &[y1]).unwrap();
+    w.set_pin_targets(&[0], &[y0]).unwrap();
+    w.step(1).unwrap();
+    assert_eq!(w.particles().x[0], y0);
+    assert_eq!(w.particles().x[1], y1);
 }
 
 #[test]
@@ -394,6 +403,12 @@ fn bad_pin_input_is_refused_and_changes_nothing() {
     assert!(e.0.contains("itself"), "{}", e.0);
     let e = w.attach(&[0], &[1], -1.0).unwrap_err();
     assert!(e.0.starts_with("compliance:"), "{}", e.0);
+    let e = w.attach(&[0], &[1], 1e300).unwrap_err();
+    assert!(e.0.starts_with("compliance:"), "{}", e.0);
+    let e = w
+        .set_pin_targets(&[root[0]], &[Vec3::new(1e300, 0.0, 0.0)])
+        .unwrap_err();
+    assert!(e.0.starts_with("positions:"), "{}", e.0);
     assert_eq!(format!("{:?}", w.state()), format!("{before:?}"));
     // A particle follows one motion at a time.
     w.pin_motion(&root, vel(Vec3::x()), None).unwrap();

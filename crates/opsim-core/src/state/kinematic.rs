@@ -105,6 +105,25 @@ pub struct Kinematics {
     pub once: Vec<(u32, Vec3)>,
 }
 
+/// Largest compliance of an attachment (m/N): anything softer is no attachment, and the bound
+/// keeps c/Δt² finite for every valid Δt.
+pub const MAX_COMPLIANCE: Real = 1e6;
+
+/// Every point finite with |components| ≤ 1e15 (as for colliders), so that a path's velocity
+/// (y − x)/Δt stays finite.
+pub fn check_bounded(name: &str, pts: &[Vec3]) -> Result<()> {
+    if let Some(i) = pts
+        .iter()
+        .position(|p| !p.iter().all(|c| c.is_finite() && c.abs() <= MAX_VALUE))
+    {
+        return Err(Error::new(format!(
+            "{name}: row {i} must be finite with |components| <= {MAX_VALUE:e}, got {:?}",
+            pts[i].as_slice()
+        )));
+    }
+    Ok(())
+}
+
 fn finite_vec(name: &str, v: &Vec3) -> Result<()> {
     if !v.iter().all(|c| c.is_finite() && c.abs() <= MAX_VALUE) {
         return Err(Error::new(format!(
