@@ -542,9 +542,12 @@ def _drawables(built, rec):
 
     out = []
     colors = built.colors()
+    moving = np.zeros(built.world.num_particles, bool)  # kinematic pins: no pedestal
+    for m in getattr(built.world, "pin_motions", []):
+        moving[m["particles"]] = True
     for k, (h, skin, frames) in enumerate(zip(built.handles, built.skins, rec["vertices"])):
         body = h.body
-        pb = _pedestals(body)
+        pb = _pedestals(body, moving[h.slice])
         if skin is not None:
             out.append(Drawable(frames, skin.faces, colors[k], pb, body.name))
         else:
@@ -592,15 +595,16 @@ def _collider_drawables(built, rec) -> list:
     return out
 
 
-def _pedestals(body) -> list:
-    """Boxes around the connected clusters of a body's pinned particles."""
-    if not body.pinned.any():
+def _pedestals(body, skip=None) -> list:
+    """Boxes around the connected clusters of a body's pinned particles (except ``skip``)."""
+    pinned = body.pinned if skip is None else body.pinned & ~skip
+    if not pinned.any():
         return []
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
-    x = body.positions[body.pinned]
+    x = body.positions[pinned]
     h = body.spacing or float(np.min(body.radii)) * 2
     pairs = cKDTree(x).query_pairs(1.8 * h, output_type="ndarray")
     g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(x), len(x)))
