@@ -518,7 +518,8 @@ class World:
 
         ``pin_callback(world, t)``, if given, is called before each step with the time ``t``
         the step ends at and returns ``(indices, positions)`` of pinned particles — where they
-        are at ``t`` (as :meth:`set_pin_targets`) — or None to leave them to their motion."""
+        are at ``t`` (as :meth:`set_pin_targets`) — or None to leave them to their motion. A
+        bad return value raises ValueError before that step; the steps before it stay taken."""
         n = integer(n, "n", lo=0, hi=MAX_STEPS)
         if pin_callback is None:
             self._w.step(n)
