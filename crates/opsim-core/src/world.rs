@@ -17,7 +17,7 @@ use crate::physical::affine::AffineTerm;
 use crate::physical::PhysSolver;
 use crate::settings::{check_stiffness, Integrator, Params, StaticOptions, StaticReport};
 use crate::shape_match::GoalMap;
-use crate::state::kinematic::{self, Link, PinDriver, PinGroup};
+use crate::state::kinematic::{self, Link, PinDriver, PinGroup, PinKey, PinPath};
 use crate::state::{BodyRange, BodySpec, Groups, Particles, State};
 use std::sync::Arc;
 
@@ -275,6 +275,19 @@ impl World {
         motion: Motion,
         pivot: Option<Vec3>,
     ) -> Result<usize> {
+        let motion = match motion {
+            Motion::Fixed => PinPath::Fixed,
+            Motion::Velocity { linear, angular } => PinPath::Velocity { linear, angular },
+            Motion::Keyframes(k) => PinPath::Keyframes(
+                k.into_iter()
+                    .map(|f| PinKey {
+                        time: f.time,
+                        offset: f.position,
+                        rotation: f.rotation,
+                    })
+                    .collect(),
+            ),
+        };
         kinematic::check_motion(&motion)?;
         self.check_particles("particles", idx, true)?;
         let pivot = match pivot {
@@ -529,8 +542,10 @@ impl World {
         }
         let t1 = self.time + self.params.dt;
         let mut tg = Vec::new();
+        let cs = self.contact.colliders();
+        let pose = |c: usize, t: Real| cs.get(c).map(|c| c.pose_at(t));
         for g in &kin.groups {
-            g.targets(self.contact.colliders(), t1, &mut tg);
+            g.targets(&pose, t1, &mut tg);
         }
         let p = &mut self.state.particles;
         // A target set for this step overrides the particle's motion.

@@ -35,10 +35,41 @@
 //! the weight below it. The links are projected in order (Gauss–Seidel, serial): they are few,
 //! and the order fixes the result whatever the thread count.
 
-use crate::contact::colliders::{Collider, Motion, Pose};
 use crate::error::{Error, Result};
 use crate::math::{Quat, Real, Vec3};
-use nalgebra::{Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
+
+/// Pose (rigid transform local → world), as a collider's.
+pub type Pose = Isometry3<Real>;
+
+/// One keyframe of a pin path.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PinKey {
+    /// World time (s).
+    pub time: Real,
+    /// Displacement of the pivot (m).
+    pub offset: Vec3,
+    /// Rotation about the pivot.
+    pub rotation: Quat,
+}
+
+/// How a group of pins moves (the same choices as a collider's motion,
+/// [`crate::contact::colliders::Motion`], which the world converts).
+#[derive(Clone, Debug, PartialEq)]
+pub enum PinPath {
+    /// Stays where it is.
+    Fixed,
+    /// Constant linear (m/s) and angular (rad/s, about the pivot) velocity from `t0`.
+    Velocity {
+        /// Linear velocity (m/s).
+        linear: Vec3,
+        /// Angular velocity (rad/s).
+        angular: Vec3,
+    },
+    /// Keyframes at world times (strictly increasing), linear in the offset, slerp in the
+    /// rotation; the first before its time, the last after.
+    Keyframes(Vec<PinKey>),
+}
 
 /// Largest |coordinate| or |velocity| of a pin motion, as for bodies.
 const MAX_VALUE: Real = 1e15;
@@ -49,8 +80,8 @@ pub enum PinDriver {
     /// A rigid motion about `pivot`, set at world time `t0` (the origin of a velocity motion).
     /// Keyframe positions are displacements of the pivot, their rotations about it.
     Motion {
-        /// The motion ([`Motion::Fixed`] keeps the particles where they are).
-        motion: Motion,
+        /// The path ([`PinPath::Fixed`] keeps the particles where they are).
+        motion: PinPath,
         /// Centre of the rotations (m).
         pivot: Vec3,
         /// World time the motion was set (s).
@@ -136,14 +167,14 @@ fn finite_vec(name: &str, v: &Vec3) -> Result<()> {
 
 /// Validate a pin motion (the collider module's rules: finite values, keyframe times
 /// strictly increasing, unit rotations).
-pub fn check_motion(m: &Motion) -> Result<()> {
+pub fn check_motion(m: &PinPath) -> Result<()> {
     match m {
-        Motion::Fixed => Ok(()),
-        Motion::Velocity { linear, angular } => {
+        PinPath::Fixed => Ok(()),
+        PinPath::Velocity { linear, angular } => {
             finite_vec("velocity", linear)?;
             finite_vec("angular_velocity", angular)
         }
-        Motion::Keyframes(k) => {
+        PinPath::Keyframes(k) => {
             if k.is_empty() {
                 return Err(Error::new("keyframes: at least one keyframe is needed"));
             }
@@ -162,7 +193,7 @@ pub fn check_motion(m: &Motion) -> Result<()> {
                         k[i - 1].time
                     )));
                 }
-                finite_vec(&format!("keyframes[{i}].position"), &f.position)?;
+                finite_vec(&format!("keyframes[{i}].position"), &f.offset)?;
                 let q = &f.rotation;
                 if !q.coords.iter().all(|v| v.is_finite()) || (q.norm() - 1.0).abs() > 1e-6 {
                     return Err(Error::new(format!(
@@ -176,10 +207,10 @@ pub fn check_motion(m: &Motion) -> Result<()> {
 }
 
 /// Displacement d(t) of the pivot and rotation R(t) about it.
-fn motion_at(m: &Motion, t0: Real, t: Real) -> (Vec3, Quat) {
+fn motion_at(m: &PinPath, t0: Real, t: Real) -> (Vec3, Quat) {
     match m {
-        Motion::Fixed => (Vec3::zeros(), Quat::identity()),
-        Motion::Velocity { linear, angular } => {
+        PinPath::Fixed => (Vec3::zeros(), Quat::identity()),
+        PinPath::Velocity { linear, angular } => {
             let tau = t - t0;
             let q = if *angular == Vec3::zeros() {
                 Quat::identity()
@@ -188,13 +219,13 @@ fn motion_at(m: &Motion, t0: Real, t: Real) -> (Vec3, Quat) {
             };
             (linear * tau, q)
         }
-        Motion::Keyframes(k) => {
+        PinPath::Keyframes(k) => {
             let last = k.len() - 1;
             if t <= k[0].time {
-                return (k[0].position, k[0].rotation);
+                return (k[0].offset, k[0].rotation);
             }
             if t >= k[last].time {
-                return (k[last].position, k[last].rotation);
+                return (k[last].offset, k[last].rotation);
             }
             let j = k.partition_point(|f| f.time <= t); // k[j-1].time <= t < k[j].time
             let (f0, f1) = (&k[j - 1], &k[j]);
@@ -203,15 +234,21 @@ fn motion_at(m: &Motion, t0: Real, t: Real) -> (Vec3, Quat) {
                 .rotation
                 .try_slerp(&f1.rotation, s, 1e-12)
                 .unwrap_or(f0.rotation);
-            (f0.position + s * (f1.position - f0.position), q)
+            (f0.offset + s * (f1.offset - f0.offset), q)
         }
     }
 }
 
 impl PinGroup {
     /// Targets (position, orientation) of the group's particles at world time t, pushed onto
-    /// `out` as (particle, position, orientation).
-    pub fn targets(&self, colliders: &[Collider], t: Real, out: &mut Vec<(u32, Vec3, Quat)>) {
+    /// `out` as (particle, position, orientation); `collider_pose(c, t)` is collider c's pose
+    /// (None: no such collider, no targets).
+    pub fn targets(
+        &self,
+        collider_pose: &dyn Fn(usize, Real) -> Option<Pose>,
+        t: Real,
+        out: &mut Vec<(u32, Vec3, Quat)>,
+    ) {
         match &self.driver {
             PinDriver::Motion { motion, pivot, t0 } => {
                 let (d, q) = motion_at(motion, *t0, t);
@@ -228,10 +265,10 @@ impl PinGroup {
                 }
             }
             PinDriver::Collider { collider, pose0 } => {
-                let Some(c) = colliders.get(*collider) else {
+                let Some(now) = collider_pose(*collider, t) else {
                     return;
                 };
-                let rel: Pose = c.pose_at(t) * pose0.inverse();
+                let rel: Pose = now * pose0.inverse();
                 for (k, &i) in self.particles.iter().enumerate() {
                     let y = rel.transform_point(&self.x0[k].into()).coords;
                     out.push((i, y, rel.rotation * self.q0[k]));
@@ -239,11 +276,6 @@ impl PinGroup {
             }
         }
     }
-}
-
-/// A pose from a position and a rotation.
-pub fn pose(p: Vec3, q: UnitQuaternion<Real>) -> Pose {
-    Pose::from_parts(Translation3::from(p), q)
 }
 
 /// One projection of every link (XPBD, in order) with step length `h`; `lambda` holds the
