@@ -79,6 +79,68 @@ def test_energies():
     assert np.isclose(potential, 2.0 * 10 * 2)
 
 
+COLLIDERS_CM = """
+name = "colliders-cm"
+units = "cm"
+[[planes]]
+[[bodies]]
+name = "gel"
+primitive = { kind = "box", size = [30, 30, 30] }
+position = [0, 0, 90]
+spacing = 10
+[[colliders]]
+primitive = { kind = "box", size = [90, 60, 10] }
+position = [0, 0, 35]
+rotation = [0, 0, 90]
+[[colliders]]
+primitive = { kind = "sphere", radius = 15 }
+scale = 2.0
+position = [60, 0, 20]
+[[colliders]]
+primitive = { kind = "capsule", radius = 10, length = 30 }
+position = [-60, 0, 30]
+velocity = [0, 20, 0]
+[[colliders]]
+primitive = { kind = "plane", size = [40, 20] }
+position = [0, 80, 5]
+"""
+
+
+def test_collider_meshes_have_the_colliders_sizes_in_metres(tmp_path):
+    from opsim.scene import Scene
+
+    sc = Scene.from_toml(COLLIDERS_CM)
+    (box, _), (ball, _), (cap, _), (quad, qf) = geometry.collider_meshes(sc, 1.0)
+    assert np.allclose(np.ptp(box, axis=0), [0.9, 0.6, 0.1])  # cm → m, own frame
+    assert np.allclose(np.linalg.norm(ball, axis=1), 0.3, rtol=1e-6)  # 15 cm × scale 2
+    assert np.allclose(np.ptp(cap, axis=0), [0.2, 0.2, 0.5])  # 30 cm between cap centres
+    assert np.allclose(np.ptp(quad, axis=0), [0.4, 0.2, 0.0]) and len(qf) == 2
+    w = sc.build().world
+    world_box = geometry.placed(box, *w.collider_pose(0))  # rotated 90° about z
+    assert np.allclose(np.ptp(world_box, axis=0), [0.6, 0.9, 0.1])
+    assert np.allclose(world_box.mean(0), [0.0, 0.0, 0.35])
+
+
+def test_previews_draw_the_colliders(tmp_path):
+    """The preview strip shows the colliders in their colour, the moving one where it is."""
+    from PIL import Image
+
+    from opsim.preview import COLLIDER_COLOR
+    from opsim.scene import Scene
+
+    sc = Scene.from_toml(COLLIDERS_CM)
+    sc.output.gif = sc.output.glb = sc.output.npz = False
+    sc.output.strip_frames = 2
+    sc.run(tmp_path / "out", progress=False, duration=1.0)
+    rgb = np.asarray(Image.open(tmp_path / "out" / "preview.png").convert("RGB"))
+    mask = body_mask(rgb, tuple(int(255 * c) for c in COLLIDER_COLOR))
+    half = rgb.shape[1] // 2
+    first, last = mask[:, :half], mask[:, half:]
+    assert first.mean() > 0.02 and last.mean() > 0.02  # colliders cover part of each frame
+    # the frames differ: the capsule moved 20 cm along y (and the gel fell onto the box)
+    assert (first != last).mean() > 0.001
+
+
 # --- simulation core ------------------------------------------------------------------------
 BOX_SCENE = """
 name = "test-box"
@@ -148,90 +210,150 @@ def _body(sim, name):
     return next(r for r in sim.material_status()["bodies"] if r["name"] == name)
 
 
-def test_material_mode_sets_alpha_from_e(sim):
-    from opsim.material.plain_op import effective_modulus
-
-    w = sim.world
-    n, dt = w.iterations, w.dt
+def test_material_mode_runs_the_physical_integrator(sim):
+    assert sim.world.integrator == "position-based"
     assert _body(sim, "box")["material"] is False  # α mode: nothing takes the material
     sim.set_param("E", 2e3)  # stored, not applied in α mode
     assert np.allclose(sim.world.alpha, [1.0] * 64 + [0.5] * 8)
     sim.set_param("stiffness_from", "material")
+    assert sim.world.integrator == "physical"
     box, softer = _body(sim, "box"), _body(sim, "softer")
-    # The 4-particle box takes the material, as point particles; the 2-across one keeps α.
-    assert box["material"] and box["point_particles"] and box["error"] is None
+    # The 4-particle box takes the material, oriented as the scene has it; the 2-across one
+    # cannot.
+    assert box["material"] and not box["point_particles"] and box["error"] is None
+    assert "point-particle calibration" in box["note"]
+    assert box["E"] == 2e3 and box["E_set"] == 2e3
     assert not softer["material"] and "needs >= 3" in softer["reason"]
-    assert softer["alpha"] == pytest.approx(0.5)
+    assert sim.scene.handles[0].body.oriented and sim.scene.handles[1].body.oriented
+    k = box["k"]
+    sim.set_param("E", 8e3)  # k ∝ μ ∝ E at a fixed ν
+    assert _body(sim, "box")["k"] == pytest.approx(4 * k, rel=1e-9)
     h = sim.scene.handles[0]
-    assert not h.body.oriented and sim.scene.handles[1].body.oriented
-    a_soft = box["alpha"]
-    assert box["E"] == pytest.approx(2e3, rel=1e-9) and 0 < a_soft < 1
-    opts = dict(spacing=0.1, dt=dt, iterations=n, density=1000.0, across=4.0)
-    assert effective_modulus(a_soft, **opts) == pytest.approx(2e3, rel=1e-6)
-    sim.set_param("E", 8e3)  # stiffer material: larger α, in proportion
-    assert _body(sim, "box")["alpha"] == pytest.approx(4 * a_soft, rel=1e-9)
-    assert np.allclose(sim.world.alpha[h.slice], 4 * a_soft)
-    # dt and iterations change plain OP's modulus: α follows to keep E.
-    sim.set_param("iterations", 2 * n)
-    assert _body(sim, "box")["alpha"] == pytest.approx(2 * a_soft, rel=1e-9)
-    # The α slider now only sets the bodies without a material.
-    sim.set_param("alpha", 0.3)
-    assert _body(sim, "softer")["alpha"] == pytest.approx(0.3)
-    assert _body(sim, "box")["alpha"] == pytest.approx(2 * a_soft, rel=1e-9)
+    assert np.allclose(sim.world.stiffness[h.group_start : h.group_start + h.group_count], 4 * k)
     sim.step(5)
     assert np.all(np.isfinite(sim.world.positions))
 
 
-def test_unreachable_e_keeps_the_last_parameters(sim):
+def _width_after_settling(scene_path, nu):
+    """Lateral extent and height of the box resting on the ground, squashed by its weight."""
+    s = Simulation(scene_path)
+    s.set_param("stiffness_from", "material")
+    s.set_param("E", 2e4)
+    s.set_param("nu", nu)
+    s.step(90)
+    x = s.world.positions[s.scene.handles[0].slice]
+    return float(np.ptp(x[:, 0])), float(np.ptp(x[:, 2]))
+
+
+def test_nu_has_a_visible_effect(box_scene):
+    """The Poisson effect: a block squashed by its own weight (E = 20 kPa, ρgH/2E ≈ 0.1)
+    keeps its width with ν = 0 (springs alone) and bulges sideways, more with larger ν."""
+    (w0, h0), (w1, _), (w2, _) = (_width_after_settling(box_scene, nu) for nu in (0, 0.25, 0.45))
+    assert h0 < 0.3 * 0.95  # it sags (rest height 0.3 m)
+    assert w0 == pytest.approx(0.3, abs=0.005)  # ν = 0: no lateral strain
+    assert w0 + 0.01 < w1 < w2 - 0.01  # wider with ν, by more than a tenth of a spacing
+
+
+def test_out_of_range_material_values_change_nothing(sim):
     sim.set_param("stiffness_from", "material")
     sim.set_param("E", 5e3)
-    before = sim.world.alpha.copy()
-    sim.set_param("E", 1e9)  # far beyond α = 1 at this n and dt: no exception
-    status = sim.material_status()
-    box = _body(sim, "box")
-    assert box["error"] and "needs alpha" in box["error"] and "iterations >=" in box["error"]
-    assert status["error"].startswith("box: E: 1e+09 Pa needs alpha")
-    assert box["E_set"] == 5e3 and box["E"] == pytest.approx(5e3)
-    assert np.array_equal(sim.world.alpha, before)
-    assert sim.params["E"] == 1e9 and sim.error is None
-    sim.step(10)
-    assert np.all(np.isfinite(sim.world.positions))
-    sim.set_param("E", 1e4)  # reachable again: applied, message gone
-    assert _body(sim, "box")["error"] is None and sim.material_status()["error"] is None
+    k = sim.world.stiffness.copy()
     with pytest.raises(ValueError, match="E: must lie in"):
         sim.set_param("E", -1.0)
+    with pytest.raises(ValueError, match="nu: must lie in"):
+        sim.set_param("nu", 0.5)
     with pytest.raises(ValueError, match="stiffness_from"):
         sim.set_param("stiffness_from", "steel")
+    assert np.array_equal(sim.world.stiffness, k) and sim.params["E"] == 5e3
+    sim.set_param("E", 1e9)  # stiff as glass at dt = 1/60 s: implicit Euler stays finite
+    sim.step(10)
+    assert np.all(np.isfinite(sim.world.positions)) and sim.material_status()["error"] is None
 
 
 def test_material_mode_survives_rebuilds_reset_and_back(sim):
     alpha0 = sim.world.alpha.copy()
     sim.step(10)
     sim.set_param("E", 3e3)
+    sim.set_param("point_particles", True)  # material mode: oriented bodies as points
     sim.set_param("stiffness_from", "material")
-    a = _body(sim, "box")["alpha"]
-    sim.set_param("beta", 0.5)  # a rebuild keeps the point particles and their α
+    k = _body(sim, "box")["k"]
+    sim.set_param("beta", 0.5)  # a rebuild keeps the point particles and their k
     sim.set_param("mode", "linear")
     assert not sim.scene.handles[0].body.oriented
     assert sim.scene.handles[0].body.beta == 0.5
-    assert _body(sim, "box")["alpha"] == pytest.approx(a)
+    assert _body(sim, "box")["k"] == pytest.approx(k) and sim.world.integrator == "physical"
     sim.reset()  # parameters changed since the scene loaded stay, material mode included
     assert sim.params["stiffness_from"] == "material" and sim.params["E"] == 3e3
-    assert _body(sim, "box")["alpha"] == pytest.approx(a)
-    sim.set_param("point_particles", False)  # oriented bodies keep α then
+    assert _body(sim, "box")["k"] == pytest.approx(k)
+    sim.set_param("point_particles", False)  # oriented bodies keep their orientations then
     box = _body(sim, "box")
-    assert not box["material"] and "oriented" in box["reason"]
-    assert sim.scene.handles[0].body.oriented
-    sim.set_param("point_particles", True)
+    assert box["material"] and "point-particle calibration" in box["note"]
+    assert sim.scene.handles[0].body.oriented and box["k"] == pytest.approx(k)
     sim.set_param("stiffness_from", "alpha")  # back: oriented particles, the scene's α
+    assert sim.world.integrator == "position-based"
     assert all(h.body.oriented for h in sim.scene.handles)
     assert np.allclose(sim.world.alpha, alpha0)
     sim.load(sim.scene_arg)  # a fresh load takes the scene's own parameters
     assert sim.params["stiffness_from"] == "alpha"
 
 
+MATERIAL_SCENE = """
+name = "test-materials"
+dt = 0.016666666666666666
+damping = 1.0
+[[planes]]
+[[bodies]]
+name = "gel"
+primitive = { kind = "box", size = [0.4, 0.4, 0.4] }
+position = [0.0, 0.0, 0.3]
+spacing = 0.1
+oriented = false
+material = { E = 2e4, nu = 0.3, density = 1000 }
+[[bodies]]
+name = "rubber"
+primitive = { kind = "box", size = [0.4, 0.4, 0.4] }
+position = [1.0, 0.0, 0.3]
+spacing = 0.1
+oriented = false
+material = { E = 1e6, nu = 0.4, density = 1100 }
+[[colliders]]
+name = "paddle"
+primitive = { kind = "box", size = [0.2, 0.6, 0.05] }
+position = [-1.0, 0.0, 0.6]
+velocity = [0.5, 0.0, 0.0]
+"""
+
+
+def test_a_scene_with_materials_opens_in_material_mode(tmp_path):
+    path = tmp_path / "materials.toml"
+    path.write_text(MATERIAL_SCENE)
+    sim = Simulation(str(path))
+    assert sim.params["stiffness_from"] == "material" and sim.world.integrator == "physical"
+    gel, rubber = _body(sim, "gel"), _body(sim, "rubber")
+    assert (gel["E"], gel["nu"], rubber["E"], rubber["nu"]) == (2e4, 0.3, 1e6, 0.4)
+    assert sim.params["E"] == 2e4 and sim.params["nu"] == 0.3  # the first body's
+    # the same ν, density and stencil: k ∝ E / ρ between the two bodies
+    sim.set_param("nu", 0.3)  # now every body takes the controls' ν (E not moved yet)
+    gel, rubber = _body(sim, "gel"), _body(sim, "rubber")
+    assert rubber["E"] == 1e6 and rubber["nu"] == 0.3
+    assert rubber["k"] / gel["k"] == pytest.approx((1e6 / 1100) / (2e4 / 1000), rel=1e-9)
+    sim.set_param("E", 5e4)  # the E control sets every body's E
+    assert _body(sim, "rubber")["E"] == 5e4 == _body(sim, "gel")["E"]
+    # Through α mode and back, a scripted collider keeps its place on the scene's clock.
+    sim.step(30)
+    sim.set_param("stiffness_from", "alpha")
+    sim.step(30)
+    sim.set_param("stiffness_from", "material")
+    sim.step(30)
+    (p, _q), t = sim.world.collider_pose(0), sim.time
+    assert sim.world.integrator == "physical" and t == pytest.approx(1.5)
+    assert np.allclose(p, [-1.0 + 0.5 * t, 0.0, 0.6])
+    assert sim.collider_status()[0]["position"] == pytest.approx(list(p))
+    sim.load(str(path))  # a fresh load: the scene's own materials again
+    assert _body(sim, "rubber")["E"] == 1e6
+
+
 def test_material_mode_with_the_physical_integrator(sim):
-    sim.world.integrator = "physical"
     sim.set_param("nu", 0.3)
     sim.set_param("stiffness_from", "material")
     status = sim.material_status()
@@ -250,19 +372,19 @@ def test_material_controls_in_an_in_process_viewer(box_scene):
     try:
         sim, r = viewer.sim, viewer.renderer
         assert r.e_slider.disabled and r.nu_slider.disabled  # α mode
-        assert "apply in material mode to: box" in r.material_note.content
+        assert "applies to: box" in r.material_note.content
         sim.set_param("stiffness_from", "material")
         r._update_material_widgets()
-        assert not r.e_slider.disabled and r.nu_slider.disabled  # ν: plain OP has none
-        r._set_e(1e9, "slider")
-        assert r.e_number.value == 1e9
+        assert not r.e_slider.disabled and not r.nu_slider.disabled  # physical: ν acts
+        r._set_e(1e6, "slider")
+        assert r.e_number.value == 1e6
         note = r.material_note.content
-        assert "box: ⚠ out of reach, keeps α" in note and "needs alpha" in note
-        assert "softer: keeps α = 0.5 (2 particle(s)" in note
+        assert "**physical integrator**" in note and "box: E = 1 MPa" in note
+        assert "softer: no material, default k" in note and "2 particle(s)" in note
         r._set_e(2e3, "number")
         assert r.e_slider.value == pytest.approx(np.log10(2e3), abs=0.01)
         r.on_stats(sim, sim.stats())
-        assert "⚠" not in r.material_note.content and "box: α = " in r.material_note.content
+        assert "⚠" not in r.material_note.content and "box: E = 2 kPa" in r.material_note.content
     finally:
         viewer.close()
 
@@ -433,9 +555,14 @@ def test_every_builtin_scene_loads_into_the_viewer():
             skins = [i for i, s in enumerate(sim.scene.skins) if s is not None]
             assert {f"skin{i}" for i in skins} <= set(r.nodes)
             assert (r._pin_handle is not None) == bool(w.pinned.any())
+            assert sum(k.startswith("collider") for k in r.nodes) == len(w.colliders)
             assert np.all(np.isfinite(w.positions)), name
-            # Material mode: the lattice bodies take E, the others say why they keep α.
+            # A scene with materials opens in material mode, on the physical integrator.
+            has = any(b.material for b in sim.scene.spec.bodies)
+            assert sim.material_mode == has and (w.integrator == "physical") == has, name
+            # Material mode: the bodies take E, the others say why they cannot.
             sim.set_param("stiffness_from", "material")
+            assert sim.world.integrator == "physical"
             sim.step(2)
             r.on_frame(sim)
             r.on_stats(sim, sim.stats())
@@ -551,11 +678,11 @@ class _Server:
     """``opsim view`` as a subprocess, stopped (and if need be killed) on exit."""
 
     # Software WebGL is slow: fewer frames, and no shadows or image-based light.
-    def __init__(self, tmp_path: Path, options=("--fps", "15", "--lite")):
+    def __init__(self, tmp_path: Path, options=("--fps", "15", "--lite"), scene="default"):
         self.status = tmp_path / "status.json"
         self.port = free_port()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "opsim.cli", "view", "default", "--port", str(self.port)]
+            [sys.executable, "-m", "opsim.cli", "view", scene, "--port", str(self.port)]
             + ["--status-file", str(self.status), *options],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -711,22 +838,44 @@ def _choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option).click()
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(240)
 def test_material_controls_in_headless_chromium(tmp_path):
-    """The Material folder in a real browser: material mode, the log-scale E slider makes the
-    bodies stiffer (α up), an E out of plain OP's reach is reported and the run goes on."""
+    """The Material folder in a real browser on the default scene (materials: the physical
+    integrator): the log-scale E slider sets E on every body (k ∝ E), and the clamped
+    cantilever sags less when E goes up; α mode switches to plain OP."""
     chromium = _chromium()
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
         pytest.fail("playwright (Python) is missing: pip install -e '.[test]'")
 
-    def alphas(state):
-        return {r["name"]: r["alpha"] for r in state["material"]["bodies"] if r["material"]}
+    def row(state, name):
+        return next(r for r in state["material"]["bodies"] if r["name"] == name)
+
+    def com_z(state, name="cantilever"):
+        return next(b for b in state["bodies"] if b["name"] == name)["com"][2]
+
+    def settled(E_range, after: float):
+        """A state with E in E_range, at least ``after`` s of simulated time after it came."""
+        seen = {}
+
+        def check():
+            s = server.state()
+            if not E_range[0] < s["params"]["E"] < E_range[1]:
+                return None
+            seen.setdefault("t", s["time"])
+            return s if s["time"] > seen["t"] + after else None
+
+        return check
 
     server = _Server(tmp_path)
     try:
         _wait(lambda: server.state()["steps"] > 0, 30, "the first steps")
+        start = server.state()
+        assert start["material"]["stiffness_from"] == "material"
+        assert start["material"]["integrator"] == "physical"
+        assert row(start, "cantilever")["E"] == 1e6 and row(start, "jelly bear")["E"] == 5e4
+        z_rest = com_z(start)
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_FLAGS)
             try:
@@ -738,41 +887,121 @@ def test_material_controls_in_headless_chromium(tmp_path):
                     content=".mantine-Notifications-root,canvas{display:none!important}"
                 )
                 _wait(lambda: server.state()["clients"] >= 1, 15, "the browser to connect")
-                assert server.state()["material"]["stiffness_from"] == "alpha"
+                # log10 E on 3..7: 0.25 of the track is 10 kPa, 0.9 is ~4 MPa.
+                _slider_click(page, "log₁₀ E (Pa)", 0.25)
+                soft = _wait(settled((5e3, 2e4), 1.0), 90, "a low E and 1 s of motion")
+                _slider_click(page, "log₁₀ E (Pa)", 0.9)
+                stiff = _wait(settled((2e6, 8e6), 1.0), 90, "a high E and 1 s of motion")
+                ratio = stiff["params"]["E"] / soft["params"]["E"]
+                for name in ("jelly bear", "cantilever"):  # every body takes the E control
+                    assert row(soft, name)["E"] == soft["params"]["E"]
+                    assert row(stiff, name)["k"] == pytest.approx(ratio * row(soft, name)["k"])
+                # Softer material, more sag: 10 kPa lets the 0.58 m cantilever droop (the
+                # Euler-Bernoulli estimate, far beyond its range, is metres); 4 MPa holds it
+                # within a centimetre or so of its rest height (estimate 1.2 cm at the tip).
+                z_soft, z_stiff = com_z(soft), com_z(stiff)
+                assert z_soft < z_rest - 0.05, (z_rest, z_soft)
+                assert z_stiff > z_soft + 0.04 and z_stiff > z_rest - 0.03, (z_soft, z_stiff)
+                assert page.get_by_text("cantilever: E = ").is_visible()
 
-                _choose(page, "Stiffness from", "material (E, ν)")
-                _wait(lambda: alphas(server.state()), 15, "material mode to reach the simulation")
-                # log10 E on 3..7: 0.2 of the track is ~6.3 kPa, 0.4 is ~40 kPa (both within
-                # reach of plain OP at the default scene's n = 20, dt = 1/60 s).
-                _slider_click(page, "log₁₀ E (Pa)", 0.2)
-                soft = _wait(
-                    lambda: (s := server.state())["params"]["E"] < 1e4 and s, 10, "a low E"
+                _choose(page, "Stiffness from", "α/β (plain OP)")
+                back = _wait(
+                    lambda: (
+                        (s := server.state())["material"]["integrator"] == "position-based" and s
+                    ),
+                    15,
+                    "plain OP",
                 )
-                _slider_click(page, "log₁₀ E (Pa)", 0.4)
-                stiff = _wait(
-                    lambda: (s := server.state())["params"]["E"] > 2e4 and s, 10, "a higher E"
-                )
-                assert 3e3 < soft["params"]["E"] < 1e4 < 2e4 < stiff["params"]["E"] < 6e4
-                a_soft, a_stiff = alphas(soft), alphas(stiff)
-                assert set(a_soft) == {"jelly bear", "cantilever"}  # both as point particles
-                for name in a_soft:  # stiffer material, stiffer bodies, α ∝ E in plain OP
-                    ratio = stiff["params"]["E"] / soft["params"]["E"]
-                    assert a_stiff[name] == pytest.approx(ratio * a_soft[name], rel=1e-6)
-                assert all(r["error"] is None for r in stiff["material"]["bodies"])
-                assert page.get_by_text("cantilever: α = ").is_visible()
-
-                # Far right (~8 MPa): beyond α = 1. The panel says so; α and the run go on.
-                _slider_click(page, "log₁₀ E (Pa)", 0.95)
-                out = _wait(
-                    lambda: (s := server.state())["material"]["error"] and s, 10, "the message"
-                )
-                assert "needs alpha" in out["material"]["error"]
-                assert alphas(out) == pytest.approx(a_stiff)  # the last valid parameters
-                page.get_by_text("out of reach, keeps α").first.wait_for(timeout=10_000)
-                n = out["steps"]
-                _wait(lambda: server.state()["steps"] > n + 20, 10, "steps after the message")
+                assert back["material"]["stiffness_from"] == "alpha"
+                n = back["steps"]
+                _wait(lambda: server.state()["steps"] > n + 10, 20, "steps after the switch")
                 final = server.state()
                 assert final["playing"] and final["finite"] and final["error"] is None
+                page.close()
+            finally:
+                browser.close()
+        assert server.close() == 0, "".join(server.output)
+    finally:
+        server.close()
+
+
+COLLIDER_SCENE = """
+name = "collider-test"
+dt = 0.016666666666666666
+[[planes]]
+[[bodies]]
+name = "gel"
+primitive = { kind = "box", size = [0.3, 0.3, 0.3] }
+position = [0.0, 0.0, 0.9]
+spacing = 0.1
+oriented = false
+color = [0.9, 0.2, 0.2]
+material = { E = 3e4, nu = 0.3, density = 1000 }
+[[colliders]]
+name = "table"
+primitive = { kind = "box", size = [0.9, 0.9, 0.1] }
+position = [0.0, 0.0, 0.35]
+[[colliders]]
+name = "ball"
+primitive = { kind = "sphere", radius = 0.15 }
+position = [0.6, 0.0, 0.2]
+velocity = [0.0, 0.1, 0.0]
+"""
+
+
+@pytest.mark.timeout(180)
+def test_colliders_are_drawn_in_headless_chromium(tmp_path):
+    """A scene with colliders: they show on the canvas in their colour, the body lands on
+    the box collider rather than the ground, and the Colliders checkbox hides them."""
+    from opsim.viewer.app import COLLIDER
+
+    chromium = _chromium()
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.fail("playwright (Python) is missing: pip install -e '.[test]'")
+    from PIL import Image
+
+    path = tmp_path / "colliders.toml"
+    path.write_text(COLLIDER_SCENE)
+    server = _Server(tmp_path, scene=str(path))
+    try:
+        _wait(lambda: server.state()["steps"] > 0, 30, "the first steps")
+        st = server.state()
+        assert [c["kind"] for c in st["colliders"]] == ["box", "sphere"]
+        assert [c["motion"] for c in st["colliders"]] == ["fixed", "velocity"]
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_FLAGS)
+            try:
+                page = browser.new_page(viewport={"width": 900, "height": 560})
+                page.goto(f"http://127.0.0.1:{server.port}", timeout=30_000)
+                page.wait_for_selector("canvas", timeout=30_000)
+                page.add_style_tag(content=".mantine-Notifications-root{display:none!important}")
+                _wait(lambda: server.state()["clients"] >= 1, 15, "the browser to connect")
+                panel_x = int(page.get_by_role("button", name="Pause").bounding_box()["x"]) - 30
+                shot = tmp_path / "colliders.png"
+
+                def collider_share():
+                    page.screenshot(path=str(shot))
+                    rgb = np.asarray(Image.open(shot).convert("RGB"))
+                    mask = body_mask(rgb, COLLIDER)
+                    mask[:, panel_x:] = False
+                    return float(mask.mean())
+
+                share = _wait(lambda: (f := collider_share()) > 0.01 and f, 60, "the colliders")
+                ARTIFACTS.mkdir(exist_ok=True)
+                shutil.copy(shot, ARTIFACTS / "viewer-colliders.png")
+                # The gel came to rest on the box (its top at z = 0.4 m), not on the ground.
+                low = _wait(
+                    lambda: (s := server.state())["time"] > 1.5 and s["bodies"][0]["lowest_z"],
+                    60,
+                    "1.5 s of simulated time",
+                )
+                assert 0.4 < low < 0.5, low  # a particle radius (0.05 m) above the top
+                box = page.locator("label", has_text="Colliders")
+                box.scroll_into_view_if_needed()
+                box.click()
+                _wait(lambda: collider_share() < 0.1 * share, 20, "the colliders to hide")
                 page.close()
             finally:
                 browser.close()

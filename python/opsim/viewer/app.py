@@ -10,7 +10,16 @@ from __future__ import annotations
 import numpy as np
 import viser
 
-from .geometry import icosphere, pick_along_ray, plane_anchor, rotation_to_wxyz, xyzw_to_wxyz
+from ..preview import COLLIDER_COLOR
+from .geometry import (
+    collider_meshes,
+    icosphere,
+    pick_along_ray,
+    placed,
+    plane_anchor,
+    rotation_to_wxyz,
+    xyzw_to_wxyz,
+)
 from .sim import MODES, PARAM_RANGES, Simulation
 
 PINNED = (48, 48, 58)  # dark "nails", apart from any body colour
@@ -19,6 +28,8 @@ MEMBER = (60, 170, 95)
 HELD = (190, 60, 200)
 GOAL = (200, 40, 200)
 PLANE = (214, 219, 228)
+# teal, as in the previews: apart from the palette, pins and the group colours
+COLLIDER = tuple(int(round(255 * c)) for c in COLLIDER_COLOR)
 
 # "Stiffness from" dropdown label -> Simulation parameter value.
 STIFFNESS_LABELS = {"α/β (plain OP)": "alpha", "material (E, ν)": "material"}
@@ -80,7 +91,8 @@ class ViserRenderer:
                 "Stiffness from",
                 list(STIFFNESS_LABELS),
                 initial_value=self._stiffness_label(p),
-                hint="α of plain OP, or Young's modulus E and Poisson's ratio ν (opsim.Material)",
+                hint="α of plain OP (position-based integrator), or Young's modulus E and "
+                "Poisson's ratio ν (opsim.Material, physical integrator)",
             )
             self.e_slider = gui.add_slider(
                 "log₁₀ E (Pa)",
@@ -102,13 +114,13 @@ class ViserRenderer:
                 *PARAM_RANGES["nu"],
                 0.01,
                 round(p["nu"], 2),
-                hint="Poisson's ratio (the physical integrator only: plain OP has ν = 0)",
+                hint="Poisson's ratio (material mode: the physical integrator's volume term)",
             )
             self.point_box = gui.add_checkbox(
                 "As point particles",
                 bool(p["point_particles"]),
-                hint="Material mode rebuilds oriented lattice bodies as point particles, "
-                "which the calibration is for; off: they keep α",
+                hint="On: material mode rebuilds oriented bodies as point particles, which the "
+                "calibration is for; off: they keep their orientations",
             )
             self.material_note = gui.add_markdown("")
             self.sliders = {
@@ -158,6 +170,7 @@ class ViserRenderer:
             )
             self.show_pins = gui.add_checkbox("Pins", True)
             self.show_planes = gui.add_checkbox("Planes", True)
+            self.show_colliders = gui.add_checkbox("Colliders", True)
         with gui.add_folder("Mouse"):
             gui.add_markdown(
                 "Click a particle to pick it. Drag the body to pull a particle; "
@@ -243,7 +256,13 @@ class ViserRenderer:
         for key, handle in self.sliders.items():
             slider_callback(key, handle)
 
-        for box in (self.show_mesh, self.show_particles, self.show_pins, self.show_planes):
+        for box in (
+            self.show_mesh,
+            self.show_particles,
+            self.show_pins,
+            self.show_planes,
+            self.show_colliders,
+        ):
             box.on_update(lambda _e: post(self._apply_visibility))
         self.show_groups.on_update(lambda _e: post(self._mark_dirty))
         self.drag_grabs.on_update(lambda _e: post(self._bind_drags))
@@ -276,7 +295,7 @@ class ViserRenderer:
         self.e_slider.disabled = not on
         self.e_number.disabled = not on
         self.point_box.disabled = not on
-        self.nu_slider.disabled = not (on and sim.world.integrator == "physical")
+        self.nu_slider.disabled = not on
         self._update_material_note(sim.material_status())
 
     def _update_material_note(self, status: dict) -> None:
@@ -287,13 +306,13 @@ class ViserRenderer:
         if error and error != self._last_material_error:
             names = ", ".join(r["name"] for r in status["bodies"] if r.get("error"))
             message = (
-                f"E = {_pa(self.sim.params['E'])} is out of reach for {names} at this dt and "
-                "iterations (plain OP needs α ≤ 1); they keep their last α. See Material."
+                f"{names} refused E = {_pa(self.sim.params['E'])}, ν = "
+                f"{self.sim.params['nu']:.2f} and keep their last stiffness. See Material."
             )
             for client in list(self.server.get_clients().values()):
                 try:
                     client.add_notification(
-                        "E out of reach", message, color="yellow", auto_close_seconds=8.0
+                        "Material refused", message, color="yellow", auto_close_seconds=8.0
                     )
                 except Exception:  # a client that left meanwhile
                     pass
@@ -351,6 +370,18 @@ class ViserRenderer:
         scene = self.server.scene
         pos = w.positions
         self._measure(pos, w.radii)
+        shapes = collider_meshes(sim.scene.spec, self.extent)
+        # Frame the colliders too (not infinite planes: they have no size).
+        finite = [
+            placed(v, *w.collider_pose(k))
+            for k, (v, _f) in enumerate(shapes)
+            if not (
+                w.colliders[k]["kind"] == "plane"
+                and not sim.scene.spec.colliders[k].primitive.get("size")
+            )
+        ]
+        if finite:
+            self._measure(np.vstack([pos, *finite]), w.radii)
         for k, (normal, offset, _friction) in enumerate(w.planes):
             size = max(6.0 * self.extent, 4.0)
             self.nodes[f"plane{k}"] = scene.add_grid(
@@ -365,6 +396,20 @@ class ViserRenderer:
                 position=plane_anchor(normal, offset, self.center),
                 wxyz=rotation_to_wxyz(normal),
             )
+        self._moving = []
+        for k, (verts, faces) in enumerate(shapes):
+            p, q = w.collider_pose(k)
+            self.nodes[f"collider{k}"] = scene.add_mesh_simple(
+                f"/opsim/colliders/{k}",
+                vertices=verts,
+                faces=faces,
+                color=COLLIDER,
+                side="double",
+                position=np.asarray(p, float),
+                wxyz=xyzw_to_wxyz(np.asarray(q, float)[None])[0],
+            )
+            if w.colliders[k]["motion"] != "fixed":
+                self._moving.append(k)
         for i, skin in enumerate(sim.scene.skins):
             if skin is None:
                 continue
@@ -455,6 +500,8 @@ class ViserRenderer:
                 node.visible = bool(self.show_mesh.value)
             elif key.startswith("plane"):
                 node.visible = bool(self.show_planes.value)
+            elif key.startswith("collider"):
+                node.visible = bool(self.show_colliders.value)
         self.nodes["particles"].visible = bool(self.show_particles.value) or not self.has_skin
         if self.sim is not None:
             self.sim._dirty = True
@@ -528,6 +575,11 @@ class ViserRenderer:
         pos = w.positions
         scene = self.server.scene
         with self.server.atomic():
+            for k in self._moving:  # scripted colliders move with the world's clock
+                p, q = w.collider_pose(k)
+                node = self.nodes[f"collider{k}"]
+                node.position = np.asarray(p, float)
+                node.wxyz = xyzw_to_wxyz(np.asarray(q, float)[None])[0]
             self._draw_body(sim, pos)
             self._draw_pins(scene, pos, w.pinned)
             self._draw_groups(scene, sim, pos)
@@ -680,27 +732,27 @@ def _material_note(status: dict, params: dict, world) -> str:
         able = [r["name"] for r in rows if r["reason"] is None]
         if not able:
             return "E, ν: no body here can take a material (α applies)."
-        return f"E, ν apply in material mode to: {', '.join(able)}."
-    physical = status["integrator"] == "physical"
-    if physical:
-        head = f"**physical integrator** · E = {_pa(params['E'])}, ν = {params['nu']:.2f}"
-    else:
-        head = (
-            f"**plain OP** (n = {world.iterations}, dt = {1e3 * world.dt:.1f} ms) · "
-            f"E = {_pa(params['E'])} · ν = 0: plain OP has no Poisson effect"
+        return (
+            f"**plain OP** (position-based, α). Material mode (physical integrator) "
+            f"applies to: {', '.join(able)}."
         )
+    head = (
+        f"**physical integrator** ({world.scheme}) · controls: E = {_pa(params['E'])}, "
+        f"ν = {params['nu']:.2f}"
+    )
     lines = []
     for r in rows:
         name = r["name"]
         if not r["material"]:
-            lines.append(f"- {name}: keeps α = {r['alpha']:.3g} ({r['reason']})")
+            lines.append(
+                f"- {name}: no material, default k = {r.get('k', 0):.4g} 1/s² ({r['reason']})"
+            )
             continue
-        if physical:
-            text = f"k = {r['k']:.4g} 1/s²"
-        else:
-            text = f"α = {r['alpha']:.3g} → E = {_pa(r['E'])} (≤ {_pa(r['E_max'])} at α = 1)"
+        text = f"E = {_pa(r['E'])}, ν = {r['nu']:.2f}, ρ = {r['density']:.4g} kg/m³ → k = {r['k']:.4g} 1/s²"
         if r.get("error"):
-            text = f"⚠ out of reach, keeps {text}"
+            text = f"⚠ refused, keeps k = {r['k']:.4g} 1/s²"
+        if r.get("note"):
+            text += f" ({r['note']})"
         lines.append(f"- {name}: {text}")
     parts = [head, "\n".join(lines)]
     if status.get("error"):
