@@ -126,7 +126,7 @@ def collider_meshes(spec, extent: float) -> list:
     infinite planes as a quad ``6 × extent`` wide, meshes as loaded; times ``scale``."""
     import trimesh
 
-    from ..geometry import load_mesh
+    from ..scene import _collider_mesh  # open surfaces too, as the world takes them
 
     out = []
     if spec is None:
@@ -134,7 +134,7 @@ def collider_meshes(spec, extent: float) -> list:
     F = spec.length_factor()
     for c in spec.colliders:
         if c.mesh is not None:
-            m = load_mesh(c.mesh, up=c.up)
+            m = _collider_mesh(c.mesh, c.up)
             v, f = np.asarray(m.vertices, float), np.asarray(m.faces)
         else:
             p = c.primitive
