@@ -13,6 +13,9 @@ occupancy), a :class:`Material`, then call :func:`solve_static`, :func:`solve_mo
 (``"x_min"``, ``"x_max"``, ...), and measure with :func:`face_average`, :func:`face_rotation`,
 :func:`lateral_strain`.
 
+The solid of a closed surface mesh: :class:`SolidDomain` (TetGen via meshpy, :mod:`.tet`),
+with volume supports ``Dirichlet(region=...)`` and region averages :func:`region_average`.
+
 Units are SI throughout. Conventions for the experiments: beam axis +x, clamp at the ``x_min``
 face (x = 0 for boxes), gravity along −z, deflections positive downward.
 
@@ -61,11 +64,23 @@ from .solve import (
     solve_static,
     solve_transient,
 )
+from .tet import (
+    HalfSpace,
+    SolidDomain,
+    cut_surface,
+    region_average,
+    region_volume,
+    surface_arrays,
+    tetrahedralize,
+)
 
 __all__ = [
     "GRAVITY",
     "FACE_NAMES",
     "SOLVERS",
+    "HalfSpace",
+    "SolidDomain",
+    "cut_surface",
     "BoxDomain",
     "CantileverResult",
     "ConvergenceError",
@@ -90,10 +105,14 @@ __all__ = [
     "face_centroid",
     "face_rotation",
     "lateral_strain",
+    "region_average",
+    "region_volume",
     "solve_modal",
     "solve_static",
     "solve_transient",
     "stretch",
+    "surface_arrays",
+    "tetrahedralize",
     "theory",
     "twist",
     "validate_elastic_constants",

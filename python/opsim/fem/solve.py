@@ -98,6 +98,11 @@ class Dirichlet:
         Which components (0 = x, 1 = y, 2 = z) are prescribed; default all three.
     nodes : array_like of int, optional
         Mesh vertex indices to constrain instead of facets (point supports).
+    region : callable, optional
+        A volume support instead: ``region(X) -> bool mask`` of DOF reference coordinates
+        ``X`` (shape ``(3, n)``); every DOF located in the region is constrained (for P2 also
+        the edge DOFs, so the solid inside is held entirely — the continuum analogue of pinning
+        the particles whose rest positions fall in the region).
     name : str, optional
         Label used for the reaction; defaults to ``where`` if that is a string.
     """
@@ -107,6 +112,7 @@ class Dirichlet:
     components: Sequence[int] = (0, 1, 2)
     nodes: Sequence[int] | None = None
     name: str | None = None
+    region: Callable[[np.ndarray], np.ndarray] | None = None
 
     def label(self, index: int) -> str:
         if self.name:
@@ -348,14 +354,27 @@ class FemModel:
             comps = sorted({int(c) for c in bc.components})
             if not comps or min(comps) < 0 or max(comps) > 2:
                 raise ValueError(f"Dirichlet components must be in 0..2, got {bc.components!r}")
-            if bc.nodes is not None:
+            if bc.region is not None:
+                X = self.doflocs
+                mask = np.asarray(bc.region(X))
+                if mask.shape != (self.ndofs,) or mask.dtype != bool:
+                    raise ValueError(
+                        f"Dirichlet region must return a boolean mask of shape ({self.ndofs},), "
+                        f"got {mask.dtype} {mask.shape}"
+                    )
+                dofs = np.nonzero(mask & np.isin(self.component, comps))[0]
+                if dofs.size == 0:
+                    raise ValueError("Dirichlet region contains no DOF of the mesh")
+            elif bc.nodes is not None:
                 nodes = np.asarray(bc.nodes, dtype=int)
                 dofs = self.basis.nodal_dofs[comps][:, nodes].ravel()
             elif bc.where is not None:
                 view = self.basis.get_dofs(self.domain.facets(bc.where))
                 dofs = view.all([f"u^{c + 1}" for c in comps])
             else:
-                raise ValueError("a Dirichlet condition needs `where` (facets) or `nodes`")
+                raise ValueError(
+                    "a Dirichlet condition needs `where` (facets), `nodes` or `region`"
+                )
             dofs = np.unique(dofs)
             if bc.value is not None:
                 X = self.doflocs[:, dofs]
@@ -606,7 +625,7 @@ def _reactions(model: FemModel, residual: np.ndarray, u: np.ndarray, conditions,
         force = np.array([r[comp == c].sum() for c in range(3)])
         # nodal positions (current configuration) for the moment
         pts = X[:, dofs].copy()
-        if bc.where is not None and bc.nodes is None:
+        if bc.where is not None and bc.nodes is None and bc.region is None:
             point = face_centroid(model, bc.where)
         else:
             point = pts.mean(axis=1)

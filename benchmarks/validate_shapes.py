@@ -1,0 +1,450 @@
+"""Held-out validation of Material on shapes that are not boxes, against converged FEM of each
+mesh's own solid (issue 12).
+
+For each shape — a faceted round cylinder cantilever (lattice and blue-noise sampling), an
+L-shaped bracket hung from the top of its upright, a ring (torus) pinned at one side — and each
+E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
+
+* OP side: ``opsim.Material(E, nu, density).attach(opsim.Body.from_mesh(mesh, spacing=h,
+  sampling=..., oriented=False, group_radius=1.5 h))`` in ``opsim.World(integrator="physical",
+  dt=1/60)``, the particles whose rest positions lie in the support region pinned. Static sag
+  under gravity: ``world.solve_static`` (small g, linear regime) and, as a check of it, the
+  linear response K u = f of the same energy (K: the dense Hessian by central differences of
+  ``world.energy_gradient``, :func:`opsim.calibration.op_side.linear_stiffness` — on mesh
+  bodies the physical model's surface-completion and volume terms couple particles up to
+  ~14 h apart, so the lattice colouring of ``sparse_stiffness`` does not apply). First frequency: lowest eigenvalue of
+  K φ = ω² M φ with the particle masses (as :mod:`opsim.calibration.op_side`).
+* FEM side: :class:`opsim.fem.SolidDomain` — TetGen (via meshpy) tetrahedralises the same
+  surface, conforming to the support plane; P2 elements; the DOFs inside the support region
+  clamped (a volume support, the continuum of the pinned particles); sag = the volume average
+  of −u_z over the tip region (the OP side: the mass-weighted mean over its particles there);
+  first frequency by ARPACK. Refined (target edge d/2, d/3, d/4 of the thinnest part d) until
+  both move less than 0.5 %. Linear elasticity: sag ∝ 1/E and f ∝ √E exactly, so the FEM is
+  solved at each ν once and scaled to each E.
+
+Errors are OP/FEM − 1. Large deformation (cylinder): Neo-Hookean FEM against the physical OP
+under gravity giving sags of 10–30 % of the length. Twist is not included (see
+docs/calibration.md).
+
+Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
+``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
+
+Usage::
+
+    .venv/bin/python benchmarks/validate_shapes.py [--quick] [--no-plot]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import trimesh
+
+import opsim
+from opsim import fem
+from opsim.calibration.op_side import _bending_frequency, linear_stiffness, solve_linear
+from opsim.geometry.primitives import torus
+
+ROOT = Path(__file__).resolve().parents[1]
+RHO = 1000.0
+G_LIN = 1e-3  # m/s², linear regime
+MATERIALS = [(E, nu) for E in (1e4, 1e6) for nu in (0.2, 0.45)]
+STATIC_TOL = 1e-7
+STATIC_MAX_IT = 6000
+
+
+# ------------------------------------------------------------------ shapes
+def cylinder_shape():
+    """Round cantilever (16-gon), radius 0.05 m, length 0.5 m along +x, clamp x <= 0.042."""
+    r, L = 0.05, 0.5
+    m = trimesh.creation.cylinder(radius=r, height=L, sections=16)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([L / 2, 0, 0])
+    c = 0.042  # at the second (h = d/4) and third (h = d/6) lattice layer centres
+    return {
+        "name": "cylinder",
+        "mesh": m,
+        "thin": 2 * r,
+        "length": L,
+        "support": fem.HalfSpace((c, 0, 0), (1, 0, 0)),
+        "tip": fem.HalfSpace((L - c, 0, 0), (-1, 0, 0)),
+    }
+
+
+def bracket_shape():
+    """L-shaped bracket: profile in x–z (arm 0.3 m along x, upright 0.2 m along z, both
+    0.05 m thick) extruded 0.06 m along y; hung from the top of the upright (z >= 0.168), the
+    arm's tip (x >= 0.25) measured."""
+    t, a, u, w = 0.05, 0.3, 0.2, 0.06
+    prof = np.array([[0, 0], [a, 0], [a, t], [t, t], [t, u], [0, u]], float)  # (x, z), CCW
+    # caps: the L split into the rectangles [0,a]x[0,t] and [0,t]x[t,u]
+    tris = [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 5)]
+    v = np.array([[x, -w / 2, z] for x, z in prof] + [[x, w / 2, z] for x, z in prof], dtype=float)
+    faces = []
+    for i, j, k in tris:  # y = -w/2 cap faces -y, y = +w/2 faces +y
+        faces.append((i, j, k))
+        faces.append((6 + i, 6 + k, 6 + j))
+    for i in range(6):
+        j = (i + 1) % 6
+        faces.append((i, 6 + i, 6 + j))
+        faces.append((i, 6 + j, j))
+    m = trimesh.Trimesh(v, faces, process=True)
+    if m.volume < 0:
+        m.invert()
+    c = 0.032
+    return {
+        "name": "bracket",
+        "mesh": m,
+        "thin": t,
+        "length": a,
+        "support": fem.HalfSpace((0, 0, u - c), (0, 0, -1)),
+        "tip": fem.HalfSpace((a - t, 0, 0), (-1, 0, 0)),
+    }
+
+
+def ring_shape():
+    """Ring (torus, major radius 0.2 m, minor 0.05 m, 24 × 12 facets) lying flat, pinned on
+    the side x <= -0.21, the opposite side x >= 0.21 measured."""
+    m = torus(0.2, 0.05, sections=24)
+    c = 0.21
+    return {
+        "name": "ring",
+        "mesh": m,
+        "thin": 0.1,
+        "length": 0.5,
+        "support": fem.HalfSpace((-c, 0, 0), (1, 0, 0)),
+        "tip": fem.HalfSpace((c, 0, 0), (-1, 0, 0)),
+    }
+
+
+SHAPES = {"cylinder": cylinder_shape, "bracket": bracket_shape, "ring": ring_shape}
+
+
+# ------------------------------------------------------------------ FEM side
+def fem_linear(shape, nu, levels=(2, 3, 4), tol=0.005):
+    """Converged linear FEM sag and first frequency at E = 1 Pa (scale: sag/E, f·√E)."""
+    mat = fem.Material(1.0, nu, RHO)
+    bc = [fem.Dirichlet(region=shape["support"])]
+    hist = []
+    for k in levels:
+        ell = shape["thin"] / k
+        t0 = time.perf_counter()
+        dom = fem.SolidDomain(shape["mesh"], edge_length=ell, cuts=[shape["support"]])
+        s = fem.solve_static(dom, mat, dirichlet=bc, gravity=(0, 0, -G_LIN))
+        sag = float(-fem.region_average(s.model, s.u, shape["tip"])[2])
+        md = fem.solve_modal(dom, mat, 1, dirichlet=bc, model=s.model)
+        hist.append(
+            {
+                "edge_length": ell,
+                "elements": int(dom.mesh.t.shape[1]),
+                "dofs": int(s.dofs),
+                "sag": sag,
+                "frequency_hz": float(md.frequencies_hz[0]),
+                "meshing_seconds": dom.meshing_seconds,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
+        if len(hist) >= 2:
+            a, b = hist[-2], hist[-1]
+            ds = abs(b["sag"] / a["sag"] - 1)
+            df = abs(b["frequency_hz"] / a["frequency_hz"] - 1)
+            hist[-1]["change"] = max(ds, df)
+            if max(ds, df) < tol:
+                break
+    last = hist[-1]
+    return {
+        "sag_E1": last["sag"],
+        "f_E1": last["frequency_hz"],
+        "converged_change": last.get("change"),
+        "converged": last.get("change", 1.0) < tol,
+        "levels": hist,
+    }
+
+
+# ------------------------------------------------------------------ OP side
+def op_body(shape, h, sampling, E, nu):
+    body = opsim.Body.from_mesh(
+        shape["mesh"], spacing=h, sampling=sampling, oriented=False, group_radius=1.5 * h
+    )
+    body.pin(shape["support"].rows)
+    opsim.Material(E, nu, RHO).attach(body)
+    world = opsim.World(integrator="physical", dt=1 / 60)
+    world.add_body(body)
+    return world, body
+
+
+def tip_mean(u, body, tip_mask):
+    m = np.asarray(body.masses)[tip_mask]
+    return float(np.sum(m * u[tip_mask, 2]) / m.sum())
+
+
+def op_linear(shape, h, sampling, E, nu, static=True):
+    t0 = time.perf_counter()
+    world, body = op_body(shape, h, sampling, E, nu)
+    rest = np.asarray(world.rest_positions)
+    tip = shape["tip"].rows(rest)
+    m = np.asarray(world.masses)
+    pinned = np.asarray(world.pinned, bool)
+    out = {
+        "particles": int(rest.shape[0]),
+        "pinned": int(pinned.sum()),
+        "tip_particles": int(tip.sum()),
+        "build_seconds": time.perf_counter() - t0,
+    }
+    t0 = time.perf_counter()
+    K = sp.csr_matrix(linear_stiffness(world))
+    f = np.zeros((m.size, 3))
+    f[:, 2] = -G_LIN * m
+    u = solve_linear(K, f, pinned)
+    out["sag_hessian"] = -tip_mean(u, body, tip)
+    out["frequency_hz"] = _bending_frequency(K, m, pinned)
+    out["hessian_seconds"] = time.perf_counter() - t0
+    if static:
+        t0 = time.perf_counter()
+        g = G_LIN * max(1.0, E / 1e5)  # above the solve's rounding floor, still linear
+        x0 = world.positions
+        world.gravity = (0.0, 0.0, -g)
+        r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
+        u = world.positions - x0
+        out["sag_static"] = -tip_mean(u, body, tip) * G_LIN / g
+        out["static_converged"] = bool(r.converged)
+        out["static_iterations"] = int(r.iterations)
+        out["static_residual"] = float(r.residual)
+        out["static_seconds"] = time.perf_counter() - t0
+    return out
+
+
+# ------------------------------------------------------------------ large deformation
+def large_deformation(shape, h, E, nu, fractions=(0.1, 0.2, 0.3), fem_level=3):
+    """Neo-Hookean FEM against the physical OP under gravity giving sags of ``fractions`` of
+    the length (from the linear compliance; the nonlinear sag comes out a little smaller)."""
+    L = shape["length"]
+    mat = fem.Material(E, nu, RHO)
+    bc = [fem.Dirichlet(region=shape["support"])]
+    dom = fem.SolidDomain(
+        shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[shape["support"]]
+    )
+    lin = fem.solve_static(dom, mat, dirichlet=bc, gravity=(0, 0, -G_LIN))
+    c_lin = float(-fem.region_average(lin.model, lin.u, shape["tip"])[2]) / G_LIN
+    world, body = op_body(shape, h, "lattice", E, nu)
+    rest = np.asarray(world.rest_positions)
+    tip = shape["tip"].rows(rest)
+    rows = []
+    for frac in fractions:
+        g = frac * L / c_lin
+        t0 = time.perf_counter()
+        s = fem.solve_static(
+            dom,
+            mat,
+            dirichlet=bc,
+            gravity=(0, 0, -g),
+            nonlinear=True,
+            load_steps=4,
+            model=lin.model,
+        )
+        uf = fem.region_average(s.model, s.u, shape["tip"])
+        tf = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        world.positions = rest
+        world.gravity = (0.0, 0.0, -g)
+        r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
+        u = world.positions - rest
+        mt = np.asarray(body.masses)[tip]
+        uo = (mt[:, None] * u[tip]).sum(axis=0) / mt.sum()
+        rows.append(
+            {
+                "g": g,
+                "linear_fraction": frac,
+                "fem_sag_fraction": float(-uf[2] / L),
+                "op_sag_fraction": float(-uo[2] / L),
+                "fem_shortening_fraction": float(-uf[0] / L),
+                "op_shortening_fraction": float(-uo[0] / L),
+                "sag_error": float(uo[2] / uf[2] - 1),
+                "op_converged": bool(r.converged),
+                "op_iterations": int(r.iterations),
+                "fem_seconds": tf,
+                "op_seconds": time.perf_counter() - t0,
+            }
+        )
+        print(
+            f"  large: sag {rows[-1]['fem_sag_fraction']:.3f} L (FEM) vs "
+            f"{rows[-1]['op_sag_fraction']:.3f} L (OP), error {rows[-1]['sag_error']:+.1%}",
+            flush=True,
+        )
+    return {
+        "shape": shape["name"],
+        "E": E,
+        "nu": nu,
+        "h": h,
+        "fem_dofs": int(lin.dofs),
+        "rows": rows,
+    }
+
+
+# ------------------------------------------------------------------ driver
+def cases(quick: bool):
+    """(shape, sampling, particles across the thinnest part)."""
+    if quick:
+        return [("cylinder", "lattice", 4), ("cylinder", "blue-noise", 4)]
+    return [
+        ("cylinder", "lattice", 4),
+        ("cylinder", "lattice", 6),
+        ("cylinder", "blue-noise", 4),
+        ("cylinder", "blue-noise", 6),
+        ("bracket", "lattice", 4),
+        ("ring", "lattice", 4),
+    ]
+
+
+def plot(rows, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
+    markers = {"cylinder": "o", "bracket": "s", "ring": "^"}
+    colours = {(1e4, 0.2): "C0", (1e4, 0.45): "C1", (1e6, 0.2): "C2", (1e6, 0.45): "C3"}
+    for r in rows:
+        filled = r["sampling"] == "lattice"
+        x = r["across"] + (0.08 if r["E"] > 1e5 else -0.08) + (0.04 if r["nu"] > 0.3 else 0)
+        kw = dict(
+            marker=markers[r["shape"]],
+            color=colours[(r["E"], r["nu"])],
+            mfc=colours[(r["E"], r["nu"])] if filled else "none",
+            ls="none",
+        )
+        axes[0].plot(x, 100 * r["sag_error"], **kw)
+        axes[1].plot(x, 100 * r["frequency_error"], **kw)
+    for ax, name in zip(axes, ("static sag", "first frequency")):
+        ax.axhspan(-10, 10, color="0.9", zorder=0)
+        ax.axhspan(-5, 5, color="0.8", zorder=0)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel("particles across the thinnest part")
+        ax.set_ylabel(f"{name}: OP / FEM − 1 (%)")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], marker=m, ls="none", color="k", label=s) for s, m in markers.items()]
+    handles += [
+        Line2D([], [], marker="o", ls="none", color=c, label=f"E={E:g}, ν={nu}")
+        for (E, nu), c in colours.items()
+    ]
+    handles.append(Line2D([], [], marker="o", ls="none", color="k", mfc="none", label="blue noise"))
+    axes[1].legend(handles=handles, fontsize=7, loc="best")
+    fig.suptitle("Held-out shapes: OP (Material on mesh bodies) against FEM of the mesh's solid")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="cylinder at 4 across only")
+    ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/validate_shapes.json"))
+    ap.add_argument("--plot", default=str(ROOT / "docs/img/validate_shapes.png"))
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
+        ).stdout.strip()
+        branch = subprocess.run(
+            ["git", "rev-parse", "--abbrev-ref", "HEAD"], capture_output=True, text=True, cwd=ROOT
+        ).stdout.strip()
+    except OSError:
+        commit = branch = ""
+    shapes = {k: f() for k, f in SHAPES.items()}
+    fem_ref: dict = {}
+    rows = []
+    print(
+        f"{'shape':9} {'sampling':10} {'across':>6} {'N':>5} {'E':>6} {'nu':>5} "
+        f"{'sag err':>8} {'(K u=f)':>8} {'f err':>7} {'static':>7}",
+        flush=True,
+    )
+    for sname, sampling, across in cases(args.quick):
+        shape = shapes[sname]
+        h = shape["thin"] / across
+        for nu in (0.2, 0.45):
+            if (sname, nu) not in fem_ref:
+                fem_ref[(sname, nu)] = fem_linear(shape, nu)
+        for E, nu in MATERIALS:
+            ref = fem_ref[(sname, nu)]
+            sag_fem, f_fem = ref["sag_E1"] / E, ref["f_E1"] * math.sqrt(E)
+            try:
+                op = op_linear(shape, h, sampling, E, nu)
+            except (ValueError, RuntimeError) as exc:
+                rows.append(
+                    dict(shape=sname, sampling=sampling, across=across, E=E, nu=nu, error=str(exc))
+                )
+                print(f"{sname:9} {sampling:10} {across:6d} failed: {exc}", flush=True)
+                continue
+            sag_op = op["sag_static"] if op.get("static_converged") else op["sag_hessian"]
+            row = dict(
+                shape=sname,
+                sampling=sampling,
+                across=across,
+                h=h,
+                E=E,
+                nu=nu,
+                fem_sag=sag_fem,
+                fem_frequency_hz=f_fem,
+                op_sag=sag_op,
+                op_frequency_hz=op["frequency_hz"],
+                sag_error=sag_op / sag_fem - 1,
+                sag_error_hessian=op["sag_hessian"] / sag_fem - 1,
+                frequency_error=op["frequency_hz"] / f_fem - 1,
+                target=0.05 if across >= 4 else 0.10,
+                **{k: v for k, v in op.items() if k not in ("frequency_hz",)},
+            )
+            row["within_target"] = bool(
+                abs(row["sag_error"]) <= row["target"]
+                and abs(row["frequency_error"]) <= row["target"]
+            )
+            rows.append(row)
+            print(
+                f"{sname:9} {sampling:10} {across:6d} {op['particles']:5d} {E:6.0e} {nu:5.2f} "
+                f"{row['sag_error']:+8.1%} {row['sag_error_hessian']:+8.1%} "
+                f"{row['frequency_error']:+7.1%} "
+                f"{'conv' if op.get('static_converged') else 'NOT':>7}",
+                flush=True,
+            )
+    large = None
+    if not args.no_large:
+        shape = shapes["cylinder"]
+        fr = (0.1, 0.3) if args.quick else (0.1, 0.2, 0.3)
+        large = large_deformation(shape, shape["thin"] / 4, 1e4, 0.45, fractions=fr)
+    out = {
+        "commit": commit,
+        "branch": branch,
+        "machine": platform.platform(),
+        "quick": bool(args.quick),
+        "seconds": time.perf_counter() - t_start,
+        "fem": [
+            {"shape": s, "nu": nu, **{k: v for k, v in ref.items()}}
+            for (s, nu), ref in fem_ref.items()
+        ],
+        "rows": rows,
+        "large_deformation": large,
+    }
+    path = Path(args.out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    print(f"wrote {path} ({out['seconds']:.0f} s)")
+    if not args.no_plot:
+        plot([r for r in rows if "sag_error" in r], Path(args.plot))
+        print(f"wrote {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,155 @@
+"""FEM of a surface mesh's own solid (opsim.fem.tet: TetGen via meshpy), verified before it
+judges anything: a meshed box against the box FEM, a faceted round cylinder against beam
+theory, convergence under refinement, and volume supports on a conforming cut."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from opsim import fem
+
+E, NU, RHO, G = 1e6, 0.3, 1000.0, 1e-3
+
+
+def _cylinder(radius=0.05, length=0.5, sections=16):
+    m = trimesh.creation.cylinder(radius=radius, height=length, sections=sections)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([length / 2, 0, 0])
+    return m
+
+
+def _box(L=0.5, b=0.05, h=0.05):
+    m = trimesh.creation.box(extents=(L, b, h))
+    m.apply_translation([L / 2, 0, 0])
+    return m
+
+
+CLAMP = (fem.Dirichlet("x_min"),)
+
+
+def _sag(domain, order=2, dirichlet=CLAMP, modes=0):
+    mat = fem.Material(E, NU, RHO)
+    s = fem.solve_static(domain, mat, dirichlet=dirichlet, gravity=(0, 0, -G), order=order)
+    sag = -fem.face_average(s.model, s.u, "x_max")[2]
+    if not modes:
+        return sag, None
+    md = fem.solve_modal(domain, mat, modes, dirichlet=dirichlet, model=s.model)
+    return sag, md.frequencies_hz[0]
+
+
+@pytest.fixture(scope="module")
+def cylinder_runs():
+    """P1 and P2 sag on a coarse and a fine TetGen mesh of one faceted cylinder."""
+    m = _cylinder()
+    out = {}
+    for ell in (0.05, 0.025):
+        d = fem.SolidDomain(m, edge_length=ell)
+        out[ell] = {
+            "domain": d,
+            "p2": _sag(d, modes=1),
+            "p1": _sag(d, order=1)[0],
+        }
+    return m, out
+
+
+def test_meshed_box_matches_box_fem():
+    mesh = fem.SolidDomain(_box(), edge_length=0.025)
+    assert mesh.volume == pytest.approx(0.5 * 0.05 * 0.05, rel=1e-12)
+    s, f = _sag(mesh, modes=1)
+    s_ref, f_ref = _sag(fem.BoxDomain(0.5, 0.05, 0.05, resolution=3), modes=1)
+    assert s == pytest.approx(s_ref, rel=0.01)
+    assert f == pytest.approx(f_ref, rel=0.01)
+
+
+def test_cylinder_against_beam_theory(cylinder_runs):
+    m, runs = cylinder_runs
+    L = 0.5
+    # section of the faceted (16-gon) solid, from the surface's inertia (divergence theorem):
+    # for a prism, ∫(y² + z²) dV = 2 L I
+    A = m.volume / L
+    Ia = m.moment_inertia[0, 0] / (2 * L)
+    q = RHO * G * A
+    eb = q * L**4 / (8 * E * Ia)
+    kappa = 6 * (1 + NU) / (7 + 6 * NU)  # round section (Cowper 1966)
+    timo = eb + q * L**2 / (2 * kappa * E / (2 * (1 + NU)) * A)
+    f_eb = 1.8751040687**2 / (2 * np.pi) * np.sqrt(E * Ia / (RHO * A * L**4))
+    sag, f = runs[0.025]["p2"]
+    # shear makes it softer than Euler–Bernoulli; the clamped face (no warping) makes it a
+    # little stiffer than Timoshenko
+    assert eb < sag < timo
+    assert sag == pytest.approx(timo, rel=0.025)
+    # shear and rotary inertia lower the frequency below Euler–Bernoulli (L/d = 5 here)
+    assert f < f_eb
+    assert f == pytest.approx(f_eb, rel=0.025)
+
+
+def test_convergence_under_refinement(cylinder_runs):
+    _, runs = cylinder_runs
+    coarse, fine = runs[0.05], runs[0.025]
+    assert fine["domain"].mesh.t.shape[1] > 4 * coarse["domain"].mesh.t.shape[1]
+    # P2 is converged to 1 % already on the coarse mesh...
+    assert coarse["p2"][0] == pytest.approx(fine["p2"][0], rel=0.01)
+    assert coarse["p2"][1] == pytest.approx(fine["p2"][1], rel=0.01)
+    # ...while locking P1 approaches the same limit from below, its error shrinking
+    e_coarse = 1 - coarse["p1"] / fine["p2"][0]
+    e_fine = 1 - fine["p1"] / fine["p2"][0]
+    assert 0 < e_fine < 0.5 * e_coarse
+
+
+def test_volume_support_on_conforming_cut():
+    """Clamping the DOFs of the region x <= c of a box, meshed to conform to x = c, is the box
+    [c, L] clamped on its face."""
+    c = 0.1
+    root = fem.HalfSpace((c, 0, 0), (1, 0, 0))
+    dom = fem.SolidDomain(_box(), edge_length=0.025, cuts=[root])
+    assert dom.volume == pytest.approx(dom.surface_volume, rel=1e-12)
+    sag, _ = _sag(dom, dirichlet=[fem.Dirichlet(region=root)])
+    ref = fem.BoxDomain(0.5 - c, 0.05, 0.05, resolution=4, origin=(c, -0.025, -0.025))
+    sag_ref, _ = _sag(ref)
+    assert sag == pytest.approx(sag_ref, rel=0.01)
+    # region average over the whole free part equals the volume average of the reference
+    free = fem.HalfSpace((c, 0, 0), (-1, 0, 0))
+    mat = fem.Material(E, NU, RHO)
+    s = fem.solve_static(dom, mat, dirichlet=[fem.Dirichlet(region=root)], gravity=(0, 0, -G))
+    assert fem.region_volume(s.model, free) == pytest.approx(0.4 * 0.05 * 0.05, rel=1e-9)
+    sr = fem.solve_static(ref, mat, gravity=(0, 0, -G))
+    whole = fem.region_average(sr.model, sr.u, lambda x: np.ones(x.shape[1], bool))
+    assert fem.region_average(s.model, s.u, free)[2] == pytest.approx(whole[2], rel=0.01)
+
+
+def test_cut_surface_conforms_and_keeps_volume():
+    m = _cylinder(sections=12)
+    v, f, loops = fem.cut_surface(m.vertices, m.faces, (0.13, 0, 0), (1, 0, 0))
+    # each of the 12 side rectangles is two triangles: cut at its long edge and its diagonal
+    assert len(loops) == 1 and len(loops[0]) == 24
+    assert np.allclose(v[loops[0], 0], 0.13, atol=1e-15)
+    cut = trimesh.Trimesh(v, f, process=False)
+    assert cut.is_watertight
+    assert cut.volume == pytest.approx(m.volume, rel=1e-12)
+    # no face crosses the plane
+    s = v[f, 0] - 0.13
+    assert not np.any((s.max(axis=1) > 1e-12) & (s.min(axis=1) < -1e-12))
+
+
+def test_bad_input_is_refused():
+    box = _box()
+    with pytest.raises(ValueError, match="surface"):
+        fem.SolidDomain((box.vertices, box.faces[:-1]))  # open
+    with pytest.raises(ValueError, match="edge_length"):
+        fem.SolidDomain(box, edge_length=-1.0)
+    with pytest.raises(ValueError, match="quality"):
+        fem.SolidDomain(box, quality=1.0)
+    with pytest.raises(ValueError, match="cuts"):
+        fem.SolidDomain(box, cuts=["x"])
+    with pytest.raises(ValueError, match="vertex"):  # plane through the box's corners
+        fem.SolidDomain(box, cuts=[fem.HalfSpace((0.5, 0, 0), (1, 0, 0))])
+    with pytest.raises(ValueError, match="normal"):
+        fem.HalfSpace((0, 0, 0), (0, 0, 0))
+    dom = fem.SolidDomain(box)
+    mat = fem.Material(E, NU, RHO)
+    with pytest.raises(ValueError, match="region"):
+        fem.solve_static(dom, mat, dirichlet=[fem.Dirichlet(region=lambda x: x[0])])
+    with pytest.raises(ValueError, match="region"):
+        fem.solve_static(dom, mat, dirichlet=[fem.Dirichlet(region=lambda x: x[0] < -1)])
