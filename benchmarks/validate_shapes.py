@@ -293,7 +293,7 @@ def large_deformation(shape, h, E, nu, fractions=(0.1, 0.2, 0.3), fem_level=3):
 def cases(quick: bool):
     """(shape, sampling, particles across the thinnest part)."""
     if quick:
-        return [("cylinder", "lattice", 4), ("cylinder", "blue-noise", 4)]
+        return [("cylinder", "lattice", 4)]
     return [
         ("cylinder", "lattice", 4),
         ("cylinder", "lattice", 6),
@@ -347,7 +347,11 @@ def plot(rows, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="cylinder at 4 across only")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="lattice cylinder at 4 across, E = 1e4, no engine static solve, no large deformation",
+    )
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/validate_shapes.json"))
@@ -378,17 +382,22 @@ def main(argv=None) -> int:
             if (sname, nu) not in fem_ref:
                 fem_ref[(sname, nu)] = fem_linear(shape, nu)
         for E, nu in MATERIALS:
+            if args.quick and E > 1e5:
+                continue
             ref = fem_ref[(sname, nu)]
             sag_fem, f_fem = ref["sag_E1"] / E, ref["f_E1"] * math.sqrt(E)
             try:
-                op = op_linear(shape, h, sampling, E, nu)
+                # the engine's static solve at E = 1e4 only (linear: the same sag × E at 1e6,
+                # which the K u = f column shows), none with --quick
+                op = op_linear(shape, h, sampling, E, nu, static=not args.quick and E < 1e5)
             except (ValueError, RuntimeError) as exc:
                 rows.append(
                     dict(shape=sname, sampling=sampling, across=across, E=E, nu=nu, error=str(exc))
                 )
                 print(f"{sname:9} {sampling:10} {across:6d} failed: {exc}", flush=True)
                 continue
-            sag_op = op["sag_static"] if op.get("static_converged") else op["sag_hessian"]
+            use_static = bool(op.get("static_converged"))
+            sag_op = op["sag_static"] if use_static else op["sag_hessian"]
             row = dict(
                 shape=sname,
                 sampling=sampling,
@@ -401,6 +410,7 @@ def main(argv=None) -> int:
                 op_sag=sag_op,
                 op_frequency_hz=op["frequency_hz"],
                 sag_error=sag_op / sag_fem - 1,
+                sag_source="solve_static" if use_static else "K u = f",
                 sag_error_hessian=op["sag_hessian"] / sag_fem - 1,
                 frequency_error=op["frequency_hz"] / f_fem - 1,
                 target=0.05 if across >= 4 else 0.10,
@@ -415,14 +425,13 @@ def main(argv=None) -> int:
                 f"{sname:9} {sampling:10} {across:6d} {op['particles']:5d} {E:6.0e} {nu:5.2f} "
                 f"{row['sag_error']:+8.1%} {row['sag_error_hessian']:+8.1%} "
                 f"{row['frequency_error']:+7.1%} "
-                f"{'conv' if op.get('static_converged') else 'NOT':>7}",
+                f"{'conv' if use_static else ('NOT' if 'sag_static' in op else '-'):>7}",
                 flush=True,
             )
     large = None
-    if not args.no_large:
+    if not (args.no_large or args.quick):
         shape = shapes["cylinder"]
-        fr = (0.1, 0.3) if args.quick else (0.1, 0.2, 0.3)
-        large = large_deformation(shape, shape["thin"] / 4, 1e4, 0.45, fractions=fr)
+        large = large_deformation(shape, shape["thin"] / 4, 1e4, 0.2)
     out = {
         "commit": commit,
         "branch": branch,
