@@ -23,8 +23,8 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
   solved at each ν once and scaled to each E.
 
 Errors are OP/FEM − 1. Large deformation (cylinder): Neo-Hookean FEM against the physical OP
-under gravity giving sags of 10–30 % of the length. Twist is not included (see
-docs/calibration.md).
+under gravity giving sags of 10–30 % of the length, and the torque of a prescribed twist of
+the tip region by 30° and 90° (root clamped).
 
 Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 ``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
@@ -289,6 +289,90 @@ def large_deformation(shape, h, E, nu, fractions=(0.1, 0.2, 0.3), fem_level=3):
     }
 
 
+def _rotation_x(theta, centre):
+    """Displacement field of a rigid rotation by ``theta`` about the x axis through
+    ``centre``, for points of shape (3, n)."""
+    c, s_ = math.cos(theta), math.sin(theta)
+
+    def value(X):
+        y, z = X[1] - centre[1], X[2] - centre[2]
+        out = np.zeros_like(X)
+        out[1] = (c - 1) * y - s_ * z
+        out[2] = s_ * y + (c - 1) * z
+        return out
+
+    return value
+
+
+def large_twist(shape, h, E, nu, angles_deg=(30.0, 90.0), fem_level=2):
+    """Prescribed twist of the cylinder's tip region (a rigid rotation about the axis) with
+    the root region clamped: torque from the Neo-Hookean FEM's reaction against the torque
+    the OP's pinned tip particles carry (Σ r × ∇E over them)."""
+    L = shape["length"]
+    root = shape["support"]
+    tip = shape["tip"]
+    dom = fem.SolidDomain(shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[root, tip])
+    mat = fem.Material(E, nu, 0.0)
+    world, body = op_body(shape, h, "lattice", E, nu)
+    rest = np.asarray(world.rest_positions)
+    tipm = tip.rows(rest)
+    pinned = np.asarray(world.pinned, bool) | tipm
+    world.pinned = pinned
+    world.gravity = (0.0, 0.0, 0.0)
+    centre = np.zeros(3)
+    model = fem.FemModel(dom, mat)
+    rows = []
+    for deg in angles_deg:
+        th = math.radians(deg)
+        t0 = time.perf_counter()
+        bcs = [
+            fem.Dirichlet(region=root, name="root"),
+            fem.Dirichlet(region=tip, value=_rotation_x(th, centre), name="tip"),
+        ]
+        s = fem.solve_static(
+            dom, mat, dirichlet=bcs, nonlinear=True, load_steps=max(2, int(deg // 15)), model=model
+        )
+        # axial moment of the reaction; its reference point (the mean of the region's DOF
+        # locations) lies on the axis up to the mesh's asymmetry, and the resultant
+        # transverse force is nil by symmetry
+        t_fem = float(s.reactions["tip"].moment[0])
+        tf = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        x = rest.copy()
+        x[tipm] = rest[tipm] + _rotation_x(th, centre)(rest[tipm].T).T
+        world.positions = x
+        r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
+        grad = np.asarray(world.energy_gradient()[1])
+        xc = np.asarray(world.positions)[tipm]
+        t_op = float(np.sum(np.cross(xc, grad[tipm])[:, 0]))
+        rows.append(
+            {
+                "angle_deg": deg,
+                "fem_torque": t_fem,
+                "op_torque": t_op,
+                "torque_error": t_op / t_fem - 1,
+                "op_converged": bool(r.converged),
+                "op_iterations": int(r.iterations),
+                "fem_seconds": tf,
+                "op_seconds": time.perf_counter() - t0,
+            }
+        )
+        print(
+            f"  twist {deg:4.0f}°: torque {t_fem:.4g} N m (FEM) vs {t_op:.4g} (OP), "
+            f"error {rows[-1]['torque_error']:+.1%}",
+            flush=True,
+        )
+    return {
+        "shape": shape["name"],
+        "E": E,
+        "nu": nu,
+        "h": h,
+        "length": L,
+        "fem_dofs": model.ndofs,
+        "rows": rows,
+    }
+
+
 # ------------------------------------------------------------------ driver
 def cases(quick: bool):
     """(shape, sampling, particles across the thinnest part)."""
@@ -345,6 +429,66 @@ def plot(rows, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def markdown(data: dict) -> str:
+    """The docs/calibration.md tables from a results JSON."""
+    lines = [
+        "| shape | sampling | across | N | E (Pa) | ν | FEM sag (m) | sag err | from "
+        "| FEM f (Hz) | f err | ≤ target |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in data["rows"]:
+        if "sag_error" not in r:
+            lines.append(
+                f"| {r['shape']} | {r['sampling']} | {r['across']} | | {r['E']:.0e} | "
+                f"{r['nu']} | failed: {r['error']} | | | | | |"
+            )
+            continue
+        lines.append(
+            f"| {r['shape']} | {r['sampling']} | {r['across']} | {r['particles']} | "
+            f"{r['E']:.0e} | {r['nu']} | {r['fem_sag']:.3e} | {100 * r['sag_error']:+.1f} % | "
+            f"{r['sag_source']} | {r['fem_frequency_hz']:.3g} | "
+            f"{100 * r['frequency_error']:+.1f} % | {'yes' if r['within_target'] else 'no'} |"
+        )
+    lines += ["", "| shape | ν | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E | change |"]
+    lines.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for f in data["fem"]:
+        for lv in f["levels"]:
+            ch = lv.get("change")
+            lines.append(
+                f"| {f['shape']} | {f['nu']} | {lv['edge_length']:.4f} | {lv['elements']} | "
+                f"{lv['dofs']} | {lv['sag']:.4e} | {lv['frequency_hz']:.4e} | "
+                + ("" if ch is None else f"{100 * ch:.2f} %")
+                + " |"
+            )
+    tw = data.get("twist")
+    if tw:
+        lines += [
+            "",
+            "| twist (°) | FEM torque (N m) | OP torque (N m) | torque err | OP converged |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        for r in tw["rows"]:
+            lines.append(
+                f"| {r['angle_deg']:.0f} | {r['fem_torque']:.4g} | {r['op_torque']:.4g} | "
+                f"{100 * r['torque_error']:+.1f} % | {r['op_converged']} |"
+            )
+    big = data.get("large_deformation")
+    if big:
+        lines += [
+            "",
+            "| g (m/s²) | FEM sag / L | OP sag / L | sag err | FEM shortening / L "
+            "| OP shortening / L | OP converged |",
+            "| --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        for r in big["rows"]:
+            lines.append(
+                f"| {r['g']:.3g} | {r['fem_sag_fraction']:.3f} | {r['op_sag_fraction']:.3f} | "
+                f"{100 * r['sag_error']:+.1f} % | {r['fem_shortening_fraction']:.4f} | "
+                f"{r['op_shortening_fraction']:.4f} | {r['op_converged']} |"
+            )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
@@ -356,7 +500,27 @@ def main(argv=None) -> int:
     ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/validate_shapes.json"))
     ap.add_argument("--plot", default=str(ROOT / "docs/img/validate_shapes.png"))
+    ap.add_argument(
+        "--twist-only",
+        action="store_true",
+        help="run the large-twist comparison only and add it to --out",
+    )
+    ap.add_argument(
+        "--table", action="store_true", help="print the markdown tables of --out and exit"
+    )
     args = ap.parse_args(argv)
+    if args.table:
+        print(markdown(json.loads(Path(args.out).read_text())))
+        return 0
+    if args.twist_only:
+        data = json.loads(Path(args.out).read_text())
+        shape = cylinder_shape()
+        t0 = time.perf_counter()
+        data["twist"] = large_twist(shape, shape["thin"] / 4, 1e4, 0.2)
+        data["twist"]["seconds"] = time.perf_counter() - t0
+        Path(args.out).write_text(json.dumps(data, indent=1))
+        print(f"wrote the twist into {args.out}")
+        return 0
     t_start = time.perf_counter()
     try:
         commit = subprocess.run(
@@ -428,10 +592,11 @@ def main(argv=None) -> int:
                 f"{'conv' if use_static else ('NOT' if 'sag_static' in op else '-'):>7}",
                 flush=True,
             )
-    large = None
+    large = twist = None
     if not (args.no_large or args.quick):
         shape = shapes["cylinder"]
         large = large_deformation(shape, shape["thin"] / 4, 1e4, 0.2)
+        twist = large_twist(shape, shape["thin"] / 4, 1e4, 0.2)
     out = {
         "commit": commit,
         "branch": branch,
@@ -444,6 +609,7 @@ def main(argv=None) -> int:
         ],
         "rows": rows,
         "large_deformation": large,
+        "twist": twist,
     }
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

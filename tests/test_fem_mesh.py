@@ -105,16 +105,15 @@ def test_volume_support_on_conforming_cut():
     root = fem.HalfSpace((c, 0, 0), (1, 0, 0))
     dom = fem.SolidDomain(_box(), edge_length=0.025, cuts=[root])
     assert dom.volume == pytest.approx(dom.surface_volume, rel=1e-12)
-    sag, _ = _sag(dom, dirichlet=[fem.Dirichlet(region=root)])
-    ref = fem.BoxDomain(0.5 - c, 0.05, 0.05, resolution=4, origin=(c, -0.025, -0.025))
-    sag_ref, _ = _sag(ref)
-    assert sag == pytest.approx(sag_ref, rel=0.01)
-    # region average over the whole free part equals the volume average of the reference
-    free = fem.HalfSpace((c, 0, 0), (-1, 0, 0))
     mat = fem.Material(E, NU, RHO)
     s = fem.solve_static(dom, mat, dirichlet=[fem.Dirichlet(region=root)], gravity=(0, 0, -G))
-    assert fem.region_volume(s.model, free) == pytest.approx(0.4 * 0.05 * 0.05, rel=1e-9)
+    ref = fem.BoxDomain(0.5 - c, 0.05, 0.05, resolution=3, origin=(c, -0.025, -0.025))
     sr = fem.solve_static(ref, mat, gravity=(0, 0, -G))
+    sag = fem.face_average(s.model, s.u, "x_max")[2]
+    assert sag == pytest.approx(fem.face_average(sr.model, sr.u, "x_max")[2], rel=0.01)
+    # the region average over the whole free part is the reference's volume average
+    free = fem.HalfSpace((c, 0, 0), (-1, 0, 0))
+    assert fem.region_volume(s.model, free) == pytest.approx(0.4 * 0.05 * 0.05, rel=1e-9)
     whole = fem.region_average(sr.model, sr.u, lambda x: np.ones(x.shape[1], bool))
     assert fem.region_average(s.model, s.u, free)[2] == pytest.approx(whole[2], rel=0.01)
 
@@ -145,6 +144,11 @@ def test_bad_input_is_refused():
         fem.SolidDomain(box, cuts=["x"])
     with pytest.raises(ValueError, match="vertex"):  # plane through the box's corners
         fem.SolidDomain(box, cuts=[fem.HalfSpace((0.5, 0, 0), (1, 0, 0))])
+    with pytest.raises(ValueError, match="crosses"):
+        fem.SolidDomain(
+            box,
+            cuts=[fem.HalfSpace((0.2, 0, 0), (1, 0, 0)), fem.HalfSpace((0, 0, 0.01), (0, 0, 1))],
+        )
     with pytest.raises(ValueError, match="normal"):
         fem.HalfSpace((0, 0, 0), (0, 0, 0))
     dom = fem.SolidDomain(box)

@@ -236,6 +236,7 @@ def tetrahedralize(
     cuts : sequence of HalfSpace, optional
         Planes the mesh conforms to: the surface is split along each (:func:`cut_surface`) and
         each section enters the PLC as an internal facet, so that no element crosses the plane.
+        Planes must not cross one another's sections inside the solid (parallel ones never do).
 
     Returns
     -------
@@ -266,12 +267,16 @@ def tetrahedralize(
     if not (np.isfinite(q) and q >= 1.1):
         raise ValueError(f"quality: radius-edge ratio must be >= 1.1 (TetGen), got {quality!r}")
     cuts = list(cuts)
-    if len(cuts) > 1:  # a second cut would split the first section's edges
-        raise ValueError("cuts: at most one plane is supported")
     sections: list = []
     for k, hs in enumerate(cuts):
         if not isinstance(hs, HalfSpace):
             raise ValueError(f"cuts: entry {k} must be a HalfSpace, got {type(hs).__name__}")
+        # an earlier section's edges must not cross this plane (parallel planes never do)
+        for loops in sections:
+            for lp in loops:
+                side = (v[lp] - hs.point) @ hs.normal
+                if side.min() < 0 < side.max():
+                    raise ValueError(f"cuts: plane {k} crosses the section of an earlier cut")
         v, f, loops = cut_surface(v, f, hs.point, hs.normal)
         sections.append(loops)
     facets = [list(map(int, t)) for t in f]
