@@ -388,6 +388,9 @@ def cases(quick: bool):
     ]
 
 
+CLIP = 100.0  # % : the plot's range
+
+
 def plot(rows, path: Path) -> None:
     import matplotlib
 
@@ -399,16 +402,29 @@ def plot(rows, path: Path) -> None:
     colours = {(1e4, 0.2): "C0", (1e4, 0.45): "C1", (1e6, 0.2): "C2", (1e6, 0.45): "C3"}
     for r in rows:
         filled = r["sampling"] == "lattice"
-        x = r["across"] + (0.08 if r["E"] > 1e5 else -0.08) + (0.04 if r["nu"] > 0.3 else 0)
+        shift = {"cylinder": -0.25, "bracket": 0.0, "ring": 0.25}[r["shape"]]
+        x = r["across"] + shift + (0.06 if r["E"] > 1e5 else -0.06) + (0.03 if r["nu"] > 0.3 else 0)
         kw = dict(
             marker=markers[r["shape"]],
             color=colours[(r["E"], r["nu"])],
             mfc=colours[(r["E"], r["nu"])] if filled else "none",
             ls="none",
         )
-        axes[0].plot(x, 100 * r["sag_error"], **kw)
-        axes[1].plot(x, 100 * r["frequency_error"], **kw)
+        for ax, err in zip(axes, (r["sag_error"], r["frequency_error"])):
+            y = 100 * err
+            if abs(y) > CLIP:  # off the scale: drawn at the edge, value written beside it
+                ax.annotate(
+                    f"{y:+.0f} %",
+                    (x, math.copysign(CLIP, y)),
+                    fontsize=6,
+                    xytext=(4, 0),
+                    textcoords="offset points",
+                    va="center",
+                )
+                y = math.copysign(CLIP, y)
+            ax.plot(x, y, **kw)
     for ax, name in zip(axes, ("static sag", "first frequency")):
+        ax.set_ylim(-CLIP * 1.05, CLIP * 1.05)
         ax.axhspan(-10, 10, color="0.9", zorder=0)
         ax.axhspan(-5, 5, color="0.8", zorder=0)
         ax.axhline(0, color="k", lw=0.5)
@@ -433,20 +449,21 @@ def markdown(data: dict) -> str:
     """The docs/calibration.md tables from a results JSON."""
     lines = [
         "| shape | sampling | across | N | E (Pa) | ν | FEM sag (m) | sag err | from "
-        "| FEM f (Hz) | f err | ≤ target |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| K u = f err | FEM f (Hz) | f err | ≤ target |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in data["rows"]:
         if "sag_error" not in r:
             lines.append(
                 f"| {r['shape']} | {r['sampling']} | {r['across']} | | {r['E']:.0e} | "
-                f"{r['nu']} | failed: {r['error']} | | | | | |"
+                f"{r['nu']} | failed: {r['error']} | | | | | | |"
             )
             continue
         lines.append(
             f"| {r['shape']} | {r['sampling']} | {r['across']} | {r['particles']} | "
             f"{r['E']:.0e} | {r['nu']} | {r['fem_sag']:.3e} | {100 * r['sag_error']:+.1f} % | "
-            f"{r['sag_source']} | {r['fem_frequency_hz']:.3g} | "
+            f"{r['sag_source']} | {100 * r['sag_error_hessian']:+.1f} % | "
+            f"{r['fem_frequency_hz']:.3g} | "
             f"{100 * r['frequency_error']:+.1f} % | {'yes' if r['within_target'] else 'no'} |"
         )
     lines += ["", "| shape | ν | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E | change |"]
@@ -505,12 +522,18 @@ def main(argv=None) -> int:
         action="store_true",
         help="run the large-twist comparison only and add it to --out",
     )
+    ap.add_argument("--replot", action="store_true", help="redraw the plot from --out and exit")
     ap.add_argument(
         "--table", action="store_true", help="print the markdown tables of --out and exit"
     )
     args = ap.parse_args(argv)
     if args.table:
         print(markdown(json.loads(Path(args.out).read_text())))
+        return 0
+    if args.replot:
+        rows = json.loads(Path(args.out).read_text())["rows"]
+        plot([r for r in rows if "sag_error" in r], Path(args.plot))
+        print(f"wrote {args.plot}")
         return 0
     if args.twist_only:
         data = json.loads(Path(args.out).read_text())
