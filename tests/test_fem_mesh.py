@@ -157,3 +157,24 @@ def test_bad_input_is_refused():
         fem.solve_static(dom, mat, dirichlet=[fem.Dirichlet(region=lambda x: x[0])])
     with pytest.raises(ValueError, match="region"):
         fem.solve_static(dom, mat, dirichlet=[fem.Dirichlet(region=lambda x: x[0] < -1)])
+
+
+def test_held_out_tables_in_docs_match_the_json():
+    """docs/calibration.md "Held-out shapes" quotes benchmarks/validate_shapes.py --table."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(
+        "validate_shapes", root / "benchmarks/validate_shapes.py"
+    )
+    vs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(vs)
+    data = json.loads((root / "benchmarks/results/validate_shapes.json").read_text())
+    doc = (root / "docs/calibration.md").read_text()
+    section = doc[doc.index("## Held-out shapes") :]
+    for line in vs.markdown(data).splitlines():
+        if line.startswith("| ") and "---" not in line:
+            assert line in section, f"docs/calibration.md lacks the row: {line}"
+    assert data["commit"] in section
