@@ -23,8 +23,8 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
   solved at each ν once and scaled to each E.
 
 Errors are OP/FEM − 1. Large deformation (cylinder): Neo-Hookean FEM against the physical OP
-under gravity giving sags of 10–30 % of the length, and the torque of a prescribed twist of
-the tip region by 30° and 90° (root clamped).
+under gravity giving sags of 10–30 % of the length, and the torque of a prescribed 30° twist of
+the tip region (root clamped; ``--twist-only``).
 
 Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 ``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
@@ -304,10 +304,13 @@ def _rotation_x(theta, centre):
     return value
 
 
-def large_twist(shape, h, E, nu, angles_deg=(30.0, 90.0), fem_level=2):
+def large_twist(shape, h, E, nu, angles_deg=(30.0,), fem_level=2):
     """Prescribed twist of the cylinder's tip region (a rigid rotation about the axis) with
     the root region clamped: torque from the Neo-Hookean FEM's reaction against the torque
-    the OP's pinned tip particles carry (Σ r × ∇E over them)."""
+    the OP's pinned tip particles carry (Σ r × ∇E over them). 30° only by default: the FEM's
+    load stepping scales the prescribed displacement (the chord of the rotation, not its arc),
+    and at 90° its Newton solve failed after 13 % of the load (a ConvergenceError, recorded
+    as the row's ``error``)."""
     L = shape["length"]
     root = shape["support"]
     tip = shape["tip"]
@@ -329,9 +332,19 @@ def large_twist(shape, h, E, nu, angles_deg=(30.0, 90.0), fem_level=2):
             fem.Dirichlet(region=root, name="root"),
             fem.Dirichlet(region=tip, value=_rotation_x(th, centre), name="tip"),
         ]
-        s = fem.solve_static(
-            dom, mat, dirichlet=bcs, nonlinear=True, load_steps=max(2, int(deg // 15)), model=model
-        )
+        try:
+            s = fem.solve_static(
+                dom,
+                mat,
+                dirichlet=bcs,
+                nonlinear=True,
+                load_steps=max(2, int(deg // 15)),
+                model=model,
+            )
+        except fem.ConvergenceError as exc:
+            rows.append({"angle_deg": deg, "error": str(exc)})
+            print(f"  twist {deg:4.0f}°: FEM failed: {exc}", flush=True)
+            continue
         # axial moment of the reaction; its reference point (the mean of the region's DOF
         # locations) lies on the axis up to the mesh's asymmetry, and the resultant
         # transverse force is nil by symmetry
@@ -485,6 +498,9 @@ def markdown(data: dict) -> str:
             "| --- | --- | --- | --- | --- |",
         ]
         for r in tw["rows"]:
+            if "error" in r:
+                lines.append(f"| {r['angle_deg']:.0f} | FEM failed | | | |")
+                continue
             lines.append(
                 f"| {r['angle_deg']:.0f} | {r['fem_torque']:.4g} | {r['op_torque']:.4g} | "
                 f"{100 * r['torque_error']:+.1f} % | {r['op_converged']} |"
