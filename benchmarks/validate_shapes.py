@@ -631,11 +631,11 @@ def main(argv=None) -> int:
                 f"{'conv' if use_static else ('NOT' if 'sag_static' in op else '-'):>7}",
                 flush=True,
             )
-    large = twist = None
+    large = None
     if not (args.no_large or args.quick):
         shape = shapes["cylinder"]
         large = large_deformation(shape, shape["thin"] / 4, 1e4, 0.2)
-        twist = large_twist(shape, shape["thin"] / 4, 1e4, 0.2)
+        # the twist (~8 min here) runs with --twist-only, which adds it to this JSON
     out = {
         "commit": commit,
         "branch": branch,
@@ -648,7 +648,6 @@ def main(argv=None) -> int:
         ],
         "rows": rows,
         "large_deformation": large,
-        "twist": twist,
     }
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
