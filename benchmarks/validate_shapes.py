@@ -635,7 +635,7 @@ def main(argv=None) -> int:
     if not (args.no_large or args.quick):
         shape = shapes["cylinder"]
         large = large_deformation(shape, shape["thin"] / 4, 1e4, 0.2)
-        # the twist (~8 min here) runs with --twist-only, which adds it to this JSON
+        # the twist (109 s here) runs with --twist-only, which adds it to this JSON
     out = {
         "commit": commit,
         "branch": branch,
