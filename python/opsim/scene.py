@@ -45,10 +45,13 @@ import shutil
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+
+from .material import ORIENTED_WARNING
 
 __all__ = [
     "UNITS",
@@ -833,7 +836,10 @@ class Scene:
             if mat is not None:
                 body.material = mat  # World.add_body sets what it gives (Material.terms)
             try:
-                h = world.add_body(body)
+                with warnings.catch_warnings():
+                    # the summary reports it (terms["oriented"]); a scene is not an API call
+                    warnings.filterwarnings("ignore", ORIENTED_WARNING, UserWarning)
+                    h = world.add_body(body)
             except ValueError as exc:
                 if mat is None:
                     raise SceneError(f"{where} ({b.name}): {exc}") from None
@@ -1544,7 +1550,9 @@ def _material_report(world, h) -> dict:
     else:
         out["alpha"] = float(np.mean(a))
     # what the material computed, recomputed from the body in the world (nothing is set)
-    info = mat.terms(world, h).info
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", ORIENTED_WARNING, UserWarning)
+        info = mat.terms(world, h).info
     out["terms"] = {k: v for k, v in info.items() if isinstance(v, (int, float, str, type(None)))}
     return out
 

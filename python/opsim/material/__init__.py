@@ -13,6 +13,7 @@ fit — is :mod:`opsim.calibration` (``docs/calibration.md``); nothing here impo
 from .formulation import MIN_ACROSS, lame, lattice_across
 from .material import (
     CORRECTIONS,
+    ORIENTED_WARNING,
     Material,
     MaterialTerms,
     PhysicalParameters,
@@ -23,6 +24,7 @@ from .material import (
 __all__ = [
     "CORRECTIONS",
     "MIN_ACROSS",
+    "ORIENTED_WARNING",
     "Material",
     "MaterialTerms",
     "PhysicalParameters",

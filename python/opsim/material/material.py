@@ -56,6 +56,8 @@ _DATA = Path(__file__).with_name("corrections.json")
 DEFAULT_RADIUS = 1.5
 #: What the ellipsoid terms do to a calibrated body, measured (``docs/calibration.md``, "Any
 #: body"), for the warning of :meth:`Material.attach`.
+#: Start of the warning for oriented bodies (a regex for warnings.filterwarnings).
+ORIENTED_WARNING = "material: the body has oriented particles"
 ORIENTED_EFFECT = "they cut a calibrated lattice cylinder's static sag by 2-3 %"
 
 
@@ -450,8 +452,9 @@ class Material:
         if handle is None:  # the engine's own checks, on the scratch world: nothing is lost
             source[0].set_material_terms(source[1], out)
         if b.oriented:
+            info["oriented"] = f"ellipsoid terms not calibrated ({ORIENTED_EFFECT})"
             warnings.warn(
-                "material: the body has oriented particles; the material calibrates the "
+                f"{ORIENTED_WARNING}; the material calibrates the "
                 "point-mass springs only, and the physical integrator's ellipsoid terms "
                 f"({ORIENTED_EFFECT}) are not part of E and nu. Build it with "
                 "oriented=False to match the material",

@@ -42,13 +42,14 @@ import sys
 import threading
 import time
 import traceback
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from ..material import MIN_ACROSS, Material, lattice_across
+from ..material import MIN_ACROSS, ORIENTED_WARNING, Material, lattice_across
 from ..world import World
 from . import scenes
 from .geometry import energies
@@ -432,7 +433,9 @@ class Simulation:
         if integrator is not None:
             settings["integrator"] = integrator
         new = World(**settings)
-        handles = [new.add_body(body) for body in bodies]
+        with warnings.catch_warnings():  # the material panel says it (terms["oriented"])
+            warnings.filterwarnings("ignore", ORIENTED_WARNING, UserWarning)
+            handles = [new.add_body(body) for body in bodies]
         for normal, offset, friction in old.planes:
             new.add_plane(normal, offset, friction)
         spec = self.scene.spec
