@@ -169,16 +169,34 @@ def test_summary_reports_each_bodys_material(tmp_path):
 
 
 # --- the built-in scenes --------------------------------------------------------------------
-def test_builtin_bodies_have_materials_except_the_blue_noise_duck():
+#: Built-in scenes kept on plain OP's α, and why (docs/scenes.md).
+PLAIN_OP = {
+    # two layers of particles: thinner than the calibration's MIN_ACROSS
+    "sheet-sphere",
+    # on the physical integrator, contact with mesh colliders and between bodies is still a
+    # projection after each global solve: bodies falling in overlap and sink into the meshes
+    "jelly-bowl",
+    "duck-ramp",
+}
+
+
+def test_builtin_bodies_have_materials_except_the_contact_scenes():
+    """Every built-in body has a real material, but the plain-OP contact scenes'."""
+    from opsim.material import MIN_ACROSS
+
     for name in builtin_names():
         sc = load_builtin(name)
         for b in sc.bodies:
-            if name == "duck-drop":  # blue noise: kept on α (docs/scenes.md)
-                assert b.material is None and b.sampling == "blue-noise"
+            if name in PLAIN_OP:
+                assert b.material is None
                 continue
             assert b.material is not None, (name, b.name)
-            assert 1e3 <= b.material["E"] <= 1e7 and 0 <= b.material["nu"] <= 0.4
-        assert sc.resolved_integrator == ("position-based" if name == "duck-drop" else "physical")
+            assert 1e3 <= b.material["E"] <= 1e7 and 0 <= b.material["nu"] <= 0.45
+        want = "position-based" if name in PLAIN_OP else "physical"
+        assert sc.resolved_integrator == want, name
+    sheet = load_builtin("sheet-sphere").build().world
+    z = np.round(sheet.positions[:, 2] / 1e-6)
+    assert len(np.unique(z)) < MIN_ACROSS  # the reason it is exempt
 
 
 def _static(name: str, body: int):

@@ -247,7 +247,7 @@ class Material:
                 f"nu: {self.nu} < 0 needs a negative volume stiffness, which the physical "
                 "solver cannot represent (springs alone give nu = 0); use nu >= 0"
             )
-        if across is not None and across < fm.MIN_ACROSS:
+        if across is not None and across < fm.MIN_ACROSS * (1 - 1e-9):  # 2.9999… is 3
             raise ValueError(
                 f"resolution: {across:g} particles across is too coarse to calibrate "
                 f"(need >= {fm.MIN_ACROSS})"

@@ -166,7 +166,7 @@ def _across(across):
     if across is None:
         return None
     a = finite(across, "across")
-    if a < MIN_ACROSS:
+    if a < MIN_ACROSS * (1 - 1e-9):  # 2.9999… from a geometric depth is 3
         raise ValueError(
             f"across: {a:g} particle(s) through the thinnest side is too coarse to calibrate "
             f"(need >= {MIN_ACROSS})"

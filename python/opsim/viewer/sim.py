@@ -357,7 +357,9 @@ class Simulation:
             s = self._support[b]
             mat = self.material_of(b)
             try:
-                s["info"] = mat.configure(w, h)  # on error the body keeps what it had
+                with warnings.catch_warnings():  # the panel shows it (info["oriented"])
+                    warnings.filterwarnings("ignore", ORIENTED_WARNING, UserWarning)
+                    s["info"] = mat.configure(w, h)  # on error the body keeps what it had
             except ValueError as exc:
                 s["error"] = str(exc)
                 continue
