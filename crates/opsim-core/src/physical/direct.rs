@@ -35,6 +35,55 @@ pub(crate) enum LinearSolver {
     TwoLevel(Box<TwoLevelSolver>),
 }
 
+impl LinearSolver {
+    /// Row → particle of a factorisation (Sparse, Band); None for the iterative solvers.
+    pub(crate) fn factor_order(&self) -> Option<&[u32]> {
+        match self {
+            LinearSolver::Sparse(sp) => Some(&sp.order),
+            LinearSolver::Band(b) => Some(&b.order),
+            LinearSolver::Cg(_) | LinearSolver::TwoLevel(_) => None,
+        }
+    }
+
+    /// Columns K_s⁻¹ e_r of the scalar system matrix for the given rows, by forward and back
+    /// substitution with the existing factor (one multi-right-hand-side solve); None for the
+    /// iterative solvers. Each column has one entry per row of [`Self::factor_order`].
+    pub(crate) fn unit_columns(&self, rows: &[usize]) -> Option<Vec<Vec<Real>>> {
+        match self {
+            LinearSolver::Sparse(sp) => {
+                use faer::linalg::solvers::Solve;
+                let nf = sp.order.len();
+                let mut b = faer::Mat::<Real>::zeros(nf, rows.len());
+                for (c, &r) in rows.iter().enumerate() {
+                    b[(r, c)] = 1.0;
+                }
+                sp.llt.solve_in_place(b.as_mut());
+                Some(
+                    (0..rows.len())
+                        .map(|c| (0..nf).map(|r| b[(r, c)]).collect())
+                        .collect(),
+                )
+            }
+            LinearSolver::Band(band) => {
+                // Three columns per solve (the band solves three right-hand sides).
+                let mut out = Vec::with_capacity(rows.len());
+                for chunk in rows.chunks(3) {
+                    let mut y = vec![Vec3::zeros(); band.n];
+                    for (c, &r) in chunk.iter().enumerate() {
+                        y[r][c] = 1.0;
+                    }
+                    band.solve(&mut y);
+                    for c in 0..chunk.len() {
+                        out.push(y.iter().map(|v| v[c]).collect());
+                    }
+                }
+                Some(out)
+            }
+            LinearSolver::Cg(_) | LinearSolver::TwoLevel(_) => None,
+        }
+    }
+}
+
 /// Two-level preconditioned CG ([`super::multigrid`]) on the free particles' system.
 #[derive(Clone)]
 pub(crate) struct TwoLevelSolver {
@@ -120,6 +169,8 @@ impl PhysSolver {
         }
         let solver = self.build_solver(st, a)?;
         self.solver = Some((key, solver));
+        // Cached columns of the old factor's inverse are stale.
+        self.cons.invalidate();
         Ok(())
     }
 

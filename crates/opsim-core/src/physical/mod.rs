@@ -65,6 +65,8 @@
 
 mod accel;
 pub mod affine;
+mod constraints;
+pub use constraints::ConstraintStats;
 mod direct;
 pub use direct::{
     direct_method, set_direct_method, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
@@ -106,6 +108,8 @@ pub struct PhysSolver {
     solver: Option<(direct::SolverKey, direct::LinearSolver)>,
     /// Affine terms (volume stiffness, surface completion): [`affine`].
     pub(crate) affine: Affine,
+    /// Plane contacts as constraints of the direct global step: [`constraints`].
+    cons: constraints::PlaneConstraints,
 }
 
 /// What one iteration minimises: a = 1/h² (0 for statics), force f per unit mass (statics: g).
@@ -188,6 +192,7 @@ impl PhysSolver {
         if global == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
         }
+        self.cons.begin_step(st, global == GlobalStep::Direct);
         contact.begin_step(st, params, t);
         step::predict(
             &mut st.particles,
@@ -454,6 +459,9 @@ impl PhysSolver {
                         self.jacobi(st, ctx);
                     } else {
                         self.direct(st, ctx)?;
+                        if contact.is_some() {
+                            self.constrain_planes(st);
+                        }
                     }
                     match accel {
                         Acceleration::None => st.particles.x.copy_from_slice(&self.x_new),
@@ -515,6 +523,7 @@ impl PhysSolver {
             if let Some((c, params)) = contact.as_mut() {
                 let t0 = profile::now();
                 c.project(st, &self.start, params);
+                self.cons.after_contact_pass(st, &self.start, ctx.a);
                 profile::add(profile::CONTACT, t0);
             }
             let t0 = profile::now();
@@ -532,6 +541,7 @@ impl PhysSolver {
                     }
                     if let Some((c, params)) = contact.as_mut() {
                         c.project(st, &self.start, params);
+                        self.cons.after_contact_pass(st, &self.start, ctx.a);
                     }
                     self.local(st);
                     obj = self.objective(st, ctx);

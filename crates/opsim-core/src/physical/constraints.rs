@@ -1,0 +1,394 @@
+//! Plane contacts as constraints of the direct global step (`docs/theory.md` §6.2).
+//!
+//! **Why.** Projecting after an unconstrained global solve (the contact pass alone) has the
+//! wrong fixed point: every round the whole body falls by the solve's g h² and only the
+//! particles inside a plane are pushed back, so a resting body ends each step sunk by ≈ g h²
+//! times its stiffness-independent response: a 1 MPa rubber sphere kept 58 % of its height at
+//! h = 1/60 s. The constrained minimiser of the step's quadratic model is what implicit Euler
+//! with contact asks for.
+//!
+//! **Constrained solve.** With rotations fixed the global step minimises ½ xᵀKx − bᵀx with
+//! K = K_s ⊗ I₃ (one scalar SPD matrix K_s for x, y, z, factored once: [`super::direct`]).
+//! Active plane contacts are rows C_a x = n_aᵀ x_{i_a} ≥ d_a (d_a = plane offset + the
+//! particle's support distance along n_a). The KKT system K x = b + Cᵀμ, C x = d is solved by
+//! the Schur complement (Woodbury) update of the unconstrained solution x_u = K⁻¹b:
+//!
+//! ```text
+//! x = x_u − K⁻¹Cᵀλ,   S λ = C x_u − d,   S_ab = (n_a·n_b) (K_s⁻¹)_{i_a i_b},   μ = −λ,
+//! ```
+//!
+//! with the columns Y = K_s⁻¹ E_A (E_A: unit columns of the contact particles) from one
+//! multi-right-hand-side solve with the existing factor, cached per particle until the factor
+//! changes, and S (c × c, c contacts) by dense Cholesky. **Active set:** a primal–dual active
+//! set iteration ([HIK02]) on the candidates: a constraint stays while it pushes (μ > 0), a
+//! candidate joins when the update leaves it inside its plane; at most [`MAX_PDAS`] rounds,
+//! then only pulling constraints are dropped until none is left. Candidates are the contacts
+//! that pushed in the last solve and every particle a contact pass left on a plane; they carry
+//! over to the next step, so its first round is constrained too.
+//!
+//! **Friction** stays positional Coulomb as in [`crate::collision::collide`], after the contact
+//! pass: a pushing constraint's tangential displacement of the step is removed up to
+//! μ_f times its normal force as a displacement, μ_a h²/m_i (the push a free particle would
+//! get from that force in one step).
+//!
+//! **Scope.** Planes only (particle pairs and colliders keep the projection), and only where
+//! the global step is a factorisation (sparse Cholesky, band); the Jacobi and Gauss–Seidel
+//! global steps and the two-level PCG path ([`super::multigrid`], above
+//! [`super::AUTO_MIN_ROWS`] free particles) keep the projection. Every loop runs in a fixed
+//! order, so results do not depend on the thread count.
+//!
+//! * [HIK02] Hintermüller, Ito, Kunisch. The primal-dual active set strategy as a semismooth
+//!   Newton method. SIAM J. Optim. 13(3), 2002.
+//! * [PD14] Bouaziz et al. Projective dynamics. SIGGRAPH 2014 (the constant global matrix).
+
+use super::PhysSolver;
+use crate::collision::support_distance;
+use crate::math::{Real, Vec3};
+use crate::state::State;
+use crate::step::{StepStart, PAR_MIN};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+
+/// Primal–dual active set rounds per global solve.
+pub(crate) const MAX_PDAS: usize = 10;
+
+/// A particle within this distance (m, relative to 1 + |d|) of a plane after a contact pass
+/// is a candidate for the next solve: the pass leaves a pushed particle exactly on it.
+const ON_PLANE: Real = 1e-9;
+
+/// Counters of the constrained solves (tests and benchmarks).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ConstraintStats {
+    /// Constrained global solves.
+    pub solves: u64,
+    /// Primal–dual active set rounds over all solves.
+    pub rounds: u64,
+    /// Columns K_s⁻¹ e_i solved for.
+    pub columns: u64,
+    /// Pushing constraints of the last solve.
+    pub active: usize,
+}
+
+/// The constraint state of the physical solver: candidates, cached columns, last multipliers.
+#[derive(Clone, Default)]
+pub(crate) struct PlaneConstraints {
+    /// (particle, plane) to try in the next solve, sorted.
+    cand: Vec<(u32, u32)>,
+    /// Pushing constraints of the last solve: (particle, plane, μ).
+    last: Vec<(u32, u32, Real)>,
+    /// Particle → row of the factor (u32::MAX: pinned); empty when stale.
+    row_of: Vec<u32>,
+    /// Particle → K_s⁻¹ e_row (one entry per row).
+    cols: BTreeMap<u32, Vec<Real>>,
+    /// What the candidates refer to: (revision, particles, planes as bits).
+    key: Option<(u64, usize, Vec<[u64; 4]>)>,
+    /// The last step used the constrained solve (so the contact pass hook has work).
+    on: bool,
+    pub stats: ConstraintStats,
+}
+
+impl PlaneConstraints {
+    /// The factor changed: its columns and row map are stale.
+    pub(crate) fn invalidate(&mut self) {
+        self.cols.clear();
+        self.row_of.clear();
+    }
+
+    fn plane_key(st: &State) -> (u64, usize, Vec<[u64; 4]>) {
+        let planes = st
+            .planes
+            .iter()
+            .map(|p| {
+                [
+                    p.normal.x.to_bits(),
+                    p.normal.y.to_bits(),
+                    p.normal.z.to_bits(),
+                    p.offset.to_bits(),
+                ]
+            })
+            .collect();
+        (st.revision, st.len(), planes)
+    }
+
+    /// At the start of a step: forget candidates of another structure, drop cached columns of
+    /// particles no longer candidates (memory stays O(contacts × rows)).
+    pub(crate) fn begin_step(&mut self, st: &State, enabled: bool) {
+        self.on = enabled && !st.planes.is_empty();
+        let key = Self::plane_key(st);
+        if self.key.as_ref() != Some(&key) {
+            self.cand.clear();
+            self.last.clear();
+            self.key = Some(key);
+        }
+        let keep: std::collections::BTreeSet<u32> = self.cand.iter().map(|c| c.0).collect();
+        self.cols.retain(|i, _| keep.contains(i));
+    }
+
+    /// After a contact pass: friction of the pushing constraints (their tangential
+    /// displacement of the step, up to μ_f μ_a/(a m_i)), then the next candidates.
+    pub(crate) fn after_contact_pass(&mut self, st: &mut State, start: &StepStart, a: Real) {
+        let cons = self;
+        if !cons.on {
+            return;
+        }
+        let p = &mut st.particles;
+        for &(i, k, mu) in &cons.last {
+            let (i, pl) = (i as usize, &st.planes[k as usize]);
+            if pl.friction <= 0.0 || p.pinned[i] || a <= 0.0 {
+                continue;
+            }
+            let depth = mu / (a * p.weight[i]);
+            let dx = p.x[i] - start.x[i];
+            let tang = dx - dx.dot(&pl.normal) * pl.normal;
+            let t = tang.norm();
+            let lim = pl.friction * depth;
+            if t <= lim {
+                p.x[i] -= tang;
+            } else {
+                p.x[i] -= tang * (lim / t);
+            }
+        }
+        let planes = &st.planes;
+        let on: Vec<Vec<u32>> = (0..p.len())
+            .into_par_iter()
+            .with_min_len(PAR_MIN)
+            .map(|i| {
+                if p.pinned[i] {
+                    return Vec::new();
+                }
+                (0..planes.len() as u32)
+                    .filter(|&k| {
+                        let pl = &planes[k as usize];
+                        let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
+                        let d = pl.offset + ext;
+                        pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs())
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut cand: Vec<(u32, u32)> = cons.last.iter().map(|&(i, k, _)| (i, k)).collect();
+        for (i, ks) in on.into_iter().enumerate() {
+            cand.extend(ks.into_iter().map(|k| (i as u32, k)));
+        }
+        cand.sort_unstable();
+        cand.dedup();
+        cons.cand = cand;
+    }
+}
+
+/// One constraint of a solve.
+struct Row {
+    i: usize,
+    plane: u32,
+    n: Vec3,
+    d: Real,
+}
+
+impl PhysSolver {
+    /// Counters of the constrained solves since the solver was made.
+    pub fn constraint_stats(&self) -> ConstraintStats {
+        self.cons.stats
+    }
+
+    /// Turn the unconstrained solution in `x_new` into the constrained one (see the module
+    /// docs); records the pushing constraints for friction and the next candidates.
+    pub(crate) fn constrain_planes(&mut self, st: &State) {
+        let cons = &mut self.cons;
+        cons.last.clear();
+        cons.stats.active = 0;
+        if !cons.on || cons.cand.is_empty() {
+            return;
+        }
+        let Some((_, solver)) = &self.solver else {
+            return;
+        };
+        let Some(order) = solver.factor_order() else {
+            return;
+        };
+        let p = &st.particles;
+        if cons.row_of.len() != st.len() {
+            cons.row_of = vec![u32::MAX; st.len()];
+            for (r, &i) in order.iter().enumerate() {
+                cons.row_of[i as usize] = r as u32;
+            }
+        }
+        let rows: Vec<Row> = cons
+            .cand
+            .iter()
+            .filter(|&&(i, _)| cons.row_of[i as usize] != u32::MAX)
+            .map(|&(i, k)| {
+                let (i, pl) = (i as usize, &st.planes[k as usize]);
+                let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
+                Row {
+                    i,
+                    plane: k,
+                    n: pl.normal,
+                    d: pl.offset + ext,
+                }
+            })
+            .collect();
+        if rows.is_empty() {
+            return;
+        }
+        // Missing columns, in one multi-right-hand-side solve.
+        let mut missing: Vec<u32> = rows
+            .iter()
+            .map(|r| r.i as u32)
+            .filter(|i| !cons.cols.contains_key(i))
+            .collect();
+        missing.dedup();
+        if !missing.is_empty() {
+            let rr: Vec<usize> = missing
+                .iter()
+                .map(|&i| cons.row_of[i as usize] as usize)
+                .collect();
+            let Some(cols) = solver.unit_columns(&rr) else {
+                return;
+            };
+            cons.stats.columns += cols.len() as u64;
+            for (i, c) in missing.into_iter().zip(cols) {
+                cons.cols.insert(i, c);
+            }
+        }
+        let (row_of, cols) = (&cons.row_of, &cons.cols);
+        // (K_s⁻¹)_{i_a, i_b}.
+        let kinv = |a: &Row, b: &Row| cols[&(b.i as u32)][row_of[a.i] as usize];
+        let xu = &self.x_new;
+        let m = rows.len();
+        // Gap of row b after the update by the active rows' λ.
+        let gap = |b: &Row, act: &[usize], lam: &[Real]| -> Real {
+            let mut x = xu[b.i];
+            for (t, &a) in act.iter().enumerate() {
+                x -= kinv(b, &rows[a]) * lam[t] * rows[a].n;
+            }
+            b.n.dot(&x) - b.d
+        };
+        let mut active = vec![true; m];
+        let mut lam: Vec<Real> = Vec::new();
+        let mut act: Vec<usize>;
+        let mut rounds = 0u64;
+        let mut pdas = true;
+        loop {
+            rounds += 1;
+            act = (0..m).filter(|&a| active[a]).collect();
+            if act.is_empty() {
+                lam.clear();
+                break;
+            }
+            let c = act.len();
+            let mut s = vec![0.0; c * c];
+            let mut r = vec![0.0; c];
+            for (u, &a) in act.iter().enumerate() {
+                let ra = &rows[a];
+                r[u] = ra.n.dot(&xu[ra.i]) - ra.d;
+                for (v, &b) in act.iter().enumerate().take(u + 1) {
+                    let rb = &rows[b];
+                    let val = ra.n.dot(&rb.n) * kinv(ra, rb);
+                    s[u * c + v] = val;
+                    s[v * c + u] = val;
+                }
+            }
+            match cholesky_solve(&mut s, &mut r, c) {
+                Ok(()) => lam = r,
+                Err(bad) => {
+                    // Dependent rows (one particle on parallel planes): drop one.
+                    active[act[bad]] = false;
+                    continue;
+                }
+            }
+            let mut changed = false;
+            for (t, &a) in act.iter().enumerate() {
+                if lam[t] >= 0.0 {
+                    // μ = −λ ≤ 0: it would pull.
+                    active[a] = false;
+                    changed = true;
+                }
+            }
+            if pdas {
+                for b in 0..m {
+                    if !active[b] && gap(&rows[b], &act, &lam) < -ON_PLANE * (1.0 + rows[b].d.abs())
+                    {
+                        active[b] = true;
+                        changed = true;
+                    }
+                }
+            }
+            if !changed {
+                break;
+            }
+            if rounds as usize >= MAX_PDAS {
+                // From here on only drop pulling rows: the set shrinks, so this ends.
+                pdas = false;
+            }
+        }
+        cons.stats.solves += 1;
+        cons.stats.rounds += rounds;
+        if act.is_empty() {
+            return;
+        }
+        // x = x_u − Σ_a K_s⁻¹ e_{i_a} n_a λ_a, every free particle, rows in a fixed order.
+        let upd: Vec<(&[Real], Vec3)> = act
+            .iter()
+            .zip(&lam)
+            .map(|(&a, &l)| (cols[&(rows[a].i as u32)].as_slice(), l * rows[a].n))
+            .collect();
+        self.x_new
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(j, x)| {
+                let r = row_of[j];
+                if r == u32::MAX {
+                    return;
+                }
+                let mut dx = Vec3::zeros();
+                for (col, v) in &upd {
+                    dx += col[r as usize] * v;
+                }
+                *x -= dx;
+            });
+        for (&a, &l) in act.iter().zip(&lam) {
+            cons.last.push((rows[a].i as u32, rows[a].plane, -l));
+        }
+        cons.stats.active = cons.last.len();
+    }
+}
+
+/// Solve S λ = r in place by Cholesky (S symmetric, c × c, row-major, overwritten); Err(row)
+/// at a pivot that is not positive relative to its diagonal (dependent constraints).
+fn cholesky_solve(s: &mut [Real], r: &mut [Real], c: usize) -> Result<(), usize> {
+    for j in 0..c {
+        let diag = s[j * c + j];
+        let mut d = diag;
+        for k in 0..j {
+            d -= s[j * c + k] * s[j * c + k];
+        }
+        if d.is_nan() || d <= 1e-10 * diag.abs() {
+            return Err(j);
+        }
+        let d = d.sqrt();
+        s[j * c + j] = d;
+        for i in j + 1..c {
+            let mut v = s[i * c + j];
+            for k in 0..j {
+                v -= s[i * c + k] * s[j * c + k];
+            }
+            s[i * c + j] = v / d;
+        }
+    }
+    for i in 0..c {
+        let mut v = r[i];
+        for k in 0..i {
+            v -= s[i * c + k] * r[k];
+        }
+        r[i] = v / s[i * c + i];
+    }
+    for i in (0..c).rev() {
+        let mut v = r[i];
+        for k in i + 1..c {
+            v -= s[k * c + i] * r[k];
+        }
+        r[i] = v / s[i * c + i];
+    }
+    Ok(())
+}
