@@ -1,0 +1,86 @@
+"""Plane contact on the physical integrator: contacts are constraints of the global step, so a
+body resting on the ground is compressed by its weight as elasticity says, whatever the time
+step (``docs/theory.md`` §6.2; the projection alone sank it by about g dt² per step)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import opsim
+
+RHO, G = 1100.0, 9.81
+
+
+def _cube_on_plane(dt, spacing=0.04, size=0.2, E=1e6):
+    m = opsim.Material(E=E, nu=0.0, density=RHO)
+    b = m.body_box(size=(size, size, size), spacing=spacing)
+    w = opsim.World(integrator="physical", dt=dt, iterations=10, damping=0.8)
+    w.add_body(b)
+    w.add_ground(w.positions[:, 2].min() - spacing / 2, friction=0.0)  # radii spacing/2
+    return w
+
+
+@pytest.mark.parametrize("dt", [1 / 60, 1 / 240])
+def test_cube_on_frictionless_plane_compresses_like_a_column_under_its_weight(dt):
+    """Uniaxial column of height L under its own weight (ν = 0): u(z) = ρ g (L z − z²/2)/E
+    from the ground z = 0; the top particle (z = L − s/2) comes closer to the bottom one
+    (z = s/2) by u(L − s/2) − u(s/2). The 5-particle-high lattice is within 15 % of it (the
+    1000-particle one, spacing 0.02 m, within 5 %: 1.840e-4 m against 1.942e-4 m)."""
+    E, L, s = 1e6, 0.2, 0.04
+    w = _cube_on_plane(dt, s, L, E)
+    z0 = w.positions[:, 2].copy()
+    w.step(round(2.0 / dt))
+    z = w.positions[:, 2]
+    assert np.abs(w.velocities).max() < 1e-8  # at rest
+
+    def u(x):
+        return RHO * G * (L * x - x * x / 2) / E
+
+    expect = u(L - s / 2) - u(s / 2)
+    got = (z0.max() - z0.min()) - (z.max() - z.min())
+    assert 0.8 < got / expect < 1.2, (got, expect)
+    # The bottom layer stays on the plane: it neither sinks nor floats.
+    assert abs(z.min() - z0.min()) < 1e-9
+
+
+def test_cube_compression_does_not_depend_on_the_time_step():
+    sag = []
+    for dt in (1 / 60, 1 / 240):
+        w = _cube_on_plane(dt)
+        h0 = np.ptp(w.positions[:, 2])
+        w.step(round(2.0 / dt))
+        sag.append(h0 - np.ptp(w.positions[:, 2]))
+    assert sag[0] > 0
+    assert abs(sag[0] - sag[1]) < 1e-6 * sag[1], sag
+
+
+def _rubber_sphere(dt, radius=0.12, spacing=0.04):
+    g = np.arange(-radius, radius + 1e-9, spacing)
+    pts = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T
+    pts = pts[np.linalg.norm(pts, axis=1) <= radius + 1e-9] + [0.0, 0.0, radius + 0.03]
+    m = opsim.Material(E=1e6, nu=0.4, density=RHO)
+    b = opsim.Body.from_points(
+        pts, density=RHO, spacing=spacing, oriented=False, group_radius=1.5 * spacing
+    )
+    m.attach(b, group_radius=1.5 * spacing)
+    w = opsim.World(integrator="physical", dt=dt, iterations=15, damping=0.8)
+    w.add_body(b)
+    w.add_ground(0.0, friction=0.6)
+    return w
+
+
+def test_rubber_sphere_dropped_on_the_ground_keeps_its_height_at_60_hz():
+    """E = 1 MPa, ν = 0.4, radius 0.12 m: its weight squashes it by well under 1 % (Hertz-like
+    flattening of ρ g R²/E ~ 1.6e-4 m against a 0.24 m height); the projection-only contact
+    of fastglobal@9e4dbbf kept about half its height at dt = 1/60 s."""
+    heights = []
+    for dt in (1 / 60, 1 / 240):
+        w = _rubber_sphere(dt)
+        h0 = np.ptp(w.positions[:, 2])
+        w.step(round(2.5 / dt))
+        assert np.abs(w.velocities).max() < 1e-6
+        assert w.positions[:, 2].min() > 0.02 - 1e-9  # particle radius 0.02: not in the ground
+        heights.append(np.ptp(w.positions[:, 2]) / h0)
+    assert heights[0] > 0.99, heights
+    assert abs(heights[0] - heights[1]) < 1e-4, heights
