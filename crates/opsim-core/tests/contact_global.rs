@@ -239,3 +239,71 @@ fn run_bits(threads: usize) -> Vec<u64> {
 fn constrained_contact_is_bit_identical_on_one_and_two_threads() {
     assert_eq!(run_bits(1), run_bits(2));
 }
+
+/// Cost per step, free and resting on the plane (`cargo test --release -p opsim-core --test
+/// contact_global -- --ignored --nocapture`): a 10³ cube and a 997-particle sphere, 10 rounds,
+/// Anderson, dt = 1/60 s; the contact phase includes the constrained solve.
+#[test]
+#[ignore]
+fn cost_per_step() {
+    use opsim_core::physical::profile;
+    use std::time::Instant;
+    let sphere = {
+        let (r, h) = (0.124, 0.02);
+        let mut s = cube(13, h, K, 0.0);
+        let c = Vec3::new(6.0 * h, 6.0 * h, 6.5 * h);
+        let keep: Vec<bool> = s.positions.iter().map(|p| (p - c).norm() <= r).collect();
+        let pos: Vec<Vec3> = s
+            .positions
+            .iter()
+            .zip(&keep)
+            .filter(|(_, &k)| k)
+            .map(|(p, _)| p - Vec3::new(0.0, 0.0, c.z - r - 0.5 * h + 0.5 * h))
+            .collect();
+        let np = pos.len();
+        s.groups = GroupSpec::Implicit(opsim_core::neighbors::radius_edges(&pos, 1.5 * h).unwrap());
+        s.masses = vec![RHO * h * h * h; np];
+        s.pinned = vec![false; np];
+        s.radii = vec![Vec3::repeat(0.5 * h); np];
+        s.alpha = vec![1.0; np];
+        s.positions = pos;
+        s
+    };
+    for (name, spec) in [("cube 10^3", cube(10, 0.02, K, 0.0)), ("sphere", sphere)] {
+        for plane in [false, true] {
+            let mut w = World::new(params(1.0 / 60.0, 10, 0.8)).unwrap();
+            w.add_body(&spec).unwrap();
+            let zmin = w
+                .particles()
+                .x
+                .iter()
+                .map(|x| x.z)
+                .fold(f64::INFINITY, f64::min);
+            if plane {
+                w.add_plane(Vec3::z(), zmin - 0.01, 0.6).unwrap();
+                w.step(120).unwrap();
+            } else {
+                w.step(2).unwrap();
+            }
+            let _ = profile::take();
+            let n = 60;
+            let t = Instant::now();
+            w.step(n).unwrap();
+            let ms = 1e3 * t.elapsed().as_secs_f64() / n as f64;
+            let ph = profile::take();
+            let x = &w.particles().x;
+            let zmin = x.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
+            let on = x.iter().filter(|x| x.z < zmin + 1e-9).count();
+            println!(
+                "{name}, {} particles, {}: {ms:.2} ms/step, contact phase {:.2} ms/step",
+                w.len(),
+                if plane {
+                    format!("resting, {on} on the plane")
+                } else {
+                    "free".to_string()
+                },
+                1e3 * ph[6] / n as f64
+            );
+        }
+    }
+}

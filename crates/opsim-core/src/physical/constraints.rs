@@ -80,6 +80,8 @@ pub(crate) struct PlaneConstraints {
     row_of: Vec<u32>,
     /// Particle → K_s⁻¹ e_row (one entry per row).
     cols: BTreeMap<u32, Vec<Real>>,
+    /// The last Schur complement's rows (particle, plane) and its Cholesky factor.
+    schur: Option<(Vec<Contact>, Vec<Real>)>,
     /// What the candidates refer to: (revision, particles, planes as bits).
     key: Option<(u64, usize, Vec<[u64; 4]>)>,
     /// The last step used the constrained solve (so the contact pass hook has work).
@@ -92,6 +94,7 @@ impl PlaneConstraints {
     pub(crate) fn invalidate(&mut self) {
         self.cols.clear();
         self.row_of.clear();
+        self.schur = None;
     }
 
     fn plane_key(st: &State) -> (u64, usize, Vec<[u64; 4]>) {
@@ -118,6 +121,7 @@ impl PlaneConstraints {
         if self.key.as_ref() != Some(&key) {
             self.cand.clear();
             self.last.clear();
+            self.schur = None;
             self.key = Some(key);
         }
         let keep: std::collections::BTreeSet<u32> = self.cand.iter().map(|c| c.0).collect();
@@ -175,6 +179,9 @@ impl PlaneConstraints {
         cons.cand = cand;
     }
 }
+
+/// A contact: (particle, plane).
+type Contact = (u32, u32);
 
 /// One constraint of a solve.
 struct Row {
@@ -251,15 +258,17 @@ impl PhysSolver {
             }
         }
         let (row_of, cols) = (&cons.row_of, &cons.cols);
-        // (K_s⁻¹)_{i_a, i_b}.
-        let kinv = |a: &Row, b: &Row| cols[&(b.i as u32)][row_of[a.i] as usize];
         let xu = &self.x_new;
         let m = rows.len();
+        let col: Vec<&[Real]> = rows
+            .iter()
+            .map(|r| cols[&(r.i as u32)].as_slice())
+            .collect();
         // Gap of row b after the update by the active rows' λ.
         let gap = |b: &Row, act: &[usize], lam: &[Real]| -> Real {
             let mut x = xu[b.i];
             for (t, &a) in act.iter().enumerate() {
-                x -= kinv(b, &rows[a]) * lam[t] * rows[a].n;
+                x -= col[a][row_of[b.i] as usize] * lam[t] * rows[a].n;
             }
             b.n.dot(&x) - b.d
         };
@@ -276,26 +285,35 @@ impl PhysSolver {
                 break;
             }
             let c = act.len();
-            let mut s = vec![0.0; c * c];
-            let mut r = vec![0.0; c];
-            for (u, &a) in act.iter().enumerate() {
-                let ra = &rows[a];
-                r[u] = ra.n.dot(&xu[ra.i]) - ra.d;
-                for (v, &b) in act.iter().enumerate().take(u + 1) {
-                    let rb = &rows[b];
-                    let val = ra.n.dot(&rb.n) * kinv(ra, rb);
-                    s[u * c + v] = val;
-                    s[v * c + u] = val;
+            let mut r: Vec<Real> = act
+                .iter()
+                .map(|&a| rows[a].n.dot(&xu[rows[a].i]) - rows[a].d)
+                .collect();
+            // S depends on the active rows only (and the factor): a resting body reuses its
+            // Cholesky factor round after round.
+            let key: Vec<Contact> = act
+                .iter()
+                .map(|&a| (rows[a].i as u32, rows[a].plane))
+                .collect();
+            if cons.schur.as_ref().is_none_or(|(k, _)| *k != key) {
+                // S_uv = (n_a·n_b)(K_s⁻¹)_{i_a i_b}.
+                let mut sm = vec![0.0; c * c];
+                for (u, &a) in act.iter().enumerate() {
+                    let ra = row_of[rows[a].i] as usize;
+                    for (v, &b) in act.iter().enumerate().take(u + 1) {
+                        sm[u * c + v] = rows[a].n.dot(&rows[b].n) * col[b][ra];
+                    }
                 }
-            }
-            match cholesky_solve(&mut s, &mut r, c) {
-                Ok(()) => lam = r,
-                Err(bad) => {
+                if let Err(bad) = cholesky_factor(&mut sm, c) {
                     // Dependent rows (one particle on parallel planes): drop one.
                     active[act[bad]] = false;
                     continue;
                 }
+                cons.schur = Some((key, sm));
             }
+            let (_, l) = cons.schur.as_ref().expect("set above");
+            cholesky_apply(l, &mut r, c);
+            lam = r;
             let mut changed = false;
             for (t, &a) in act.iter().enumerate() {
                 if lam[t] >= 0.0 {
@@ -330,7 +348,7 @@ impl PhysSolver {
         let upd: Vec<(&[Real], Vec3)> = act
             .iter()
             .zip(&lam)
-            .map(|(&a, &l)| (cols[&(rows[a].i as u32)].as_slice(), l * rows[a].n))
+            .map(|(&a, &l)| (col[a], l * rows[a].n))
             .collect();
         self.x_new
             .par_iter_mut()
@@ -354,9 +372,9 @@ impl PhysSolver {
     }
 }
 
-/// Solve S λ = r in place by Cholesky (S symmetric, c × c, row-major, overwritten); Err(row)
-/// at a pivot that is not positive relative to its diagonal (dependent constraints).
-fn cholesky_solve(s: &mut [Real], r: &mut [Real], c: usize) -> Result<(), usize> {
+/// Cholesky factor L of S in place (c × c, row-major, lower triangle read and written);
+/// Err(row) at a pivot that is not positive relative to its diagonal (dependent constraints).
+fn cholesky_factor(s: &mut [Real], c: usize) -> Result<(), usize> {
     for j in 0..c {
         let diag = s[j * c + j];
         let mut d = diag;
@@ -376,19 +394,23 @@ fn cholesky_solve(s: &mut [Real], r: &mut [Real], c: usize) -> Result<(), usize>
             s[i * c + j] = v / d;
         }
     }
+    Ok(())
+}
+
+/// Solve L Lᵀ λ = r in place with the factor of [`cholesky_factor`].
+fn cholesky_apply(l: &[Real], r: &mut [Real], c: usize) {
     for i in 0..c {
         let mut v = r[i];
         for k in 0..i {
-            v -= s[i * c + k] * r[k];
+            v -= l[i * c + k] * r[k];
         }
-        r[i] = v / s[i * c + i];
+        r[i] = v / l[i * c + i];
     }
     for i in (0..c).rev() {
         let mut v = r[i];
         for k in i + 1..c {
-            v -= s[k * c + i] * r[k];
+            v -= l[k * c + i] * r[k];
         }
-        r[i] = v / s[i * c + i];
+        r[i] = v / l[i * c + i];
     }
-    Ok(())
 }

@@ -460,7 +460,9 @@ impl PhysSolver {
                     } else {
                         self.direct(st, ctx)?;
                         if contact.is_some() {
+                            let t0 = profile::now();
                             self.constrain_planes(st);
+                            profile::add(profile::CONTACT, t0);
                         }
                     }
                     match accel {
