@@ -152,28 +152,26 @@ impl PlaneConstraints {
                 p.x[i] -= tang * (lim / t);
             }
         }
-        let planes = &st.planes;
-        let on: Vec<Vec<u32>> = (0..p.len())
+        let (planes, p) = (&st.planes, &*p);
+        let on: Vec<Contact> = (0..p.len())
             .into_par_iter()
             .with_min_len(PAR_MIN)
-            .map(|i| {
-                if p.pinned[i] {
-                    return Vec::new();
-                }
-                (0..planes.len() as u32)
-                    .filter(|&k| {
-                        let pl = &planes[k as usize];
-                        let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
-                        let d = pl.offset + ext;
-                        pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs())
-                    })
-                    .collect()
+            .flat_map_iter(|i| {
+                let pinned = p.pinned[i];
+                (0..planes.len() as u32).filter_map(move |k| {
+                    let pl = &planes[k as usize];
+                    if pinned {
+                        return None;
+                    }
+                    let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
+                    let d = pl.offset + ext;
+                    (pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs()))
+                        .then_some((i as u32, k))
+                })
             })
             .collect();
-        let mut cand: Vec<(u32, u32)> = cons.last.iter().map(|&(i, k, _)| (i, k)).collect();
-        for (i, ks) in on.into_iter().enumerate() {
-            cand.extend(ks.into_iter().map(|k| (i as u32, k)));
-        }
+        let mut cand: Vec<Contact> = cons.last.iter().map(|&(i, k, _)| (i, k)).collect();
+        cand.extend(on);
         cand.sort_unstable();
         cand.dedup();
         cons.cand = cand;

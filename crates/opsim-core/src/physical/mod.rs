@@ -192,7 +192,13 @@ impl PhysSolver {
         if global == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
         }
-        self.cons.begin_step(st, global == GlobalStep::Direct);
+        // Constrained contact needs the factor's columns (not the iterative solvers).
+        let factored = global == GlobalStep::Direct
+            && self
+                .solver
+                .as_ref()
+                .is_some_and(|(_, s)| s.factor_order().is_some());
+        self.cons.begin_step(st, factored);
         contact.begin_step(st, params, t);
         step::predict(
             &mut st.particles,
