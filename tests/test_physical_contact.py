@@ -84,3 +84,27 @@ def test_rubber_sphere_dropped_on_the_ground_keeps_its_height_at_60_hz():
         heights.append(np.ptp(w.positions[:, 2]) / h0)
     assert heights[0] > 0.99, heights
     assert abs(heights[0] - heights[1]) < 1e-4, heights
+
+
+@pytest.mark.parametrize("slope", [0.3, 1.0])
+def test_coulomb_friction_on_a_slope_sticks_below_mu_and_slides_at_the_kinetic_rate(slope):
+    """A block on a plane of friction μ = 0.6 under gravity tilted by θ (tan θ = slope): it
+    sticks when tan θ < μ and otherwise slides with a = g (sin θ − μ cos θ) (a rigid block on
+    an incline; the elastic block's contact forces sum to the same)."""
+    mu, th = 0.6, np.arctan(slope)
+    m = opsim.Material(E=1e6, nu=0.0, density=RHO)
+    b = m.body_box(size=(0.2, 0.2, 0.2), spacing=0.04)
+    grav = (G * np.sin(th), 0.0, -G * np.cos(th))
+    w = opsim.World(integrator="physical", dt=1 / 60, iterations=10, gravity=grav)
+    w.add_body(b)
+    w.add_ground(w.positions[:, 2].min() - 0.02, friction=mu)
+    w.step(30)
+    x1, v1 = w.positions[:, 0].mean(), w.velocities[:, 0].mean()
+    w.step(30)
+    x2, v2 = w.positions[:, 0].mean(), w.velocities[:, 0].mean()
+    if slope < mu:
+        assert abs(x2 - x1) < 1e-7 and abs(v2) < 1e-6, (x2 - x1, v2)
+    else:
+        a = (v2 - v1) / 0.5
+        expect = G * (np.sin(th) - mu * np.cos(th))
+        assert abs(a - expect) < 0.02 * expect, (a, expect)

@@ -3,8 +3,8 @@
 //! **Why.** Projecting after an unconstrained global solve (the contact pass alone) has the
 //! wrong fixed point: every round the whole body falls by the solve's g h² and only the
 //! particles inside a plane are pushed back, so a resting body ends each step sunk by ≈ g h²
-//! times its stiffness-independent response: a 1 MPa rubber sphere kept 58 % of its height at
-//! h = 1/60 s. The constrained minimiser of the step's quadratic model is what implicit Euler
+//! times its stiffness-independent response (the command in `docs/scenes.md` on `main`: a
+//! 1 MPa rubber sphere kept 57.9 % of its height at h = 1/60 s). The constrained minimiser of the step's quadratic model is what implicit Euler
 //! with contact asks for.
 //!
 //! **Constrained solve.** With rotations fixed the global step minimises ½ xᵀKx − bᵀx with
@@ -19,17 +19,28 @@
 //!
 //! with the columns Y = K_s⁻¹ E_A (E_A: unit columns of the contact particles) from one
 //! multi-right-hand-side solve with the existing factor, cached per particle until the factor
-//! changes, and S (c × c, c contacts) by dense Cholesky. **Active set:** a primal–dual active
-//! set iteration ([HIK02]) on the candidates: a constraint stays while it pushes (μ > 0), a
-//! candidate joins when the update leaves it inside its plane; at most [`MAX_PDAS`] rounds,
+//! changes, and S (one row per normal or tangent, c rows) by dense Cholesky, its factor kept
+//! while the active rows stay. **Active set:** a primal–dual active
+//! set iteration ([HIK02]) on the candidates: a normal row stays while it pushes (μ > 0), a
+//! candidate joins (with its tangent rows unless it slides) when the update leaves it inside
+//! its plane; at most [`MAX_PDAS`] rounds,
 //! then only pulling constraints are dropped until none is left. Candidates are the contacts
 //! that pushed in the last solve and every particle a contact pass left on a plane; they carry
 //! over to the next step, so its first round is constrained too.
 //!
-//! **Friction** stays positional Coulomb as in [`crate::collision::collide`], after the contact
-//! pass: a pushing constraint's tangential displacement of the step is removed up to
-//! μ_f times its normal force as a displacement, μ_a h²/m_i (the push a free particle would
-//! get from that force in one step).
+//! **Friction** (Coulomb, in the same solve). A contact on a plane of friction μ_f > 0 adds two
+//! tangent rows t·x_i = t·x_i(start of step): sticking, no tangential displacement over the
+//! step. When the sticking force |λ_t| exceeds μ_f times the normal force −λ_n, the contact
+//! slides for the rest of the solve: its tangent rows leave and the force it could not hold,
+//! cut back to the cone (μ_f times the final normal force, same direction), is applied as a
+//! known force through the same columns. Tangential to its plane, it moves no particle along
+//! any normal when the planes are parallel (K = K_s ⊗ I₃). The sliding direction is that of
+//! the force sticking would have needed, not the exact cone projection (the cut is made once
+//! per solve, not iterated to the frictional fixed point). The positional friction of the
+//! contact pass ([`crate::collision::collide`]) removed only the last round's tangential push
+//! of the touching particles — the next global solve forgot it — so a block on a slope of
+//! tan θ = 0.3 < μ_f = 0.6 slid (tested in `tests/test_physical_contact.py`: it now sticks,
+//! and at tan θ = 1 slides with a = g (sin θ − μ_f cos θ)).
 //!
 //! **Scope.** Planes only (particle pairs and colliders keep the projection), and only where
 //! the global step is a factorisation (sparse Cholesky, band); the Jacobi and Gauss–Seidel
@@ -45,7 +56,7 @@ use super::PhysSolver;
 use crate::collision::support_distance;
 use crate::math::{Real, Vec3};
 use crate::state::State;
-use crate::step::{StepStart, PAR_MIN};
+use crate::step::PAR_MIN;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
@@ -128,31 +139,14 @@ impl PlaneConstraints {
         self.cols.retain(|i, _| keep.contains(i));
     }
 
-    /// After a contact pass: friction of the pushing constraints (their tangential
-    /// displacement of the step, up to μ_f μ_a/(a m_i)), then the next candidates.
-    pub(crate) fn after_contact_pass(&mut self, st: &mut State, start: &StepStart, a: Real) {
+    /// After a contact pass: the candidates of the next solve.
+    pub(crate) fn after_contact_pass(&mut self, st: &State) {
         let cons = self;
         if !cons.on {
             return;
         }
-        let p = &mut st.particles;
-        for &(i, k, mu) in &cons.last {
-            let (i, pl) = (i as usize, &st.planes[k as usize]);
-            if pl.friction <= 0.0 || p.pinned[i] || a <= 0.0 {
-                continue;
-            }
-            let depth = mu / (a * p.weight[i]);
-            let dx = p.x[i] - start.x[i];
-            let tang = dx - dx.dot(&pl.normal) * pl.normal;
-            let t = tang.norm();
-            let lim = pl.friction * depth;
-            if t <= lim {
-                p.x[i] -= tang;
-            } else {
-                p.x[i] -= tang * (lim / t);
-            }
-        }
-        let (planes, p) = (&st.planes, &*p);
+        let p = &st.particles;
+        let planes = &st.planes;
         let on: Vec<Contact> = (0..p.len())
             .into_par_iter()
             .with_min_len(PAR_MIN)
@@ -185,8 +179,27 @@ type Contact = (u32, u32);
 struct Row {
     i: usize,
     plane: u32,
+    /// Row direction: the plane normal, or a tangent (sticking friction).
     n: Vec3,
     d: Real,
+    /// 0: normal row; 1, 2: tangent rows of the normal row `owner`.
+    kind: u8,
+    owner: usize,
+    /// Coulomb coefficient of the plane.
+    mu: Real,
+}
+
+/// Two unit tangents of a unit normal (a fixed construction: the same for every call).
+fn tangents(n: &Vec3) -> (Vec3, Vec3) {
+    let e = if n.x.abs() <= n.y.abs() && n.x.abs() <= n.z.abs() {
+        Vec3::x()
+    } else if n.y.abs() <= n.z.abs() {
+        Vec3::y()
+    } else {
+        Vec3::z()
+    };
+    let t1 = n.cross(&e).normalize();
+    (t1, n.cross(&t1))
 }
 
 impl PhysSolver {
@@ -217,21 +230,41 @@ impl PhysSolver {
                 cons.row_of[i as usize] = r as u32;
             }
         }
-        let rows: Vec<Row> = cons
+        let xs = &self.start.x;
+        let mut rows: Vec<Row> = Vec::new();
+        for &(i, k) in cons
             .cand
             .iter()
             .filter(|&&(i, _)| cons.row_of[i as usize] != u32::MAX)
-            .map(|&(i, k)| {
-                let (i, pl) = (i as usize, &st.planes[k as usize]);
-                let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
-                Row {
-                    i,
-                    plane: k,
-                    n: pl.normal,
-                    d: pl.offset + ext,
+        {
+            let (i, pl) = (i as usize, &st.planes[k as usize]);
+            let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
+            let owner = rows.len();
+            rows.push(Row {
+                i,
+                plane: k,
+                n: pl.normal,
+                d: pl.offset + ext,
+                kind: 0,
+                owner,
+                mu: pl.friction,
+            });
+            if pl.friction > 0.0 {
+                // Sticking: no tangential displacement over the step.
+                let (t1, t2) = tangents(&pl.normal);
+                for (kind, t) in [(1u8, t1), (2u8, t2)] {
+                    rows.push(Row {
+                        i,
+                        plane: k,
+                        n: t,
+                        d: t.dot(&xs[i]),
+                        kind,
+                        owner,
+                        mu: pl.friction,
+                    });
                 }
-            })
-            .collect();
+            }
+        }
         if rows.is_empty() {
             return;
         }
@@ -271,6 +304,10 @@ impl PhysSolver {
             b.n.dot(&x) - b.d
         };
         let mut active = vec![true; m];
+        let mut sliding = vec![false; m];
+        // Per sliding normal row: the sticking force (tangential part) it could not hold.
+        let mut slide_dir = vec![Vec3::zeros(); m];
+        let mut lam_of = vec![0.0; m];
         let mut lam: Vec<Real> = Vec::new();
         let mut act: Vec<usize>;
         let mut rounds = 0u64;
@@ -291,7 +328,7 @@ impl PhysSolver {
             // Cholesky factor round after round.
             let key: Vec<Contact> = act
                 .iter()
-                .map(|&a| (rows[a].i as u32, rows[a].plane))
+                .map(|&a| (rows[a].i as u32, 4 * rows[a].plane + rows[a].kind as u32))
                 .collect();
             if cons.schur.as_ref().is_none_or(|(k, _)| *k != key) {
                 // S_uv = (n_a·n_b)(K_s⁻¹)_{i_a i_b}.
@@ -313,18 +350,51 @@ impl PhysSolver {
             cholesky_apply(l, &mut r, c);
             lam = r;
             let mut changed = false;
+            lam_of.fill(0.0);
             for (t, &a) in act.iter().enumerate() {
-                if lam[t] >= 0.0 {
-                    // μ = −λ ≤ 0: it would pull.
+                lam_of[a] = lam[t];
+            }
+            for a in 0..m {
+                let ow = rows[a].owner;
+                if !active[a] {
+                    continue;
+                }
+                if rows[a].kind == 0 {
+                    if lam_of[a] >= 0.0 {
+                        // μ = −λ ≤ 0: it would pull.
+                        active[a] = false;
+                        changed = true;
+                    }
+                } else if !active[ow] || lam_of[ow] >= 0.0 {
                     active[a] = false;
                     changed = true;
+                } else if rows[a].kind == 1 {
+                    // Coulomb cone: the sticking force may not exceed μ_f times the normal one;
+                    // beyond it the contact slides for the rest of this solve.
+                    let ft = lam_of[a].hypot(lam_of[a + 1]);
+                    if ft > rows[a].mu * -lam_of[ow] {
+                        active[a] = false;
+                        active[a + 1] = false;
+                        sliding[ow] = true;
+                        slide_dir[ow] = lam_of[a] * rows[a].n + lam_of[a + 1] * rows[a + 1].n;
+                        changed = true;
+                    }
                 }
             }
             if pdas {
                 for b in 0..m {
-                    if !active[b] && gap(&rows[b], &act, &lam) < -ON_PLANE * (1.0 + rows[b].d.abs())
+                    if rows[b].kind == 0
+                        && !active[b]
+                        && gap(&rows[b], &act, &lam) < -ON_PLANE * (1.0 + rows[b].d.abs())
                     {
                         active[b] = true;
+                        if !sliding[b] {
+                            let mut t = b + 1;
+                            while t < m && rows[t].owner == b && rows[t].kind != 0 {
+                                active[t] = true;
+                                t += 1;
+                            }
+                        }
                         changed = true;
                     }
                 }
@@ -343,11 +413,24 @@ impl PhysSolver {
             return;
         }
         // x = x_u − Σ_a K_s⁻¹ e_{i_a} n_a λ_a, every free particle, rows in a fixed order.
-        let upd: Vec<(&[Real], Vec3)> = act
+        let mut upd: Vec<(&[Real], Vec3)> = act
             .iter()
             .zip(&lam)
             .map(|(&a, &l)| (col[a], l * rows[a].n))
             .collect();
+        // Kinetic friction of the sliding contacts: the sticking force they could not hold,
+        // cut back to the cone, μ_f times the final normal force, as a known force. Tangential
+        // to its plane, it moves no particle along the normal when all planes are parallel
+        // (K = K_s ⊗ I₃); otherwise the contact pass corrects what it moves.
+        for (&a, &l) in act.iter().zip(&lam) {
+            if rows[a].kind == 0 && sliding[a] && l < 0.0 {
+                let f = slide_dir[a];
+                let norm = f.norm();
+                if norm > 0.0 {
+                    upd.push((col[a], f * (rows[a].mu * -l / norm)));
+                }
+            }
+        }
         self.x_new
             .par_iter_mut()
             .enumerate()
@@ -364,7 +447,9 @@ impl PhysSolver {
                 *x -= dx;
             });
         for (&a, &l) in act.iter().zip(&lam) {
-            cons.last.push((rows[a].i as u32, rows[a].plane, -l));
+            if rows[a].kind == 0 {
+                cons.last.push((rows[a].i as u32, rows[a].plane, -l));
+            }
         }
         cons.stats.active = cons.last.len();
     }

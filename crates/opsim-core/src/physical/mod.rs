@@ -531,7 +531,7 @@ impl PhysSolver {
             if let Some((c, params)) = contact.as_mut() {
                 let t0 = profile::now();
                 c.project(st, &self.start, params);
-                self.cons.after_contact_pass(st, &self.start, ctx.a);
+                self.cons.after_contact_pass(st);
                 profile::add(profile::CONTACT, t0);
             }
             let t0 = profile::now();
@@ -549,7 +549,7 @@ impl PhysSolver {
                     }
                     if let Some((c, params)) = contact.as_mut() {
                         c.project(st, &self.start, params);
-                        self.cons.after_contact_pass(st, &self.start, ctx.a);
+                        self.cons.after_contact_pass(st);
                     }
                     self.local(st);
                     obj = self.objective(st, ctx);
