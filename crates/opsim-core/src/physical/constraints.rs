@@ -413,11 +413,12 @@ impl PhysSolver {
             return;
         }
         // x = x_u − Σ_a K_s⁻¹ e_{i_a} n_a λ_a, every free particle, rows in a fixed order.
-        let mut upd: Vec<(&[Real], Vec3)> = act
-            .iter()
-            .zip(&lam)
-            .map(|(&a, &l)| (col[a], l * rows[a].n))
-            .collect();
+        // One force per contact particle (its normal and tangent rows together), summed in row
+        // order, so that the update below runs over one column per particle.
+        let mut force: BTreeMap<usize, (usize, Vec3)> = BTreeMap::new();
+        for (&a, &l) in act.iter().zip(&lam) {
+            force.entry(rows[a].i).or_insert((a, Vec3::zeros())).1 += l * rows[a].n;
+        }
         // Kinetic friction of the sliding contacts: the sticking force they could not hold,
         // cut back to the cone, μ_f times the final normal force, as a known force. Tangential
         // to its plane, it moves no particle along the normal when all planes are parallel
@@ -427,10 +428,12 @@ impl PhysSolver {
                 let f = slide_dir[a];
                 let norm = f.norm();
                 if norm > 0.0 {
-                    upd.push((col[a], f * (rows[a].mu * -l / norm)));
+                    force.entry(rows[a].i).or_insert((a, Vec3::zeros())).1 +=
+                        f * (rows[a].mu * -l / norm);
                 }
             }
         }
+        let upd: Vec<(&[Real], Vec3)> = force.values().map(|&(a, f)| (col[a], f)).collect();
         self.x_new
             .par_iter_mut()
             .enumerate()
