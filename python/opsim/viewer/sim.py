@@ -820,8 +820,6 @@ def material_support(body) -> dict:
         density=float(np.median(m[m > 0])) / h**3,
     )
     if method not in (None, "lattice"):
-        # The volume term assumes a cubic lattice: with ν > 0 a blue-noise body diverges on
-        # impact (the duck-drop throw), so it takes ν = 0 until opsim.Material handles it.
-        out["nu_max"] = 0.0
-        out["note"] = f"{method} sampling: k from the cubic-lattice calibration, ν = 0"
+        # per-group k from each group's own volume and moment; no identified factors (c = 1)
+        out["note"] = f"{method} sampling: k from each group's volume, no correction factors"
     return out
