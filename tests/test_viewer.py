@@ -245,13 +245,24 @@ def _width_after_settling(scene_path, nu):
     return float(np.ptp(x[:, 0])), float(np.ptp(x[:, 2]))
 
 
-def test_nu_has_a_visible_effect(box_scene):
-    """The Poisson effect: a block squashed by its own weight (E = 20 kPa, ρgH/2E ≈ 0.1)
-    keeps its width with ν = 0 (springs alone) and bulges sideways, more with larger ν."""
-    (w0, h0), (w1, _), (w2, _) = (_width_after_settling(box_scene, nu) for nu in (0, 0.25, 0.45))
-    assert h0 < 0.3 * 0.95  # it sags (rest height 0.3 m)
-    assert w0 == pytest.approx(0.3, abs=0.005)  # ν = 0: no lateral strain
-    assert w0 + 0.01 < w1 < w2 - 0.01  # wider with ν, by more than a tenth of a spacing
+def test_nu_has_a_visible_effect(tmp_path):
+    """The Poisson effect: a block squashed by its own weight (E = 20 kPa, ρgH/2E ≈ 0.1) on a
+    frictionless ground is in uniaxial stress, so its lateral strain is ν × the axial one. The
+    axial strain grows linearly from 0 at the top to twice its mean at the bottom, so the
+    widest layer widens by between ν ε̄ W and 2 ν ε̄ W (ε̄ the mean shortening, W = 0.3 m);
+    with ν = 0 (springs alone) it keeps its width."""
+    path = tmp_path / "box.toml"
+    path.write_text(BOX_SCENE.replace("[[planes]]\n", "[[planes]]\nfriction = 0.0\n"))
+    W = 0.3
+    (w0, h0), *rest = (_width_after_settling(str(path), nu) for nu in (0, 0.25, 0.45))
+    assert h0 < W * 0.95  # it sags (rest height 0.3 m)
+    assert w0 == pytest.approx(W, abs=0.005)  # ν = 0: no lateral strain
+    widths = [w0]
+    for nu, (w, h) in zip((0.25, 0.45), rest):
+        eps = (W - h) / W
+        assert nu * eps * W * 0.9 < w - w0 < 2 * nu * eps * W * 1.1, (nu, w - w0, eps)
+        widths.append(w)
+    assert widths[0] + 0.005 < widths[1] < widths[2] - 0.003  # visibly wider with ν
 
 
 def test_out_of_range_material_values_change_nothing(sim):
