@@ -38,6 +38,26 @@ pub fn rot(q: &Quat) -> Mat3 {
     q.to_rotation_matrix().into_inner()
 }
 
+/// Position and rotation at time `t` along keyframes `keys` (times strictly increasing,
+/// read by `key`): linear in the position, slerp in the rotation, the first before its time
+/// and the last after. Colliders' and pins' keyframed motions both go through here.
+pub fn keyframe_at<K>(keys: &[K], t: Real, key: impl Fn(&K) -> (Real, Vec3, Quat)) -> (Vec3, Quat) {
+    let last = keys.len() - 1;
+    let (t0, x0, q0) = key(&keys[0]);
+    if t <= t0 {
+        return (x0, q0);
+    }
+    let (tl, xl, ql) = key(&keys[last]);
+    if t >= tl {
+        return (xl, ql);
+    }
+    let j = keys.partition_point(|f| key(f).0 <= t); // time[j-1] <= t < time[j]
+    let ((ta, xa, qa), (tb, xb, qb)) = (key(&keys[j - 1]), key(&keys[j]));
+    let s = (t - ta) / (tb - ta);
+    let q = qa.try_slerp(&qb, s, 1e-12).unwrap_or(qa);
+    (xa + s * (xb - xa), q)
+}
+
 /// Quaternion after rotating by `omega * dt` (angular velocity in rad/s, world frame):
 /// q ← exp(ω dt / 2) q, the prediction of [OP11] §4.
 pub fn integrate_quat(q: &Quat, omega: &Vec3, dt: Real) -> Quat {

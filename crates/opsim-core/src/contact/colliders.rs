@@ -452,21 +452,8 @@ impl Collider {
                 make(d.position + linear * tau, q)
             }
             Motion::Keyframes(k) => {
-                let last = k.len() - 1;
-                if t <= k[0].time {
-                    return make(k[0].position, k[0].rotation);
-                }
-                if t >= k[last].time {
-                    return make(k[last].position, k[last].rotation);
-                }
-                let j = k.partition_point(|f| f.time <= t); // k[j-1].time <= t < k[j].time
-                let (f0, f1) = (&k[j - 1], &k[j]);
-                let s = (t - f0.time) / (f1.time - f0.time);
-                let q = f0
-                    .rotation
-                    .try_slerp(&f1.rotation, s, 1e-12)
-                    .unwrap_or(f0.rotation);
-                make(f0.position + s * (f1.position - f0.position), q)
+                let (p, q) = crate::math::keyframe_at(k, t, |f| (f.time, f.position, f.rotation));
+                make(p, q)
             }
         }
     }

@@ -219,23 +219,7 @@ fn motion_at(m: &PinPath, t0: Real, t: Real) -> (Vec3, Quat) {
             };
             (linear * tau, q)
         }
-        PinPath::Keyframes(k) => {
-            let last = k.len() - 1;
-            if t <= k[0].time {
-                return (k[0].offset, k[0].rotation);
-            }
-            if t >= k[last].time {
-                return (k[last].offset, k[last].rotation);
-            }
-            let j = k.partition_point(|f| f.time <= t); // k[j-1].time <= t < k[j].time
-            let (f0, f1) = (&k[j - 1], &k[j]);
-            let s = (t - f0.time) / (f1.time - f0.time);
-            let q = f0
-                .rotation
-                .try_slerp(&f1.rotation, s, 1e-12)
-                .unwrap_or(f0.rotation);
-            (f0.offset + s * (f1.offset - f0.offset), q)
-        }
+        PinPath::Keyframes(k) => crate::math::keyframe_at(k, t, |f| (f.time, f.offset, f.rotation)),
     }
 }
 
