@@ -107,6 +107,25 @@ def _domain(args):
     return VoxelDomain(occ, args.spacing, origin=args.origin, cell=args.cell)
 
 
+def _problem(args) -> dict:
+    """The arguments every FEM problem takes: body, material and discretisation."""
+    return dict(
+        length=args.length,
+        width=args.width,
+        height=args.height,
+        E=args.E,
+        nu=args.nu,
+        density=args.density,
+        order=args.order,
+        resolution=args.resolution,
+        cell=args.cell,
+        nonlinear=args.nonlinear,
+        load_steps=args.load_steps,
+        solver=args.solver,
+        domain=_domain(args),
+    )
+
+
 #: Largest displacement, as a fraction of the body's size, that small-strain theory is
 #: trusted with.
 SMALL_STRAIN_LIMIT = 0.1
@@ -167,23 +186,11 @@ def _cmd_cantilever(args) -> int:
     if args.load in ("tip", "both") and args.tip_force is None:
         raise ValueError(f"--load {args.load} needs --tip-force")
     r = fem.cantilever(
-        args.length,
-        args.width,
-        args.height,
-        E=args.E,
-        nu=args.nu,
-        density=args.density,
+        **_problem(args),
         load=args.load,
         tip_force=args.tip_force,
         gravity=args.gravity,
-        order=args.order,
-        resolution=args.resolution,
-        cell=args.cell,
-        nonlinear=args.nonlinear,
-        load_steps=args.load_steps,
         modes=args.modes,
-        solver=args.solver,
-        domain=_domain(args),
     )
     lines = [
         f"cantilever ({r.load} load, {r.cell} P{r.order}, {r.dofs} DOFs"
@@ -213,23 +220,7 @@ def _cmd_cantilever(args) -> int:
 def _cmd_stretch(args) -> int:
     from opsim import fem
 
-    r = fem.stretch(
-        args.length,
-        args.width,
-        args.height,
-        E=args.E,
-        nu=args.nu,
-        density=args.density,
-        strain=args.strain,
-        ends=args.ends,
-        order=args.order,
-        resolution=args.resolution,
-        cell=args.cell,
-        nonlinear=args.nonlinear,
-        load_steps=args.load_steps,
-        solver=args.solver,
-        domain=_domain(args),
-    )
+    r = fem.stretch(**_problem(args), strain=args.strain, ends=args.ends)
     summary = "\n".join(
         [
             f"stretch ({r.ends} ends, {r.cell} P{r.order}, {r.dofs} DOFs"
@@ -250,23 +241,7 @@ def _cmd_twist(args) -> int:
 
     if args.angle is not None and args.torque is not None:
         raise ValueError("give --angle or --torque, not both")
-    r = fem.twist(
-        args.length,
-        args.width,
-        args.height,
-        E=args.E,
-        nu=args.nu,
-        density=args.density,
-        angle=args.angle,
-        torque=args.torque,
-        order=args.order,
-        resolution=args.resolution,
-        cell=args.cell,
-        nonlinear=args.nonlinear,
-        load_steps=args.load_steps,
-        solver=args.solver,
-        domain=_domain(args),
-    )
+    r = fem.twist(**_problem(args), angle=args.angle, torque=args.torque)
     lines = [
         f"twist ({r.control} control, {r.cell} P{r.order}, {r.dofs} DOFs"
         f"{', Neo-Hookean' if r.nonlinear else ''}): solved in {r.solve_seconds:.3f} s",
