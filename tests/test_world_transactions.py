@@ -159,6 +159,19 @@ def test_add_material_body_with_explicit_groups_leaves_world_unchanged():
     _assert_unchanged(w, before)
 
 
+@pytest.mark.parametrize("integrator", ["position-based", "physical"])
+@pytest.mark.parametrize("mode", ["linear", "quadratic"])
+def test_add_material_body_in_a_blended_goal_mode_leaves_world_unchanged(integrator, mode):
+    """β > 0 would take β of the calibrated stiffness away (docs/theory.md §6.3)."""
+    w = _world(integrator)
+    before = _state(w)
+    box = opsim.Body.box(counts=(4, 3, 3), spacing=H, mode=mode, beta=0.5)
+    body = opsim.Material(1e3).attach(box.translated((0, 2, 0.3)))
+    with pytest.raises(ValueError, match="mode: a material calibrates rigid-mode springs"):
+        w.add_body(body)
+    _assert_unchanged(w, before)
+
+
 class _CorruptMaterial(opsim.Material):
     """A material whose affine terms the engine refuses (negative metrics): the refusal
     comes after the engine took the body, so only a rollback can undo it."""

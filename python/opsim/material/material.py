@@ -365,7 +365,8 @@ class Material:
         """What this material sets on ``body`` in ``world``: a :class:`opsim.Body` about to be
         added (:meth:`opsim.World.add_body` calls this before it touches the engine) or the
         :class:`opsim.BodyHandle` of one already there. Nothing is changed; ValueError when
-        the body cannot take the material (no spacing, explicit groups, fewer than
+        the body cannot take the material (no spacing, explicit groups, a linear or quadratic
+        goal mode with β > 0, fewer than
         :data:`~opsim.material.formulation.MIN_ACROSS` particles across — on a mesh body the
         diameter of the largest ball inside, in spacings —, ν < 0 or ν beyond the identified
         factors for the physical integrator, an E plain OP cannot reach at the world's dt and
@@ -388,6 +389,15 @@ class Material:
             )
         if b.groups is not None:
             raise ValueError("groups: a material needs implicit groups (edges), not explicit ones")
+        if b.mode != "rigid" and b.beta > 0:
+            # E_β = β E_fit + (1 − β) E_rigid (docs/theory.md §6.3): β would take that share of
+            # the calibrated springs' stiffness away from affine deformation.
+            raise ValueError(
+                f"mode: a material calibrates rigid-mode springs; mode={b.mode!r} with "
+                f"beta={b.beta} would remove {b.beta:g} of their stiffness against "
+                f"{'affine' if b.mode == 'linear' else 'quadratic'} deformation; "
+                "use mode='rigid' (or beta=0)"
+            )
         self._check_density()
         regular = getattr(b.sampling, "method", "lattice") == "lattice"
         depth = _depth(b, h)

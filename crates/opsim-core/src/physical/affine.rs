@@ -66,6 +66,9 @@ pub enum AffineKind {
     FreeRotation,
     /// (w/2) ‖F − T‖², T = F − ((tr S − 3)/3) R: volume change only.
     Volume,
+    /// ½ tr(F N Fᵀ) with target zero; only built internally, for the quadratic goal mode's
+    /// second-order part ([`super::modes`]).
+    Null,
 }
 
 impl AffineKind {
@@ -159,6 +162,19 @@ impl Affine {
         particles: &Particles,
         terms: Vec<AffineTerm>,
     ) -> Result<()> {
+        self.set_with_internal(groups, particles, terms, Vec::new())
+    }
+
+    /// [`Affine::set`] with `internal` terms appended after the checked ones: built by the
+    /// solver itself from a group's exact fit ([`super::modes`]), so exempt from the checks
+    /// (their metrics are negative semi-definite: they remove part of the springs' energy).
+    pub(crate) fn set_with_internal(
+        &mut self,
+        groups: &Groups,
+        particles: &Particles,
+        terms: Vec<AffineTerm>,
+        internal: Vec<AffineTerm>,
+    ) -> Result<()> {
         let np = particles.x.len();
         let mut out = Affine {
             version: self.version.wrapping_add(1),
@@ -221,11 +237,10 @@ impl Affine {
                     (fit - Mat3::identity()).norm()
                 )));
             }
-            out.group.push(term.group as u32);
-            out.kind.push(term.kind);
-            out.metric.push(m);
-            out.b.extend_from_slice(&term.b);
-            out.b_off.push(out.b.len());
+            out.push(&term);
+        }
+        for term in &internal {
+            out.push(term);
         }
         let nt = out.group.len();
         // Particle → (term, slot).
@@ -275,6 +290,14 @@ impl Affine {
         out.q = vec![Quat::identity(); nt];
         *self = out;
         Ok(())
+    }
+
+    fn push(&mut self, term: &AffineTerm) {
+        self.group.push(term.group as u32);
+        self.kind.push(term.kind);
+        self.metric.push(term.metric);
+        self.b.extend_from_slice(&term.b);
+        self.b_off.push(self.b.len());
     }
 
     /// Σ F_t N_t / k over the rotation terms of group `k` (stiffness `kk`): what the terms add
@@ -355,6 +378,10 @@ impl Affine {
                         let target = ff - s * r;
                         *p = n * target;
                         *e = 0.5 * n[(0, 0)] * 3.0 * s * s;
+                    }
+                    AffineKind::Null => {
+                        *p = Mat3::zeros();
+                        *e = 0.5 * (ff * n * ff.transpose()).trace();
                     }
                 }
                 *f = ff;

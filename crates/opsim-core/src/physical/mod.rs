@@ -43,8 +43,12 @@
 //! the iteration count as in plain OP. Gravity enters through x̃, exactly in the Direct global
 //! step.
 //!
-//! **Scope.** Frames are rigid: a body's goal mode (linear / quadratic β) does not enter the
-//! energy, and plasticity updates the rest offsets as in OP. Oriented particles without an
+//! **Goal modes.** A group in the linear or quadratic mode has the energy
+//! E_β = β E_fit + (1 − β) E_rigid ([`modes`]): the blended goals of OP point down it exactly
+//! (the linear fit without OP's volume normalisation). Its terms go through [`affine`], so such
+//! bodies take the direct global step.
+//!
+//! **Scope.** Plasticity updates the rest offsets as in OP. Oriented particles without an
 //! ellipsoid term in any group (shared members of explicit groups) keep their predicted
 //! orientation. With the Jacobi global step and few iterations, gravity and rigid translations
 //! reach the positions only through the inertial anchor, slowly for stiff bodies (the Direct step
@@ -72,6 +76,7 @@ pub use direct::{
     direct_method, set_direct_method, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
 };
 mod local;
+mod modes;
 mod multigrid;
 pub mod profile;
 
@@ -106,8 +111,12 @@ pub struct PhysSolver {
     ell: Vec<Mat3>,
     ksum: Vec<Real>,
     solver: Option<(direct::SolverKey, direct::LinearSolver)>,
-    /// Affine terms (volume stiffness, surface completion): [`affine`].
+    /// Affine terms (volume stiffness, surface completion) and the goal modes' terms
+    /// ([`modes`], appended after the user's): [`affine`].
     pub(crate) affine: Affine,
+    /// The terms the user set, and what the goal modes' terms were built from.
+    user_terms: Vec<affine::AffineTerm>,
+    mode_key: Option<modes::ModeKey>,
     /// Plane contacts as constraints of the direct global step: [`constraints`].
     cons: constraints::PlaneConstraints,
 }
@@ -122,6 +131,7 @@ pub(crate) struct Ctx {
 impl PhysSolver {
     /// Size the scratch for the state and sum each particle's stiffness.
     pub fn prepare(&mut self, st: &State) {
+        self.sync_mode_terms(st);
         let ng = st.groups.len();
         let np = st.len();
         self.rots.resize(ng, Mat3::identity());
@@ -146,23 +156,53 @@ impl PhysSolver {
             });
     }
 
-    /// Number of affine terms set.
+    /// Rebuild the goal modes' terms ([`modes`]) when a body or a stiffness changed.
+    fn sync_mode_terms(&mut self, st: &State) {
+        let key = modes::ModeKey::of(st);
+        if self.mode_key.as_ref() == Some(&key) {
+            return;
+        }
+        let internal = if modes::any(st) {
+            modes::mode_terms(st)
+        } else {
+            Vec::new()
+        };
+        if !internal.is_empty() || self.affine.len() != self.user_terms.len() {
+            let mut a = self.affine.clone();
+            // The user's terms were checked when set; they stay valid when bodies are added.
+            if a.set_with_internal(&st.groups, &st.particles, self.user_terms.clone(), internal)
+                .is_ok()
+            {
+                self.affine = a;
+            }
+        }
+        self.mode_key = Some(key);
+    }
+
+    /// Number of affine terms set by the user (the goal modes' own terms not counted).
     pub fn affine_term_count(&self) -> usize {
-        self.affine.len()
+        self.user_terms.len()
     }
 
     /// Replace the affine terms (see [`affine`]); on error they stay as they were.
     pub fn set_affine_terms(&mut self, st: &State, terms: Vec<affine::AffineTerm>) -> Result<()> {
+        let internal = if modes::any(st) {
+            modes::mode_terms(st)
+        } else {
+            Vec::new()
+        };
         let mut a = self.affine.clone();
-        a.set(&st.groups, &st.particles, terms)?;
+        a.set_with_internal(&st.groups, &st.particles, terms.clone(), internal)?;
         self.affine = a;
+        self.user_terms = terms;
+        self.mode_key = Some(modes::ModeKey::of(st));
         Ok(())
     }
 
-    /// Energy of every affine term (J) for the current state.
+    /// Energy of every affine term set by the user (J) for the current state.
     pub fn affine_energies(&mut self, st: &mut State) -> Vec<Real> {
         let _ = self.energy(st);
-        self.affine.energies().to_vec()
+        self.affine.energies()[..self.user_terms.len()].to_vec()
     }
 
     /// One physical time step starting at world time `t`. Errors (a singular system) are found
