@@ -68,13 +68,31 @@ def cylinder_shape():
     m = trimesh.creation.cylinder(radius=r, height=L, sections=16)
     m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
     m.apply_translation([L / 2, 0, 0])
-    c = 0.042  # at the second (h = d/4) and third (h = d/6) lattice layer centres
+    c = 0.042
     return {
         "name": "cylinder",
         "mesh": m,
         "thin": 2 * r,
         "length": L,
-        "support": fem.HalfSpace((c, 0, 0), (1, 0, 0)),
+        "end": ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)),
+        "tip": fem.HalfSpace((L - c, 0, 0), (-1, 0, 0)),
+    }
+
+
+def bar_shape():
+    """Control: a square bar 0.1 × 0.1 × 0.5 m, the shape the correction factors were
+    identified on (a lattice of whole cells at 4 across), with the same support and
+    measurement as the cylinder."""
+    L, t = 0.5, 0.1
+    m = trimesh.creation.box(extents=(L, t, t))
+    m.apply_translation([L / 2, 0, 0])
+    c = 0.042
+    return {
+        "name": "bar",
+        "mesh": m,
+        "thin": t,
+        "length": L,
+        "end": ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)),
         "tip": fem.HalfSpace((L - c, 0, 0), (-1, 0, 0)),
     }
 
@@ -99,13 +117,12 @@ def bracket_shape():
     m = trimesh.Trimesh(v, faces, process=True)
     if m.volume < 0:
         m.invert()
-    c = 0.032
     return {
         "name": "bracket",
         "mesh": m,
         "thin": t,
         "length": a,
-        "support": fem.HalfSpace((0, 0, u - c), (0, 0, -1)),
+        "end": ((0.0, 0.0, u), (0.0, 0.0, -1.0)),
         "tip": fem.HalfSpace((a - t, 0, 0), (-1, 0, 0)),
     }
 
@@ -120,27 +137,81 @@ def ring_shape():
         "mesh": m,
         "thin": 0.1,
         "length": 0.5,
-        "support": fem.HalfSpace((-c, 0, 0), (1, 0, 0)),
+        "end": ((-0.25, 0.0, 0.0), (1.0, 0.0, 0.0)),
         "tip": fem.HalfSpace((c, 0, 0), (-1, 0, 0)),
     }
 
 
-SHAPES = {"cylinder": cylinder_shape, "bracket": bracket_shape, "ring": ring_shape}
+SHAPES = {
+    "bar": bar_shape,
+    "cylinder": cylinder_shape,
+    "bracket": bracket_shape,
+    "ring": ring_shape,
+}
+
+
+# ------------------------------------------------------------------ support convention
+#: Layers of particles pinned at the support end (particles within LAYERS·h of the end face).
+LAYERS = 2
+#: The cutting plane is moved off the surface's vertices by this much (m) where it hits one.
+PLANE_NUDGE = 1e-5
+
+
+def clamp_depth(h: float, layers: int | None = None) -> float:
+    """Where a pinned end block of ``layers`` lattice layers clamps, from the end face: one
+    layer at its centre plane (h/2, the convention the correction factors were identified
+    with, ``opsim.calibration.specimen``); n >= 2 layers at (n − 1) h, half a spacing behind the
+    last pinned layer's centres — the complete groups centred on that layer fit their
+    gradient across it from a pinned member behind and a free one in front, so the kink at
+    the clamp is read half a spacing deep (measured on the 20×4×4 control bar: n = 1, 2, 3
+    within 2.2 % of FEM clamped there; clamped on the last pinned centres instead the bar is
+    9 % too soft, on the pinned region's boundary 12 %; docs/calibration.md)."""
+    layers = LAYERS if layers is None else int(layers)
+    return 0.5 * h if layers == 1 else (layers - 1) * h
+
+
+def support(shape, h: float, layers: int | None = None):
+    """(pin predicate on rest positions (N, 3), FEM clamp region) of ``shape`` at spacing h:
+    the particles within ``layers`` (default :data:`LAYERS`) spacings of the end face pinned,
+    the FEM clamped at :func:`clamp_depth`."""
+    layers = LAYERS if layers is None else int(layers)
+    o, n = (np.asarray(v, float) for v in shape["end"])
+    depth = layers * h
+
+    def pinned(p):
+        return (np.asarray(p, float) - o) @ n < depth * (1 - 1e-9)
+
+    c = clamp_depth(h, layers)
+    v = np.asarray(shape["mesh"].vertices, float)
+    if np.any(np.abs((v - o) @ n - c) < 1e-7):  # TetGen's cut must miss the vertices
+        c += PLANE_NUDGE
+    return pinned, fem.HalfSpace(tuple(o + c * n), tuple(n))
 
 
 # ------------------------------------------------------------------ FEM side
-def fem_linear(shape, nu, levels=(2, 3, 4), tol=0.005):
-    """Converged linear FEM sag and first frequency at E = 1 Pa (scale: sag/E, f·√E)."""
+def _probe(model, u, points):
+    """FEM displacement (n, 3) at ``points`` (n, 3)."""
+    P = model.basis.probes(np.ascontiguousarray(np.asarray(points, float).T))
+    return (P @ u).reshape(3, -1).T
+
+
+def fem_linear(shape, nu, h, levels=(2, 3, 4), tol=0.005):
+    """Converged linear FEM at E = 1 Pa (scale: sag/E, f·√E), clamped where the OP's support
+    at spacing ``h`` clamps (:func:`support`). Each level keeps its solution, so that the sag
+    can be probed at the OP's tip particles (:func:`fem_sag_at`); "sag" in the levels is the
+    volume average of −u_z over the tip region, the convergence check uses it and f."""
     mat = fem.Material(1.0, nu, RHO)
-    bc = [fem.Dirichlet(region=shape["support"])]
-    hist = []
+    _, clamp = support(shape, h)
+    bc = [fem.Dirichlet(region=clamp)]
+    hist, sols = [], []
     for k in levels:
         ell = shape["thin"] / k
         t0 = time.perf_counter()
-        dom = fem.SolidDomain(shape["mesh"], edge_length=ell, cuts=[shape["support"]])
+        dom = fem.SolidDomain(shape["mesh"], edge_length=ell, cuts=[clamp])
         s = fem.solve_static(dom, mat, dirichlet=bc, gravity=(0, 0, -G_LIN))
         sag = float(-fem.region_average(s.model, s.u, shape["tip"])[2])
         md = fem.solve_modal(dom, mat, 1, dirichlet=bc, model=s.model)
+        sols.append((s.model, s.u))
         hist.append(
             {
                 "edge_length": ell,
@@ -161,12 +232,25 @@ def fem_linear(shape, nu, levels=(2, 3, 4), tol=0.005):
                 break
     last = hist[-1]
     return {
+        "h": h,
+        "clamp_point": [float(v) for v in clamp.point],
         "sag_E1": last["sag"],
         "f_E1": last["frequency_hz"],
         "converged_change": last.get("change"),
         "converged": last.get("change", 1.0) < tol,
         "levels": hist,
+        "_solutions": sols,
     }
+
+
+def fem_sag_at(ref, points, weights):
+    """(sag at E = 1 Pa, its change from the previous level): −u_z of the converged FEM probed
+    at ``points`` and averaged with ``weights`` (the OP's tip particles and masses)."""
+    vals = [
+        float(-np.sum(weights * _probe(mdl, u, points)[:, 2]) / np.sum(weights))
+        for mdl, u in ref["_solutions"][-2:]
+    ]
+    return vals[-1], (abs(vals[-1] / vals[0] - 1) if len(vals) == 2 else None)
 
 
 # ------------------------------------------------------------------ OP side
@@ -174,7 +258,7 @@ def op_body(shape, h, sampling, E, nu):
     body = opsim.Body.from_mesh(
         shape["mesh"], spacing=h, sampling=sampling, oriented=False, group_radius=1.5 * h
     )
-    body.pin(shape["support"].rows)
+    body.pin(support(shape, h)[0])
     opsim.Material(E, nu, RHO).attach(body)
     world = opsim.World(integrator="physical", dt=1 / 60)
     world.add_body(body)
@@ -187,6 +271,8 @@ def tip_mean(u, body, tip_mask):
 
 
 def op_linear(shape, h, sampling, E, nu, static=True):
+    """OP sag (K u = f and, with ``static``, ``solve_static``) and first frequency; also
+    returns the tip particles' rest positions and masses (where the FEM is probed)."""
     t0 = time.perf_counter()
     world, body = op_body(shape, h, sampling, E, nu)
     rest = np.asarray(world.rest_positions)
@@ -219,7 +305,7 @@ def op_linear(shape, h, sampling, E, nu, static=True):
         out["static_iterations"] = int(r.iterations)
         out["static_residual"] = float(r.residual)
         out["static_seconds"] = time.perf_counter() - t0
-    return out
+    return out, (rest[tip], m[tip])
 
 
 # ------------------------------------------------------------------ large deformation
@@ -228,15 +314,19 @@ def large_deformation(shape, h, E, nu, fractions=(0.1, 0.2, 0.3), fem_level=3):
     the length (from the linear compliance; the nonlinear sag comes out a little smaller)."""
     L = shape["length"]
     mat = fem.Material(E, nu, RHO)
-    bc = [fem.Dirichlet(region=shape["support"])]
-    dom = fem.SolidDomain(
-        shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[shape["support"]]
-    )
-    lin = fem.solve_static(dom, mat, dirichlet=bc, gravity=(0, 0, -G_LIN))
-    c_lin = float(-fem.region_average(lin.model, lin.u, shape["tip"])[2]) / G_LIN
+    clamp = support(shape, h)[1]
+    bc = [fem.Dirichlet(region=clamp)]
+    dom = fem.SolidDomain(shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[clamp])
     world, body = op_body(shape, h, "lattice", E, nu)
     rest = np.asarray(world.rest_positions)
     tip = shape["tip"].rows(rest)
+    mt = np.asarray(body.masses)[tip]
+
+    def fem_tip(model, u):  # probed at the OP's tip particles, mass-weighted as the OP side
+        return (mt[:, None] * _probe(model, u, rest[tip])).sum(axis=0) / mt.sum()
+
+    lin = fem.solve_static(dom, mat, dirichlet=bc, gravity=(0, 0, -G_LIN))
+    c_lin = float(-fem_tip(lin.model, lin.u)[2]) / G_LIN
     rows = []
     for frac in fractions:
         g = frac * L / c_lin
@@ -250,14 +340,13 @@ def large_deformation(shape, h, E, nu, fractions=(0.1, 0.2, 0.3), fem_level=3):
             load_steps=4,
             model=lin.model,
         )
-        uf = fem.region_average(s.model, s.u, shape["tip"])
+        uf = fem_tip(s.model, s.u)
         tf = time.perf_counter() - t0
         t0 = time.perf_counter()
         world.positions = rest
         world.gravity = (0.0, 0.0, -g)
         r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
         u = world.positions - rest
-        mt = np.asarray(body.masses)[tip]
         uo = (mt[:, None] * u[tip]).sum(axis=0) / mt.sum()
         rows.append(
             {
@@ -312,13 +401,15 @@ def large_twist(shape, h, E, nu, angles_deg=(30.0,), fem_level=2):
     and at 90° its Newton solve failed after 13 % of the load (a ConvergenceError, recorded
     as the row's ``error``)."""
     L = shape["length"]
-    root = shape["support"]
-    tip = shape["tip"]
+    root = support(shape, h)[1]
+    # the tip held as the root: LAYERS layers pinned, the FEM's prescribed region where they
+    # clamp (:func:`support` seen from the far end)
+    tip_pin, tip = support({**shape, "end": ((L, 0.0, 0.0), (-1.0, 0.0, 0.0))}, h)
     dom = fem.SolidDomain(shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[root, tip])
     mat = fem.Material(E, nu, 0.0)
     world, body = op_body(shape, h, "lattice", E, nu)
     rest = np.asarray(world.rest_positions)
-    tipm = tip.rows(rest)
+    tipm = tip_pin(rest)
     pinned = np.asarray(world.pinned, bool) | tipm
     world.pinned = pinned
     world.gravity = (0.0, 0.0, 0.0)
@@ -390,8 +481,9 @@ def large_twist(shape, h, E, nu, angles_deg=(30.0,), fem_level=2):
 def cases(quick: bool):
     """(shape, sampling, particles across the thinnest part)."""
     if quick:
-        return [("cylinder", "lattice", 4)]
+        return [("bar", "lattice", 4), ("cylinder", "lattice", 4)]
     return [
+        ("bar", "lattice", 4),
         ("cylinder", "lattice", 4),
         ("cylinder", "lattice", 6),
         ("cylinder", "blue-noise", 4),
@@ -523,6 +615,7 @@ def markdown(data: dict) -> str:
 
 
 def main(argv=None) -> int:
+    global LAYERS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
         "--quick",
@@ -530,6 +623,16 @@ def main(argv=None) -> int:
         help="lattice cylinder at 4 across, E = 1e4, no engine static solve, no large deformation",
     )
     ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument(
+        "--layers",
+        type=int,
+        default=LAYERS,
+        help=f"particle layers pinned at the support (default {LAYERS}; clamp_depth says where "
+        "the FEM is clamped)",
+    )
+    ap.add_argument(
+        "--no-static", action="store_true", help="K u = f only (no engine static solve)"
+    )
     ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/validate_shapes.json"))
     ap.add_argument("--plot", default=str(ROOT / "docs/img/validate_shapes.png"))
@@ -543,6 +646,9 @@ def main(argv=None) -> int:
         "--table", action="store_true", help="print the markdown tables of --out and exit"
     )
     args = ap.parse_args(argv)
+    if args.layers < 1:
+        ap.error("--layers: must be >= 1")
+    LAYERS = args.layers
     if args.table:
         print(markdown(json.loads(Path(args.out).read_text())))
         return 0
@@ -582,23 +688,25 @@ def main(argv=None) -> int:
         shape = shapes[sname]
         h = shape["thin"] / across
         for nu in (0.2, 0.45):
-            if (sname, nu) not in fem_ref:
-                fem_ref[(sname, nu)] = fem_linear(shape, nu)
+            if (sname, nu, h) not in fem_ref:
+                fem_ref[(sname, nu, h)] = fem_linear(shape, nu, h)
         for E, nu in MATERIALS:
             if args.quick and E > 1e5:
                 continue
-            ref = fem_ref[(sname, nu)]
-            sag_fem, f_fem = ref["sag_E1"] / E, ref["f_E1"] * math.sqrt(E)
+            ref = fem_ref[(sname, nu, h)]
             try:
                 # the engine's static solve at E = 1e4 only (linear: the same sag × E at 1e6,
-                # which the K u = f column shows), none with --quick
-                op = op_linear(shape, h, sampling, E, nu, static=not args.quick and E < 1e5)
+                # which the K u = f column shows), none with --quick or --no-static
+                static = not (args.quick or args.no_static) and E < 1e5
+                op, (tip_x, tip_m) = op_linear(shape, h, sampling, E, nu, static=static)
             except (ValueError, RuntimeError) as exc:
                 rows.append(
                     dict(shape=sname, sampling=sampling, across=across, E=E, nu=nu, error=str(exc))
                 )
                 print(f"{sname:9} {sampling:10} {across:6d} failed: {exc}", flush=True)
                 continue
+            sag_e1, probe_change = fem_sag_at(ref, tip_x, tip_m)
+            sag_fem, f_fem = sag_e1 / E, ref["f_E1"] * math.sqrt(E)
             use_static = bool(op.get("static_converged"))
             sag_op = op["sag_static"] if use_static else op["sag_hessian"]
             row = dict(
@@ -609,6 +717,8 @@ def main(argv=None) -> int:
                 E=E,
                 nu=nu,
                 fem_sag=sag_fem,
+                fem_sag_region=ref["sag_E1"] / E,
+                fem_sag_probe_change=probe_change,
                 fem_frequency_hz=f_fem,
                 op_sag=sag_op,
                 op_frequency_hz=op["frequency_hz"],
@@ -642,9 +752,10 @@ def main(argv=None) -> int:
         "machine": platform.platform(),
         "quick": bool(args.quick),
         "seconds": time.perf_counter() - t_start,
+        "layers": LAYERS,
         "fem": [
-            {"shape": s, "nu": nu, **{k: v for k, v in ref.items()}}
-            for (s, nu), ref in fem_ref.items()
+            {"shape": s, "nu": nu, **{k: v for k, v in ref.items() if not k.startswith("_")}}
+            for (s, nu, _), ref in fem_ref.items()
         ],
         "rows": rows,
         "large_deformation": large,
