@@ -7,7 +7,8 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
 
 * OP side: ``opsim.Material(E, nu, density).attach(opsim.Body.from_mesh(mesh, spacing=h,
   sampling=..., oriented=False, group_radius=1.5 h))`` in ``opsim.World(integrator="physical",
-  dt=1/60)``, the particles whose rest positions lie in the support region pinned. Static sag
+  dt=1/60)``, the particles within :data:`LAYERS` = 2 spacings of the support end pinned
+  (:func:`support`). Static sag
   under gravity: ``world.solve_static`` (small g, linear regime) and, as a check of it, the
   linear response K u = f of the same energy (K: the dense Hessian by central differences of
   ``world.energy_gradient``, :func:`opsim.calibration.op_side.linear_stiffness` — on mesh
@@ -15,14 +16,20 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
   ~14 h apart, so the lattice colouring of ``sparse_stiffness`` does not apply). First frequency: lowest eigenvalue of
   K φ = ω² M φ with the particle masses (as :mod:`opsim.calibration.op_side`).
 * FEM side: :class:`opsim.fem.SolidDomain` — TetGen (via meshpy) tetrahedralises the same
-  surface, conforming to the support plane; P2 elements; the DOFs inside the support region
-  clamped (a volume support, the continuum of the pinned particles); sag = the volume average
-  of −u_z over the tip region (the OP side: the mass-weighted mean over its particles there);
-  first frequency by ARPACK. Refined (target edge d/2, d/3, d/4 of the thinnest part d) until
+  surface, conforming to the clamp plane; P2 elements; the DOFs on the end's side of the
+  plane where the pinned block clamps (:func:`clamp_depth`: (n − 1) h from the end for n ≥ 2
+  pinned layers, h/2 for one — measured on the square control bar, the shape the correction
+  factors were identified on) clamped; sag = −u_z probed at the OP's tip particles' rest
+  positions, mass-weighted as on the OP side (the same estimator on both sides); first
+  frequency by ARPACK. Before, the FEM was clamped on the pinned region's boundary and
+  averaged over the tip region: a convention error that alone made the control bar 12 % too
+  soft at 4 across. Refined (target edge d/2, d/3, d/4 of the thinnest part d) until
   both move less than 0.5 %. Linear elasticity: sag ∝ 1/E and f ∝ √E exactly, so the FEM is
   solved at each ν once and scaled to each E.
 
-Errors are OP/FEM − 1. Large deformation (cylinder): Neo-Hookean FEM against the physical OP
+A square bar (0.1 × 0.1 × 0.5 m, whole cells at 4 across) is the control: the convention's
+own error on the shape the factors were fitted on. Errors are OP/FEM − 1. Large deformation
+(cylinder): Neo-Hookean FEM against the physical OP
 under gravity giving sags of 10–30 % of the length, and the torque of a prescribed 30° twist of
 the tip region (root clamped; ``--twist-only``).
 
@@ -493,7 +500,7 @@ def cases(quick: bool):
     ]
 
 
-CLIP = 100.0  # % : the plot's range
+CLIP = 30.0  # % : the plot's range
 
 
 def plot(rows, path: Path) -> None:
@@ -503,11 +510,11 @@ def plot(rows, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
-    markers = {"cylinder": "o", "bracket": "s", "ring": "^"}
+    markers = {"bar": "D", "cylinder": "o", "bracket": "s", "ring": "^"}
     colours = {(1e4, 0.2): "C0", (1e4, 0.45): "C1", (1e6, 0.2): "C2", (1e6, 0.45): "C3"}
     for r in rows:
         filled = r["sampling"] == "lattice"
-        shift = {"cylinder": -0.25, "bracket": 0.0, "ring": 0.25}[r["shape"]]
+        shift = {"bar": -0.45, "cylinder": -0.25, "bracket": 0.0, "ring": 0.25}[r["shape"]]
         x = r["across"] + shift + (0.06 if r["E"] > 1e5 else -0.06) + (0.03 if r["nu"] > 0.3 else 0)
         kw = dict(
             marker=markers[r["shape"]],
@@ -571,13 +578,17 @@ def markdown(data: dict) -> str:
             f"{r['fem_frequency_hz']:.3g} | "
             f"{100 * r['frequency_error']:+.1f} % | {'yes' if r['within_target'] else 'no'} |"
         )
-    lines += ["", "| shape | ν | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E | change |"]
-    lines.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    lines += [
+        "",
+        "| shape | h (m) | ν | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E | change |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for f in data["fem"]:
         for lv in f["levels"]:
             ch = lv.get("change")
             lines.append(
-                f"| {f['shape']} | {f['nu']} | {lv['edge_length']:.4f} | {lv['elements']} | "
+                f"| {f['shape']} | {f.get('h', float('nan')):.4f} | {f['nu']} | "
+                f"{lv['edge_length']:.4f} | {lv['elements']} | "
                 f"{lv['dofs']} | {lv['sag']:.4e} | {lv['frequency_hz']:.4e} | "
                 + ("" if ch is None else f"{100 * ch:.2f} %")
                 + " |"

@@ -181,3 +181,44 @@ def test_terms_of_a_10k_particle_mesh_body_take_seconds():
     t0 = time.perf_counter()
     w.add_body(body)
     assert time.perf_counter() - t0 < 60.0
+
+
+def _bar_sag(layers, clamp):
+    """Tip sag of a calibrated 20×4×4 bar (h = 2.5 cm, ν = 0.2) with its first ``layers``
+    layers pinned (K u = f of the physical energy) and of the P2 FEM bar clamped at
+    x = ``clamp`` (the solid beyond it, probed at the tip layer's particles)."""
+    from opsim import fem
+    from opsim.calibration.op_side import linear_stiffness, solve_linear
+
+    h, E_, nu, g = 0.025, 1e4, 0.2, 1e-3
+    body = opsim.Material(E_, nu, RHO).body_box(counts=(20, 4, 4), spacing=h)
+    body.pin(lambda p: p[:, 0] < layers * h)
+    w = opsim.World(integrator="physical", dt=1 / 60)
+    w.add_body(body)
+    m, x = w.masses, w.rest_positions
+    f = np.zeros_like(x)
+    f[:, 2] = -g * m
+    u = solve_linear(linear_stiffness(w), f, w.pinned)
+    tip = x[:, 0] > 0.5 - h
+    op = -np.average(u[tip, 2], weights=m[tip])
+    dom = fem.BoxDomain(0.5 - clamp, 4 * h, 4 * h, resolution=4, origin=(clamp, 0.0, 0.0))
+    r = fem.cantilever(E=E_, nu=nu, density=RHO, load="gravity", gravity=g, domain=dom)
+    P = r.solution.model.basis.probes(np.ascontiguousarray(x[tip].T))
+    ref = -np.average((P @ r.solution.u).reshape(3, -1)[2], weights=m[tip])
+    return op, ref
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_a_pinned_end_block_clamps_where_validate_shapes_clamps_the_fem(layers):
+    """benchmarks/validate_shapes.py's support convention (``clamp_depth``): one pinned layer
+    clamps on its centre plane (x = h/2, how the factors were identified), a block of n >= 2
+    layers half a spacing behind its last layer's centres, x = (n − 1) h: the complete groups
+    centred on that layer fit their gradient from a pinned member behind and a free one in
+    front. Clamping the FEM at the last pinned centres instead leaves the 2-layer bar 9 %
+    softer than the FEM; at the pinned region's boundary (the convention before) 12 %."""
+    h = 0.025
+    op, ref = _bar_sag(layers, 0.5 * h if layers == 1 else (layers - 1) * h)
+    assert abs(op / ref - 1) < 0.03, op / ref - 1
+    if layers == 2:
+        op2, ref2 = _bar_sag(layers, 1.5 * h)
+        assert op2 / ref2 - 1 > 0.07, op2 / ref2 - 1
