@@ -208,7 +208,7 @@ def fem_linear(shape, nu, h, levels=(2, 3, 4), tol=0.005):
     can be probed at the OP's tip particles (:func:`fem_sag_at`); "sag" in the levels is the
     volume average of −u_z over the tip region, the convergence check uses it and f."""
     mat = fem.Material(1.0, nu, RHO)
-    _, clamp = support(shape, h)
+    clamp = shape.get("_clamp") or support(shape, h)[1]
     bc = [fem.Dirichlet(region=clamp)]
     hist, sols = [], []
     for k in levels:
@@ -313,6 +313,51 @@ def op_linear(shape, h, sampling, E, nu, static=True):
         out["static_residual"] = float(r.residual)
         out["static_seconds"] = time.perf_counter() - t0
     return out, (rest[tip], m[tip])
+
+
+# ------------------------------------------------------------------ support convention study
+def clamp_study(nu=0.2, E=1e4, layers=(1, 2, 3)):
+    """Where does a pinned end block clamp? The control bar at 4 across with ``layers`` pinned
+    layers (K u = f) against the FEM clamped at three planes: :func:`clamp_depth`, the last
+    pinned layer's centres ((n − ½) h) and the pinned region's boundary (n h; with the tip
+    region's volume average as well, the convention before)."""
+    global LAYERS
+    shape = bar_shape()
+    h = shape["thin"] / 4
+    keep, rows = LAYERS, []
+    o, n = (np.asarray(v, float) for v in shape["end"])
+    try:
+        for k in layers:
+            LAYERS = k
+            op, (tip_x, tip_m) = op_linear(shape, h, "lattice", E, nu, static=False)
+            for name, depth in (
+                ("clamp_depth", clamp_depth(h, k)),
+                ("last pinned centres", (k - 0.5) * h),
+                ("pinned region's boundary", k * h),
+            ):
+                clamp = fem.HalfSpace(tuple(o + depth * n), tuple(n))
+                ref = fem_linear({**shape, "_clamp": clamp}, nu, h, levels=(2, 3))
+                sag = fem_sag_at(ref, tip_x, tip_m)[0] / E
+                rows.append(
+                    {
+                        "layers": k,
+                        "clamp": name,
+                        "clamp_depth_h": depth / h,
+                        "sag_error": op["sag_hessian"] / sag - 1,
+                        "sag_error_region_average": op["sag_hessian"] / (ref["sag_E1"] / E) - 1,
+                        "frequency_error": op["frequency_hz"] / (ref["f_E1"] * math.sqrt(E)) - 1,
+                    }
+                )
+                r = rows[-1]
+                print(
+                    f"| {k} | {name} | {depth / h:.1f} h | {100 * r['sag_error']:+.1f} % | "
+                    f"{100 * r['sag_error_region_average']:+.1f} % | "
+                    f"{100 * r['frequency_error']:+.1f} % |",
+                    flush=True,
+                )
+    finally:
+        LAYERS = keep
+    return rows
 
 
 # ------------------------------------------------------------------ large deformation
@@ -654,6 +699,11 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--replot", action="store_true", help="redraw the plot from --out and exit")
     ap.add_argument(
+        "--clamp-study",
+        action="store_true",
+        help="where a pinned end block clamps (control bar, 1-3 layers; ~1 min) and exit",
+    )
+    ap.add_argument(
         "--table", action="store_true", help="print the markdown tables of --out and exit"
     )
     args = ap.parse_args(argv)
@@ -662,6 +712,14 @@ def main(argv=None) -> int:
     LAYERS = args.layers
     if args.table:
         print(markdown(json.loads(Path(args.out).read_text())))
+        return 0
+    if args.clamp_study:
+        print(
+            "| pinned layers | FEM clamped at | depth | sag err (probed) | sag err (region "
+            "average) | f err |"
+        )
+        print("| --- | --- | --- | --- | --- | --- |")
+        clamp_study()
         return 0
     if args.replot:
         rows = json.loads(Path(args.out).read_text())["rows"]
