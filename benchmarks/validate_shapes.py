@@ -261,12 +261,16 @@ def fem_sag_at(ref, points, weights):
 
 
 # ------------------------------------------------------------------ OP side
+#: ``Material(corrections=...)`` for every OP body (None: the identified factors).
+CORRECTIONS = None
+
+
 def op_body(shape, h, sampling, E, nu):
     body = opsim.Body.from_mesh(
         shape["mesh"], spacing=h, sampling=sampling, oriented=False, group_radius=1.5 * h
     )
     body.pin(support(shape, h)[0])
-    opsim.Material(E, nu, RHO).attach(body)
+    opsim.Material(E, nu, RHO, corrections=CORRECTIONS).attach(body)
     world = opsim.World(integrator="physical", dt=1 / 60)
     world.add_body(body)
     return world, body
@@ -330,11 +334,14 @@ def clamp_study(nu=0.2, E=1e4, layers=(1, 2, 3)):
         for k in layers:
             LAYERS = k
             op, (tip_x, tip_m) = op_linear(shape, h, "lattice", E, nu, static=False)
-            for name, depth in (
+            planes = [
                 ("clamp_depth", clamp_depth(h, k)),
                 ("last pinned centres", (k - 0.5) * h),
                 ("pinned region's boundary", k * h),
-            ):
+            ]
+            if k == 2:  # the convention before: pinned x <= 0.042 m (2 layers), FEM there
+                planes.append(("x = 0.042 m (before)", 0.042))
+            for name, depth in planes:
                 clamp = fem.HalfSpace(tuple(o + depth * n), tuple(n))
                 ref = fem_linear({**shape, "_clamp": clamp}, nu, h, levels=(2, 3))
                 sag = fem_sag_at(ref, tip_x, tip_m)[0] / E
@@ -671,7 +678,7 @@ def markdown(data: dict) -> str:
 
 
 def main(argv=None) -> int:
-    global LAYERS
+    global LAYERS, CORRECTIONS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
         "--quick",
@@ -688,6 +695,13 @@ def main(argv=None) -> int:
     )
     ap.add_argument(
         "--no-static", action="store_true", help="K u = f only (no engine static solve)"
+    )
+    ap.add_argument(
+        "--corrections",
+        type=float,
+        nargs=2,
+        metavar=("C_MU", "C_LAM"),
+        help="Material(corrections=...) instead of the identified factors",
     )
     ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/validate_shapes.json"))
@@ -710,6 +724,7 @@ def main(argv=None) -> int:
     if args.layers < 1:
         ap.error("--layers: must be >= 1")
     LAYERS = args.layers
+    CORRECTIONS = tuple(args.corrections) if args.corrections else None
     if args.table:
         print(markdown(json.loads(Path(args.out).read_text())))
         return 0
@@ -822,6 +837,7 @@ def main(argv=None) -> int:
         "quick": bool(args.quick),
         "seconds": time.perf_counter() - t_start,
         "layers": LAYERS,
+        "corrections": CORRECTIONS,
         "fem": [
             {"shape": s, "nu": nu, **{k: v for k, v in ref.items() if not k.startswith("_")}}
             for (s, nu, _), ref in fem_ref.items()
