@@ -677,6 +677,21 @@ def markdown(data: dict) -> str:
     return "\n".join(lines)
 
 
+def markdown_compact(data: dict) -> str:
+    """One line per case at E = 1e4 (the errors do not depend on E): for the cross-checks."""
+    lines = [
+        "| shape | sampling | across | ν | sag err (K u = f) | f err |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in data["rows"]:
+        if "sag_error" in r and r["E"] < 1e5:
+            lines.append(
+                f"| {r['shape']} | {r['sampling']} | {r['across']} | {r['nu']} | "
+                f"{100 * r['sag_error_hessian']:+.1f} % | {100 * r['frequency_error']:+.1f} % |"
+            )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     global LAYERS, CORRECTIONS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -720,13 +735,15 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--table", action="store_true", help="print the markdown tables of --out and exit"
     )
+    ap.add_argument("--compact", action="store_true", help="with --table: one line per case")
     args = ap.parse_args(argv)
     if args.layers < 1:
         ap.error("--layers: must be >= 1")
     LAYERS = args.layers
     CORRECTIONS = tuple(args.corrections) if args.corrections else None
     if args.table:
-        print(markdown(json.loads(Path(args.out).read_text())))
+        data = json.loads(Path(args.out).read_text())
+        print(markdown_compact(data) if args.compact else markdown(data))
         return 0
     if args.clamp_study:
         print(

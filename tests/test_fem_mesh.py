@@ -178,3 +178,8 @@ def test_held_out_tables_in_docs_match_the_json():
         if line.startswith("| ") and "---" not in line:
             assert line in section, f"docs/calibration.md lacks the row: {line}"
     assert data["commit"] in section
+    # the cross-checks (one pinned layer; c = 1): their main tables are quoted too
+    for name in ("validate_shapes_1layer.json", "validate_shapes_c1.json"):
+        other = json.loads((root / "benchmarks/results" / name).read_text())
+        for line in vs.markdown_compact(other).splitlines()[2:]:
+            assert line in section, f"docs/calibration.md lacks the {name} row: {line}"
