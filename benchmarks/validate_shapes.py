@@ -603,7 +603,10 @@ def plot(rows, path: Path) -> None:
     ]
     handles.append(Line2D([], [], marker="o", ls="none", color="k", mfc="none", label="blue noise"))
     axes[1].legend(handles=handles, fontsize=7, loc="best")
-    fig.suptitle("Held-out shapes: OP (Material on mesh bodies) against FEM of the mesh's solid")
+    fig.suptitle(
+        "Held-out shapes: OP (Material on mesh bodies) against FEM of the mesh's solid "
+        "(2 pinned layers, FEM clamped at h)"
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
