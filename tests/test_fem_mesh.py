@@ -183,3 +183,33 @@ def test_held_out_tables_in_docs_match_the_json():
         other = json.loads((root / "benchmarks/results" / name).read_text())
         for line in vs.markdown_compact(other).splitlines()[2:]:
             assert line in section, f"docs/calibration.md lacks the {name} row: {line}"
+
+
+def _validate_shapes():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks/validate_shapes.py"
+    spec = importlib.util.spec_from_file_location("validate_shapes", path)
+    vs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(vs)
+    return vs
+
+
+def test_lattice_cylinder_at_4_across_matches_the_fem_of_its_mesh():
+    """The issue's check on one small case: a Material on a 4-across lattice cylinder
+    (16-gon, 240 particles, ν = 0.2; two layers pinned) against P2 FEM of the mesh's own solid
+    (TetGen, clamped where the pinned block clamps, probed at the tip particles): sag and first
+    frequency within 5 % (validate_shapes.json: +2.3 %, −1.2 %; before the support was
+    reconciled +16.9 %, −8.0 %)."""
+    import math
+
+    vs = _validate_shapes()
+    shape = vs.cylinder_shape()
+    h, E_, nu = shape["thin"] / 4, 1e4, 0.2
+    op, (tip_x, tip_m) = vs.op_linear(shape, h, "lattice", E_, nu, static=False)
+    ref = vs.fem_linear(shape, nu, h, levels=(2,))
+    sag = vs.fem_sag_at(ref, tip_x, tip_m)[0] / E_
+    assert abs(op["sag_hessian"] / sag - 1) < 0.05, op["sag_hessian"] / sag - 1
+    f = ref["f_E1"] * math.sqrt(E_)
+    assert abs(op["frequency_hz"] / f - 1) < 0.05, op["frequency_hz"] / f - 1
