@@ -722,7 +722,12 @@ def main(argv=None) -> int:
         help="Material(corrections=...) instead of the identified factors",
     )
     ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/validate_shapes.json"))
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="results JSON (default benchmarks/results/validate_shapes.json; with --quick "
+        "validate_shapes_quick.json and no plot, so that the quoted results stay)",
+    )
     ap.add_argument("--plot", default=str(ROOT / "docs/img/validate_shapes.png"))
     ap.add_argument(
         "--twist-only",
@@ -743,6 +748,10 @@ def main(argv=None) -> int:
     if args.layers < 1:
         ap.error("--layers: must be >= 1")
     LAYERS = args.layers
+    if args.out is None:
+        name = "validate_shapes_quick.json" if args.quick else "validate_shapes.json"
+        args.out = str(ROOT / "benchmarks/results" / name)
+        args.no_plot = args.no_plot or args.quick
     CORRECTIONS = tuple(args.corrections) if args.corrections else None
     if args.table:
         data = json.loads(Path(args.out).read_text())
