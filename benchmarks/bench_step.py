@@ -7,7 +7,11 @@ cantilever sagging under gravity):
 * ``box``: the n³ lattice (``Body.box``; the lattice box-sum path);
 * ``mesh``: a ball of the same particle count filled on a lattice (``Body.from_mesh``, lattice
   sampling: a partial lattice, box sums over its bounding lattice);
-* ``blue-noise``: the same ball sampled with blue noise (irregular: the membership loop).
+* ``blue-noise``: the same ball sampled with blue noise (irregular: the membership loop), in
+  the sampler's Morton order;
+* ``blue-noise-shuffled`` (only when asked for): the same particles in random order (what the
+  sampler emitted before it sorted them; any user's unsorted points), to measure what the order
+  is worth.
 
 The baseline is pypbd's ``addShapeMatchingConstraint`` with one cluster per particle
 neighbourhood (the same groups), one sub-step of 10 iterations. Each engine runs in its own
@@ -52,6 +56,10 @@ def time_steps(step, min_seconds: float, min_steps: int = 3) -> float:
 
 H = 0.05
 BODIES = ("box", "mesh", "blue-noise")
+ALL_BODIES = (*BODIES, "blue-noise-shuffled")
+#: Part of the cache name: bumped when the samplers' output changes (v2: blue noise in Morton
+#: order).
+CACHE_TAG = "v2"
 
 
 def make_body(kind: str, n: int):
@@ -62,7 +70,20 @@ def make_body(kind: str, n: int):
 
     import opsim
 
-    cache = Path(tempfile.gettempdir()) / f"opsim_bench_{kind}_{n}_v{opsim.__version__}.pkl"
+    if kind == "blue-noise-shuffled":
+        body = make_body("blue-noise", n)
+        perm = np.random.default_rng(0).permutation(body.n)  # new index -> old
+        inv = np.argsort(perm)
+        return opsim.Body.from_points(
+            body.positions[perm],
+            masses=body.masses[perm],
+            radii=body.radii[perm],
+            orientations=body.orientations[perm],
+            edges=inv[body.edges],
+            oriented=True,
+        ).pin(body.pinned[perm])
+    name = f"opsim_bench_{kind}_{n}_v{opsim.__version__}_{CACHE_TAG}.pkl"
+    cache = Path(tempfile.gettempdir()) / name
     if kind != "box" and cache.exists():
         return pickle.loads(cache.read_bytes())
 
@@ -177,10 +198,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=1.0, help="minimum timing per sample")
-    ap.add_argument("--bodies", nargs="+", choices=BODIES, default=list(BODIES))
+    ap.add_argument("--bodies", nargs="+", choices=ALL_BODIES, default=list(BODIES))
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "step.json"))
     ap.add_argument("--child", choices=ENGINES)
-    ap.add_argument("--body", choices=BODIES, default="box")
+    ap.add_argument("--body", choices=ALL_BODIES, default="box")
     ap.add_argument("--n", type=int)
     args = ap.parse_args()
     if args.child:

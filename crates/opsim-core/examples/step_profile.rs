@@ -6,7 +6,8 @@
 //! `box` (default): the n³ lattice. `ball`: the lattice sites inside the ball of diameter n h
 //! (a mesh filled on a lattice: a partial lattice, box sums over its bounding lattice).
 //! `jitter`: the n³ box sampled irregularly (jittered, shuffled particle order), so that no
-//! body takes the box-sum path.
+//! body takes the box-sum path. `file:PATH`: the positions in PATH (little-endian f64 triples,
+//! e.g. a blue-noise sampling), the particles with x < min x + h/2 pinned.
 use opsim_core::op::{OpSolver, PHASES};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
@@ -27,6 +28,14 @@ fn main() {
                 pos.push(Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h);
             }
         }
+    }
+    if let Some(path) = shape.strip_prefix("file:") {
+        let bytes = std::fs::read(path).unwrap();
+        let v: Vec<f64> = bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        pos = v.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect();
     }
     if shape == "ball" {
         let c = Vec3::repeat(0.5 * n as f64 * h);
@@ -50,10 +59,15 @@ fn main() {
         }
     }
     let np = pos.len();
+    let x_pin = if shape.starts_with("file:") {
+        pos.iter().map(|p| p.x).fold(f64::INFINITY, f64::min) + 0.5 * h
+    } else {
+        h
+    };
     let edges = opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap();
     let spec = BodySpec {
         masses: vec![0.125; np],
-        pinned: pos.iter().map(|p| p.x < h).collect(),
+        pinned: pos.iter().map(|p| p.x < x_pin).collect(),
         orientations: None,
         radii: vec![Vec3::repeat(0.5 * h); np],
         oriented: true,

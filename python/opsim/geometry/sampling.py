@@ -463,7 +463,24 @@ def blue_noise(
         cen = np.stack([np.bincount(j, pts[:m, d], minlength=len(pos)) for d in range(3)], 1)
         pos = pos.copy()
         pos[has] = cen[has] / cnt[has, None]
+    pos = pos[curve_order(pos, h)]
     return Sampling(pos, np.full(len(pos), V / len(pos)), h, "blue-noise", None)
+
+
+def curve_order(points, cell: float) -> np.ndarray:
+    """The permutation that sorts ``points`` along a Morton (Z-order) curve through cells of
+    size ``cell`` (Morton 1966): particles near in space get near indices, so a group's members
+    and a particle's groups share cache lines (the elimination above leaves its survivors in
+    random order; docs/engine.md, Performance, has what the order is worth). Stable."""
+    p = np.asarray(points, float)
+    if len(p) == 0:
+        return np.zeros(0, np.intp)
+    q = np.floor((p - p.min(0)) / cell).astype(np.uint64)
+    key = np.zeros(len(p), np.uint64)
+    for b in range(21):  # 21 bits per axis fill the 63-bit key
+        for d in range(3):
+            key |= ((q[:, d] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + d)
+    return np.argsort(key, kind="stable")
 
 
 # --- connectivity --------------------------------------------------------------------------
