@@ -35,7 +35,10 @@ fn main() {
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
             .collect();
-        pos = v.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect();
+        pos = v
+            .chunks_exact(3)
+            .map(|c| Vec3::new(c[0], c[1], c[2]))
+            .collect();
     }
     if shape == "ball" {
         let c = Vec3::repeat(0.5 * n as f64 * h);
@@ -83,6 +86,9 @@ fn main() {
     st.add_body(&spec).unwrap();
     let params = Params::default();
     let mut op = OpSolver::default();
+    if let Ok(r) = std::env::var("OPSIM_ROWS") {
+        op.set_rows(r.parse().unwrap()).unwrap();
+    }
     let mut contact = opsim_core::contact::ContactSolver::default();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -105,7 +111,7 @@ fn main() {
         );
         println!(
             "{n}^3{}: {total:.3} ms/step (median {med_wall:.3}, min {min_wall:.3}, CPU {:.3}), \
-             {threads} threads, {} memberships, {} lattice bodies, kernel {:?}",
+             {threads} threads, {} memberships, {} lattice bodies, kernel {:?}, rows {}",
             if shape == "box" {
                 String::new()
             } else {
@@ -114,7 +120,8 @@ fn main() {
             median(&mut cpu),
             st.groups.members.len(),
             op.lattice_body_count(),
-            op.kernel()
+            op.kernel(),
+            op.rows()
         );
         let times = op.phase_times().unwrap();
         let total: f64 = times.seconds.iter().sum();

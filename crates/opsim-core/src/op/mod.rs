@@ -24,6 +24,13 @@
 //! groups' maps; on full lattices with 3×3×3 stencils those sums are separable box sums
 //! ([`lattice`]).
 //!
+//! **Membership loops.** Off the box-sum path a group's moment sums Σ_{j∈k} (P_j, s_j) and a
+//! particle's goal sums Σ_{k∋i} (T_k, τ_k) are 12-wide gathers, one dependent add per
+//! membership. [`ROWS`] groups (particles) are summed together, member by member, so that that
+//! many independent chains of adds are in flight instead of one; each row still adds its terms
+//! in its own stored order, so the sums are bit-identical to one row at a time (the previous
+//! path, [`OpSolver::set_rows`]`(1)`, and the scalar kernel).
+//!
 //! **Determinism.** Groups and particles are processed in parallel with rayon, but every sum runs
 //! over a fixed order (a particle's memberships are stored sorted by group), so results are
 //! bit-identical for any number of threads.
@@ -48,6 +55,30 @@ pub use simd::Kernel;
 
 /// `lat_group` / `lat_particle` entry of groups and particles outside lattice bodies.
 const NO_LATTICE: u32 = u32::MAX;
+
+/// Rows (groups or particles) of the membership loops summed together (see the module docs).
+pub const ROWS: usize = 4;
+
+/// Σ_j vals[rows[r][j]] of every row r, each in its list's order, the rows' adds interleaved.
+#[inline(always)]
+fn gather_sums<const R: usize>(rows: &[&[u32]; R], vals: &[Packed]) -> [Packed; R] {
+    let mut acc = [[0.0; 12]; R];
+    let mut common = usize::MAX;
+    for row in rows {
+        common = common.min(row.len());
+    }
+    for j in 0..common {
+        for r in 0..R {
+            add12(&mut acc[r], &vals[rows[r][j] as usize]);
+        }
+    }
+    for r in 0..R {
+        for &i in &rows[r][common..] {
+            add12(&mut acc[r], &vals[i as usize]);
+        }
+    }
+    acc
+}
 
 /// Scratch and caches of the position-based integrator, rebuilt when the state's structure
 /// changes.
@@ -87,6 +118,8 @@ pub struct OpSolver {
     no_box_sums: bool,
     /// Every particle is on a lattice body (no per-particle moment terms to store).
     all_lattice: bool,
+    /// Sum one row at a time in the membership loops (the previous path, for comparisons).
+    single_rows: bool,
 }
 
 /// Phases of a position-based step, for profiling ([`OpSolver::phase_times`]).
@@ -207,6 +240,27 @@ impl OpSolver {
     pub fn set_box_sums(&mut self, on: bool) {
         self.no_box_sums = !on;
         self.revision = None;
+    }
+
+    /// Rows of the membership loops summed together: [`ROWS`] (the default) or 1 (the previous
+    /// path, which the scalar kernel always takes); results are bit-identical either way.
+    pub fn set_rows(&mut self, rows: usize) -> crate::error::Result<()> {
+        if rows != 1 && rows != ROWS {
+            return Err(crate::error::Error::new(format!(
+                "rows: must be 1 or {ROWS}, got {rows}"
+            )));
+        }
+        self.single_rows = rows == 1;
+        Ok(())
+    }
+
+    /// Rows of the membership loops summed together on this kernel.
+    pub fn rows(&self) -> usize {
+        if self.single_rows || self.kernel == Kernel::Scalar {
+            1
+        } else {
+            ROWS
+        }
     }
 
     /// The implementation of the per-group phase.
@@ -339,6 +393,7 @@ impl OpSolver {
             q_rest: &p.q_rest,
             y_rest: &p.y_rest,
             all_fast,
+            interleave: self.rows() > 1,
         };
         let kernel = self.kernel;
         p.x.par_chunks_mut(PAR_MIN)
@@ -362,6 +417,7 @@ impl OpSolver {
             g: &st.groups,
             pm: &self.pm,
             lat: &self.lat_group,
+            interleave: self.rows() > 1,
         };
         let kernel = self.kernel;
         if !self.all_lattice {
@@ -551,6 +607,8 @@ struct GroupSums<'a> {
     g: &'a Groups,
     pm: &'a [Packed],
     lat: &'a [u32],
+    /// [`ROWS`] groups at a time.
+    interleave: bool,
 }
 
 /// One chunk of [`GroupSums`] on the kernel's backend.
@@ -564,17 +622,48 @@ impl pulp::WithSimd for SumChunk<'_, '_> {
     type Output = ();
 
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
+    fn with_simd<S: pulp::Simd>(mut self, _: S) {
         let (g, pm, lat) = (self.s.g, self.s.pm, self.s.lat);
-        for (j, out) in self.out.iter_mut().enumerate() {
-            let k = self.first + j;
-            if g.fast[k] && lat[k] == NO_LATTICE {
-                let mut sum = [0.0; 12];
-                for &i in &g.members[g.range(k)] {
-                    add12(&mut sum, &pm[i as usize]);
+        let n = self.out.len();
+        let mut j = 0;
+        if self.s.interleave {
+            while j + ROWS <= n {
+                let mut rows: [&[u32]; ROWS] = [&[]; ROWS];
+                let mut all = true;
+                for (r, row) in rows.iter_mut().enumerate() {
+                    let k = self.first + j + r;
+                    all &= g.fast[k] && lat[k] == NO_LATTICE;
+                    *row = &g.members[g.range(k)];
                 }
-                *out = sum;
+                if all {
+                    let sums = gather_sums(&rows, pm);
+                    self.out[j..j + ROWS].copy_from_slice(&sums);
+                } else {
+                    for r in j..j + ROWS {
+                        self.one(r);
+                    }
+                }
+                j += ROWS;
             }
+        }
+        for j in j..n {
+            self.one(j);
+        }
+    }
+}
+
+impl SumChunk<'_, '_> {
+    /// The sums of the chunk's j-th group alone (if it is fast and off the box-sum path).
+    #[inline(always)]
+    fn one(&mut self, j: usize) {
+        let (g, pm) = (self.s.g, self.s.pm);
+        let k = self.first + j;
+        if g.fast[k] && self.s.lat[k] == NO_LATTICE {
+            let mut sum = [0.0; 12];
+            for &i in &g.members[g.range(k)] {
+                add12(&mut sum, &pm[i as usize]);
+            }
+            self.out[j] = sum;
         }
     }
 }
@@ -651,8 +740,39 @@ impl pulp::WithSimd for UpdateChunk<'_, '_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
-        for (j, (x, qi)) in self.x.iter_mut().zip(self.q.iter_mut()).enumerate() {
-            self.u.particle(self.first + j, x, qi);
+        let u = self.u;
+        let (g, n) = (u.g, self.x.len());
+        let mut j = 0;
+        if u.interleave && u.all_fast {
+            // ROWS particles' goal sums at a time while they are all off the box-sum path.
+            while j + ROWS <= n {
+                let mut rows: [&[u32]; ROWS] = [&[]; ROWS];
+                let mut all = true;
+                for (r, row) in rows.iter_mut().enumerate() {
+                    let i = self.first + j + r;
+                    all &= u.lat[i] == NO_LATTICE;
+                    *row = &g.p_groups[g.of_particle(i)];
+                }
+                if all {
+                    let sums = gather_sums(&rows, u.fast_maps);
+                    for (r, sum) in sums.iter().enumerate() {
+                        let i = self.first + j + r;
+                        if !u.pin[i] {
+                            let (t, tau) = unpack(sum);
+                            let target = t * u.y_rest[i] + tau;
+                            u.finish(i, &mut self.x[j + r], &mut self.q[j + r], target);
+                        }
+                    }
+                } else {
+                    for r in j..j + ROWS {
+                        u.particle(self.first + r, &mut self.x[r], &mut self.q[r]);
+                    }
+                }
+                j += ROWS;
+            }
+        }
+        for r in j..n {
+            u.particle(self.first + r, &mut self.x[r], &mut self.q[r]);
         }
     }
 }
@@ -671,6 +791,8 @@ struct Update<'a> {
     y_rest: &'a [Vec3],
     /// Every group is fast (the membership loop needs no per-group test).
     all_fast: bool,
+    /// [`ROWS`] particles at a time.
+    interleave: bool,
 }
 
 impl Update<'_> {
