@@ -123,6 +123,14 @@ fn main() {
             op.kernel(),
             op.rows()
         );
+        let cs = contact.stats();
+        println!(
+            "  contact: {} candidate pairs, {} rebuilds, {:.3} ms/step broad phase, {:.3} ms/step pairs",
+            cs.candidates,
+            cs.rebuilds,
+            cs.broad_seconds * 1e3 / steps as f64,
+            cs.pair_seconds * 1e3 / steps as f64
+        );
         let times = op.phase_times().unwrap();
         let total: f64 = times.seconds.iter().sum();
         if std::env::var_os("QUIET").is_some() {
