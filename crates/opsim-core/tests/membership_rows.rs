@@ -187,7 +187,7 @@ fn run(
 
 #[test]
 fn several_rows_give_the_bits_of_one_row_at_a_time() {
-    assert!(ROWS > 1);
+    const { assert!(ROWS > 1) };
     for seed in 0..2 {
         for (name, specs, invert) in scenes(seed) {
             let one = run(&specs, invert, Kernel::Simd, 1, 1, seed);
