@@ -18,7 +18,9 @@ neighbourhood (the same groups), one sub-step of 10 iterations. Each engine runs
 process (pypbd keeps global state), interleaved, ``--repeat`` times: opsim, opsim's previous
 engine (``OPSIM_KERNEL=scalar``: the scalar per-group path, box sums on full lattices in lattice
 order only — what the engine did before the SIMD lanes) and pypbd. The tables report medians
-and the ratio of memberships processed per second (Σ group sizes × iterations / time). Writes
+and the ratio of memberships processed per second (Σ group sizes × iterations / time), from the
+wall time and from the process's CPU time (on one thread of a shared machine the CPU time leaves
+out the time the process waited for a core; on two threads it is the sum of both). Writes
 ``benchmarks/results/step.json``.
 
     python benchmarks/bench_step.py [--sizes 10 20 30] [--threads 1 2] [--repeat 3]
@@ -43,15 +45,16 @@ ITERATIONS = 10
 DT = 1 / 60
 
 
-def time_steps(step, min_seconds: float, min_steps: int = 3) -> float:
-    """Seconds per step: steps until both limits are reached."""
+def time_steps(step, min_seconds: float, min_steps: int = 3) -> tuple[float, float]:
+    """Wall and CPU seconds (of the whole process) per step: steps until both limits are
+    reached."""
     step()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     k = 0
     while k < min_steps or time.perf_counter() - t0 < min_seconds:
         step()
         k += 1
-    return (time.perf_counter() - t0) / k
+    return (time.perf_counter() - t0) / k, (time.process_time() - c0) / k
 
 
 H = 0.05
@@ -107,7 +110,7 @@ def make_body(kind: str, n: int):
     return body
 
 
-def run_opsim(kind: str, n: int, threads: int, seconds: float) -> tuple[float, int, int]:
+def run_opsim(kind: str, n: int, threads: int, seconds: float) -> tuple:
     import opsim
 
     world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads)
@@ -116,7 +119,7 @@ def run_opsim(kind: str, n: int, threads: int, seconds: float) -> tuple[float, i
     return t, world.num_memberships, world.num_lattice_bodies, world.num_particles
 
 
-def run_pypbd(kind: str, n: int, seconds: float) -> tuple[float, int, int]:
+def run_pypbd(kind: str, n: int, seconds: float) -> tuple:
     """pypbd's shape matching on the same particles and groups (gravity along −y there)."""
     import pypbd as pbd
 
@@ -157,7 +160,13 @@ def child(args) -> None:
         t, m, lat, n = run_pypbd(args.body, args.n, args.seconds)
     else:
         t, m, lat, n = run_opsim(args.body, args.n, args.threads, args.seconds)
-    out = {"seconds_per_step": t, "memberships": m, "lattice_bodies": lat, "particles": n}
+    out = {
+        "seconds_per_step": t[0],
+        "cpu_seconds_per_step": t[1],
+        "memberships": m,
+        "lattice_bodies": lat,
+        "particles": n,
+    }
     print(json.dumps(out))
 
 
@@ -220,14 +229,18 @@ def main() -> None:
         for n in args.sizes:
             for th in args.threads:
                 samples = {e: [] for e in ENGINES}
+                cpu = {e: [] for e in ENGINES}
                 info = {}
                 for _ in range(args.repeat):
                     for engine in ENGINES:
                         r = measure(engine, body, n, th, args.seconds)
                         samples[engine].append(r["seconds_per_step"])
+                        cpu[engine].append(r["cpu_seconds_per_step"])
                         info[engine] = r
                 med = {e: statistics.median(v) for e, v in samples.items()}
+                cmed = {e: statistics.median(v) for e, v in cpu.items()}
                 rate = {e: info[e]["memberships"] * ITERATIONS / med[e] for e in med}
+                crate = {e: info[e]["memberships"] * ITERATIONS / cmed[e] for e in cmed}
                 row = {
                     "body": body,
                     "n": n,
@@ -245,14 +258,23 @@ def main() -> None:
                     "ratio_old": rate["opsim-old"] / rate["pypbd"],
                     "new_over_old": med["opsim"] / med["opsim-old"],
                     "opsim_steps_per_s": 1.0 / med["opsim"],
+                    "opsim_cpu_ms_per_step": cmed["opsim"] * 1e3,
+                    "opsim_old_cpu_ms_per_step": cmed["opsim-old"] * 1e3,
+                    "pypbd_cpu_ms_per_step": cmed["pypbd"] * 1e3,
+                    "ratio_cpu": crate["opsim"] / crate["pypbd"],
+                    "new_over_old_cpu": cmed["opsim"] / cmed["opsim-old"],
                     "samples_s": samples,
+                    "cpu_samples_s": cpu,
                 }
                 rows.append(row)
                 print(
                     f"{body:>10} {n:>3}³ ({row['particles']:>5}) {th} thr | {row['opsim_ms_per_step']:8.2f} ms "
                     f"({row['opsim_steps_per_s']:6.1f}/s) | old {row['opsim_old_ms_per_step']:8.2f} "
                     f"| pypbd {row['pypbd_ms_per_step']:8.2f} | ratio {row['ratio']:5.2f}× "
-                    f"(old {row['ratio_old']:5.2f}×) | new/old {row['new_over_old']:4.2f}",
+                    f"(old {row['ratio_old']:5.2f}×) | new/old {row['new_over_old']:4.2f} "
+                    f"| CPU {row['opsim_cpu_ms_per_step']:8.2f} / {row['opsim_old_cpu_ms_per_step']:8.2f}"
+                    f" / {row['pypbd_cpu_ms_per_step']:8.2f} ms: ratio {row['ratio_cpu']:5.2f}×, "
+                    f"new/old {row['new_over_old_cpu']:4.2f}",
                     flush=True,
                 )
     cpu = cpu_info()
@@ -267,7 +289,10 @@ def main() -> None:
         "dt": DT,
         "repeat": args.repeat,
         "note": "medians of interleaved fresh-process samples (opsim, opsim's previous engine "
-        "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s",
+        "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s; *_cpu: from the process's CPU "
+        "time (time.process_time) instead of the wall time: on one thread of a loaded machine "
+        "it leaves out the time the process waited for a core (on two threads it adds up both "
+        "threads, pypbd's spinning barriers included)",
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
