@@ -14,7 +14,10 @@ cantilever sagging under gravity):
   is worth.
 
 The baseline is pypbd's ``addShapeMatchingConstraint`` with one cluster per particle
-neighbourhood (the same groups), one sub-step of 10 iterations. Each engine runs in its own
+neighbourhood (the same groups), one sub-step of 10 iterations. pypbd detects no collisions, so
+opsim runs without particle–particle contact (``World(contact=False)``) unless ``--contact``
+is given (the World's default: self-contact within the body, whose broad phase is rebuilt about
+once per step while the body sags). Each engine runs in its own
 process (pypbd keeps global state), interleaved, ``--repeat`` times: opsim, opsim's previous
 engine (``OPSIM_KERNEL=scalar``: the scalar per-group path, box sums on full lattices in lattice
 order only — what the engine did before the SIMD lanes) and pypbd. The tables report medians
@@ -24,7 +27,7 @@ out the time the process waited for a core; on two threads it is the sum of both
 ``benchmarks/results/step.json``.
 
     python benchmarks/bench_step.py [--sizes 10 20 30] [--threads 1 2] [--repeat 3]
-        [--bodies box mesh blue-noise]
+        [--bodies box mesh blue-noise] [--contact] [--dump DIR]
 """
 
 from __future__ import annotations
@@ -110,10 +113,10 @@ def make_body(kind: str, n: int):
     return body
 
 
-def run_opsim(kind: str, n: int, threads: int, seconds: float) -> tuple:
+def run_opsim(kind: str, n: int, threads: int, seconds: float, contact: bool) -> tuple:
     import opsim
 
-    world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads)
+    world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads, contact=contact)
     world.add_body(make_body(kind, n))
     t = time_steps(lambda: world.step(1), seconds)
     return t, world.num_memberships, world.num_lattice_bodies, world.num_particles
@@ -159,7 +162,7 @@ def child(args) -> None:
     if args.engine == "pypbd":
         t, m, lat, n = run_pypbd(args.body, args.n, args.seconds)
     else:
-        t, m, lat, n = run_opsim(args.body, args.n, args.threads, args.seconds)
+        t, m, lat, n = run_opsim(args.body, args.n, args.threads, args.seconds, args.contact)
     out = {
         "seconds_per_step": t[0],
         "cpu_seconds_per_step": t[1],
@@ -170,13 +173,14 @@ def child(args) -> None:
     print(json.dumps(out))
 
 
-def measure(engine: str, body: str, n: int, threads: int, seconds: float) -> dict:
+def measure(engine: str, body: str, n: int, threads: int, seconds: float, contact: bool) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), RAYON_NUM_THREADS=str(threads))
     env.pop("OPSIM_KERNEL", None)
     if engine == "opsim-old":
         env["OPSIM_KERNEL"] = "scalar"
     cmd = [sys.executable, __file__, "--child", engine, "--body", body, "--n", str(n)]
     cmd += ["--threads", str(threads), "--seconds", str(seconds)]
+    cmd += ["--contact"] if contact else []
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -208,11 +212,34 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=1.0, help="minimum timing per sample")
     ap.add_argument("--bodies", nargs="+", choices=ALL_BODIES, default=list(BODIES))
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "step.json"))
+    ap.add_argument(
+        "--contact",
+        action="store_true",
+        help="opsim with particle-particle (self-)contact on, the World's default (pypbd "
+        "detects no collisions; off, both engines do the same work)",
+    )
+    ap.add_argument("--out", default=None, help="default: results/step.json (step_contact.json)")
     ap.add_argument("--child", choices=ENGINES)
     ap.add_argument("--body", choices=ALL_BODIES, default="box")
     ap.add_argument("--n", type=int)
+    ap.add_argument(
+        "--dump",
+        metavar="DIR",
+        help="write each body's positions (little-endian f64 triples, DIR/BODY_N.f64, for "
+        "`cargo run --release --example step_profile -- N STEPS 1 file:PATH`) and exit",
+    )
     args = ap.parse_args()
+    if args.dump:
+        for body in args.bodies:
+            for n in args.sizes:
+                out = Path(args.dump) / f"{body}_{n}.f64"
+                out.parent.mkdir(parents=True, exist_ok=True)
+                make_body(body, n).positions.astype("<f8").tofile(out)
+                print(out)
+        return
+    if args.out is None:
+        name = "step_contact.json" if args.contact else "step.json"
+        args.out = str(Path(__file__).parent / "results" / name)
     if args.child:
         args.engine = args.child
         args.threads = args.threads[0]
@@ -233,7 +260,7 @@ def main() -> None:
                 info = {}
                 for _ in range(args.repeat):
                     for engine in ENGINES:
-                        r = measure(engine, body, n, th, args.seconds)
+                        r = measure(engine, body, n, th, args.seconds, args.contact)
                         samples[engine].append(r["seconds_per_step"])
                         cpu[engine].append(r["cpu_seconds_per_step"])
                         info[engine] = r
@@ -288,6 +315,7 @@ def main() -> None:
         "iterations": ITERATIONS,
         "dt": DT,
         "repeat": args.repeat,
+        "opsim_self_contact": args.contact,
         "note": "medians of interleaved fresh-process samples (opsim, opsim's previous engine "
         "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s; *_cpu: from the process's CPU "
         "time (time.process_time) instead of the wall time: on one thread of a loaded machine "
