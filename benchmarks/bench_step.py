@@ -7,18 +7,27 @@ cantilever sagging under gravity):
 * ``box``: the n³ lattice (``Body.box``; the lattice box-sum path);
 * ``mesh``: a ball of the same particle count filled on a lattice (``Body.from_mesh``, lattice
   sampling: a partial lattice, box sums over its bounding lattice);
-* ``blue-noise``: the same ball sampled with blue noise (irregular: the membership loop).
+* ``blue-noise``: the same ball sampled with blue noise (irregular: the membership loop), in
+  the sampler's Morton order;
+* ``blue-noise-shuffled`` (only when asked for): the same particles in random order (what the
+  sampler emitted before it sorted them; any user's unsorted points), to measure what the order
+  is worth.
 
 The baseline is pypbd's ``addShapeMatchingConstraint`` with one cluster per particle
-neighbourhood (the same groups), one sub-step of 10 iterations. Each engine runs in its own
+neighbourhood (the same groups), one sub-step of 10 iterations. pypbd detects no collisions, so
+opsim runs without particle–particle contact (``World(contact=False)``) unless ``--contact``
+is given (the World's default: self-contact within the body, whose broad phase is rebuilt about
+once per step while the body sags). Each engine runs in its own
 process (pypbd keeps global state), interleaved, ``--repeat`` times: opsim, opsim's previous
 engine (``OPSIM_KERNEL=scalar``: the scalar per-group path, box sums on full lattices in lattice
 order only — what the engine did before the SIMD lanes) and pypbd. The tables report medians
-and the ratio of memberships processed per second (Σ group sizes × iterations / time). Writes
+and the ratio of memberships processed per second (Σ group sizes × iterations / time), from the
+wall time and from the process's CPU time (on one thread of a shared machine the CPU time leaves
+out the time the process waited for a core; on two threads it is the sum of both). Writes
 ``benchmarks/results/step.json``.
 
     python benchmarks/bench_step.py [--sizes 10 20 30] [--threads 1 2] [--repeat 3]
-        [--bodies box mesh blue-noise]
+        [--bodies box mesh blue-noise] [--contact] [--dump DIR]
 """
 
 from __future__ import annotations
@@ -39,19 +48,24 @@ ITERATIONS = 10
 DT = 1 / 60
 
 
-def time_steps(step, min_seconds: float, min_steps: int = 3) -> float:
-    """Seconds per step: steps until both limits are reached."""
+def time_steps(step, min_seconds: float, min_steps: int = 3) -> tuple[float, float]:
+    """Wall and CPU seconds (of the whole process) per step: steps until both limits are
+    reached."""
     step()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     k = 0
     while k < min_steps or time.perf_counter() - t0 < min_seconds:
         step()
         k += 1
-    return (time.perf_counter() - t0) / k
+    return (time.perf_counter() - t0) / k, (time.process_time() - c0) / k
 
 
 H = 0.05
 BODIES = ("box", "mesh", "blue-noise")
+ALL_BODIES = (*BODIES, "blue-noise-shuffled")
+#: Part of the cache name: bumped when the samplers' output changes (v2: blue noise in Morton
+#: order).
+CACHE_TAG = "v2"
 
 
 def make_body(kind: str, n: int):
@@ -62,7 +76,20 @@ def make_body(kind: str, n: int):
 
     import opsim
 
-    cache = Path(tempfile.gettempdir()) / f"opsim_bench_{kind}_{n}_v{opsim.__version__}.pkl"
+    if kind == "blue-noise-shuffled":
+        body = make_body("blue-noise", n)
+        perm = np.random.default_rng(0).permutation(body.n)  # new index -> old
+        inv = np.argsort(perm)
+        return opsim.Body.from_points(
+            body.positions[perm],
+            masses=body.masses[perm],
+            radii=body.radii[perm],
+            orientations=body.orientations[perm],
+            edges=inv[body.edges],
+            oriented=True,
+        ).pin(body.pinned[perm])
+    name = f"opsim_bench_{kind}_{n}_v{opsim.__version__}_{CACHE_TAG}.pkl"
+    cache = Path(tempfile.gettempdir()) / name
     if kind != "box" and cache.exists():
         return pickle.loads(cache.read_bytes())
 
@@ -86,16 +113,16 @@ def make_body(kind: str, n: int):
     return body
 
 
-def run_opsim(kind: str, n: int, threads: int, seconds: float) -> tuple[float, int, int]:
+def run_opsim(kind: str, n: int, threads: int, seconds: float, contact: bool) -> tuple:
     import opsim
 
-    world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads)
+    world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads, contact=contact)
     world.add_body(make_body(kind, n))
     t = time_steps(lambda: world.step(1), seconds)
     return t, world.num_memberships, world.num_lattice_bodies, world.num_particles
 
 
-def run_pypbd(kind: str, n: int, seconds: float) -> tuple[float, int, int]:
+def run_pypbd(kind: str, n: int, seconds: float) -> tuple:
     """pypbd's shape matching on the same particles and groups (gravity along −y there)."""
     import pypbd as pbd
 
@@ -135,18 +162,25 @@ def child(args) -> None:
     if args.engine == "pypbd":
         t, m, lat, n = run_pypbd(args.body, args.n, args.seconds)
     else:
-        t, m, lat, n = run_opsim(args.body, args.n, args.threads, args.seconds)
-    out = {"seconds_per_step": t, "memberships": m, "lattice_bodies": lat, "particles": n}
+        t, m, lat, n = run_opsim(args.body, args.n, args.threads, args.seconds, args.contact)
+    out = {
+        "seconds_per_step": t[0],
+        "cpu_seconds_per_step": t[1],
+        "memberships": m,
+        "lattice_bodies": lat,
+        "particles": n,
+    }
     print(json.dumps(out))
 
 
-def measure(engine: str, body: str, n: int, threads: int, seconds: float) -> dict:
+def measure(engine: str, body: str, n: int, threads: int, seconds: float, contact: bool) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), RAYON_NUM_THREADS=str(threads))
     env.pop("OPSIM_KERNEL", None)
     if engine == "opsim-old":
         env["OPSIM_KERNEL"] = "scalar"
     cmd = [sys.executable, __file__, "--child", engine, "--body", body, "--n", str(n)]
     cmd += ["--threads", str(threads), "--seconds", str(seconds)]
+    cmd += ["--contact"] if contact else []
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -177,12 +211,35 @@ def main() -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=1.0, help="minimum timing per sample")
-    ap.add_argument("--bodies", nargs="+", choices=BODIES, default=list(BODIES))
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "step.json"))
+    ap.add_argument("--bodies", nargs="+", choices=ALL_BODIES, default=list(BODIES))
+    ap.add_argument(
+        "--contact",
+        action="store_true",
+        help="opsim with particle-particle (self-)contact on, the World's default (pypbd "
+        "detects no collisions; off, both engines do the same work)",
+    )
+    ap.add_argument("--out", default=None, help="default: results/step.json (step_contact.json)")
     ap.add_argument("--child", choices=ENGINES)
-    ap.add_argument("--body", choices=BODIES, default="box")
+    ap.add_argument("--body", choices=ALL_BODIES, default="box")
     ap.add_argument("--n", type=int)
+    ap.add_argument(
+        "--dump",
+        metavar="DIR",
+        help="write each body's positions (little-endian f64 triples, DIR/BODY_N.f64, for "
+        "`cargo run --release --example step_profile -- N STEPS 1 file:PATH`) and exit",
+    )
     args = ap.parse_args()
+    if args.dump:
+        for body in args.bodies:
+            for n in args.sizes:
+                out = Path(args.dump) / f"{body}_{n}.f64"
+                out.parent.mkdir(parents=True, exist_ok=True)
+                make_body(body, n).positions.astype("<f8").tofile(out)
+                print(out)
+        return
+    if args.out is None:
+        name = "step_contact.json" if args.contact else "step.json"
+        args.out = str(Path(__file__).parent / "results" / name)
     if args.child:
         args.engine = args.child
         args.threads = args.threads[0]
@@ -199,14 +256,18 @@ def main() -> None:
         for n in args.sizes:
             for th in args.threads:
                 samples = {e: [] for e in ENGINES}
+                cpu = {e: [] for e in ENGINES}
                 info = {}
                 for _ in range(args.repeat):
                     for engine in ENGINES:
-                        r = measure(engine, body, n, th, args.seconds)
+                        r = measure(engine, body, n, th, args.seconds, args.contact)
                         samples[engine].append(r["seconds_per_step"])
+                        cpu[engine].append(r["cpu_seconds_per_step"])
                         info[engine] = r
                 med = {e: statistics.median(v) for e, v in samples.items()}
+                cmed = {e: statistics.median(v) for e, v in cpu.items()}
                 rate = {e: info[e]["memberships"] * ITERATIONS / med[e] for e in med}
+                crate = {e: info[e]["memberships"] * ITERATIONS / cmed[e] for e in cmed}
                 row = {
                     "body": body,
                     "n": n,
@@ -224,14 +285,23 @@ def main() -> None:
                     "ratio_old": rate["opsim-old"] / rate["pypbd"],
                     "new_over_old": med["opsim"] / med["opsim-old"],
                     "opsim_steps_per_s": 1.0 / med["opsim"],
+                    "opsim_cpu_ms_per_step": cmed["opsim"] * 1e3,
+                    "opsim_old_cpu_ms_per_step": cmed["opsim-old"] * 1e3,
+                    "pypbd_cpu_ms_per_step": cmed["pypbd"] * 1e3,
+                    "ratio_cpu": crate["opsim"] / crate["pypbd"],
+                    "new_over_old_cpu": cmed["opsim"] / cmed["opsim-old"],
                     "samples_s": samples,
+                    "cpu_samples_s": cpu,
                 }
                 rows.append(row)
                 print(
                     f"{body:>10} {n:>3}³ ({row['particles']:>5}) {th} thr | {row['opsim_ms_per_step']:8.2f} ms "
                     f"({row['opsim_steps_per_s']:6.1f}/s) | old {row['opsim_old_ms_per_step']:8.2f} "
                     f"| pypbd {row['pypbd_ms_per_step']:8.2f} | ratio {row['ratio']:5.2f}× "
-                    f"(old {row['ratio_old']:5.2f}×) | new/old {row['new_over_old']:4.2f}",
+                    f"(old {row['ratio_old']:5.2f}×) | new/old {row['new_over_old']:4.2f} "
+                    f"| CPU {row['opsim_cpu_ms_per_step']:8.2f} / {row['opsim_old_cpu_ms_per_step']:8.2f}"
+                    f" / {row['pypbd_cpu_ms_per_step']:8.2f} ms: ratio {row['ratio_cpu']:5.2f}×, "
+                    f"new/old {row['new_over_old_cpu']:4.2f}",
                     flush=True,
                 )
     cpu = cpu_info()
@@ -245,8 +315,12 @@ def main() -> None:
         "iterations": ITERATIONS,
         "dt": DT,
         "repeat": args.repeat,
+        "opsim_self_contact": args.contact,
         "note": "medians of interleaved fresh-process samples (opsim, opsim's previous engine "
-        "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s",
+        "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s; *_cpu: from the process's CPU "
+        "time (time.process_time) instead of the wall time: on one thread of a loaded machine "
+        "it leaves out the time the process waited for a core (on two threads it adds up both "
+        "threads, pypbd's spinning barriers included)",
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
