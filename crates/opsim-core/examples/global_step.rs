@@ -9,12 +9,13 @@
 //! picks cases by index). `profile`: where a 20³ physical step's time goes (phase timers of
 //! [`opsim_core::physical::profile`]), against a plain-OP step of the same lattice.
 //! `accuracy`: a 20³ cube's far-face sag over 2 s with faer's solve and the two-level one.
-use opsim_core::physical::{profile, set_direct_method, DirectMethod};
+use opsim_core::physical::affine::{AffineKind, AffineTerm};
+use opsim_core::physical::{profile, set_direct_method, set_legacy_global, DirectMethod};
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec};
 use opsim_core::world::World;
-use opsim_core::Vec3;
+use opsim_core::{Mat3, Vec3};
 use std::time::Instant;
 
 /// Group radius `r` spacings: 1.5 gives 19-member groups (as `Material.body_box`), 1.75 gives 27.
@@ -122,7 +123,154 @@ fn median_step(w: &mut World, reps: usize) -> f64 {
     times[times.len() / 2]
 }
 
+/// A body dumped from Python (`benchmarks/dump_material_body.py`): the calibrated
+/// `Material.body_box` with its stiffness and affine terms, exactly as the Python API sets them.
+fn load_body(path: &str) -> (BodySpec, Vec<AffineTerm>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let mut lines = text.lines();
+    let head: Vec<usize> = lines
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let (np, ne, nt) = (head[0], head[1], head[2]);
+    let (mut pos, mut masses, mut pinned) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..np {
+        let v: Vec<f64> = lines
+            .next()
+            .unwrap()
+            .split_whitespace()
+            .map(|v| v.parse().unwrap())
+            .collect();
+        pos.push(Vec3::new(v[0], v[1], v[2]));
+        masses.push(v[3]);
+        pinned.push(v[4] != 0.0);
+    }
+    let k: Vec<f64> = lines
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let edges: Vec<[u32; 2]> = (0..ne)
+        .map(|_| {
+            let v: Vec<u32> = lines
+                .next()
+                .unwrap()
+                .split_whitespace()
+                .map(|v| v.parse().unwrap())
+                .collect();
+            [v[0], v[1]]
+        })
+        .collect();
+    let mut heads = Vec::new();
+    for _ in 0..nt {
+        let v: Vec<&str> = lines.next().unwrap().split_whitespace().collect();
+        let m: Vec<f64> = v[2..].iter().map(|x| x.parse().unwrap()).collect();
+        heads.push((
+            v[0].parse::<usize>().unwrap(),
+            AffineKind::parse(v[1]).unwrap(),
+            Mat3::from_row_slice(&m),
+        ));
+    }
+    let nb: usize = lines.next().unwrap().trim().parse().unwrap();
+    let b: Vec<Vec3> = (0..nb)
+        .map(|_| {
+            let v: Vec<f64> = lines
+                .next()
+                .unwrap()
+                .split_whitespace()
+                .map(|v| v.parse().unwrap())
+                .collect();
+            Vec3::new(v[0], v[1], v[2])
+        })
+        .collect();
+    let h = 0.01;
+    let spec = BodySpec {
+        masses,
+        pinned,
+        orientations: None,
+        radii: vec![Vec3::repeat(0.5 * h); np],
+        alpha: vec![1.0; np],
+        oriented: false,
+        groups: GroupSpec::Implicit(edges),
+        mode: Mode::Rigid,
+        beta: 0.0,
+        plasticity: None,
+        stiffness: Some(k),
+        positions: pos,
+    };
+    // Group sizes follow from the edges: the world's groups, member order as built.
+    let mut w = World::new(phys_params()).unwrap();
+    w.add_body(&spec).unwrap();
+    let g = w.groups();
+    let mut terms = Vec::new();
+    let mut off = 0;
+    for (grp, kind, metric) in heads {
+        let n = g.range(grp).len();
+        terms.push(AffineTerm {
+            group: grp,
+            kind,
+            metric,
+            b: b[off..off + n].to_vec(),
+        });
+        off += n;
+    }
+    (spec, terms)
+}
+
+/// Profile of a dumped calibrated body (`GS_BODY=path`): ms per step and where it goes.
+fn profile_file(path: &str, threads: usize) {
+    let (spec, terms) = load_body(path);
+    let mut op = World::new(Params::default()).unwrap();
+    op.set_threads(threads).unwrap();
+    op.add_body(&spec).unwrap();
+    op.step(2).unwrap();
+    let op_ms = median_step(&mut op, 7);
+    let mut w = World::new(Params {
+        gravity: Vec3::new(0.0, 0.0, -9.81),
+        ..phys_params()
+    })
+    .unwrap();
+    w.set_threads(threads).unwrap();
+    w.add_body(&spec).unwrap();
+    w.set_affine_terms(terms).unwrap();
+    w.step(2).unwrap();
+    let reps = 7;
+    profile::take();
+    profile::take_iterations();
+    let t = Instant::now();
+    let c0 = cpu_ms();
+    w.step(reps).unwrap();
+    let cpu = (cpu_ms() - c0) / reps as f64;
+    let total = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
+    let ph = profile::take();
+    let (solves, iters) = profile::take_iterations();
+    println!(
+        "{path} ({} particles), {threads} thread(s), {:?}: physical {total:.1} ms/step \
+         ({cpu:.0} CPU ms), plain OP {op_ms:.1} ms/step, {:.1} CG iterations per round",
+        spec.positions.len(),
+        opsim_core::physical::direct_method(),
+        iters as f64 / solves.max(1) as f64
+    );
+    let mut acc = 0.0;
+    for (j, (name, s)) in profile::PHASES.iter().zip(ph).enumerate() {
+        let ms = s * 1e3 / reps as f64;
+        if j < profile::TOP {
+            acc += ms;
+        }
+        println!("  {name:<16} {ms:8.2} ms  {:5.1}%", 100.0 * ms / total);
+    }
+    println!("  {:<16} {:8.2} ms", "other", total - acc);
+}
+
 fn profile_main(threads: usize) {
+    set_legacy_global(std::env::var("GS_LEGACY").is_ok_and(|v| v == "1"));
+    if let Ok(path) = std::env::var("GS_BODY") {
+        profile_file(&path, threads);
+        return;
+    }
     let h = 0.01;
     let n = 20;
     println!("20³ lattice, {threads} thread(s), implicit Euler, 10 rounds, Anderson; ms per step");
@@ -160,9 +308,11 @@ fn profile_main(threads: usize) {
             iters as f64 / solves.max(1) as f64
         );
         let mut acc = 0.0;
-        for (name, s) in profile::PHASES.iter().zip(ph) {
+        for (j, (name, s)) in profile::PHASES.iter().zip(ph).enumerate() {
             let ms = s * 1e3 / reps as f64;
-            acc += ms;
+            if j < profile::TOP {
+                acc += ms;
+            }
             println!("  {name:<16} {ms:8.2} ms  {:5.1}%", 100.0 * ms / total);
         }
         println!("  {:<16} {:8.2} ms", "other", total - acc);
@@ -174,9 +324,17 @@ fn profile_main(threads: usize) {
 /// 10 rounds, Anderson; the far face's mean vertical displacement with each solver.
 fn accuracy_main(threads: usize) {
     let h = 0.01;
-    let spec = body_r(lattice(20, h), h, 1.5);
+    let (spec, terms) = match std::env::var("GS_BODY") {
+        Ok(path) => load_body(&path),
+        Err(_) => (body_r(lattice(20, h), h, 1.5), Vec::new()),
+    };
+    let steps: usize = std::env::var("GS_STEPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(120);
+    let xmax = spec.positions.iter().map(|p| p.x).fold(f64::MIN, f64::max);
     let far: Vec<usize> = (0..spec.positions.len())
-        .filter(|&i| spec.positions[i].x > 18.5 * h)
+        .filter(|&i| spec.positions[i].x > xmax - 0.5 * h)
         .collect();
     let mut runs = Vec::new();
     for m in [DirectMethod::Sparse, DirectMethod::TwoLevel] {
@@ -184,13 +342,22 @@ fn accuracy_main(threads: usize) {
         let mut w = World::new(phys_params()).unwrap();
         w.set_threads(threads).unwrap();
         w.add_body(&spec).unwrap();
+        if !terms.is_empty() {
+            w.set_affine_terms(terms.clone()).unwrap();
+        }
         let z0: f64 = far.iter().map(|&i| w.particles().x[i].z).sum::<f64>() / far.len() as f64;
         let mut zs = Vec::new();
-        for _ in 0..120 {
+        profile::take_iterations();
+        for _ in 0..steps {
             w.step(1).unwrap();
             let z: f64 = far.iter().map(|&i| w.particles().x[i].z).sum::<f64>() / far.len() as f64;
             zs.push(z0 - z);
         }
+        let (solves, its) = profile::take_iterations();
+        println!(
+            "{m:?}: {:.1} CG iterations per round",
+            its as f64 / solves.max(1) as f64
+        );
         runs.push(zs);
     }
     let peak = runs[0].iter().cloned().fold(0.0, f64::max);
@@ -199,7 +366,8 @@ fn accuracy_main(threads: usize) {
         .zip(&runs[1])
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
-    let last = |v: &[f64]| v[60..].iter().sum::<f64>() / 60.0;
+    let half = steps / 2;
+    let last = |v: &[f64]| v[half..].iter().sum::<f64>() / (steps - half) as f64;
     println!(
         "far-face sag over 2 s: peak {:.4e} m (sparse); largest difference two-level − sparse \
          {:.2e} m = {:.3}% of the peak; mean over the last second {:.6e} vs {:.6e} m \
@@ -210,8 +378,8 @@ fn accuracy_main(threads: usize) {
         last(&runs[0]),
         last(&runs[1]),
         last(&runs[1]) / last(&runs[0]) - 1.0,
-        runs[0][119],
-        runs[1][119]
+        runs[0][steps - 1],
+        runs[1][steps - 1]
     );
 }
 

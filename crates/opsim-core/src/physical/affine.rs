@@ -50,7 +50,19 @@
 
 use crate::error::{Error, Result};
 use crate::math::{rot, Mat3, Quat, Real, Vec3};
-use crate::polar::best_rotation;
+use crate::polar::{best_rotation, best_rotation_warm};
+
+/// The projections' rotations: warm-started, stopping after a Newton step below
+/// [`crate::polar::ENGINE_STEP_TOL`] (error O(step²); the warm start carries the iteration on
+/// across rounds), as plain OP's frames; fully converged on the measured old path.
+#[inline]
+pub(crate) fn polar(a: &Mat3, q: &mut Quat) {
+    if super::multigrid::legacy_global() {
+        best_rotation(a, q)
+    } else {
+        best_rotation_warm(a, q)
+    }
+}
 use crate::state::{Groups, Particles};
 use rayon::prelude::*;
 
@@ -118,6 +130,9 @@ pub struct Affine {
     f: Vec<Mat3>,
     f_pin: Vec<Mat3>,
     p: Vec<Mat3>,
+    /// F N − P (gradient) and P − F_pin N (right-hand side), once per term and projection.
+    grad_m: Vec<Mat3>,
+    rhs_m: Vec<Mat3>,
     e: Vec<Real>,
     q: Vec<Quat>,
 }
@@ -271,6 +286,8 @@ impl Affine {
         out.f = vec![Mat3::identity(); nt];
         out.f_pin = vec![Mat3::zeros(); nt];
         out.p = vec![Mat3::zeros(); nt];
+        out.grad_m = vec![Mat3::zeros(); nt];
+        out.rhs_m = vec![Mat3::zeros(); nt];
         out.e = vec![0.0; nt];
         out.q = vec![Quat::identity(); nt];
         *self = out;
@@ -318,9 +335,11 @@ impl Affine {
             .zip(self.p.par_iter_mut())
             .zip(self.e.par_iter_mut())
             .zip(self.q.par_iter_mut())
+            .zip(self.grad_m.par_iter_mut())
+            .zip(self.rhs_m.par_iter_mut())
             .enumerate()
             .with_min_len(PAR_MIN)
-            .for_each(|(t, ((((f, fp), p), e), q))| {
+            .for_each(|(t, ((((((f, fp), p), e), q), gm), rm))| {
                 let mut ff = Mat3::zeros();
                 let mut fpin = Mat3::zeros();
                 for (j, mm) in groups.range(gr[t] as usize).enumerate() {
@@ -342,14 +361,14 @@ impl Affine {
                         *e = 0.5 * (d * n * d.transpose()).trace();
                     }
                     AffineKind::FreeRotation => {
-                        best_rotation(&(ff * n), q);
+                        polar(&(ff * n), q);
                         let r = rot(q);
                         *p = r * n;
                         let d = ff - r;
                         *e = 0.5 * (d * n * d.transpose()).trace();
                     }
                     AffineKind::Volume => {
-                        best_rotation(&ff, q);
+                        polar(&ff, q);
                         let r = rot(q);
                         let s = ((r.transpose() * ff).trace() - 3.0) / 3.0;
                         let target = ff - s * r;
@@ -357,6 +376,8 @@ impl Affine {
                         *e = 0.5 * n[(0, 0)] * 3.0 * s * s;
                     }
                 }
+                *gm = ff * n - *p;
+                *rm = *p - fpin * n;
                 *f = ff;
                 *fp = fpin;
             });
@@ -375,8 +396,7 @@ impl Affine {
         }
         let mut g = Vec3::zeros();
         for &(t, s) in &self.pt[self.pt_off[i]..self.pt_off[i + 1]] {
-            let t = t as usize;
-            g += (self.f[t] * self.metric[t] - self.p[t]) * self.b[s as usize];
+            g += self.grad_m[t as usize] * self.b[s as usize];
         }
         g
     }
@@ -391,8 +411,7 @@ impl Affine {
         }
         let mut r = Vec3::zeros();
         for &(t, s) in &self.pt[self.pt_off[i]..self.pt_off[i + 1]] {
-            let t = t as usize;
-            r += (self.p[t] - self.f_pin[t] * self.metric[t]) * self.b[s as usize];
+            r += self.rhs_m[t as usize] * self.b[s as usize];
         }
         r
     }

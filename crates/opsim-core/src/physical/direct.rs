@@ -178,6 +178,41 @@ impl PhysSolver {
     pub(crate) fn direct(&mut self, st: &State, ctx: &Ctx) -> Result<()> {
         self.ensure_factor(st, ctx.a)?;
         let t0 = super::profile::now();
+        if let (Some((_, LinearSolver::TwoLevel(tl))), false) =
+            (&self.solver, super::multigrid::legacy_global())
+        {
+            // The iterative solve needs only the residual b − A x at the current iterate,
+            // which is −∂Φ/∂x with the current frames and projections: one pass over the
+            // particles instead of the right-hand side and a product with A.
+            // Its differences (x − goal, x̃ − x) carry no rounding of the positions' size, so
+            // the rounding floor is taken relative to the inertia and load term m (f + a (x̃ − x))
+            // (which the forces balance at equilibrium), far below b's.
+            let p = &st.particles;
+            let (r, load): (Vec<Vec3>, Vec<Vec3>) = tl
+                .order
+                .par_iter()
+                .with_min_len(PAR_MIN)
+                .map(|&i| {
+                    let i = i as usize;
+                    let load = p.weight[i] * (ctx.f + ctx.a * (self.x_tilde[i] - p.x[i]));
+                    (load - self.gradient(st, i), load)
+                })
+                .unzip();
+            let floor = super::multigrid::dot3(&load, &load) * 1e-28;
+            super::profile::add(super::profile::RHS, t0);
+            let t0 = super::profile::now();
+            let mut y: Vec<Vec3> = tl.order.iter().map(|&i| p.x[i as usize]).collect();
+            let it = tl
+                .mg
+                .solve_residual(r, &mut y, super::multigrid::REL_TOL, floor);
+            super::profile::count_iterations(it);
+            self.x_new.copy_from_slice(&p.x);
+            for (r, &i) in tl.order.iter().enumerate() {
+                self.x_new[i as usize] = y[r];
+            }
+            super::profile::add(super::profile::SOLVE, t0);
+            return Ok(());
+        }
         // Right-hand side: m (a x̃ + f) + Σ_k k_k w (R_k q + c_k^pinned).
         let g = &st.groups;
         let p = &st.particles;

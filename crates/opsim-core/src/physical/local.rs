@@ -50,11 +50,13 @@ impl PhysSolver {
                 } else {
                     apq
                 };
-                best_rotation(&a, rq);
+                super::affine::polar(&a, rq);
                 *rm = rot(rq);
                 *c = cc;
             });
+        let t0 = super::profile::now();
         self.affine.project(&st.groups, &st.particles, &self.rots);
+        super::profile::add(super::profile::AFFINE, t0);
     }
 
     /// Spring energy of group k with the current frames.

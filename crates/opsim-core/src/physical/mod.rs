@@ -73,6 +73,8 @@ pub use direct::{
 };
 mod local;
 mod multigrid;
+#[doc(hidden)]
+pub use multigrid::set_legacy_global;
 pub mod profile;
 
 pub use crate::settings::{

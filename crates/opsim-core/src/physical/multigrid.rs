@@ -47,7 +47,7 @@ use rayon::prelude::*;
 use std::collections::BTreeMap;
 
 /// Coarse spacing in units of the particle spacing.
-pub(crate) const COARSEN: Real = 2.0;
+pub(crate) const COARSEN: Real = 3.0;
 /// Jacobi weight ω = JACOBI_SCALE / λ̂ (λ̂: Gershgorin bound of λ_max(D⁻¹A)); 16/9 is the
 /// degree-1 Chebyshev choice 2/(λ̂ + λ̂/8), the fastest of the settings measured.
 pub(crate) const JACOBI_SCALE: Real = 16.0 / 9.0;
@@ -62,8 +62,24 @@ const ROWS: usize = 256;
 /// Chunk of a deterministic reduction.
 const CHUNK: usize = 512;
 
+/// The previous session's physical step (one running sum per row of A x, the residual as
+/// b − A x, a coarse grid of spacing 2h, fully converged rotations in the local step): kept
+/// to measure against ([`set_legacy_global`]); bit-identical to it.
+static LEGACY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Use the previous session's physical step (`true`: the old arithmetic above) for systems and steps
+/// from now on, or the current one (the default). For benchmarks; process-wide.
+#[doc(hidden)]
+pub fn set_legacy_global(on: bool) {
+    LEGACY.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+pub(crate) fn legacy_global() -> bool {
+    LEGACY.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Sum over rows of a[i] ⊙ b[i] per coordinate, in a fixed order.
-fn dot3(a: &[Vec3], b: &[Vec3]) -> Vec3 {
+pub(crate) fn dot3(a: &[Vec3], b: &[Vec3]) -> Vec3 {
     let parts: Vec<Vec3> = a
         .par_chunks(CHUNK)
         .zip(b.par_chunks(CHUNK))
@@ -130,8 +146,36 @@ impl Csr {
         self.val.len()
     }
 
+    /// Row r of A x. Four partial sums over interleaved entries: one running sum waits for
+    /// every add before it (a row of ~90 entries is then bound by the add latency, not by
+    /// memory); the partial sums are combined in a fixed order, so the result does not depend
+    /// on the thread count.
     #[inline]
     fn row_dot(&self, r: usize, x: &[Vec3]) -> Vec3 {
+        let (a, b) = (self.ptr[r], self.ptr[r + 1]);
+        let (col, val) = (&self.col[a..b], &self.val[a..b]);
+        let mut s = [[0.0 as Real; 3]; 4];
+        let n4 = col.len() / 4 * 4;
+        for (cc, vv) in col[..n4].chunks_exact(4).zip(val[..n4].chunks_exact(4)) {
+            for l in 0..4 {
+                let xv = &x[cc[l] as usize];
+                let v = vv[l];
+                s[l][0] += v * xv.x;
+                s[l][1] += v * xv.y;
+                s[l][2] += v * xv.z;
+            }
+        }
+        for (l, (c, &v)) in col[n4..].iter().zip(&val[n4..]).enumerate() {
+            let xv = &x[*c as usize];
+            s[l][0] += v * xv.x;
+            s[l][1] += v * xv.y;
+            s[l][2] += v * xv.z;
+        }
+        Vec3::from_fn(|c, _| (s[0][c] + s[1][c]) + (s[2][c] + s[3][c]))
+    }
+
+    #[inline]
+    fn row_dot_legacy(&self, r: usize, x: &[Vec3]) -> Vec3 {
         let mut s = Vec3::zeros();
         for ix in self.ptr[r]..self.ptr[r + 1] {
             s += self.val[ix] * x[self.col[ix] as usize];
@@ -141,6 +185,13 @@ impl Csr {
 
     /// y = A x.
     pub(crate) fn apply(&self, x: &[Vec3], y: &mut [Vec3]) {
+        if legacy_global() {
+            y.par_iter_mut()
+                .enumerate()
+                .with_min_len(ROWS)
+                .for_each(|(r, yr)| *yr = self.row_dot_legacy(r, x));
+            return;
+        }
         y.par_iter_mut()
             .enumerate()
             .with_min_len(ROWS)
@@ -235,9 +286,27 @@ impl TwoLevel {
             .enumerate()
             .with_min_len(ROWS)
             .for_each(|(i, ri)| *ri = b[i] - *ri);
-        let r0 = dot3(&r, &r);
         // Below this the residual is rounding (relative to the right-hand side).
         let floor = dot3(b, b) * 1e-28;
+        self.solve_from(r, x, tol, floor)
+    }
+
+    /// As [`Self::solve`], given the initial residual r = b − A x instead of b (the global
+    /// step computes it as −∂Φ/∂x, saving one product with A per round), and the squared size
+    /// per coordinate below which a residual is rounding (`floor`).
+    pub(crate) fn solve_residual(
+        &self,
+        r: Vec<Vec3>,
+        x: &mut [Vec3],
+        tol: Real,
+        floor: Vec3,
+    ) -> usize {
+        self.solve_from(r, x, tol, floor)
+    }
+
+    fn solve_from(&self, mut r: Vec<Vec3>, x: &mut [Vec3], tol: Real, floor: Vec3) -> usize {
+        let n = r.len();
+        let r0 = dot3(&r, &r);
         let goal = (r0 * (tol * tol)).sup(&floor);
         let done = |rr: &Vec3| (0..3).all(|c| rr[c] <= goal[c]);
         if done(&r0) {
@@ -249,7 +318,9 @@ impl TwoLevel {
         let mut rz = dot3(&r, &z);
         let mut ad = vec![Vec3::zeros(); n];
         for it in 1..=MAX_ITERS {
+            let t0 = super::profile::now();
             self.a.apply(&d, &mut ad);
+            super::profile::add(super::profile::PRODUCT, t0);
             let dad = dot3(&d, &ad);
             // Per coordinate: a converged (or zero) coordinate takes no step.
             let alpha = Vec3::from_fn(|c, _| {
@@ -270,7 +341,9 @@ impl TwoLevel {
             if done(&dot3(&r, &r)) {
                 return it;
             }
+            let t0 = super::profile::now();
             self.precondition(&r, &mut z);
+            super::profile::add(super::profile::PRECOND, t0);
             let rz_new = dot3(&r, &z);
             let beta = Vec3::from_fn(|c, _| if rz[c] > 0.0 { rz_new[c] / rz[c] } else { 0.0 });
             rz = rz_new;
@@ -315,7 +388,7 @@ fn prolongation(st: &State, order: &[u32]) -> (Csr, usize) {
         .collect();
     near.sort_by(Real::total_cmp);
     let h = near.get(near.len() / 2).copied().unwrap_or(1.0);
-    let hc = COARSEN * h;
+    let hc = if legacy_global() { 2.0 } else { COARSEN } * h;
     let mut lo = vec![Vec3::repeat(Real::INFINITY); st.bodies.len().max(1)];
     for &i in order {
         let b = body_of[i as usize] as usize;

@@ -6,8 +6,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
-/// Phase names, in the order of [`take`]'s array.
-pub const PHASES: [&str; 7] = [
+/// Phase names, in the order of [`take`]'s array. The first [`TOP`] partition a step; the
+/// others are parts of one of them (named after it).
+pub const PHASES: [&str; 10] = [
     "local (frames)",
     "orientations",
     "global: rhs",
@@ -15,7 +16,12 @@ pub const PHASES: [&str; 7] = [
     "anderson",
     "objective",
     "contact",
+    "local: affine",
+    "solve: A x",
+    "solve: precond",
 ];
+/// Number of top-level phases.
+pub const TOP: usize = 7;
 pub(crate) const LOCAL: usize = 0;
 pub(crate) const ORIENT: usize = 1;
 pub(crate) const RHS: usize = 2;
@@ -23,8 +29,11 @@ pub(crate) const SOLVE: usize = 3;
 pub(crate) const ACCEL: usize = 4;
 pub(crate) const OBJECTIVE: usize = 5;
 pub(crate) const CONTACT: usize = 6;
+pub(crate) const AFFINE: usize = 7;
+pub(crate) const PRODUCT: usize = 8;
+pub(crate) const PRECOND: usize = 9;
 
-static TIMES: Mutex<[f64; 7]> = Mutex::new([0.0; 7]);
+static TIMES: Mutex<[f64; 10]> = Mutex::new([0.0; 10]);
 static SOLVES: AtomicUsize = AtomicUsize::new(0);
 static ITERS: AtomicUsize = AtomicUsize::new(0);
 
@@ -56,9 +65,9 @@ pub(crate) fn add(phase: usize, t0: Instant) {
 }
 
 /// Seconds spent in each phase of [`PHASES`] since the last call; resets them.
-pub fn take() -> [f64; 7] {
+pub fn take() -> [f64; 10] {
     TIMES
         .lock()
-        .map(|mut t| std::mem::replace(&mut *t, [0.0; 7]))
-        .unwrap_or([0.0; 7])
+        .map(|mut t| std::mem::replace(&mut *t, [0.0; 10]))
+        .unwrap_or([0.0; 10])
 }
