@@ -4,11 +4,16 @@
 //! on the same body for comparison.
 //!
 //! `cargo run --release --example global_step -- [table|profile|accuracy] [threads] [sparse|band|twolevel|auto]`
+//! `cargo run --release --example global_step -- compare FILE...`
 //!
 //! `table` (default): the candidates on 10³, 20³, 30³ and the irregular body (`GS_CASES=12`
 //! picks cases by index). `profile`: where a 20³ physical step's time goes (phase timers of
 //! [`opsim_core::physical::profile`]), against a plain-OP step of the same lattice.
 //! `accuracy`: a 20³ cube's far-face sag over 2 s with faer's solve and the two-level one.
+//! `GS_BODY=FILE` makes `profile` and `accuracy` use a calibrated body dumped from Python
+//! (`benchmarks/dump_material_body.py`: `Material.body_box` with its stiffness and affine
+//! terms); `compare FILE...` times such bodies before and after this session's changes to the
+//! iterative global step ([`opsim_core::physical::set_legacy_global`]) against plain OP.
 use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::physical::{profile, set_direct_method, set_legacy_global, DirectMethod};
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams};
@@ -383,8 +388,80 @@ fn accuracy_main(threads: usize) {
     );
 }
 
+/// `compare FILE...`: calibrated bodies dumped from Python (`benchmarks/dump_material_body.py`),
+/// each timed in one run: plain OP, then the physical step (Auto) with the previous session's
+/// iterative global step (`set_legacy_global(true)`) and with the current one, on 1 and 2
+/// threads; wall ms (median of `GS_REPS` steps, default 5, after 2 warm-up steps) and CPU ms
+/// (mean per step, this process, from /proc/self/stat).
+fn compare_main(files: &[String]) {
+    let reps: usize = std::env::var("GS_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5);
+    println!(
+        "calibrated bodies (Material, E = 1e6 Pa, nu = 0.45, rho = 1000, h = 1 cm), dt = 1/60, \
+         10 rounds, Anderson, implicit Euler; wall ms = median of {reps} steps, CPU ms = mean"
+    );
+    println!(
+        "| body | particles | threads | plain OP wall / CPU ms | physical before wall / CPU ms \
+         | physical after wall / CPU ms | CG its/round before / after | after / plain OP (CPU) |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    for path in files {
+        let (spec, terms) = load_body(path);
+        let name = std::path::Path::new(path)
+            .file_stem()
+            .map_or(path.clone(), |s| s.to_string_lossy().into_owned());
+        for threads in [1, 2] {
+            let mut op = World::new(Params::default()).unwrap();
+            op.set_threads(threads).unwrap();
+            op.add_body(&spec).unwrap();
+            op.step(2).unwrap();
+            let c0 = cpu_ms();
+            let op_ms = median_step(&mut op, reps);
+            let op_cpu = (cpu_ms() - c0) / reps as f64;
+            let mut res = Vec::new();
+            for legacy in [true, false] {
+                set_legacy_global(legacy);
+                let mut w = World::new(Params {
+                    gravity: Vec3::new(0.0, 0.0, -9.81),
+                    ..phys_params()
+                })
+                .unwrap();
+                w.set_threads(threads).unwrap();
+                w.add_body(&spec).unwrap();
+                w.set_affine_terms(terms.clone()).unwrap();
+                w.step(2).unwrap();
+                profile::take_iterations();
+                let c0 = cpu_ms();
+                let ms = median_step(&mut w, reps);
+                let cpu = (cpu_ms() - c0) / reps as f64;
+                let (solves, its) = profile::take_iterations();
+                res.push((ms, cpu, its as f64 / solves.max(1) as f64));
+            }
+            set_legacy_global(false);
+            println!(
+                "| {name} | {} | {threads} | {op_ms:.1} / {op_cpu:.0} | {:.1} / {:.0} | {:.1} / {:.0} \
+                 | {:.1} / {:.1} | {:.1} |",
+                spec.positions.len(),
+                res[0].0,
+                res[0].1,
+                res[1].0,
+                res[1].1,
+                res[0].2,
+                res[1].2,
+                res[1].1 / op_cpu
+            );
+        }
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.first().map(String::as_str) == Some("compare") {
+        compare_main(&args[1..]);
+        return;
+    }
     let threads: usize = args.get(1).map(|a| a.parse().unwrap()).unwrap_or(1);
     let methods: Vec<DirectMethod> = match args.get(2).map(String::as_str) {
         Some("sparse") => vec![DirectMethod::Sparse],

@@ -5,14 +5,15 @@
 //! The solver selection is process-wide, so every test that sets it holds `LOCK`.
 
 use nalgebra::{DMatrix, DVector};
+use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::physical::{
-    profile, set_direct_method, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
+    profile, set_direct_method, set_legacy_global, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
 };
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, StaticOptions};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec, State};
 use opsim_core::world::World;
-use opsim_core::Vec3;
+use opsim_core::{Mat3, Vec3};
 use std::sync::Mutex;
 
 static LOCK: Mutex<()> = Mutex::new(());
@@ -340,4 +341,153 @@ fn the_iterative_solve_is_bit_identical_on_one_and_two_threads() {
     let b = run(&small, 2, 10);
     set_direct_method(DirectMethod::Auto);
     assert_eq!(a, b, "1 vs 2 threads (TwoLevel, jittered)");
+}
+
+/// Volume terms (`physical::affine`) on every group: the least-squares linear fit
+/// b_j = m_j Q⁻¹ q_j (q_j = x̄_j − c̄, Q = Σ m q qᵀ) and w = 3 λ V with λ = `lam` Pa, V = h³ —
+/// the form `opsim.Material` gives a body with ν > 0. Groups whose Q is singular get none.
+fn volume_terms(w: &World, h: f64, lam: f64) -> Vec<AffineTerm> {
+    let g = w.groups();
+    let p = w.particles();
+    let mut out = Vec::new();
+    for k in 0..g.len() {
+        let mem: Vec<usize> = g.range(k).map(|m| g.members[m] as usize).collect();
+        let mk: f64 = mem.iter().map(|&i| p.weight[i]).sum();
+        let c = mem
+            .iter()
+            .fold(Vec3::zeros(), |s, &i| s + p.weight[i] * p.x_rest[i])
+            / mk;
+        let q = mem.iter().fold(Mat3::zeros(), |s, &i| {
+            let d = p.x_rest[i] - c;
+            s + p.weight[i] * d * d.transpose()
+        });
+        let Some(qi) = q.try_inverse() else { continue };
+        if q.determinant() < 1e-6 * q.norm().powi(3) {
+            continue;
+        }
+        out.push(AffineTerm {
+            group: k,
+            kind: AffineKind::Volume,
+            metric: Mat3::identity() * (3.0 * lam * h * h * h),
+            b: mem
+                .iter()
+                .map(|&i| p.weight[i] * (qi * (p.x_rest[i] - c)))
+                .collect(),
+        });
+    }
+    out
+}
+
+fn world_with_terms(spec: &BodySpec, p: Params, threads: usize, lam: f64) -> World {
+    let mut w = World::new(p).unwrap();
+    w.set_threads(threads).unwrap();
+    w.add_body(spec).unwrap();
+    let terms = volume_terms(&w, 0.01, lam);
+    assert!(terms.len() > spec.positions.len() / 2, "too few terms");
+    w.set_affine_terms(terms).unwrap();
+    w
+}
+
+/// With volume terms (the calibrated bodies' case, whose residual the two-level step computes
+/// as −∂Φ/∂x rather than b − A x), on a lattice and a jittered, shuffled body: the static
+/// equilibrium of the iterative solve is the direct one; dynamics settled with 2 and with 10
+/// rounds per step (the fewest the tests allow and the default) reach the same sag; the old
+/// arithmetic (`set_legacy_global`) reaches it too.
+#[test]
+fn with_affine_terms_the_steady_state_does_not_depend_on_the_solver_or_the_rounds() {
+    let _g = lock();
+    for (spec, label) in [
+        (bar([12, 4, 4], 0.01, 0.0), "lattice"),
+        (bar([12, 5, 5], 0.01, 0.15), "jittered"),
+    ] {
+        let opts = StaticOptions {
+            tol: 1e-11,
+            max_iterations: 4000,
+            ..StaticOptions::default()
+        };
+        set_direct_method(DirectMethod::Sparse);
+        let mut w = world_with_terms(&spec, params(10, 0.0), 1, 3e4);
+        let rep = w.solve_static(&opts).unwrap();
+        assert!(rep.converged, "{label}: direct static solve: {rep:?}");
+        let s = sag(&w);
+        let x_ref = w.particles().x.clone();
+        set_direct_method(DirectMethod::TwoLevel);
+        let mut w = world_with_terms(&spec, params(10, 0.0), 1, 3e4);
+        let rep = w.solve_static(&opts).unwrap();
+        assert!(rep.converged, "{label}: two-level static solve: {rep:?}");
+        let dx = x_ref
+            .iter()
+            .zip(&w.particles().x)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        assert!(s > 1e-5, "{label}: the bar must sag (got {s})");
+        assert!(
+            dx < 1e-8 * s,
+            "{label}: static equilibria differ by {dx:e} (sag {s:e})"
+        );
+        for (rounds, legacy) in [(2, false), (10, false), (10, true)] {
+            set_legacy_global(legacy);
+            let mut w = world_with_terms(&spec, params(rounds, 8.0), 1, 3e4);
+            profile::take_iterations();
+            let mut last = f64::NAN;
+            for _ in 0..200 {
+                w.step(10).unwrap();
+                let now = sag(&w);
+                if (now - last).abs() < 1e-10 * now.abs() {
+                    break;
+                }
+                last = now;
+            }
+            set_legacy_global(false);
+            let (solves, _) = profile::take_iterations();
+            assert!(solves > 0, "{label}: the two-level solve must run");
+            let rel = sag(&w) / s - 1.0;
+            assert!(
+                rel.abs() < 1e-6,
+                "{label}, {rounds} rounds, legacy {legacy}: settled sag off the static one by \
+                 {rel:e}"
+            );
+        }
+    }
+    set_direct_method(DirectMethod::Auto);
+}
+
+/// The two-level step with volume terms (fused residual, warm rotations) is bit-identical on one
+/// and two threads, and a free vibration stays within 1 % of the direct solve's tip path.
+#[test]
+fn with_affine_terms_the_iterative_step_is_bit_identical_and_tracks_the_direct_one() {
+    let _g = lock();
+    let spec = bar([12, 5, 5], 0.01, 0.15);
+    let run = |threads: usize, m: DirectMethod| {
+        set_direct_method(m);
+        let mut w = world_with_terms(&spec, params(10, 0.0), threads, 3e4);
+        let mut tip = Vec::new();
+        for _ in 0..30 {
+            w.step(1).unwrap();
+            tip.push(sag(&w));
+        }
+        let p = w.particles();
+        let bits: Vec<u64> =
+            p.x.iter()
+                .chain(&p.v)
+                .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
+                .collect();
+        (bits, tip)
+    };
+    let (one, tip) = run(1, DirectMethod::TwoLevel);
+    let (two, _) = run(2, DirectMethod::TwoLevel);
+    let (_, tip_direct) = run(1, DirectMethod::Sparse);
+    set_direct_method(DirectMethod::Auto);
+    assert_eq!(one, two, "1 vs 2 threads (TwoLevel with volume terms)");
+    let peak = tip_direct.iter().cloned().fold(0.0, f64::max);
+    let dev = tip
+        .iter()
+        .zip(&tip_direct)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(peak > 1e-5, "the bar must swing (peak {peak:e})");
+    assert!(
+        dev < 0.01 * peak,
+        "tip path off the direct solve's by {dev:e} (peak {peak:e})"
+    );
 }

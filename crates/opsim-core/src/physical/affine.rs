@@ -50,19 +50,7 @@
 
 use crate::error::{Error, Result};
 use crate::math::{rot, Mat3, Quat, Real, Vec3};
-use crate::polar::{best_rotation, best_rotation_warm};
-
-/// The projections' rotations: warm-started, stopping after a Newton step below
-/// [`crate::polar::ENGINE_STEP_TOL`] (error O(step²); the warm start carries the iteration on
-/// across rounds), as plain OP's frames; fully converged on the measured old path.
-#[inline]
-pub(crate) fn polar(a: &Mat3, q: &mut Quat) {
-    if super::multigrid::legacy_global() {
-        best_rotation(a, q)
-    } else {
-        best_rotation_warm(a, q)
-    }
-}
+use crate::polar::best_rotation;
 use crate::state::{Groups, Particles};
 use rayon::prelude::*;
 
@@ -361,14 +349,14 @@ impl Affine {
                         *e = 0.5 * (d * n * d.transpose()).trace();
                     }
                     AffineKind::FreeRotation => {
-                        polar(&(ff * n), q);
+                        best_rotation(&(ff * n), q);
                         let r = rot(q);
                         *p = r * n;
                         let d = ff - r;
                         *e = 0.5 * (d * n * d.transpose()).trace();
                     }
                     AffineKind::Volume => {
-                        polar(&ff, q);
+                        best_rotation(&ff, q);
                         let r = rot(q);
                         let s = ((r.transpose() * ff).trace() - 3.0) / 3.0;
                         let target = ff - s * r;

@@ -50,7 +50,7 @@ impl PhysSolver {
                 } else {
                     apq
                 };
-                super::affine::polar(&a, rq);
+                best_rotation(&a, rq);
                 *rm = rot(rq);
                 *c = cc;
             });

@@ -62,8 +62,8 @@ const ROWS: usize = 256;
 /// Chunk of a deterministic reduction.
 const CHUNK: usize = 512;
 
-/// The previous session's physical step (one running sum per row of A x, the residual as
-/// b − A x, a coarse grid of spacing 2h, fully converged rotations in the local step): kept
+/// The previous session's iterative global step (one running sum per row of A x, the residual
+/// as b − A x, a coarse grid of spacing 2h): kept
 /// to measure against ([`set_legacy_global`]); bit-identical to it.
 static LEGACY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
