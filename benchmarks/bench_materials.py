@@ -606,8 +606,24 @@ def peer_row(
 
 
 # ---------------------------------------------------------------------------- speed block
+def timed_steps(w, tip, steps):
+    """Gravity on at rest, ``steps`` steps: (median wall ms, mean CPU ms of this process) per
+    step, the first step (solver build) left out."""
+    w.gravity = (0.0, 0.0, -1.0)
+    w.step(1)
+    ts = []
+    c0 = time.process_time()
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        w.step(1)
+        ts.append(time.perf_counter() - t0)
+    return median_ms(ts), 1e3 * (time.process_time() - c0) / steps
+
+
 def speed_block(counts, h, dt, steps, peers_python, vbd_python):
-    """ms per step of rows a–c and the peers on a bigger body (rubber; E changes little)."""
+    """ms per step of rows a–c, plain OP and the peers on a bigger body (rubber; E changes
+    little). Wall ms (median) and CPU ms (mean, this process: on a shared machine the better
+    measure of what a step costs; on 2 threads it sums both)."""
     import opsim
 
     mat = opsim.Material(1e6, 0.45, DENSITY)
@@ -618,27 +634,41 @@ def speed_block(counts, h, dt, steps, peers_python, vbd_python):
         ("a", "implicit-euler", 10),
         ("b", "midpoint", 10),
         ("c", "midpoint", 20),
+        ("p", None, 10),
     ):
         r = {}
         for th in (1, 2):
             t0 = time.perf_counter()
-            w = op_world(
-                mat,
-                counts,
-                h,
-                integrator="physical",
-                scheme=scheme,
-                rounds=rounds,
-                threads=th,
-                dt=dt,
-            )
+            if key == "p":
+                # The same lattice and groups, position-based, α = 1: the cost yardstick.
+                w = opsim.World(integrator="position-based", dt=dt, iterations=rounds, threads=th)
+                w.add_body(
+                    opsim.Body.box(
+                        counts=counts,
+                        spacing=h,
+                        density=DENSITY,
+                        group_radius=1.5 * h,
+                        oriented=False,
+                    ).pin(lambda p: p[:, 0] < h)
+                )
+            else:
+                w = op_world(
+                    mat,
+                    counts,
+                    h,
+                    integrator="physical",
+                    scheme=scheme,
+                    rounds=rounds,
+                    threads=th,
+                    dt=dt,
+                )
             r[f"build_seconds_{th}"] = time.perf_counter() - t0
-            _, ts, _ = free_vibration(w, tip, 1.0, steps + 1)
-            r[f"ms_per_step_{th}"] = median_ms(ts)
+            r[f"ms_per_step_{th}"], r[f"cpu_ms_per_step_{th}"] = timed_steps(w, tip, steps)
         out["rows"][key] = r
         print(
-            f"  speed {'×'.join(map(str, counts))} ({key}): {r['ms_per_step_1']:.0f} / "
-            f"{r['ms_per_step_2']:.0f} ms per step on 1 / 2 threads",
+            f"  speed {'×'.join(map(str, counts))} ({key}): {r['ms_per_step_1']:.1f} / "
+            f"{r['ms_per_step_2']:.1f} ms per step on 1 / 2 threads (CPU "
+            f"{r['cpu_ms_per_step_1']:.1f} / {r['cpu_ms_per_step_2']:.1f} ms)",
             flush=True,
         )
     mesh = peer_mesh(counts, h)
@@ -673,6 +703,7 @@ ROWS = {
     "f": "XPBD FEM (pypbd), 10 substeps × 1 iteration",
     "g": "VBD (newton, CPU), 10 iterations",
     "h": "VBD (newton, CPU), 10 substeps × 1 iteration",
+    "p": "plain OP, α = 1, 10 rounds (the same lattice and groups: cost yardstick)",
 }
 
 
@@ -757,19 +788,24 @@ def table(results):
 def speed_table(sp):
     lines = [
         f"Step time, {'×'.join(map(str, sp['counts']))} body ({sp['particles']} particles, "
-        f"rubber), median of {sp['steps']} steps",
+        f"rubber), wall: median of {sp['steps']} steps; CPU: mean per step (this process)",
         "",
-        "| row | ms/step 1 thr | ms/step 2 thr | steps/s (≤ 2 thr) | 60 steps/s |",
-        "|---|---:|---:|---:|---|",
+        "| row | ms/step 1 thr | ms/step 2 thr | CPU ms 1 thr | CPU ms 2 thr | steps/s (≤ 2 thr) "
+        "| CPU × plain OP (1 thr) | 60 steps/s |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
     ]
+    op_cpu = sp["rows"].get("p", {}).get("cpu_ms_per_step_1")
     for k, r in sp["rows"].items():
         both = [v for v in (r.get("ms_per_step_1"), r.get("ms_per_step_2")) if v]
         sps = 1e3 / min(both) if both else None
         r["steps_per_second"] = sps
         ok = "met" if sps and sps >= 60 else "missed"
+        cpu1 = r.get("cpu_ms_per_step_1")
+        ratio = cpu1 / op_cpu if (cpu1 and op_cpu) else None
         lines.append(
             f"| ({k}) {ROWS[k]} | {num(r.get('ms_per_step_1'))} | {num(r.get('ms_per_step_2'))} | "
-            f"{num(sps)} | {ok} |"
+            f"{num(cpu1)} | {num(r.get('cpu_ms_per_step_2'))} | {num(sps)} | "
+            f"{num(ratio)} | {ok} |"
         )
     return "\n".join(lines)
 
@@ -796,6 +832,8 @@ def report(results):
     print("\n" + sweep_table(results))
     if "speed" in results:
         print("\n" + speed_table(results["speed"]))
+    for sp in results.get("speed_more", []):
+        print("\n" + speed_table(sp))
 
 
 def plot(results, path):
@@ -914,6 +952,29 @@ def peer_python(arg, module):
 
 
 # ---------------------------------------------------------------------------- main
+def speed_only(a, speeds):
+    """The step-time blocks alone, written into the existing JSON (its accuracy rows stay)."""
+    out = Path(a.out)
+    results = json.loads(out.read_text()) if out.exists() else {"meta": {}}
+    meta = machine()
+    pbd_py = peer_python(a.pypbd_python, "pypbd")
+    vbd_py = a.vbd_python or (peer_python(None, "newton") if peer_python(None, "warp") else None)
+    print(f"# bench_materials --speed-only, {meta['cpu_model']}, load {meta['loadavg_start']}")
+    blocks = []
+    for speed in speeds:
+        print(f"\n## step time, {'×'.join(map(str, speed))} body", flush=True)
+        blocks.append(speed_block(speed, a.spacing, a.dt, a.speed_steps, pbd_py, vbd_py))
+    results["speed"], results["speed_more"] = blocks[0], blocks[1:]
+    meta["loadavg_end"] = os.getloadavg()
+    meta["command"] = "python benchmarks/bench_materials.py " + " ".join(sys.argv[1:])
+    results["speed_meta"] = meta
+    for sp in blocks:
+        print("\n" + speed_table(sp))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1, default=float) + "\n")
+    print(f"wrote {out}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs=3, default=None, help="default 16 4 4")
@@ -946,8 +1007,14 @@ def main(argv=None):
         "--speed-counts",
         type=int,
         nargs=3,
+        action="append",
         default=None,
-        help="body for the step-time block (default 20 20 20; --quick: none)",
+        help="body for the step-time block (default 20 20 20; --quick: none); repeat for more",
+    )
+    ap.add_argument(
+        "--speed-only",
+        action="store_true",
+        help="only the step-time blocks, merged into the JSON of --out (accuracy rows kept)",
     )
     ap.add_argument("--speed-steps", type=int, default=5)
     ap.add_argument("--no-speed", action="store_true")
@@ -984,11 +1051,13 @@ def main(argv=None):
     sweep = a.sweep_rounds or ([2, 200] if a.quick else [2, 5, 10, 20, 200])
     if a.repeats is None:
         a.repeats = 1 if a.quick else 3
-    speed = (
-        None
+    speeds = (
+        []
         if (a.no_speed or (a.quick and a.speed_counts is None))
-        else tuple(a.speed_counts or (20, 20, 20))
+        else [tuple(c) for c in (a.speed_counts or [(20, 20, 20)])]
     )
+    if a.speed_only:
+        return speed_only(a, speeds)
     h, dt = a.spacing, a.dt
     pbd_py = peer_python(a.pypbd_python, "pypbd")
     vbd_py = a.vbd_python or (peer_python(None, "newton") if peer_python(None, "warp") else None)
@@ -1219,9 +1288,12 @@ def main(argv=None):
         )
         results["materials"].append(m)
 
-    if speed is not None:
+    blocks = []
+    for speed in speeds:
         print(f"\n## step time, {'×'.join(map(str, speed))} body", flush=True)
-        results["speed"] = speed_block(speed, h, dt, a.speed_steps, pbd_py, vbd_py)
+        blocks.append(speed_block(speed, h, dt, a.speed_steps, pbd_py, vbd_py))
+    if blocks:
+        results["speed"], results["speed_more"] = blocks[0], blocks[1:]
 
     results["meta"]["loadavg_end"] = os.getloadavg()
     results["meta"]["seconds"] = time.perf_counter() - t_start

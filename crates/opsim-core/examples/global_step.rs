@@ -391,8 +391,9 @@ fn accuracy_main(threads: usize) {
 /// `compare FILE...`: calibrated bodies dumped from Python (`benchmarks/dump_material_body.py`),
 /// each timed in one run: plain OP, then the physical step (Auto) with the previous session's
 /// iterative global step (`set_legacy_global(true)`) and with the current one, on 1 and 2
-/// threads; wall ms (median of `GS_REPS` steps, default 5, after 2 warm-up steps) and CPU ms
-/// (mean per step, this process, from /proc/self/stat).
+/// threads; wall ms (median of `GS_REPS` steps, default 5, at least 25 below 3,000
+/// particles, after 2 warm-up steps) and CPU ms (mean per step, this process, from
+/// /proc/self/stat).
 fn compare_main(files: &[String]) {
     let reps: usize = std::env::var("GS_REPS")
         .ok()
@@ -409,6 +410,12 @@ fn compare_main(files: &[String]) {
     println!("|---|---:|---:|---:|---:|---:|---:|---:|");
     for path in files {
         let (spec, terms) = load_body(path);
+        // The CPU clock ticks in 10 ms: small bodies take more steps.
+        let reps = if spec.positions.len() < 3000 {
+            reps.max(25)
+        } else {
+            reps
+        };
         let name = std::path::Path::new(path)
             .file_stem()
             .map_or(path.clone(), |s| s.to_string_lossy().into_owned());

@@ -10,7 +10,7 @@
 //! does not grow with the body [TW01; BHM00].
 //!
 //! **Preconditioner** (built once per system, with the cache key of the direct step): a coarse
-//! grid of spacing H = [`COARSEN`] × h over each body's rest positions (h: the median distance
+//! grid of spacing H = [`COARSEN`] × h (3 h) over each body's rest positions (h: the median distance
 //! from a particle to its nearest group member), trilinear interpolation P from the coarse nodes
 //! to the particles' rest positions (any particle layout: lattice or mesh-sampled; P reproduces
 //! constants, so rigid translations — gravity's first effect — are corrected on the coarse
@@ -20,6 +20,18 @@
 //! ω > 0. A multiplicative cycle with Chebyshev smoothing [ABHT03] needs fewer iterations but
 //! several products with A per iteration against one, and was slower in exploratory runs
 //! (`docs/theory.md` §6.2).
+//!
+//! **Products and residual.** The initial residual of a round is not formed as b − A x: the
+//! global step passes r = −∂Φ/∂x at the current iterate (inertia and load minus the spring and
+//! affine gradient with the current frames and projections, [`super::direct`]), the same vector
+//! in exact arithmetic, one pass over the particles, and without the cancellation of two
+//! position-sized vectors — so a round costs one product with A per CG iteration and none for
+//! the start. A row of A x sums its ~90 entries in four interleaved partial sums (a single
+//! running sum waits on every add: the product was bound by the add latency, not by memory).
+//! The coarse grid is 3 particle spacings (27 times fewer nodes than the particles): on the
+//! calibrated bodies, whose volume terms make the round take ~10 iterations, the coarse
+//! factor's solve at 2 spacings cost as much as a product with A and its iteration count was
+//! the same at 2, 3 and 4 spacings (`docs/theory.md` §6.2).
 //!
 //! **Tolerance and fixed point.** Each round's solve starts from the current positions and
 //! stops once every coordinate's residual is below [`REL_TOL`] times its initial residual
