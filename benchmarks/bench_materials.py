@@ -786,12 +786,14 @@ def table(results):
 
 
 def speed_table(sp):
+    # The targets: 60 steps/s for the 20³ body, 20 for 30³.
+    target = 60.0 if sp["particles"] <= 8000 else 20.0
     lines = [
         f"Step time, {'×'.join(map(str, sp['counts']))} body ({sp['particles']} particles, "
         f"rubber), wall: median of {sp['steps']} steps; CPU: mean per step (this process)",
         "",
         "| row | ms/step 1 thr | ms/step 2 thr | CPU ms 1 thr | CPU ms 2 thr | steps/s (≤ 2 thr) "
-        "| CPU × plain OP (1 thr) | 60 steps/s |",
+        f"| CPU × plain OP (1 thr) | {target:g} steps/s |",
         "|---|---:|---:|---:|---:|---:|---:|---|",
     ]
     op_cpu = sp["rows"].get("p", {}).get("cpu_ms_per_step_1")
@@ -799,7 +801,7 @@ def speed_table(sp):
         both = [v for v in (r.get("ms_per_step_1"), r.get("ms_per_step_2")) if v]
         sps = 1e3 / min(both) if both else None
         r["steps_per_second"] = sps
-        ok = "met" if sps and sps >= 60 else "missed"
+        ok = "met" if sps and sps >= target else "missed"
         cpu1 = r.get("cpu_ms_per_step_1")
         ratio = cpu1 / op_cpu if (cpu1 and op_cpu) else None
         lines.append(
