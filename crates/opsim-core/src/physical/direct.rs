@@ -6,6 +6,9 @@
 //! particles, above it conjugate gradients with a two-level preconditioner
 //! ([`super::multigrid`], whose setup is a factorisation of a coarse matrix only); a banded
 //! Cholesky (Jacobi-preconditioned CG when the band is too wide) is kept to measure against.
+//! The factorisations take the right-hand side b; the iterative solve takes the residual
+//! b − A x at the current iterate, formed directly as −∂Φ/∂x (inertia and load minus the
+//! energy gradient with the current frames and projections), which saves it a product with A.
 
 use super::{Ctx, PhysSolver};
 use crate::error::{Error, Result};

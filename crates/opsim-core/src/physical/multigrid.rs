@@ -76,7 +76,8 @@ const CHUNK: usize = 512;
 
 /// The previous session's iterative global step (one running sum per row of A x, the residual
 /// as b − A x, a coarse grid of spacing 2h): kept
-/// to measure against ([`set_legacy_global`]); bit-identical to it.
+/// to measure against ([`set_legacy_global`]); the same operations in the same order (not
+/// re-checked bit for bit against that build).
 static LEGACY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// Use the previous session's physical step (`true`: the old arithmetic above) for systems and steps
