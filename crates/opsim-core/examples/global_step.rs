@@ -271,7 +271,6 @@ fn profile_file(path: &str, threads: usize) {
 }
 
 fn profile_main(threads: usize) {
-    set_legacy_global(std::env::var("GS_LEGACY").is_ok_and(|v| v == "1"));
     if let Ok(path) = std::env::var("GS_BODY") {
         profile_file(&path, threads);
         return;
@@ -353,14 +352,17 @@ fn accuracy_main(threads: usize) {
         let z0: f64 = far.iter().map(|&i| w.particles().x[i].z).sum::<f64>() / far.len() as f64;
         let mut zs = Vec::new();
         profile::take_iterations();
+        let c0 = cpu_ms();
         for _ in 0..steps {
             w.step(1).unwrap();
             let z: f64 = far.iter().map(|&i| w.particles().x[i].z).sum::<f64>() / far.len() as f64;
             zs.push(z0 - z);
         }
+        let cpu = (cpu_ms() - c0) / steps as f64;
         let (solves, its) = profile::take_iterations();
         println!(
-            "{m:?}: {:.1} CG iterations per round",
+            "{m:?}: {:.1} CG iterations per round, {cpu:.0} CPU ms per step (mean of {steps}, \
+             solver build included)",
             its as f64 / solves.max(1) as f64
         );
         runs.push(zs);
@@ -481,6 +483,8 @@ fn main() {
             DirectMethod::Band,
         ],
     };
+    // GS_LEGACY=1: the previous session's iterative global step (`profile`, `accuracy`).
+    set_legacy_global(std::env::var("GS_LEGACY").is_ok_and(|v| v == "1"));
     if args.first().map(String::as_str) == Some("accuracy") {
         accuracy_main(threads);
         return;

@@ -187,27 +187,21 @@ impl PhysSolver {
             // The iterative solve needs only the residual b − A x at the current iterate,
             // which is −∂Φ/∂x with the current frames and projections: one pass over the
             // particles instead of the right-hand side and a product with A.
-            // Its differences (x − goal, x̃ − x) carry no rounding of the positions' size, so
-            // the rounding floor is taken relative to the inertia and load term m (f + a (x̃ − x))
-            // (which the forces balance at equilibrium), far below b's.
             let p = &st.particles;
-            let (r, load): (Vec<Vec3>, Vec<Vec3>) = tl
+            let r: Vec<Vec3> = tl
                 .order
                 .par_iter()
                 .with_min_len(PAR_MIN)
                 .map(|&i| {
                     let i = i as usize;
-                    let load = p.weight[i] * (ctx.f + ctx.a * (self.x_tilde[i] - p.x[i]));
-                    (load - self.gradient(st, i), load)
+                    p.weight[i] * (ctx.f + ctx.a * (self.x_tilde[i] - p.x[i]))
+                        - self.gradient(st, i)
                 })
-                .unzip();
-            let floor = super::multigrid::dot3(&load, &load) * 1e-28;
+                .collect();
             super::profile::add(super::profile::RHS, t0);
             let t0 = super::profile::now();
             let mut y: Vec<Vec3> = tl.order.iter().map(|&i| p.x[i as usize]).collect();
-            let it = tl
-                .mg
-                .solve_residual(r, &mut y, super::multigrid::REL_TOL, floor);
+            let it = tl.mg.solve_residual(r, &mut y, super::multigrid::REL_TOL);
             super::profile::count_iterations(it);
             self.x_new.copy_from_slice(&p.x);
             for (r, &i) in tl.order.iter().enumerate() {

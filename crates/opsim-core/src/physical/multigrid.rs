@@ -92,7 +92,7 @@ pub(crate) fn legacy_global() -> bool {
 }
 
 /// Sum over rows of a[i] ⊙ b[i] per coordinate, in a fixed order.
-pub(crate) fn dot3(a: &[Vec3], b: &[Vec3]) -> Vec3 {
+fn dot3(a: &[Vec3], b: &[Vec3]) -> Vec3 {
     let parts: Vec<Vec3> = a
         .par_chunks(CHUNK)
         .zip(b.par_chunks(CHUNK))
@@ -305,15 +305,19 @@ impl TwoLevel {
     }
 
     /// As [`Self::solve`], given the initial residual r = b − A x instead of b (the global
-    /// step computes it as −∂Φ/∂x, saving one product with A per round), and the squared size
-    /// per coordinate below which a residual is rounding (`floor`).
-    pub(crate) fn solve_residual(
-        &self,
-        r: Vec<Vec3>,
-        x: &mut [Vec3],
-        tol: Real,
-        floor: Vec3,
-    ) -> usize {
+    /// step computes it as −∂Φ/∂x, saving one product with A per round). Its rounding is that
+    /// of the gradient's terms k m (x − goal), each position-sized vector rounded to about
+    /// ε |x|: the floor is ε² ‖D x‖² per coordinate (D the diagonal of A, so D x the size of
+    /// those terms summed; ε² ≈ 4.9e-32 rounded down to 1e-32). b − A x, formed from two
+    /// position-sized vectors of that size, is ~100× noisier ([`Self::solve`]'s 1e-28 ‖b‖²).
+    pub(crate) fn solve_residual(&self, r: Vec<Vec3>, x: &mut [Vec3], tol: Real) -> usize {
+        let dx: Vec<Vec3> = x
+            .par_iter()
+            .enumerate()
+            .with_min_len(ROWS)
+            .map(|(i, xi)| xi / self.inv_diag[i])
+            .collect();
+        let floor = dot3(&dx, &dx) * 1e-32;
         self.solve_from(r, x, tol, floor)
     }
 
