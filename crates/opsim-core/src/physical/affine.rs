@@ -121,6 +121,9 @@ pub struct Affine {
     f: Vec<Mat3>,
     f_pin: Vec<Mat3>,
     p: Vec<Mat3>,
+    /// F N − P (gradient) and P − F_pin N (right-hand side), once per term and projection.
+    grad_m: Vec<Mat3>,
+    rhs_m: Vec<Mat3>,
     e: Vec<Real>,
     q: Vec<Quat>,
 }
@@ -286,6 +289,8 @@ impl Affine {
         out.f = vec![Mat3::identity(); nt];
         out.f_pin = vec![Mat3::zeros(); nt];
         out.p = vec![Mat3::zeros(); nt];
+        out.grad_m = vec![Mat3::zeros(); nt];
+        out.rhs_m = vec![Mat3::zeros(); nt];
         out.e = vec![0.0; nt];
         out.q = vec![Quat::identity(); nt];
         *self = out;
@@ -341,9 +346,11 @@ impl Affine {
             .zip(self.p.par_iter_mut())
             .zip(self.e.par_iter_mut())
             .zip(self.q.par_iter_mut())
+            .zip(self.grad_m.par_iter_mut())
+            .zip(self.rhs_m.par_iter_mut())
             .enumerate()
             .with_min_len(PAR_MIN)
-            .for_each(|(t, ((((f, fp), p), e), q))| {
+            .for_each(|(t, ((((((f, fp), p), e), q), gm), rm))| {
                 let mut ff = Mat3::zeros();
                 let mut fpin = Mat3::zeros();
                 for (j, mm) in groups.range(gr[t] as usize).enumerate() {
@@ -384,6 +391,8 @@ impl Affine {
                         *e = 0.5 * (ff * n * ff.transpose()).trace();
                     }
                 }
+                *gm = ff * n - *p;
+                *rm = *p - fpin * n;
                 *f = ff;
                 *fp = fpin;
             });
@@ -402,8 +411,7 @@ impl Affine {
         }
         let mut g = Vec3::zeros();
         for &(t, s) in &self.pt[self.pt_off[i]..self.pt_off[i + 1]] {
-            let t = t as usize;
-            g += (self.f[t] * self.metric[t] - self.p[t]) * self.b[s as usize];
+            g += self.grad_m[t as usize] * self.b[s as usize];
         }
         g
     }
@@ -418,8 +426,7 @@ impl Affine {
         }
         let mut r = Vec3::zeros();
         for &(t, s) in &self.pt[self.pt_off[i]..self.pt_off[i + 1]] {
-            let t = t as usize;
-            r += (self.p[t] - self.f_pin[t] * self.metric[t]) * self.b[s as usize];
+            r += self.rhs_m[t as usize] * self.b[s as usize];
         }
         r
     }
