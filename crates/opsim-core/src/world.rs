@@ -201,6 +201,15 @@ impl World {
     pub fn contact_stats(&self) -> ContactStats {
         self.contact.stats()
     }
+    /// Forces of the contacts that were constraints of the physical integrator's last global
+    /// solve (planes, colliders, particle pairs; empty where contact was projected).
+    pub fn contact_forces(&self) -> &[crate::physical::ContactForce] {
+        self.phys.contact_forces()
+    }
+    /// Counters of the physical integrator's constrained contact solves.
+    pub fn constraint_stats(&self) -> crate::physical::ConstraintStats {
+        self.phys.constraint_stats()
+    }
     /// Set the accumulated contact time to zero.
     pub fn reset_contact_timer(&mut self) {
         self.contact.reset_timer();

@@ -3,12 +3,20 @@
 //! path, and against `solve_static`), the same for any time step; the active set lets go of a
 //! body that lifts off; frictionless contact keeps the horizontal momentum; no energy is gained
 //! in a fall onto the plane; results do not depend on the thread count.
+//!
+//! Colliders and particle pairs are constraints of the same solve: two bodies dropped on each
+//! other keep their contact distance, a block on a box or mesh collider is the block on the
+//! equivalent plane (its contact forces sum to its weight), a stack of three rests, frictionless
+//! body–body contact conserves linear momentum, a block on a 30° mesh ramp sticks or slides
+//! with the analytic acceleration.
 
+use opsim_core::contact::colliders::{ColliderDesc, ColliderShape};
+use opsim_core::physical::ContactWith;
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, StaticOptions};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec};
 use opsim_core::world::World;
-use opsim_core::Vec3;
+use opsim_core::{Quat, Vec3};
 
 const RHO: f64 = 1000.0;
 const G: f64 = 9.81;
@@ -306,4 +314,420 @@ fn cost_per_step() {
             );
         }
     }
+}
+
+// --- colliders and particle pairs -------------------------------------------------------------
+
+/// The spec moved by `off`.
+fn shifted(spec: &BodySpec, off: Vec3) -> BodySpec {
+    let mut s = spec.clone();
+    for x in s.positions.iter_mut() {
+        *x += off;
+    }
+    s
+}
+
+/// Smallest |x_i − x_j| / (r_i + r_j) over particles of different bodies.
+fn min_pair_ratio(w: &World) -> f64 {
+    let p = w.particles();
+    let mut best = f64::INFINITY;
+    for i in 0..w.len() {
+        for j in i + 1..w.len() {
+            if p.body[i] != p.body[j] {
+                best = best.min((p.x[i] - p.x[j]).norm() / (p.radii[i].x + p.radii[j].x));
+            }
+        }
+    }
+    best
+}
+
+/// A closed, outward-oriented box mesh of half-extents `h` about the origin.
+fn box_mesh(h: Vec3) -> ColliderShape {
+    let vertices: Vec<Vec3> = (0..8)
+        .map(|k| {
+            Vec3::new(
+                if k & 1 == 0 { -h.x } else { h.x },
+                if k & 2 == 0 { -h.y } else { h.y },
+                if k & 4 == 0 { -h.z } else { h.z },
+            )
+        })
+        .collect();
+    let quads = [
+        [0, 2, 3, 1], // z−
+        [4, 5, 7, 6], // z+
+        [0, 1, 5, 4], // y−
+        [2, 6, 7, 3], // y+
+        [0, 4, 6, 2], // x−
+        [1, 3, 7, 5], // x+
+    ];
+    let triangles = quads
+        .iter()
+        .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+        .collect();
+    ColliderShape::Mesh {
+        vertices,
+        triangles,
+        solid: true,
+    }
+}
+
+/// An open square sheet of half-size `a` in the plane z = 0 (two triangles).
+fn sheet(a: f64) -> ColliderShape {
+    ColliderShape::Mesh {
+        vertices: vec![
+            Vec3::new(-a, -a, 0.0),
+            Vec3::new(a, -a, 0.0),
+            Vec3::new(a, a, 0.0),
+            Vec3::new(-a, a, 0.0),
+        ],
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+        solid: false,
+    }
+}
+
+fn frictionless(w: &mut World) {
+    w.update_params(|p| {
+        p.contact.friction_static = 0.0;
+        p.contact.friction_kinetic = 0.0;
+    })
+    .unwrap();
+}
+
+#[test]
+fn two_bodies_dropped_on_each_other_keep_their_contact_distance() {
+    let mut w = world(&cube(N, H, K, 0.0), 1.0 / 60.0, 10, 1.0, 0.5);
+    w.add_body(&shifted(
+        &cube(N, H, K, 0.0),
+        Vec3::new(0.3 * H, 0.15 * H, 0.2),
+    ))
+    .unwrap();
+    let mut worst = f64::INFINITY;
+    let mut pairs = 0;
+    for _ in 0..120 {
+        w.step(1).unwrap();
+        worst = worst.min(min_pair_ratio(&w));
+        pairs = pairs.max(
+            w.contact_forces()
+                .iter()
+                .filter(|f| matches!(f.with, ContactWith::Particle(_)))
+                .count(),
+        );
+    }
+    eprintln!("closest pair {worst:.4} of the contact distance, {pairs} pair rows");
+    assert!(pairs > 0, "no pair was a constraint of the solve");
+    assert!(
+        worst > 0.9,
+        "two bodies came to {worst:.3} of their contact distance"
+    );
+    // The upper body rests on the lower one: its bottom is one lattice spacing above the
+    // lower body's top (spheres of radius H/2 touching), to the sag of the pile.
+    let p = w.particles();
+    let vmax = p.v.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    assert!(vmax < 1e-3, "still moving, |v| = {vmax:e}");
+}
+
+/// The settled cube on a ground of this kind, and the world.
+fn block_on(ground: &str) -> World {
+    let spec = cube(N, H, K, 0.0);
+    let mut w = World::new(params(1.0 / 60.0, 10, 2.0)).unwrap();
+    w.add_body(&spec).unwrap();
+    let (half, top) = (Vec3::new(0.5, 0.5, 0.1), 0.0);
+    let at = Vec3::new(0.04, 0.04, top - half.z);
+    let mu = 0.5;
+    match ground {
+        "plane" => w.add_plane(Vec3::z(), top, mu).unwrap(),
+        "box" => {
+            w.add_collider(ColliderDesc::fixed(
+                ColliderShape::Box { half_extents: half },
+                at,
+                Quat::identity(),
+                mu,
+            ))
+            .unwrap();
+        }
+        "mesh" => {
+            w.add_collider(ColliderDesc::fixed(
+                box_mesh(half),
+                at,
+                Quat::identity(),
+                mu,
+            ))
+            .unwrap();
+        }
+        _ => unreachable!(),
+    }
+    settle(&mut w, 3.0);
+    w
+}
+
+#[test]
+fn a_block_on_a_box_or_mesh_collider_is_the_block_on_the_same_plane() {
+    let plane = block_on("plane");
+    let xp = plane.particles().x.clone();
+    let weight = plane.particles().weight.iter().sum::<f64>() * G;
+    for ground in ["plane", "box", "mesh"] {
+        let w = if ground == "plane" {
+            block_on("plane")
+        } else {
+            block_on(ground)
+        };
+        let f = w.contact_forces();
+        assert!(
+            f.iter().all(|f| match f.with {
+                ContactWith::Plane(_) => ground == "plane",
+                ContactWith::Collider(_) => ground != "plane",
+                ContactWith::Particle(_) => false,
+            }),
+            "{ground}: contacts of the wrong kind"
+        );
+        let total = f.iter().fold(Vec3::zeros(), |a, f| a + f.force);
+        eprintln!(
+            "{ground}: {} contacts, force {total:?} N, weight {weight} N",
+            f.len()
+        );
+        assert_eq!(f.len(), N * N, "{ground}: the bottom layer rests");
+        assert!(
+            (total.z - weight).abs() < 1e-6 * weight && total.xy().norm() < 1e-6 * weight,
+            "{ground}: contact forces {total:?} N, weight {weight} N"
+        );
+        assert!(
+            f.iter().all(|f| f.force.z > 0.0),
+            "{ground}: a contact pulls"
+        );
+        let err = w
+            .particles()
+            .x
+            .iter()
+            .zip(&xp)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        assert!(
+            err < 1e-9 * H,
+            "{ground}: {err:e} m from the block on the plane"
+        );
+    }
+}
+
+#[test]
+fn a_stack_of_three_rests() {
+    let gap = 0.002;
+    let mut w = world(&cube(N, H, K, 0.0), 1.0 / 60.0, 10, 1.0, 0.5);
+    for k in 1..3 {
+        let lift = k as f64 * (N as f64 * H + gap);
+        w.add_body(&shifted(&cube(N, H, K, 0.0), Vec3::new(0.0, 0.0, lift)))
+            .unwrap();
+    }
+    let top = |w: &World| w.particles().x.iter().map(|x| x.z).fold(f64::MIN, f64::max);
+    settle(&mut w, 2.0);
+    let z0 = top(&w);
+    let worst0 = min_pair_ratio(&w);
+    settle(&mut w, 10.0);
+    let z1 = top(&w);
+    let height = N as f64 * H;
+    let sink = z0 - z1;
+    // Against the static pile: three columns of springs under the weight above them.
+    let rest_top = 3.0 * height;
+    eprintln!(
+        "top {z0} after settling, {z1} 10 s later (sank {sink:e} m), rest height {rest_top}, \
+         closest pair {worst0:.4}"
+    );
+    assert!(
+        sink.abs() < 0.01 * height,
+        "the top sank {sink} m in 10 s (height {height} m)"
+    );
+    // Stacked in order, each resting on the one below at its contact distance.
+    let mean_z = |b: usize| {
+        let r = w.bodies()[b];
+        r.particles().map(|i| w.particles().x[i].z).sum::<f64>() / r.count as f64
+    };
+    assert!(mean_z(0) < mean_z(1) && mean_z(1) < mean_z(2));
+    assert!(z1 < rest_top, "the top did not sag");
+    let worst = min_pair_ratio(&w);
+    assert!(
+        worst > 0.999,
+        "closest pair {worst} of the contact distance"
+    );
+}
+
+/// Two cubes flying at each other without gravity, frictionless (`apart`: aimed to miss):
+/// (largest momentum drift over 60 steps relative to m|v|, most pair rows of a solve).
+fn collide_two(apart: f64) -> (f64, usize) {
+    let mut w = World::new(Params {
+        gravity: Vec3::zeros(),
+        ..params(1.0 / 60.0, 10, 0.0)
+    })
+    .unwrap();
+    frictionless(&mut w);
+    w.add_body(&cube(N, H, K, 0.0)).unwrap();
+    w.add_body(&shifted(
+        &cube(N - 1, H, 0.5 * K, 0.0),
+        Vec3::new(N as f64 * H + 0.01, 0.3 * H + apart, 0.2 * H),
+    ))
+    .unwrap();
+    let nb = N * N * N;
+    let v: Vec<Vec3> = (0..w.len())
+        .map(|i| {
+            if i < nb {
+                Vec3::new(0.4, 0.0, 0.0)
+            } else {
+                Vec3::new(-0.6, 0.05, 0.0)
+            }
+        })
+        .collect();
+    w.set_velocities(v).unwrap();
+    let p0 = w.linear_momentum();
+    let m: f64 = w.particles().weight.iter().sum();
+    let scale = m * 0.6;
+    let mut pairs = 0;
+    let mut worst = 0.0f64;
+    for _ in 0..60 {
+        w.step(1).unwrap();
+        pairs = pairs.max(w.contact_forces().len());
+        worst = worst.max((w.linear_momentum() - p0).norm() / scale);
+    }
+    if apart == 0.0 {
+        // They met: the first body was slowed.
+        let p = w.particles();
+        let (m1, p1) = (0..nb).fold((0.0, 0.0), |(m, q), i| {
+            (m + p.weight[i], q + p.weight[i] * p.v[i].x)
+        });
+        assert!(
+            p1 < 0.3 * 0.4 * m1,
+            "the first body kept {p1} of {} kg m/s",
+            0.4 * m1
+        );
+    }
+    (worst, pairs)
+}
+
+#[test]
+fn frictionless_body_body_contact_conserves_linear_momentum() {
+    // The implicit step conserves momentum up to its solves' rounding: the same bodies flying
+    // past each other are the reference for what rounding is.
+    let (free, none) = collide_two(1.0);
+    let (worst, pairs) = collide_two(0.0);
+    eprintln!("{pairs} pair rows at most, momentum drift {worst:e} of m|v|, {free:e} apart");
+    assert_eq!(none, 0);
+    assert!(pairs > 0, "the bodies never met as constraints");
+    assert!(
+        worst < 1e-10 && worst < 10.0 * free.max(1e-13),
+        "momentum changed by {worst:e} of m|v| ({free:e} without contact)"
+    );
+}
+
+/// A 3×3×3 stiff block resting on a 30° open mesh ramp (descending along +x), friction μ;
+/// returns the acceleration along the slope fitted over 0.4–1.0 s and how far its bottom layer
+/// slid from 0.5 s to 2 s.
+fn ramp(mu: f64) -> (f64, f64) {
+    let theta = 30f64.to_radians();
+    let mut w = World::new(params(1.0 / 60.0, 10, 0.0)).unwrap();
+    let rot = Quat::from_axis_angle(&Vec3::y_axis(), theta);
+    w.add_collider(ColliderDesc::fixed(sheet(2.0), Vec3::zeros(), rot, mu))
+        .unwrap();
+    let h = 0.04;
+    let n = rot * Vec3::z();
+    let down = rot * Vec3::x();
+    let mut b = cube(3, h, 1e5, 0.0);
+    let c = Vec3::new(h, h, 1.5 * h);
+    for x in b.positions.iter_mut() {
+        *x = rot * (*x - c) + n * (1.5 * h) - down * 1.5;
+    }
+    w.add_body(&b).unwrap();
+    let along = |w: &World, bottom: bool| {
+        let x = &w.particles().x;
+        let sel: Vec<&Vec3> = x.iter().filter(|p| !bottom || p.dot(&n) < h).collect();
+        sel.iter().map(|p| p.dot(&down)).sum::<f64>() / sel.len() as f64
+    };
+    let start = along(&w, false);
+    let mut samples = Vec::new();
+    let mut settled = 0.0;
+    for s in 1..=120 {
+        w.step(1).unwrap();
+        assert!(
+            w.contact_forces()
+                .iter()
+                .all(|f| f.with == ContactWith::Collider(0)),
+            "contacts with the ramp only"
+        );
+        if (24..=60).contains(&s) {
+            samples.push((s as f64 / 60.0, along(&w, false) - start));
+        }
+        if s == 30 {
+            settled = along(&w, true);
+        }
+    }
+    // Least-squares fit of s(t) = s0 + v0 t + a t² / 2.
+    let m = samples.len() as f64;
+    let (mut st, mut st2, mut st3, mut st4) = (0.0, 0.0, 0.0, 0.0);
+    let (mut sy, mut sty, mut st2y) = (0.0, 0.0, 0.0);
+    for &(t, y) in &samples {
+        st += t;
+        st2 += t * t;
+        st3 += t * t * t;
+        st4 += t * t * t * t;
+        sy += y;
+        sty += t * y;
+        st2y += t * t * y;
+    }
+    let a = nalgebra::Matrix3::new(m, st, st2, st, st2, st3, st2, st3, st4);
+    let coef = a.lu().solve(&Vec3::new(sy, sty, st2y)).unwrap();
+    (2.0 * coef.z, along(&w, true) - settled)
+}
+
+#[test]
+fn a_block_on_a_30_degree_mesh_ramp_sticks_or_slides_as_coulomb_says() {
+    let theta = 30f64.to_radians();
+    for mu in [0.6, 0.8] {
+        let (_, slid) = ramp(mu);
+        eprintln!("μ = {mu} ≥ tan 30°: slid {slid:e} m");
+        assert!(
+            slid.abs() < 1e-4,
+            "μ = {mu}: the block slid {slid} m in 1.5 s"
+        );
+    }
+    for mu in [0.1, 0.3] {
+        let (a, _) = ramp(mu);
+        let want = G * (theta.sin() - mu * theta.cos());
+        eprintln!(
+            "μ = {mu}: a = {a}, analytic {want}, relative {:e}",
+            (a - want) / want
+        );
+        assert!(
+            (a - want).abs() < 0.05 * want,
+            "μ = {mu}: a = {a}, analytic {want}"
+        );
+    }
+}
+
+fn pile_bits(threads: usize) -> Vec<u64> {
+    let mut w = World::new(params(1.0 / 60.0, 10, 0.5)).unwrap();
+    w.set_threads(threads).unwrap();
+    w.add_collider(ColliderDesc::fixed(
+        box_mesh(Vec3::new(0.3, 0.3, 0.05)),
+        Vec3::new(0.05, 0.05, -0.05),
+        Quat::from_axis_angle(&Vec3::x_axis(), 0.1),
+        0.5,
+    ))
+    .unwrap();
+    w.add_body(&cube(N, H, K, 0.03)).unwrap();
+    w.add_body(&shifted(
+        &cube(N, H, K, 0.03),
+        Vec3::new(0.3 * H, 0.2 * H, 0.12),
+    ))
+    .unwrap();
+    w.step(40).unwrap();
+    assert!(w
+        .contact_forces()
+        .iter()
+        .any(|f| matches!(f.with, ContactWith::Particle(_))));
+    let p = w.particles();
+    p.x.iter()
+        .chain(&p.v)
+        .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
+        .collect()
+}
+
+#[test]
+fn pairs_and_colliders_are_bit_identical_on_one_and_two_threads() {
+    assert_eq!(pile_bits(1), pile_bits(2));
 }

@@ -603,3 +603,48 @@ pub fn project_particle(
         depth,
     })
 }
+
+/// The contact of a particle with a collider as one linear row for the physical integrator's
+/// constrained solve ([`crate::physical`]): with c the closest surface point to the centre `x`
+/// (collider at its end-of-step pose) and n the unit normal from c toward x (from x toward c
+/// inside a solid; the side the particle came from when x is on the surface), the particle
+/// stays in the half-space n·y ≥ n·c + s(n) tangent to the surface at c. Returns (n, n·c +
+/// s(n), the start-of-step position carried with the collider P₁P₀⁻¹ x_s: the target of
+/// sticking friction); None when the centre is farther than `bound` plus its support from the
+/// surface (the contact is gone).
+pub(crate) fn linear_row(
+    c: &Collider,
+    x: &Vec3,
+    xs: &Vec3,
+    support: impl Fn(&Vec3) -> Real,
+    bound: Real,
+) -> Option<(Vec3, Real, Vec3)> {
+    let a = c.pose0.inverse_transform_point(&(*xs).into()).coords;
+    let b = c.pose1.inverse_transform_point(&(*x).into()).coords;
+    let proj = c
+        .shape
+        .project_local_point_with_max_dist(pv(&b), false, 2.0 * bound)?;
+    let cp = nv(proj.point);
+    let diff = b - cp;
+    let dist = diff.norm();
+    let inside = c.solid && proj.is_inside;
+    let n = if dist > 0.0 {
+        if inside {
+            -diff / dist
+        } else {
+            diff / dist
+        }
+    } else {
+        let back = a - cp;
+        let l = back.norm();
+        if l == 0.0 {
+            return None;
+        }
+        back / l
+    };
+    let rot = c.pose1.rotation;
+    let nw = rot * n;
+    let cw = c.pose1.transform_point(&cp.into()).coords;
+    let carried = c.pose1.transform_point(&a.into()).coords;
+    Some((nw, nw.dot(&cw) + support(&nw), carried))
+}

@@ -119,6 +119,11 @@ pub struct ContactSolver {
     h: Real,
     /// The next pair pass is the step's first.
     first_pass: bool,
+    /// Per pair, touched in some pass of the last `project` call (the candidates of the
+    /// physical integrator's constrained solve, [`crate::physical`]).
+    round_active: Vec<bool>,
+    /// Per particle, bit k set when it touched collider k (k < 64) in the last `project` call.
+    round_mask: Vec<u64>,
     stats: ContactStats,
 }
 
@@ -138,6 +143,25 @@ impl ContactSolver {
     /// Remove every collider.
     pub fn clear_colliders(&mut self) {
         self.colliders.clear();
+    }
+
+    /// Pairs touched in some pass of the last contact pass (sorted).
+    pub(crate) fn round_pairs(&self) -> impl Iterator<Item = [u32; 2]> + '_ {
+        self.pairs
+            .iter()
+            .zip(&self.round_active)
+            .filter(|(_, &a)| a)
+            .map(|(p, _)| *p)
+    }
+
+    /// Per particle, the colliders (k < 64, as bits) it touched in the last contact pass.
+    pub(crate) fn round_colliders(&self) -> &[u64] {
+        &self.round_mask
+    }
+
+    /// Some particle can touch another (particle–particle contact is on for some body).
+    pub(crate) fn has_pairs(&self) -> bool {
+        self.bound.iter().any(|&b| b > 0.0)
     }
 
     /// Statistics of the last pass and the accumulated time.
@@ -187,6 +211,7 @@ impl ContactSolver {
         self.count.resize(n, 0);
         self.touch.resize(n, None);
         self.col_acc.resize(n, [0.0; 2]);
+        self.round_mask.resize(n, 0);
         self.built = false;
         self.revision = Some(key);
     }
@@ -215,6 +240,8 @@ impl ContactSolver {
         self.prepare(st, params.contact.enabled);
         // Attachments first: contact has the last word.
         st.project_links(params.dt, params.integrator == Integrator::Physical);
+        self.round_active.fill(false);
+        self.round_mask.fill(0);
         if self.bound.iter().any(|&b| b > 0.0) {
             for _ in 0..params.contact.passes {
                 self.pair_pass(st, &start.x, params);
@@ -222,6 +249,7 @@ impl ContactSolver {
         } else if !self.pairs.is_empty() {
             self.pairs.clear();
             self.acc.clear();
+            self.round_active.clear();
             self.built = false;
             self.stats.candidates = 0;
         }
@@ -284,6 +312,7 @@ impl ContactSolver {
         let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
         // Carry the step's accumulators of the pairs that stay (both lists are sorted).
         let mut acc = vec![[0.0; 2]; pairs.len()];
+        let mut round = vec![false; pairs.len()];
         let mut k = 0;
         for (q, pr) in pairs.iter().enumerate() {
             while k < self.pairs.len() && self.pairs[k] < *pr {
@@ -291,10 +320,12 @@ impl ContactSolver {
             }
             if k < self.pairs.len() && self.pairs[k] == *pr {
                 acc[q] = self.acc[k];
+                round[q] = self.round_active.get(k).copied().unwrap_or(false);
             }
         }
         self.pairs = pairs;
         self.acc = acc;
+        self.round_active = round;
         self.inc.build(x.len(), &self.pairs);
         self.x_build.clone_from(x);
         self.built = true;
@@ -349,6 +380,10 @@ impl ContactSolver {
                 &mut self.active,
             );
         }
+        self.round_active.resize(self.pairs.len(), false);
+        for (r, &a) in self.round_active.iter_mut().zip(&self.active) {
+            *r |= a;
+        }
         if !self.active.iter().any(|&a| a) {
             return;
         }
@@ -378,9 +413,10 @@ impl ContactSolver {
         p.x.par_iter_mut()
             .zip(self.touch.par_iter_mut())
             .zip(self.col_acc.par_iter_mut())
+            .zip(self.round_mask.par_iter_mut())
             .enumerate()
             .with_min_len(PAR_MIN)
-            .for_each(|(i, ((x, touch), acc))| {
+            .for_each(|(i, (((x, touch), acc), mask))| {
                 if pin[i] || !cs.iter().any(|c| c.may_touch(&xs[i], x, reach[i])) {
                     return;
                 }
@@ -404,6 +440,9 @@ impl ContactSolver {
                         colliders::project_particle(c, x, &xs[i], support, reach[i], acc)
                     {
                         *touch = Some((k as u32, t.normal));
+                        if k < 64 {
+                            *mask |= 1 << k;
+                        }
                     }
                 }
             });

@@ -54,6 +54,7 @@
 
 use super::PhysSolver;
 use crate::collision::support_distance;
+use crate::contact::{colliders, ContactSolver};
 use crate::math::{Real, Vec3};
 use crate::state::State;
 use crate::step::PAR_MIN;
@@ -63,9 +64,20 @@ use std::collections::BTreeMap;
 /// Primal–dual active set rounds per global solve.
 pub(crate) const MAX_PDAS: usize = 10;
 
+/// Most normal rows of one solve (each with up to two tangent rows): S is dense and factored
+/// in O(c³). Beyond it the contacts that pushed in the last solve come first, then the
+/// others in key order; the rest keep the projection of the contact pass.
+pub(crate) const MAX_CONTACTS: usize = 400;
+
 /// A particle within this distance (m, relative to 1 + |d|) of a plane after a contact pass
 /// is a candidate for the next solve: the pass leaves a pushed particle exactly on it.
 const ON_PLANE: Real = 1e-9;
+
+/// Tags of a contact's second element: what the particle touches.
+const TAG_PLANE: u32 = 0;
+const TAG_COLLIDER: u32 = 1 << 30;
+const TAG_PAIR: u32 = 2 << 30;
+const TAG_MASK: u32 = 3 << 30;
 
 /// Counters of the constrained solves (tests and benchmarks).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -78,29 +90,57 @@ pub struct ConstraintStats {
     pub columns: u64,
     /// Pushing constraints of the last solve.
     pub active: usize,
+    /// Largest number of rows (normal and tangent) of one solve.
+    pub max_rows: usize,
+    /// Candidates left to the projection because of [`MAX_CONTACTS`], over all solves.
+    pub truncated: u64,
+}
+
+/// What a constrained contact pushes against.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ContactWith {
+    /// A plane (index in the world's planes).
+    Plane(usize),
+    /// A collider (index in the world's colliders).
+    Collider(usize),
+    /// Another particle (pairs between bodies and self-contact).
+    Particle(usize),
+}
+
+/// The force of one constrained contact of the last solve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactForce {
+    /// The particle pushed.
+    pub particle: usize,
+    /// What pushes it; a pair's other particle takes −`force`.
+    pub with: ContactWith,
+    /// Force on `particle` (N): the normal push and the friction, sticking or sliding.
+    pub force: Vec3,
 }
 
 /// The constraint state of the physical solver: candidates, cached columns, last multipliers.
 #[derive(Clone, Default)]
-pub(crate) struct PlaneConstraints {
-    /// (particle, plane) to try in the next solve, sorted.
-    cand: Vec<(u32, u32)>,
-    /// Pushing constraints of the last solve: (particle, plane, μ).
-    last: Vec<(u32, u32, Real)>,
+pub(crate) struct ContactConstraints {
+    /// (particle, tag | index) to try in the next solve, sorted.
+    cand: Vec<Contact>,
+    /// Pushing constraints of the last solve: (contact, μ).
+    last: Vec<(Contact, Real)>,
+    /// Forces of the pushing constraints of the last solve.
+    forces: Vec<ContactForce>,
     /// Particle → row of the factor (u32::MAX: pinned); empty when stale.
     row_of: Vec<u32>,
     /// Particle → K_s⁻¹ e_row (one entry per row).
     cols: BTreeMap<u32, Vec<Real>>,
-    /// The last Schur complement's rows (particle, plane) and its Cholesky factor.
-    schur: Option<(Vec<Contact>, Vec<Real>)>,
-    /// What the candidates refer to: (revision, particles, planes as bits).
-    key: Option<(u64, usize, Vec<[u64; 4]>)>,
+    /// The last Schur complement's rows and its Cholesky factor.
+    schur: Option<(Vec<SchurKey>, Vec<Real>)>,
+    /// What the candidates refer to: (revision, particles, planes as bits, colliders).
+    key: Option<(u64, usize, Vec<[u64; 4]>, usize)>,
     /// The last step used the constrained solve (so the contact pass hook has work).
     on: bool,
     pub stats: ConstraintStats,
 }
 
-impl PlaneConstraints {
+impl ContactConstraints {
     /// The factor changed: its columns and row map are stale.
     pub(crate) fn invalidate(&mut self) {
         self.cols.clear();
@@ -108,7 +148,7 @@ impl PlaneConstraints {
         self.schur = None;
     }
 
-    fn plane_key(st: &State) -> (u64, usize, Vec<[u64; 4]>) {
+    fn structure_key(st: &State, contact: &ContactSolver) -> (u64, usize, Vec<[u64; 4]>, usize) {
         let planes = st
             .planes
             .iter()
@@ -121,38 +161,51 @@ impl PlaneConstraints {
                 ]
             })
             .collect();
-        (st.revision, st.len(), planes)
+        (st.revision, st.len(), planes, contact.colliders().len())
     }
 
     /// At the start of a step: forget candidates of another structure, drop cached columns of
     /// particles no longer candidates (memory stays O(contacts × rows)).
-    pub(crate) fn begin_step(&mut self, st: &State, enabled: bool) {
-        self.on = enabled && !st.planes.is_empty();
-        let key = Self::plane_key(st);
+    pub(crate) fn begin_step(&mut self, st: &State, contact: &ContactSolver, enabled: bool) {
+        self.on = enabled
+            && (!st.planes.is_empty() || !contact.colliders().is_empty() || contact.has_pairs())
+            && st.len() < TAG_COLLIDER as usize;
+        let key = Self::structure_key(st, contact);
         if self.key.as_ref() != Some(&key) {
             self.cand.clear();
             self.last.clear();
+            self.forces.clear();
             self.schur = None;
             self.key = Some(key);
         }
-        let keep: std::collections::BTreeSet<u32> = self.cand.iter().map(|c| c.0).collect();
+        let mut keep: std::collections::BTreeSet<u32> = self.cand.iter().map(|c| c.0).collect();
+        keep.extend(
+            self.cand
+                .iter()
+                .filter(|c| c.1 & TAG_MASK == TAG_PAIR)
+                .map(|c| c.1 & !TAG_MASK),
+        );
         self.cols.retain(|i, _| keep.contains(i));
     }
 
-    /// After a contact pass: the candidates of the next solve.
-    pub(crate) fn after_contact_pass(&mut self, st: &State) {
+    /// After a contact pass: the candidates of the next solve (what pushed in the last solve,
+    /// the particles the pass left on a plane, the pairs and collider contacts it touched).
+    pub(crate) fn after_contact_pass(&mut self, st: &State, contact: &ContactSolver) {
         let cons = self;
         if !cons.on {
             return;
         }
         let p = &st.particles;
         let planes = &st.planes;
+        let masks = contact.round_colliders();
+        let ncol = contact.colliders().len().min(64) as u32;
         let on: Vec<Contact> = (0..p.len())
             .into_par_iter()
             .with_min_len(PAR_MIN)
             .flat_map_iter(|i| {
                 let pinned = p.pinned[i];
-                (0..planes.len() as u32).filter_map(move |k| {
+                let mask = masks.get(i).copied().unwrap_or(0);
+                let on_plane = (0..planes.len() as u32).filter_map(move |k| {
                     let pl = &planes[k as usize];
                     if pinned {
                         return None;
@@ -160,33 +213,53 @@ impl PlaneConstraints {
                     let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
                     let d = pl.offset + ext;
                     (pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs()))
-                        .then_some((i as u32, k))
-                })
+                        .then_some((i as u32, TAG_PLANE | k))
+                });
+                let on_collider = (0..ncol)
+                    .filter(move |&k| !pinned && mask & (1 << k) != 0)
+                    .map(move |k| (i as u32, TAG_COLLIDER | k));
+                on_plane.chain(on_collider)
             })
             .collect();
-        let mut cand: Vec<Contact> = cons.last.iter().map(|&(i, k, _)| (i, k)).collect();
+        let mut cand: Vec<Contact> = cons.last.iter().map(|&(c, _)| c).collect();
         cand.extend(on);
+        cand.extend(contact.round_pairs().map(|[i, j]| (i, TAG_PAIR | j)));
         cand.sort_unstable();
         cand.dedup();
         cons.cand = cand;
     }
 }
 
-/// A contact: (particle, plane).
+/// A contact: (particle, tag | plane, collider or second particle).
 type Contact = (u32, u32);
 
-/// One constraint of a solve.
+/// What a row of S depends on: its contact and kind, and its direction (re-linearised
+/// contacts change it).
+type SchurKey = (u32, u64, [u64; 3]);
+
+/// One constraint of a solve: Σ_t w_t n·x_{p_t} ≥ d (normal) or = d (tangent).
 struct Row {
-    i: usize,
-    plane: u32,
-    /// Row direction: the plane normal, or a tangent (sticking friction).
+    /// Particles and their signs (a pair: +1 for the first, −1 for the second).
+    p: [(usize, Real); 2],
+    /// Terms in use (1 or 2).
+    np: usize,
+    tag: Contact,
+    /// Row direction: the contact normal, or a tangent (sticking friction).
     n: Vec3,
     d: Real,
     /// 0: normal row; 1, 2: tangent rows of the normal row `owner`.
     kind: u8,
     owner: usize,
-    /// Coulomb coefficient of the plane.
-    mu: Real,
+    /// Coulomb coefficients: static (the cone of sticking), kinetic (the sliding force).
+    mu_s: Real,
+    mu_k: Real,
+}
+
+impl Row {
+    #[inline]
+    fn terms(&self) -> &[(usize, Real)] {
+        &self.p[..self.np]
+    }
 }
 
 /// Two unit tangents of a unit normal (a fixed construction: the same for every call).
@@ -202,17 +275,107 @@ fn tangents(n: &Vec3) -> (Vec3, Vec3) {
     (t1, n.cross(&t1))
 }
 
+/// The normal row of a candidate and the start-of-step targets of its tangent rows, from the
+/// state at the start of the round; None when it is gone or both particles are pinned.
+#[allow(clippy::type_complexity)]
+fn linearize(
+    c: Contact,
+    st: &State,
+    xs: &[Vec3],
+    contact: &ContactSolver,
+    row_of: &[u32],
+    friction: (Real, Real),
+) -> Option<(Vec<(usize, Real)>, Vec3, Real, Vec3, Real, Real)> {
+    let p = &st.particles;
+    let i = c.0 as usize;
+    let idx = (c.1 & !TAG_MASK) as usize;
+    let free = |k: usize| row_of[k] != u32::MAX;
+    let support = |k: usize, n: &Vec3| support_distance(n, &p.q[k], &p.radii[k], p.oriented[k]);
+    match c.1 & TAG_MASK {
+        TAG_PLANE => {
+            let pl = st.planes.get(idx)?;
+            if !free(i) {
+                return None;
+            }
+            let d = pl.offset + support(i, &pl.normal);
+            Some((
+                vec![(i, 1.0)],
+                pl.normal,
+                d,
+                xs[i],
+                pl.friction,
+                pl.friction,
+            ))
+        }
+        TAG_COLLIDER => {
+            let col = contact.colliders().get(idx)?;
+            if !free(i) {
+                return None;
+            }
+            let reach = if p.oriented[i] {
+                p.radii[i].max()
+            } else {
+                p.radii[i].x
+            };
+            let (n, d, carried) =
+                colliders::linear_row(col, &p.x[i], &xs[i], |n| support(i, n), reach)?;
+            let mu = col.desc().friction;
+            Some((vec![(i, 1.0)], n, d, carried, mu, mu))
+        }
+        _ => {
+            // Pair: n·(x_i − x_j) ≥ s_i(n) + s_j(n), n the start-of-step centre line
+            // ([`crate::contact::pairs`]).
+            let j = idx;
+            let d0 = xs[i] - xs[j];
+            let dn = p.x[i] - p.x[j];
+            let n = if d0.norm() > 0.0 {
+                d0.normalize()
+            } else if dn.norm() > 0.0 {
+                dn.normalize()
+            } else {
+                return None;
+            };
+            let mut d = support(i, &n) + support(j, &n);
+            let mut terms = Vec::with_capacity(2);
+            for (k, w) in [(i, 1.0), (j, -1.0)] {
+                if free(k) {
+                    terms.push((k, w));
+                } else {
+                    d -= w * n.dot(&p.x[k]);
+                }
+            }
+            if terms.is_empty() {
+                return None;
+            }
+            // The tangent rows hold x_i − x_j at its start-of-step value.
+            Some((terms, n, d, d0, friction.0, friction.1))
+        }
+    }
+}
+
 impl PhysSolver {
     /// Counters of the constrained solves since the solver was made.
     pub fn constraint_stats(&self) -> ConstraintStats {
         self.cons.stats
     }
 
+    /// Forces of the constrained contacts of the last solve (empty where the contacts were
+    /// projected), in the order of their contacts.
+    pub fn contact_forces(&self) -> &[ContactForce] {
+        &self.cons.forces
+    }
+
     /// Turn the unconstrained solution in `x_new` into the constrained one (see the module
     /// docs); records the pushing constraints for friction and the next candidates.
-    pub(crate) fn constrain_planes(&mut self, st: &State) {
+    pub(crate) fn constrain_contacts(
+        &mut self,
+        st: &State,
+        contact: &ContactSolver,
+        friction: (Real, Real),
+    ) {
         let cons = &mut self.cons;
         cons.last.clear();
+        cons.forces.clear();
         cons.stats.active = 0;
         if !cons.on || cons.cand.is_empty() {
             return;
@@ -223,7 +386,6 @@ impl PhysSolver {
         let Some(order) = solver.factor_order() else {
             return;
         };
-        let p = &st.particles;
         if cons.row_of.len() != st.len() {
             cons.row_of = vec![u32::MAX; st.len()];
             for (r, &i) in order.iter().enumerate() {
@@ -231,36 +393,67 @@ impl PhysSolver {
             }
         }
         let xs = &self.start.x;
-        let mut rows: Vec<Row> = Vec::new();
-        for &(i, k) in cons
+        let p = &st.particles;
+        // Linearise every candidate at the start of the round, in parallel (key order).
+        let lin: Vec<_> = cons
             .cand
-            .iter()
-            .filter(|&&(i, _)| cons.row_of[i as usize] != u32::MAX)
-        {
-            let (i, pl) = (i as usize, &st.planes[k as usize]);
-            let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
+            .par_iter()
+            .with_min_len(16)
+            .map(|&c| linearize(c, st, xs, contact, &cons.row_of, friction))
+            .collect();
+        // Bound the active set: the contacts that pushed last come first.
+        let pushed: std::collections::BTreeSet<Contact> =
+            cons.last_pushed_keys().into_iter().collect();
+        let mut order_c: Vec<usize> = (0..cons.cand.len()).filter(|&k| lin[k].is_some()).collect();
+        if order_c.len() > MAX_CONTACTS {
+            order_c.sort_by_key(|&k| (!pushed.contains(&cons.cand[k]), k));
+            cons.stats.truncated += (order_c.len() - MAX_CONTACTS) as u64;
+            order_c.truncate(MAX_CONTACTS);
+            order_c.sort_unstable();
+        }
+        let mut rows: Vec<Row> = Vec::new();
+        for k in order_c {
+            let c = cons.cand[k];
+            let (terms, n, d, target, mu_s, mu_k) = lin[k].clone().expect("filtered");
+            let mut pt = [(0usize, 0.0); 2];
+            pt[..terms.len()].copy_from_slice(&terms);
+            let np = terms.len();
             let owner = rows.len();
             rows.push(Row {
-                i,
-                plane: k,
-                n: pl.normal,
-                d: pl.offset + ext,
+                p: pt,
+                np,
+                tag: c,
+                n,
+                d,
                 kind: 0,
                 owner,
-                mu: pl.friction,
+                mu_s,
+                mu_k,
             });
-            if pl.friction > 0.0 {
-                // Sticking: no tangential displacement over the step.
-                let (t1, t2) = tangents(&pl.normal);
+            if mu_s > 0.0 {
+                // Sticking: the tangential position (of the particle relative to the
+                // collider's surface, or of the pair's difference) as at the start of the step.
+                let (t1, t2) = tangents(&n);
                 for (kind, t) in [(1u8, t1), (2u8, t2)] {
+                    let mut dt = t.dot(&target);
+                    if c.1 & TAG_MASK == TAG_PAIR {
+                        // Pinned partners: their fixed part moves to the right-hand side.
+                        for (q, w) in [(c.0 as usize, 1.0), ((c.1 & !TAG_MASK) as usize, -1.0)] {
+                            if cons.row_of[q] == u32::MAX {
+                                dt -= w * t.dot(&p.x[q]);
+                            }
+                        }
+                    }
                     rows.push(Row {
-                        i,
-                        plane: k,
+                        p: pt,
+                        np,
+                        tag: c,
                         n: t,
-                        d: t.dot(&xs[i]),
+                        d: dt,
                         kind,
                         owner,
-                        mu: pl.friction,
+                        mu_s,
+                        mu_k,
                     });
                 }
             }
@@ -268,12 +461,14 @@ impl PhysSolver {
         if rows.is_empty() {
             return;
         }
+        cons.stats.max_rows = cons.stats.max_rows.max(rows.len());
         // Missing columns, in one multi-right-hand-side solve.
         let mut missing: Vec<u32> = rows
             .iter()
-            .map(|r| r.i as u32)
+            .flat_map(|r| r.terms().iter().map(|t| t.0 as u32))
             .filter(|i| !cons.cols.contains_key(i))
             .collect();
+        missing.sort_unstable();
         missing.dedup();
         if !missing.is_empty() {
             let rr: Vec<usize> = missing
@@ -291,17 +486,37 @@ impl PhysSolver {
         let (row_of, cols) = (&cons.row_of, &cons.cols);
         let xu = &self.x_new;
         let m = rows.len();
-        let col: Vec<&[Real]> = rows
+        let col: Vec<[&[Real]; 2]> = rows
             .iter()
-            .map(|r| cols[&(r.i as u32)].as_slice())
+            .map(|r| {
+                let c0 = cols[&(r.p[0].0 as u32)].as_slice();
+                let c1 = if r.np > 1 {
+                    cols[&(r.p[1].0 as u32)].as_slice()
+                } else {
+                    c0
+                };
+                [c0, c1]
+            })
             .collect();
-        // Gap of row b after the update by the active rows' λ.
-        let gap = |b: &Row, act: &[usize], lam: &[Real]| -> Real {
-            let mut x = xu[b.i];
-            for (t, &a) in act.iter().enumerate() {
-                x -= col[a][row_of[b.i] as usize] * lam[t] * rows[a].n;
+        // (C K⁻¹ Cᵀ)_ab = (n_a·n_b) Σ_s Σ_t w_s w_t (K_s⁻¹)_{p_s p_t}.
+        let coupling = |a: usize, b: usize| -> Real {
+            let mut s = 0.0;
+            for &(pa, wa) in rows[a].terms() {
+                let ra = row_of[pa] as usize;
+                for (t, &(_, wb)) in rows[b].terms().iter().enumerate() {
+                    s += wa * wb * col[b][t][ra];
+                }
             }
-            b.n.dot(&x) - b.d
+            rows[a].n.dot(&rows[b].n) * s
+        };
+        let value = |b: &Row| -> Real { b.terms().iter().map(|&(q, w)| w * b.n.dot(&xu[q])).sum() };
+        // Gap of row b after the update by the active rows' λ.
+        let gap = |b: usize, act: &[usize], lam: &[Real]| -> Real {
+            let mut g = value(&rows[b]) - rows[b].d;
+            for (t, &a) in act.iter().enumerate() {
+                g -= coupling(b, a) * lam[t];
+            }
+            g
         };
         let mut active = vec![true; m];
         let mut sliding = vec![false; m];
@@ -320,25 +535,27 @@ impl PhysSolver {
                 break;
             }
             let c = act.len();
-            let mut r: Vec<Real> = act
-                .iter()
-                .map(|&a| rows[a].n.dot(&xu[rows[a].i]) - rows[a].d)
-                .collect();
+            let mut r: Vec<Real> = act.iter().map(|&a| value(&rows[a]) - rows[a].d).collect();
             // S depends on the active rows only (and the factor): a resting body reuses its
             // Cholesky factor round after round.
-            let key: Vec<Contact> = act
+            let key: Vec<SchurKey> = act
                 .iter()
-                .map(|&a| (rows[a].i as u32, 4 * rows[a].plane + rows[a].kind as u32))
+                .map(|&a| {
+                    let r = &rows[a];
+                    let n = [r.n.x.to_bits(), r.n.y.to_bits(), r.n.z.to_bits()];
+                    (r.tag.0, ((r.tag.1 as u64) << 2) | r.kind as u64, n)
+                })
                 .collect();
             if cons.schur.as_ref().is_none_or(|(k, _)| *k != key) {
-                // S_uv = (n_a·n_b)(K_s⁻¹)_{i_a i_b}.
                 let mut sm = vec![0.0; c * c];
-                for (u, &a) in act.iter().enumerate() {
-                    let ra = row_of[rows[a].i] as usize;
-                    for (v, &b) in act.iter().enumerate().take(u + 1) {
-                        sm[u * c + v] = rows[a].n.dot(&rows[b].n) * col[b][ra];
-                    }
-                }
+                sm.par_chunks_mut(c)
+                    .enumerate()
+                    .with_min_len(8)
+                    .for_each(|(u, row)| {
+                        for (v, &b) in act.iter().enumerate().take(u + 1) {
+                            row[v] = coupling(act[u], b);
+                        }
+                    });
                 if let Err(bad) = cholesky_factor(&mut sm, c) {
                     // Dependent rows (one particle on parallel planes): drop one.
                     active[act[bad]] = false;
@@ -369,10 +586,10 @@ impl PhysSolver {
                     active[a] = false;
                     changed = true;
                 } else if rows[a].kind == 1 {
-                    // Coulomb cone: the sticking force may not exceed μ_f times the normal one;
+                    // Coulomb cone: the sticking force may not exceed μ_s times the normal one;
                     // beyond it the contact slides for the rest of this solve.
                     let ft = lam_of[a].hypot(lam_of[a + 1]);
-                    if ft > rows[a].mu * -lam_of[ow] {
+                    if ft > rows[a].mu_s * -lam_of[ow] {
                         active[a] = false;
                         active[a + 1] = false;
                         sliding[ow] = true;
@@ -382,21 +599,25 @@ impl PhysSolver {
                 }
             }
             if pdas {
-                for b in 0..m {
-                    if rows[b].kind == 0
-                        && !active[b]
-                        && gap(&rows[b], &act, &lam) < -ON_PLANE * (1.0 + rows[b].d.abs())
-                    {
-                        active[b] = true;
-                        if !sliding[b] {
-                            let mut t = b + 1;
-                            while t < m && rows[t].owner == b && rows[t].kind != 0 {
-                                active[t] = true;
-                                t += 1;
-                            }
+                let join: Vec<usize> = (0..m)
+                    .into_par_iter()
+                    .with_min_len(16)
+                    .filter(|&b| {
+                        rows[b].kind == 0
+                            && !active[b]
+                            && gap(b, &act, &lam) < -ON_PLANE * (1.0 + rows[b].d.abs())
+                    })
+                    .collect();
+                for b in join {
+                    active[b] = true;
+                    if !sliding[b] {
+                        let mut t = b + 1;
+                        while t < m && rows[t].owner == b && rows[t].kind != 0 {
+                            active[t] = true;
+                            t += 1;
                         }
-                        changed = true;
                     }
+                    changed = true;
                 }
             }
             if !changed {
@@ -412,28 +633,33 @@ impl PhysSolver {
         if act.is_empty() {
             return;
         }
-        // x = x_u − Σ_a K_s⁻¹ e_{i_a} n_a λ_a, every free particle, rows in a fixed order.
-        // One force per contact particle (its normal and tangent rows together), summed in row
-        // order, so that the update below runs over one column per particle.
-        let mut force: BTreeMap<usize, (usize, Vec3)> = BTreeMap::new();
+        // Per contact (normal row): its force in λ units, normal and friction together.
+        let mut contact_f: BTreeMap<usize, Vec3> = BTreeMap::new();
         for (&a, &l) in act.iter().zip(&lam) {
-            force.entry(rows[a].i).or_insert((a, Vec3::zeros())).1 += l * rows[a].n;
+            *contact_f.entry(rows[a].owner).or_insert_with(Vec3::zeros) += l * rows[a].n;
         }
         // Kinetic friction of the sliding contacts: the sticking force they could not hold,
-        // cut back to the cone, μ_f times the final normal force, as a known force. Tangential
-        // to its plane, it moves no particle along the normal when all planes are parallel
+        // cut back to μ_k times the final normal force, as a known force. Tangential to its
+        // contact, it moves no particle along the normal when all normals are parallel
         // (K = K_s ⊗ I₃); otherwise the contact pass corrects what it moves.
         for (&a, &l) in act.iter().zip(&lam) {
             if rows[a].kind == 0 && sliding[a] && l < 0.0 {
                 let f = slide_dir[a];
                 let norm = f.norm();
                 if norm > 0.0 {
-                    force.entry(rows[a].i).or_insert((a, Vec3::zeros())).1 +=
-                        f * (rows[a].mu * -l / norm);
+                    *contact_f.get_mut(&a).expect("normal row") += f * (rows[a].mu_k * -l / norm);
                 }
             }
         }
-        let upd: Vec<(&[Real], Vec3)> = force.values().map(|&(a, f)| (col[a], f)).collect();
+        // x = x_u − Σ_p K_s⁻¹ e_p f_p over every free particle, one column per contact
+        // particle, its forces summed in contact order.
+        let mut force: BTreeMap<usize, (&[Real], Vec3)> = BTreeMap::new();
+        for (&a, f) in &contact_f {
+            for (t, &(q, w)) in rows[a].terms().iter().enumerate() {
+                force.entry(q).or_insert((col[a][t], Vec3::zeros())).1 += w * f;
+            }
+        }
+        let upd: Vec<(&[Real], Vec3)> = force.into_values().collect();
         self.x_new
             .par_iter_mut()
             .enumerate()
@@ -449,12 +675,28 @@ impl PhysSolver {
                 }
                 *x -= dx;
             });
-        for (&a, &l) in act.iter().zip(&lam) {
-            if rows[a].kind == 0 {
-                cons.last.push((rows[a].i as u32, rows[a].plane, -l));
-            }
+        for (&a, f) in &contact_f {
+            let r = &rows[a];
+            let with = match r.tag.1 & TAG_MASK {
+                TAG_PLANE => ContactWith::Plane((r.tag.1 & !TAG_MASK) as usize),
+                TAG_COLLIDER => ContactWith::Collider((r.tag.1 & !TAG_MASK) as usize),
+                _ => ContactWith::Particle((r.tag.1 & !TAG_MASK) as usize),
+            };
+            cons.last.push((r.tag, -lam_of[a]));
+            // μ = −λ: the force on the row's first particle along +n.
+            cons.forces.push(ContactForce {
+                particle: r.tag.0 as usize,
+                with,
+                force: -f,
+            });
         }
         cons.stats.active = cons.last.len();
+    }
+}
+
+impl ContactConstraints {
+    fn last_pushed_keys(&self) -> Vec<Contact> {
+        self.last.iter().map(|&(c, _)| c).collect()
     }
 }
 

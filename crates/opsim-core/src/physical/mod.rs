@@ -66,7 +66,7 @@
 mod accel;
 pub mod affine;
 mod constraints;
-pub use constraints::ConstraintStats;
+pub use constraints::{ConstraintStats, ContactForce, ContactWith};
 mod direct;
 pub use direct::{
     direct_method, set_direct_method, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
@@ -108,8 +108,9 @@ pub struct PhysSolver {
     solver: Option<(direct::SolverKey, direct::LinearSolver)>,
     /// Affine terms (volume stiffness, surface completion): [`affine`].
     pub(crate) affine: Affine,
-    /// Plane contacts as constraints of the direct global step: [`constraints`].
-    cons: constraints::PlaneConstraints,
+    /// Contacts (planes, colliders, particle pairs) as constraints of the direct global step:
+    /// [`constraints`].
+    cons: constraints::ContactConstraints,
 }
 
 /// What one iteration minimises: a = 1/h² (0 for statics), force f per unit mass (statics: g).
@@ -198,8 +199,8 @@ impl PhysSolver {
                 .solver
                 .as_ref()
                 .is_some_and(|(_, s)| s.factor_order().is_some());
-        self.cons.begin_step(st, factored);
         contact.begin_step(st, params, t);
+        self.cons.begin_step(st, contact, factored);
         step::predict(
             &mut st.particles,
             &mut self.start,
@@ -465,9 +466,14 @@ impl PhysSolver {
                         self.jacobi(st, ctx);
                     } else {
                         self.direct(st, ctx)?;
-                        if contact.is_some() {
+                        if let Some((c, params)) = contact.as_ref() {
                             let t0 = profile::now();
-                            self.constrain_planes(st);
+                            let cp = &params.contact;
+                            self.constrain_contacts(
+                                st,
+                                c,
+                                (cp.friction_static, cp.friction_kinetic),
+                            );
                             profile::add(profile::CONTACT, t0);
                         }
                     }
@@ -531,7 +537,7 @@ impl PhysSolver {
             if let Some((c, params)) = contact.as_mut() {
                 let t0 = profile::now();
                 c.project(st, &self.start, params);
-                self.cons.after_contact_pass(st);
+                self.cons.after_contact_pass(st, c);
                 profile::add(profile::CONTACT, t0);
             }
             let t0 = profile::now();
@@ -549,7 +555,7 @@ impl PhysSolver {
                     }
                     if let Some((c, params)) = contact.as_mut() {
                         c.project(st, &self.start, params);
-                        self.cons.after_contact_pass(st);
+                        self.cons.after_contact_pass(st, c);
                     }
                     self.local(st);
                     obj = self.objective(st, ctx);
