@@ -731,3 +731,91 @@ fn pile_bits(threads: usize) -> Vec<u64> {
 fn pairs_and_colliders_are_bit_identical_on_one_and_two_threads() {
     assert_eq!(pile_bits(1), pile_bits(2));
 }
+
+/// The bowl of the jelly-bowl scene (`python/opsim/scenes/bowl.obj`, a closed solid).
+fn bowl() -> ColliderShape {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../python/opsim/scenes/bowl.obj"
+    );
+    let text = std::fs::read_to_string(path).unwrap();
+    let (mut vertices, mut triangles) = (Vec::new(), Vec::new());
+    for line in text.lines() {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        match f.first() {
+            Some(&"v") => vertices.push(Vec3::new(
+                f[1].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3].parse().unwrap(),
+            )),
+            Some(&"f") => {
+                let t: Vec<u32> = f[1..4]
+                    .iter()
+                    .map(|s| s.split('/').next().unwrap().parse::<u32>().unwrap() - 1)
+                    .collect();
+                triangles.push([t[0], t[1], t[2]]);
+            }
+            _ => {}
+        }
+    }
+    ColliderShape::Mesh {
+        vertices,
+        triangles,
+        solid: true,
+    }
+}
+
+/// Cost of the constrained contact in a pile (`cargo test --release -p opsim-core --test
+/// contact_global pile_cost -- --ignored --nocapture`): eight 5³ cubes (r = 1.5 cm) poured
+/// into the jelly-bowl scene's bowl, dt = 1/60 s, 10 rounds, Anderson.
+#[test]
+#[ignore]
+fn pile_cost() {
+    use opsim_core::physical::profile;
+    use std::time::Instant;
+    let h = 0.03;
+    let mut w = World::new(params(1.0 / 60.0, 10, 0.3)).unwrap();
+    w.add_plane(Vec3::z(), 0.0, 0.5).unwrap();
+    w.add_collider(ColliderDesc::fixed(
+        bowl(),
+        Vec3::new(0.0, 0.0, 0.49),
+        Quat::identity(),
+        0.4,
+    ))
+    .unwrap();
+    for k in 0..8 {
+        let at = Vec3::new(
+            if k % 2 == 0 { 0.1 } else { -0.1 },
+            if k % 4 < 2 { 0.05 } else { -0.05 },
+            0.6 + 0.2 * k as f64,
+        ) - Vec3::repeat(2.0 * h);
+        w.add_body(&shifted(&cube(N, h, K, 0.0), at)).unwrap();
+    }
+    let _ = profile::take();
+    let mut s0 = w.constraint_stats();
+    for chunk in 0..8 {
+        let t = Instant::now();
+        w.step(15).unwrap();
+        let ms = 1e3 * t.elapsed().as_secs_f64() / 15.0;
+        let s = w.constraint_stats();
+        let ph = profile::take();
+        println!(
+            "steps {}-{}: {ms:.0} ms/step, contact phase {:.0} ms/step, {} rows max, {} active, \
+             {:.1} factorizations/step ({:.0} ms/step), {:.1} rounds/solve, {} truncated",
+            15 * chunk,
+            15 * chunk + 15,
+            1e3 * ph[6] / 15.0,
+            s.max_rows,
+            s.active,
+            (s.factorizations - s0.factorizations) as f64 / 15.0,
+            1e3 * (s.schur_seconds - s0.schur_seconds) / 15.0,
+            (s.rounds - s0.rounds) as f64 / (s.solves - s0.solves).max(1) as f64,
+            s.truncated - s0.truncated,
+        );
+        s0 = s;
+    }
+    println!(
+        "closest pair {:.3} of the contact distance",
+        min_pair_ratio(&w)
+    );
+}

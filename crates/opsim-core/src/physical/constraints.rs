@@ -94,6 +94,10 @@ pub struct ConstraintStats {
     pub max_rows: usize,
     /// Candidates left to the projection because of [`MAX_CONTACTS`], over all solves.
     pub truncated: u64,
+    /// Schur complements built and factored.
+    pub factorizations: u64,
+    /// Wall-clock seconds building and factoring them.
+    pub schur_seconds: f64,
 }
 
 /// What a constrained contact pushes against.
@@ -127,12 +131,14 @@ pub(crate) struct ContactConstraints {
     last: Vec<(Contact, Real)>,
     /// Forces of the pushing constraints of the last solve.
     forces: Vec<ContactForce>,
+    /// This step's linearisation of each contact, made the first time it is a candidate.
+    lin: BTreeMap<Contact, Lin>,
     /// Particle → row of the factor (u32::MAX: pinned); empty when stale.
     row_of: Vec<u32>,
     /// Particle → K_s⁻¹ e_row (one entry per row).
     cols: BTreeMap<u32, Vec<Real>>,
     /// The last Schur complement's rows and its Cholesky factor.
-    schur: Option<(Vec<SchurKey>, Vec<Real>)>,
+    schur: Option<Factor>,
     /// What the candidates refer to: (revision, particles, planes as bits, colliders).
     key: Option<(u64, usize, Vec<[u64; 4]>, usize)>,
     /// The last step used the constrained solve (so the contact pass hook has work).
@@ -186,6 +192,7 @@ impl ContactConstraints {
                 .map(|c| c.1 & !TAG_MASK),
         );
         self.cols.retain(|i, _| keep.contains(i));
+        self.lin.clear();
     }
 
     /// After a contact pass: the candidates of the next solve (what pushed in the last solve,
@@ -233,6 +240,10 @@ impl ContactConstraints {
 /// A contact: (particle, tag | plane, collider or second particle).
 type Contact = (u32, u32);
 
+/// A contact's linear rows: terms (particle, sign), normal n, offset d, the start-of-step
+/// target of its tangent rows, static and kinetic friction.
+type Lin = (Vec<(usize, Real)>, Vec3, Real, Vec3, Real, Real);
+
 /// What a row of S depends on: its contact and kind, and its direction (re-linearised
 /// contacts change it).
 type SchurKey = (u32, u64, [u64; 3]);
@@ -277,7 +288,6 @@ fn tangents(n: &Vec3) -> (Vec3, Vec3) {
 
 /// The normal row of a candidate and the start-of-step targets of its tangent rows, from the
 /// state at the start of the round; None when it is gone or both particles are pinned.
-#[allow(clippy::type_complexity)]
 fn linearize(
     c: Contact,
     st: &State,
@@ -285,7 +295,7 @@ fn linearize(
     contact: &ContactSolver,
     row_of: &[u32],
     friction: (Real, Real),
-) -> Option<(Vec<(usize, Real)>, Vec3, Real, Vec3, Real, Real)> {
+) -> Option<Lin> {
     let p = &st.particles;
     let i = c.0 as usize;
     let idx = (c.1 & !TAG_MASK) as usize;
@@ -374,7 +384,12 @@ impl PhysSolver {
         friction: (Real, Real),
     ) {
         let cons = &mut self.cons;
-        cons.last.clear();
+        // The contacts that pushed in the last solve (of this step or the one before): first
+        // when the set is bounded, active from the start (warm start of the active set).
+        let pushed: std::collections::BTreeSet<Contact> = std::mem::take(&mut cons.last)
+            .into_iter()
+            .map(|(c, _)| c)
+            .collect();
         cons.forces.clear();
         cons.stats.active = 0;
         if !cons.on || cons.cand.is_empty() {
@@ -394,16 +409,21 @@ impl PhysSolver {
         }
         let xs = &self.start.x;
         let p = &st.particles;
-        // Linearise every candidate at the start of the round, in parallel (key order).
-        let lin: Vec<_> = cons
+        // Linearise the new candidates at the start of their first round of the step, in
+        // parallel: fixed rows for the step let S and its factor be reused from round to round.
+        let new: Vec<(Contact, Option<Lin>)> = cons
             .cand
             .par_iter()
             .with_min_len(16)
-            .map(|&c| linearize(c, st, xs, contact, &cons.row_of, friction))
+            .filter(|c| !cons.lin.contains_key(c))
+            .map(|&c| (c, linearize(c, st, xs, contact, &cons.row_of, friction)))
             .collect();
-        // Bound the active set: the contacts that pushed last come first.
-        let pushed: std::collections::BTreeSet<Contact> =
-            cons.last_pushed_keys().into_iter().collect();
+        for (c, l) in new {
+            if let Some(l) = l {
+                cons.lin.insert(c, l);
+            }
+        }
+        let lin: Vec<Option<&Lin>> = cons.cand.iter().map(|c| cons.lin.get(c)).collect();
         let mut order_c: Vec<usize> = (0..cons.cand.len()).filter(|&k| lin[k].is_some()).collect();
         if order_c.len() > MAX_CONTACTS {
             order_c.sort_by_key(|&k| (!pushed.contains(&cons.cand[k]), k));
@@ -414,7 +434,7 @@ impl PhysSolver {
         let mut rows: Vec<Row> = Vec::new();
         for k in order_c {
             let c = cons.cand[k];
-            let (terms, n, d, target, mu_s, mu_k) = lin[k].clone().expect("filtered");
+            let (terms, n, d, target, mu_s, mu_k) = lin[k].cloned().expect("filtered");
             let mut pt = [(0usize, 0.0); 2];
             pt[..terms.len()].copy_from_slice(&terms);
             let np = terms.len();
@@ -518,53 +538,71 @@ impl PhysSolver {
             }
             g
         };
-        let mut active = vec![true; m];
-        let mut sliding = vec![false; m];
+        // Start from the rows that pushed last and those the unconstrained solution violates.
+        let mut active: Vec<bool> = rows
+            .iter()
+            .map(|r| {
+                let b = &rows[r.owner];
+                pushed.contains(&b.tag) || value(b) - b.d < -ON_PLANE * (1.0 + b.d.abs())
+            })
+            .collect();
         // Per sliding normal row: the sticking force (tangential part) it could not hold.
         let mut slide_dir = vec![Vec3::zeros(); m];
+        let mut sliding = vec![false; m];
         let mut lam_of = vec![0.0; m];
         let mut lam: Vec<Real> = Vec::new();
         let mut act: Vec<usize>;
         let mut rounds = 0u64;
         let mut pdas = true;
+        let key_of = |a: usize| -> SchurKey {
+            let r = &rows[a];
+            let n = [r.n.x.to_bits(), r.n.y.to_bits(), r.n.z.to_bits()];
+            (r.tag.0, ((r.tag.1 as u64) << 2) | r.kind as u64, n)
+        };
+        let by_key: BTreeMap<SchurKey, usize> = (0..m).map(|a| (key_of(a), a)).collect();
+        let mut fac = cons.schur.take().unwrap_or_default();
+        if fac.updates > MAX_UPDATES {
+            fac = Factor::default();
+        }
         loop {
             rounds += 1;
-            act = (0..m).filter(|&a| active[a]).collect();
+            // The factor follows the active set: rows that left are deleted, rows that joined
+            // appended (each O(c²)); a row dependent on the others is not taken.
+            let t0 = std::time::Instant::now();
+            for pos in (0..fac.keys.len()).rev() {
+                if by_key.get(&fac.keys[pos]).is_none_or(|&a| !active[a]) {
+                    fac.delete(pos);
+                }
+            }
+            let mut have: Vec<bool> = vec![false; m];
+            for k in &fac.keys {
+                have[by_key[k]] = true;
+            }
+            let mut rows_f: Vec<usize> = fac.keys.iter().map(|k| by_key[k]).collect();
+            for a in 0..m {
+                if !active[a] || have[a] {
+                    continue;
+                }
+                if rows[a].kind != 0 && !active[rows[a].owner] {
+                    active[a] = false;
+                    continue;
+                }
+                let v: Vec<Real> = rows_f.iter().map(|&b| coupling(a, b)).collect();
+                if fac.append(key_of(a), &v, coupling(a, a)) {
+                    rows_f.push(a);
+                    cons.stats.factorizations += 1;
+                } else {
+                    active[a] = false;
+                }
+            }
+            cons.stats.schur_seconds += t0.elapsed().as_secs_f64();
+            act = rows_f;
             if act.is_empty() {
                 lam.clear();
                 break;
             }
-            let c = act.len();
             let mut r: Vec<Real> = act.iter().map(|&a| value(&rows[a]) - rows[a].d).collect();
-            // S depends on the active rows only (and the factor): a resting body reuses its
-            // Cholesky factor round after round.
-            let key: Vec<SchurKey> = act
-                .iter()
-                .map(|&a| {
-                    let r = &rows[a];
-                    let n = [r.n.x.to_bits(), r.n.y.to_bits(), r.n.z.to_bits()];
-                    (r.tag.0, ((r.tag.1 as u64) << 2) | r.kind as u64, n)
-                })
-                .collect();
-            if cons.schur.as_ref().is_none_or(|(k, _)| *k != key) {
-                let mut sm = vec![0.0; c * c];
-                sm.par_chunks_mut(c)
-                    .enumerate()
-                    .with_min_len(8)
-                    .for_each(|(u, row)| {
-                        for (v, &b) in act.iter().enumerate().take(u + 1) {
-                            row[v] = coupling(act[u], b);
-                        }
-                    });
-                if let Err(bad) = cholesky_factor(&mut sm, c) {
-                    // Dependent rows (one particle on parallel planes): drop one.
-                    active[act[bad]] = false;
-                    continue;
-                }
-                cons.schur = Some((key, sm));
-            }
-            let (_, l) = cons.schur.as_ref().expect("set above");
-            cholesky_apply(l, &mut r, c);
+            fac.solve(&mut r);
             lam = r;
             let mut changed = false;
             lam_of.fill(0.0);
@@ -627,7 +665,12 @@ impl PhysSolver {
                 // From here on only drop pulling rows: the set shrinks, so this ends.
                 pdas = false;
             }
+            if rounds as usize >= 3 * MAX_PDAS {
+                // Still pulling rows: leave them (the contact pass projects what remains).
+                break;
+            }
         }
+        cons.schur = Some(fac);
         cons.stats.solves += 1;
         cons.stats.rounds += rounds;
         if act.is_empty() {
@@ -694,51 +737,84 @@ impl PhysSolver {
     }
 }
 
-impl ContactConstraints {
-    fn last_pushed_keys(&self) -> Vec<Contact> {
-        self.last.iter().map(|&(c, _)| c).collect()
-    }
+/// Factor updates after which it is rebuilt from scratch (rounding of the updates).
+const MAX_UPDATES: usize = 20_000;
+
+/// The Cholesky factor L Lᵀ = S of the active rows' Schur complement, rows in the order they
+/// joined, kept from round to round and step to step while the rows stay: a row that leaves
+/// is deleted by a rank-one update of the rows after it, one that joins is appended by a
+/// forward substitution (both O(c²), against O(c³) for a new factorisation).
+#[derive(Clone, Default)]
+struct Factor {
+    /// Row u of L: its entries 0..=u.
+    l: Vec<Vec<Real>>,
+    keys: Vec<SchurKey>,
+    updates: usize,
 }
 
-/// Cholesky factor L of S in place (c × c, row-major, lower triangle read and written);
-/// Err(row) at a pivot that is not positive relative to its diagonal (dependent constraints).
-fn cholesky_factor(s: &mut [Real], c: usize) -> Result<(), usize> {
-    for j in 0..c {
-        let diag = s[j * c + j];
-        let mut d = diag;
-        for k in 0..j {
-            d -= s[j * c + k] * s[j * c + k];
-        }
-        if d.is_nan() || d <= 1e-10 * diag.abs() {
-            return Err(j);
-        }
-        let d = d.sqrt();
-        s[j * c + j] = d;
-        for i in j + 1..c {
-            let mut v = s[i * c + j];
-            for k in 0..j {
-                v -= s[i * c + k] * s[j * c + k];
+impl Factor {
+    /// Append a row with couplings `v` to the rows present and diagonal `s`; false (and
+    /// nothing changes) when it depends on them (pivot ≤ 1e-10 s).
+    fn append(&mut self, key: SchurKey, v: &[Real], s: Real) -> bool {
+        let mut y = v.to_vec();
+        for u in 0..y.len() {
+            let row = &self.l[u];
+            let mut t = y[u];
+            for k in 0..u {
+                t -= row[k] * y[k];
             }
-            s[i * c + j] = v / d;
+            y[u] = t / row[u];
         }
+        let d = s - y.iter().map(|v| v * v).sum::<Real>();
+        if d.is_nan() || d <= 1e-10 * s.abs() {
+            return false;
+        }
+        y.push(d.sqrt());
+        self.l.push(y);
+        self.keys.push(key);
+        self.updates += 1;
+        true
     }
-    Ok(())
-}
 
-/// Solve L Lᵀ λ = r in place with the factor of [`cholesky_factor`].
-fn cholesky_apply(l: &[Real], r: &mut [Real], c: usize) {
-    for i in 0..c {
-        let mut v = r[i];
-        for k in 0..i {
-            v -= l[i * c + k] * r[k];
+    /// Delete row and column `k`: the rows after it take the rank-one update l lᵀ of their
+    /// block, l the deleted column.
+    fn delete(&mut self, k: usize) {
+        let c = self.l.len();
+        self.l.remove(k);
+        self.keys.remove(k);
+        let mut x: Vec<Real> = (k..c - 1).map(|u| self.l[u].remove(k)).collect();
+        for t in 0..x.len() {
+            let u = k + t;
+            let lu = self.l[u][u];
+            let r = lu.hypot(x[t]);
+            let (cs, sn) = (r / lu, x[t] / lu);
+            self.l[u][u] = r;
+            for (s, xs) in (t + 1..x.len()).zip(k + t + 1..c - 1) {
+                let v = (self.l[xs][u] + sn * x[s]) / cs;
+                x[s] = cs * x[s] - sn * v;
+                self.l[xs][u] = v;
+            }
         }
-        r[i] = v / l[i * c + i];
+        self.updates += 1;
     }
-    for i in (0..c).rev() {
-        let mut v = r[i];
-        for k in i + 1..c {
-            v -= l[k * c + i] * r[k];
+
+    /// Solve L Lᵀ λ = r in place.
+    fn solve(&self, r: &mut [Real]) {
+        let c = r.len();
+        for i in 0..c {
+            let row = &self.l[i];
+            let mut v = r[i];
+            for k in 0..i {
+                v -= row[k] * r[k];
+            }
+            r[i] = v / row[i];
         }
-        r[i] = v / l[i * c + i];
+        for i in (0..c).rev() {
+            let mut v = r[i];
+            for k in i + 1..c {
+                v -= self.l[k][i] * r[k];
+            }
+            r[i] = v / self.l[i][i];
+        }
     }
 }
