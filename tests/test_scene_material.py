@@ -173,10 +173,10 @@ def test_summary_reports_each_bodys_material(tmp_path):
 PLAIN_OP = {
     # two layers of particles: thinner than the calibration's MIN_ACROSS
     "sheet-sphere",
-    # on the physical integrator, contact with mesh colliders and between bodies is still a
-    # projection after each global solve: bodies falling in overlap and sink into the meshes
+    # contact with the bowl and between bodies is a constraint of the physical global step,
+    # but the pile's active set (up to 400 contacts) costs about 1.1 s per step: opsim run
+    # would take minutes (docs/engine.md, Contact)
     "jelly-bowl",
-    "duck-ramp",
 }
 
 

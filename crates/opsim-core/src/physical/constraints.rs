@@ -1,56 +1,85 @@
-//! Plane contacts as constraints of the direct global step (`docs/theory.md` §6.2).
+//! Contacts as constraints of the direct global step (`docs/theory.md` §6.2): planes,
+//! colliders and particle pairs.
 //!
 //! **Why.** Projecting after an unconstrained global solve (the contact pass alone) has the
 //! wrong fixed point: every round the whole body falls by the solve's g h² and only the
 //! particles inside a plane are pushed back, so a resting body ends each step sunk by ≈ g h²
 //! times its stiffness-independent response (the command in `docs/scenes.md` on `main`: a
-//! 1 MPa rubber sphere kept 57.9 % of its height at h = 1/60 s). The constrained minimiser of the step's quadratic model is what implicit Euler
-//! with contact asks for.
+//! 1 MPa rubber sphere kept 57.9 % of its height at h = 1/60 s). The constrained minimiser of
+//! the step's quadratic model is what implicit Euler with contact asks for.
+//!
+//! **Rows.** Every contact is linear in the positions, linearised once per step (the first
+//! round it is a candidate, from the state at the start of that round):
+//!
+//! * plane: n·x_i ≥ offset + s_i(n), s the particle's support distance along n;
+//! * collider (sphere, box, capsule, plane, rectangle, triangle mesh): with c the closest point
+//!   of the collider (at its end-of-step pose) to the centre and n the unit normal from c toward
+//!   it (toward c inside a solid), n·x_i ≥ n·c + s_i(n): the half-space tangent to the surface
+//!   at c ([`crate::contact::colliders::linear_row`]). Exact for flat faces; on a curved one the
+//!   error is second order in the step's motion, and the contact pass after the solve takes it;
+//! * particle pair (between bodies, and within one where the broad phase pairs them:
+//!   self-contact): n·(x_i − x_j) ≥ s_i(n) + s_j(n), n the start-of-step centre line as in the
+//!   projection ([`crate::contact::pairs`]). A pinned partner's term moves to the right side.
 //!
 //! **Constrained solve.** With rotations fixed the global step minimises ½ xᵀKx − bᵀx with
 //! K = K_s ⊗ I₃ (one scalar SPD matrix K_s for x, y, z, factored once: [`super::direct`]).
-//! Active plane contacts are rows C_a x = n_aᵀ x_{i_a} ≥ d_a (d_a = plane offset + the
-//! particle's support distance along n_a). The KKT system K x = b + Cᵀμ, C x = d is solved by
-//! the Schur complement (Woodbury) update of the unconstrained solution x_u = K⁻¹b:
+//! A row is C_a x = Σ_t w_t n_aᵀ x_{p_t} (w = +1, or +1 and −1 for a pair). The KKT system
+//! K x = b + Cᵀμ, C x = d is solved by the Schur complement (Woodbury) update of the
+//! unconstrained solution x_u = K⁻¹b:
 //!
 //! ```text
-//! x = x_u − K⁻¹Cᵀλ,   S λ = C x_u − d,   S_ab = (n_a·n_b) (K_s⁻¹)_{i_a i_b},   μ = −λ,
+//! x = x_u − K⁻¹Cᵀλ,   S λ = C x_u − d,   S_ab = (n_a·n_b) Σ_s Σ_t w_s w_t (K_s⁻¹)_{p_s p_t},   μ = −λ,
 //! ```
 //!
-//! with the columns Y = K_s⁻¹ E_A (E_A: unit columns of the contact particles) from one
-//! multi-right-hand-side solve with the existing factor, cached per particle until the factor
-//! changes, and S (one row per normal or tangent, c rows) by dense Cholesky, its factor kept
-//! while the active rows stay. **Active set:** a primal–dual active
-//! set iteration ([HIK02]) on the candidates: a normal row stays while it pushes (μ > 0), a
-//! candidate joins (with its tangent rows unless it slides) when the update leaves it inside
-//! its plane; at most [`MAX_PDAS`] rounds,
-//! then only pulling constraints are dropped until none is left. Candidates are the contacts
-//! that pushed in the last solve and every particle a contact pass left on a plane; they carry
-//! over to the next step, so its first round is constrained too.
+//! with the columns K_s⁻¹ e_p of the contact particles from one multi-right-hand-side solve
+//! with the existing factor, cached per particle until the factor changes. K is block
+//! diagonal over bodies, so a pair row couples the two bodies' columns. S has one row per
+//! normal or tangent (c rows); its dense Cholesky factor follows the active set: a row that
+//! leaves is deleted by rank-one updates of the rows after it, one that joins is appended by
+//! a forward substitution (O(c²) each instead of O(c³) for a new factor; measured on eight
+//! cubes poured into a bowl, `pile_cost` in `tests/contact_global.rs`: 0.5–5 s per step with
+//! a new factor per change, 0.05–0.2 s with the updates). **Active set:** a primal–dual active
+//! set iteration ([HIK02]) started from the rows that pushed in the last solve and those x_u
+//! violates: a normal row stays while it pushes (μ > 0), a candidate joins (with its tangent
+//! rows unless it slides) when the update leaves it violated; after [`MAX_PDAS`] rounds only
+//! pulling rows are dropped, and after 3 × [`MAX_PDAS`] the solve stops (the contact pass
+//! projects what is left). Candidates are the contacts that pushed in the last solve, every
+//! particle a contact pass left on a plane, and the collider contacts and pairs the pass
+//! touched; at most [`MAX_CONTACTS`] normal rows per solve (the rest are projected).
 //!
-//! **Friction** (Coulomb, in the same solve). A contact on a plane of friction μ_f > 0 adds two
-//! tangent rows t·x_i = t·x_i(start of step): sticking, no tangential displacement over the
-//! step. When the sticking force |λ_t| exceeds μ_f times the normal force −λ_n, the contact
-//! slides for the rest of the solve: its tangent rows leave and the force it could not hold,
-//! cut back to the cone (μ_f times the final normal force, same direction), is applied as a
-//! known force through the same columns. Tangential to its plane, it moves no particle along
-//! any normal when the planes are parallel (K = K_s ⊗ I₃). The sliding direction is that of
-//! the force sticking would have needed, not the exact cone projection (the cut is made once
-//! per solve, not iterated to the frictional fixed point). The positional friction of the
-//! contact pass ([`crate::collision::collide`]) removed only the last round's tangential push
-//! of the touching particles — the next global solve forgot it — so a block on a slope of
-//! tan θ = 0.3 < μ_f = 0.6 slid (tested in `tests/test_physical_contact.py`: it now sticks,
-//! and at tan θ = 1 slides with a = g (sin θ − μ_f cos θ)).
+//! **Friction** (Coulomb, in the same solve). A contact of friction μ > 0 (the plane's or the
+//! collider's; a pair's static and kinetic coefficients from the contact settings) adds two
+//! tangent rows holding the tangential position at its start-of-step value (for a moving
+//! collider, the start position carried with the collider; for a pair, x_i − x_j): sticking.
+//! When the sticking force |λ_t| exceeds μ_s times the normal force −λ_n, the contact slides for
+//! the rest of the solve: its tangent rows leave and the force it could not hold, cut back to
+//! μ_k times the final normal force (same direction), is applied as a known force through the
+//! same columns — equal and opposite on a pair's two particles. Tangential to its contact, it
+//! moves no particle along any normal when the normals are parallel (K = K_s ⊗ I₃). The
+//! sliding direction is that of the force sticking would have needed, not the exact cone
+//! projection (the cut is made once per solve, not iterated to the frictional fixed point).
+//! The positional friction of the contact pass ([`crate::collision::collide`]) removed only the
+//! last round's tangential push of the touching particles — the next global solve forgot it —
+//! so a block on a slope of tan θ = 0.3 < μ_f = 0.6 slid (tested in
+//! `tests/test_physical_contact.py`: it now sticks, and at tan θ = 1 slides with
+//! a = g (sin θ − μ_f cos θ)).
 //!
-//! **Scope.** Planes only (particle pairs and colliders keep the projection), and only where
-//! the global step is a factorisation (sparse Cholesky, band); the Jacobi and Gauss–Seidel
-//! global steps and the two-level PCG path ([`super::multigrid`], above
-//! [`super::AUTO_MIN_ROWS`] free particles) keep the projection. Every loop runs in a fixed
-//! order, so results do not depend on the thread count.
+//! **Momentum.** With 1ᵀK_s = 1ᵀM/h² per body (the springs' energy is translation invariant),
+//! Σ_i m_i (K⁻¹ f)_i = h² Σ_i f_i, and a pair's forces cancel: frictionless body–body contact
+//! conserves linear momentum to the solves' rounding (tested).
+//!
+//! **Scope.** Only where the global step is a factorisation (sparse Cholesky, band). The
+//! Jacobi and Gauss–Seidel global steps and the two-level PCG path ([`super::multigrid`], above
+//! [`super::AUTO_MIN_ROWS`] free particles) have no factor to take columns from and keep the
+//! projection of the contact pass (documented fallback: columns by CG solves would cost one
+//! PCG solve per contact particle). Colliders beyond the first 64 are projected only. Every
+//! loop runs in a fixed order, so results do not depend on the thread count.
 //!
 //! * [HIK02] Hintermüller, Ito, Kunisch. The primal-dual active set strategy as a semismooth
 //!   Newton method. SIAM J. Optim. 13(3), 2002.
 //! * [PD14] Bouaziz et al. Projective dynamics. SIGGRAPH 2014 (the constant global matrix).
+//! * [GVL13] Golub, Van Loan. Matrix Computations, 4th ed., §6.5.4 (updating a Cholesky
+//!   factor: rank-one updates after deleting a row).
 
 use super::PhysSolver;
 use crate::collision::support_distance;
@@ -811,8 +840,8 @@ impl Factor {
         }
         for i in (0..c).rev() {
             let mut v = r[i];
-            for k in i + 1..c {
-                v -= self.l[k][i] * r[k];
+            for (row, rk) in self.l[i + 1..c].iter().zip(&r[i + 1..c]) {
+                v -= row[i] * rk;
             }
             r[i] = v / self.l[i][i];
         }
