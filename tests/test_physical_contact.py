@@ -108,3 +108,57 @@ def test_coulomb_friction_on_a_slope_sticks_below_mu_and_slides_at_the_kinetic_r
         a = (v2 - v1) / 0.5
         expect = G * (np.sin(th) - mu * np.cos(th))
         assert abs(a - expect) < 0.02 * expect, (a, expect)
+
+
+# --- colliders and body-body pairs are constraints of the same solve -------------------------
+
+
+def test_material_cube_on_a_mesh_box_rests_as_on_the_equivalent_plane():
+    """The same calibrated cube on the ground plane z = g and on a closed box mesh whose top
+    face is z = g (trimesh's box, an independent mesh): the collider's rows are the plane's,
+    so the settled positions agree to rounding and the bottom layer neither sinks nor floats."""
+    import trimesh
+
+    ends = []
+    for ground in ("plane", "mesh"):
+        w = _cube_on_plane(1 / 60) if ground == "plane" else None
+        if w is None:
+            m = opsim.Material(E=1e6, nu=0.0, density=RHO)
+            b = m.body_box(size=(0.2, 0.2, 0.2), spacing=0.04)
+            w = opsim.World(integrator="physical", dt=1 / 60, iterations=10, damping=0.8)
+            w.add_body(b)
+            top = w.positions[:, 2].min() - 0.02
+            box = trimesh.creation.box(extents=(1.0, 1.0, 0.2))
+            w.add_collider(box, position=(0.05, -0.03, top - 0.1), friction=0.0)
+        z0 = w.positions[:, 2].min()
+        w.step(120)
+        assert np.abs(w.velocities).max() < 1e-8
+        assert abs(w.positions[:, 2].min() - z0) < 1e-9  # on its surface
+        ends.append(w.positions.copy())
+    assert np.abs(ends[0] - ends[1]).max() < 1e-9
+
+
+def test_two_material_cubes_dropped_on_each_other_stay_apart():
+    """A 100 kPa cube dropped 5 cm onto another resting on the ground: no two particles of
+    different bodies come closer than 0.9 of their radii sum in any step (the projection after
+    each unconstrained solve let them sink to 0.35-0.6), and the upper one comes to rest."""
+    m = opsim.Material(E=1e5, nu=0.3, density=RHO)
+    w = opsim.World(integrator="physical", dt=1 / 60, iterations=10, damping=0.8)
+    lower = m.body_box(size=(0.2, 0.2, 0.2), spacing=0.04)
+    w.add_body(lower)
+    n = len(w.positions)
+    upper = m.body_box(size=(0.2, 0.2, 0.2), spacing=0.04)
+    w.add_body(upper)
+    x = w.positions.copy()
+    x[n:] += (0.012, 0.006, 0.25)
+    w.positions = x
+    w.add_ground(x[:n, 2].min() - 0.02, friction=0.5)
+    worst = np.inf
+    for _ in range(90):
+        w.step(1)
+        p = w.positions
+        d = np.linalg.norm(p[:n, None, :] - p[None, n:, :], axis=2)
+        worst = min(worst, d.min() / 0.04)
+    assert worst > 0.9, worst
+    assert np.abs(w.velocities).max() < 1e-3
+    assert w.positions[n:, 2].mean() > w.positions[:n, 2].max()  # it rests on top
