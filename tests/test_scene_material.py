@@ -174,8 +174,9 @@ PLAIN_OP = {
     # two layers of particles: thinner than the calibration's MIN_ACROSS
     "sheet-sphere",
     # contact with the bowl and between bodies is a constraint of the physical global step,
-    # but the pile's active set (up to 400 contacts) costs about 1.1 s per step: opsim run
-    # would take minutes (docs/engine.md, Contact)
+    # but with a gelatin material the pile costs about 1.1 s per step (opsim run would take
+    # minutes) and a particle came 6.5 mm closer to the bowl than test_contact_scenes allows
+    # (docs/scenes.md)
     "jelly-bowl",
 }
 
