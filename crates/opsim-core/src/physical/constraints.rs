@@ -37,8 +37,8 @@
 //! normal or tangent (c rows); its dense Cholesky factor follows the active set: a row that
 //! leaves is deleted by rank-one updates of the rows after it, one that joins is appended by
 //! a forward substitution (O(c²) each instead of O(c³) for a new factor; measured on eight
-//! cubes poured into a bowl, `pile_cost` in `tests/contact_global.rs`: 0.5–5 s per step with
-//! a new factor per change, 0.05–0.2 s with the updates). **Active set:** a primal–dual active
+//! cubes poured into a bowl, `pile_cost` in `tests/contact_global.rs`: up to 0.5–5 s per step
+//! with a new factor per change, 0.15–0.23 s with the updates). **Active set:** a primal–dual active
 //! set iteration ([HIK02]) started from the rows that pushed in the last solve and those x_u
 //! violates: a normal row stays while it pushes (μ > 0), a candidate joins (with its tangent
 //! rows unless it slides) when the update leaves it violated; after [`MAX_PDAS`] rounds only
