@@ -308,6 +308,14 @@ fn contact_stats<'py>(py: Python<'py>, w: PyRef<'_, PyWorld>) -> PyResult<Bound<
     d.set_item("pair_seconds", s.pair_seconds)?;
     d.set_item("collider_seconds", s.collider_seconds)?;
     d.set_item("velocity_seconds", s.velocity_seconds)?;
+    // The physical integrator's constrained contacts (docs/engine.md, Constrained contact).
+    let c = w.inner.constraint_stats();
+    d.set_item("constrained_solves", c.solves)?;
+    d.set_item("constrained_rounds", c.rounds)?;
+    d.set_item("constrained_active", c.active)?;
+    d.set_item("constrained_rows_max", c.max_rows)?;
+    d.set_item("constrained_truncated", c.truncated)?;
+    d.set_item("schur_seconds", c.schur_seconds)?;
     Ok(d)
 }
 
