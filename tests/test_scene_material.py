@@ -174,9 +174,8 @@ PLAIN_OP = {
     # two layers of particles: thinner than the calibration's MIN_ACROSS
     "sheet-sphere",
     # contact with the bowl and between bodies is a constraint of the physical global step,
-    # but with a gelatin material the pile costs about 1.1 s per step (opsim run would take
-    # minutes) and a particle came 6.5 mm closer to the bowl than test_contact_scenes allows
-    # (docs/scenes.md)
+    # and with a gelatin material test_contact_scenes' checks pass, but the pile costs 1-2 s
+    # per step: opsim run would take minutes (docs/scenes.md)
     "jelly-bowl",
 }
 

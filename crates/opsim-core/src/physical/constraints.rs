@@ -93,10 +93,12 @@ use std::collections::BTreeMap;
 /// Primal–dual active set rounds per global solve.
 pub(crate) const MAX_PDAS: usize = 10;
 
-/// Most normal rows of one solve (each with up to two tangent rows): S is dense and factored
-/// in O(c³). Beyond it the contacts that pushed in the last solve come first, then the
-/// others in key order; the rest keep the projection of the contact pass.
-pub(crate) const MAX_CONTACTS: usize = 400;
+/// Most normal rows of one solve (each with up to two tangent rows): S is dense (memory c²,
+/// updates O(c²) per row). Beyond it the contacts that pushed in the last solve come first,
+/// then the others in key order; the rest keep the projection of the contact pass. (At 400,
+/// the jelly-bowl pile with a material left 2,140 contacts to the projection in 30 steps and
+/// a particle ended 6.5 mm too close to the bowl; at 1,000 none, `docs/scenes.md`.)
+pub(crate) const MAX_CONTACTS: usize = 1000;
 
 /// A particle within this distance (m, relative to 1 + |d|) of a plane after a contact pass
 /// is a candidate for the next solve: the pass leaves a pushed particle exactly on it.
