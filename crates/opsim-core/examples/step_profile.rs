@@ -6,7 +6,8 @@
 //! `box` (default): the n³ lattice. `ball`: the lattice sites inside the ball of diameter n h
 //! (a mesh filled on a lattice: a partial lattice, box sums over its bounding lattice).
 //! `jitter`: the n³ box sampled irregularly (jittered, shuffled particle order), so that no
-//! body takes the box-sum path.
+//! body takes the box-sum path. `file:PATH`: the positions in PATH (little-endian f64 triples,
+//! e.g. a blue-noise sampling), the particles with x < min x + h/2 pinned.
 use opsim_core::op::{OpSolver, PHASES};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
@@ -27,6 +28,17 @@ fn main() {
                 pos.push(Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h);
             }
         }
+    }
+    if let Some(path) = shape.strip_prefix("file:") {
+        let bytes = std::fs::read(path).unwrap();
+        let v: Vec<f64> = bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        pos = v
+            .chunks_exact(3)
+            .map(|c| Vec3::new(c[0], c[1], c[2]))
+            .collect();
     }
     if shape == "ball" {
         let c = Vec3::repeat(0.5 * n as f64 * h);
@@ -50,10 +62,15 @@ fn main() {
         }
     }
     let np = pos.len();
+    let x_pin = if shape.starts_with("file:") {
+        pos.iter().map(|p| p.x).fold(f64::INFINITY, f64::min) + 0.5 * h
+    } else {
+        h
+    };
     let edges = opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap();
     let spec = BodySpec {
         masses: vec![0.125; np],
-        pinned: pos.iter().map(|p| p.x < h).collect(),
+        pinned: pos.iter().map(|p| p.x < x_pin).collect(),
         orientations: None,
         radii: vec![Vec3::repeat(0.5 * h); np],
         oriented: true,
@@ -69,6 +86,9 @@ fn main() {
     st.add_body(&spec).unwrap();
     let params = Params::default();
     let mut op = OpSolver::default();
+    if let Ok(r) = std::env::var("OPSIM_ROWS") {
+        op.set_rows(r.parse().unwrap()).unwrap();
+    }
     let mut contact = opsim_core::contact::ContactSolver::default();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -91,7 +111,7 @@ fn main() {
         );
         println!(
             "{n}^3{}: {total:.3} ms/step (median {med_wall:.3}, min {min_wall:.3}, CPU {:.3}), \
-             {threads} threads, {} memberships, {} lattice bodies, kernel {:?}",
+             {threads} threads, {} memberships, {} lattice bodies, kernel {:?}, rows {}",
             if shape == "box" {
                 String::new()
             } else {
@@ -100,7 +120,16 @@ fn main() {
             median(&mut cpu),
             st.groups.members.len(),
             op.lattice_body_count(),
-            op.kernel()
+            op.kernel(),
+            op.rows()
+        );
+        let cs = contact.stats();
+        println!(
+            "  contact: {} candidate pairs, {} rebuilds, {:.3} ms/step broad phase, {:.3} ms/step pairs",
+            cs.candidates,
+            cs.rebuilds,
+            cs.broad_seconds * 1e3 / steps as f64,
+            cs.pair_seconds * 1e3 / steps as f64
         );
         let times = op.phase_times().unwrap();
         let total: f64 = times.seconds.iter().sum();
