@@ -6,6 +6,9 @@
 //! particles, above it conjugate gradients with a two-level preconditioner
 //! ([`super::multigrid`], whose setup is a factorisation of a coarse matrix only); a banded
 //! Cholesky (Jacobi-preconditioned CG when the band is too wide) is kept to measure against.
+//! The factorisations take the right-hand side b; the iterative solve takes the residual
+//! b − A x at the current iterate, formed directly as −∂Φ/∂x (inertia and load minus the
+//! energy gradient with the current frames and projections), which saves it a product with A.
 
 use super::{Ctx, PhysSolver};
 use crate::error::{Error, Result};
@@ -178,6 +181,35 @@ impl PhysSolver {
     pub(crate) fn direct(&mut self, st: &State, ctx: &Ctx) -> Result<()> {
         self.ensure_factor(st, ctx.a)?;
         let t0 = super::profile::now();
+        if let (Some((_, LinearSolver::TwoLevel(tl))), false) =
+            (&self.solver, super::multigrid::legacy_global())
+        {
+            // The iterative solve needs only the residual b − A x at the current iterate,
+            // which is −∂Φ/∂x with the current frames and projections: one pass over the
+            // particles instead of the right-hand side and a product with A.
+            let p = &st.particles;
+            let r: Vec<Vec3> = tl
+                .order
+                .par_iter()
+                .with_min_len(PAR_MIN)
+                .map(|&i| {
+                    let i = i as usize;
+                    p.weight[i] * (ctx.f + ctx.a * (self.x_tilde[i] - p.x[i]))
+                        - self.gradient(st, i)
+                })
+                .collect();
+            super::profile::add(super::profile::RHS, t0);
+            let t0 = super::profile::now();
+            let mut y: Vec<Vec3> = tl.order.iter().map(|&i| p.x[i as usize]).collect();
+            let it = tl.mg.solve_residual(r, &mut y, super::multigrid::REL_TOL);
+            super::profile::count_iterations(it);
+            self.x_new.copy_from_slice(&p.x);
+            for (r, &i) in tl.order.iter().enumerate() {
+                self.x_new[i as usize] = y[r];
+            }
+            super::profile::add(super::profile::SOLVE, t0);
+            return Ok(());
+        }
         // Right-hand side: m (a x̃ + f) + Σ_k k_k w (R_k q + c_k^pinned).
         let g = &st.groups;
         let p = &st.particles;
