@@ -173,10 +173,10 @@ def test_summary_reports_each_bodys_material(tmp_path):
 PLAIN_OP = {
     # two layers of particles: thinner than the calibration's MIN_ACROSS
     "sheet-sphere",
-    # on the physical integrator, contact with mesh colliders and between bodies is still a
-    # projection after each global solve: bodies falling in overlap and sink into the meshes
+    # contact with the bowl and between bodies is a constraint of the physical global step,
+    # and with a gelatin material test_contact_scenes' checks pass, but the pile costs 1-2 s
+    # per step: opsim run would take minutes (docs/scenes.md)
     "jelly-bowl",
-    "duck-ramp",
 }
 
 
