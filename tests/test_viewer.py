@@ -291,7 +291,9 @@ def test_material_mode_survives_rebuilds_reset_and_back(sim):
     sim.set_param("beta", 0.5)  # a rebuild keeps the point particles and their k
     sim.set_param("mode", "linear")
     assert not sim.scene.handles[0].body.oriented
-    assert sim.scene.handles[0].body.beta == 0.5
+    # A material body stays rigid: β would take half its calibrated stiffness away.
+    assert sim.params["beta"] == 0.5 and sim.scene.handles[0].body.beta == 0.0
+    assert sim.material_status()["error"] is None
     assert _body(sim, "box")["k"] == pytest.approx(k) and sim.world.integrator == "physical"
     sim.reset()  # parameters changed since the scene loaded stay, material mode included
     assert sim.params["stiffness_from"] == "material" and sim.params["E"] == 3e3

@@ -135,7 +135,10 @@ class ViserRenderer:
                 ),
             }
             self.mode_dropdown = gui.add_dropdown(
-                "Goal mode", MODES, initial_value=p["mode"], hint="Rigid, linear or quadratic"
+                "Goal mode",
+                MODES,
+                initial_value=p["mode"],
+                hint="Rigid, linear or quadratic (in material mode only for bodies without a material)",
             )
             self.sliders["beta"] = gui.add_slider(
                 "β blend",

@@ -311,16 +311,21 @@ class Simulation:
         return mask
 
     def _bodies(self) -> list:
-        """The scene's bodies with the current goal mode and β; in material mode the oriented
-        bodies that take a material as point particles (unless ``point_particles`` is off),
-        with their group radius for the material."""
+        """The scene's bodies with the current goal mode and β; in material mode the bodies
+        that take a material stay rigid (β would take part of the calibrated stiffness away:
+        the material sets it) and the oriented ones become point particles (unless
+        ``point_particles`` is off), with their group radius for the material."""
         out = []
         for b, orig in enumerate(self._originals):
             body = replace(orig, beta=self.params["beta"], mode=self.params["mode"])
             if self.takes_material(b):
                 oriented = body.oriented and not self.params["point_particles"]
                 body = replace(
-                    body, oriented=oriented, group_radius=self._support[b]["group_radius"]
+                    body,
+                    oriented=oriented,
+                    group_radius=self._support[b]["group_radius"],
+                    mode="rigid",
+                    beta=0.0,
                 )
             out.append(body)
         return out
