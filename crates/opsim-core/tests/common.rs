@@ -75,3 +75,22 @@ pub fn world(dt: f64, iterations: usize, gravity: Vec3) -> World {
     })
     .unwrap()
 }
+
+/// Acceleration a of the least-squares fit s(t) = s0 + v0 t + a t²/2 to `samples` (t, s).
+pub fn fitted_acceleration(samples: &[(f64, f64)]) -> f64 {
+    let m = samples.len() as f64;
+    let (mut st, mut st2, mut st3, mut st4) = (0.0, 0.0, 0.0, 0.0);
+    let (mut sy, mut sty, mut st2y) = (0.0, 0.0, 0.0);
+    for &(t, y) in samples {
+        st += t;
+        st2 += t * t;
+        st3 += t * t * t;
+        st4 += t * t * t * t;
+        sy += y;
+        sty += t * y;
+        st2y += t * t * y;
+    }
+    let a = nalgebra::Matrix3::new(m, st, st2, st, st2, st3, st2, st3, st4);
+    let coef = a.lu().solve(&Vec3::new(sy, sty, st2y)).unwrap();
+    2.0 * coef.z
+}

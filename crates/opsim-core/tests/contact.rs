@@ -599,22 +599,10 @@ fn ramp(mu: Real) -> (Real, Real) {
             settled = along(&w, true);
         }
     }
-    // Least-squares fit of s(t) = s0 + v0 t + a t² / 2.
-    let m = samples.len() as Real;
-    let (mut st, mut st2, mut st3, mut st4) = (0.0, 0.0, 0.0, 0.0);
-    let (mut sy, mut sty, mut st2y) = (0.0, 0.0, 0.0);
-    for &(t, y) in &samples {
-        st += t;
-        st2 += t * t;
-        st3 += t * t * t;
-        st4 += t * t * t * t;
-        sy += y;
-        sty += t * y;
-        st2y += t * t * y;
-    }
-    let a = nalgebra::Matrix3::new(m, st, st2, st, st2, st3, st2, st3, st4);
-    let coef = a.lu().solve(&Vec3::new(sy, sty, st2y)).unwrap();
-    (2.0 * coef.z, along(&w, true) - settled)
+    (
+        common::fitted_acceleration(&samples),
+        along(&w, true) - settled,
+    )
 }
 
 #[test]

@@ -10,6 +10,8 @@
 //! body–body contact conserves linear momentum, a block on a 30° mesh ramp sticks or slides
 //! with the analytic acceleration.
 
+mod common;
+
 use opsim_core::contact::colliders::{ColliderDesc, ColliderShape};
 use opsim_core::physical::ContactWith;
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, StaticOptions};
@@ -656,22 +658,10 @@ fn ramp(mu: f64) -> (f64, f64) {
             settled = along(&w, true);
         }
     }
-    // Least-squares fit of s(t) = s0 + v0 t + a t² / 2.
-    let m = samples.len() as f64;
-    let (mut st, mut st2, mut st3, mut st4) = (0.0, 0.0, 0.0, 0.0);
-    let (mut sy, mut sty, mut st2y) = (0.0, 0.0, 0.0);
-    for &(t, y) in &samples {
-        st += t;
-        st2 += t * t;
-        st3 += t * t * t;
-        st4 += t * t * t * t;
-        sy += y;
-        sty += t * y;
-        st2y += t * t * y;
-    }
-    let a = nalgebra::Matrix3::new(m, st, st2, st, st2, st3, st2, st3, st4);
-    let coef = a.lu().solve(&Vec3::new(sy, sty, st2y)).unwrap();
-    (2.0 * coef.z, along(&w, true) - settled)
+    (
+        common::fitted_acceleration(&samples),
+        along(&w, true) - settled,
+    )
 }
 
 #[test]
