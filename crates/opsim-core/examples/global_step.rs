@@ -242,6 +242,16 @@ fn profile_file(path: &str, threads: usize) {
     w.add_body(&spec).unwrap();
     w.set_affine_terms(terms).unwrap();
     w.step(2).unwrap();
+    let label = format!(
+        "{path} ({} particles), {threads} thread(s)",
+        spec.positions.len()
+    );
+    print_profile(&mut w, &label, op_ms);
+}
+
+/// Steps `w` 7 times with the phase timers on and prints "`label`: physical … ms/step", the CG
+/// iterations per round and where the time goes (`op_ms`: plain OP's step for comparison).
+fn print_profile(w: &mut World, label: &str, op_ms: f64) {
     let reps = 7;
     profile::take();
     profile::take_iterations();
@@ -253,9 +263,8 @@ fn profile_file(path: &str, threads: usize) {
     let ph = profile::take();
     let (solves, iters) = profile::take_iterations();
     println!(
-        "{path} ({} particles), {threads} thread(s), {:?}: physical {total:.1} ms/step \
-         ({cpu:.0} CPU ms), plain OP {op_ms:.1} ms/step, {:.1} CG iterations per round",
-        spec.positions.len(),
+        "{label}, {:?}: physical {total:.1} ms/step ({cpu:.0} CPU ms), plain OP {op_ms:.1} \
+         ms/step, {:.1} CG iterations per round",
         opsim_core::physical::direct_method(),
         iters as f64 / solves.max(1) as f64
     );
@@ -294,32 +303,8 @@ fn profile_main(threads: usize) {
         w.set_threads(threads).unwrap();
         w.add_body(&spec).unwrap();
         w.step(2).unwrap();
-        let reps = 7;
-        profile::take();
-        profile::take_iterations();
-        let t = Instant::now();
-        let c0 = cpu_ms();
-        w.step(reps).unwrap();
-        let cpu = (cpu_ms() - c0) / reps as f64;
-        let total = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
-        let ph = profile::take();
-        let (solves, iters) = profile::take_iterations();
         let members = if r < 1.6 { 19 } else { 27 };
-        println!(
-            "{members}-member groups, {:?}: physical {total:.1} ms/step ({cpu:.0} CPU ms), \
-             plain OP {op_ms:.1} ms/step, {:.1} CG iterations per round",
-            opsim_core::physical::direct_method(),
-            iters as f64 / solves.max(1) as f64
-        );
-        let mut acc = 0.0;
-        for (j, (name, s)) in profile::PHASES.iter().zip(ph).enumerate() {
-            let ms = s * 1e3 / reps as f64;
-            if j < profile::TOP {
-                acc += ms;
-            }
-            println!("  {name:<16} {ms:8.2} ms  {:5.1}%", 100.0 * ms / total);
-        }
-        println!("  {:<16} {:8.2} ms", "other", total - acc);
+        print_profile(&mut w, &format!("{members}-member groups"), op_ms);
     }
 }
 
