@@ -241,7 +241,46 @@ class ColliderSpec:
 
 
 @dataclass
-class PinSpec:
+class RegionSpec:
+    """A region of particles (world coordinates, after the body is placed): ``box``:
+    min ≤ x ≤ max; ``plane``: (x − point)·normal ≥ 0 (the side the normal points to);
+    ``sphere``: |x − center| ≤ radius."""
+
+    region: str = "box"
+    min: tuple | None = None
+    max: tuple | None = None
+    point: tuple | None = None
+    normal: tuple | None = None
+    center: tuple | None = None
+    radius: float | None = None
+
+    def select(self, x: np.ndarray) -> np.ndarray:
+        eps = 1e-9
+        if self.region == "box":
+            return np.all((x >= np.array(self.min) - eps) & (x <= np.array(self.max) + eps), axis=1)
+        if self.region == "plane":
+            return (x - np.array(self.point)) @ np.array(self.normal) >= -eps
+        return np.linalg.norm(x - np.array(self.center), axis=1) <= self.radius + eps
+
+    def _scaled_region(self, f: float) -> dict:
+        """The region's keys with its lengths multiplied by ``f``."""
+        return dict(
+            region=self.region,
+            min=_mul(f, self.min),
+            max=_mul(f, self.max),
+            point=_mul(f, self.point),
+            normal=self.normal,
+            center=_mul(f, self.center),
+            radius=None if self.radius is None else f * self.radius,
+        )
+
+
+def _mul(f: float, v):
+    return None if v is None else tuple(f * float(x) for x in v)
+
+
+@dataclass
+class PinSpec(RegionSpec):
     """A region whose particles are pinned (world coordinates, after the body is placed).
 
     ``box``: min ≤ x ≤ max; ``plane``: (x − point)·normal ≥ 0 (the side the normal points
@@ -254,13 +293,6 @@ class PinSpec:
     y, then z) about ``pivot`` (default: their centroid at the start).
     """
 
-    region: str = "box"
-    min: tuple | None = None
-    max: tuple | None = None
-    point: tuple | None = None
-    normal: tuple | None = None
-    center: tuple | None = None
-    radius: float | None = None
     velocity: tuple | None = None
     angular_velocity: tuple | None = None
     keyframes: list | None = None
@@ -272,42 +304,24 @@ class PinSpec:
             self.velocity is not None or self.angular_velocity is not None or bool(self.keyframes)
         )
 
-    def select(self, x: np.ndarray) -> np.ndarray:
-        eps = 1e-9
-        if self.region == "box":
-            return np.all((x >= np.array(self.min) - eps) & (x <= np.array(self.max) + eps), axis=1)
-        if self.region == "plane":
-            return (x - np.array(self.point)) @ np.array(self.normal) >= -eps
-        return np.linalg.norm(x - np.array(self.center), axis=1) <= self.radius + eps
-
     def scaled(self, f: float) -> PinSpec:
         """The same region with its lengths multiplied by ``f`` (a unit conversion)."""
         if f == 1.0:
             return self
-
-        def mul(v):
-            return None if v is None else tuple(f * float(x) for x in v)
-
         return PinSpec(
-            region=self.region,
-            min=mul(self.min),
-            max=mul(self.max),
-            point=mul(self.point),
-            normal=self.normal,
-            center=mul(self.center),
-            radius=None if self.radius is None else f * self.radius,
-            velocity=mul(self.velocity),
+            **self._scaled_region(f),
+            velocity=_mul(f, self.velocity),
             angular_velocity=self.angular_velocity,
             keyframes=None
             if self.keyframes is None
             else [[k[0], *(f * x for x in k[1:4]), *k[4:]] for k in self.keyframes],
-            pivot=mul(self.pivot),
+            pivot=_mul(f, self.pivot),
         )
 
 
 @dataclass
-class AttachmentSpec:
-    """Particles of ``body`` in a region (the keys of :class:`PinSpec`'s regions, world
+class AttachmentSpec(RegionSpec):
+    """Particles of ``body`` in a region (the keys of :class:`RegionSpec`, world
     coordinates) attached to ``to``: a collider's name (they move rigidly with it,
     :meth:`opsim.World.attach_to_collider`) or another body's (each is linked to the nearest
     particle of that body within ``reach`` — default 1.5 times the larger spacing — by a
@@ -316,27 +330,12 @@ class AttachmentSpec:
 
     body: str = ""
     to: str = ""
-    region: str = "box"
-    min: tuple | None = None
-    max: tuple | None = None
-    point: tuple | None = None
-    normal: tuple | None = None
-    center: tuple | None = None
-    radius: float | None = None
     compliance: float = 0.0
     reach: float | None = None
 
-    def pin(self) -> PinSpec:
-        """The region as a :class:`PinSpec` (for selecting particles)."""
-        return PinSpec(
-            region=self.region,
-            min=self.min,
-            max=self.max,
-            point=self.point,
-            normal=self.normal,
-            center=self.center,
-            radius=self.radius,
-        )
+    def scaled_region(self, f: float) -> RegionSpec:
+        """The region with its lengths multiplied by ``f`` (a unit conversion)."""
+        return RegionSpec(**self._scaled_region(f))
 
 
 @dataclass
@@ -1369,7 +1368,7 @@ def _attach(scene, world, handles, a: AttachmentSpec, where: str) -> None:
     i = names.index(a.body)
     h, F = handles[i], scene.length_factor()
     x = world.positions
-    sel = a.pin().scaled(F).select(x[h.slice])
+    sel = a.scaled_region(F).select(x[h.slice])
     if not sel.any():
         raise SceneError(f"{where}: the {a.region} region selects no particle of {a.body!r}")
     idx = h.start + np.flatnonzero(sel)
