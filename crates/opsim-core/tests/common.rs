@@ -94,3 +94,12 @@ pub fn fitted_acceleration(samples: &[(f64, f64)]) -> f64 {
     let coef = a.lu().solve(&Vec3::new(sy, sty, st2y)).unwrap();
     2.0 * coef.z
 }
+
+/// The bits of every position and velocity of `w`: for comparing runs bit for bit.
+pub fn state_bits(w: &World) -> Vec<u64> {
+    let p = w.particles();
+    p.x.iter()
+        .chain(&p.v)
+        .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
+        .collect()
+}

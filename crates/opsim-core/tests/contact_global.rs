@@ -238,11 +238,7 @@ fn run_bits(threads: usize) -> Vec<u64> {
     w.set_velocities(vec![Vec3::new(0.3, 0.0, -0.5); w.len()])
         .unwrap();
     w.step(40).unwrap();
-    let p = w.particles();
-    p.x.iter()
-        .chain(&p.v)
-        .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
-        .collect()
+    common::state_bits(&w)
 }
 
 #[test]
@@ -710,11 +706,7 @@ fn pile_bits(threads: usize) -> Vec<u64> {
         .contact_forces()
         .iter()
         .any(|f| matches!(f.with, ContactWith::Particle(_))));
-    let p = w.particles();
-    p.x.iter()
-        .chain(&p.v)
-        .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
-        .collect()
+    common::state_bits(&w)
 }
 
 #[test]

@@ -4,6 +4,8 @@
 //!
 //! The solver selection is process-wide, so every test that sets it holds `LOCK`.
 
+mod common;
+
 use nalgebra::{DMatrix, DVector};
 use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::physical::{
@@ -307,11 +309,7 @@ fn run(spec: &BodySpec, threads: usize, steps: usize) -> Vec<u64> {
     w.set_threads(threads).unwrap();
     w.add_body(spec).unwrap();
     w.step(steps).unwrap();
-    let p = w.particles();
-    p.x.iter()
-        .chain(&p.v)
-        .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
-        .collect()
+    common::state_bits(&w)
 }
 
 #[test]
@@ -466,13 +464,7 @@ fn with_affine_terms_the_iterative_step_is_bit_identical_and_tracks_the_direct_o
             w.step(1).unwrap();
             tip.push(sag(&w));
         }
-        let p = w.particles();
-        let bits: Vec<u64> =
-            p.x.iter()
-                .chain(&p.v)
-                .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
-                .collect();
-        (bits, tip)
+        (common::state_bits(&w), tip)
     };
     let (one, tip) = run(1, DirectMethod::TwoLevel);
     let (two, _) = run(2, DirectMethod::TwoLevel);
