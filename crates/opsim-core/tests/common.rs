@@ -103,3 +103,42 @@ pub fn state_bits(w: &World) -> Vec<u64> {
         .flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>())
         .collect()
 }
+
+/// Puts `b` (centre `c` of its rest lattice, spacing `h`) on a ramp rotated by `rot` about y
+/// (normal rot·z, descending along rot·x), 1.5 m up the slope, and steps `w` 120 times at 1/60 s,
+/// calling `check` after each step. Returns the acceleration along the slope fitted over
+/// 0.4–1.0 s and how far the bottom layer slid from 0.5 s to 2 s.
+pub fn slide_on_ramp(
+    w: &mut World,
+    mut b: BodySpec,
+    rot: Quat,
+    c: Vec3,
+    h: f64,
+    check: impl Fn(&World),
+) -> (f64, f64) {
+    let n = rot * Vec3::z();
+    let down = rot * Vec3::x();
+    for x in b.positions.iter_mut() {
+        *x = rot * (*x - c) + n * (1.5 * h) - down * 1.5;
+    }
+    w.add_body(&b).unwrap();
+    let along = |w: &World, bottom: bool| {
+        let x = &w.particles().x;
+        let sel: Vec<&Vec3> = x.iter().filter(|p| !bottom || p.dot(&n) < h).collect();
+        sel.iter().map(|p| p.dot(&down)).sum::<f64>() / sel.len() as f64
+    };
+    let start = along(w, false);
+    let mut samples = Vec::new();
+    let mut settled = 0.0;
+    for s in 1..=120 {
+        w.step(1).unwrap();
+        check(w);
+        if (24..=60).contains(&s) {
+            samples.push((s as f64 / 60.0, along(w, false) - start));
+        }
+        if s == 30 {
+            settled = along(w, true);
+        }
+    }
+    (fitted_acceleration(&samples), along(w, true) - settled)
+}

@@ -574,35 +574,8 @@ fn ramp(mu: Real) -> (Real, Real) {
     w.add_collider(ColliderDesc::fixed(sheet(2.0), Vec3::zeros(), rot, mu))
         .unwrap();
     let h = 0.04;
-    let n = rot * Vec3::z();
-    let down = rot * Vec3::x();
-    let mut b = lattice_body([3, 3, 3], h, Vec3::zeros(), false, Mode::Rigid);
-    let c = Vec3::repeat(1.5 * h);
-    for x in b.positions.iter_mut() {
-        *x = rot * (*x - c) + n * (1.5 * h) - down * 1.5;
-    }
-    w.add_body(&b).unwrap();
-    let along = |w: &World, bottom: bool| {
-        let x = &w.particles().x;
-        let sel: Vec<&Vec3> = x.iter().filter(|p| !bottom || p.dot(&n) < h).collect();
-        sel.iter().map(|p| p.dot(&down)).sum::<Real>() / sel.len() as Real
-    };
-    let start = along(&w, false);
-    let mut samples = Vec::new();
-    let mut settled = 0.0;
-    for s in 1..=120 {
-        w.step(1).unwrap();
-        if (24..=60).contains(&s) {
-            samples.push((s as Real / 60.0, along(&w, false) - start));
-        }
-        if s == 30 {
-            settled = along(&w, true);
-        }
-    }
-    (
-        common::fitted_acceleration(&samples),
-        along(&w, true) - settled,
-    )
+    let b = lattice_body([3, 3, 3], h, Vec3::zeros(), false, Mode::Rigid);
+    common::slide_on_ramp(&mut w, b, rot, Vec3::repeat(1.5 * h), h, |_| {})
 }
 
 #[test]

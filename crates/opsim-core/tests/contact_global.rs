@@ -623,41 +623,15 @@ fn ramp(mu: f64) -> (f64, f64) {
     w.add_collider(ColliderDesc::fixed(sheet(2.0), Vec3::zeros(), rot, mu))
         .unwrap();
     let h = 0.04;
-    let n = rot * Vec3::z();
-    let down = rot * Vec3::x();
-    let mut b = cube(3, h, 1e5, 0.0);
-    let c = Vec3::new(h, h, 1.5 * h);
-    for x in b.positions.iter_mut() {
-        *x = rot * (*x - c) + n * (1.5 * h) - down * 1.5;
-    }
-    w.add_body(&b).unwrap();
-    let along = |w: &World, bottom: bool| {
-        let x = &w.particles().x;
-        let sel: Vec<&Vec3> = x.iter().filter(|p| !bottom || p.dot(&n) < h).collect();
-        sel.iter().map(|p| p.dot(&down)).sum::<f64>() / sel.len() as f64
-    };
-    let start = along(&w, false);
-    let mut samples = Vec::new();
-    let mut settled = 0.0;
-    for s in 1..=120 {
-        w.step(1).unwrap();
+    let b = cube(3, h, 1e5, 0.0);
+    common::slide_on_ramp(&mut w, b, rot, Vec3::new(h, h, 1.5 * h), h, |w| {
         assert!(
             w.contact_forces()
                 .iter()
                 .all(|f| f.with == ContactWith::Collider(0)),
             "contacts with the ramp only"
-        );
-        if (24..=60).contains(&s) {
-            samples.push((s as f64 / 60.0, along(&w, false) - start));
-        }
-        if s == 30 {
-            settled = along(&w, true);
-        }
-    }
-    (
-        common::fitted_acceleration(&samples),
-        along(&w, true) - settled,
-    )
+        )
+    })
 }
 
 #[test]
