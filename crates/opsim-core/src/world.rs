@@ -17,7 +17,7 @@ use crate::physical::affine::AffineTerm;
 use crate::physical::PhysSolver;
 use crate::settings::{check_stiffness, Integrator, Params, StaticOptions, StaticReport};
 use crate::shape_match::GoalMap;
-use crate::state::kinematic::{self, Link, PinDriver, PinGroup, PinKey, PinPath};
+use crate::state::kinematic::{self, Link, PinDriver, PinGroup};
 use crate::state::{BodyRange, BodySpec, Groups, Particles, State};
 use std::sync::Arc;
 
@@ -284,19 +284,6 @@ impl World {
         motion: Motion,
         pivot: Option<Vec3>,
     ) -> Result<usize> {
-        let motion = match motion {
-            Motion::Fixed => PinPath::Fixed,
-            Motion::Velocity { linear, angular } => PinPath::Velocity { linear, angular },
-            Motion::Keyframes(k) => PinPath::Keyframes(
-                k.into_iter()
-                    .map(|f| PinKey {
-                        time: f.time,
-                        offset: f.position,
-                        rotation: f.rotation,
-                    })
-                    .collect(),
-            ),
-        };
         kinematic::check_motion(&motion)?;
         self.check_particles("particles", idx, true)?;
         let pivot = match pivot {

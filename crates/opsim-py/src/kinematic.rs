@@ -5,7 +5,7 @@ use crate::contact::parse_motion;
 use crate::conv::{self, err};
 use crate::world::PyWorld;
 use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2};
-use opsim_core::state::kinematic::{PinDriver, PinPath};
+use opsim_core::state::kinematic::{Motion, PinDriver};
 use opsim_core::Vec3;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -76,9 +76,9 @@ fn pin_motions<'py>(py: Python<'py>, w: PyRef<'_, PyWorld>) -> PyResult<Vec<Boun
             match &g.driver {
                 PinDriver::Motion { motion, pivot, .. } => {
                     let kind = match motion {
-                        PinPath::Fixed => "fixed",
-                        PinPath::Velocity { .. } => "velocity",
-                        PinPath::Keyframes(_) => "keyframes",
+                        Motion::Fixed => "fixed",
+                        Motion::Velocity { .. } => "velocity",
+                        Motion::Keyframes(_) => "keyframes",
                     };
                     d.set_item("kind", kind)?;
                     d.set_item("collider", py.None())?;

@@ -97,35 +97,7 @@ impl ColliderShape {
     }
 }
 
-/// One pose of a keyframed collider.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Keyframe {
-    /// World time (s).
-    pub time: Real,
-    /// Position of the collider's origin (m).
-    pub position: Vec3,
-    /// Rotation.
-    pub rotation: Quat,
-}
-
-/// How a collider moves.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Motion {
-    /// It stays where it was put.
-    Fixed,
-    /// Constant linear velocity (m/s) of its origin and angular velocity (rad/s, world frame,
-    /// about its origin), from the world time it was added.
-    Velocity {
-        /// Linear velocity (m/s).
-        linear: Vec3,
-        /// Angular velocity (rad/s).
-        angular: Vec3,
-    },
-    /// Poses at world times (strictly increasing), interpolated linearly (positions) and by
-    /// slerp (rotations); the first pose before the first time, the last after the last.
-    /// The collider's `position` and `rotation` are ignored.
-    Keyframes(Vec<Keyframe>),
-}
+pub use crate::state::kinematic::{Keyframe, Motion};
 
 /// Everything that defines a collider, validated by [`Collider::new`].
 #[derive(Clone, Debug, PartialEq)]
@@ -360,38 +332,6 @@ fn build_shape(shape: &ColliderShape) -> Result<(SharedShape, bool)> {
     })
 }
 
-fn check_motion(m: &Motion) -> Result<()> {
-    match m {
-        Motion::Fixed => Ok(()),
-        Motion::Velocity { linear, angular } => {
-            finite_vec("velocity", linear)?;
-            finite_vec("angular_velocity", angular)
-        }
-        Motion::Keyframes(k) => {
-            if k.is_empty() {
-                return Err(Error::new("keyframes: at least one keyframe is needed"));
-            }
-            for (i, f) in k.iter().enumerate() {
-                if !f.time.is_finite() {
-                    return Err(Error::new(format!(
-                        "keyframes: time of keyframe {i} is not finite"
-                    )));
-                }
-                if i > 0 && f.time <= k[i - 1].time {
-                    return Err(Error::new(format!(
-                        "keyframes: times must increase strictly; keyframe {i} at {} s follows {} s",
-                        f.time,
-                        k[i - 1].time
-                    )));
-                }
-                finite_vec(&format!("keyframes[{i}].position"), &f.position)?;
-                unit_quat(&format!("keyframes[{i}].rotation"), &f.rotation)?;
-            }
-            Ok(())
-        }
-    }
-}
-
 impl Collider {
     /// Validate a description and build the collider (added at world time `t`).
     pub fn new(desc: ColliderDesc, t: Real) -> Result<Collider> {
@@ -403,7 +343,7 @@ impl Collider {
                 desc.friction
             )));
         }
-        check_motion(&desc.motion)?;
+        crate::state::kinematic::check_motion(&desc.motion)?;
         let (shape, solid) = build_shape(&desc.shape)?;
         let aabb = if desc.shape == ColliderShape::Plane {
             None

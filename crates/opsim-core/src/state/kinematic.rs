@@ -42,33 +42,35 @@ use nalgebra::Isometry3;
 /// Pose (rigid transform local → world), as a collider's.
 pub type Pose = Isometry3<Real>;
 
-/// One keyframe of a pin path.
+/// One keyframe of a motion: a collider's pose, or a pin group's displacement and rotation
+/// about its pivot.
 #[derive(Clone, Debug, PartialEq)]
-pub struct PinKey {
+pub struct Keyframe {
     /// World time (s).
     pub time: Real,
-    /// Displacement of the pivot (m).
-    pub offset: Vec3,
-    /// Rotation about the pivot.
+    /// Position of a collider's origin, or displacement of a pin group's pivot (m).
+    pub position: Vec3,
+    /// Rotation (of the collider, or of the pins about their pivot).
     pub rotation: Quat,
 }
 
-/// How a group of pins moves (the same choices as a collider's motion,
-/// [`crate::contact::colliders::Motion`], which the world converts).
+/// How a collider or a group of pins moves.
 #[derive(Clone, Debug, PartialEq)]
-pub enum PinPath {
+pub enum Motion {
     /// Stays where it is.
     Fixed,
-    /// Constant linear (m/s) and angular (rad/s, about the pivot) velocity from `t0`.
+    /// Constant linear (m/s) and angular (rad/s, world frame, about a collider's origin or the
+    /// pins' pivot) velocity from the time it was set.
     Velocity {
         /// Linear velocity (m/s).
         linear: Vec3,
         /// Angular velocity (rad/s).
         angular: Vec3,
     },
-    /// Keyframes at world times (strictly increasing), linear in the offset, slerp in the
-    /// rotation; the first before its time, the last after.
-    Keyframes(Vec<PinKey>),
+    /// Keyframes at world times (strictly increasing), interpolated linearly (positions) and by
+    /// slerp (rotations); the first before its time, the last after. A keyframed collider's
+    /// own `position` and `rotation` are ignored.
+    Keyframes(Vec<Keyframe>),
 }
 
 /// Largest |coordinate| or |velocity| of a pin motion, as for bodies.
@@ -80,8 +82,8 @@ pub enum PinDriver {
     /// A rigid motion about `pivot`, set at world time `t0` (the origin of a velocity motion).
     /// Keyframe positions are displacements of the pivot, their rotations about it.
     Motion {
-        /// The path ([`PinPath::Fixed`] keeps the particles where they are).
-        motion: PinPath,
+        /// The path ([`Motion::Fixed`] keeps the particles where they are).
+        motion: Motion,
         /// Centre of the rotations (m).
         pivot: Vec3,
         /// World time the motion was set (s).
@@ -165,16 +167,16 @@ fn finite_vec(name: &str, v: &Vec3) -> Result<()> {
     Ok(())
 }
 
-/// Validate a pin motion (the collider module's rules: finite values, keyframe times
-/// strictly increasing, unit rotations).
-pub fn check_motion(m: &PinPath) -> Result<()> {
+/// Validate a motion (a collider's or a pin group's): finite values, keyframe times strictly
+/// increasing, unit rotations.
+pub fn check_motion(m: &Motion) -> Result<()> {
     match m {
-        PinPath::Fixed => Ok(()),
-        PinPath::Velocity { linear, angular } => {
+        Motion::Fixed => Ok(()),
+        Motion::Velocity { linear, angular } => {
             finite_vec("velocity", linear)?;
             finite_vec("angular_velocity", angular)
         }
-        PinPath::Keyframes(k) => {
+        Motion::Keyframes(k) => {
             if k.is_empty() {
                 return Err(Error::new("keyframes: at least one keyframe is needed"));
             }
@@ -193,7 +195,7 @@ pub fn check_motion(m: &PinPath) -> Result<()> {
                         k[i - 1].time
                     )));
                 }
-                finite_vec(&format!("keyframes[{i}].position"), &f.offset)?;
+                finite_vec(&format!("keyframes[{i}].position"), &f.position)?;
                 let q = &f.rotation;
                 if !q.coords.iter().all(|v| v.is_finite()) || (q.norm() - 1.0).abs() > 1e-6 {
                     return Err(Error::new(format!(
@@ -207,10 +209,10 @@ pub fn check_motion(m: &PinPath) -> Result<()> {
 }
 
 /// Displacement d(t) of the pivot and rotation R(t) about it.
-fn motion_at(m: &PinPath, t0: Real, t: Real) -> (Vec3, Quat) {
+fn motion_at(m: &Motion, t0: Real, t: Real) -> (Vec3, Quat) {
     match m {
-        PinPath::Fixed => (Vec3::zeros(), Quat::identity()),
-        PinPath::Velocity { linear, angular } => {
+        Motion::Fixed => (Vec3::zeros(), Quat::identity()),
+        Motion::Velocity { linear, angular } => {
             let tau = t - t0;
             let q = if *angular == Vec3::zeros() {
                 Quat::identity()
@@ -219,7 +221,9 @@ fn motion_at(m: &PinPath, t0: Real, t: Real) -> (Vec3, Quat) {
             };
             (linear * tau, q)
         }
-        PinPath::Keyframes(k) => crate::math::keyframe_at(k, t, |f| (f.time, f.offset, f.rotation)),
+        Motion::Keyframes(k) => {
+            crate::math::keyframe_at(k, t, |f| (f.time, f.position, f.rotation))
+        }
     }
 }
 
