@@ -161,25 +161,21 @@ impl PhysSolver {
 
     /// Rebuild the goal modes' terms ([`modes`]) when a body or a stiffness changed.
     fn sync_mode_terms(&mut self, st: &State) {
-        let key = modes::ModeKey::of(st);
-        if self.mode_key.as_ref() == Some(&key) {
+        if self.mode_key.as_ref().is_some_and(|k| k.matches(st)) {
             return;
         }
-        let internal = if modes::any(st) {
-            modes::mode_terms(st)
-        } else {
-            Vec::new()
-        };
+        let internal = modes::mode_terms(st);
         if !internal.is_empty() || self.affine.len() != self.user_terms.len() {
-            let mut a = self.affine.clone();
-            // The user's terms were checked when set; they stay valid when bodies are added.
-            if a.set_with_internal(&st.groups, &st.particles, self.user_terms.clone(), internal)
-                .is_ok()
-            {
-                self.affine = a;
-            }
+            // The user's terms were checked when set; they stay valid when bodies are added
+            // (and on an error `set_with_internal` leaves the terms as they were).
+            let _ = self.affine.set_with_internal(
+                &st.groups,
+                &st.particles,
+                self.user_terms.clone(),
+                internal,
+            );
         }
-        self.mode_key = Some(key);
+        self.mode_key = Some(modes::ModeKey::of(st));
     }
 
     /// Number of affine terms set by the user (the goal modes' own terms not counted).
@@ -189,14 +185,10 @@ impl PhysSolver {
 
     /// Replace the affine terms (see [`affine`]); on error they stay as they were.
     pub fn set_affine_terms(&mut self, st: &State, terms: Vec<affine::AffineTerm>) -> Result<()> {
-        let internal = if modes::any(st) {
-            modes::mode_terms(st)
-        } else {
-            Vec::new()
-        };
-        let mut a = self.affine.clone();
-        a.set_with_internal(&st.groups, &st.particles, terms.clone(), internal)?;
-        self.affine = a;
+        // `set_with_internal` changes nothing on error.
+        let internal = modes::mode_terms(st);
+        self.affine
+            .set_with_internal(&st.groups, &st.particles, terms.clone(), internal)?;
         self.user_terms = terms;
         self.mode_key = Some(modes::ModeKey::of(st));
         Ok(())

@@ -63,12 +63,11 @@ impl ModeKey {
             k: st.groups.k.clone(),
         }
     }
-}
 
-/// Any group in the linear or quadratic mode with β > 0.
-pub(crate) fn any(st: &State) -> bool {
-    let g = &st.groups;
-    (0..g.len()).any(|k| g.mode[k] != Mode::Rigid && g.beta[k] > 0.0)
+    /// Built from this state (compared without copying: it runs every step).
+    pub(crate) fn matches(&self, st: &State) -> bool {
+        self.revision == st.revision && self.k == st.groups.k
+    }
 }
 
 /// The terms that turn the rigid springs of every linear- or quadratic-mode group into E_β.
