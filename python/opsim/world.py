@@ -728,7 +728,11 @@ class World:
 
     def set_stiffness(self, k, body: BodyHandle | int | None = None) -> None:
         """Set the stiffness k (1/s², > 0) of every group, or of one body's groups: a scalar
-        or one value per group."""
+        or one value per group.
+
+        On a body given an :class:`opsim.Material` this changes the springs (the shear part)
+        only: the volume and surface terms `Material.attach` set keep their values, so the body
+        no longer has that material's (E, ν). Attach a new ``Material`` to change it."""
         if body is None:
             start, count = 0, self.num_groups
         else:
