@@ -14,7 +14,7 @@ the order the three resolutions show; results are cached on disk (``$OPSIM_CACHE
 
 The load is gravity switched on at rest, scaled per material (``--amplitude``, default: the
 FEM static sag is 1 % of the bar's length) so that linear FEM is the right reference (the gel
-bar would hang past vertical at 9.81 m/s²). Every row is one free vibration with damping = 0,
+bar would hang past vertical at 9.81 m/s²). Every row but (i) is one free vibration with damping = 0,
 from which: the steady sag (mean over whole periods), the first bending frequency (damped-
 cosine fit of the tip's vertical displacement, FFT peak as a start, zero crossings as a check)
 and the amplitude decay per cycle; the physical rows also give the static sag
@@ -27,6 +27,9 @@ Rows:
 
 * (a) physical, implicit Euler, 10 rounds, Anderson;  (b) physical, implicit midpoint, 10
   rounds, Anderson;  (c) physical, midpoint, 20 rounds, Anderson;
+* (i) as (b), damped: ``opsim.Material(..., damping_ratio=ζ)`` (``--damping-ratio``, default
+  0.02: stiffness-proportional Rayleigh damping a₁ = 2ζ/ω₁ at the body's own first frequency),
+  its decay per cycle measured against the 1 − exp(−2πζ/√(1−ζ²)) the set ζ gives;
 * (d) plain OP (position-based) with α from ``opsim.Material`` at 10 rounds — or the error
   Material raises where the modulus is out of reach; (d′) plain OP at the rounds Material names
   (up to ``--max-plain-rounds``);
@@ -703,6 +706,7 @@ ROWS = {
     "f": "XPBD FEM (pypbd), 10 substeps × 1 iteration",
     "g": "VBD (newton, CPU), 10 iterations",
     "h": "VBD (newton, CPU), 10 substeps × 1 iteration",
+    "i": "physical, midpoint, 10 rounds, Anderson, damped: Material(damping_ratio=ζ)",
     "p": "plain OP, α = 1, 10 rounds (the same lattice and groups: cost yardstick)",
 }
 
@@ -729,9 +733,50 @@ def judge(row, ref_sag, ref_f):
             t[name] = abs(err[k]) <= TARGETS["sag_rel"]
     t["f₁ ±5 %"] = "frequency" in err and abs(err["frequency"]) <= TARGETS["frequency_rel"]
     d = row.get("decay_per_cycle")
-    # a negative decay is growth: beyond the fit's noise (1 %/cycle) it misses too
-    t["decay <10 %/cycle"] = d is not None and -0.01 < d < TARGETS["decay_per_cycle"]
+    if row.get("zeta_set") is not None:
+        # damped on purpose: the decay is judged against the damping set, not against zero
+        z = zeta_of_decay(d)
+        row["zeta_measured"] = z
+        t["ζ within 10 % of the set ζ"] = z is not None and abs(z / row["zeta_set"] - 1) <= 0.10
+    else:
+        # a negative decay is growth: beyond the fit's noise (1 %/cycle) it misses too
+        t["decay <10 %/cycle"] = d is not None and -0.01 < d < TARGETS["decay_per_cycle"]
     row["targets"] = t
+
+
+def zeta_of_decay(d):
+    """Damping ratio ζ of an amplitude decay d per cycle: δ = −ln(1 − d), ζ = δ/√(4π² + δ²)."""
+    if d is None or not d < 1:
+        return None
+    delta = -math.log(1.0 - d)
+    return delta / math.sqrt(4 * math.pi**2 + delta**2)
+
+
+def decay_of_zeta(z):
+    """Amplitude decay per cycle of a mode with damping ratio ζ: 1 − exp(−2πζ/√(1 − ζ²))."""
+    return 1.0 - math.exp(-2 * math.pi * z / math.sqrt(1 - z * z))
+
+
+def damped_table(results):
+    """The damped row (i): the decay per cycle measured against the one the set ζ gives."""
+    lines = [
+        "| material | ζ set | f₁ it was set at (Rayleigh quotient) | f₁ measured | "
+        "decay/cycle expected | decay/cycle measured | ζ measured | ζ measured / set − 1 |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for m in results["materials"]:
+        row = m["rows"].get("i")
+        if not row or "zeta_set" not in row:
+            continue
+        z, zm = row["zeta_set"], row.get("zeta_measured")
+        lines.append(
+            f"| {m['name']} | {z:g} | {num(row.get('zeta_f1_hz'), '{:.3f} Hz')} | "
+            f"{num(row.get('frequency_hz'), '{:.3f} Hz')} | "
+            f"{100 * decay_of_zeta(z):.1f} % | "
+            f"{num(row.get('decay_per_cycle') and 100 * row['decay_per_cycle'], '{:.1f} %')} | "
+            f"{num(zm, '{:.4f}')} | {pct(zm / z - 1 if zm is not None else None)} |"
+        )
+    return "\n".join(lines) if len(lines) > 2 else ""
 
 
 def pct(v, digits=1):
@@ -831,6 +876,9 @@ def sweep_table(results):
 
 def report(results):
     print("\n" + table(results))
+    dt = damped_table(results)
+    if dt:
+        print("\nDamped row (i): decay per cycle against the set ζ\n\n" + dt)
     print("\n" + sweep_table(results))
     if "speed" in results:
         print("\n" + speed_table(results["speed"]))
@@ -1006,6 +1054,12 @@ def main(argv=None):
     ap.add_argument("--sweep-periods", type=float, default=2.0)
     ap.add_argument("--max-plain-rounds", type=int, default=1000)
     ap.add_argument(
+        "--damping-ratio",
+        type=float,
+        default=0.02,
+        help="ζ of the damped row (i), Material(damping_ratio=ζ); 0: no damped row",
+    )
+    ap.add_argument(
         "--speed-counts",
         type=int,
         nargs=3,
@@ -1134,9 +1188,15 @@ def main(argv=None):
             ("a", "implicit-euler", 10),
             ("b", "midpoint", 10),
             ("c", "midpoint", 20),
+            ("i", "midpoint", 10),
         ):
-            row, _ = run_op_row(
-                mat,
+            if key == "i" and not a.damping_ratio > 0:
+                continue
+            rmat = (
+                opsim.Material(E, nu, DENSITY, damping_ratio=a.damping_ratio) if key == "i" else mat
+            )
+            row, w_row = run_op_row(
+                rmat,
                 counts,
                 h,
                 g,
@@ -1150,6 +1210,13 @@ def main(argv=None):
                 ref=st["sag"],
             )
             row["sag_static"] = st["sag"]
+            if key == "i":
+                info = rmat.terms(w_row, w_row.bodies[0]).info["damping"]
+                row.update(
+                    zeta_set=a.damping_ratio,
+                    zeta_f1_hz=info["f1_hz"],
+                    rayleigh=list(w_row.rayleigh),
+                )
             judge(row, ref_sag, ref_f)
             m["rows"][key] = row
             print(

@@ -91,7 +91,7 @@ _UP = ("z", "y")
 _INTEGRATORS = ("physical", "position-based")
 #: Scene ``scheme`` -> the World's name for it (the physical integrator's time scheme).
 _SCHEMES = {"euler": "implicit-euler", "midpoint": "midpoint"}
-_MATERIAL_KEYS = ("E", "nu", "density")
+_MATERIAL_KEYS = ("E", "nu", "density", "damping_ratio")
 _MAX_E = 1e12  # Pa: above diamond's 1.2e12
 
 # What an input may be before it is called absurd (SI units, after the unit conversion).
@@ -1488,8 +1488,9 @@ def _parse_body(r: _Reader, v, path, base: Path) -> BodySpec:
 
 
 def _parse_material(r: _Reader, v, path) -> dict:
-    """``{E = Pa, nu = -, density = kg/m³}``: E required, ν 0 and the body's density when
-    left out; checked like :class:`opsim.Material` checks them."""
+    """``{E = Pa, nu = -, density = kg/m³, damping_ratio = -}``: E required, ν 0 and the
+    body's density when left out, no damping without ``damping_ratio`` (ζ of the body's first
+    mode, :class:`opsim.Material`); checked like :class:`opsim.Material` checks them."""
     d = r.table(v, path)
     r.keys(d, set(_MATERIAL_KEYS), path)
     if "E" not in d:
@@ -1522,6 +1523,11 @@ def _check_material(r: _Reader, m: dict, path) -> None:
         r.number(
             m["density"], _join(path, "density"), positive=True, bound=(1e6, 1.0), unit="kg/m³"
         )
+    if "damping_ratio" in m and not m["damping_ratio"] >= 0:
+        r.fail(
+            _join(path, "damping_ratio"),
+            f"must be >= 0 (the damping ratio ζ of the first mode), got {_show(m['damping_ratio'])}",
+        )
 
 
 def _material(d: dict | None, density: float):
@@ -1531,7 +1537,12 @@ def _material(d: dict | None, density: float):
         return None
     from .material import Material
 
-    return Material(E=d["E"], nu=d.get("nu", 0.0), density=d.get("density", density))
+    return Material(
+        E=d["E"],
+        nu=d.get("nu", 0.0),
+        density=d.get("density", density),
+        damping_ratio=d.get("damping_ratio"),
+    )
 
 
 def _material_report(world, h) -> dict:

@@ -66,7 +66,9 @@ class World:
     dt : time step in s (> 0).
     iterations : shape-matching rounds per step (1 to 1e6).
     gravity : (3,) m/s².
-    damping : velocity damping rate in 1/s (v ← v·(1 − damping·dt)).
+    damping : velocity damping rate in 1/s (v ← v·(1 − damping·dt) after each step: a side
+        effect of the step that damps every motion; for the physical integrator prefer
+        ``rayleigh``).
     solver : "jacobi" (parallel) or "gauss-seidel" (serial).
     threads : worker threads (0: all cores, at most 1024). Results do not depend on it.
     integrator : "position-based" (OP, stiffness α, the default) or "physical" (implicit Euler
@@ -80,7 +82,12 @@ class World:
     scheme : time discretisation of the physical integrator: "implicit-euler" (the default;
         first order, strongly damps modes with ω·dt ≳ 1) or "midpoint" (implicit midpoint:
         second order, keeps the energy of a free vibration; damping then comes only from
-        ``damping``).
+        ``rayleigh`` and ``damping``).
+    rayleigh : Rayleigh damping (a₀ in 1/s, a₁ in s) of the physical integrator,
+        C = a₀ M + a₁ K inside its implicit step: a mode of angular frequency ω gets the damping
+        ratio ζ = a₀/(2ω) + a₁ω/2. a₁ acts on every spring's residual in its frame, so rigid
+        motion is not damped; a₀ damps every velocity. ``opsim.Material(damping_ratio=ζ)`` sets
+        a₁ = 2ζ/ω₁ for its body's first frequency ω₁. Default (0, 0): no damping.
     contact : particle–particle contact between bodies and within them (on by default;
         ``Body.contact`` turns it off for one body). Planes and colliders act either way.
     contact_friction : Coulomb friction between particles: μ, or (μ_static, μ_kinetic).
@@ -110,6 +117,7 @@ class World:
         chebyshev_rho: float = 0.95,
         anderson_depth: int = 5,
         scheme: str = "implicit-euler",
+        rayleigh=(0.0, 0.0),
         contact: bool = True,
         contact_friction=(0.5, 0.4),
         contact_restitution: float = 0.0,
@@ -126,6 +134,7 @@ class World:
         physical_solver = choice(physical_solver, "physical_solver", PHYSICAL_SOLVERS)
         accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
         scheme = choice(scheme, "scheme", SCHEMES)
+        ray = _rayleigh(rayleigh)
         self._w = _opsim.World(dt, iterations, tuple(g), damping, solver, threads)
         self._threads = threads
         self.bodies: list[BodyHandle] = []
@@ -134,6 +143,7 @@ class World:
         self._w.physical_solver = physical_solver
         self._w.set_acceleration(*accel)
         self._w.scheme = scheme
+        self._w.set_rayleigh(*ray)
         self.set_contact(
             enabled=contact,
             friction=contact_friction,
@@ -159,6 +169,7 @@ class World:
             "chebyshev_rho": rho if name == "chebyshev" else 0.95,
             "anderson_depth": depth if name == "anderson" else 5,
             "scheme": self.scheme,
+            "rayleigh": self.rayleigh,
             **self._contact_settings(),
         }
 
@@ -173,6 +184,7 @@ class World:
             raise ValueError(f"body: expected an opsim.Body, got {type(body).__name__}")
         body.validate()
         terms = body.material.terms(self, body) if body.material is not None else None
+        self._check_rayleigh(terms)
         alpha, k = body.alpha, body.stiffness_k
         if terms is not None and terms.alpha is not None:
             alpha = np.full(body.n, terms.alpha)
@@ -203,7 +215,25 @@ class World:
                 _opsim.set_body_contact(self._w, h.index, False)
             if terms is not None and terms.affine is not None:
                 self._set_affine(h, terms)
+            if terms is not None and terms.rayleigh is not None:
+                self._w.set_rayleigh(*terms.rayleigh)
         return h
+
+    def _check_rayleigh(self, terms) -> None:
+        """A material's damping is the world's Rayleigh damping (one per world): refuse one that
+        differs from damping already set (by more than the 1e-6 to which the same material on
+        the same body reproduces its a₁)."""
+        ray = getattr(terms, "rayleigh", None)
+        if ray is None:
+            return
+        now = self.rayleigh
+        if now != (0.0, 0.0) and not np.allclose(now, ray, rtol=1e-6, atol=0.0):
+            raise ValueError(
+                f"damping_ratio: the material asks for Rayleigh damping (a0, a1) = {ray}, but "
+                f"the world already has {now}; the physical integrator holds one Rayleigh "
+                "damping per world (give the bodies the same damping, or set "
+                "World.rayleigh yourself)"
+            )
 
     def set_material_terms(self, body: BodyHandle | int, terms: MaterialTerms) -> None:
         """Set what a material computed for one of this world's bodies
@@ -227,11 +257,14 @@ class World:
         if terms.stiffness is None and terms.affine is None:
             return
         k = None if terms.stiffness is None else stiffness(terms.stiffness, "terms.stiffness")
+        self._check_rayleigh(terms)
         with self._transaction(several=True):
             if terms.affine is not None:
                 self._set_affine(h, terms)  # the call most likely to refuse goes first
             if k is not None:
                 self._w.set_stiffness(h.group_start, h.group_count, np.atleast_1d(k))
+            if terms.rayleigh is not None:
+                self._w.set_rayleigh(*terms.rayleigh)
 
     def _set_affine(self, h: BodyHandle, terms: MaterialTerms) -> None:
         """Put the body's affine terms (its own group indices) in with those of the other
@@ -691,6 +724,17 @@ class World:
         lambda s, v: setattr(s._w, "scheme", choice(v, "scheme", SCHEMES)),
         doc='Time scheme of the physical integrator: "implicit-euler" or "midpoint".',
     )
+
+    @property
+    def rayleigh(self) -> tuple[float, float]:
+        """Rayleigh damping (a₀ in 1/s, a₁ in s) of the physical integrator: C = a₀ M + a₁ K,
+        ζ = a₀/(2ω) + a₁ω/2 for a mode of angular frequency ω (``docs/theory.md`` §6.2)."""
+        return tuple(float(v) for v in self._w.rayleigh)
+
+    @rayleigh.setter
+    def rayleigh(self, v) -> None:
+        self._w.set_rayleigh(*_rayleigh(v))
+
     physical_solver = property(
         lambda s: s._w.physical_solver,
         lambda s, v: setattr(
@@ -805,6 +849,15 @@ class StaticResult:
     converged: bool
     energy: float
     probe_history: np.ndarray | None = None
+
+
+def _rayleigh(v) -> tuple[float, float]:
+    """Checked (a₀, a₁) of the Rayleigh damping."""
+    try:
+        a0, a1 = v
+    except (TypeError, ValueError):
+        raise ValueError(f"rayleigh: expected (a0, a1), got {v!r}") from None
+    return nonnegative(a0, "rayleigh[0] (a0)"), nonnegative(a1, "rayleigh[1] (a1)")
 
 
 def _acceleration(name, chebyshev_rho, anderson_depth) -> tuple[str, float, int]:

@@ -171,7 +171,8 @@ pub enum Scheme {
     ImplicitEuler,
     /// Implicit midpoint: an implicit Euler half step to y = (x_n + x_{n+1})/2, then
     /// x_{n+1} = 2y − x_n. Second order and, for a quadratic energy, energy conserving: no
-    /// numerical damping of any mode (damping comes only from `damping`).
+    /// numerical damping of any mode (damping comes only from [`Params::rayleigh`] and
+    /// `damping`).
     Midpoint,
 }
 
@@ -243,6 +244,61 @@ pub struct Params {
     pub physical: PhysicalParams,
     /// Particle–particle contact ([`crate::contact`]).
     pub contact: ContactParams,
+    /// Rayleigh damping C = a₀ M + a₁ K of the physical integrator, inside its implicit
+    /// step ([`crate::physical`]); ignored by the position-based one.
+    pub rayleigh: Rayleigh,
+}
+
+/// Rayleigh damping C = a₀ M + a₁ K of the physical integrator (`docs/theory.md` §6.2,
+/// "Rayleigh damping"): a mode of angular frequency ω gets the damping ratio
+/// ζ = a₀/(2ω) + a₁ω/2. The stiffness part is a dashpot on every spring's (and affine
+/// term's) residual in its frame, so it does not damp rigid motion; the mass part does (it
+/// damps every particle's velocity). Zero (the default) leaves the step as it was, bit for bit.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Rayleigh {
+    /// a₀ (1/s): mass-proportional part.
+    pub mass: Real,
+    /// a₁ (s): stiffness-proportional part.
+    pub stiffness: Real,
+}
+
+impl Rayleigh {
+    /// Both coefficients zero.
+    pub fn is_zero(&self) -> bool {
+        self.mass == 0.0 && self.stiffness == 0.0
+    }
+
+    /// Stiffness-proportional damping with ratio `zeta` at angular frequency `omega` (rad/s):
+    /// a₁ = 2ζ/ω.
+    pub fn from_ratio(zeta: Real, omega: Real) -> Result<Rayleigh> {
+        if !(zeta >= 0.0 && zeta.is_finite()) {
+            return Err(Error::new(format!(
+                "damping_ratio: must be finite and >= 0, got {zeta}"
+            )));
+        }
+        check_positive("omega", omega)?;
+        let r = Rayleigh {
+            mass: 0.0,
+            stiffness: 2.0 * zeta / omega,
+        };
+        r.validate()?;
+        Ok(r)
+    }
+
+    /// Check both coefficients (finite, ≥ 0); errors name the argument.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("rayleigh_mass", self.mass),
+            ("rayleigh_stiffness", self.stiffness),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::new(format!(
+                    "{name}: must be finite and >= 0, got {v}"
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for Params {
@@ -256,6 +312,7 @@ impl Default for Params {
             integrator: Integrator::PositionBased,
             physical: PhysicalParams::default(),
             contact: ContactParams::default(),
+            rayleigh: Rayleigh::default(),
         }
     }
 }
@@ -275,6 +332,7 @@ impl Params {
             )));
         }
         self.physical.validate()?;
+        self.rayleigh.validate()?;
         self.contact.validate()
     }
 }

@@ -3,7 +3,7 @@
 use crate::conv::{self, err, guard};
 use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
 use opsim_core::settings::{
-    Acceleration, GlobalStep, Integrator, Params, Scheme, Solver, StaticOptions,
+    Acceleration, GlobalStep, Integrator, Params, Rayleigh, Scheme, Solver, StaticOptions,
 };
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec, Plasticity};
@@ -433,6 +433,21 @@ impl PyWorld {
     fn set_acceleration(&mut self, name: &str, rho: f64, depth: usize) -> PyResult<()> {
         let a = Acceleration::parse(name, rho, depth).map_err(err)?;
         self.params_with(|p| p.physical.acceleration = a)
+    }
+    /// Rayleigh damping (a₀ in 1/s, a₁ in s) of the physical integrator.
+    #[getter]
+    fn rayleigh(&self) -> (f64, f64) {
+        let r = self.inner.params().rayleigh;
+        (r.mass, r.stiffness)
+    }
+    /// Set the Rayleigh damping C = a₀ M + a₁ K (validated; unchanged on error).
+    fn set_rayleigh(&mut self, a0: f64, a1: f64) -> PyResult<()> {
+        self.params_with(|p| {
+            p.rayleigh = Rayleigh {
+                mass: a0,
+                stiffness: a1,
+            }
+        })
     }
     /// Spring stiffness per group (1/s², per unit mass).
     fn stiffness<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {

@@ -154,6 +154,7 @@ class MaterialTerms:
     stiffness: float | None = None  # physical: k of every group of the body (1/s²)
     affine: dict | None = None  # physical: affine terms, the body's own group indices
     acceleration: str | None = None  # for the world, where it has none
+    rayleigh: tuple | None = None  # physical: the world's Rayleigh damping (a0, a1), from ζ
     info: dict = field(default_factory=dict)  # what was computed (for reports)
 
 
@@ -166,6 +167,14 @@ class Material:
     ``surface`` chooses the surface completion ("auto", "none", "tangential", "full",
     "frame"; see :mod:`opsim.material.formulation`);
     ``corrections`` overrides the identified (c_μ, c_λ) with a pair of numbers.
+    ``damping_ratio`` (physical integrator) is the modal damping ratio ζ of the body's first
+    mode: a number ζ ≥ 0 sets stiffness-proportional Rayleigh damping a₁ = 2ζ/ω₁, ω₁ the
+    body's first angular frequency (the Rayleigh quotient of its static deflection under a
+    unit load along each axis, the lowest of the three, with its pins — or, without any, held
+    at its base as if it stood on the ground), or
+    a pair (ζ, f) sets a₁ = 2ζ/(2π f) for a frequency f in Hz of your choice. Higher modes then
+    get ζ ω/ω₁ (``docs/theory.md`` §6.2, "Rayleigh damping"); rigid motion is not damped. The
+    world holds one Rayleigh damping (:attr:`opsim.World.rayleigh`), which the body sets.
     """
 
     E: float
@@ -173,6 +182,7 @@ class Material:
     density: float = 1000.0
     surface: str = "auto"
     corrections: tuple | None = field(default=None)
+    damping_ratio: float | tuple | None = field(default=None)
 
     def __post_init__(self):
         E, nu, density = validate_elastic_constants(self.E, self.nu, self.density)
@@ -188,6 +198,8 @@ class Material:
                     f"corrections: expected two positive factors, got {self.corrections!r}"
                 )
             object.__setattr__(self, "corrections", c)
+        if self.damping_ratio is not None:
+            object.__setattr__(self, "damping_ratio", _check_damping(self.damping_ratio))
         object.__setattr__(self, "E", E)
         object.__setattr__(self, "nu", nu)
         object.__setattr__(self, "density", density)
@@ -219,7 +231,10 @@ class Material:
         return self.E / (3.0 * (1.0 - 2.0 * self.nu))
 
     def to_dict(self) -> dict:
-        return {"E": self.E, "nu": self.nu, "density": self.density, "surface": self.surface}
+        d = {"E": self.E, "nu": self.nu, "density": self.density, "surface": self.surface}
+        if self.damping_ratio is not None:
+            d["damping_ratio"] = self.damping_ratio
+        return d
 
     # --- parameters ---------------------------------------------------------------------
     def physical_parameters(
@@ -413,6 +428,12 @@ class Material:
         radius = b.group_radius
         if radius is None:
             radius = _radius_from_stencil(int(np.diff(geom.offsets).max()), h)
+        if not physical and self.damping_ratio is not None:
+            raise ValueError(
+                "damping_ratio: Rayleigh damping is a setting of the physical integrator; "
+                "this world runs position-based (use World(integrator='physical'), or the "
+                "world's velocity damping)"
+            )
         if not physical:
             alpha, info = alpha_for(
                 self.E,
@@ -461,6 +482,9 @@ class Material:
         )
         if handle is None:  # the engine's own checks, on the scratch world: nothing is lost
             source[0].set_material_terms(source[1], out)
+        if self.damping_ratio is not None:
+            ray, info["damping"] = self._rayleigh(b, out, source, handle)
+            out = replace(out, rayleigh=ray)
         if b.oriented:
             info["oriented"] = f"ellipsoid terms not calibrated ({ORIENTED_EFFECT})"
             warnings.warn(
@@ -473,12 +497,90 @@ class Material:
             )
         return out
 
+    def _rayleigh(self, b, terms, source, handle) -> tuple:
+        """(a₀, a₁) for :attr:`damping_ratio`, and what was computed."""
+        d = self.damping_ratio
+        if isinstance(d, tuple):
+            zeta, f = d
+            omega = 2.0 * math.pi * f
+            how = "given"
+        else:
+            zeta = d
+            if handle is not None:  # a scratch world, not the user's
+                source = _scratch(b)
+                source[0].set_material_terms(source[1], terms)
+            omega = _first_omega(*source, b.spacing)
+            how = "Rayleigh quotient of the static deflection"
+        a1 = 2.0 * zeta / omega
+        info = {"zeta": zeta, "f1_hz": omega / (2.0 * math.pi), "f1_from": how, "a1": a1}
+        return (0.0, a1), info
+
     def configure(self, world, handle) -> dict:
         """Set this material's terms (:meth:`terms`) on the body ``handle`` already in
         ``world``; on error nothing changes. Returns what was set."""
         t = self.terms(world, handle)
         world.set_material_terms(handle, t)
         return dict(t.info)
+
+
+def _check_damping(d):
+    """ζ ≥ 0, or (ζ ≥ 0, f > 0 in Hz)."""
+    msg = f"damping_ratio: expected ζ >= 0 or (ζ, frequency in Hz), got {d!r}"
+    if isinstance(d, (tuple, list)):
+        if len(d) != 2:
+            raise ValueError(msg)
+        z, f = (_float(v, msg) for v in d)
+        if not (z >= 0 and f > 0):
+            raise ValueError(msg)
+        return (z, f)
+    z = _float(d, msg)
+    if not z >= 0:
+        raise ValueError(msg)
+    return z
+
+
+def _float(v, msg) -> float:
+    if isinstance(v, (bool, str, bytes)):
+        raise ValueError(msg)
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(msg) from None
+    if not math.isfinite(x):
+        raise ValueError(msg)
+    return x
+
+
+def _first_omega(world, handle, spacing: float) -> float:
+    """First angular frequency (rad/s) of the body ``handle``, alone in the physical ``world``
+    (which this changes): the Rayleigh quotient ω² = Σ m g·u / Σ m |u|² of the static deflection
+    u under a unit load g along each axis — an upper bound of ω₁² for the mode that load
+    excites, within a fraction of a percent for a first bending mode — the lowest of the three.
+    A body without pinned particles is taken as standing on its base (its particles within
+    half a spacing of the lowest z held): what a body resting on the ground approximates."""
+    sl = handle.slice
+    if not np.any(world.pinned[sl]):
+        z = world.rest_positions[sl, 2]
+        pins = world.pinned
+        pins[sl] = z < z.min() + 0.5 * spacing
+        world.pinned = pins
+    sl = handle.slice
+    rest = world.rest_positions
+    m = world.masses[sl]
+    best = math.inf
+    for axis in range(3):
+        g = np.zeros(3)
+        g[axis] = 1.0
+        world.positions = rest
+        world.gravity = g
+        world.solve_static(tol=1e-8, max_iterations=2000)
+        u = (world.positions - rest)[sl]
+        den = float(np.sum(m * np.sum(u * u, axis=1)))
+        if den > 0:
+            best = min(best, math.sqrt(float(np.sum(m * u[:, axis])) / den))
+    world.positions = rest
+    world.gravity = (0.0, 0.0, 0.0)
+    return best
 
 
 def _scratch(body):

@@ -126,6 +126,13 @@ pub struct Affine {
     rhs_m: Vec<Mat3>,
     e: Vec<Real>,
     q: Vec<Quat>,
+    /// Residual Δ = F − target and the rotation R the term used, at the last projection.
+    res: Vec<Mat3>,
+    rt: Vec<Mat3>,
+    /// Rayleigh dashpot of a damped step: β = a₁/h (0: off) and every term's residual at
+    /// the start of the step in its frame, Δ̂_n = R_nᵀ Δ_n ([`Affine::begin_damping`]).
+    beta: Real,
+    dhat: Vec<Mat3>,
 }
 
 impl Affine {
@@ -293,6 +300,8 @@ impl Affine {
         out.rhs_m = vec![Mat3::zeros(); nt];
         out.e = vec![0.0; nt];
         out.q = vec![Quat::identity(); nt];
+        out.res = vec![Mat3::zeros(); nt];
+        out.rt = vec![Mat3::identity(); nt];
         *self = out;
         Ok(())
     }
@@ -328,7 +337,14 @@ impl Affine {
             for (j, mm) in (offsets[g]..offsets[g + 1]).enumerate() {
                 f += x[members[mm] as usize] * self.b[self.b_off[t] + j].transpose();
             }
-            a += f * self.metric[t];
+            if self.beta > 0.0 {
+                // Term and dashpot, ½ tr(ΔNΔᵀ) + (β/2) tr((F − R G) N (F − R G)ᵀ) with
+                // G = I + Δ̂_n, are linear in R through tr(Rᵀ F N (I + β Gᵀ)).
+                let gm = Mat3::identity() + self.dhat[t];
+                a += f * self.metric[t] * (Mat3::identity() + self.beta * gm.transpose());
+            } else {
+                a += f * self.metric[t];
+            }
         }
         a / kk
     }
@@ -338,6 +354,7 @@ impl Affine {
     pub(crate) fn project(&mut self, groups: &Groups, particles: &Particles, rots: &[Mat3]) {
         let (gr, kind, metric, b_off, b) =
             (&self.group, &self.kind, &self.metric, &self.b_off, &self.b);
+        let (beta, dhat) = (self.beta, &self.dhat);
         let x = &particles.x;
         let pinned = &particles.pinned;
         self.f
@@ -348,9 +365,11 @@ impl Affine {
             .zip(self.q.par_iter_mut())
             .zip(self.grad_m.par_iter_mut())
             .zip(self.rhs_m.par_iter_mut())
+            .zip(self.res.par_iter_mut())
+            .zip(self.rt.par_iter_mut())
             .enumerate()
             .with_min_len(PAR_MIN)
-            .for_each(|(t, ((((((f, fp), p), e), q), gm), rm))| {
+            .for_each(|(t, ((((((((f, fp), p), e), q), gm), rm), dres), drt))| {
                 let mut ff = Mat3::zeros();
                 let mut fpin = Mat3::zeros();
                 for (j, mm) in groups.range(gr[t] as usize).enumerate() {
@@ -370,6 +389,8 @@ impl Affine {
                         *p = r * n;
                         let d = ff - r;
                         *e = 0.5 * (d * n * d.transpose()).trace();
+                        *dres = d;
+                        *drt = r;
                     }
                     AffineKind::FreeRotation => {
                         best_rotation(&(ff * n), q);
@@ -377,6 +398,8 @@ impl Affine {
                         *p = r * n;
                         let d = ff - r;
                         *e = 0.5 * (d * n * d.transpose()).trace();
+                        *dres = d;
+                        *drt = r;
                     }
                     AffineKind::Volume => {
                         best_rotation(&ff, q);
@@ -385,17 +408,65 @@ impl Affine {
                         let target = ff - s * r;
                         *p = n * target;
                         *e = 0.5 * n[(0, 0)] * 3.0 * s * s;
+                        *dres = s * r;
+                        *drt = r;
                     }
                     AffineKind::Null => {
                         *p = Mat3::zeros();
                         *e = 0.5 * (ff * n * ff.transpose()).trace();
+                        *dres = ff;
+                        *drt = rots[gr[t] as usize];
                     }
                 }
-                *gm = ff * n - *p;
-                *rm = *p - fpin * n;
+                if beta > 0.0 {
+                    // Dashpot (β/2) tr(D N Dᵀ) on the residual's change in the term's frame,
+                    // D = Δ − R Δ̂_n: the gradient (1 + β) F N − [(1 + β) P + β R Δ̂_n N].
+                    let dd = *dres - *drt * dhat[t];
+                    *e += 0.5 * beta * (dd * n * dd.transpose()).trace();
+                    *p = (1.0 + beta) * *p + beta * *drt * dhat[t] * n;
+                    let ns = (1.0 + beta) * n;
+                    *gm = ff * ns - *p;
+                    *rm = *p - fpin * ns;
+                } else {
+                    *gm = ff * n - *p;
+                    *rm = *p - fpin * n;
+                }
                 *f = ff;
                 *fp = fpin;
             });
+    }
+
+    /// Start a Rayleigh-damped step (β = a₁/h): every term's residual at the last projection
+    /// (which must be at x_n) in its frame becomes the dashpot's reference Δ̂_n = R_nᵀ Δ_n, and
+    /// the terms' Hessian scales by 1 + β.
+    pub(crate) fn begin_damping(&mut self, beta: Real) {
+        self.dhat = self
+            .res
+            .iter()
+            .zip(&self.rt)
+            .map(|(d, r)| r.transpose() * d)
+            .collect();
+        self.beta = beta;
+    }
+
+    /// End a damped step.
+    pub(crate) fn end_damping(&mut self) {
+        self.beta = 0.0;
+    }
+
+    /// β of the damped step (0 outside one): part of the direct solver's cache key.
+    pub(crate) fn damping_beta(&self) -> Real {
+        self.beta
+    }
+
+    /// 1 + β in a damped step (the Hessian's scale), else 1.
+    #[inline]
+    fn hess_scale(&self) -> Real {
+        if self.beta > 0.0 {
+            1.0 + self.beta
+        } else {
+            1.0
+        }
     }
 
     /// Σ of the term energies (J) at the last projection, in a fixed order.
@@ -437,21 +508,31 @@ impl Affine {
         if self.pt_off.is_empty() {
             return 0.0;
         }
-        self.pt[self.pt_off[i]..self.pt_off[i + 1]]
+        let d: Real = self.pt[self.pt_off[i]..self.pt_off[i + 1]]
             .iter()
             .map(|&(t, s)| {
                 let bi = self.b[s as usize];
                 bi.dot(&(self.metric[t as usize] * bi))
             })
-            .sum()
+            .sum();
+        if self.beta > 0.0 {
+            d * self.hess_scale()
+        } else {
+            d
+        }
     }
 
     /// Off-diagonal Hessian entries b_aᵀ N b_b of every term, for members a ≠ b (calls
     /// `add(particle_a, particle_b, value)` for both orders).
     pub(crate) fn for_each_pair(&self, groups: &Groups, mut add: impl FnMut(usize, usize, Real)) {
+        let scale = self.hess_scale();
         for t in 0..self.group.len() {
             let r = groups.range(self.group[t] as usize);
-            let n = self.metric[t];
+            let n = if self.beta > 0.0 {
+                scale * self.metric[t]
+            } else {
+                self.metric[t]
+            };
             for (ja, ma) in r.clone().enumerate() {
                 let nb = n * self.b[self.b_off[t] + ja];
                 let ia = groups.members[ma] as usize;

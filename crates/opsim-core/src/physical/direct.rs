@@ -28,6 +28,9 @@ pub(crate) struct SolverKey {
     pinned: Vec<bool>,
     k: Vec<Real>,
     affine: u64,
+    /// β = a₁/h of a Rayleigh-damped step (the groups' k in `k` is already scaled by 1 + β;
+    /// the affine terms' Hessian is too).
+    damp: u64,
 }
 
 #[derive(Clone)]
@@ -161,6 +164,7 @@ impl PhysSolver {
             pinned: st.particles.pinned.clone(),
             k: st.groups.k.clone(),
             affine: self.affine.version,
+            damp: self.affine.damping_beta().to_bits(),
         }
     }
 

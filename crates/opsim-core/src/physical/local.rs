@@ -20,6 +20,14 @@ impl PhysSolver {
     /// Local step: every frame to its equilibrium for the current state (centre, rotation).
     pub(crate) fn local(&mut self, st: &mut State) {
         step::ellipsoid_terms(&st.particles, &mut self.ell);
+        if self.damp_beta > 0.0 {
+            // The groups' k is (1 + β) k in a damped step; the ellipsoid terms keep k.
+            let s = 1.0 / (1.0 + self.damp_beta);
+            self.ell
+                .par_iter_mut()
+                .with_min_len(PAR_MIN)
+                .for_each(|e| *e *= s);
+        }
         let p = &st.particles;
         let g = &mut st.groups;
         let ell = &self.ell;
@@ -64,13 +72,18 @@ impl PhysSolver {
         let g = &st.groups;
         let p = &st.particles;
         let (r, c) = (&self.rots[k], &self.centers[k]);
+        let ell_w = if self.damp_beta > 0.0 {
+            1.0 / (5.0 * (1.0 + self.damp_beta))
+        } else {
+            1.0 / 5.0
+        };
         let mut e = 0.0;
         for m in g.range(k) {
             let i = g.members[m] as usize;
             e += p.weight[i] * (p.x[i] - r * g.q[m] - c).norm_squared();
             if g.use_ell[m] {
                 let d = r * rot(&p.q_rest[i]) - rot(&p.q[i]);
-                e += p.weight[i] / 5.0 * d_norm2(&d, &p.radii[i]);
+                e += p.weight[i] * ell_w * d_norm2(&d, &p.radii[i]);
             }
         }
         0.5 * g.k[k] * e
@@ -95,7 +108,11 @@ impl PhysSolver {
                 v += 0.5 * ctx.a * m * (p.x[i] - self.x_tilde[i]).norm_squared();
                 if p.oriented[i] {
                     let d = rot(&p.q[i]) - rot(&self.q_tilde[i]);
-                    v += 0.5 * ctx.a * m / 5.0 * d_norm2(&d, &p.radii[i]);
+                    v += 0.5 * ctx.ar * m / 5.0 * d_norm2(&d, &p.radii[i]);
+                    if ctx.a0h > 0.0 {
+                        let d = rot(&p.q[i]) - rot(&self.start.q[i]);
+                        v += 0.5 * ctx.a0h * m / 5.0 * d_norm2(&d, &p.radii[i]);
+                    }
                 }
             }
             v
@@ -158,15 +175,22 @@ impl PhysSolver {
                     return;
                 }
                 let mut b = if ctx.a > 0.0 {
-                    ctx.a * rot(&self.q_tilde[i])
+                    ctx.ar * rot(&self.q_tilde[i])
                 } else {
                     Mat3::zeros()
                 };
+                if ctx.a0h > 0.0 {
+                    b += ctx.a0h * rot(&self.start.q[i]);
+                }
                 let rb = rot(&q_rest[i]);
                 for &mm in &g.p_members[g.of_particle(i)] {
                     if g.use_ell[mm as usize] {
                         let k = g.group_of[mm as usize] as usize;
-                        b += g.k[k] * self.rots[k] * rb;
+                        if self.damp_beta > 0.0 {
+                            b += g.k[k] / (1.0 + self.damp_beta) * self.rots[k] * rb;
+                        } else {
+                            b += g.k[k] * self.rots[k] * rb;
+                        }
                     }
                 }
                 let rad = radii[i];

@@ -122,13 +122,23 @@ pub struct PhysSolver {
     /// Contacts (planes, colliders, particle pairs) as constraints of the direct global step:
     /// [`constraints`].
     cons: constraints::ContactConstraints,
+    /// The groups' rest offsets and stiffnesses while a Rayleigh-damped step runs (the step
+    /// swaps in the damped ones, [`PhysSolver::begin_damping`]).
+    undamped: Option<(Vec<Vec3>, Vec<Real>)>,
+    /// β = a₁/h while a Rayleigh-damped step runs, else 0: the ellipsoid terms keep their
+    /// own stiffness k (they are not damped by a₁) against the groups' scaled k (1 + β).
+    pub(crate) damp_beta: Real,
 }
 
-/// What one iteration minimises: a = 1/h² (0 for statics), force f per unit mass (statics: g).
+/// What one iteration minimises: a = 1/h² + a₀/h the positions' inertia weight (0 for
+/// statics; a₀ the Rayleigh mass coefficient), force f per unit mass (statics: g), ar = 1/h²
+/// the orientations' inertia weight and a0h = a₀/h their mass-proportional dashpot.
 #[derive(Clone, Copy)]
 pub(crate) struct Ctx {
     pub a: Real,
     pub f: Vec3,
+    pub ar: Real,
+    pub a0h: Real,
 }
 
 impl PhysSolver {
@@ -145,6 +155,12 @@ impl PhysSolver {
         self.q_tilde.resize(np, Quat::identity());
         self.ell.resize(np, Mat3::zeros());
         self.affine.grow(np, ng);
+        self.prepare_ksum(st);
+    }
+
+    /// Each particle's summed group stiffness Σ_k k_k (the Jacobi step's diagonal).
+    fn prepare_ksum(&mut self, st: &State) {
+        let np = st.len();
         let g = &st.groups;
         self.ksum.resize(np, 0.0);
         self.ksum
@@ -219,10 +235,98 @@ impl PhysSolver {
             Scheme::Midpoint => 0.5 * params.dt,
         };
         let h = hs;
-        let ctx = Ctx {
-            a: 1.0 / (h * h),
-            f: Vec3::zeros(),
+        let ray = params.rayleigh;
+        let ctx = if ray.mass > 0.0 {
+            Ctx {
+                a: 1.0 / (h * h) + ray.mass / h,
+                f: Vec3::zeros(),
+                ar: 1.0 / (h * h),
+                a0h: ray.mass / h,
+            }
+        } else {
+            Ctx {
+                a: 1.0 / (h * h),
+                f: Vec3::zeros(),
+                ar: 1.0 / (h * h),
+                a0h: 0.0,
+            }
         };
+        let beta = ray.stiffness / h;
+        if beta > 0.0 {
+            if !beta.is_finite() {
+                return Err(Error::new(format!(
+                    "rayleigh_stiffness: a₁/dt overflows ({} / {h})",
+                    ray.stiffness
+                )));
+            }
+            // The frames at x_n: the dashpots act on the change of every residual from there.
+            self.local(st);
+            self.begin_damping(st, beta);
+        }
+        let r = self.step_inner(st, params, contact, t, trace, h, &ctx);
+        if beta > 0.0 {
+            self.end_damping(st);
+        }
+        r
+    }
+
+    /// Swap in the Rayleigh-damped springs for one step, with β = a₁/h and the frames
+    /// (`rots`, `centers`) at x_n. Spring and dashpot of member i of group k,
+    /// (k/2) m |x − c − R q|² + (β k/2) m |x − c − R p_n|² with p_n = R_nᵀ (x_n − c_n) (the
+    /// member in its frame at the start of the step), are one spring of stiffness k (1 + β)
+    /// to the offset (q + β p_n)/(1 + β), up to a constant: the local–global solver runs
+    /// unchanged on those, and its frames minimise springs and dashpots together.
+    fn begin_damping(&mut self, st: &mut State, beta: Real) {
+        let g = &mut st.groups;
+        let p = &st.particles;
+        let s = 1.0 + beta;
+        let mut q = g.q.clone();
+        let (rots, centers) = (&self.rots, &self.centers);
+        let (group_of, members) = (&g.group_of, &g.members);
+        q.par_iter_mut()
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(m, qm)| {
+                let k = group_of[m] as usize;
+                let i = members[m] as usize;
+                let pn = rots[k].transpose() * (p.x[i] - centers[k]);
+                *qm = (*qm + beta * pn) / s;
+            });
+        let q0 = std::mem::replace(&mut g.q, q);
+        let k0 = g.k.clone();
+        for k in g.k.iter_mut() {
+            *k *= s;
+        }
+        self.undamped = Some((q0, k0));
+        self.damp_beta = beta;
+        self.affine.begin_damping(beta);
+        self.prepare_ksum(st);
+    }
+
+    /// Restore the undamped springs after a damped step.
+    fn end_damping(&mut self, st: &mut State) {
+        if let Some((q, k)) = self.undamped.take() {
+            st.groups.q = q;
+            st.groups.k = k;
+        }
+        self.damp_beta = 0.0;
+        self.affine.end_damping();
+        self.prepare_ksum(st);
+    }
+
+    /// [`PhysSolver::step`] after the damping is set up.
+    #[allow(clippy::too_many_arguments)]
+    fn step_inner(
+        &mut self,
+        st: &mut State,
+        params: &Params,
+        contact: &mut ContactSolver,
+        t: Real,
+        trace: Option<&mut Vec<Real>>,
+        h: Real,
+        ctx: &Ctx,
+    ) -> Result<()> {
+        let scheme = params.physical.scheme;
         let global = self.global_step(params.physical.global);
         if global == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
@@ -245,6 +349,8 @@ impl PhysSolver {
         {
             let p = &st.particles;
             let grav = params.gravity;
+            let xs = &self.start.x;
+            let (ar, a0h) = (ctx.ar, ctx.a0h);
             self.x_tilde
                 .par_iter_mut()
                 .zip(self.q_tilde.par_iter_mut())
@@ -257,6 +363,11 @@ impl PhysSolver {
                     } else {
                         p.x[i] + h * h * grav
                     };
+                    if a0h > 0.0 && !p.pinned[i] {
+                        // Mass-proportional dashpot a₀ M v: (ar |x − x̃|² + a₀/h |x − x_n|²)/2
+                        // is one quadratic about the weighted mean.
+                        *xt = (ar * *xt + a0h * xs[i]) / (ar + a0h);
+                    }
                     *qt = p.q[i];
                 });
             self.x_prev.copy_from_slice(&p.x);
@@ -264,7 +375,7 @@ impl PhysSolver {
         let pp = params.physical;
         self.iterate(
             st,
-            &ctx,
+            ctx,
             pp.global,
             pp.acceleration,
             params.iterations,
@@ -393,7 +504,12 @@ impl PhysSolver {
             }
         }
         self.prepare(st);
-        let ctx = Ctx { a: 0.0, f: grav };
+        let ctx = Ctx {
+            a: 0.0,
+            f: grav,
+            ar: 0.0,
+            a0h: 0.0,
+        };
         if self.global_step(opts.global) == GlobalStep::Direct {
             self.ensure_factor(st, ctx.a)?;
         }
