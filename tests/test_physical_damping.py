@@ -7,6 +7,7 @@ checks on spring bodies.)"""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -181,12 +182,17 @@ pins = [{{ region = "box", min = [-1, -1, -1], max = [-0.095, 1, 1] }}]
 """
 
 
-def test_the_scene_key_sets_the_damping():
+def test_the_scene_key_sets_the_damping(tmp_path):
     sc = Scene.from_toml(SCENE.format(extra=", damping_ratio = 0.05"), source="d.toml")
     assert sc.bodies[0].material["damping_ratio"] == 0.05
     w = sc.build().world
     a0, a1 = w.rayleigh
     assert a0 == 0.0 and a1 > 0
+    sc.output.preview = sc.output.glb = sc.output.npz = False
+    sc.run(tmp_path / "out", progress=False, duration=0.02)
+    j = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert j["rayleigh"] == [0.0, pytest.approx(a1, rel=1e-9)]
+    assert j["bodies"][0]["stiffness"]["material"]["damping_ratio"] == 0.05
     plain = Scene.from_toml(SCENE.format(extra=""), source="d.toml").build().world
     assert plain.rayleigh == (0.0, 0.0)
     with pytest.raises(SceneError, match="damping_ratio"):

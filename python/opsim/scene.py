@@ -968,6 +968,7 @@ class Scene:
             if built.world.integrator == "physical":
                 summary["scheme"] = built.world.scheme
                 summary["acceleration"] = built.world.acceleration
+                summary["rayleigh"] = list(built.world.rayleigh)  # (a0 1/s, a1 s)
             for entry, rep in zip(summary["bodies"], built.materials):
                 entry["stiffness"] = rep
             summary["wall_time_s"] = {

@@ -170,8 +170,8 @@ class Material:
     ``damping_ratio`` (physical integrator) is the modal damping ratio ζ of the body's first
     mode: a number ζ ≥ 0 sets stiffness-proportional Rayleigh damping a₁ = 2ζ/ω₁, ω₁ the
     body's first angular frequency (the Rayleigh quotient of its static deflection under a
-    unit load along each axis, the lowest of the three, with its pins — or, without any, held
-    at its base as if it stood on the ground), or
+    small load along each axis, the lowest of the three, with its pins — or, without any, held
+    at its base as if it stood on the ground; an upper bound, 1–2 % high on bars), or
     a pair (ζ, f) sets a₁ = 2ζ/(2π f) for a frequency f in Hz of your choice. Higher modes then
     get ζ ω/ω₁ (``docs/theory.md`` §6.2, "Rayleigh damping"); rigid motion is not damped. The
     world holds one Rayleigh damping (:attr:`opsim.World.rayleigh`), which the body sets.
@@ -554,8 +554,11 @@ def _float(v, msg) -> float:
 def _first_omega(world, handle, spacing: float) -> float:
     """First angular frequency (rad/s) of the body ``handle``, alone in the physical ``world``
     (which this changes): the Rayleigh quotient ω² = Σ m g·u / Σ m |u|² of the static deflection
-    u under a unit load g along each axis — an upper bound of ω₁² for the mode that load
-    excites, within a fraction of a percent for a first bending mode — the lowest of the three.
+    u under a small uniform load g along each axis — an upper bound of ω₁² for the mode that
+    load excites (1.2 / 1.4 % above the frequency the calibrated 16×4×4 gel / foam bars of
+    ``benchmarks/bench_materials.py`` vibrate at) — the lowest of the three. The load is
+    scaled until the deflection is below 1e-4 of the body's size: the model is geometrically
+    nonlinear, and a large sag (a gel bar at 1 m/s² sags a third of its length) shifts it.
     A body without pinned particles is taken as standing on its base (its particles within
     half a spacing of the lowest z held): what a body resting on the ground approximates."""
     sl = handle.slice
@@ -564,20 +567,26 @@ def _first_omega(world, handle, spacing: float) -> float:
         pins = world.pinned
         pins[sl] = z < z.min() + 0.5 * spacing
         world.pinned = pins
-    sl = handle.slice
     rest = world.rest_positions
     m = world.masses[sl]
+    size = float(np.ptp(rest[sl], axis=0).max()) or spacing
     best = math.inf
     for axis in range(3):
-        g = np.zeros(3)
-        g[axis] = 1.0
-        world.positions = rest
-        world.gravity = g
-        world.solve_static(tol=1e-8, max_iterations=2000)
-        u = (world.positions - rest)[sl]
+        mag = 1.0
+        for _ in range(3):
+            g = np.zeros(3)
+            g[axis] = mag
+            world.positions = rest
+            world.gravity = g
+            world.solve_static(tol=1e-8, max_iterations=2000)
+            u = (world.positions - rest)[sl]
+            umax = float(np.abs(u).max())
+            if umax <= 1e-4 * size or umax == 0.0:
+                break
+            mag *= 0.5e-4 * size / umax
         den = float(np.sum(m * np.sum(u * u, axis=1)))
         if den > 0:
-            best = min(best, math.sqrt(float(np.sum(m * u[:, axis])) / den))
+            best = min(best, math.sqrt(mag * float(np.sum(m * u[:, axis])) / den))
     world.positions = rest
     world.gravity = (0.0, 0.0, 0.0)
     return best

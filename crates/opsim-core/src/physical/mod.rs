@@ -1,5 +1,5 @@
-//! The physical solver: implicit Euler on the spring-frame energy, with a stiffness that means
-//! something (`docs/theory.md` §6).
+//! The physical solver: implicit Euler (or implicit midpoint) on the spring-frame energy, with a
+//! stiffness and a damping that mean something (`docs/theory.md` §6).
 //!
 //! **Energy.** Every group k is a rigid frame tied to its members by zero-length springs of
 //! stiffness k_k per unit mass (1/s²) ([`crate::model`]). With each frame at its equilibrium for
@@ -42,6 +42,15 @@
 //! the steady state of a truncated solve is the static equilibrium itself, not a function of
 //! the iteration count as in plain OP. Gravity enters through x̃, exactly in the Direct global
 //! step.
+//!
+//! **Rayleigh damping** ([`crate::settings::Rayleigh`], `docs/theory.md` §6.2): C = a₀ M + a₁ K
+//! inside the step, ζ = a₀/(2ω) + a₁ω/2 for a mode of frequency ω. The mass part adds
+//! (a₀/2h) Σ m |x − x_n|² to Φ (an inertia weight 1/h² + a₀/h about a shifted x̃). The
+//! stiffness part is a dashpot on every spring's residual in its frame: with p the member's
+//! position in its frame at the start of the step, (β k/2) m |x − c − R p|², β = a₁/h, which
+//! with the spring is one spring of stiffness k (1 + β) to the offset (q + β p)/(1 + β)
+//! (`PhysSolver::begin_damping`); affine terms alike ([`affine`]). Rigid motion leaves every
+//! residual at zero, so a₁ does not damp it (a dashpot a₁ K v with the rest-shape K would).
 //!
 //! **Goal modes.** A group in the linear or quadratic mode has the energy
 //! E_β = β E_fit + (1 − β) E_rigid ([`modes`]): the blended goals of OP point down it exactly
