@@ -162,3 +162,56 @@ def test_two_material_cubes_dropped_on_each_other_stay_apart():
     assert worst > 0.9, worst
     assert np.abs(w.velocities).max() < 1e-3
     assert w.positions[n:, 2].mean() > w.positions[:n, 2].max()  # it rests on top
+
+
+def _drop(scheme, collider=False, steps=240, E=1e5):
+    """A 6³ material cube (1 cm spacing) released 5 mm above the ground, no velocity damping."""
+    m = opsim.Material(E=E, nu=0.3, density=1000.0)
+    w = opsim.World(integrator="physical", scheme=scheme, dt=1 / 60, iterations=10)
+    if collider:
+        w.add_collider({"kind": "box", "size": (0.5, 0.5, 0.1)}, position=(0, 0, -0.05))
+    else:
+        w.add_ground(0.0)
+    w.add_body(m.body_box(counts=(6, 6, 6), spacing=0.01, origin=(0.0, 0.0, 0.01)))
+    ke = []
+    for _ in range(steps):
+        w.step()
+        v = w.velocities
+        ke.append(0.5 * float((w.masses[:, None] * v * v).sum()))
+    return w, np.array(ke)
+
+
+@pytest.mark.parametrize("collider", [False, True])
+def test_midpoint_body_dropped_on_the_ground_comes_to_rest(collider):
+    """The midpoint rule reflects the velocity a contact stops; a body resting on the ground
+    used to pump that into bounces (kinetic energy 1000× its impact value, |v| 20 m/s after
+    2 s). With a contact holding, the step is implicit Euler (inelastic contact): the cube
+    lands and rests, its kinetic energy never above that of free fall at the same step
+    (contact adds no energy), and nothing sinks below the ground."""
+    w, ke = _drop("midpoint", collider)
+    t = np.arange(1, len(ke) + 1) / 60
+    free = 0.5 * float(w.masses.sum()) * (9.81 * t) ** 2
+    assert np.all(ke <= free * (1 + 1e-9))
+    assert ke[-1] < 1e-12 * ke.max()
+    assert w.positions[:, 2].min() > 0.005 - 1e-6  # particle radius h/2 above z = 0
+
+
+def test_midpoint_keeps_a_free_body_s_energy():
+    """Free flight (no contact) keeps the midpoint rule: a spinning, vibrating cube with
+    gravity off keeps its energy within the solve's tolerance, which implicit Euler does not."""
+    out = {}
+    for scheme in ("midpoint", "implicit-euler"):
+        m = opsim.Material(E=1e5, nu=0.3, density=1000.0)
+        w = opsim.World(integrator="physical", scheme=scheme, dt=1 / 60, iterations=40)
+        w.gravity = (0.0, 0.0, 0.0)
+        w.add_body(m.body_box(counts=(6, 6, 6), spacing=0.01, origin=(0.0, 0.0, 0.01)))
+        x = w.positions
+        v = np.zeros_like(x)
+        v[:, 2] = -20.0 * (x[:, 2] - x[:, 2].mean())  # squeeze along z
+        w.velocities = v
+        e0 = w.energy() + 0.5 * float((w.masses[:, None] * v * v).sum())
+        w.step(120)
+        v = w.velocities
+        out[scheme] = (w.energy() + 0.5 * float((w.masses[:, None] * v * v).sum())) / e0
+    assert 0.8 < out["midpoint"] < 1.05
+    assert out["implicit-euler"] < 0.5

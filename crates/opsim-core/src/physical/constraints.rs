@@ -268,6 +268,39 @@ impl ContactConstraints {
     }
 }
 
+impl ContactConstraints {
+    /// Particles in contact after a contact pass: pushed by a constraint of the last solve
+    /// (both particles of a pair), on a plane, or touched by the pass (a collider or a pair).
+    pub(crate) fn touching(&self, st: &State, contact: &ContactSolver) -> Vec<bool> {
+        let p = &st.particles;
+        let planes = &st.planes;
+        let masks = contact.round_colliders();
+        let mut on: Vec<bool> = (0..p.len())
+            .into_par_iter()
+            .with_min_len(PAR_MIN)
+            .map(|i| {
+                masks.get(i).is_some_and(|&m| m != 0)
+                    || planes.iter().any(|pl| {
+                        let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
+                        let d = pl.offset + ext;
+                        pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs())
+                    })
+            })
+            .collect();
+        for [i, j] in contact.round_pairs() {
+            on[i as usize] = true;
+            on[j as usize] = true;
+        }
+        for f in &self.forces {
+            on[f.particle] = true;
+            if let ContactWith::Particle(j) = f.with {
+                on[j] = true;
+            }
+        }
+        on
+    }
+}
+
 /// A contact: (particle, tag | plane, collider or second particle).
 type Contact = (u32, u32);
 

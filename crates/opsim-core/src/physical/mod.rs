@@ -137,6 +137,9 @@ pub struct PhysSolver {
     /// β = a₁/h while a Rayleigh-damped step runs, else 0: the ellipsoid terms keep their
     /// own stiffness k (they are not damped by a₁) against the groups' scaled k (1 + β).
     pub(crate) damp_beta: Real,
+    /// A contact touched a particle in the last step: the midpoint scheme takes an implicit
+    /// Euler step instead ([`PhysSolver::step`]).
+    in_contact: bool,
 }
 
 /// What one iteration minimises: a = 1/h² + a₀/h the positions' inertia weight (0 for
@@ -236,6 +239,16 @@ impl PhysSolver {
         trace: Option<&mut Vec<Real>>,
     ) -> Result<()> {
         self.prepare(st);
+        // The midpoint rule is time-reversible: a contact that holds a particle still reflects
+        // its velocity (v_{n+1} = 2 v_{n+½} − v_n), and a body resting on the floor pumped that
+        // into bounces (a 6³ gel cube dropped 5 mm gained energy every step, to 20 m/s, at any
+        // number of rounds). So while a contact holds (it touched something last step) the step
+        // is implicit Euler, whose contact is inelastic; free flight keeps the midpoint rule.
+        let mut eff = *params;
+        if params.physical.scheme == Scheme::Midpoint && self.in_contact {
+            eff.physical.scheme = Scheme::ImplicitEuler;
+        }
+        let params = &eff;
         let scheme = params.physical.scheme;
         // The minimisation is an implicit Euler step of length hs: the whole step, or the half
         // step to the midpoint.
@@ -395,19 +408,33 @@ impl PhysSolver {
         )?;
         match scheme {
             Scheme::ImplicitEuler => {
-                step::finish(&mut st.particles, &self.start, h, params.damping)
+                step::finish(&mut st.particles, &self.start, h, params.damping);
+                self.in_contact = (params.contact.enabled
+                    || !st.planes.is_empty()
+                    || !contact.colliders().is_empty())
+                    && self.cons.touching(st, contact).iter().any(|&t| t);
             }
-            Scheme::Midpoint => self.extrapolate_midpoint(st, params),
+            Scheme::Midpoint => self.extrapolate_midpoint(st, params, contact),
         }
         contact.end_step(st, params);
         Ok(())
     }
 
     /// Implicit midpoint: from the solved midpoint y, x_{n+1} = 2y − x_n and
-    /// v_{n+1} = 2 (y − x_n)/(h/2) − v_n (orientations alike); then plane contact on x_{n+1},
-    /// where a particle that had to be pushed out takes the velocity of its whole displacement
-    /// (x_{n+1} − x_n)/h, as in the position-based step.
-    fn extrapolate_midpoint(&mut self, st: &mut State, params: &Params) {
+    /// v_{n+1} = 2 (y − x_n)/(h/2) − v_n (orientations alike); then a contact pass on x_{n+1},
+    /// and every particle in contact (pushed by the pass or a constraint, resting on a plane,
+    /// touching a collider or another particle) takes the velocity of its whole displacement
+    /// (x_{n+1} − x_n)/h, as in the position-based step. Why: the midpoint rule reflects the
+    /// velocity of a particle a contact holds still (v_{n+1} = −v_n when y = x_n), so a body
+    /// resting on the floor kept a flipping normal velocity that the elastic coupling pumped
+    /// into bounces (a 6³ gel cube dropped 5 mm gained energy every step, to 20 m/s); contact is
+    /// inelastic in the normal direction (restitution, friction: the contact's velocity pass).
+    fn extrapolate_midpoint(
+        &mut self,
+        st: &mut State,
+        params: &Params,
+        contact: &mut ContactSolver,
+    ) {
         let h = params.dt;
         let damp = (1.0 - params.damping * h).max(0.0);
         let (xs, qs) = (&self.start.x, &self.start.q);
@@ -439,19 +466,24 @@ impl PhysSolver {
                     }
                 });
         }
-        if st.planes.is_empty() {
+        if !params.contact.enabled && st.planes.is_empty() && contact.colliders().is_empty() {
+            self.in_contact = false;
             return;
         }
         self.x_prev.copy_from_slice(&st.particles.x);
-        step::collide_all(st, &self.start);
+        contact.project(st, &self.start, params);
+        let touching = self.cons.touching(st, contact);
+        self.in_contact = touching.iter().any(|&t| t);
+        self.cons.after_contact_pass(st, contact);
         let p = &mut st.particles;
         let before = &self.x_prev;
+        let pinned = &p.pinned;
         p.x.par_iter()
             .zip(p.v.par_iter_mut())
             .enumerate()
             .with_min_len(PAR_MIN)
             .for_each(|(i, (x, v))| {
-                if *x != before[i] {
+                if !pinned[i] && (touching[i] || *x != before[i]) {
                     *v = (*x - xs[i]) * (damp / h);
                 }
             });
