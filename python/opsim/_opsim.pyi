@@ -131,6 +131,7 @@ class World:
         chebyshev_rho: float,
         anderson_depth: int,
         probe: Sequence[int] | None = None,
+        method: str = "newton",
     ) -> Any: ...
     def physical_step_trace(self) -> Any: ...
     def set_affine_terms(

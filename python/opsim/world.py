@@ -756,13 +756,23 @@ class World:
         chebyshev_rho: float = 0.95,
         anderson_depth: int = 20,
         probe=None,
+        method: str = "newton",
     ) -> StaticResult:
         """Static equilibrium under gravity with the pinned particles fixed: minimise
-        E(x) − Σ m g·x by the physical model's local–global iteration (default: direct global
-        step with Anderson acceleration). Positions are updated in place, velocities zeroed.
-        ``anderson_depth`` 20 (not the stepping default 5): on a calibrated 24×4×4 bar with
-        volume terms it cut the iterations to 1e-3 from 406 to 82
-        (``docs/calibration.md``).
+        E(x) − Σ m g·x. Positions are updated in place, velocities zeroed.
+
+        ``method="newton"`` (default): Newton–Krylov — conjugate gradients on the energy's
+        Hessian (products by differences of the exact gradient), preconditioned with the
+        Hessian at the start (sparse, factored once), with a line search
+        (``crates/opsim-core/src/physical/statics.rs``); an iteration is one Newton step. It
+        converges where the local–global iteration stalls (a 4-across cylinder with a material
+        at ν = 0.45: residual 2e-3 after 2,000 iterations, ``tests/test_material_statics.py``).
+        Bodies with free oriented particles, and ``solver``/``acceleration`` other than
+        "direct"/"anderson", take the local–global iteration, as does ``method="local-global"``:
+        the physical model's local–global iteration (direct global step with Anderson
+        acceleration by default; ``anderson_depth`` 20, not the stepping default 5: on a
+        calibrated 24×4×4 bar with volume terms it cut the iterations to 1e-3 from 406 to 82,
+        ``docs/calibration.md``).
 
         Stops when ‖∇E − M g‖ / ‖M g‖ over the free particles is below ``tol`` (rounding
         leaves a floor near 1e-10 for stiff bodies). ``probe``
@@ -773,6 +783,7 @@ class World:
         tol = nonnegative(tol, "tol")
         solver = choice(solver, "solver", PHYSICAL_SOLVERS)
         accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
+        method = choice(method, "method", ("newton", "local-global"))
         pr = None
         if probe is not None:
             pr = [
@@ -781,7 +792,7 @@ class World:
             ]
             if not pr:
                 raise ValueError("probe: expected particle indices, got none")
-        d = self._w.solve_static(it, tol, solver, *accel, pr)
+        d = self._w.solve_static(it, tol, solver, *accel, pr, method)
         return StaticResult(
             iterations=d["iterations"],
             residual=d["residual"],

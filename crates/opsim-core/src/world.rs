@@ -663,9 +663,25 @@ impl World {
         opts: &StaticOptions,
         probe: &[usize],
     ) -> Result<(StaticReport, Vec<Vec3>)> {
+        self.solve_static_method(opts, probe, crate::physical::StaticMethod::Newton)
+    }
+
+    /// As [`World::solve_static_probed`] with a choice of iteration: Newton–Krylov on the
+    /// energy's Hessian (the default; bodies with free oriented particles, and options other
+    /// than the direct global step with Anderson, take the local–global iteration) or the
+    /// local–global iteration itself.
+    pub fn solve_static_method(
+        &mut self,
+        opts: &StaticOptions,
+        probe: &[usize],
+        method: crate::physical::StaticMethod,
+    ) -> Result<(StaticReport, Vec<Vec3>)> {
         let grav = self.params.gravity;
         let opts = *opts;
-        self.with_pool(move |w| w.phys.solve_static(&mut w.state, grav, &opts, probe))
+        self.with_pool(move |w| {
+            w.phys
+                .solve_static(&mut w.state, grav, &opts, probe, method)
+        })
     }
 
     /// Linear momentum Σ m v (pinned particles excluded).

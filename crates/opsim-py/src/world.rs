@@ -465,7 +465,7 @@ impl PyWorld {
     /// Static equilibrium under gravity (pinned particles fixed). Returns a dict with
     /// iterations, residual, converged, energy and, when `probe` is given, the mean position of
     /// the probe particles before and after each iteration.
-    #[pyo3(signature = (max_iterations, tol, solver, acceleration, chebyshev_rho, anderson_depth, probe=None))]
+    #[pyo3(signature = (max_iterations, tol, solver, acceleration, chebyshev_rho, anderson_depth, probe=None, method="newton"))]
     #[allow(clippy::too_many_arguments)]
     fn solve_static<'py>(
         &mut self,
@@ -477,7 +477,9 @@ impl PyWorld {
         chebyshev_rho: f64,
         anderson_depth: usize,
         probe: Option<Vec<usize>>,
+        method: &str,
     ) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        let method = opsim_core::physical::StaticMethod::parse(method).map_err(err)?;
         let opts = StaticOptions {
             max_iterations,
             tol,
@@ -488,7 +490,11 @@ impl PyWorld {
         let probe = probe.unwrap_or_default();
         let inner = &mut self.inner;
         let (rep, hist) = py
-            .allow_threads(|| guard("solve_static", || inner.solve_static_probed(&opts, &probe)))?
+            .allow_threads(|| {
+                guard("solve_static", || {
+                    inner.solve_static_method(&opts, &probe, method)
+                })
+            })?
             .map_err(err)?;
         let d = pyo3::types::PyDict::new(py);
         d.set_item("iterations", rep.iterations)?;

@@ -54,9 +54,10 @@
 //! reach the positions only through the inertial anchor, slowly for stiff bodies (the Direct step
 //! treats them exactly).
 //!
-//! **Static solve** ([`crate::world::World::solve_static`]): the same iteration with 1/h² = 0 minimises
-//! E(x) − Σ_i m_i g·x with the pinned particles fixed, to a relative residual
-//! ‖∇E − M g‖/‖M g‖ below a tolerance.
+//! **Static solve** ([`crate::world::World::solve_static`]): minimises E(x) − Σ_i m_i g·x with
+//! the pinned particles fixed, to a relative residual ‖∇E − M g‖/‖M g‖ below a tolerance, by
+//! Newton–Krylov preconditioned with the energy's Hessian ([`statics`]), or the same iteration
+//! as a step with 1/h² = 0 where that does not apply.
 //!
 //! **Determinism.** All sums run in a fixed order (parallel loops write disjoint outputs;
 //! reductions go through fixed-size chunks), so results are bit-identical for any thread count.
@@ -81,6 +82,8 @@ mod multigrid;
 #[doc(hidden)]
 pub use multigrid::set_legacy_global;
 pub mod profile;
+mod statics;
+pub use statics::StaticMethod;
 
 pub use crate::settings::{
     check_stiffness, Acceleration, GlobalStep, Integrator, PhysicalParams, Scheme, StaticOptions,
@@ -374,6 +377,7 @@ impl PhysSolver {
         grav: Vec3,
         opts: &StaticOptions,
         probe: &[usize],
+        method: StaticMethod,
     ) -> Result<(StaticReport, Vec<Vec3>)> {
         if let Some(&bad) = probe.iter().find(|&&i| i >= st.len()) {
             return Err(Error::new(format!(
@@ -399,16 +403,12 @@ impl PhysSolver {
         }
         self.x_prev.copy_from_slice(&st.particles.x);
         let mut hist = Vec::new();
-        let (it, res) = self.iterate(
+        let (it, res) = self.static_iterate(
             st,
             &ctx,
-            opts.global,
-            opts.acceleration,
-            opts.max_iterations,
-            Some(opts.tol),
-            None,
+            opts,
+            method,
             (!probe.is_empty()).then_some((probe, &mut hist)),
-            None,
         )?;
         let report = StaticReport {
             iterations: it,
