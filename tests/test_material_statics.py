@@ -28,8 +28,8 @@ def _world(sampling, E, nu, g):
 
 @pytest.mark.parametrize("sampling", ["lattice", "blue-noise"])
 def test_converges_at_nu_045_where_local_global_stalls(sampling):
-    """Small load (sag 0.2 % of the length). Newton: residual below 1e-8 in 5 steps (≤ 10
-    asserted); the local–global iteration with Anderson is still at 2e-4 after 3,000."""
+    """Small load (sag 0.2 % of the length). Newton: residual below 1e-8 in at most 10 steps;
+    the local–global iteration with Anderson is still above 1e-5 after 300."""
     w, _ = _world(sampling, 1e4, 0.45, 1e-3)
     r = w.solve_static(tol=1e-8, max_iterations=10)
     assert r.converged and r.residual < 1e-8 and r.iterations <= 10, r

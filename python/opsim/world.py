@@ -766,8 +766,10 @@ class World:
         Hessian at the start (sparse, factored once), with a line search
         (``crates/opsim-core/src/physical/statics.rs``); an iteration is one Newton step. It
         converges where the local–global iteration stalls (a 4-across cylinder with a material
-        at ν = 0.45: residual 2e-3 after 2,000 iterations, ``tests/test_material_statics.py``).
-        Bodies with free oriented particles, and ``solver``/``acceleration`` other than
+        at ν = 0.45: residual below 1e-8 in ≤ 10 steps, the local–global iteration still above
+        1e-5 after 300, ``tests/test_material_statics.py``).
+        Bodies with free oriented particles or very large ones (a preconditioner above 2e7
+        entries), and ``solver``/``acceleration`` other than
         "direct"/"anderson", take the local–global iteration, as does ``method="local-global"``:
         the physical model's local–global iteration (direct global step with Anderson
         acceleration by default; ``anderson_depth`` 20, not the stepping default 5: on a

@@ -7,8 +7,10 @@
 //! 1 − λ_min(L⁻¹ H); with the volume terms of a nearly incompressible material (w = 3 λ V, λ/μ = 9
 //! at ν = 0.45) L carries w on all nine entries of each fit F while H carries it on tr ε only,
 //! so the deviatoric (bending) modes of a slender body converge at a rate near 1 and Anderson
-//! mixing stalls: a 4-across cylinder at ν = 0.45 kept a residual of 2e-3 after 2,000
-//! iterations (`tests/statics.rs`).
+//! mixing stalls: on a 4-across cylinder at ν = 0.45 the residual is still above 1e-5 after
+//! 300 iterations, where the iteration below reaches 1e-8 in at most 10 Newton steps, and under
+//! full gravity a blue-noise one does not converge where Newton takes 21 steps
+//! (`tests/test_material_statics.py`).
 //!
 //! Here instead (inexact Newton [DS96 §6], truncated CG [ST83]):
 //!
@@ -29,7 +31,10 @@
 //! * K₀ is re-assembled at the current state when a Newton step needed more than
 //!   [`REFRESH_CG`] CG iterations (large deformation moved H away from K₀).
 //!
-//! The iteration handles positions only: bodies with free oriented particles (whose
+//! The preconditioner holds 9 entries per pair of coupled particles; above [`MAX_ENTRIES`]
+//! (about 2,500 free particles with 27-member groups) the solve keeps the local–global
+//! iteration, whose memory is that of the isotropic factor. The iteration handles positions
+//! only: bodies with free oriented particles (whose
 //! orientations are variables of Φ too) and any global step other than the direct one or
 //! acceleration other than Anderson (the default) keep the local–global iteration, which is
 //! also the fall-back when a line search fails.
@@ -57,6 +62,8 @@ const REFRESH_CG: usize = 25;
 const MAX_HALVINGS: usize = 30;
 /// Finite-difference step relative to the body's extent.
 const FD_REL: Real = 1e-6;
+/// Largest preconditioner (entries of the full 3N × 3N pattern) that is assembled.
+const MAX_ENTRIES: usize = 20_000_000;
 
 /// How [`super::PhysSolver::solve_static`] iterates.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -255,6 +262,9 @@ impl PhysSolver {
                 v
             })
             .collect();
+        if nb.iter().map(|v| 9 * v.len()).sum::<usize>() > MAX_ENTRIES {
+            return None;
+        }
         // Greedy distance-2 colouring: no free particle neighbours two of one colour.
         let mut colour = vec![usize::MAX; np];
         let mut seen: Vec<usize> = Vec::new();
@@ -493,13 +503,6 @@ impl PhysSolver {
                     break;
                 }
                 alpha *= 0.5;
-            }
-            if std::env::var_os("OPSIM_STATIC_DEBUG").is_some() {
-                eprintln!(
-                    "newton {it}: rel {:.3e} cg {cg_its} alpha {alpha} ok {}",
-                    rn / scale,
-                    accepted.is_some()
-                );
             }
             let Some((e, rtn)) = accepted else {
                 st.particles.x.copy_from_slice(&x);
