@@ -13,7 +13,6 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import validate_shapes as vs  # noqa: E402
-
 from opsim.calibration.op_side import linear_stiffness, solve_linear  # noqa: E402
 
 SHAPE = vs.cylinder_shape()  # 16-gon, radius 0.05 m, length 0.5 m

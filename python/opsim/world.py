@@ -768,8 +768,10 @@ class World:
         converges where the local–global iteration stalls (a 4-across cylinder with a material
         at ν = 0.45: residual below 1e-8 in ≤ 10 steps, the local–global iteration still above
         1e-5 after 300, ``tests/test_material_statics.py``).
-        Bodies with free oriented particles or very large ones (a preconditioner above 2e7
-        entries), and ``solver``/``acceleration`` other than
+        It is used for bodies with affine terms (a material's volume and surface terms, goal
+        modes), where the local–global iteration's matrix and the Hessian part. Bodies without
+        them (plain springs: the two are close), with free oriented particles or very large
+        ones (a preconditioner above 2e7 entries), and ``solver``/``acceleration`` other than
         "direct"/"anderson", take the local–global iteration, as does ``method="local-global"``:
         the physical model's local–global iteration (direct global step with Anderson
         acceleration by default; ``anderson_depth`` 20, not the stepping default 5: on a

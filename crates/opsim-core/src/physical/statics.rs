@@ -31,7 +31,9 @@
 //! * K₀ is re-assembled at the current state when a Newton step needed more than
 //!   [`REFRESH_CG`] CG iterations (large deformation moved H away from K₀).
 //!
-//! The preconditioner holds 9 entries per pair of coupled particles; above [`MAX_ENTRIES`]
+//! Newton is used for bodies with affine terms (volume, surface completion, goal modes: where
+//! L and H part) under the default linear-solver choice; spring-only bodies, whose L is close
+//! to H, keep the local–global iteration. The preconditioner holds 9 entries per pair of coupled particles; above [`MAX_ENTRIES`]
 //! (about 2,500 free particles with 27-member groups) the solve keeps the local–global
 //! iteration, whose memory is that of the isotropic factor. The iteration handles positions
 //! only: bodies with free oriented particles (whose
@@ -136,7 +138,11 @@ impl PhysSolver {
         method: StaticMethod,
         mut probe: Option<(&[usize], &mut Vec<Vec3>)>,
     ) -> Result<(usize, Real)> {
+        // Without affine terms L is close to H and the local–global iteration converges; a
+        // linear solver forced by `set_direct_method` is there to be measured in it.
         let newton = method == StaticMethod::Newton
+            && self.affine.is_active()
+            && super::direct_method() == super::DirectMethod::Auto
             && self.global_step(opts.global) == GlobalStep::Direct
             && matches!(opts.acceleration, Acceleration::Anderson { .. })
             && !(0..st.len()).any(|i| st.particles.oriented[i] && !st.particles.pinned[i]);
