@@ -10,7 +10,8 @@
 //! mixing stalls: on a 4-across cylinder at ν = 0.45 the residual is still above 1e-5 after
 //! 300 iterations, where the iteration below reaches 1e-8 in at most 10 Newton steps, and under
 //! full gravity a blue-noise one does not converge where Newton takes 21 steps
-//! (`tests/test_material_statics.py`).
+//! (`tests/test_material_statics.py`; a bar with volume terms at ν = 0.45:
+//! `crates/opsim-core/tests/static_newton.rs`).
 //!
 //! Here instead (inexact Newton [DS96 §6], truncated CG [ST83]):
 //!
