@@ -68,8 +68,8 @@ def test_small_load_is_the_linear_response():
 
 @pytest.mark.parametrize("sampling, nu", [("lattice", 0.2), ("blue-noise", 0.2)])
 def test_large_deformation_matches_local_global(sampling, nu):
-    """Full gravity on E = 1e5 Pa: a sag of 83–84 % of the length. Where the local–global
-    iteration converges (ν = 0.2; 238 / 561 iterations) both find the same equilibrium."""
+    """Full gravity on E = 1e5 Pa: a sag of more than half the length. Where the local–global
+    iteration converges (ν = 0.2, within 3,000 iterations) both find the same equilibrium."""
     out = []
     for method, its in (("newton", 40), ("local-global", 3000)):
         w, b = _world(sampling, 1e5, nu, 9.81)
@@ -82,10 +82,10 @@ def test_large_deformation_matches_local_global(sampling, nu):
 
 
 def test_large_deformation_at_nu_045_converges():
-    """The blue-noise cylinder at ν = 0.45 under full gravity: the local–global iteration
-    stalls at residual 0.86 (3,000 iterations); Newton converges in 21 steps, and its
-    equilibrium is a minimum the load reaches continuously — the same state as when the load
-    is applied in two halves (solved at g/2, then at g from there)."""
+    """The blue-noise cylinder at ν = 0.45 under full gravity, where the local–global iteration
+    does not converge: Newton converges within 40 steps, and its equilibrium is the one the
+    load reaches continuously — the same state as when the load is applied in two halves
+    (solved at g/2, then at g from there)."""
     w, _ = _world("blue-noise", 1e5, 0.45, 9.81)
     x0 = w.positions
     r = w.solve_static(tol=1e-8, max_iterations=40)

@@ -9,7 +9,7 @@
 //! so the deviatoric (bending) modes of a slender body converge at a rate near 1 and Anderson
 //! mixing stalls: on a 4-across cylinder at ν = 0.45 the residual is still above 1e-5 after
 //! 300 iterations, where the iteration below reaches 1e-8 in at most 10 Newton steps, and under
-//! full gravity a blue-noise one does not converge where Newton takes 21 steps
+//! full gravity a blue-noise one does not converge where Newton takes at most 40 steps
 //! (`tests/test_material_statics.py`; a bar with volume terms at ν = 0.45:
 //! `crates/opsim-core/tests/static_newton.rs`).
 //!
