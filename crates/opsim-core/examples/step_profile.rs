@@ -7,7 +7,9 @@
 //! (a mesh filled on a lattice: a partial lattice, box sums over its bounding lattice).
 //! `jitter`: the n³ box sampled irregularly (jittered, shuffled particle order), so that no
 //! body takes the box-sum path. `file:PATH`: the positions in PATH (little-endian f64 triples,
-//! e.g. a blue-noise sampling), the particles with x < min x + h/2 pinned.
+//! e.g. a blue-noise sampling), the particles with x < min x + h/2 pinned. `CONTACT=0` turns
+//! particle–particle contact off (what `bench_step.py` measures); `OPSIM_KERNEL` and
+//! `OPSIM_ROWS` select the kernel and the rows of the membership loops.
 use opsim_core::op::{OpSolver, PHASES};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
@@ -84,7 +86,9 @@ fn main() {
     };
     let mut st = State::default();
     st.add_body(&spec).unwrap();
-    let params = Params::default();
+    let mut params = Params::default();
+    // CONTACT=0: particle-particle contact off (as `bench_step.py`, `World(contact=False)`).
+    params.contact.enabled = std::env::var("CONTACT").map_or(true, |v| v != "0");
     let mut op = OpSolver::default();
     if let Ok(r) = std::env::var("OPSIM_ROWS") {
         op.set_rows(r.parse().unwrap()).unwrap();
@@ -96,7 +100,10 @@ fn main() {
         .unwrap();
     pool.install(|| {
         op.step(&mut st, &params, &mut contact, 0.0);
-        op.set_profiling(true);
+        // NOPHASES=1: no phase timers (they read /proc at every phase, which costs at 1000
+        // particles; for `perf` and plain timings).
+        let phases = std::env::var_os("NOPHASES").is_none();
+        op.set_profiling(phases);
         let (mut wall, mut cpu) = (Vec::new(), Vec::new());
         for _ in 0..steps {
             let (t, c) = (std::time::Instant::now(), cpu_seconds());
@@ -131,11 +138,11 @@ fn main() {
             cs.broad_seconds * 1e3 / steps as f64,
             cs.pair_seconds * 1e3 / steps as f64
         );
-        let times = op.phase_times().unwrap();
-        let total: f64 = times.seconds.iter().sum();
-        if std::env::var_os("QUIET").is_some() {
+        if std::env::var_os("QUIET").is_some() || !phases {
             return;
         }
+        let times = op.phase_times().unwrap();
+        let total: f64 = times.seconds.iter().sum();
         let cpu_total: f64 = times.cpu_seconds.iter().sum();
         println!("  phase              wall ms/step        CPU ms/step (this thread)");
         for ((name, s), c) in PHASES.iter().zip(times.seconds).zip(times.cpu_seconds) {

@@ -144,6 +144,9 @@ pub struct PhaseTimes {
     /// CPU seconds of the stepping thread per phase (zeros where /proc is missing).
     pub cpu_seconds: [f64; PHASES.len()],
     last: Option<(std::time::Instant, f64)>,
+    /// Read the thread's CPU time at every mark (off with `OPSIM_PHASE_CPU=0`: each read opens
+    /// /proc, a few µs, which distorts the phases of a 1000-particle step).
+    cpu: bool,
 }
 
 /// CPU time (s) of the calling thread, from /proc/thread-self/schedstat (0 where missing).
@@ -157,13 +160,22 @@ fn thread_cpu() -> f64 {
 impl PhaseTimes {
     /// Start timing.
     fn start(&mut self) {
-        self.last = Some((std::time::Instant::now(), thread_cpu()));
+        self.cpu = std::env::var("OPSIM_PHASE_CPU").map_or(true, |v| v != "0");
+        self.last = Some((std::time::Instant::now(), self.thread_cpu()));
+    }
+
+    fn thread_cpu(&self) -> f64 {
+        if self.cpu {
+            thread_cpu()
+        } else {
+            0.0
+        }
     }
 
     /// Charge the time since the last mark to phase `p`.
     #[inline]
     fn mark(&mut self, p: usize) {
-        let now = (std::time::Instant::now(), thread_cpu());
+        let now = (std::time::Instant::now(), self.thread_cpu());
         if let Some((t, c)) = self.last {
             self.seconds[p] += (now.0 - t).as_secs_f64();
             self.cpu_seconds[p] += now.1 - c;
@@ -420,7 +432,9 @@ impl OpSolver {
             interleave: self.rows() > 1,
         };
         let kernel = self.kernel;
-        if !self.all_lattice {
+        // The lane kernels sum the member loops batch by batch in the per-group phase (no pass
+        // of their own, no `gsum` round trip); the scalar kernel, the previous engine, here.
+        if !self.all_lattice && kernel == Kernel::Scalar {
             self.gsum
                 .par_chunks_mut(PAR_MIN / 8)
                 .enumerate()
@@ -485,7 +499,10 @@ impl OpSolver {
             return self.fast_group_maps_scalar(g);
         }
         let data = simd::GroupData {
-            gsum: &self.gsum,
+            offsets: &g.offsets,
+            members: &g.members,
+            pm: &self.pm,
+            rows: self.rows() > 1,
             lat_group: &self.lat_group,
             lattices: &self.lattices,
             origin: &self.body_origin,

@@ -10,12 +10,12 @@
 //! linear-mode groups (whose volume normalisation needs a cube root) are finished by the scalar
 //! code from the lane's state.
 
-use super::{LatticeBody, NO_LATTICE};
+use super::{gather_sums, LatticeBody, NO_LATTICE, ROWS};
 use crate::math::{rot, Quat, Vec3};
 use crate::polar::{best_rotation, best_rotation_warm};
 use crate::polar_simd::{quat_to_mat, warm_rotation, LMat3, LQuat, L, MAX_LANES};
 use crate::shape_match::{linear_blend, Mode, RestShape};
-use crate::state::{pack, unpack, Packed};
+use crate::state::{add12, pack, unpack, Packed};
 use pulp::{Simd, WithSimd};
 
 /// Groups per parallel work item (a multiple of every backend's lane count).
@@ -88,7 +88,14 @@ impl Kernel {
 
 /// What the per-group phase reads.
 pub(super) struct GroupData<'a> {
-    pub gsum: &'a [Packed],
+    /// Row offsets and members of the groups (the moment sums of groups off the box-sum path
+    /// are summed here, batch by batch, instead of in a pass of their own).
+    pub offsets: &'a [usize],
+    pub members: &'a [u32],
+    /// Per-particle moment terms.
+    pub pm: &'a [Packed],
+    /// Sum [`ROWS`] groups' members together (else one group at a time; the same bits).
+    pub rows: bool,
     pub lat_group: &'a [u32],
     pub lattices: &'a [LatticeBody],
     pub origin: &'a [Vec3],
@@ -104,14 +111,54 @@ pub(super) struct GroupData<'a> {
 }
 
 impl GroupData<'_> {
-    /// Σ P_j and Σ s_j of fast group k, packed.
+    /// Σ P_j and Σ s_j of fast group k, packed: its box sum, or the sum over its members in
+    /// their stored order (as `OpSolver::fast_group_sums` sums them for the scalar kernel).
     #[inline(always)]
     fn sums(&self, k: usize) -> Packed {
         if self.lat_group[k] != NO_LATTICE {
             let lb = &self.lattices[self.lat_group[k] as usize];
             lb.box_at(k - lb.group_start)
         } else {
-            self.gsum[k]
+            let mut sum = [0.0; 12];
+            for &i in &self.members[self.offsets[k]..self.offsets[k + 1]] {
+                add12(&mut sum, &self.pm[i as usize]);
+            }
+            sum
+        }
+    }
+
+    /// Group k is summed over its members (fast, off the box-sum path).
+    #[inline(always)]
+    fn member_loop(&self, k: usize) -> bool {
+        self.fast[k] && self.lat_group[k] == NO_LATTICE
+    }
+
+    /// The sums of the `out.len()` groups from k0 (fast ones only), [`ROWS`] member loops
+    /// interleaved where `rows` is set and all of them take it.
+    #[inline(always)]
+    fn batch_sums(&self, k0: usize, out: &mut [Packed]) {
+        let n = out.len();
+        let mut l = 0;
+        if self.rows {
+            while l + ROWS <= n {
+                let mut rows: [&[u32]; ROWS] = [&[]; ROWS];
+                let mut all = true;
+                for (r, row) in rows.iter_mut().enumerate() {
+                    let k = k0 + l + r;
+                    all &= self.member_loop(k);
+                    *row = &self.members[self.offsets[k]..self.offsets[k + 1]];
+                }
+                if !all {
+                    break;
+                }
+                out[l..l + ROWS].copy_from_slice(&gather_sums(&rows, self.pm));
+                l += ROWS;
+            }
+        }
+        for (j, o) in out.iter_mut().enumerate().skip(l) {
+            if self.fast[k0 + j] {
+                *o = self.sums(k0 + j);
+            }
         }
     }
 
@@ -164,6 +211,8 @@ impl WithSimd for Chunk<'_, '_> {
 #[inline(always)]
 fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [Quat]) {
     let lanes = fm.len();
+    let mut sums = [[0.0; 12]; MAX_LANES];
+    d.batch_sums(k0, &mut sums[..lanes]);
     // Gather (inactive lanes: identity moment, identity rotation, zero weight).
     let mut sp = [[[0.0; MAX_LANES]; 3]; 3];
     let mut ss = [[0.0; MAX_LANES]; 3];
@@ -187,7 +236,7 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
         if d.mode[k] == Mode::Linear {
             linear |= 1 << l;
         }
-        let p = d.sums(k);
+        let p = &sums[l];
         for (i, row) in sp.iter_mut().enumerate() {
             for (j, v) in row.iter_mut().enumerate() {
                 v[l] = p[i + 3 * j];
@@ -264,7 +313,7 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
         }
         if linear >> l & 1 != 0 {
             let k = k0 + l;
-            let (sp, ss) = unpack(&d.sums(k));
+            let (sp, ss) = unpack(&sums[l]);
             let apq = sp - ss * d.crel[k].transpose();
             fm[l] = d.map(k, &apq, &rot[l], &ss);
             continue;
