@@ -57,6 +57,14 @@ impl<S: Simd> L<S> {
             v: bytemuck::pod_read_unaligned(bytemuck::cast_slice(&a[..S::F64_LANES])),
         }
     }
+    /// Lanes from `a[off..off + S::F64_LANES]` (`off + S::F64_LANES ≤ MAX_LANES`).
+    #[inline(always)]
+    pub fn load_at(s: S, a: &[f64; MAX_LANES], off: usize) -> Self {
+        L {
+            s,
+            v: bytemuck::pod_read_unaligned(bytemuck::cast_slice(&a[off..off + S::F64_LANES])),
+        }
+    }
     /// The lanes into the first `S::F64_LANES` values of `a`.
     #[inline(always)]
     pub fn store(self, a: &mut [f64; MAX_LANES]) {

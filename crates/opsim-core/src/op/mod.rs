@@ -29,7 +29,10 @@
 //! membership. [`ROWS`] groups (particles) are summed together, member by member, so that that
 //! many independent chains of adds are in flight instead of one; each row still adds its terms
 //! in its own stored order, so the sums are bit-identical to one row at a time (the previous
-//! path, [`OpSolver::set_rows`]`(1)`, and the scalar kernel).
+//! path, [`OpSolver::set_rows`]`(1)`, and the scalar kernel). The lane kernels sum a batch's
+//! groups right where the per-group phase needs them ([`simd`]), so a Jacobi round off the
+//! box-sum path is three passes (particle moments, groups, particles) instead of four, without
+//! the per-group sums' round trip through memory.
 //!
 //! **Determinism.** Groups and particles are processed in parallel with rayon, but every sum runs
 //! over a fixed order (a particle's memberships are stored sorted by group), so results are
@@ -112,8 +115,8 @@ pub struct OpSolver {
     profile: Option<Box<PhaseTimes>>,
     /// Implementation of the per-group phase.
     kernel: Kernel,
-    /// Each group's total mass (compact copy of `rest[k].mass`).
-    group_mass: Vec<f64>,
+    /// The groups' rest constants in lanes, for the lane kernels.
+    group_lanes: Vec<simd::GroupLanes>,
     /// Never take the box-sum path (for comparisons).
     no_box_sums: bool,
     /// Every particle is on a lattice body (no per-particle moment terms to store).
@@ -206,7 +209,7 @@ impl OpSolver {
             },
         );
         self.body_origin.resize(st.bodies.len(), Vec3::zeros());
-        self.group_mass = st.groups.rest.iter().map(|r| r.mass).collect();
+        self.group_lanes = simd::GroupLanes::build(&st.groups);
         self.lattices.clear();
         self.lat_group = vec![NO_LATTICE; ng];
         self.lat_particle = vec![NO_LATTICE; np];
@@ -499,6 +502,7 @@ impl OpSolver {
             return self.fast_group_maps_scalar(g);
         }
         let data = simd::GroupData {
+            lanes: &self.group_lanes,
             offsets: &g.offsets,
             members: &g.members,
             pm: &self.pm,
@@ -507,7 +511,6 @@ impl OpSolver {
             lattices: &self.lattices,
             origin: &self.body_origin,
             rest: &g.rest,
-            mass: &self.group_mass,
             mode: &g.mode,
             beta: &g.beta,
             weight: &g.weight,

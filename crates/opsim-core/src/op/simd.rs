@@ -9,6 +9,12 @@
 //! [`crate::polar_simd`] for the rotation); lanes whose rotation leaves the SIMD iteration and
 //! linear-mode groups (whose volume normalisation needs a cube root) are finished by the scalar
 //! code from the lane's state.
+//!
+//! A batch sums its groups' moment terms itself (box sums on lattice bodies, else the member
+//! loop, [`ROWS`] groups interleaved, each in its stored order: the bits of the scalar kernel's
+//! separate pass), and reads the groups' rest constants (rest centre, mass, weight) from
+//! [`GroupLanes`], laid out by lane once per structure, instead of gathering them lane by lane
+//! every round.
 
 use super::{gather_sums, LatticeBody, NO_LATTICE, ROWS};
 use crate::math::{rot, Quat, Vec3};
@@ -86,8 +92,51 @@ impl Kernel {
     }
 }
 
+/// Rest constants of [`MAX_LANES`] consecutive groups, one per lane, as the batches load them
+/// (built once per structure: fewer per-lane gathers in every round). Lanes of groups that are
+/// not fast, and past the last group: zero rest centre, unit mass, zero weight.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct GroupLanes {
+    /// Rest centre relative to the body's rest origin, per component.
+    pub crel: [[f64; MAX_LANES]; 3],
+    /// Total mass.
+    pub mass: [f64; MAX_LANES],
+    /// Jacobi weight w_k.
+    pub weight: [f64; MAX_LANES],
+}
+
+impl GroupLanes {
+    /// The blocks of `MAX_LANES` groups of `g`.
+    pub fn build(g: &crate::state::Groups) -> Vec<GroupLanes> {
+        let n = g.len();
+        (0..n.div_ceil(MAX_LANES))
+            .map(|b| {
+                let mut out = GroupLanes {
+                    crel: [[0.0; MAX_LANES]; 3],
+                    mass: [1.0; MAX_LANES],
+                    weight: [0.0; MAX_LANES],
+                };
+                for l in 0..MAX_LANES {
+                    let k = b * MAX_LANES + l;
+                    if k >= n || !g.fast[k] {
+                        continue;
+                    }
+                    for c in 0..3 {
+                        out.crel[c][l] = g.rest_center_rel[k][c];
+                    }
+                    out.mass[l] = g.rest[k].mass;
+                    out.weight[l] = g.weight[k];
+                }
+                out
+            })
+            .collect()
+    }
+}
+
 /// What the per-group phase reads.
 pub(super) struct GroupData<'a> {
+    /// [`GroupLanes`] of every block of groups.
+    pub lanes: &'a [GroupLanes],
     /// Row offsets and members of the groups (the moment sums of groups off the box-sum path
     /// are summed here, batch by batch, instead of in a pass of their own).
     pub offsets: &'a [usize],
@@ -100,8 +149,6 @@ pub(super) struct GroupData<'a> {
     pub lattices: &'a [LatticeBody],
     pub origin: &'a [Vec3],
     pub rest: &'a [RestShape],
-    /// Each group's total mass (`rest[k].mass`, kept compact).
-    pub mass: &'a [f64],
     pub mode: &'a [Mode],
     pub beta: &'a [f64],
     pub weight: &'a [f64],
@@ -216,10 +263,7 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
     // Gather (inactive lanes: identity moment, identity rotation, zero weight).
     let mut sp = [[[0.0; MAX_LANES]; 3]; 3];
     let mut ss = [[0.0; MAX_LANES]; 3];
-    let mut cr = [[0.0; MAX_LANES]; 3];
     let mut org = [[0.0; MAX_LANES]; 3];
-    let mut mass = [1.0; MAX_LANES];
-    let mut w = [0.0; MAX_LANES];
     let mut qa = [[0.0; MAX_LANES]; 4];
     let mut active = 0u32;
     let mut linear = 0u32;
@@ -242,14 +286,11 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
                 v[l] = p[i + 3 * j];
             }
         }
-        let (c, o) = (d.crel[k], d.origin[d.body[k] as usize]);
+        let o = d.origin[d.body[k] as usize];
         for i in 0..3 {
             ss[i][l] = p[9 + i];
-            cr[i][l] = c[i];
             org[i][l] = o[i];
         }
-        mass[l] = d.mass[k];
-        w[l] = d.weight[k];
         let qc = rot[l].coords;
         for (c, v) in qa.iter_mut().enumerate() {
             v[l] = qc[c];
@@ -257,11 +298,14 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
     }
     // No closures below: a closure handed to a generic function (array::map) is compiled
     // without the backend's target features, and every SIMD operation in it becomes a call.
+    // The batch's lanes of its block of rest constants (a batch never straddles two blocks:
+    // batches start at multiples of the lane count, which divides `MAX_LANES`).
+    let (block, off) = (&d.lanes[k0 / MAX_LANES], k0 % MAX_LANES);
     let mut ss_l = [L::splat(s, 0.0); 3];
     let mut cr_l = [L::splat(s, 0.0); 3];
     for i in 0..3 {
         ss_l[i] = L::load(s, &ss[i]);
-        cr_l[i] = L::load(s, &cr[i]);
+        cr_l[i] = L::load_at(s, &block.crel[i], off);
     }
     // A_pq = Σ P − (Σ s) c̄ᵀ.
     let mut apq: LMat3<S> = [[L::splat(s, 0.0); 3]; 3];
@@ -281,8 +325,8 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
     }
     // T = w R, τ = w c − T c̄ with c = origin + Σ s / M.
     let r = quat_to_mat(&q);
-    let wl = L::load(s, &w);
-    let ml = L::load(s, &mass);
+    let wl = L::load_at(s, &block.weight, off);
+    let ml = L::load_at(s, &block.mass, off);
     let mut ta = [[[0.0; MAX_LANES]; 3]; 3];
     let mut taua = [[0.0; MAX_LANES]; 3];
     for i in 0..3 {
