@@ -1,7 +1,8 @@
 //! The membership loops with several rows (groups, particles) summed together against one row at
 //! a time (the previous path) and the scalar kernel, on random irregular bodies, degenerate ones
 //! (flat, collinear, inverted) and mixed scenes (lattice bodies on the box-sum path, general
-//! quadratic groups), on one and two threads.
+//! quadratic groups), on one and two threads; and the lane kernels (whose per-group phase sums
+//! the member loops itself) at 8, 4 and 1 lanes per batch against each other, bit for bit.
 
 mod common;
 use common::*;
@@ -217,6 +218,28 @@ fn several_rows_give_the_bits_of_one_row_at_a_time() {
                 .map(|p| p.amax())
                 .fold(0.0, f64::max);
             assert!(dx <= 1e-12 * size, "{name}, seed {seed}: |Δx| {dx:e}");
+        }
+    }
+}
+
+/// The lane kernels sum each batch's member loops inside the per-group phase and read the
+/// groups' rest constants from blocks of 8 lanes: 8 (AVX-512), 4 (AVX2) and 1 (portable) lanes
+/// per batch read those blocks at different offsets and split the member loops differently
+/// (batches across two bodies, lanes of general groups, a partial last batch), and must give
+/// the same bits on every scene.
+#[test]
+fn every_lane_width_gives_the_same_bits() {
+    for seed in 0..2 {
+        for (name, specs, invert) in scenes(seed) {
+            let one_lane = run(&specs, invert, Kernel::Portable, ROWS, 1, seed);
+            for kernel in [Kernel::Avx2, Kernel::Simd] {
+                let wide = run(&specs, invert, kernel, ROWS, 1, seed);
+                assert!(
+                    wide == one_lane,
+                    "{name}, seed {seed}, {kernel:?} ({} lanes)",
+                    kernel.lanes()
+                );
+            }
         }
     }
 }
