@@ -29,7 +29,10 @@
 //! membership. [`ROWS`] groups (particles) are summed together, member by member, so that that
 //! many independent chains of adds are in flight instead of one; each row still adds its terms
 //! in its own stored order, so the sums are bit-identical to one row at a time (the previous
-//! path, [`OpSolver::set_rows`]`(1)`, and the scalar kernel).
+//! path, [`OpSolver::set_rows`]`(1)`, and the scalar kernel). The lane kernels sum a batch's
+//! groups right where the per-group phase needs them ([`simd`]), so a Jacobi round off the
+//! box-sum path is three passes (particle moments, groups, particles) instead of four, without
+//! the per-group sums' round trip through memory.
 //!
 //! **Determinism.** Groups and particles are processed in parallel with rayon, but every sum runs
 //! over a fixed order (a particle's memberships are stored sorted by group), so results are
@@ -112,8 +115,8 @@ pub struct OpSolver {
     profile: Option<Box<PhaseTimes>>,
     /// Implementation of the per-group phase.
     kernel: Kernel,
-    /// Each group's total mass (compact copy of `rest[k].mass`).
-    group_mass: Vec<f64>,
+    /// The groups' rest constants in lanes, for the lane kernels.
+    group_lanes: Vec<simd::GroupLanes>,
     /// Never take the box-sum path (for comparisons).
     no_box_sums: bool,
     /// Every particle is on a lattice body (no per-particle moment terms to store).
@@ -144,6 +147,9 @@ pub struct PhaseTimes {
     /// CPU seconds of the stepping thread per phase (zeros where /proc is missing).
     pub cpu_seconds: [f64; PHASES.len()],
     last: Option<(std::time::Instant, f64)>,
+    /// Read the thread's CPU time at every mark (off with `OPSIM_PHASE_CPU=0`: each read opens
+    /// /proc, a few µs, which distorts the phases of a 1000-particle step).
+    cpu: bool,
 }
 
 /// CPU time (s) of the calling thread, from /proc/thread-self/schedstat (0 where missing).
@@ -157,13 +163,22 @@ fn thread_cpu() -> f64 {
 impl PhaseTimes {
     /// Start timing.
     fn start(&mut self) {
-        self.last = Some((std::time::Instant::now(), thread_cpu()));
+        self.cpu = std::env::var("OPSIM_PHASE_CPU").map_or(true, |v| v != "0");
+        self.last = Some((std::time::Instant::now(), self.thread_cpu()));
+    }
+
+    fn thread_cpu(&self) -> f64 {
+        if self.cpu {
+            thread_cpu()
+        } else {
+            0.0
+        }
     }
 
     /// Charge the time since the last mark to phase `p`.
     #[inline]
     fn mark(&mut self, p: usize) {
-        let now = (std::time::Instant::now(), thread_cpu());
+        let now = (std::time::Instant::now(), self.thread_cpu());
         if let Some((t, c)) = self.last {
             self.seconds[p] += (now.0 - t).as_secs_f64();
             self.cpu_seconds[p] += now.1 - c;
@@ -194,7 +209,7 @@ impl OpSolver {
             },
         );
         self.body_origin.resize(st.bodies.len(), Vec3::zeros());
-        self.group_mass = st.groups.rest.iter().map(|r| r.mass).collect();
+        self.group_lanes = simd::GroupLanes::build(&st.groups);
         self.lattices.clear();
         self.lat_group = vec![NO_LATTICE; ng];
         self.lat_particle = vec![NO_LATTICE; np];
@@ -420,7 +435,9 @@ impl OpSolver {
             interleave: self.rows() > 1,
         };
         let kernel = self.kernel;
-        if !self.all_lattice {
+        // The lane kernels sum the member loops batch by batch in the per-group phase (no pass
+        // of their own, no `gsum` round trip); the scalar kernel, the previous engine, here.
+        if !self.all_lattice && kernel == Kernel::Scalar {
             self.gsum
                 .par_chunks_mut(PAR_MIN / 8)
                 .enumerate()
@@ -485,12 +502,15 @@ impl OpSolver {
             return self.fast_group_maps_scalar(g);
         }
         let data = simd::GroupData {
-            gsum: &self.gsum,
+            lanes: &self.group_lanes,
+            offsets: &g.offsets,
+            members: &g.members,
+            pm: &self.pm,
+            rows: self.rows() > 1,
             lat_group: &self.lat_group,
             lattices: &self.lattices,
             origin: &self.body_origin,
             rest: &g.rest,
-            mass: &self.group_mass,
             mode: &g.mode,
             beta: &g.beta,
             weight: &g.weight,

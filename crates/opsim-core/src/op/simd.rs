@@ -9,13 +9,19 @@
 //! [`crate::polar_simd`] for the rotation); lanes whose rotation leaves the SIMD iteration and
 //! linear-mode groups (whose volume normalisation needs a cube root) are finished by the scalar
 //! code from the lane's state.
+//!
+//! A batch sums its groups' moment terms itself (box sums on lattice bodies, else the member
+//! loop, [`ROWS`] groups interleaved, each in its stored order: the bits of the scalar kernel's
+//! separate pass), and reads the groups' rest constants (rest centre, mass, weight) from
+//! [`GroupLanes`], laid out by lane once per structure, instead of gathering them lane by lane
+//! every round.
 
-use super::{LatticeBody, NO_LATTICE};
+use super::{gather_sums, LatticeBody, NO_LATTICE, ROWS};
 use crate::math::{rot, Quat, Vec3};
 use crate::polar::{best_rotation, best_rotation_warm};
 use crate::polar_simd::{quat_to_mat, warm_rotation, LMat3, LQuat, L, MAX_LANES};
 use crate::shape_match::{linear_blend, Mode, RestShape};
-use crate::state::{pack, unpack, Packed};
+use crate::state::{add12, pack, unpack, Packed};
 use pulp::{Simd, WithSimd};
 
 /// Groups per parallel work item (a multiple of every backend's lane count).
@@ -86,15 +92,63 @@ impl Kernel {
     }
 }
 
+/// Rest constants of [`MAX_LANES`] consecutive groups, one per lane, as the batches load them
+/// (built once per structure: fewer per-lane gathers in every round). Lanes of groups that are
+/// not fast, and past the last group: zero rest centre, unit mass, zero weight.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct GroupLanes {
+    /// Rest centre relative to the body's rest origin, per component.
+    pub crel: [[f64; MAX_LANES]; 3],
+    /// Total mass.
+    pub mass: [f64; MAX_LANES],
+    /// Jacobi weight w_k.
+    pub weight: [f64; MAX_LANES],
+}
+
+impl GroupLanes {
+    /// The blocks of `MAX_LANES` groups of `g`.
+    pub fn build(g: &crate::state::Groups) -> Vec<GroupLanes> {
+        let n = g.len();
+        (0..n.div_ceil(MAX_LANES))
+            .map(|b| {
+                let mut out = GroupLanes {
+                    crel: [[0.0; MAX_LANES]; 3],
+                    mass: [1.0; MAX_LANES],
+                    weight: [0.0; MAX_LANES],
+                };
+                for l in 0..MAX_LANES {
+                    let k = b * MAX_LANES + l;
+                    if k >= n || !g.fast[k] {
+                        continue;
+                    }
+                    for c in 0..3 {
+                        out.crel[c][l] = g.rest_center_rel[k][c];
+                    }
+                    out.mass[l] = g.rest[k].mass;
+                    out.weight[l] = g.weight[k];
+                }
+                out
+            })
+            .collect()
+    }
+}
+
 /// What the per-group phase reads.
 pub(super) struct GroupData<'a> {
-    pub gsum: &'a [Packed],
+    /// [`GroupLanes`] of every block of groups.
+    pub lanes: &'a [GroupLanes],
+    /// Row offsets and members of the groups (the moment sums of groups off the box-sum path
+    /// are summed here, batch by batch, instead of in a pass of their own).
+    pub offsets: &'a [usize],
+    pub members: &'a [u32],
+    /// Per-particle moment terms.
+    pub pm: &'a [Packed],
+    /// Sum [`ROWS`] groups' members together (else one group at a time; the same bits).
+    pub rows: bool,
     pub lat_group: &'a [u32],
     pub lattices: &'a [LatticeBody],
     pub origin: &'a [Vec3],
     pub rest: &'a [RestShape],
-    /// Each group's total mass (`rest[k].mass`, kept compact).
-    pub mass: &'a [f64],
     pub mode: &'a [Mode],
     pub beta: &'a [f64],
     pub weight: &'a [f64],
@@ -104,14 +158,54 @@ pub(super) struct GroupData<'a> {
 }
 
 impl GroupData<'_> {
-    /// Σ P_j and Σ s_j of fast group k, packed.
+    /// Σ P_j and Σ s_j of fast group k, packed: its box sum, or the sum over its members in
+    /// their stored order (as `OpSolver::fast_group_sums` sums them for the scalar kernel).
     #[inline(always)]
     fn sums(&self, k: usize) -> Packed {
         if self.lat_group[k] != NO_LATTICE {
             let lb = &self.lattices[self.lat_group[k] as usize];
             lb.box_at(k - lb.group_start)
         } else {
-            self.gsum[k]
+            let mut sum = [0.0; 12];
+            for &i in &self.members[self.offsets[k]..self.offsets[k + 1]] {
+                add12(&mut sum, &self.pm[i as usize]);
+            }
+            sum
+        }
+    }
+
+    /// Group k is summed over its members (fast, off the box-sum path).
+    #[inline(always)]
+    fn member_loop(&self, k: usize) -> bool {
+        self.fast[k] && self.lat_group[k] == NO_LATTICE
+    }
+
+    /// The sums of the `out.len()` groups from k0 (fast ones only), [`ROWS`] member loops
+    /// interleaved where `rows` is set and all of them take it.
+    #[inline(always)]
+    fn batch_sums(&self, k0: usize, out: &mut [Packed]) {
+        let n = out.len();
+        let mut l = 0;
+        if self.rows {
+            while l + ROWS <= n {
+                let mut rows: [&[u32]; ROWS] = [&[]; ROWS];
+                let mut all = true;
+                for (r, row) in rows.iter_mut().enumerate() {
+                    let k = k0 + l + r;
+                    all &= self.member_loop(k);
+                    *row = &self.members[self.offsets[k]..self.offsets[k + 1]];
+                }
+                if !all {
+                    break;
+                }
+                out[l..l + ROWS].copy_from_slice(&gather_sums(&rows, self.pm));
+                l += ROWS;
+            }
+        }
+        for (j, o) in out.iter_mut().enumerate().skip(l) {
+            if self.fast[k0 + j] {
+                *o = self.sums(k0 + j);
+            }
         }
     }
 
@@ -164,13 +258,12 @@ impl WithSimd for Chunk<'_, '_> {
 #[inline(always)]
 fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [Quat]) {
     let lanes = fm.len();
+    let mut sums = [[0.0; 12]; MAX_LANES];
+    d.batch_sums(k0, &mut sums[..lanes]);
     // Gather (inactive lanes: identity moment, identity rotation, zero weight).
     let mut sp = [[[0.0; MAX_LANES]; 3]; 3];
     let mut ss = [[0.0; MAX_LANES]; 3];
-    let mut cr = [[0.0; MAX_LANES]; 3];
     let mut org = [[0.0; MAX_LANES]; 3];
-    let mut mass = [1.0; MAX_LANES];
-    let mut w = [0.0; MAX_LANES];
     let mut qa = [[0.0; MAX_LANES]; 4];
     let mut active = 0u32;
     let mut linear = 0u32;
@@ -187,20 +280,17 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
         if d.mode[k] == Mode::Linear {
             linear |= 1 << l;
         }
-        let p = d.sums(k);
+        let p = &sums[l];
         for (i, row) in sp.iter_mut().enumerate() {
             for (j, v) in row.iter_mut().enumerate() {
                 v[l] = p[i + 3 * j];
             }
         }
-        let (c, o) = (d.crel[k], d.origin[d.body[k] as usize]);
+        let o = d.origin[d.body[k] as usize];
         for i in 0..3 {
             ss[i][l] = p[9 + i];
-            cr[i][l] = c[i];
             org[i][l] = o[i];
         }
-        mass[l] = d.mass[k];
-        w[l] = d.weight[k];
         let qc = rot[l].coords;
         for (c, v) in qa.iter_mut().enumerate() {
             v[l] = qc[c];
@@ -208,11 +298,14 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
     }
     // No closures below: a closure handed to a generic function (array::map) is compiled
     // without the backend's target features, and every SIMD operation in it becomes a call.
+    // The batch's lanes of its block of rest constants (a batch never straddles two blocks:
+    // batches start at multiples of the lane count, which divides `MAX_LANES`).
+    let (block, off) = (&d.lanes[k0 / MAX_LANES], k0 % MAX_LANES);
     let mut ss_l = [L::splat(s, 0.0); 3];
     let mut cr_l = [L::splat(s, 0.0); 3];
     for i in 0..3 {
         ss_l[i] = L::load(s, &ss[i]);
-        cr_l[i] = L::load(s, &cr[i]);
+        cr_l[i] = L::load_at(s, &block.crel[i], off);
     }
     // A_pq = Σ P − (Σ s) c̄ᵀ.
     let mut apq: LMat3<S> = [[L::splat(s, 0.0); 3]; 3];
@@ -232,8 +325,8 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
     }
     // T = w R, τ = w c − T c̄ with c = origin + Σ s / M.
     let r = quat_to_mat(&q);
-    let wl = L::load(s, &w);
-    let ml = L::load(s, &mass);
+    let wl = L::load_at(s, &block.weight, off);
+    let ml = L::load_at(s, &block.mass, off);
     let mut ta = [[[0.0; MAX_LANES]; 3]; 3];
     let mut taua = [[0.0; MAX_LANES]; 3];
     for i in 0..3 {
@@ -264,7 +357,7 @@ fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [
         }
         if linear >> l & 1 != 0 {
             let k = k0 + l;
-            let (sp, ss) = unpack(&d.sums(k));
+            let (sp, ss) = unpack(&sums[l]);
             let apq = sp - ss * d.crel[k].transpose();
             fm[l] = d.map(k, &apq, &rot[l], &ss);
             continue;
