@@ -197,3 +197,22 @@ def test_the_scene_key_sets_the_damping(tmp_path):
     assert plain.rayleigh == (0.0, 0.0)
     with pytest.raises(SceneError, match="damping_ratio"):
         Scene.from_toml(SCENE.format(extra=", damping_ratio = -0.1"), source="d.toml")
+
+
+def test_rayleigh_is_refused_where_it_would_be_ignored():
+    """Only the physical integrator applies Rayleigh damping: a position-based world refuses
+    it (naming the argument) rather than ignoring it, and switching a damped physical world
+    to position-based is refused with the world unchanged."""
+    with pytest.raises(ValueError, match="rayleigh"):
+        opsim.World(rayleigh=(0.0, 1e-3))
+    w = opsim.World()
+    with pytest.raises(ValueError, match="rayleigh"):
+        w.rayleigh = (0.5, 0.0)
+    assert w.rayleigh == (0.0, 0.0)
+    w = opsim.World(integrator="physical", rayleigh=(0.0, 1e-3))
+    with pytest.raises(ValueError, match="integrator"):
+        w.integrator = "position-based"
+    assert w.integrator == "physical" and w.rayleigh == (0.0, 1e-3)
+    w.rayleigh = (0.0, 0.0)
+    w.integrator = "position-based"  # allowed once undamped
+    assert w.integrator == "position-based"

@@ -87,7 +87,8 @@ class World:
         C = a₀ M + a₁ K inside its implicit step: a mode of angular frequency ω gets the damping
         ratio ζ = a₀/(2ω) + a₁ω/2. a₁ acts on every spring's residual in its frame, so rigid
         motion is not damped; a₀ damps every velocity. ``opsim.Material(damping_ratio=ζ)`` sets
-        a₁ = 2ζ/ω₁ for its body's first frequency ω₁. Default (0, 0): no damping.
+        a₁ = 2ζ/ω₁ for its body's first frequency ω₁. Default (0, 0): no damping. A
+        position-based world refuses a nonzero value (it would be ignored).
     contact : particle–particle contact between bodies and within them (on by default;
         ``Body.contact`` turns it off for one body). Planes and colliders act either way.
     contact_friction : Coulomb friction between particles: μ, or (μ_static, μ_kinetic).
@@ -135,6 +136,7 @@ class World:
         accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
         scheme = choice(scheme, "scheme", SCHEMES)
         ray = _rayleigh(rayleigh)
+        _rayleigh_applies(ray, integrator)
         self._w = _opsim.World(dt, iterations, tuple(g), damping, solver, threads)
         self._threads = threads
         self.bodies: list[BodyHandle] = []
@@ -714,11 +716,22 @@ class World:
         return np.array(self._w.angular_momentum())
 
     # --- physical integrator (spring-frame energy, stiffness k) ---------------------------
-    integrator = property(
-        lambda s: s._w.integrator,
-        lambda s, v: setattr(s._w, "integrator", choice(v, "integrator", INTEGRATORS)),
-        doc='"position-based" (OP, stiffness α) or "physical" (stiffness k).',
-    )
+    @property
+    def integrator(self) -> str:
+        """ "position-based" (OP, stiffness α) or "physical" (stiffness k)."""
+        return self._w.integrator
+
+    @integrator.setter
+    def integrator(self, v) -> None:
+        v = choice(v, "integrator", INTEGRATORS)
+        self._w.integrator = v
+        if self._w.integrator != "physical" and any(a > 0 for a in self.rayleigh):
+            self._w.integrator = "physical"
+            raise ValueError(
+                f"integrator: this world has Rayleigh damping {self.rayleigh}, which only the "
+                "physical integrator applies (set rayleigh = (0, 0) first)"
+            )
+
     scheme = property(
         lambda s: s._w.scheme,
         lambda s, v: setattr(s._w, "scheme", choice(v, "scheme", SCHEMES)),
@@ -733,7 +746,9 @@ class World:
 
     @rayleigh.setter
     def rayleigh(self, v) -> None:
-        self._w.set_rayleigh(*_rayleigh(v))
+        ray = _rayleigh(v)
+        _rayleigh_applies(ray, self.integrator)
+        self._w.set_rayleigh(*ray)
 
     physical_solver = property(
         lambda s: s._w.physical_solver,
@@ -868,6 +883,15 @@ class StaticResult:
     converged: bool
     energy: float
     probe_history: np.ndarray | None = None
+
+
+def _rayleigh_applies(ray, integrator: str) -> None:
+    """Rayleigh damping acts inside the physical integrator's implicit step only."""
+    if integrator != "physical" and any(a > 0 for a in ray):
+        raise ValueError(
+            f"rayleigh: damps the physical integrator only, this world is {integrator} "
+            "(use damping, or integrator='physical')"
+        )
 
 
 def _rayleigh(v) -> tuple[float, float]:
