@@ -68,6 +68,184 @@ where
         .map(|&i| bound[i as usize])
         .fold(0.0, Real::max);
     let cell = 2.0 * r_max + skin;
+    match Grid::new(x, &active, cell) {
+        Some(grid) => grid_pairs(x, bound, skin, &grid, &keep),
+        None => sorted_cell_pairs(x, bound, skin, &active, cell, &keep),
+    }
+}
+
+/// A dense uniform grid over the active particles' bounding box, x fastest, filled by a
+/// counting sort: the particles of a cell are contiguous, by index, and a row of three
+/// neighbouring cells is one contiguous range.
+struct Grid {
+    dims: [usize; 3],
+    /// Start of each cell's particles in `order` (len = cells + 1).
+    start: Vec<u32>,
+    /// Active particles sorted by (cell, index).
+    order: Vec<u32>,
+    /// Cell of each entry of `order`.
+    cell_of: Vec<u32>,
+}
+
+impl Grid {
+    /// None when the grid would have more than 8 cells per particle (a sparse or huge scene:
+    /// the sorted cells are cheaper there) or the box is not finite.
+    fn new(x: &[Vec3], active: &[u32], cell: Real) -> Option<Grid> {
+        let (mut lo, mut hi) = (Vec3::repeat(Real::INFINITY), Vec3::repeat(-Real::INFINITY));
+        for &i in active {
+            lo = lo.inf(&x[i as usize]);
+            hi = hi.sup(&x[i as usize]);
+        }
+        let inv = 1.0 / cell;
+        let limit = (8 * active.len() + 64) as Real;
+        let mut dims = [0usize; 3];
+        let mut total: Real = 1.0;
+        for k in 0..3 {
+            let d = ((hi[k] - lo[k]) * inv).floor() + 1.0;
+            if !d.is_finite() {
+                return None;
+            }
+            total *= d;
+            if total > limit {
+                return None;
+            }
+            dims[k] = d as usize;
+        }
+        let cells = dims[0] * dims[1] * dims[2];
+        let index = |p: &Vec3| {
+            let c = |k: usize| (((p[k] - lo[k]) * inv) as usize).min(dims[k] - 1);
+            (c(2) * dims[1] + c(1)) * dims[0] + c(0)
+        };
+        let cell_ids: Vec<u32> = active
+            .par_iter()
+            .with_min_len(1024)
+            .map(|&i| index(&x[i as usize]) as u32)
+            .collect();
+        let mut start = vec![0u32; cells + 1];
+        for &c in &cell_ids {
+            start[c as usize + 1] += 1;
+        }
+        for c in 0..cells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start[..cells].to_vec();
+        let mut order = vec![0u32; active.len()];
+        let mut cell_of = vec![0u32; active.len()];
+        for (&i, &c) in active.iter().zip(&cell_ids) {
+            let f = &mut fill[c as usize];
+            order[*f as usize] = i;
+            cell_of[*f as usize] = c;
+            *f += 1;
+        }
+        Some(Grid {
+            dims,
+            start,
+            order,
+            cell_of,
+        })
+    }
+}
+
+/// [`candidate_pairs`] on a dense grid: every particle against the rest of its cell and the
+/// 13 cells of a half-shell (five contiguous ranges), in parallel over the sorted entries;
+/// the pairs are then put in (i, j) order by a counting sort on i and a sort of each
+/// particle's few partners, which does not depend on the order they were found in.
+fn grid_pairs<F>(x: &[Vec3], bound: &[Real], skin: Real, g: &Grid, keep: &F) -> Vec<[u32; 2]>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
+    let [nx, ny, nz] = g.dims;
+    let pos: Vec<Vec3> = g.order.iter().map(|&i| x[i as usize]).collect();
+    let rad: Vec<Real> = g.order.iter().map(|&i| bound[i as usize]).collect();
+    let (pos, rad) = (&pos, &rad);
+    let found: Vec<Vec<[u32; 2]>> = (0..g.order.len())
+        .into_par_iter()
+        .with_min_len(512)
+        .fold(Vec::new, |mut out, e| {
+            let c = g.cell_of[e] as usize;
+            let (cx, cy, cz) = (c % nx, (c / nx) % ny, c / (nx * ny));
+            let (xi, ri, i) = (pos[e], rad[e], g.order[e]);
+            let mut scan = |a: usize, b: usize| {
+                for f in a..b {
+                    let reach = ri + rad[f] + skin;
+                    if (xi - pos[f]).norm_squared() < reach * reach {
+                        let j = g.order[f];
+                        let (p, q) = (i.min(j), i.max(j));
+                        if keep(p as usize, q as usize) {
+                            out.push([p, q]);
+                        }
+                    }
+                }
+            };
+            // Own cell after this entry, then (cx + 1, cy, cz).
+            let own_end = g.start[c + 1] as usize;
+            let row_end = if cx + 1 < nx {
+                g.start[c + 2]
+            } else {
+                g.start[c + 1]
+            } as usize;
+            scan(e + 1, own_end.max(row_end));
+            // Rows of three cells (cx − 1 ..= cx + 1): (cy + 1, cz) and (cy − 1 ..= cy + 1, cz + 1).
+            let x0 = cx.saturating_sub(1);
+            let x1 = (cx + 1).min(nx - 1);
+            let mut row = |y: usize, z: usize| {
+                let base = (z * ny + y) * nx;
+                scan(g.start[base + x0] as usize, g.start[base + x1 + 1] as usize);
+            };
+            if cy + 1 < ny {
+                row(cy + 1, cz);
+            }
+            if cz + 1 < nz {
+                for y in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
+                    row(y, cz + 1);
+                }
+            }
+            out
+        })
+        .collect();
+    // Counting sort by i, then each particle's partners by j.
+    let n = x.len();
+    let mut start = vec![0usize; n + 1];
+    for v in &found {
+        for p in v {
+            start[p[0] as usize + 1] += 1;
+        }
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let total = start[n];
+    let mut js = vec![0u32; total];
+    let mut fill = start[..n].to_vec();
+    for v in &found {
+        for p in v {
+            let f = &mut fill[p[0] as usize];
+            js[*f] = p[1];
+            *f += 1;
+        }
+    }
+    let mut pairs = Vec::with_capacity(total);
+    for i in 0..n {
+        let seg = &mut js[start[i]..start[i + 1]];
+        seg.sort_unstable();
+        pairs.extend(seg.iter().map(|&j| [i as u32, j]));
+    }
+    pairs
+}
+
+/// [`candidate_pairs`] on sorted cell keys (any extent; used when a dense grid would be too
+/// large).
+fn sorted_cell_pairs<F>(
+    x: &[Vec3],
+    bound: &[Real],
+    skin: Real,
+    active: &[u32],
+    cell: Real,
+    keep: &F,
+) -> Vec<[u32; 2]>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
     let inv = 1.0 / cell;
     let mut entries: Vec<(u64, u32)> = active
         .par_iter()

@@ -135,6 +135,8 @@ pub type Pose = Isometry3<Real>;
 pub struct Collider {
     desc: ColliderDesc,
     shape: SharedShape,
+    /// The closed-form queries of a primitive ([`Prim`]); None: parry's (meshes, rectangles).
+    prim: Option<Prim>,
     solid: bool,
     /// Local bounding box (not for the half-space, which has none).
     aabb: Option<(Vec3, Vec3)>,
@@ -351,9 +353,11 @@ impl Collider {
             let bb = shape.compute_local_aabb();
             Some((nv(bb.mins), nv(bb.maxs)))
         };
+        let prim = Prim::of(&desc.shape);
         let mut c = Collider {
             desc,
             shape,
+            prim,
             solid,
             aabb,
             t_added: t,
@@ -432,12 +436,229 @@ impl Collider {
         }
     }
 
+    /// Where the segment from `a` to `a + dir` (local frame) first enters the surface from
+    /// outside: (fraction of the segment, unnormalised surface normal); None when it does not,
+    /// or when `a` is inside a solid (or on its surface) already.
+    #[inline]
+    fn entry(&self, a: &Vec3, dir: &Vec3) -> Option<(Real, Vec3)> {
+        if let Some(p) = &self.prim {
+            return p.entry(a, dir);
+        }
+        let shape = self.shape.as_ref();
+        let hit =
+            shape.cast_local_ray_and_get_normal(&Ray::new(pv(a), pv(dir)), 1.0, self.solid)?;
+        let started_inside = hit.time_of_impact <= 0.0
+            || (self.solid && shape.project_local_point(pv(a), false).is_inside);
+        (!started_inside).then(|| (hit.time_of_impact, nv(hit.normal)))
+    }
+
+    /// Closest surface point to `b` (local frame) and whether `b` is inside (or on the surface
+    /// of) the shape, if it lies within `max_dist` of `b`.
+    #[inline]
+    fn closest(&self, b: &Vec3, max_dist: Real) -> Option<(Vec3, bool)> {
+        let (cp, inside) = match &self.prim {
+            Some(p) => p.project(b),
+            None => {
+                let proj = self
+                    .shape
+                    .project_local_point_with_max_dist(pv(b), false, max_dist)?;
+                return Some((nv(proj.point), proj.is_inside));
+            }
+        };
+        ((cp - b).norm_squared() <= max_dist * max_dist).then_some((cp, inside))
+    }
+
     /// Velocity (m/s) of the collider's material point at world position p during this step.
     pub(crate) fn point_velocity(&self, p: &Vec3, h: Real) -> Vec3 {
         let local = self.pose1.inverse_transform_point(&(*p).into());
         let before = self.pose0.transform_point(&local);
         (p - before.coords) / h
     }
+}
+
+/// Closed-form local queries of the solid primitives (spheres, boxes, capsules, the infinite
+/// plane), the same as parry's `project_local_point(_, false)` and solid ray casts but
+/// without the dispatch through `dyn Shape` and the generic paths: in a pile in a bin of box
+/// colliders most particles near a wall are a clamp and a few comparisons away from their
+/// answer. A point on the surface counts as inside, as in parry. Checked against parry on
+/// random points and segments (`tests::primitives_agree_with_parry`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Prim {
+    Sphere(Real),
+    Box(Vec3),
+    /// Half length along z, radius.
+    Capsule(Real, Real),
+    Plane,
+}
+
+impl Prim {
+    fn of(shape: &ColliderShape) -> Option<Prim> {
+        match shape {
+            ColliderShape::Sphere { radius } => Some(Prim::Sphere(*radius)),
+            ColliderShape::Box { half_extents } => Some(Prim::Box(*half_extents)),
+            ColliderShape::Capsule {
+                half_length,
+                radius,
+            } => Some(Prim::Capsule(*half_length, *radius)),
+            ColliderShape::Plane => Some(Prim::Plane),
+            _ => None,
+        }
+    }
+
+    /// Closest surface point to p and whether p is inside or on the surface.
+    #[inline]
+    fn project(&self, p: &Vec3) -> (Vec3, bool) {
+        match *self {
+            Prim::Sphere(r) => ball_project(&Vec3::zeros(), r, p),
+            Prim::Capsule(hl, r) => {
+                let c = Vec3::new(0.0, 0.0, p.z.clamp(-hl, hl));
+                ball_project(&c, r, p)
+            }
+            Prim::Plane => (Vec3::new(p.x, p.y, 0.0), p.z <= 0.0),
+            Prim::Box(h) => {
+                let q = Vec3::new(
+                    p.x.clamp(-h.x, h.x),
+                    p.y.clamp(-h.y, h.y),
+                    p.z.clamp(-h.z, h.z),
+                );
+                if q != *p {
+                    return (q, false);
+                }
+                // Inside: onto the nearest face.
+                let mut best = (Real::INFINITY, 0, 0.0);
+                for k in 0..3 {
+                    let up = h[k] - p[k];
+                    let down = h[k] + p[k];
+                    if up < best.0 {
+                        best = (up, k, h[k]);
+                    }
+                    if down < best.0 {
+                        best = (down, k, -h[k]);
+                    }
+                }
+                let mut q = *p;
+                q[best.1] = best.2;
+                (q, true)
+            }
+        }
+    }
+
+    /// First entry of the segment a → a + dir into the solid from outside: (fraction in
+    /// [0, 1], outward normal); None when it misses or `a` is inside or on the surface.
+    #[inline]
+    fn entry(&self, a: &Vec3, dir: &Vec3) -> Option<(Real, Vec3)> {
+        match *self {
+            Prim::Sphere(r) => ball_entry(&Vec3::zeros(), r, a, dir),
+            Prim::Plane => {
+                if a.z <= 0.0 || dir.z >= 0.0 {
+                    return None;
+                }
+                let t = a.z / -dir.z;
+                (t <= 1.0).then(|| (t, Vec3::z()))
+            }
+            Prim::Box(h) => {
+                if (0..3).all(|k| a[k].abs() <= h[k]) {
+                    return None;
+                }
+                // Slabs: the entry is the latest of the three entering times.
+                let (mut t0, mut t1, mut axis) = (0.0, 1.0, 3);
+                for k in 0..3 {
+                    if dir[k] == 0.0 {
+                        if a[k].abs() > h[k] {
+                            return None;
+                        }
+                        continue;
+                    }
+                    let inv = 1.0 / dir[k];
+                    let (mut lo, mut hi) = ((-h[k] - a[k]) * inv, (h[k] - a[k]) * inv);
+                    if lo > hi {
+                        std::mem::swap(&mut lo, &mut hi);
+                    }
+                    if lo > t0 {
+                        t0 = lo;
+                        axis = k;
+                    }
+                    t1 = hi.min(t1);
+                    if t0 > t1 {
+                        return None;
+                    }
+                }
+                if axis == 3 {
+                    return None; // a is outside, so some slab is entered after 0
+                }
+                let mut n = Vec3::zeros();
+                n[axis] = -dir[axis].signum();
+                Some((t0, n))
+            }
+            Prim::Capsule(hl, r) => {
+                let (_, inside) = self.project(a);
+                if inside {
+                    return None;
+                }
+                // The union of the two end balls and the finite cylinder: the first entry
+                // into any of them (a is outside all three).
+                let mut best: Option<(Real, Vec3)> = None;
+                let mut take = |h: Option<(Real, Vec3)>| {
+                    if let Some(h) = h {
+                        if best.is_none_or(|b| h.0 < b.0) {
+                            best = Some(h);
+                        }
+                    }
+                };
+                take(ball_entry(&Vec3::new(0.0, 0.0, -hl), r, a, dir));
+                take(ball_entry(&Vec3::new(0.0, 0.0, hl), r, a, dir));
+                let (qa, qd) = (a.xy(), dir.xy());
+                let qq = qd.norm_squared();
+                let qa2 = qa.norm_squared();
+                if qq > 0.0 && qa2 > r * r {
+                    let b = qa.dot(&qd);
+                    let disc = b * b - qq * (qa2 - r * r);
+                    if disc >= 0.0 && b < 0.0 {
+                        let t = (-b - disc.sqrt()) / qq;
+                        let z = a.z + t * dir.z;
+                        if (0.0..=1.0).contains(&t) && z.abs() <= hl {
+                            let pt = a + t * dir;
+                            take(Some((t, Vec3::new(pt.x, pt.y, 0.0))));
+                        }
+                    }
+                }
+                best
+            }
+        }
+    }
+}
+
+/// Closest point on the sphere (centre c, radius r) to p and whether p is inside or on it.
+#[inline]
+fn ball_project(c: &Vec3, r: Real, p: &Vec3) -> (Vec3, bool) {
+    let d = p - c;
+    let l2 = d.norm_squared();
+    let inside = l2 <= r * r;
+    if l2 == 0.0 {
+        return (c + Vec3::new(0.0, 0.0, r), true);
+    }
+    (c + d * (r / l2.sqrt()), inside)
+}
+
+/// First entry of the segment a → a + dir into the ball (c, r) from outside.
+#[inline]
+fn ball_entry(c: &Vec3, r: Real, a: &Vec3, dir: &Vec3) -> Option<(Real, Vec3)> {
+    let m = a - c;
+    let c2 = m.norm_squared() - r * r;
+    if c2 <= 0.0 {
+        return None;
+    }
+    let b = m.dot(dir);
+    let dd = dir.norm_squared();
+    if b >= 0.0 || dd == 0.0 {
+        return None;
+    }
+    let disc = b * b - dd * c2;
+    if disc < 0.0 {
+        return None;
+    }
+    let t = (-b - disc.sqrt()) / dd;
+    (t <= 1.0).then(|| (t, m + t * dir))
 }
 
 /// Outcome of projecting one particle out of one collider.
@@ -472,19 +693,14 @@ pub fn project_particle(
     }
     let rot = c.pose1.rotation;
     let support_local = |n: &Vec3| support(&(rot * n));
-    let shape = c.shape.as_ref();
     let mut touch: Option<(Vec3, Real)> = None;
     // 1. swept: did the centre cross the surface during the step?
     let dir = b - a;
     if dir.norm_squared() > 0.0 {
-        let ray = Ray::new(pv(&a), pv(&dir));
-        if let Some(hit) = shape.cast_local_ray_and_get_normal(&ray, 1.0, c.solid) {
-            let started_inside = hit.time_of_impact <= 0.0
-                || (c.solid && shape.project_local_point(pv(&a), false).is_inside);
-            let n_hit = nv(hit.normal);
+        if let Some((toi, n_hit)) = c.entry(&a, &dir) {
             let nn = n_hit.norm();
-            if !started_inside && nn > 0.0 {
-                let p_hit = a + hit.time_of_impact * dir;
+            if nn > 0.0 {
+                let p_hit = a + toi * dir;
                 let mut n = n_hit / nn;
                 if n.dot(&(a - p_hit)) < 0.0 {
                     n = -n;
@@ -499,11 +715,10 @@ pub fn project_particle(
         }
     }
     // 2. closest point, within the particle's bound.
-    if let Some(proj) = shape.project_local_point_with_max_dist(pv(&b), false, bound) {
-        let cp = nv(proj.point);
+    if let Some((cp, is_inside)) = c.closest(&b, bound) {
         let diff = b - cp;
         let dist = diff.norm();
-        let inside = c.solid && proj.is_inside;
+        let inside = c.solid && is_inside;
         let n = if dist > 0.0 {
             Some(if inside { -diff / dist } else { diff / dist })
         } else {
@@ -561,13 +776,10 @@ pub(crate) fn linear_row(
 ) -> Option<(Vec3, Real, Vec3)> {
     let a = c.pose0.inverse_transform_point(&(*xs).into()).coords;
     let b = c.pose1.inverse_transform_point(&(*x).into()).coords;
-    let proj = c
-        .shape
-        .project_local_point_with_max_dist(pv(&b), false, 2.0 * bound)?;
-    let cp = nv(proj.point);
+    let (cp, is_inside) = c.closest(&b, 2.0 * bound)?;
     let diff = b - cp;
     let dist = diff.norm();
-    let inside = c.solid && proj.is_inside;
+    let inside = c.solid && is_inside;
     let n = if dist > 0.0 {
         if inside {
             -diff / dist
@@ -587,4 +799,80 @@ pub(crate) fn linear_row(
     let cw = c.pose1.transform_point(&cp.into()).coords;
     let carried = c.pose1.transform_point(&a.into()).coords;
     Some((nw, nw.dot(&cw) + support(&nw), carried))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The closed-form primitive queries give parry's answers: closest points and inside flags
+    /// on random points around each primitive, and the entry of random segments.
+    #[test]
+    fn primitives_agree_with_parry() {
+        let mut s: u64 = 99;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let shapes = [
+            ColliderShape::Sphere { radius: 0.3 },
+            ColliderShape::Box {
+                half_extents: Vec3::new(0.2, 0.5, 0.05),
+            },
+            ColliderShape::Capsule {
+                half_length: 0.4,
+                radius: 0.15,
+            },
+            ColliderShape::Capsule {
+                half_length: 0.0,
+                radius: 0.2,
+            },
+            ColliderShape::Plane,
+        ];
+        let (mut hits, mut insides) = (0, 0);
+        for shape in &shapes {
+            let (parry, _) = build_shape(shape).unwrap();
+            let prim = Prim::of(shape).unwrap();
+            for _ in 0..20_000 {
+                let p = Vec3::new(rnd() - 0.5, rnd() - 0.5, rnd() - 0.5) * 1.4;
+                let (cp, inside) = prim.project(&p);
+                let proj = parry.project_local_point(pv(&p), false);
+                assert_eq!(inside, proj.is_inside, "{shape:?} at {p:?}");
+                insides += inside as usize;
+                // Inside a box two faces can be nearly as close: compare the distances there.
+                let (dg, dw) = ((cp - p).norm(), (nv(proj.point) - p).norm());
+                assert!((dg - dw).abs() < 1e-12, "{shape:?} at {p:?}: {dg} vs {dw}");
+                if !matches!(prim, Prim::Box(_)) || !inside {
+                    assert!((cp - nv(proj.point)).norm() < 1e-12, "{shape:?} at {p:?}");
+                }
+                let dir = Vec3::new(rnd() - 0.5, rnd() - 0.5, rnd() - 0.5) * 1.5;
+                let got = prim.entry(&p, &dir);
+                let hit =
+                    parry.cast_local_ray_and_get_normal(&Ray::new(pv(&p), pv(&dir)), 1.0, true);
+                let want = hit.filter(|h| h.time_of_impact > 0.0 && !proj.is_inside);
+                match (got, want) {
+                    (None, None) => {}
+                    (Some((t, n)), Some(h)) => {
+                        hits += 1;
+                        assert!(
+                            (t - h.time_of_impact).abs() < 1e-9,
+                            "{shape:?} {p:?} {dir:?}"
+                        );
+                        let (n, m) = (n.normalize(), nv(h.normal).normalize());
+                        assert!(
+                            (n - m).norm() < 1e-6,
+                            "{shape:?} {p:?} {dir:?}: {n:?} {m:?}"
+                        );
+                    }
+                    (g, w) => panic!("{shape:?} from {p:?} along {dir:?}: {g:?} vs {w:?}"),
+                }
+            }
+        }
+        assert!(
+            hits > 3_000 && insides > 3_000,
+            "{hits} hits, {insides} inside"
+        );
+    }
 }

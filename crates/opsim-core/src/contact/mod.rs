@@ -94,6 +94,8 @@ pub struct ContactSolver {
     reach: Vec<Real>,
     /// Bounding radius for particle–particle contact (0: takes no part).
     bound: Vec<Real>,
+    /// Spheres and ellipsoids with three equal radii (support distance `radii.x`).
+    round: Vec<bool>,
     pairs: Vec<[u32; 2]>,
     inc: Incidence,
     /// Per particle, the particles it shares a group with (the broad phase's exclusion).
@@ -103,6 +105,10 @@ pub struct ContactSolver {
     built: bool,
     skin: Real,
     sigma: Vec<Mat3>,
+    /// Per pair, the unit start-of-step centre line ([`pairs::start_normals`]), valid when
+    /// `n0_fresh`.
+    n0: Vec<Vec3>,
+    n0_fresh: bool,
     /// Per pair, this step's accumulated normal depth and friction (see
     /// [`pairs::correction_along`]).
     acc: Vec<[Real; 2]>,
@@ -116,6 +122,12 @@ pub struct ContactSolver {
     touch: Vec<Option<(u32, Vec3)>>,
     /// Per particle, this step's normal depth and friction against colliders.
     col_acc: Vec<[Real; 2]>,
+    /// Per particle, the colliders near it at the step's first collider pass (bits), and its
+    /// position then ([`ContactSolver::collider_candidates`]); valid when `col_fresh`.
+    near: Vec<u64>,
+    x_near: Vec<Vec3>,
+    margin: Real,
+    col_fresh: bool,
     h: Real,
     /// The next pair pass is the step's first.
     first_pass: bool,
@@ -204,6 +216,12 @@ impl ContactSolver {
                 }
             })
             .collect();
+        self.round = (0..n)
+            .map(|i| {
+                let r = &p.radii[i];
+                !p.oriented[i] || (r.x == r.y && r.y == r.z)
+            })
+            .collect();
         let r_max = self.bound.iter().cloned().fold(0.0, Real::max);
         self.skin = SKIN * r_max;
         self.partners = Partners::build(st, &self.bound);
@@ -222,6 +240,8 @@ impl ContactSolver {
         self.prepare(st, params.contact.enabled);
         self.h = params.dt;
         self.first_pass = true;
+        self.n0_fresh = false;
+        self.col_fresh = false;
         for c in &mut self.colliders {
             c.set_step(t, t + params.dt);
         }
@@ -300,13 +320,16 @@ impl ContactSolver {
             if p.body[i] != p.body[j] {
                 return true;
             }
-            let rest = bound[i] + bound[j];
-            if (p.x_rest[i] - p.x_rest[j]).norm_squared() <= rest * rest {
-                return false;
-            }
             match partners.of(i) {
+                // The stored list holds the particles touching i at rest too.
                 Some(list) => list.binary_search(&(j as u32)).is_err(),
-                None => !share_group(&g.p_groups[g.of_particle(i)], &g.p_groups[g.of_particle(j)]),
+                None => {
+                    !touch_at_rest(p, bound, i, j)
+                        && !share_group(
+                            &g.p_groups[g.of_particle(i)],
+                            &g.p_groups[g.of_particle(j)],
+                        )
+                }
             }
         };
         let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
@@ -329,6 +352,7 @@ impl ContactSolver {
         self.inc.build(x.len(), &self.pairs);
         self.x_build.clone_from(x);
         self.built = true;
+        self.n0_fresh = false;
         self.stats.rebuilds += 1;
         let np = self.pairs.len();
         self.d.resize(np, Vec3::zeros());
@@ -344,24 +368,29 @@ impl ContactSolver {
             return;
         }
         let cp = &params.contact;
+        if !self.n0_fresh {
+            pairs::start_normals(&self.pairs, xs, &mut self.n0);
+            self.n0_fresh = true;
+        }
         {
             let p = &st.particles;
-            let (bound, inc) = (&self.bound, &self.inc);
+            let (bound, inc, round) = (&self.bound, &self.inc, &self.round);
             self.sigma
                 .par_iter_mut()
                 .enumerate()
                 .with_min_len(PAR_MIN)
                 .for_each(|(i, s)| {
-                    if p.oriented[i] && bound[i] > 0.0 && !inc.of(i).is_empty() {
+                    if !round[i] && bound[i] > 0.0 && !inc.of(i).is_empty() {
                         let r = rot(&p.q[i]);
                         let d = Mat3::from_diagonal(&p.radii[i].component_mul(&p.radii[i]));
                         *s = r * d * r.transpose();
                     }
                 });
             let shapes = Shapes {
-                oriented: &p.oriented,
+                round: &self.round,
                 radii: &p.radii,
                 sigma: &self.sigma,
+                bound: &self.bound,
             };
             let pp = PairParams {
                 mu_s: cp.friction_static,
@@ -372,6 +401,7 @@ impl ContactSolver {
                 &self.pairs,
                 &p.x,
                 xs,
+                &self.n0,
                 &shapes,
                 &pp,
                 &mut self.acc,
@@ -406,10 +436,14 @@ impl ContactSolver {
         if self.colliders.is_empty() {
             return;
         }
+        if !self.col_fresh {
+            self.collider_candidates(st, xs);
+        }
         let cs = &self.colliders;
-        let reach = &self.reach;
+        let (reach, near, x_near, margin) = (&self.reach, &self.near, &self.x_near, self.margin);
+        let round = &self.round;
         let p = &mut st.particles;
-        let (q, radii, ori, pin) = (&p.q, &p.radii, &p.oriented, &p.pinned);
+        let (q, radii, pin) = (&p.q, &p.radii, &p.pinned);
         p.x.par_iter_mut()
             .zip(self.touch.par_iter_mut())
             .zip(self.col_acc.par_iter_mut())
@@ -417,10 +451,29 @@ impl ContactSolver {
             .enumerate()
             .with_min_len(PAR_MIN)
             .for_each(|(i, (((x, touch), acc), mask))| {
-                if pin[i] || !cs.iter().any(|c| c.may_touch(&xs[i], x, reach[i])) {
+                if pin[i] {
                     return;
                 }
-                let sigma = if ori[i] {
+                // The colliders near the particle at the step's first pass, while it has not
+                // moved more than the margin since (a collider's push may take it farther);
+                // every collider otherwise.
+                let cand = |x: &Vec3| {
+                    if (*x - x_near[i]).norm_squared() <= margin * margin {
+                        near[i]
+                    } else {
+                        u64::MAX
+                    }
+                };
+                if cand(x) == 0 {
+                    return;
+                }
+                let may = |k: usize, c: &Collider, x: &Vec3| {
+                    (k >= 64 || cand(x) & (1 << k) != 0) && c.may_touch(&xs[i], x, reach[i])
+                };
+                if !cs.iter().enumerate().any(|(k, c)| may(k, c, x)) {
+                    return;
+                }
+                let sigma = if !round[i] {
                     let r = rot(&q[i]);
                     Some(
                         r * Mat3::from_diagonal(&radii[i].component_mul(&radii[i])) * r.transpose(),
@@ -433,7 +486,7 @@ impl ContactSolver {
                     None => radii[i].x,
                 };
                 for (k, c) in cs.iter().enumerate() {
-                    if !c.may_touch(&xs[i], x, reach[i]) {
+                    if !may(k, c, x) {
                         continue;
                     }
                     if let Some(t) =
@@ -446,6 +499,33 @@ impl ContactSolver {
                     }
                 }
             });
+    }
+
+    /// Per particle, the colliders (bits, k < 64; colliders from 64 on are always tested) whose
+    /// bounding box for the step is within reach plus `margin` of the segment from its start
+    /// to its current position, and that position. A later pass tests only these while the
+    /// particle stays within the margin of it: then its segment, grown by its reach, lies in
+    /// the one tested here, so no collider that `Collider::may_touch` would accept is skipped
+    /// and the passes are the same as testing every collider.
+    fn collider_candidates(&mut self, st: &State, xs: &[Vec3]) {
+        let x = &st.particles.x;
+        self.margin = self.reach.iter().cloned().fold(0.0, Real::max);
+        let (cs, reach, m) = (&self.colliders, &self.reach, self.margin);
+        self.near.resize(x.len(), 0);
+        self.near
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(PAR_MIN)
+            .for_each(|(i, near)| {
+                *near = cs
+                    .iter()
+                    .take(64)
+                    .enumerate()
+                    .filter(|(_, c)| c.may_touch(&xs[i], &x[i], reach[i] + m))
+                    .fold(0, |acc, (k, _)| acc | (1u64 << k));
+            });
+        self.x_near.clone_from(x);
+        self.col_fresh = true;
     }
 
     /// After the step's velocity update: friction and restitution at the velocity level.
@@ -545,8 +625,10 @@ impl ContactSolver {
 /// (larger explicit groups fall back to merging the two particles' group lists).
 const MAX_PARTNERS: usize = 1024;
 
-/// The particles each particle shares a group with, sorted (compressed rows); a particle whose
-/// groups are too large has none stored and is tested by merging group lists.
+/// The particles each particle shares a group with or touches at rest (the pairs the broad
+/// phase skips within a body), sorted (compressed rows): one binary search per pair of a body
+/// instead of a rest-distance test and a search. A particle whose groups are too large has
+/// none stored and is tested by merging group lists.
 #[derive(Clone, Debug, Default)]
 struct Partners {
     offsets: Vec<usize>,
@@ -558,6 +640,14 @@ impl Partners {
     fn build(st: &State, bound: &[Real]) -> Partners {
         let g = &st.groups;
         let n = st.len();
+        // Pairs of a body touching at rest, found by the broad phase on the rest positions.
+        let p = &st.particles;
+        let r_max = bound.iter().cloned().fold(0.0, Real::max);
+        let rest_pairs = broad::candidate_pairs(&p.x_rest, bound, 1e-9 * r_max, |i, j| {
+            p.body[i] == p.body[j] && touch_at_rest(p, bound, i, j)
+        });
+        let mut rest_inc = Incidence::default();
+        rest_inc.build(n, &rest_pairs);
         let rows: Vec<Option<Vec<u32>>> = (0..n)
             .into_par_iter()
             .with_min_len(PAR_MIN)
@@ -574,6 +664,14 @@ impl Partners {
                     .iter()
                     .flat_map(|&k| g.members[g.range(k as usize)].iter().copied())
                     .collect();
+                v.extend(rest_inc.of(i).iter().map(|&k| {
+                    let [a, b] = rest_pairs[k as usize];
+                    if a as usize == i {
+                        b
+                    } else {
+                        a
+                    }
+                }));
                 v.sort_unstable();
                 v.dedup();
                 Some(v)
@@ -597,6 +695,13 @@ impl Partners {
     fn of(&self, i: usize) -> Option<&[u32]> {
         self.stored[i].then(|| &self.list[self.offsets[i]..self.offsets[i + 1]])
     }
+}
+
+/// The bounding spheres of particles i and j (of one body) touch or overlap in the rest shape.
+#[inline]
+fn touch_at_rest(p: &crate::state::Particles, bound: &[Real], i: usize, j: usize) -> bool {
+    let rest = bound[i] + bound[j];
+    (p.x_rest[i] - p.x_rest[j]).norm_squared() <= rest * rest
 }
 
 /// Two sorted lists of group ids share an entry.

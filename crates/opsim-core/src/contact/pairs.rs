@@ -38,22 +38,25 @@ use rayon::prelude::*;
 
 /// The particles' shapes for contact.
 pub struct Shapes<'a> {
-    /// Oriented (ellipsoid) particles.
-    pub oriented: &'a [bool],
+    /// Spheres, and ellipsoids with three equal radii: the support distance is `radii.x` in
+    /// every direction (exactly; √(nᵀ R r² I Rᵀ n) would only round it).
+    pub round: &'a [bool],
     /// Ellipsoid radii; `radii.x` is a sphere's radius.
     pub radii: &'a [Vec3],
-    /// R D² Rᵀ of the oriented particles (anything for the others).
+    /// R D² Rᵀ of the particles that are not round (anything for the others).
     pub sigma: &'a [Mat3],
+    /// Largest radius of each particle, an upper bound of its support distance.
+    pub bound: &'a [Real],
 }
 
 impl Shapes<'_> {
     /// Support distance of particle i along a unit vector n.
     #[inline]
     pub fn support(&self, i: usize, n: &Vec3) -> Real {
-        if self.oriented[i] {
-            n.dot(&(self.sigma[i] * n)).max(0.0).sqrt()
-        } else {
+        if self.round[i] {
             self.radii[i].x
+        } else {
+            n.dot(&(self.sigma[i] * n)).max(0.0).sqrt()
         }
     }
 }
@@ -69,23 +72,40 @@ pub struct PairParams {
     pub omega: Real,
 }
 
-/// Correction D of one pair and its normal, when it touches. `acc` holds the pair's normal
-/// depth Λ and friction F accumulated over the step's earlier passes, and is updated.
+/// Unit start-of-step centre line x_s,i − x_s,j of every pair (zero where the centres
+/// coincided: [`pair_correction`] then takes the current line). It is fixed for the step, so
+/// it is computed once per step (and after a rebuild of the list), not in every pass.
+pub fn start_normals(pairs: &[[u32; 2]], xs: &[Vec3], n0: &mut Vec<Vec3>) {
+    n0.resize(pairs.len(), Vec3::zeros());
+    pairs
+        .par_iter()
+        .zip(n0.par_iter_mut())
+        .with_min_len(PAR_MIN)
+        .for_each(|(pr, n)| {
+            let d0 = xs[pr[0] as usize] - xs[pr[1] as usize];
+            let len0 = d0.norm();
+            *n = if len0 > 0.0 { d0 / len0 } else { Vec3::zeros() };
+        });
+}
+
+/// Correction D of one pair and its normal, when it touches. `n0` is the pair's start-of-step
+/// normal ([`start_normals`]); `acc` holds the pair's normal depth Λ and friction F accumulated
+/// over the step's earlier passes, and is updated.
+#[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn pair_correction(
     i: usize,
     j: usize,
     x: &[Vec3],
     xs: &[Vec3],
+    n0: &Vec3,
     shapes: &Shapes,
     pp: &PairParams,
     acc: &mut [Real; 2],
 ) -> Option<(Vec3, Vec3)> {
     let d = x[i] - x[j];
-    let d0 = xs[i] - xs[j];
-    let len0 = d0.norm();
-    let n = if len0 > 0.0 {
-        d0 / len0
+    let n = if *n0 != Vec3::zeros() {
+        *n0
     } else {
         let len = d.norm();
         if len == 0.0 {
@@ -93,10 +113,18 @@ pub fn pair_correction(
         }
         d / len
     };
-    let reach = shapes.support(i, &n) + shapes.support(j, &n);
     let along = d.dot(&n);
+    let lat2 = (d - along * n).norm_squared();
+    // Touching needs d·n and |d − (d·n) n| below s_i + s_j ≤ b_i + b_j: most candidates of
+    // the Verlet list end here, before the support distances of oriented particles (the
+    // factor leaves room for their rounding).
+    let b = (shapes.bound[i] + shapes.bound[j]) * (1.0 + 1e-9);
+    if along >= b || lat2 >= b * b {
+        return None;
+    }
+    let reach = shapes.support(i, &n) + shapes.support(j, &n);
     let depth = reach - along;
-    if depth <= 0.0 || (d - along * n).norm_squared() >= reach * reach {
+    if depth <= 0.0 || lat2 >= reach * reach {
         return None;
     }
     let mut corr = (pp.omega * depth) * n;
@@ -118,12 +146,13 @@ pub fn pair_correction(
 }
 
 /// Corrections of every pair from the same positions (Jacobi): `d[p]`, `n[p]` and `active[p]`
-/// out, `acc[p]` the step's accumulated depth and friction.
+/// out, `acc[p]` the step's accumulated depth and friction, `n0[p]` the start-of-step normals.
 #[allow(clippy::too_many_arguments)]
 pub fn all_corrections(
     pairs: &[[u32; 2]],
     x: &[Vec3],
     xs: &[Vec3],
+    n0: &[Vec3],
     shapes: &Shapes,
     pp: &PairParams,
     acc: &mut [[Real; 2]],
@@ -137,9 +166,11 @@ pub fn all_corrections(
         .zip(n.par_iter_mut())
         .zip(active.par_iter_mut())
         .zip(acc.par_iter_mut())
+        .enumerate()
         .with_min_len(PAR_MIN)
-        .for_each(|((((pr, d), n), a), acc)| {
-            match pair_correction(pr[0] as usize, pr[1] as usize, x, xs, shapes, pp, acc) {
+        .for_each(|(k, ((((pr, d), n), a), acc))| {
+            let (i, j) = (pr[0] as usize, pr[1] as usize);
+            match pair_correction(i, j, x, xs, &n0[k], shapes, pp, acc) {
                 Some((c, nn)) => {
                     *d = c;
                     *n = nn;

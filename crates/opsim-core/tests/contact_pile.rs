@@ -1,0 +1,136 @@
+//! The contact pile of `benchmarks/bench_contact.py` built in Rust: twenty 10×10×10 lattices of
+//! oriented particles (27-member groups, rigid mode) in two layers in a bin of five box
+//! colliders, 10 iterations, dt = 1/60 s.
+//!
+//! `cargo test --release -p opsim-core --test contact_pile pile_phases -- --ignored --nocapture`
+//! prints ms per step and the contact phases on 1 and 2 threads (the Python benchmark is the
+//! reported measurement; this one is for profiling without the bindings).
+
+mod common;
+
+use common::lattice_body;
+use opsim_core::contact::colliders::{ColliderDesc, ColliderShape};
+use opsim_core::settings::Params;
+use opsim_core::shape_match::Mode;
+use opsim_core::world::World;
+use opsim_core::{Quat, Real, Vec3};
+
+const N: usize = 10;
+const H: Real = 0.02;
+
+fn rot_z(a: Real) -> Quat {
+    Quat::from_axis_angle(&Vec3::z_axis(), a)
+}
+
+/// The benchmark's pile (without its random 5 mm jitter: a fixed pattern instead).
+fn pile(threads: usize, passes: usize) -> World {
+    let mut w = World::new(Params {
+        dt: 1.0 / 60.0,
+        iterations: 10,
+        gravity: Vec3::new(0.0, 0.0, -9.81),
+        ..Params::default()
+    })
+    .unwrap();
+    w.set_threads(threads).unwrap();
+    w.update_params(|p| p.contact.passes = passes).unwrap();
+    let (wall, bx, by) = (0.05, 0.9, 0.7);
+    let boxc = |half: Vec3, pos: Vec3, mu: Real| {
+        ColliderDesc::fixed(
+            ColliderShape::Box { half_extents: half },
+            pos,
+            Quat::identity(),
+            mu,
+        )
+    };
+    w.add_collider(boxc(
+        Vec3::new(bx / 2.0 + wall, by / 2.0 + wall, wall / 2.0),
+        Vec3::new(0.0, 0.0, -wall / 2.0),
+        0.5,
+    ))
+    .unwrap();
+    for (sx, sy) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+        let half = if sx != 0.0 {
+            Vec3::new(wall / 2.0, by / 2.0, 0.5)
+        } else {
+            Vec3::new(bx / 2.0, wall / 2.0, 0.5)
+        };
+        let pos = Vec3::new(sx * (bx + wall) / 2.0, sy * (by + wall) / 2.0, 0.5);
+        w.add_collider(boxc(half, pos, 0.3)).unwrap();
+    }
+    let side = N as Real * H;
+    let base = lattice_body([N, N, N], H, Vec3::repeat(-side / 2.0), true, Mode::Rigid);
+    let layers = [(3, 0.0, 0.0), (2, 0.5 * (side + 0.02), 0.08)];
+    let mut k = 0;
+    for (layer, &(rows, shift, ang)) in layers.iter().enumerate() {
+        let r = rot_z(ang);
+        for i in 0..4 {
+            for j in 0..rows {
+                k += 1;
+                let jitter = Vec3::new(
+                    0.004 * ((k * 7 % 5) as Real / 4.0 - 0.5),
+                    0.004 * ((k * 3 % 5) as Real / 4.0 - 0.5),
+                    0.0,
+                );
+                let off = Vec3::new(
+                    (i as Real - 1.5) * (side + 0.02),
+                    (j as Real - 1.0) * (side + 0.02) + shift,
+                    side / 2.0 + 0.005 + layer as Real * (side + 0.005),
+                ) + jitter;
+                let mut b = base.clone();
+                for x in b.positions.iter_mut() {
+                    *x = r * *x + off;
+                }
+                w.add_body(&b).unwrap();
+            }
+        }
+    }
+    w
+}
+
+#[test]
+#[ignore]
+fn pile_phases() {
+    let steps = 60;
+    for passes in [1, 4] {
+        for threads in [1, 2] {
+            let mut w = pile(threads, passes);
+            w.step(180).unwrap();
+            let s0 = w.contact_stats();
+            let t0 = std::time::Instant::now();
+            w.step(steps).unwrap();
+            let total = t0.elapsed().as_secs_f64() / steps as f64;
+            let s1 = w.contact_stats();
+            let per = |a: f64, b: f64| 1e3 * (b - a) / steps as f64;
+            eprintln!(
+                "passes {passes} threads {threads}: {:.2} ms/step, contact {:.2} ms \
+                 (broad {:.2}, pairs {:.2}, colliders {:.2}, velocity {:.2}), {:.2} rebuilds/step, \
+                 {} candidates, {} active pairs, {} collider contacts",
+                1e3 * total,
+                per(s0.seconds, s1.seconds),
+                per(s0.broad_seconds, s1.broad_seconds),
+                per(s0.pair_seconds, s1.pair_seconds),
+                per(s0.collider_seconds, s1.collider_seconds),
+                per(s0.velocity_seconds, s1.velocity_seconds),
+                (s1.rebuilds - s0.rebuilds) as f64 / steps as f64,
+                s1.candidates,
+                s1.active_pairs,
+                s1.collider_contacts,
+            );
+            if threads == 1 {
+                // The broad phase alone on the settled pile (pairs of different bodies).
+                let p = w.particles();
+                let r: Vec<Real> = p.radii.iter().map(|r| r.max()).collect();
+                let body = &p.body;
+                let t0 = std::time::Instant::now();
+                let n = opsim_core::contact::broad::candidate_pairs(&p.x, &r, 0.01, |i, j| {
+                    body[i] != body[j]
+                })
+                .len();
+                eprintln!(
+                    "  candidate_pairs: {n} pairs in {:.2} ms",
+                    1e3 * t0.elapsed().as_secs_f64()
+                );
+            }
+        }
+    }
+}
