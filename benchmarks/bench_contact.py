@@ -15,7 +15,13 @@ alternating, in fresh processes; the table reports medians and writes
 ``benchmarks/results/contact.json``.
 
     python benchmarks/bench_contact.py [--passes 1 4] [--threads 1 2] [--repeat 3]
-        [--settle 180] [--steps 60]
+        [--settle 180] [--steps 60] [--baseline PYTHONPATH]
+
+``--baseline DIR`` also runs every sample with ``PYTHONPATH=DIR`` (another build of opsim, for
+example the main branch's ``python`` folder), interleaved with this tree's samples, so that a
+before/after comparison on a shared machine comes from one run; the table then has a row per
+build. Besides wall-clock time, each sample reports the process's CPU time per step (all
+threads), which a loaded machine inflates less.
 
 The peer asked for, PositionBasedDynamics (``pypbd``), collides rigid bodies and tetrahedral
 solids through signed distance fields; its shape-matching particles (the peer of
@@ -98,9 +104,11 @@ def child(args) -> None:
     w.step(args.settle)
     st0 = w.contact_stats()
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     c0 = w.contact_stats()["seconds"]
     w.step(args.steps)
     t_on = (time.perf_counter() - t0) / args.steps
+    cpu_on = (time.process_time() - cpu0) / args.steps
     c_on = (w.contact_stats()["seconds"] - c0) / args.steps
     st1 = w.contact_stats()
     quality = pile_quality(w)
@@ -116,6 +124,7 @@ def child(args) -> None:
             {
                 "particles": w.num_particles,
                 "ms_per_step": 1e3 * t_on,
+                "cpu_ms_per_step": 1e3 * cpu_on,
                 "contact_ms_per_step": 1e3 * c_on,
                 "ms_per_step_pairs_off": 1e3 * t_off,
                 "collider_ms_per_step_pairs_off": 1e3 * c_off,
@@ -142,38 +151,54 @@ def main() -> None:
     ap.add_argument("--settle", type=int, default=180)
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--passes", type=int, nargs="+", default=[1, 4])
+    ap.add_argument("--baseline", default=None, help="PYTHONPATH of a build to compare with")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "contact.json"))
     ap.add_argument("--child", action="store_true")
     args = ap.parse_args()
     if args.child:
         child(args)
         return
-    combos = [(p, t) for p in args.passes for t in args.threads]
+    builds = [("this", os.environ.get("PYTHONPATH"))]
+    if args.baseline:
+        builds.append(("baseline", args.baseline))
+    combos = [(b, p, t) for b in builds for p in args.passes for t in args.threads]
     samples = {c: [] for c in combos}
     for _ in range(args.repeat):
-        for p, t in combos:
+        for b, p, t in combos:
             env = dict(os.environ, RAYON_NUM_THREADS=str(t))
+            if b[1] is None:
+                env.pop("PYTHONPATH", None)
+            else:
+                env["PYTHONPATH"] = b[1]
             cmd = [sys.executable, __file__, "--child", "--threads", str(t)]
             cmd += ["--settle", str(args.settle), "--steps", str(args.steps)]
             cmd += ["--passes", str(p)]
-            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
-            samples[(p, t)].append(json.loads(out.stdout.strip().splitlines()[-1]))
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            if out.returncode != 0:
+                sys.exit(f"{b[0]} build, {p} passes, {t} threads failed:\n{out.stderr}")
+            samples[(b, p, t)].append(json.loads(out.stdout.strip().splitlines()[-1]))
     rows = []
     print(
-        f"{'passes':>6} {'threads':>7} {'ms/step':>9} {'steps/s':>8} {'contact ms':>11} "
-        f"{'share':>6} {'pairs off ms':>13} {'pairs':>7} {'overlaps':>9} {'min gap':>8}"
+        f"{'build':>8} {'passes':>6} {'threads':>7} {'ms/step':>9} {'cpu ms':>8} {'steps/s':>8} "
+        f"{'contact ms':>11} {'share':>6} {'b/p/c/v ms':>24} {'pairs off ms':>13} "
+        f"{'rebuilds':>8} {'overlaps':>9} {'min gap':>8}"
     )
-    for p, t in combos:
-        ss = samples[(p, t)]
-        med = {k: statistics.median(s[k] for s in ss) for k in ss[0]}
-        row = {"passes": p, "threads": t, **med, "steps_per_s": 1e3 / med["ms_per_step"]}
+    for b, p, t in combos:
+        ss = samples[(b, p, t)]
+        med = {k: statistics.median(s.get(k, float("nan")) for s in ss) for k in ss[0]}
+        row = {"build": b[0], "passes": p, "threads": t, **med}
+        row["steps_per_s"] = 1e3 / med["ms_per_step"]
         row["contact_share"] = med["contact_ms_per_step"] / med["ms_per_step"]
         row["samples"] = ss
         rows.append(row)
+        parts = "/".join(
+            f"{med[k + '_ms_per_step']:.1f}" for k in ("broad", "pair", "collider", "velocity")
+        )
         print(
-            f"{p:>6} {t:>7} {med['ms_per_step']:9.2f} {row['steps_per_s']:8.1f} "
-            f"{med['contact_ms_per_step']:11.2f} {100 * row['contact_share']:5.1f}% "
-            f"{med['ms_per_step_pairs_off']:13.2f} {int(med['active_pairs']):7d} "
+            f"{b[0]:>8} {p:>6} {t:>7} {med['ms_per_step']:9.2f} "
+            f"{med.get('cpu_ms_per_step', float('nan')):8.2f} {row['steps_per_s']:8.1f} "
+            f"{med['contact_ms_per_step']:11.2f} {100 * row['contact_share']:5.1f}% {parts:>24} "
+            f"{med['ms_per_step_pairs_off']:13.2f} {med['rebuilds_per_step']:8.2f} "
             f"{int(med['overlapping_pairs']):9d} {med['min_gap_ratio']:8.3f}"
         )
     meta = {
@@ -190,6 +215,8 @@ def main() -> None:
         "settle_steps": args.settle,
         "timed_steps": args.steps,
         "repeat": args.repeat,
+        "baseline": args.baseline,
+        "load_average_at_end": os.getloadavg(),
         "note": "medians of fresh-process samples; contact_ms from the core's timer",
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

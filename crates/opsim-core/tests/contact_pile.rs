@@ -117,20 +117,79 @@ fn pile_phases() {
                 s1.collider_contacts,
             );
             if threads == 1 {
-                // The broad phase alone on the settled pile (pairs of different bodies).
+                // The broad phase alone on the settled pile (pairs of different bodies): the
+                // dense grid and the sorted cells, best of 5 each.
                 let p = w.particles();
                 let r: Vec<Real> = p.radii.iter().map(|r| r.max()).collect();
                 let body = &p.body;
-                let t0 = std::time::Instant::now();
-                let n = opsim_core::contact::broad::candidate_pairs(&p.x, &r, 0.01, |i, j| {
-                    body[i] != body[j]
-                })
-                .len();
-                eprintln!(
-                    "  candidate_pairs: {n} pairs in {:.2} ms",
-                    1e3 * t0.elapsed().as_secs_f64()
-                );
+                let keep = |i: usize, j: usize| body[i] != body[j];
+                let best = |f: &dyn Fn() -> usize| {
+                    (0..5)
+                        .map(|_| {
+                            let t0 = std::time::Instant::now();
+                            let n = f();
+                            (1e3 * t0.elapsed().as_secs_f64(), n)
+                        })
+                        .fold((f64::INFINITY, 0), |a, b| if b.0 < a.0 { b } else { a })
+                };
+                use opsim_core::contact::broad::{candidate_pairs, candidate_pairs_sorted};
+                let (tg, n) = best(&|| candidate_pairs(&p.x, &r, 0.01, keep).len());
+                let (ts, m) = best(&|| candidate_pairs_sorted(&p.x, &r, 0.01, keep).len());
+                assert_eq!(n, m);
+                eprintln!("  broad phase, {n} pairs: grid {tg:.2} ms, sorted cells {ts:.2} ms");
             }
         }
     }
+}
+
+/// Verlet rebuilds of a 20³ box pinned at one face sagging under gravity (self-contact on):
+/// `cargo test --release -p opsim-core --test contact_pile sagging_rebuilds -- --ignored
+/// --nocapture`.
+#[test]
+#[ignore]
+fn sagging_rebuilds() {
+    let mut w = World::new(Params {
+        dt: 1.0 / 60.0,
+        iterations: 10,
+        gravity: Vec3::new(0.0, 0.0, -9.81),
+        ..Params::default()
+    })
+    .unwrap();
+    let mut b = lattice_body([20, 20, 20], H, Vec3::zeros(), true, Mode::Linear);
+    for (p, x) in b.pinned.iter_mut().zip(&b.positions) {
+        *p = x.x < H;
+    }
+    w.add_body(&b).unwrap();
+    // The plain criterion (some particle moved half the skin, one radius, since the last
+    // build) checked at the end of each step only: a lower bound of its rebuilds.
+    let skin = 0.5 * H;
+    let mut x_ref = w.particles().x.clone();
+    let mut plain = 1; // the first build
+    let t0 = std::time::Instant::now();
+    for step in 0..161 {
+        if step == 41 {
+            let s = w.contact_stats();
+            eprintln!(
+                "20^3 box pinned at one face: {} rebuilds in 41 steps (the plain criterion at \
+                 step ends: {plain}), broad {:.2} of {:.2} ms per step",
+                s.rebuilds,
+                1e3 * s.broad_seconds / 41.0,
+                1e3 * t0.elapsed().as_secs_f64() / 41.0
+            );
+        }
+        w.step(1).unwrap();
+        let x = &w.particles().x;
+        if x.iter()
+            .zip(&x_ref)
+            .any(|(a, b)| (a - b).norm() > 0.5 * skin)
+        {
+            plain += 1;
+            x_ref.clone_from(x);
+        }
+    }
+    let s = w.contact_stats();
+    eprintln!(
+        "  after 161 steps: {} rebuilds (the plain criterion at step ends: {plain})",
+        s.rebuilds
+    );
 }

@@ -1,16 +1,23 @@
-//! Broad phase: candidate particle pairs from a sorted cell grid.
+//! Broad phase: candidate particle pairs from a uniform cell grid.
 //!
 //! Cells are cubes of side `cell` (at least the largest contact diameter plus the skin), so a
-//! pair within reach lies in the same or neighbouring cells. The (cell, particle) entries are
-//! sorted — unique keys, so the order, and everything after it, does not depend on the thread
-//! count — and every occupied cell is tested against itself and the 13 neighbours of a
-//! half-shell (found by binary search among the occupied cells), each pair once; the pairs
-//! found are sorted at the end. Cell coordinates are clamped to ±2²⁰ cells: a scene larger
-//! than that shares border cells, which costs distance tests, never a wrong pair.
+//! pair within reach lies in the same or neighbouring cells. Where the particles' bounding box
+//! needs at most 8 cells per particle (piles, bodies, anything dense), the grid is dense and
+//! filled by a counting sort (x fastest: a cell's particles are contiguous and by index, and a
+//! row of three neighbouring cells is one range): each particle is tested against the rest of
+//! its cell and the 13 cells of a half-shell in five contiguous ranges, in parallel, and the
+//! pairs are put in (i, j) order by a counting sort on i and a sort of each particle's few
+//! partners, so the result does not depend on the thread count. Sparse or huge scenes keep
+//! the sorted cell keys: (cell, particle) entries sorted (unique keys), each occupied cell
+//! tested against itself and the half-shell found by binary search among the occupied cells,
+//! the pairs sorted at the end; cell coordinates clamped to ±2²⁰ cells there (a scene larger
+//! than that shares border cells, which costs distance tests, never a wrong pair).
 //!
 //! (A first version hashed the 27 neighbour cells of every particle: 20 ms for 20,000
-//! particles on one thread of the project's sandbox; this one does the same list in about a
-//! third of that: `cargo test --release --lib time_broad -- --ignored --nocapture`.)
+//! particles on one thread of the project's sandbox; the sorted cells did the same list in
+//! about a third of that, the dense grid in about half of the sorted cells' time on the settled
+//! pile of `tests/contact_pile.rs`: `cargo test --release -p opsim-core --test contact_pile
+//! pile_phases -- --ignored --nocapture` prints it.)
 
 use crate::math::{Real, Vec3};
 use rayon::prelude::*;
@@ -233,8 +240,26 @@ where
     pairs
 }
 
-/// [`candidate_pairs`] on sorted cell keys (any extent; used when a dense grid would be too
-/// large).
+/// [`candidate_pairs`] on sorted cell keys whatever the extent (it uses them when a dense grid
+/// would be too large); public for timing the two against each other.
+#[doc(hidden)]
+pub fn candidate_pairs_sorted<F>(x: &[Vec3], bound: &[Real], skin: Real, keep: F) -> Vec<[u32; 2]>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
+    let active: Vec<u32> = (0..x.len() as u32)
+        .filter(|&i| bound[i as usize] > 0.0)
+        .collect();
+    if active.len() < 2 {
+        return Vec::new();
+    }
+    let r_max = active
+        .iter()
+        .map(|&i| bound[i as usize])
+        .fold(0.0, Real::max);
+    sorted_cell_pairs(x, bound, skin, &active, 2.0 * r_max + skin, &keep)
+}
+
 fn sorted_cell_pairs<F>(
     x: &[Vec3],
     bound: &[Real],
@@ -337,6 +362,14 @@ mod tests {
         let skin = 0.01;
         let keep = |i: usize, j: usize| !(i + j).is_multiple_of(7);
         let got = candidate_pairs(&x, &r, skin, keep);
+        assert!(Grid::new(&x, &(0..600).collect::<Vec<u32>>(), 0.07).is_some());
+        assert_eq!(candidate_pairs_sorted(&x, &r, skin, keep), got);
+        // One far particle makes the dense grid too large: the sorted cells answer.
+        let (mut xf, mut rf) = (x.clone(), r.clone());
+        xf.push(Vec3::new(1e6, 0.0, 0.0));
+        rf.push(0.02);
+        assert!(Grid::new(&xf, &(0..601).collect::<Vec<u32>>(), 0.07).is_none());
+        assert_eq!(candidate_pairs(&xf, &rf, skin, keep), got);
         let mut want = Vec::new();
         for i in 0..x.len() {
             for j in i + 1..x.len() {

@@ -19,7 +19,7 @@
 //! particles of different groups) or when their bounding spheres touch or overlap in the rest
 //! shape (they could never be separated).
 //!
-//! **Broad phase** ([`broad`]): a spatial hash of cells sized by the largest bounding radius,
+//! **Broad phase** ([`broad`]): a uniform grid of cells sized by the largest bounding radius,
 //! built into a Verlet list: candidates are the pairs within the sum of their bounding radii
 //! plus a skin of one largest radius. The list is rebuilt at a step's first pass when some
 //! particle has moved more than half the skin since the last build (then no touching pair can
@@ -27,7 +27,20 @@
 //! a pair that comes within reach by the passes' own jitter may wait for the next step. Fast
 //! bodies rebuild once per step, resting piles seldom; checking every pass at half the skin
 //! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
-//! passes per round), 894 of its 994 ms of contact per step.
+//! passes per round), 894 of its 994 ms of contact per step. Pairs within a body are excluded
+//! by one binary search in the particle's sorted list of the particles it shares a group with
+//! or touches at rest (built when the state changes).
+//!
+//! **Per pass, cheaply.** The start-of-step normals n₀ are computed once per step (and after a
+//! rebuild), not in every pass; a pair whose centres are farther apart along n₀ or across it
+//! than the sum of the largest radii is rejected before any support distance; spheres and
+//! ellipsoids with three equal radii take `radii.x` as their support distance, without
+//! R D² Rᵀ. Colliders: the first collider pass of a step marks, per particle, the colliders
+//! within reach plus a margin (the largest radius) of the particle's start-to-now segment;
+//! later passes test only those while the particle stays within the margin of where it was
+//! marked (exactly the colliders the per-collider bounding-box test would accept), and the
+//! primitives (sphere, box, capsule, plane) answer closest points and swept entries in closed
+//! form ([`colliders`]).
 //!
 //! **Velocity pass** (`ContactSolver::end_step`), after the step's velocity update, for every
 //! pair and every collider contact touched in some pass of the step: friction spends what the
@@ -509,7 +522,8 @@ impl ContactSolver {
     /// and the passes are the same as testing every collider.
     fn collider_candidates(&mut self, st: &State, xs: &[Vec3]) {
         let x = &st.particles.x;
-        self.margin = self.reach.iter().cloned().fold(0.0, Real::max);
+        let reach = &self.reach;
+        self.margin = step::det_max(reach.len(), |i| reach[i]);
         let (cs, reach, m) = (&self.colliders, &self.reach, self.margin);
         self.near.resize(x.len(), 0);
         self.near
