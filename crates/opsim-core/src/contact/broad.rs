@@ -1,16 +1,23 @@
-//! Broad phase: candidate particle pairs from a sorted cell grid.
+//! Broad phase: candidate particle pairs from a uniform cell grid.
 //!
 //! Cells are cubes of side `cell` (at least the largest contact diameter plus the skin), so a
-//! pair within reach lies in the same or neighbouring cells. The (cell, particle) entries are
-//! sorted — unique keys, so the order, and everything after it, does not depend on the thread
-//! count — and every occupied cell is tested against itself and the 13 neighbours of a
-//! half-shell (found by binary search among the occupied cells), each pair once; the pairs
-//! found are sorted at the end. Cell coordinates are clamped to ±2²⁰ cells: a scene larger
-//! than that shares border cells, which costs distance tests, never a wrong pair.
+//! pair within reach lies in the same or neighbouring cells. Where the particles' bounding box
+//! needs at most 8 cells per particle (piles, bodies, anything dense), the grid is dense and
+//! filled by a counting sort (x fastest: a cell's particles are contiguous and by index, and a
+//! row of three neighbouring cells is one range): each particle is tested against the rest of
+//! its cell and the 13 cells of a half-shell in five contiguous ranges, in parallel, and the
+//! pairs are put in (i, j) order by a counting sort on i and a sort of each particle's few
+//! partners, so the result does not depend on the thread count. Sparse or huge scenes keep
+//! the sorted cell keys: (cell, particle) entries sorted (unique keys), each occupied cell
+//! tested against itself and the half-shell found by binary search among the occupied cells,
+//! the pairs sorted at the end; cell coordinates clamped to ±2²⁰ cells there (a scene larger
+//! than that shares border cells, which costs distance tests, never a wrong pair).
 //!
 //! (A first version hashed the 27 neighbour cells of every particle: 20 ms for 20,000
-//! particles on one thread of the project's sandbox; this one does the same list in about a
-//! third of that: `cargo test --release --lib time_broad -- --ignored --nocapture`.)
+//! particles on one thread of the project's sandbox; the sorted cells did the same list in
+//! about a third of that, the dense grid in about half of the sorted cells' time on the settled
+//! pile of `tests/contact_pile.rs`: `cargo test --release -p opsim-core --test contact_pile
+//! pile_phases -- --ignored --nocapture` prints it.)
 
 use crate::math::{Real, Vec3};
 use rayon::prelude::*;
@@ -68,6 +75,202 @@ where
         .map(|&i| bound[i as usize])
         .fold(0.0, Real::max);
     let cell = 2.0 * r_max + skin;
+    match Grid::new(x, &active, cell) {
+        Some(grid) => grid_pairs(x, bound, skin, &grid, &keep),
+        None => sorted_cell_pairs(x, bound, skin, &active, cell, &keep),
+    }
+}
+
+/// A dense uniform grid over the active particles' bounding box, x fastest, filled by a
+/// counting sort: the particles of a cell are contiguous, by index, and a row of three
+/// neighbouring cells is one contiguous range.
+struct Grid {
+    dims: [usize; 3],
+    /// Start of each cell's particles in `order` (len = cells + 1).
+    start: Vec<u32>,
+    /// Active particles sorted by (cell, index).
+    order: Vec<u32>,
+    /// Cell of each entry of `order`.
+    cell_of: Vec<u32>,
+}
+
+impl Grid {
+    /// None when the grid would have more than 8 cells per particle (a sparse or huge scene:
+    /// the sorted cells are cheaper there) or the box is not finite.
+    fn new(x: &[Vec3], active: &[u32], cell: Real) -> Option<Grid> {
+        let (mut lo, mut hi) = (Vec3::repeat(Real::INFINITY), Vec3::repeat(-Real::INFINITY));
+        for &i in active {
+            lo = lo.inf(&x[i as usize]);
+            hi = hi.sup(&x[i as usize]);
+        }
+        let inv = 1.0 / cell;
+        let limit = (8 * active.len() + 64) as Real;
+        let mut dims = [0usize; 3];
+        let mut total: Real = 1.0;
+        for k in 0..3 {
+            let d = ((hi[k] - lo[k]) * inv).floor() + 1.0;
+            if !d.is_finite() {
+                return None;
+            }
+            total *= d;
+            if total > limit {
+                return None;
+            }
+            dims[k] = d as usize;
+        }
+        let cells = dims[0] * dims[1] * dims[2];
+        let index = |p: &Vec3| {
+            let c = |k: usize| (((p[k] - lo[k]) * inv) as usize).min(dims[k] - 1);
+            (c(2) * dims[1] + c(1)) * dims[0] + c(0)
+        };
+        let cell_ids: Vec<u32> = active
+            .par_iter()
+            .with_min_len(1024)
+            .map(|&i| index(&x[i as usize]) as u32)
+            .collect();
+        let mut start = vec![0u32; cells + 1];
+        for &c in &cell_ids {
+            start[c as usize + 1] += 1;
+        }
+        for c in 0..cells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start[..cells].to_vec();
+        let mut order = vec![0u32; active.len()];
+        let mut cell_of = vec![0u32; active.len()];
+        for (&i, &c) in active.iter().zip(&cell_ids) {
+            let f = &mut fill[c as usize];
+            order[*f as usize] = i;
+            cell_of[*f as usize] = c;
+            *f += 1;
+        }
+        Some(Grid {
+            dims,
+            start,
+            order,
+            cell_of,
+        })
+    }
+}
+
+/// [`candidate_pairs`] on a dense grid: every particle against the rest of its cell and the
+/// 13 cells of a half-shell (five contiguous ranges), in parallel over the sorted entries;
+/// the pairs are then put in (i, j) order by a counting sort on i and a sort of each
+/// particle's few partners, which does not depend on the order they were found in.
+fn grid_pairs<F>(x: &[Vec3], bound: &[Real], skin: Real, g: &Grid, keep: &F) -> Vec<[u32; 2]>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
+    let [nx, ny, nz] = g.dims;
+    let pos: Vec<Vec3> = g.order.iter().map(|&i| x[i as usize]).collect();
+    let rad: Vec<Real> = g.order.iter().map(|&i| bound[i as usize]).collect();
+    let (pos, rad) = (&pos, &rad);
+    let found: Vec<Vec<[u32; 2]>> = (0..g.order.len())
+        .into_par_iter()
+        .with_min_len(512)
+        .fold(Vec::new, |mut out, e| {
+            let c = g.cell_of[e] as usize;
+            let (cx, cy, cz) = (c % nx, (c / nx) % ny, c / (nx * ny));
+            let (xi, ri, i) = (pos[e], rad[e], g.order[e]);
+            let mut scan = |a: usize, b: usize| {
+                for f in a..b {
+                    let reach = ri + rad[f] + skin;
+                    if (xi - pos[f]).norm_squared() < reach * reach {
+                        let j = g.order[f];
+                        let (p, q) = (i.min(j), i.max(j));
+                        if keep(p as usize, q as usize) {
+                            out.push([p, q]);
+                        }
+                    }
+                }
+            };
+            // Own cell after this entry, then (cx + 1, cy, cz).
+            let own_end = g.start[c + 1] as usize;
+            let row_end = if cx + 1 < nx {
+                g.start[c + 2]
+            } else {
+                g.start[c + 1]
+            } as usize;
+            scan(e + 1, own_end.max(row_end));
+            // Rows of three cells (cx − 1 ..= cx + 1): (cy + 1, cz) and (cy − 1 ..= cy + 1, cz + 1).
+            let x0 = cx.saturating_sub(1);
+            let x1 = (cx + 1).min(nx - 1);
+            let mut row = |y: usize, z: usize| {
+                let base = (z * ny + y) * nx;
+                scan(g.start[base + x0] as usize, g.start[base + x1 + 1] as usize);
+            };
+            if cy + 1 < ny {
+                row(cy + 1, cz);
+            }
+            if cz + 1 < nz {
+                for y in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
+                    row(y, cz + 1);
+                }
+            }
+            out
+        })
+        .collect();
+    // Counting sort by i, then each particle's partners by j.
+    let n = x.len();
+    let mut start = vec![0usize; n + 1];
+    for v in &found {
+        for p in v {
+            start[p[0] as usize + 1] += 1;
+        }
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let total = start[n];
+    let mut js = vec![0u32; total];
+    let mut fill = start[..n].to_vec();
+    for v in &found {
+        for p in v {
+            let f = &mut fill[p[0] as usize];
+            js[*f] = p[1];
+            *f += 1;
+        }
+    }
+    let mut pairs = Vec::with_capacity(total);
+    for i in 0..n {
+        let seg = &mut js[start[i]..start[i + 1]];
+        seg.sort_unstable();
+        pairs.extend(seg.iter().map(|&j| [i as u32, j]));
+    }
+    pairs
+}
+
+/// [`candidate_pairs`] on sorted cell keys whatever the extent (it uses them when a dense grid
+/// would be too large); public for timing the two against each other.
+#[doc(hidden)]
+pub fn candidate_pairs_sorted<F>(x: &[Vec3], bound: &[Real], skin: Real, keep: F) -> Vec<[u32; 2]>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
+    let active: Vec<u32> = (0..x.len() as u32)
+        .filter(|&i| bound[i as usize] > 0.0)
+        .collect();
+    if active.len() < 2 {
+        return Vec::new();
+    }
+    let r_max = active
+        .iter()
+        .map(|&i| bound[i as usize])
+        .fold(0.0, Real::max);
+    sorted_cell_pairs(x, bound, skin, &active, 2.0 * r_max + skin, &keep)
+}
+
+fn sorted_cell_pairs<F>(
+    x: &[Vec3],
+    bound: &[Real],
+    skin: Real,
+    active: &[u32],
+    cell: Real,
+    keep: &F,
+) -> Vec<[u32; 2]>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
     let inv = 1.0 / cell;
     let mut entries: Vec<(u64, u32)> = active
         .par_iter()
@@ -159,6 +362,14 @@ mod tests {
         let skin = 0.01;
         let keep = |i: usize, j: usize| !(i + j).is_multiple_of(7);
         let got = candidate_pairs(&x, &r, skin, keep);
+        assert!(Grid::new(&x, &(0..600).collect::<Vec<u32>>(), 0.07).is_some());
+        assert_eq!(candidate_pairs_sorted(&x, &r, skin, keep), got);
+        // One far particle makes the dense grid too large: the sorted cells answer.
+        let (mut xf, mut rf) = (x.clone(), r.clone());
+        xf.push(Vec3::new(1e6, 0.0, 0.0));
+        rf.push(0.02);
+        assert!(Grid::new(&xf, &(0..601).collect::<Vec<u32>>(), 0.07).is_none());
+        assert_eq!(candidate_pairs(&xf, &rf, skin, keep), got);
         let mut want = Vec::new();
         for i in 0..x.len() {
             for j in i + 1..x.len() {
