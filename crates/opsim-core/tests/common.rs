@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec};
@@ -141,4 +142,39 @@ pub fn slide_on_ramp(
         }
     }
     (fitted_acceleration(&samples), along(w, true) - settled)
+}
+
+/// Volume terms (`physical::affine`) on every group: the least-squares linear fit
+/// b_j = m_j Q⁻¹ q_j (q_j = x̄_j − c̄, Q = Σ m q qᵀ) and w = 3 λ V with λ = `lam` Pa, V = h³ —
+/// the form `opsim.Material` gives a body with ν > 0. Groups whose Q is singular get none.
+pub fn volume_terms(w: &World, h: f64, lam: f64) -> Vec<AffineTerm> {
+    let g = w.groups();
+    let p = w.particles();
+    let mut out = Vec::new();
+    for k in 0..g.len() {
+        let mem: Vec<usize> = g.range(k).map(|m| g.members[m] as usize).collect();
+        let mk: f64 = mem.iter().map(|&i| p.weight[i]).sum();
+        let c = mem
+            .iter()
+            .fold(Vec3::zeros(), |s, &i| s + p.weight[i] * p.x_rest[i])
+            / mk;
+        let q = mem.iter().fold(Mat3::zeros(), |s, &i| {
+            let d = p.x_rest[i] - c;
+            s + p.weight[i] * d * d.transpose()
+        });
+        let Some(qi) = q.try_inverse() else { continue };
+        if q.determinant() < 1e-6 * q.norm().powi(3) {
+            continue;
+        }
+        out.push(AffineTerm {
+            group: k,
+            kind: AffineKind::Volume,
+            metric: Mat3::identity() * (3.0 * lam * h * h * h),
+            b: mem
+                .iter()
+                .map(|&i| p.weight[i] * (qi * (p.x_rest[i] - c)))
+                .collect(),
+        });
+    }
+    out
 }

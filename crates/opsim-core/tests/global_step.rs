@@ -7,7 +7,6 @@
 mod common;
 
 use nalgebra::{DMatrix, DVector};
-use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::physical::{
     profile, set_direct_method, set_legacy_global, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
 };
@@ -15,7 +14,7 @@ use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, Sta
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec, State};
 use opsim_core::world::World;
-use opsim_core::{Mat3, Vec3};
+use opsim_core::Vec3;
 use std::sync::Mutex;
 
 static LOCK: Mutex<()> = Mutex::new(());
@@ -341,46 +340,11 @@ fn the_iterative_solve_is_bit_identical_on_one_and_two_threads() {
     assert_eq!(a, b, "1 vs 2 threads (TwoLevel, jittered)");
 }
 
-/// Volume terms (`physical::affine`) on every group: the least-squares linear fit
-/// b_j = m_j Q⁻¹ q_j (q_j = x̄_j − c̄, Q = Σ m q qᵀ) and w = 3 λ V with λ = `lam` Pa, V = h³ —
-/// the form `opsim.Material` gives a body with ν > 0. Groups whose Q is singular get none.
-fn volume_terms(w: &World, h: f64, lam: f64) -> Vec<AffineTerm> {
-    let g = w.groups();
-    let p = w.particles();
-    let mut out = Vec::new();
-    for k in 0..g.len() {
-        let mem: Vec<usize> = g.range(k).map(|m| g.members[m] as usize).collect();
-        let mk: f64 = mem.iter().map(|&i| p.weight[i]).sum();
-        let c = mem
-            .iter()
-            .fold(Vec3::zeros(), |s, &i| s + p.weight[i] * p.x_rest[i])
-            / mk;
-        let q = mem.iter().fold(Mat3::zeros(), |s, &i| {
-            let d = p.x_rest[i] - c;
-            s + p.weight[i] * d * d.transpose()
-        });
-        let Some(qi) = q.try_inverse() else { continue };
-        if q.determinant() < 1e-6 * q.norm().powi(3) {
-            continue;
-        }
-        out.push(AffineTerm {
-            group: k,
-            kind: AffineKind::Volume,
-            metric: Mat3::identity() * (3.0 * lam * h * h * h),
-            b: mem
-                .iter()
-                .map(|&i| p.weight[i] * (qi * (p.x_rest[i] - c)))
-                .collect(),
-        });
-    }
-    out
-}
-
 fn world_with_terms(spec: &BodySpec, p: Params, threads: usize, lam: f64) -> World {
     let mut w = World::new(p).unwrap();
     w.set_threads(threads).unwrap();
     w.add_body(spec).unwrap();
-    let terms = volume_terms(&w, 0.01, lam);
+    let terms = common::volume_terms(&w, 0.01, lam);
     assert!(terms.len() > spec.positions.len() / 2, "too few terms");
     w.set_affine_terms(terms).unwrap();
     w

@@ -3,13 +3,14 @@
 //! stalls, and where both converge they find the same equilibrium (a sag of about a quarter of
 //! the length: large deformation).
 
-use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::physical::StaticMethod;
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, StaticOptions};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec};
 use opsim_core::world::World;
-use opsim_core::{Mat3, Vec3};
+use opsim_core::Vec3;
+
+mod common;
 
 const H: f64 = 0.01;
 /// Spring stiffness (1/s²): μ = k J n_p / 2 = 5 k ρ h² = 5e4 Pa for 19-member groups.
@@ -55,31 +56,7 @@ fn world(lam: f64) -> World {
     };
     let mut w = World::new(p).unwrap();
     w.add_body(&bar()).unwrap();
-    let g = w.groups();
-    let pp = w.particles();
-    let mut terms = Vec::new();
-    for k in 0..g.len() {
-        let mem: Vec<usize> = g.range(k).map(|m| g.members[m] as usize).collect();
-        let mk: f64 = mem.iter().map(|&i| pp.weight[i]).sum();
-        let c = mem
-            .iter()
-            .fold(Vec3::zeros(), |s, &i| s + pp.weight[i] * pp.x_rest[i])
-            / mk;
-        let q = mem.iter().fold(Mat3::zeros(), |s, &i| {
-            let d = pp.x_rest[i] - c;
-            s + pp.weight[i] * d * d.transpose()
-        });
-        let Some(qi) = q.try_inverse() else { continue };
-        terms.push(AffineTerm {
-            group: k,
-            kind: AffineKind::Volume,
-            metric: Mat3::identity() * (3.0 * lam * H * H * H),
-            b: mem
-                .iter()
-                .map(|&i| pp.weight[i] * (qi * (pp.x_rest[i] - c)))
-                .collect(),
-        });
-    }
+    let terms = common::volume_terms(&w, H, lam);
     w.set_affine_terms(terms).unwrap();
     w
 }
