@@ -58,23 +58,30 @@ const HALF_SHELL: [[i64; 3]; 13] = [
     [0, 0, 1],
 ];
 
+/// The particles with `bound > 0` and the cell size 2 r_max + skin; None below two of them.
+fn active_cells(bound: &[Real], skin: Real) -> Option<(Vec<u32>, Real)> {
+    let active: Vec<u32> = (0..bound.len() as u32)
+        .filter(|&i| bound[i as usize] > 0.0)
+        .collect();
+    if active.len() < 2 {
+        return None;
+    }
+    let r_max = active
+        .iter()
+        .map(|&i| bound[i as usize])
+        .fold(0.0, Real::max);
+    Some((active, 2.0 * r_max + skin))
+}
+
 /// Pairs (i, j), i < j, of particles with `bound > 0` whose centres are closer than
 /// `bound_i + bound_j + skin` and for which `keep(i, j)` holds; sorted by (i, j).
 pub fn candidate_pairs<F>(x: &[Vec3], bound: &[Real], skin: Real, keep: F) -> Vec<[u32; 2]>
 where
     F: Fn(usize, usize) -> bool + Sync,
 {
-    let active: Vec<u32> = (0..x.len() as u32)
-        .filter(|&i| bound[i as usize] > 0.0)
-        .collect();
-    if active.len() < 2 {
+    let Some((active, cell)) = active_cells(bound, skin) else {
         return Vec::new();
-    }
-    let r_max = active
-        .iter()
-        .map(|&i| bound[i as usize])
-        .fold(0.0, Real::max);
-    let cell = 2.0 * r_max + skin;
+    };
     match Grid::new(x, &active, cell) {
         Some(grid) => grid_pairs(x, bound, skin, &grid, &keep),
         None => sorted_cell_pairs(x, bound, skin, &active, cell, &keep),
@@ -247,17 +254,10 @@ pub fn candidate_pairs_sorted<F>(x: &[Vec3], bound: &[Real], skin: Real, keep: F
 where
     F: Fn(usize, usize) -> bool + Sync,
 {
-    let active: Vec<u32> = (0..x.len() as u32)
-        .filter(|&i| bound[i as usize] > 0.0)
-        .collect();
-    if active.len() < 2 {
+    let Some((active, cell)) = active_cells(bound, skin) else {
         return Vec::new();
-    }
-    let r_max = active
-        .iter()
-        .map(|&i| bound[i as usize])
-        .fold(0.0, Real::max);
-    sorted_cell_pairs(x, bound, skin, &active, 2.0 * r_max + skin, &keep)
+    };
+    sorted_cell_pairs(x, bound, skin, &active, cell, &keep)
 }
 
 fn sorted_cell_pairs<F>(
