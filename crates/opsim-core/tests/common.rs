@@ -178,3 +178,59 @@ pub fn volume_terms(w: &World, h: f64, lam: f64) -> Vec<AffineTerm> {
     }
     out
 }
+
+/// Deterministic uniform numbers in [−0.5, 0.5).
+pub struct Lcg(pub u64);
+impl Lcg {
+    pub fn uniform(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+    pub fn vec(&mut self) -> Vec3 {
+        Vec3::new(self.uniform(), self.uniform(), self.uniform())
+    }
+}
+
+/// A bar of n lattice sites, spacing h, 19-member groups (radius 1.5 h, as `Material.body_box`),
+/// the x < h layer pinned; `jitter` > 0 moves every site by up to jitter·h and shuffles the
+/// order (a mesh-sampled stand-in).
+pub fn spring_bar(n: [usize; 3], h: f64, jitter: f64) -> BodySpec {
+    let mut pos = Vec::new();
+    for i in 0..n[0] {
+        for j in 0..n[1] {
+            for k in 0..n[2] {
+                pos.push(Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h);
+            }
+        }
+    }
+    if jitter > 0.0 {
+        let mut r = Lcg(3);
+        for p in pos.iter_mut() {
+            *p += r.vec() * (2.0 * jitter * h);
+        }
+        for i in (1..pos.len()).rev() {
+            let j = ((r.uniform() + 0.5) * (i + 1) as f64) as usize % (i + 1);
+            pos.swap(i, j);
+        }
+    }
+    let np = pos.len();
+    let radius = if jitter > 0.0 { 1.75 } else { 1.5 };
+    let edges = opsim_core::neighbors::radius_edges(&pos, radius * h).unwrap();
+    BodySpec {
+        masses: vec![1000.0 * h * h * h; np],
+        pinned: pos.iter().map(|p| p.x < h).collect(),
+        orientations: None,
+        radii: vec![Vec3::repeat(0.5 * h); np],
+        oriented: false,
+        groups: GroupSpec::Implicit(edges),
+        mode: Mode::Rigid,
+        beta: 0.0,
+        alpha: vec![1.0; np],
+        plasticity: None,
+        stiffness: Some(vec![1e5]),
+        positions: pos,
+    }
+}

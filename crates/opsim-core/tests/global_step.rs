@@ -11,8 +11,7 @@ use opsim_core::physical::{
     profile, set_direct_method, set_legacy_global, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
 };
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, StaticOptions};
-use opsim_core::shape_match::Mode;
-use opsim_core::state::{BodySpec, GroupSpec, State};
+use opsim_core::state::{BodySpec, State};
 use opsim_core::world::World;
 use opsim_core::Vec3;
 use std::sync::Mutex;
@@ -21,62 +20,6 @@ static LOCK: Mutex<()> = Mutex::new(());
 
 fn lock() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// Deterministic uniform numbers in [−0.5, 0.5).
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    }
-    fn vec(&mut self) -> Vec3 {
-        Vec3::new(self.next(), self.next(), self.next())
-    }
-}
-
-/// A bar of n lattice sites, spacing h, 19-member groups (radius 1.5 h, as `Material.body_box`),
-/// the x < h layer pinned; `jitter` > 0 moves every site by up to jitter·h and shuffles the
-/// order (a mesh-sampled stand-in).
-fn bar(n: [usize; 3], h: f64, jitter: f64) -> BodySpec {
-    let mut pos = Vec::new();
-    for i in 0..n[0] {
-        for j in 0..n[1] {
-            for k in 0..n[2] {
-                pos.push(Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h);
-            }
-        }
-    }
-    if jitter > 0.0 {
-        let mut r = Lcg(3);
-        for p in pos.iter_mut() {
-            *p += r.vec() * (2.0 * jitter * h);
-        }
-        for i in (1..pos.len()).rev() {
-            let j = ((r.next() + 0.5) * (i + 1) as f64) as usize % (i + 1);
-            pos.swap(i, j);
-        }
-    }
-    let np = pos.len();
-    let radius = if jitter > 0.0 { 1.75 } else { 1.5 };
-    let edges = opsim_core::neighbors::radius_edges(&pos, radius * h).unwrap();
-    BodySpec {
-        masses: vec![1000.0 * h * h * h; np],
-        pinned: pos.iter().map(|p| p.x < h).collect(),
-        orientations: None,
-        radii: vec![Vec3::repeat(0.5 * h); np],
-        oriented: false,
-        groups: GroupSpec::Implicit(edges),
-        mode: Mode::Rigid,
-        beta: 0.0,
-        alpha: vec![1.0; np],
-        plasticity: None,
-        stiffness: Some(vec![1e5]),
-        positions: pos,
-    }
 }
 
 fn params(iterations: usize, damping: f64) -> Params {
@@ -128,7 +71,7 @@ fn dense_system(st: &State, a: f64) -> (DMatrix<f64>, Vec<usize>) {
 
 /// Random right-hand side and start (pinned entries zero in b, kept in x).
 fn problem(st: &State, seed: u64) -> (Vec<Vec3>, Vec<Vec3>) {
-    let mut r = Lcg(seed);
+    let mut r = common::Lcg(seed);
     let b = (0..st.len())
         .map(|i| {
             if st.particles.pinned[i] {
@@ -156,8 +99,11 @@ fn residual(m: &DMatrix<f64>, free: &[usize], b: &[Vec3], x: &[Vec3]) -> [f64; 3
 #[test]
 fn global_solves_match_a_dense_reference() {
     for (spec, label) in [
-        (bar([8, 4, 4], 0.01, 0.0), "lattice"),
-        (bar([10, 5, 5], 0.01, 0.15), "jittered, shuffled"),
+        (common::spring_bar([8, 4, 4], 0.01, 0.0), "lattice"),
+        (
+            common::spring_bar([10, 5, 5], 0.01, 0.15),
+            "jittered, shuffled",
+        ),
     ] {
         let mut w = World::new(params(10, 0.0)).unwrap();
         w.add_body(&spec).unwrap();
@@ -243,7 +189,7 @@ fn sag(w: &World) -> f64 {
 #[test]
 fn the_iterative_solve_keeps_the_static_equilibrium_and_the_steady_sag() {
     let _g = lock();
-    let spec = bar([14, 4, 4], 0.01, 0.0);
+    let spec = common::spring_bar([14, 4, 4], 0.01, 0.0);
     let opts = StaticOptions {
         tol: 1e-11,
         max_iterations: 3000,
@@ -315,7 +261,7 @@ fn run(spec: &BodySpec, threads: usize, steps: usize) -> Vec<u64> {
 fn the_iterative_solve_is_bit_identical_on_one_and_two_threads() {
     let _g = lock();
     // A body above the automatic threshold takes the iterative solve by default.
-    let big = bar([22, 16, 16], 0.01, 0.0);
+    let big = common::spring_bar([22, 16, 16], 0.01, 0.0);
     let free = big.pinned.iter().filter(|&&p| !p).count();
     assert!(free >= AUTO_MIN_ROWS);
     set_direct_method(DirectMethod::Auto);
@@ -333,7 +279,7 @@ fn the_iterative_solve_is_bit_identical_on_one_and_two_threads() {
     );
     // And a small jittered body with the iterative solve forced.
     set_direct_method(DirectMethod::TwoLevel);
-    let small = bar([10, 5, 5], 0.01, 0.15);
+    let small = common::spring_bar([10, 5, 5], 0.01, 0.15);
     let a = run(&small, 1, 10);
     let b = run(&small, 2, 10);
     set_direct_method(DirectMethod::Auto);
@@ -359,8 +305,8 @@ fn world_with_terms(spec: &BodySpec, p: Params, threads: usize, lam: f64) -> Wor
 fn with_affine_terms_the_steady_state_does_not_depend_on_the_solver_or_the_rounds() {
     let _g = lock();
     for (spec, label) in [
-        (bar([12, 4, 4], 0.01, 0.0), "lattice"),
-        (bar([12, 5, 5], 0.01, 0.15), "jittered"),
+        (common::spring_bar([12, 4, 4], 0.01, 0.0), "lattice"),
+        (common::spring_bar([12, 5, 5], 0.01, 0.15), "jittered"),
     ] {
         let opts = StaticOptions {
             tol: 1e-11,
@@ -419,7 +365,7 @@ fn with_affine_terms_the_steady_state_does_not_depend_on_the_solver_or_the_round
 #[test]
 fn with_affine_terms_the_iterative_step_is_bit_identical_and_tracks_the_direct_one() {
     let _g = lock();
-    let spec = bar([12, 5, 5], 0.01, 0.15);
+    let spec = common::spring_bar([12, 5, 5], 0.01, 0.15);
     let run = |threads: usize, m: DirectMethod| {
         set_direct_method(m);
         let mut w = world_with_terms(&spec, params(10, 0.0), threads, 3e4);

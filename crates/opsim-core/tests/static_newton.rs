@@ -5,44 +5,13 @@
 
 use opsim_core::physical::StaticMethod;
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, StaticOptions};
-use opsim_core::shape_match::Mode;
-use opsim_core::state::{BodySpec, GroupSpec};
 use opsim_core::world::World;
-use opsim_core::Vec3;
 
 mod common;
 
 const H: f64 = 0.01;
-/// Spring stiffness (1/s²): μ = k J n_p / 2 = 5 k ρ h² = 5e4 Pa for 19-member groups.
+/// Spring stiffness of `common::spring_bar` (1/s²): μ = k J n_p / 2 = 5 k ρ h² = 5e4 Pa for 19-member groups.
 const K: f64 = 1e5;
-
-/// A 16×4×4 lattice bar, spacing H, 19-member groups, the x < H layer pinned.
-fn bar() -> BodySpec {
-    let mut pos = Vec::new();
-    for i in 0..16 {
-        for j in 0..4 {
-            for k in 0..4 {
-                pos.push(Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * H);
-            }
-        }
-    }
-    let np = pos.len();
-    let edges = opsim_core::neighbors::radius_edges(&pos, 1.5 * H).unwrap();
-    BodySpec {
-        masses: vec![1000.0 * H * H * H; np],
-        pinned: pos.iter().map(|p| p.x < H).collect(),
-        orientations: None,
-        radii: vec![Vec3::repeat(0.5 * H); np],
-        oriented: false,
-        groups: GroupSpec::Implicit(edges),
-        mode: Mode::Rigid,
-        beta: 0.0,
-        alpha: vec![1.0; np],
-        plasticity: None,
-        stiffness: Some(vec![K]),
-        positions: pos,
-    }
-}
 
 /// A bar with one volume term (w = 3 λ h³, the centroid's linear fit) per non-flat group.
 fn world(lam: f64) -> World {
@@ -55,7 +24,7 @@ fn world(lam: f64) -> World {
         ..Params::default()
     };
     let mut w = World::new(p).unwrap();
-    w.add_body(&bar()).unwrap();
+    w.add_body(&common::spring_bar([16, 4, 4], H, 0.0)).unwrap();
     let terms = common::volume_terms(&w, H, lam);
     w.set_affine_terms(terms).unwrap();
     w
