@@ -10,7 +10,6 @@ mod common;
 
 use common::lattice_body;
 use opsim_core::contact::colliders::{ColliderDesc, ColliderShape};
-use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
 use opsim_core::world::World;
 use opsim_core::{Quat, Real, Vec3};
@@ -24,13 +23,7 @@ fn rot_z(a: Real) -> Quat {
 
 /// The benchmark's pile (without its random 5 mm jitter: a fixed pattern instead).
 fn pile(threads: usize, passes: usize) -> World {
-    let mut w = World::new(Params {
-        dt: 1.0 / 60.0,
-        iterations: 10,
-        gravity: Vec3::new(0.0, 0.0, -9.81),
-        ..Params::default()
-    })
-    .unwrap();
+    let mut w = common::world(1.0 / 60.0, 10, Vec3::new(0.0, 0.0, -9.81));
     w.set_threads(threads).unwrap();
     w.update_params(|p| p.contact.passes = passes).unwrap();
     let (wall, bx, by) = (0.05, 0.9, 0.7);
@@ -148,13 +141,7 @@ fn pile_phases() {
 #[test]
 #[ignore]
 fn sagging_rebuilds() {
-    let mut w = World::new(Params {
-        dt: 1.0 / 60.0,
-        iterations: 10,
-        gravity: Vec3::new(0.0, 0.0, -9.81),
-        ..Params::default()
-    })
-    .unwrap();
+    let mut w = common::world(1.0 / 60.0, 10, Vec3::new(0.0, 0.0, -9.81));
     let mut b = lattice_body([20, 20, 20], H, Vec3::zeros(), true, Mode::Linear);
     for (p, x) in b.pinned.iter_mut().zip(&b.positions) {
         *p = x.x < H;
