@@ -82,10 +82,10 @@
 //!   factor: rank-one updates after deleting a row).
 
 use super::PhysSolver;
-use crate::collision::support_distance;
+use crate::collision::{support_distance, Plane};
 use crate::contact::{colliders, ContactSolver};
 use crate::math::{Real, Vec3};
-use crate::state::State;
+use crate::state::{Particles, State};
 use crate::step::PAR_MIN;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -244,13 +244,7 @@ impl ContactConstraints {
                 let pinned = p.pinned[i];
                 let mask = masks.get(i).copied().unwrap_or(0);
                 let on_plane = (0..planes.len() as u32).filter_map(move |k| {
-                    let pl = &planes[k as usize];
-                    if pinned {
-                        return None;
-                    }
-                    let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
-                    let d = pl.offset + ext;
-                    (pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs()))
+                    (!pinned && on_plane(&planes[k as usize], p, i))
                         .then_some((i as u32, TAG_PLANE | k))
                 });
                 let on_collider = (0..ncol)
@@ -279,12 +273,7 @@ impl ContactConstraints {
             .into_par_iter()
             .with_min_len(PAR_MIN)
             .map(|i| {
-                masks.get(i).is_some_and(|&m| m != 0)
-                    || planes.iter().any(|pl| {
-                        let ext = support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
-                        let d = pl.offset + ext;
-                        pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs())
-                    })
+                masks.get(i).is_some_and(|&m| m != 0) || planes.iter().any(|pl| on_plane(pl, p, i))
             })
             .collect();
         for [i, j] in contact.round_pairs() {
@@ -299,6 +288,12 @@ impl ContactConstraints {
         }
         on
     }
+}
+
+/// Particle i rests on (or is inside) plane `pl`, its support distance included.
+fn on_plane(pl: &Plane, p: &Particles, i: usize) -> bool {
+    let d = pl.offset + support_distance(&pl.normal, &p.q[i], &p.radii[i], p.oriented[i]);
+    pl.normal.dot(&p.x[i]) - d <= ON_PLANE * (1.0 + d.abs())
 }
 
 /// A contact: (particle, tag | plane, collider or second particle).

@@ -412,10 +412,8 @@ impl PhysSolver {
         match scheme {
             Scheme::ImplicitEuler => {
                 step::finish(&mut st.particles, &self.start, h, params.damping);
-                self.in_contact = (params.contact.enabled
-                    || !st.planes.is_empty()
-                    || !contact.colliders().is_empty())
-                    && self.cons.touching(st, contact).iter().any(|&t| t);
+                // Kept on every step, so that a switch to midpoint finds it current.
+                self.in_contact = self.contact_holds(st, params, contact);
             }
             Scheme::Midpoint => self.extrapolate_midpoint(st, params, contact),
         }
@@ -469,7 +467,7 @@ impl PhysSolver {
                     }
                 });
         }
-        if !params.contact.enabled && st.planes.is_empty() && contact.colliders().is_empty() {
+        if !any_contact(st, params, contact) {
             self.in_contact = false;
             return;
         }
@@ -490,6 +488,11 @@ impl PhysSolver {
                     *v = (*x - xs[i]) * (damp / h);
                 }
             });
+    }
+
+    /// Whether a contact touches a particle after the step's last contact pass.
+    fn contact_holds(&self, st: &State, params: &Params, contact: &ContactSolver) -> bool {
+        any_contact(st, params, contact) && self.cons.touching(st, contact).contains(&true)
     }
 
     fn global_step(&self, g: GlobalStep) -> GlobalStep {
@@ -772,4 +775,9 @@ impl PhysSolver {
         }
         Ok((n, residual))
     }
+}
+
+/// Whether anything can touch a particle: particle contact on, planes or colliders.
+fn any_contact(st: &State, params: &Params, contact: &ContactSolver) -> bool {
+    params.contact.enabled || !st.planes.is_empty() || !contact.colliders().is_empty()
 }
