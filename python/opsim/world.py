@@ -724,13 +724,12 @@ class World:
     @integrator.setter
     def integrator(self, v) -> None:
         v = choice(v, "integrator", INTEGRATORS)
-        self._w.integrator = v
-        if self._w.integrator != "physical" and any(a > 0 for a in self.rayleigh):
-            self._w.integrator = "physical"
+        if v != "physical" and any(a > 0 for a in self.rayleigh):
             raise ValueError(
                 f"integrator: this world has Rayleigh damping {self.rayleigh}, which only the "
                 "physical integrator applies (set rayleigh = (0, 0) first)"
             )
+        self._w.integrator = v
 
     scheme = property(
         lambda s: s._w.scheme,
