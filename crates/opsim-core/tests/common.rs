@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+use opsim_core::contact::colliders::ColliderShape;
 use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
@@ -232,5 +233,50 @@ pub fn spring_bar(n: [usize; 3], h: f64, jitter: f64) -> BodySpec {
         plasticity: None,
         stiffness: Some(vec![1e5]),
         positions: pos,
+    }
+}
+
+/// Closed box mesh [lo, hi] with outward triangles.
+pub fn box_mesh(lo: Vec3, hi: Vec3) -> ColliderShape {
+    let v: Vec<Vec3> = (0..8)
+        .map(|k| {
+            Vec3::new(
+                if k & 1 == 0 { lo.x } else { hi.x },
+                if k & 2 == 0 { lo.y } else { hi.y },
+                if k & 4 == 0 { lo.z } else { hi.z },
+            )
+        })
+        .collect();
+    let quads = [
+        [0, 2, 3, 1], // z = lo
+        [4, 5, 7, 6], // z = hi
+        [0, 1, 5, 4], // y = lo
+        [2, 6, 7, 3], // y = hi
+        [0, 4, 6, 2], // x = lo
+        [1, 3, 7, 5], // x = hi
+    ];
+    let mut t = Vec::new();
+    for q in quads {
+        t.push([q[0], q[1], q[2]]);
+        t.push([q[0], q[2], q[3]]);
+    }
+    ColliderShape::Mesh {
+        vertices: v,
+        triangles: t,
+        solid: true,
+    }
+}
+
+/// Square of side 2 a in the plane z = 0 as an open mesh (two triangles, normal +z).
+pub fn sheet(a: f64) -> ColliderShape {
+    ColliderShape::Mesh {
+        vertices: vec![
+            Vec3::new(-a, -a, 0.0),
+            Vec3::new(a, -a, 0.0),
+            Vec3::new(a, a, 0.0),
+            Vec3::new(-a, a, 0.0),
+        ],
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+        solid: false,
     }
 }

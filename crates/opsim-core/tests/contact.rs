@@ -453,51 +453,6 @@ fn ball(x: Vec3, r: Real) -> BodySpec {
     }
 }
 
-/// Closed box mesh [lo, hi] with outward triangles.
-fn box_mesh(lo: Vec3, hi: Vec3) -> ColliderShape {
-    let v: Vec<Vec3> = (0..8)
-        .map(|k| {
-            Vec3::new(
-                if k & 1 == 0 { lo.x } else { hi.x },
-                if k & 2 == 0 { lo.y } else { hi.y },
-                if k & 4 == 0 { lo.z } else { hi.z },
-            )
-        })
-        .collect();
-    let quads = [
-        [0, 2, 3, 1], // z = lo
-        [4, 5, 7, 6], // z = hi
-        [0, 1, 5, 4], // y = lo
-        [2, 6, 7, 3], // y = hi
-        [0, 4, 6, 2], // x = lo
-        [1, 3, 7, 5], // x = hi
-    ];
-    let mut t = Vec::new();
-    for q in quads {
-        t.push([q[0], q[1], q[2]]);
-        t.push([q[0], q[2], q[3]]);
-    }
-    ColliderShape::Mesh {
-        vertices: v,
-        triangles: t,
-        solid: true,
-    }
-}
-
-/// Square of side 2 a in the plane z = 0 as an open mesh (two triangles, normal +z).
-fn sheet(a: Real) -> ColliderShape {
-    ColliderShape::Mesh {
-        vertices: vec![
-            Vec3::new(-a, -a, 0.0),
-            Vec3::new(a, -a, 0.0),
-            Vec3::new(a, a, 0.0),
-            Vec3::new(-a, a, 0.0),
-        ],
-        triangles: vec![[0, 1, 2], [0, 2, 3]],
-        solid: false,
-    }
-}
-
 #[test]
 fn a_fast_particle_does_not_pass_a_thin_plate() {
     // 10 m/s against a 1 cm plate at Δt = 1/30 s: 33 cm per step, 33 plate thicknesses.
@@ -505,9 +460,9 @@ fn a_fast_particle_does_not_pass_a_thin_plate() {
     let plates: Vec<(&str, ColliderShape)> = vec![
         (
             "mesh plate",
-            box_mesh(Vec3::new(-0.5, -0.5, 0.0), Vec3::new(0.5, 0.5, 0.01)),
+            common::box_mesh(Vec3::new(-0.5, -0.5, 0.0), Vec3::new(0.5, 0.5, 0.01)),
         ),
-        ("open sheet", sheet(0.5)),
+        ("open sheet", common::sheet(0.5)),
         (
             "box",
             ColliderShape::Box {
@@ -571,8 +526,13 @@ fn ramp(mu: Real) -> (Real, Real) {
     let mut w = world(1.0 / 60.0, 10, G);
     // The ramp: a 4 m × 4 m open sheet rotated about y by 30°, so that it falls along +x.
     let rot = Quat::from_axis_angle(&Vec3::y_axis(), theta);
-    w.add_collider(ColliderDesc::fixed(sheet(2.0), Vec3::zeros(), rot, mu))
-        .unwrap();
+    w.add_collider(ColliderDesc::fixed(
+        common::sheet(2.0),
+        Vec3::zeros(),
+        rot,
+        mu,
+    ))
+    .unwrap();
     let h = 0.04;
     let b = lattice_body([3, 3, 3], h, Vec3::zeros(), false, Mode::Rigid);
     common::slide_on_ramp(&mut w, b, rot, Vec3::repeat(1.5 * h), h, |_| {})
@@ -816,7 +776,7 @@ fn bad_colliders_are_refused_and_change_nothing() {
         f(&mut d);
         d
     };
-    let open = sheet(1.0);
+    let open = common::sheet(1.0);
     let cases: Vec<(ColliderDesc, &str)> = vec![
         (bad(&|d| d.position.x = Real::NAN), "position"),
         (bad(&|d| d.friction = -0.1), "friction"),
@@ -918,7 +878,7 @@ fn bad_colliders_are_refused_and_change_nothing() {
         vertices,
         mut triangles,
         ..
-    } = box_mesh(Vec3::zeros(), Vec3::repeat(1.0))
+    } = common::box_mesh(Vec3::zeros(), Vec3::repeat(1.0))
     {
         triangles.iter_mut().for_each(|t| t.swap(1, 2));
         let e = w

@@ -339,50 +339,6 @@ fn min_pair_ratio(w: &World) -> f64 {
     best
 }
 
-/// A closed, outward-oriented box mesh of half-extents `h` about the origin.
-fn box_mesh(h: Vec3) -> ColliderShape {
-    let vertices: Vec<Vec3> = (0..8)
-        .map(|k| {
-            Vec3::new(
-                if k & 1 == 0 { -h.x } else { h.x },
-                if k & 2 == 0 { -h.y } else { h.y },
-                if k & 4 == 0 { -h.z } else { h.z },
-            )
-        })
-        .collect();
-    let quads = [
-        [0, 2, 3, 1], // z−
-        [4, 5, 7, 6], // z+
-        [0, 1, 5, 4], // y−
-        [2, 6, 7, 3], // y+
-        [0, 4, 6, 2], // x−
-        [1, 3, 7, 5], // x+
-    ];
-    let triangles = quads
-        .iter()
-        .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-        .collect();
-    ColliderShape::Mesh {
-        vertices,
-        triangles,
-        solid: true,
-    }
-}
-
-/// An open square sheet of half-size `a` in the plane z = 0 (two triangles).
-fn sheet(a: f64) -> ColliderShape {
-    ColliderShape::Mesh {
-        vertices: vec![
-            Vec3::new(-a, -a, 0.0),
-            Vec3::new(a, -a, 0.0),
-            Vec3::new(a, a, 0.0),
-            Vec3::new(-a, a, 0.0),
-        ],
-        triangles: vec![[0, 1, 2], [0, 2, 3]],
-        solid: false,
-    }
-}
-
 fn frictionless(w: &mut World) {
     w.update_params(|p| {
         p.contact.friction_static = 0.0;
@@ -445,7 +401,7 @@ fn block_on(ground: &str) -> World {
         }
         "mesh" => {
             w.add_collider(ColliderDesc::fixed(
-                box_mesh(half),
+                common::box_mesh(-half, half),
                 at,
                 Quat::identity(),
                 mu,
@@ -620,8 +576,13 @@ fn ramp(mu: f64) -> (f64, f64) {
     let theta = 30f64.to_radians();
     let mut w = World::new(params(1.0 / 60.0, 10, 0.0)).unwrap();
     let rot = Quat::from_axis_angle(&Vec3::y_axis(), theta);
-    w.add_collider(ColliderDesc::fixed(sheet(2.0), Vec3::zeros(), rot, mu))
-        .unwrap();
+    w.add_collider(ColliderDesc::fixed(
+        common::sheet(2.0),
+        Vec3::zeros(),
+        rot,
+        mu,
+    ))
+    .unwrap();
     let h = 0.04;
     let b = cube(3, h, 1e5, 0.0);
     common::slide_on_ramp(&mut w, b, rot, Vec3::new(h, h, 1.5 * h), h, |w| {
@@ -662,8 +623,9 @@ fn a_block_on_a_30_degree_mesh_ramp_sticks_or_slides_as_coulomb_says() {
 fn pile_bits(threads: usize) -> Vec<u64> {
     let mut w = World::new(params(1.0 / 60.0, 10, 0.5)).unwrap();
     w.set_threads(threads).unwrap();
+    let half = Vec3::new(0.3, 0.3, 0.05);
     w.add_collider(ColliderDesc::fixed(
-        box_mesh(Vec3::new(0.3, 0.3, 0.05)),
+        common::box_mesh(-half, half),
         Vec3::new(0.05, 0.05, -0.05),
         Quat::from_axis_angle(&Vec3::x_axis(), 0.1),
         0.5,
