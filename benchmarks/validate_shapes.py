@@ -452,20 +452,132 @@ def _rotation_x(theta, centre):
     return value
 
 
-def large_twist(shape, h, E, nu, angles_deg=(30.0,), fem_level=2):
-    """Prescribed twist of the cylinder's tip region (a rigid rotation about the axis) with
-    the root region clamped: torque from the Neo-Hookean FEM's reaction against the torque
-    the OP's pinned tip particles carry (Σ r × ∇E over them). 30° only by default: the FEM's
-    load stepping scales the prescribed displacement (the chord of the rotation, not its arc),
-    and at 90° its Newton solve failed after 13 % of the load (a ConvergenceError, recorded
-    as the row's ``error``)."""
+def _rotation_path(theta, centre):
+    """The rotation by ``theta`` stepped by angle: ``path(X, s)`` is the exact rotation by
+    ``s`` θ (:class:`opsim.fem.Dirichlet` ``path``), not ``s`` times its chord."""
+    return lambda X, s: _rotation_x(s * theta, centre)(X)
+
+
+#: Twist angles (°) of the large-twist comparison: the FEM steps through them in one solve.
+TWIST_ANGLES = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
+#: Bump when the FEM twist's set-up changes, so that cached results are not reused.
+TWIST_CACHE_VERSION = 2
+
+
+def fem_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2, cache=True):
+    """Torque of the Neo-Hookean FEM cylinder twisted through ``angles_deg`` (the tip region
+    prescribed to the exact rotation at each angle, the root clamped; one solve, one load step
+    per angle, each warm-started from the previous angle's solution), and the linear FEM's
+    torque per radian on the same mesh. Cached in ``~/.cache/opsim/fem``
+    (:class:`opsim.calibration.cache.DiskCache`): the solve takes minutes."""
+    from opsim.calibration.cache import DiskCache
+
     L = shape["length"]
     root = support(shape, h)[1]
-    # the tip held as the root: LAYERS layers pinned, the FEM's prescribed region where they
-    # clamp (:func:`support` seen from the far end)
-    tip_pin, tip = support({**shape, "end": ((L, 0.0, 0.0), (-1.0, 0.0, 0.0))}, h)
-    dom = fem.SolidDomain(shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[root, tip])
-    mat = fem.Material(E, nu, 0.0)
+    tip = support({**shape, "end": ((L, 0.0, 0.0), (-1.0, 0.0, 0.0))}, h)[1]
+    steps = [a / angles_deg[-1] for a in angles_deg]
+    if not np.allclose(steps, np.arange(1, len(steps) + 1) / len(steps)):
+        raise ValueError(f"angles_deg must be equally spaced from 0, got {angles_deg!r}")
+    key = {
+        "kind": "validate_shapes.fem_twist",
+        "version": TWIST_CACHE_VERSION,
+        "shape": shape["name"],
+        "vertices": np.round(np.asarray(shape["mesh"].vertices), 9).tolist(),
+        "h": h,
+        "E": E,
+        "nu": nu,
+        "angles_deg": list(angles_deg),
+        "fem_level": fem_level,
+        "root": [list(root.point), list(root.normal)],
+        "tip": [list(tip.point), list(tip.normal)],
+    }
+
+    def compute():
+        t0 = time.perf_counter()
+        dom = fem.SolidDomain(
+            shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[root, tip]
+        )
+        mat = fem.Material(E, nu, 0.0)
+        model = fem.FemModel(dom, mat)
+        centre = np.zeros(3)
+        # linear FEM: torque per radian (the small-angle reference)
+        lin_bcs = [
+            fem.Dirichlet(region=root, name="root"),
+            # the linearised rotation by 1 rad, ω × X
+            fem.Dirichlet(
+                region=tip,
+                value=lambda X: np.stack([0 * X[0], -(X[2] - centre[2]), X[1] - centre[1]]),
+                name="tip",
+            ),
+        ]
+        lin = fem.solve_static(dom, mat, dirichlet=lin_bcs, model=model)
+        bcs = [
+            fem.Dirichlet(region=root, name="root"),
+            fem.Dirichlet(
+                region=tip, path=_rotation_path(math.radians(angles_deg[-1]), centre), name="tip"
+            ),
+        ]
+        out = {"dofs": int(model.ndofs), "rows": []}
+        out["linear_torque_per_rad"] = float(lin.reactions["tip"].moment[0])
+        # the mesh's convergence, on the linear torque: one level finer
+        fine = fem.SolidDomain(
+            shape["mesh"], edge_length=shape["thin"] / (fem_level + 1), cuts=[root, tip]
+        )
+        lin_f = fem.solve_static(fine, mat, dirichlet=lin_bcs)
+        out["linear_torque_per_rad_finer"] = float(lin_f.reactions["tip"].moment[0])
+        out["dofs_finer"] = int(lin_f.dofs)
+        try:
+            s = fem.solve_static(
+                dom,
+                mat,
+                dirichlet=bcs,
+                nonlinear=True,
+                load_steps=len(angles_deg),
+                model=model,
+            )
+        except fem.ConvergenceError as exc:
+            out["error"] = str(exc)
+            out["seconds"] = time.perf_counter() - t0
+            return out
+        for lam, its, r in zip(s.load_steps, s.newton_iterations, s.step_reactions):
+            # axial moment of the reaction; its reference point (the mean of the region's DOF
+            # locations) lies on the axis up to the mesh's asymmetry, and the resultant
+            # transverse force is nil by symmetry
+            out["rows"].append(
+                {
+                    "angle_deg": lam * angles_deg[-1],
+                    "torque": float(r["tip"].moment[0]),
+                    "axial_force": float(r["tip"].force[0]),
+                    "newton_iterations": int(its),
+                }
+            )
+        out["seconds"] = time.perf_counter() - t0
+        return out
+
+    if not cache:
+        return compute()
+    return DiskCache().get_or_compute(key, compute)
+
+
+def _op_torque(world, tipm):
+    """Axial torque the pinned tip particles carry: Σ (x × ∂E/∂x)_x over them."""
+    grad = np.asarray(world.energy_gradient()[1])
+    xc = np.asarray(world.positions)[tipm]
+    return float(np.sum(np.cross(xc, grad[tipm])[:, 0]))
+
+
+def large_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2):
+    """Prescribed twist of the cylinder's tip region (a rigid rotation about the axis) with
+    the root region clamped, stepped through ``angles_deg``: torque from the Neo-Hookean FEM's
+    reaction (:func:`fem_twist`) against the torque the OP's pinned tip particles carry
+    (Σ r × ∇E over them), both sides stepping the angle. The OP's static solve at each angle
+    starts from the previous angle's equilibrium with the increment of rotation spread
+    linearly along the axis (the tip block at the exact new angle)."""
+    L = shape["length"]
+    tip_pin = support({**shape, "end": ((L, 0.0, 0.0), (-1.0, 0.0, 0.0))}, h)[0]
+    t0 = time.perf_counter()
+    ref = fem_twist(shape, h, E, nu, angles_deg, fem_level)
+    t_fem = time.perf_counter() - t0
     world, body = op_body(shape, h, "lattice", E, nu)
     rest = np.asarray(world.rest_positions)
     tipm = tip_pin(rest)
@@ -473,65 +585,79 @@ def large_twist(shape, h, E, nu, angles_deg=(30.0,), fem_level=2):
     world.pinned = pinned
     world.gravity = (0.0, 0.0, 0.0)
     centre = np.zeros(3)
-    model = fem.FemModel(dom, mat)
+    root_pin = support(shape, h)[0](rest)
+    x_root, x_tip = rest[root_pin, 0].max(), rest[tipm, 0].min()
+    frac = np.clip((rest[:, 0] - x_root) / (x_tip - x_root), 0.0, 1.0)
+    # OP's small-angle torsional stiffness (0.1°), as the FEM's linear one
+    th = math.radians(0.1)
+    x = rest.copy()
+    x[tipm] = rest[tipm] + _rotation_x(th, centre)(rest[tipm].T).T
+    world.positions = x
+    world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
+    op_lin = _op_torque(world, tipm) / th
+    fem_lin = ref["linear_torque_per_rad"]
+    print(
+        f"  twist, linear: torque/rad {fem_lin:.4g} N m (FEM) vs {op_lin:.4g} (OP), "
+        f"error {op_lin / fem_lin - 1:+.1%}",
+        flush=True,
+    )
+    fem_rows = {round(r["angle_deg"], 6): r for r in ref["rows"]}
     rows = []
+    prev_th, x = 0.0, rest.copy()
     for deg in angles_deg:
         th = math.radians(deg)
         t0 = time.perf_counter()
-        bcs = [
-            fem.Dirichlet(region=root, name="root"),
-            fem.Dirichlet(region=tip, value=_rotation_x(th, centre), name="tip"),
-        ]
-        try:
-            s = fem.solve_static(
-                dom,
-                mat,
-                dirichlet=bcs,
-                nonlinear=True,
-                load_steps=max(2, int(deg // 15)),
-                model=model,
-            )
-        except fem.ConvergenceError as exc:
-            rows.append({"angle_deg": deg, "error": str(exc)})
-            print(f"  twist {deg:4.0f}°: FEM failed: {exc}", flush=True)
-            continue
-        # axial moment of the reaction; its reference point (the mean of the region's DOF
-        # locations) lies on the axis up to the mesh's asymmetry, and the resultant
-        # transverse force is nil by symmetry
-        t_fem = float(s.reactions["tip"].moment[0])
-        tf = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        x = rest.copy()
+        # warm start: the previous equilibrium turned by the increment, in proportion along x
+        d = th - prev_th
+        c, s_ = np.cos(d * frac), np.sin(d * frac)
+        y, z = x[:, 1].copy(), x[:, 2].copy()
+        x[:, 1], x[:, 2] = c * y - s_ * z, s_ * y + c * z
         x[tipm] = rest[tipm] + _rotation_x(th, centre)(rest[tipm].T).T
         world.positions = x
         r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
-        grad = np.asarray(world.energy_gradient()[1])
-        xc = np.asarray(world.positions)[tipm]
-        t_op = float(np.sum(np.cross(xc, grad[tipm])[:, 0]))
-        rows.append(
-            {
-                "angle_deg": deg,
-                "fem_torque": t_fem,
-                "op_torque": t_op,
-                "torque_error": t_op / t_fem - 1,
-                "op_converged": bool(r.converged),
-                "op_iterations": int(r.iterations),
-                "fem_seconds": tf,
-                "op_seconds": time.perf_counter() - t0,
-            }
-        )
-        print(
-            f"  twist {deg:4.0f}°: torque {t_fem:.4g} N m (FEM) vs {t_op:.4g} (OP), "
-            f"error {rows[-1]['torque_error']:+.1%}",
-            flush=True,
-        )
+        x = np.asarray(world.positions).copy()
+        prev_th = th
+        t_op = _op_torque(world, tipm)
+        row = {
+            "angle_deg": deg,
+            "op_torque": t_op,
+            "op_converged": bool(r.converged),
+            "op_iterations": int(r.iterations),
+            "op_seconds": time.perf_counter() - t0,
+            "linear_fem_torque": fem_lin * th,
+        }
+        f = fem_rows.get(round(deg, 6))
+        if f is None:
+            row["error"] = ref.get("error", "FEM did not reach this angle")
+            print(f"  twist {deg:4.0f}°: OP torque {t_op:.4g} N m; FEM: {row['error']}")
+        else:
+            row.update(
+                fem_torque=f["torque"],
+                fem_axial_force=f["axial_force"],
+                fem_newton_iterations=f["newton_iterations"],
+                torque_error=t_op / f["torque"] - 1,
+            )
+            print(
+                f"  twist {deg:4.0f}°: torque {f['torque']:.4g} N m (FEM; linear "
+                f"{fem_lin * th:.4g}) vs {t_op:.4g} (OP), error {row['torque_error']:+.1%}",
+                flush=True,
+            )
+        rows.append(row)
     return {
         "shape": shape["name"],
         "E": E,
         "nu": nu,
         "h": h,
         "length": L,
-        "fem_dofs": model.ndofs,
+        "fem_level": fem_level,
+        "fem_dofs": ref["dofs"],
+        "fem_seconds": ref.get("seconds"),
+        "fem_wall_seconds_this_run": t_fem,
+        "fem_linear_torque_per_rad": fem_lin,
+        "fem_linear_torque_per_rad_finer": ref.get("linear_torque_per_rad_finer"),
+        "fem_dofs_finer": ref.get("dofs_finer"),
+        "op_linear_torque_per_rad": op_lin,
+        "linear_torque_error": op_lin / fem_lin - 1,
         "rows": rows,
     }
 
@@ -652,16 +778,38 @@ def markdown(data: dict) -> str:
     if tw:
         lines += [
             "",
-            "| twist (°) | FEM torque (N m) | OP torque (N m) | torque err | OP converged |",
-            "| --- | --- | --- | --- | --- |",
+            "| twist (°) | FEM torque (N m) | FEM / linear FEM | OP torque (N m) | OP / linear OP "
+            "| torque err | FEM Newton its | OP converged |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
-        for r in tw["rows"]:
-            if "error" in r:
-                lines.append(f"| {r['angle_deg']:.0f} | FEM failed | | | |")
-                continue
+        if "fem_linear_torque_per_rad" in tw:
             lines.append(
-                f"| {r['angle_deg']:.0f} | {r['fem_torque']:.4g} | {r['op_torque']:.4g} | "
-                f"{100 * r['torque_error']:+.1f} % | {r['op_converged']} |"
+                f"| linear (per rad) | {tw['fem_linear_torque_per_rad']:.4g} | 1 | "
+                f"{tw['op_linear_torque_per_rad']:.4g} | 1 | "
+                f"{100 * tw['linear_torque_error']:+.1f} % | | |"
+            )
+        for r in tw["rows"]:
+            th = math.radians(r["angle_deg"])
+            op_lin = (
+                f"{r['op_torque'] / (tw['op_linear_torque_per_rad'] * th):.3f}"
+                if "op_linear_torque_per_rad" in tw
+                else ""
+            )
+            if "fem_torque" not in r:
+                lines.append(
+                    f"| {r['angle_deg']:.0f} | FEM failed | | {r['op_torque']:.4g} | {op_lin} "
+                    f"| | | {r['op_converged']} |"
+                )
+                continue
+            fem_lin = (
+                f"{r['fem_torque'] / r['linear_fem_torque']:.3f}"
+                if "linear_fem_torque" in r
+                else ""
+            )
+            lines.append(
+                f"| {r['angle_deg']:.0f} | {r['fem_torque']:.4g} | {fem_lin} | "
+                f"{r['op_torque']:.4g} | {op_lin} | {100 * r['torque_error']:+.1f} % | "
+                f"{r.get('fem_newton_iterations', '')} | {r['op_converged']} |"
             )
     big = data.get("large_deformation")
     if big:
@@ -693,6 +841,15 @@ def markdown_compact(data: dict) -> str:
                 f"{100 * r['sag_error_hessian']:+.1f} % | {100 * r['frequency_error']:+.1f} % |"
             )
     return "\n".join(lines)
+
+
+def _git(*args) -> str:
+    try:
+        return subprocess.run(
+            ["git", *args], capture_output=True, text=True, cwd=ROOT
+        ).stdout.strip()
+    except OSError:
+        return ""
 
 
 def main(argv=None) -> int:
@@ -776,19 +933,16 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         data["twist"] = large_twist(shape, shape["thin"] / 4, 1e4, 0.2)
         data["twist"]["seconds"] = time.perf_counter() - t0
+        data["twist"]["commit"] = _git("rev-parse", "--short", "HEAD")
         Path(args.out).write_text(json.dumps(data, indent=1))
-        print(f"wrote the twist into {args.out}")
+        table = markdown({"rows": [], "fem": [], "twist": data["twist"]}).splitlines()
+        start = next(i for i, line in enumerate(table) if line.startswith("| twist"))
+        print("\n".join(table[start:]))
+        print(f"wrote the twist into {args.out} ({data['twist']['seconds']:.0f} s)")
         return 0
     t_start = time.perf_counter()
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
-        ).stdout.strip()
-        branch = subprocess.run(
-            ["git", "rev-parse", "--abbrev-ref", "HEAD"], capture_output=True, text=True, cwd=ROOT
-        ).stdout.strip()
-    except OSError:
-        commit = branch = ""
+    commit = _git("rev-parse", "--short", "HEAD")
+    branch = _git("rev-parse", "--abbrev-ref", "HEAD")
     shapes = {k: f() for k, f in SHAPES.items()}
     fem_ref: dict = {}
     rows = []

@@ -14,12 +14,17 @@ Total Lagrangian formulation with dead loads: find u such that
 R(u) = ∫ P(F) : ∇v dV − λ f_ext(v) = 0, F = I + ∇u, with the first Piola–Kirchhoff stress
 P = μ (F − F⁻ᵀ) + λ_L ln J F⁻ᵀ and the consistent tangent
 ∂P/∂F : dF = μ dF + λ_L (F⁻ᵀ : dF) F⁻ᵀ + (μ − λ_L ln J) F⁻ᵀ dFᵀ F⁻ᵀ (Bonet & Wood 2008,
-§6.4.3 and §9.4). The load factor λ goes from 0 to 1 in steps (halved on failure); each step is
-solved by Newton's method with a backtracking line search on the total potential energy
+§6.4.3 and §9.4). The load factor λ goes from 0 to 1 in steps that land on k/n (halved on
+failure, doubled again after two accepted steps); each step is warm-started from the previous
+one's solution and solved by Newton's method with a backtracking line search on the total potential energy
 Π(u) = ∫ W(F) dV − λ f_ext · u (Armijo condition, falling back on a decrease of the residual
 norm; trial states with J ≤ 0 anywhere are rejected). Prescribed displacements are applied as a
 Newton increment so that the first iterate of each step is the linear extrapolation
-(Wriggers, *Nonlinear Finite Element Methods*, Springer 2008, §5.1). A step that does not
+(Wriggers, *Nonlinear Finite Element Methods*, Springer 2008, §5.1). A prescribed displacement
+is either scaled with λ or given along its path, u_D(X, λ) (:class:`Dirichlet` ``path``): a large
+rotation is stepped by angle, each step prescribing the exact rotated positions, since λ times
+the final displacement is the chord, not the arc, and crushes the rotated face towards its axis
+(by 1 − cos(θ/2) at λ = ½). A step that does not
 converge after the allowed cuts raises :class:`ConvergenceError` (a :class:`ValueError`).
 
 Modal analysis
@@ -42,6 +47,7 @@ near-null-space; ``"cg"``: Jacobi-preconditioned conjugate gradients (scipy).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence, Union
@@ -105,6 +111,13 @@ class Dirichlet:
         the particles whose rest positions fall in the region).
     name : str, optional
         Label used for the reaction; defaults to ``where`` if that is a string.
+    path : callable, optional
+        The prescribed displacement along the load path instead of ``value``:
+        ``path(X, s) -> (3, n)`` at load factor ``s`` ∈ [0, 1] (``path(X, 1)`` is the final
+        value). The Neo-Hookean load stepping evaluates it at every step, where ``value`` is
+        scaled by ``s``: a rotation by θ stepped as the exact rotation by ``s`` θ, not as
+        ``s`` times its chord (which shortens the radius by 1 − cos(θ/2) half way and, at
+        90°, pulls the clamped face in by 29 %). Linear solves use ``path(X, 1)``.
     """
 
     where: Selector | None = None
@@ -113,6 +126,7 @@ class Dirichlet:
     nodes: Sequence[int] | None = None
     name: str | None = None
     region: Callable[[np.ndarray], np.ndarray] | None = None
+    path: Callable[[np.ndarray, float], np.ndarray] | None = None
 
     def label(self, index: int) -> str:
         if self.name:
@@ -376,23 +390,47 @@ class FemModel:
                     "a Dirichlet condition needs `where` (facets), `nodes` or `region`"
                 )
             dofs = np.unique(dofs)
-            if bc.value is not None:
-                X = self.doflocs[:, dofs]
-                if callable(bc.value):
-                    val = np.asarray(bc.value(X), dtype=float)
-                    if val.shape != X.shape:
-                        raise ValueError(
-                            f"Dirichlet value function must return shape {X.shape}, got {val.shape}"
-                        )
-                else:
-                    vec = np.asarray(bc.value, dtype=float)
-                    if vec.shape != (3,):
-                        raise ValueError(f"Dirichlet value must be a 3-vector, got {bc.value!r}")
-                    val = np.repeat(vec[:, None], X.shape[1], axis=1)
-                values[dofs] = val[self.component[dofs], np.arange(dofs.size)]
+            if bc.path is not None and bc.value is not None:
+                raise ValueError("a Dirichlet condition takes `value` or `path`, not both")
+            if bc.path is not None and not callable(bc.path):
+                raise ValueError(f"Dirichlet path must be callable f(X, s), got {bc.path!r}")
+            self._set_values(values, bc, dofs, 1.0)
             sets.append(dofs)
         D = np.unique(np.concatenate(sets)) if sets else np.zeros(0, dtype=int)
         return D, values, sets
+
+    def _set_values(self, values: np.ndarray, bc: Dirichlet, dofs: np.ndarray, s: float) -> None:
+        """Write ``bc``'s prescribed displacement at load factor ``s`` into ``values[dofs]``
+        (``s`` × value, or path(X, s))."""
+        if bc.value is None and bc.path is None:
+            values[dofs] = 0.0
+            return
+        X = self.doflocs[:, dofs]
+        if bc.path is not None:
+            val = np.asarray(bc.path(X, float(s)), dtype=float)
+            what = "path function"
+        elif callable(bc.value):
+            val = float(s) * np.asarray(bc.value(X), dtype=float)
+            what = "value function"
+        else:
+            vec = np.asarray(bc.value, dtype=float)
+            if vec.shape != (3,):
+                raise ValueError(f"Dirichlet value must be a 3-vector, got {bc.value!r}")
+            val = float(s) * np.repeat(vec[:, None], X.shape[1], axis=1)
+            what = "value"
+        if val.shape != X.shape:
+            raise ValueError(f"Dirichlet {what} must return shape {X.shape}, got {val.shape}")
+        if not np.all(np.isfinite(val)):
+            raise ValueError(f"Dirichlet {what} returned a non-finite displacement")
+        values[dofs] = val[self.component[dofs], np.arange(dofs.size)]
+
+    def dirichlet_at(self, conditions: Sequence[Dirichlet], sets: list, s: float) -> np.ndarray:
+        """Full-length vector of the prescribed displacements at load factor ``s`` (the DOF
+        sets from :meth:`dirichlet`; later conditions win where sets overlap, as there)."""
+        values = np.zeros(self.ndofs)
+        for bc, dofs in zip(conditions, sets):
+            self._set_values(values, bc, dofs, s)
+        return values
 
     # ------------------------------------------------------------------ Neo-Hookean
     def _kinematics(self, u: np.ndarray):
@@ -535,6 +573,9 @@ class StaticSolution:
         Newton iterations of each accepted load step (empty for linear solves).
     load_steps : list of float
         Load factors reached.
+    step_reactions : list of dict
+        The :attr:`reactions` at each of ``load_steps`` (nonlinear only): a load–response
+        curve from one solve, e.g. the torque at each angle of a stepped twist.
     """
 
     model: FemModel
@@ -549,6 +590,7 @@ class StaticSolution:
     solve_seconds: float
     newton_iterations: list = field(default_factory=list)
     load_steps: list = field(default_factory=list)
+    step_reactions: list = field(default_factory=list)
     residual: np.ndarray | None = None
     constrained_dofs: np.ndarray | None = None
 
@@ -703,11 +745,14 @@ def solve_static(
         Solve the compressible Neo-Hookean model (large deformation) instead of linear
         elasticity.
     load_steps : int, optional
-        Initial number of load steps (nonlinear only; default 5).
+        Number of load steps n (nonlinear only; default 5): the steps land on the load
+        factors k/n, k = 1 … n (cut in half where Newton fails), each recorded in
+        ``step_reactions``.
     max_newton_iterations : int, optional
         Newton iterations allowed per load step.
     newton_tol : float, optional
-        Convergence when ‖R_free‖ ≤ tol · max(‖f_ext‖, ‖f_int‖).
+        Convergence when ‖R_free‖ ≤ tol · max(‖f_ext‖, ‖f_int‖, ‖r₀‖), r₀ the step's first
+        out-of-balance force (the prescribed increment's included).
     max_step_cuts : int, optional
         How many times a failed load step may be halved before giving up.
     solver : {"direct", "amg", "cg"}, optional
@@ -741,6 +786,7 @@ def solve_static(
     t_lin = 0.0
     iterations: list = []
     steps: list = []
+    step_reactions: list = []
     if not nonlinear:
         K = model.stiffness()
         Kc, fc, _, _ = skfem.condense(K, f, x=gD, D=D)
@@ -751,12 +797,13 @@ def solve_static(
         t_lin = time.perf_counter() - t1
         residual = K @ u - f
     else:
-        u, residual, t_asm, t_lin, iterations, steps = _solve_neo_hookean(
+        u, residual, t_asm, t_lin, iterations, steps, step_reactions = _solve_neo_hookean(
             model,
             f,
             D,
-            gD,
             free,
+            conditions,
+            sets,
             load_steps or 5,
             max_newton_iterations,
             newton_tol,
@@ -777,27 +824,41 @@ def solve_static(
         solve_seconds=time.perf_counter() - t0,
         newton_iterations=iterations,
         load_steps=steps,
+        step_reactions=step_reactions,
         residual=residual,
         constrained_dofs=D,
     )
     return sol
 
 
-def _solve_neo_hookean(model, f, D, gD, free, n_steps, max_it, tol, max_cuts, solver):
+def _solve_neo_hookean(model, f, D, free, conditions, sets, n_steps, max_it, tol, max_cuts, solver):
+    """Load stepping: the steps land on the ``n_steps`` equal fractions k / n_steps (each
+    one's reactions recorded); a failed step is halved, and after two accepted steps in a row
+    the step doubles again, up to 1 / n_steps. Each step's Newton solve starts from the
+    previous step's solution with the prescribed values of the new step (the warm start)."""
     t_asm = 0.0
     t_lin = 0.0
     u = np.zeros(model.ndofs)
     done = 0.0
-    dl = 1.0 / max(1, int(n_steps))
+    n_steps = max(1, int(n_steps))
+    dl_max = 1.0 / n_steps
+    dl = dl_max
     cuts = 0
+    streak = 0
     iterations: list = []
     steps: list = []
+    step_reactions: list = []
     last_msg = ""
     residual = None
     while done < 1.0 - 1e-12:
-        lam = min(1.0, done + dl)
+        # the next checkpoint k / n_steps above `done`
+        nxt = min(1.0, (math.floor(done * n_steps + 1e-9) + 1) / n_steps)
+        lam = min(nxt, done + dl)
+        if nxt - lam < 1e-9 * dl_max:
+            lam = nxt
+        target = model.dirichlet_at(conditions, sets, lam)
         ok, u_new, res, its, ta, tl, msg = _newton(
-            model, f * lam, D, gD * lam, free, u, max_it, tol, solver
+            model, f * lam, D, target, free, u, max_it, tol, solver
         )
         t_asm += ta
         t_lin += tl
@@ -806,19 +867,24 @@ def _solve_neo_hookean(model, f, D, gD, free, n_steps, max_it, tol, max_cuts, so
             done = lam
             iterations.append(its)
             steps.append(lam)
+            step_reactions.append(_reactions(model, res, u, conditions, sets))
+            streak += 1
+            if streak >= 2 and dl < dl_max:
+                dl, streak = min(dl_max, 2 * dl), 0
         else:
             last_msg = msg
             cuts += 1
+            streak = 0
             if cuts > max_cuts:
                 raise ConvergenceError(
                     f"Newton solve did not converge: load step {done:.4g} -> {lam:.4g} failed "
                     f"({msg}) after {cuts - 1} step cut(s); try more load_steps or "
                     "max_newton_iterations, or a smaller load"
                 )
-            dl /= 2.0
+            dl = (lam - done) / 2.0
     if residual is None:  # pragma: no cover - zero steps
         raise ConvergenceError(f"Newton solve did not converge ({last_msg})")
-    return u, residual, t_asm, t_lin, iterations, steps
+    return u, residual, t_asm, t_lin, iterations, steps, step_reactions
 
 
 def _newton(model, f, D, target, free, u0, max_it, tol, solver):
@@ -834,11 +900,16 @@ def _newton(model, f, D, target, free, u0, max_it, tol, solver):
     t_asm += time.perf_counter() - ta
     R = fint - f
     energy = model.neo_hookean_energy(u) - f @ u
+    scale0 = 0.0
     for it in range(1, max_it + 1):
         duD = target[D] - u[D]
         rhs = -R[free]
         if np.any(duD != 0):
             rhs = rhs - K[free][:, D] @ duD
+        if it == 1:
+            # the step's first out-of-balance force (prescribed increment included): the force
+            # scale where f_ext and f_int both vanish at the solution (a rigid motion)
+            scale0 = float(np.linalg.norm(rhs))
         tl = time.perf_counter()
         Kff = K[free][:, free]
         try:
@@ -880,7 +951,7 @@ def _newton(model, f, D, target, free, u0, max_it, tol, solver):
         fint, K, _ = model.neo_hookean_system(u)
         t_asm += time.perf_counter() - ta
         R = fint - f
-        ref = max(np.linalg.norm(f), np.linalg.norm(fint), 1e-300)
+        ref = max(np.linalg.norm(f), np.linalg.norm(fint), scale0, 1e-300)
         reached = np.allclose(u[D], target[D], rtol=0, atol=1e-14 * max(1.0, np.abs(target).max()))
         if reached and np.linalg.norm(R[free]) <= tol * ref:
             return True, u, R, it, t_asm, t_lin, ""
