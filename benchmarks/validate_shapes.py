@@ -560,10 +560,11 @@ def fem_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2, cache=True)
 
 
 def _op_torque(world, tipm):
-    """Axial torque the pinned tip particles carry: Σ (x × ∂E/∂x)_x over them."""
+    """(axial torque, axial force) the pinned tip particles carry: Σ (x × ∂E/∂x)_x and
+    Σ (∂E/∂x)_x over them (the FEM reaction's sign: f_int at the constrained DOFs)."""
     grad = np.asarray(world.energy_gradient()[1])
     xc = np.asarray(world.positions)[tipm]
-    return float(np.sum(np.cross(xc, grad[tipm])[:, 0]))
+    return float(np.sum(np.cross(xc, grad[tipm])[:, 0])), float(np.sum(grad[tipm, 0]))
 
 
 def large_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2):
@@ -594,7 +595,7 @@ def large_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2):
     x[tipm] = rest[tipm] + _rotation_x(th, centre)(rest[tipm].T).T
     world.positions = x
     world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
-    op_lin = _op_torque(world, tipm) / th
+    op_lin = _op_torque(world, tipm)[0] / th
     fem_lin = ref["linear_torque_per_rad"]
     print(
         f"  twist, linear: torque/rad {fem_lin:.4g} N m (FEM) vs {op_lin:.4g} (OP), "
@@ -617,10 +618,11 @@ def large_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2):
         r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
         x = np.asarray(world.positions).copy()
         prev_th = th
-        t_op = _op_torque(world, tipm)
+        t_op, f_op = _op_torque(world, tipm)
         row = {
             "angle_deg": deg,
             "op_torque": t_op,
+            "op_axial_force": f_op,
             "op_converged": bool(r.converged),
             "op_iterations": int(r.iterations),
             "op_seconds": time.perf_counter() - t0,
@@ -779,14 +781,15 @@ def markdown(data: dict) -> str:
         lines += [
             "",
             "| twist (°) | FEM torque (N m) | FEM / linear FEM | OP torque (N m) | OP / linear OP "
-            "| torque err | FEM Newton its | OP converged |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |",
+            "| torque err | FEM axial force (N) | OP axial force (N) | FEM Newton its "
+            "| OP converged |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         if "fem_linear_torque_per_rad" in tw:
             lines.append(
                 f"| linear (per rad) | {tw['fem_linear_torque_per_rad']:.4g} | 1 | "
                 f"{tw['op_linear_torque_per_rad']:.4g} | 1 | "
-                f"{100 * tw['linear_torque_error']:+.1f} % | | |"
+                f"{100 * tw['linear_torque_error']:+.1f} % | | | | |"
             )
         for r in tw["rows"]:
             th = math.radians(r["angle_deg"])
@@ -798,7 +801,7 @@ def markdown(data: dict) -> str:
             if "fem_torque" not in r:
                 lines.append(
                     f"| {r['angle_deg']:.0f} | FEM failed | | {r['op_torque']:.4g} | {op_lin} "
-                    f"| | | {r['op_converged']} |"
+                    f"| | | {r.get('op_axial_force', float('nan')):.3g} | | {r['op_converged']} |"
                 )
                 continue
             fem_lin = (
@@ -809,6 +812,8 @@ def markdown(data: dict) -> str:
             lines.append(
                 f"| {r['angle_deg']:.0f} | {r['fem_torque']:.4g} | {fem_lin} | "
                 f"{r['op_torque']:.4g} | {op_lin} | {100 * r['torque_error']:+.1f} % | "
+                f"{r.get('fem_axial_force', float('nan')):.3g} | "
+                f"{r.get('op_axial_force', float('nan')):.3g} | "
                 f"{r.get('fem_newton_iterations', '')} | {r['op_converged']} |"
             )
     big = data.get("large_deformation")

@@ -554,7 +554,8 @@ def twist(
         Material constants.
     angle : float, optional
         Prescribed rotation of the ``x_max`` face (rad); its y, z displacements are those of a
-        rigid rotation (exact for ``nonlinear``, linearised otherwise), u_x is free (warping).
+        rigid rotation (exact for ``nonlinear``, and stepped by angle, linearised otherwise),
+        u_x is free (warping).
     torque : float, optional
         Applied torque T (N m) instead, as the traction (T / I_p)(0, −z', y') on the ``x_max``
         face, I_p = ∫ (y'² + z'²) dA. Exactly one of ``angle`` and ``torque``; default
@@ -586,18 +587,21 @@ def twist(
         th = _finite("angle", angle)
         control = "angle"
 
-        def rotation(X, th=th, c=c):
+        def rotation(X, s=1.0, th=th, c=c):
             y, z = X[1] - c[1], X[2] - c[2]
             out = np.zeros_like(X)
-            if nonlinear:
-                out[1] = (math.cos(th) - 1) * y - math.sin(th) * z
-                out[2] = math.sin(th) * y + (math.cos(th) - 1) * z
+            if nonlinear:  # the exact rotation by s θ: the load steps go by angle
+                out[1] = (math.cos(s * th) - 1) * y - math.sin(s * th) * z
+                out[2] = math.sin(s * th) * y + (math.cos(s * th) - 1) * z
             else:
                 out[1] = -th * z
                 out[2] = th * y
             return out
 
-        bcs.append(Dirichlet("x_max", value=rotation, components=(1, 2), name="x_max"))
+        if nonlinear:
+            bcs.append(Dirichlet("x_max", path=rotation, components=(1, 2), name="x_max"))
+        else:
+            bcs.append(Dirichlet("x_max", value=rotation, components=(1, 2), name="x_max"))
     else:
         T = _finite("torque", torque)
         control = "torque"
