@@ -664,6 +664,80 @@ def large_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2):
     }
 
 
+# ------------------------------------------------------------------ bending split
+def _section_z2(mesh) -> float:
+    """∫ z² dV of the solid about its centroid (m⁵), from the mesh's inertia tensor."""
+    inertia = np.asarray(mesh.moment_inertia, float)  # about the centre of mass, density 1
+    return float(0.5 * (inertia[0, 0] + inertia[1, 1] - inertia[2, 2]))
+
+
+def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2, 0.45)):
+    """Which part of the energy carries the lattice cylinder's ν-dependent miss? For each body
+    (lattice, c = 1) the OP's energy under an imposed axial field — pure bending
+    u_x = −κ x z, or a uniform stretch u_x = ε x — with the lateral components free (the
+    minimum over them, from the dense Hessian K), against the continuum's with free lateral
+    surfaces, ½ E κ² ∫ z² dV and ½ E ε² V (uniaxial stress: exact for a prism with free
+    ends). Run twice, with the volume term (c_λ = 1) and without it (c_λ = 1e-9: the springs
+    and completion alone, a ν = 0 solid of modulus 2μ), which splits the OP's stiffness into a
+    shear part (against 2μ) and the volume term's share (against E − 2μ, the share λ adds
+    when the lateral contraction is free). No FEM, no supports: the reference is exact."""
+    rows = []
+    for sname, across in cases:
+        shape = SHAPES[sname]()
+        h = shape["thin"] / across
+        z2, vol = _section_z2(shape["mesh"]), float(shape["mesh"].volume)
+        for nu in nus:
+            E = 1e4
+            mu = E / (2 * (1 + nu))
+            ratios = {}
+            for label, corr in (("with", (1.0, 1.0)), ("without", (1.0, 1e-9))):
+                body = opsim.Body.from_mesh(
+                    shape["mesh"],
+                    spacing=h,
+                    sampling="lattice",
+                    oriented=False,
+                    group_radius=1.5 * h,
+                )
+                opsim.Material(E, nu, RHO, corrections=corr).attach(body)
+                world = opsim.World(integrator="physical", dt=1 / 60)
+                world.add_body(body)
+                x = np.asarray(world.rest_positions)
+                xc = x - x.mean(axis=0)
+                K = linear_stiffness(world)
+                fixed = np.zeros(K.shape[0], bool)
+                fixed[0::3] = True
+                Kff, Kfp = K[np.ix_(~fixed, ~fixed)], K[np.ix_(~fixed, fixed)]
+                for mode, ux, cont in (
+                    ("bending", -xc[:, 0] * xc[:, 2], 0.5 * z2),
+                    ("stretch", xc[:, 0], 0.5 * vol),
+                ):
+                    u = np.zeros(K.shape[0])
+                    u[0::3] = ux
+                    # the free lateral field: min over u_y, u_z (rigid modes by least squares)
+                    u[~fixed] = -np.linalg.lstsq(Kff, Kfp @ ux, rcond=1e-10)[0]
+                    ratios[(label, mode)] = 0.5 * u @ K @ u / cont  # modulus seen (Pa)
+            for mode in ("bending", "stretch"):
+                e_with, e_without = ratios[("with", mode)], ratios[("without", mode)]
+                rows.append(
+                    {
+                        "shape": sname,
+                        "across": across,
+                        "nu": nu,
+                        "mode": mode,
+                        "total": e_with / E,
+                        "shear_part": e_without / (2 * mu),
+                        "volume_share": (e_with - e_without) / (E - 2 * mu),
+                    }
+                )
+                r = rows[-1]
+                print(
+                    f"| {sname} | {across} | {nu} | {mode} | {r['total']:.3f} | "
+                    f"{r['shear_part']:.3f} | {r['volume_share']:.3f} |",
+                    flush=True,
+                )
+    return rows
+
+
 # ------------------------------------------------------------------ driver
 def cases(quick: bool):
     """(shape, sampling, particles across the thinnest part)."""
@@ -906,6 +980,12 @@ def main(argv=None) -> int:
         "--table", action="store_true", help="print the markdown tables of --out and exit"
     )
     ap.add_argument("--compact", action="store_true", help="with --table: one line per case")
+    ap.add_argument(
+        "--bending-split",
+        action="store_true",
+        help="split the lattice bodies' bending and stretch stiffness into the springs' and the "
+        "volume term's parts (no FEM; ~2 min) into validate_shapes_bending.json and exit",
+    )
     args = ap.parse_args(argv)
     if args.layers < 1:
         ap.error("--layers: must be >= 1")
@@ -918,6 +998,24 @@ def main(argv=None) -> int:
     if args.table:
         data = json.loads(Path(args.out).read_text())
         print(markdown_compact(data) if args.compact else markdown(data))
+        return 0
+    if args.bending_split:
+        print("| shape | across | ν | field | OP / continuum | shear part | volume share |")
+        print("| --- | --- | --- | --- | --- | --- | --- |")
+        t0 = time.perf_counter()
+        rows = bending_split()
+        path = ROOT / "benchmarks/results/validate_shapes_bending.json"
+        path.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
+        print(f"wrote {path}")
         return 0
     if args.clamp_study:
         print(
