@@ -959,6 +959,14 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
     ap.add_argument(
+        "--cut-amplification",
+        type=float,
+        default=None,
+        metavar="A",
+        help="experimental: the fit-amplification bound of the groups centred on cut cells "
+        "(opsim.material.formulation.CUT_MAX_AMPLIFICATION; default: the common bound, 100)",
+    )
+    ap.add_argument(
         "--out",
         default=None,
         help="results JSON (default benchmarks/results/validate_shapes.json; with --quick "
@@ -995,6 +1003,10 @@ def main(argv=None) -> int:
         args.out = str(ROOT / "benchmarks/results" / name)
         args.no_plot = args.no_plot or args.quick
     CORRECTIONS = tuple(args.corrections) if args.corrections else None
+    if args.cut_amplification is not None:
+        from opsim.material import formulation
+
+        formulation.CUT_MAX_AMPLIFICATION = float(args.cut_amplification)
     if args.table:
         data = json.loads(Path(args.out).read_text())
         print(markdown_compact(data) if args.compact else markdown(data))
@@ -1124,6 +1136,7 @@ def main(argv=None) -> int:
         "seconds": time.perf_counter() - t_start,
         "layers": LAYERS,
         "corrections": CORRECTIONS,
+        "cut_amplification": args.cut_amplification,
         "fem": [
             {"shape": s, "nu": nu, **{k: v for k, v in ref.items() if not k.startswith("_")}}
             for (s, nu, _), ref in fem_ref.items()

@@ -222,3 +222,34 @@ def test_a_pinned_end_block_clamps_where_validate_shapes_clamps_the_fem(layers):
     if layers == 2:
         op2, ref2 = _bar_sag(layers, 1.5 * h)
         assert op2 / ref2 - 1 > 0.07, op2 / ref2 - 1
+
+
+def _terms_energy(mesh, h, nu, x_noise):
+    body = opsim.Body.from_mesh(mesh, spacing=h, oriented=False, group_radius=1.5 * h)
+    opsim.Material(1e4, nu, RHO).attach(body)
+    world = opsim.World(integrator="physical", dt=1 / 60)
+    world.add_body(body)
+    x = np.asarray(world.rest_positions)
+    world.positions = x + x_noise(x.shape)
+    return world.energy_gradient()[0]
+
+
+def test_the_cut_cell_amplification_bound_leaves_boxes_unchanged(monkeypatch):
+    """``CUT_MAX_AMPLIFICATION`` (the experiment of validate_shapes.py --cut-amplification)
+    acts on groups centred on cut cells only: a box of whole cells keeps its energy bit for
+    bit under a drastic bound, while the cut-cell cylinder's changes."""
+    rng = np.random.default_rng(7)
+    noise = {}
+
+    def x_noise(shape):
+        if shape not in noise:
+            noise[shape] = 1e-3 * rng.standard_normal(shape)
+        return noise[shape]
+
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.1))
+    cyl = trimesh.creation.cylinder(radius=0.05, height=0.2, sections=16)
+    base = [_terms_energy(m, 0.025, 0.45, x_noise) for m in (box, cyl)]
+    monkeypatch.setattr(fm, "CUT_MAX_AMPLIFICATION", 10.0)
+    bounded = [_terms_energy(m, 0.025, 0.45, x_noise) for m in (box, cyl)]
+    assert bounded[0] == base[0]
+    assert abs(bounded[1] / base[1] - 1) > 1e-3

@@ -128,6 +128,10 @@ SURFACE_MODES = ("auto", "none", "tangential", "full", "frame")
 #: particle mass; the stencils of 7, 19 and 27 members on boxes reach 12, 60 and 81, at their
 #: corners: ``tests/test_material_any_body.py``).
 MAX_AMPLIFICATION = 100.0
+#: Experimental (``benchmarks/validate_shapes.py --cut-amplification``): the bound for the groups
+#: centred on a cut cell (centre particle's mass not the median's, so never on a box or a
+#: blue-noise body); None keeps :data:`MAX_AMPLIFICATION` for every group.
+CUT_MAX_AMPLIFICATION: float | None = None
 #: Fewest complete groups whose median moment is the reference of an irregular body.
 MIN_INTERIOR = 10
 #: Fewest particles across the thinnest side for which the calibration is defined.
@@ -484,16 +488,20 @@ def affine_terms(
     if lam == 0.0:
         todo = todo[need] if surface != "none" else todo[:0]
     BC, OKC, BT, OKT, SIZE = _batched_fits(geom, todo)
+    bound = np.full(len(geom.centre), float(max_amplification))
+    if CUT_MAX_AMPLIFICATION is not None:
+        cut = np.abs(m_all[geom.centre] - m_c) > 1e-9 * m_c
+        bound[cut] = float(CUT_MAX_AMPLIFICATION)
     # an ill-conditioned centre fit keeps fewer quadratic terms: the first stricter column
     # threshold whose fit stays within the bound (a lattice box never gets here)
     amp = np.sum(BT * BT, axis=(1, 2)) * Jg[todo] / m_c
     for tol in (1e-4, 1e-3, 1e-2, 1e-1):
-        bad = np.nonzero(OKT & (amp > max_amplification))[0]
+        bad = np.nonzero(OKT & (amp > bound[todo]))[0]
         if len(bad) == 0:
             break
         bc2, okc2, bt2, okt2, _ = _batched_fits(geom, todo[bad], tol=tol)
         a2 = np.sum(bt2 * bt2, axis=(1, 2)) * Jg[todo[bad]] / m_c
-        better = okt2 & (a2 <= max_amplification)
+        better = okt2 & (a2 <= bound[todo[bad]])
         w = bt2.shape[1]
         BT[bad[better], :w] = bt2[better, : BT.shape[1]]
         amp[bad[better]] = a2[better]
@@ -503,9 +511,9 @@ def affine_terms(
         need_surface = surface != "none" and bool(need[g])
         bc = BC[i, :n] if OKC[i] else None
         bt = BT[i, :n] if OKT[i] else None
-        if bc is not None and amplification(bc, J, m_c) > max_amplification:
+        if bc is not None and amplification(bc, J, m_c) > bound[g]:
             bc = None
-        if bc is not None and (bt is None or amplification(bt, J, m_c) > max_amplification):
+        if bc is not None and (bt is None or amplification(bt, J, m_c) > bound[g]):
             bt = bc  # an ill-conditioned centre fit: the centroid's linear fit instead
             ill += 1
         if bc is None or bt is None:
