@@ -671,6 +671,25 @@ def _section_z2(mesh) -> float:
     return float(0.5 * (inertia[0, 0] + inertia[1, 1] - inertia[2, 2]))
 
 
+def _untrimmed_fit_amplification(shape, h):
+    """(groups, groups whose full one-sided quadratic centre fit exceeds the common bound
+    ``formulation.MAX_AMPLIFICATION`` — those refitted with fewer quadratic terms — and the
+    largest such amplification) of the lattice body of ``shape`` at spacing ``h``."""
+    from opsim.material import formulation as fm
+    from opsim.material import material as mm
+
+    body = opsim.Body.from_mesh(
+        shape["mesh"], spacing=h, sampling="lattice", oriented=False, group_radius=1.5 * h
+    )
+    w, hd = mm._scratch(body)
+    geom = mm._geometry(w, hd)
+    J = fm.interior_moment(1.5 * h, h, RHO * h**3)
+    _, _, bt, okt, _ = fm._batched_fits(geom, np.arange(len(geom.centre)))
+    amp = np.sum(bt * bt, axis=(1, 2)) * J / float(np.median(geom.masses))
+    over = okt & (amp > fm.MAX_AMPLIFICATION)
+    return len(geom.centre), int(over.sum()), float(amp[okt].max())
+
+
 def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2, 0.45)):
     """Which part of the energy carries the lattice cylinder's ν-dependent miss? For each body
     (lattice, c = 1) the OP's energy under an imposed axial field — pure bending
@@ -686,6 +705,12 @@ def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2
         shape = SHAPES[sname]()
         h = shape["thin"] / across
         z2, vol = _section_z2(shape["mesh"]), float(shape["mesh"].volume)
+        n_groups, n_trim, amp_max = _untrimmed_fit_amplification(shape, h)
+        print(
+            f"  {sname} {across} across: {n_trim} of {n_groups} centre fits above the bound "
+            f"(largest amplification {amp_max:.2g})",
+            flush=True,
+        )
         for nu in nus:
             E = 1e4
             mu = E / (2 * (1 + nu))
@@ -727,15 +752,27 @@ def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2
                         "total": e_with / E,
                         "shear_part": e_without / (2 * mu),
                         "volume_share": (e_with - e_without) / (E - 2 * mu),
+                        "groups": n_groups,
+                        "fits_above_bound": n_trim,
+                        "largest_fit_amplification": amp_max,
                     }
                 )
-                r = rows[-1]
-                print(
-                    f"| {sname} | {across} | {nu} | {mode} | {r['total']:.3f} | "
-                    f"{r['shear_part']:.3f} | {r['volume_share']:.3f} |",
-                    flush=True,
-                )
+                print(bending_row(rows[-1]), flush=True)
     return rows
+
+
+BENDING_HEADER = (
+    "| shape | across | ν | field | OP / continuum | shear part | volume share |\n"
+    "| --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def bending_row(r: dict) -> str:
+    """One markdown row of :func:`bending_split` (``--bending-split``, docs/calibration.md)."""
+    return (
+        f"| {r['shape']} | {r['across']} | {r['nu']} | {r['mode']} | {r['total']:.3f} | "
+        f"{r['shear_part']:.3f} | {r['volume_share']:.3f} |"
+    )
 
 
 # ------------------------------------------------------------------ driver
@@ -992,7 +1029,12 @@ def main(argv=None) -> int:
         "--bending-split",
         action="store_true",
         help="split the lattice bodies' bending and stretch stiffness into the springs' and the "
-        "volume term's parts (no FEM; ~2 min) into validate_shapes_bending.json and exit",
+        "volume term's parts (no FEM; ~4 min) into validate_shapes_bending[_cutA].json and exit",
+    )
+    ap.add_argument(
+        "--split-cases",
+        default="bar:4,cylinder:4,cylinder:6",
+        help="with --bending-split: shape:across pairs (default bar:4,cylinder:4,cylinder:6)",
     )
     args = ap.parse_args(argv)
     if args.layers < 1:
@@ -1001,7 +1043,8 @@ def main(argv=None) -> int:
     if args.out is None:
         name = "validate_shapes_quick.json" if args.quick else "validate_shapes.json"
         args.out = str(ROOT / "benchmarks/results" / name)
-        args.no_plot = args.no_plot or args.quick
+    # a quick run never redraws the quoted plot, whatever --out is
+    args.no_plot = args.no_plot or args.quick
     CORRECTIONS = tuple(args.corrections) if args.corrections else None
     if args.cut_amplification is not None:
         from opsim.material import formulation
@@ -1012,16 +1055,20 @@ def main(argv=None) -> int:
         print(markdown_compact(data) if args.compact else markdown(data))
         return 0
     if args.bending_split:
-        print("| shape | across | ν | field | OP / continuum | shear part | volume share |")
-        print("| --- | --- | --- | --- | --- | --- | --- |")
+        print(BENDING_HEADER)
         t0 = time.perf_counter()
-        rows = bending_split()
-        path = ROOT / "benchmarks/results/validate_shapes_bending.json"
+        cases = tuple((c.split(":")[0], int(c.split(":")[1])) for c in args.split_cases.split(","))
+        rows = bending_split(cases)
+        name = "validate_shapes_bending"
+        if args.cut_amplification is not None:
+            name += f"_cut{args.cut_amplification:g}"
+        path = ROOT / "benchmarks/results" / f"{name}.json"
         path.write_text(
             json.dumps(
                 {
                     "commit": _git("rev-parse", "--short", "HEAD"),
                     "seconds": time.perf_counter() - t0,
+                    "cut_amplification": args.cut_amplification,
                     "rows": rows,
                 },
                 indent=1,

@@ -179,10 +179,24 @@ def test_held_out_tables_in_docs_match_the_json():
             assert line in section, f"docs/calibration.md lacks the row: {line}"
     assert data["commit"] in section
     # the cross-checks (one pinned layer; c = 1): their main tables are quoted too
-    for name in ("validate_shapes_1layer.json", "validate_shapes_c1.json"):
+    for name in (
+        "validate_shapes_1layer.json",
+        "validate_shapes_c1.json",
+        "validate_shapes_cut30.json",
+    ):
         other = json.loads((root / "benchmarks/results" / name).read_text())
         for line in vs.markdown_compact(other).splitlines()[2:]:
             assert line in section, f"docs/calibration.md lacks the {name} row: {line}"
+    # the bending split (validate_shapes.py --bending-split)
+    for name in (
+        "validate_shapes_bending.json",
+        "validate_shapes_bending_cut30.json",
+        "validate_shapes_bending_cut1e+12.json",
+    ):
+        split = json.loads((root / "benchmarks/results" / name).read_text())
+        for r in split["rows"]:
+            row = vs.bending_row(r)
+            assert row in section, f"docs/calibration.md lacks the {name} row: {row}"
 
 
 def _validate_shapes():
