@@ -30,8 +30,11 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
 A square bar (0.1 × 0.1 × 0.5 m, whole cells at 4 across) is the control: the convention's
 own error on the shape the factors were fitted on. Errors are OP/FEM − 1. Large deformation
 (cylinder): Neo-Hookean FEM against the physical OP
-under gravity giving sags of 10–30 % of the length, and the torque of a prescribed 30° twist of
-the tip region (root clamped; ``--twist-only``).
+under gravity giving sags of 10–30 % of the length, and the torque and axial force of a
+prescribed twist of the tip region stepped by angle through 15°, 30°, … 90° on both sides
+(root clamped; ``--twist-only``; the FEM solve is cached in ``~/.cache/opsim/fem``).
+``--bending-split`` splits the lattice bodies' bending and stretch stiffness into the springs'
+and the volume term's parts against the exact continuum (no FEM).
 
 Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 ``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
@@ -39,6 +42,8 @@ Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 Usage::
 
     .venv/bin/python benchmarks/validate_shapes.py [--quick] [--no-plot]
+    .venv/bin/python benchmarks/validate_shapes.py --twist-only
+    .venv/bin/python benchmarks/validate_shapes.py --bending-split
 """
 
 from __future__ import annotations
@@ -1057,8 +1062,10 @@ def main(argv=None) -> int:
     if args.bending_split:
         print(BENDING_HEADER)
         t0 = time.perf_counter()
-        cases = tuple((c.split(":")[0], int(c.split(":")[1])) for c in args.split_cases.split(","))
-        rows = bending_split(cases)
+        split_cases = tuple(
+            (c.split(":")[0], int(c.split(":")[1])) for c in args.split_cases.split(",")
+        )
+        rows = bending_split(split_cases)
         name = "validate_shapes_bending"
         if args.cut_amplification is not None:
             name += f"_cut{args.cut_amplification:g}"

@@ -108,6 +108,18 @@ def test_rigid_rotation_of_both_ends_carries_no_torque():
     assert one.reactions["root"].moment[0] == pytest.approx(-scale, rel=1e-6)
 
 
+def test_fem_twist_nonlinear_steps_its_angle_and_matches_linear_at_small_angle():
+    """``fem.twist(nonlinear=True)`` prescribes the exact rotation along its path: at 0.01 rad
+    its torque is the linear twist's to 1e-3, and at 90° (six 15° steps) it converges."""
+    kw = dict(E=E, nu=NU, resolution=1)
+    lin = fem.twist(L, B, B, angle=0.01, **kw)
+    nl = fem.twist(L, B, B, angle=0.01, nonlinear=True, load_steps=1, **kw)
+    assert nl.torque == pytest.approx(lin.torque, rel=1e-3)
+    big = fem.twist(L, B, B, angle=math.pi / 2, nonlinear=True, load_steps=6, **kw)
+    # Neo-Hookean torsion at this twist rate (r θ / L ≈ 0.16) stays within 2 % of linear
+    assert big.torque == pytest.approx(lin.torque * (math.pi / 2) / 0.01, rel=0.02)
+
+
 def test_stepping_the_angle_reaches_the_same_state_as_scaling_the_chord():
     """Where both routes converge (30°), the load path does not change the equilibrium: the
     torque from angle steps equals the torque from scaling the final displacement."""
