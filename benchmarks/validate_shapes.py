@@ -474,7 +474,9 @@ def fem_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2, cache=True)
     prescribed to the exact rotation at each angle, the root clamped; one solve, one load step
     per angle, each warm-started from the previous angle's solution), and the linear FEM's
     torque per radian on the same mesh. Cached in ``~/.cache/opsim/fem``
-    (:class:`opsim.calibration.cache.DiskCache`): the solve takes minutes."""
+    (:class:`opsim.calibration.cache.DiskCache`): the solve takes minutes. A solve that does
+    not converge is cached as its ``error`` too (bump :data:`TWIST_CACHE_VERSION`, or
+    ``cache=False``, to retry)."""
     from opsim.calibration.cache import DiskCache
 
     L = shape["length"]
