@@ -30,8 +30,11 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
 A square bar (0.1 × 0.1 × 0.5 m, whole cells at 4 across) is the control: the convention's
 own error on the shape the factors were fitted on. Errors are OP/FEM − 1. Large deformation
 (cylinder): Neo-Hookean FEM against the physical OP
-under gravity giving sags of 10–30 % of the length, and the torque of a prescribed 30° twist of
-the tip region (root clamped; ``--twist-only``).
+under gravity giving sags of 10–30 % of the length, and the torque and axial force of a
+prescribed twist of the tip region stepped by angle through 15°, 30°, … 90° on both sides
+(root clamped; ``--twist-only``; the FEM solve is cached in ``~/.cache/opsim/fem``).
+``--bending-split`` splits the lattice bodies' bending and stretch stiffness into the springs'
+and the volume term's parts against the exact continuum (no FEM).
 
 Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 ``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
@@ -39,6 +42,8 @@ Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 Usage::
 
     .venv/bin/python benchmarks/validate_shapes.py [--quick] [--no-plot]
+    .venv/bin/python benchmarks/validate_shapes.py --twist-only
+    .venv/bin/python benchmarks/validate_shapes.py --bending-split
 """
 
 from __future__ import annotations
@@ -452,20 +457,135 @@ def _rotation_x(theta, centre):
     return value
 
 
-def large_twist(shape, h, E, nu, angles_deg=(30.0,), fem_level=2):
-    """Prescribed twist of the cylinder's tip region (a rigid rotation about the axis) with
-    the root region clamped: torque from the Neo-Hookean FEM's reaction against the torque
-    the OP's pinned tip particles carry (Σ r × ∇E over them). 30° only by default: the FEM's
-    load stepping scales the prescribed displacement (the chord of the rotation, not its arc),
-    and at 90° its Newton solve failed after 13 % of the load (a ConvergenceError, recorded
-    as the row's ``error``)."""
+def _rotation_path(theta, centre):
+    """The rotation by ``theta`` stepped by angle: ``path(X, s)`` is the exact rotation by
+    ``s`` θ (:class:`opsim.fem.Dirichlet` ``path``), not ``s`` times its chord."""
+    return lambda X, s: _rotation_x(s * theta, centre)(X)
+
+
+#: Twist angles (°) of the large-twist comparison: the FEM steps through them in one solve.
+TWIST_ANGLES = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
+#: Bump when the FEM twist's set-up changes, so that cached results are not reused.
+TWIST_CACHE_VERSION = 2
+
+
+def fem_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2, cache=True):
+    """Torque of the Neo-Hookean FEM cylinder twisted through ``angles_deg`` (the tip region
+    prescribed to the exact rotation at each angle, the root clamped; one solve, one load step
+    per angle, each warm-started from the previous angle's solution), and the linear FEM's
+    torque per radian on the same mesh. Cached in ``~/.cache/opsim/fem``
+    (:class:`opsim.calibration.cache.DiskCache`): the solve takes minutes. A solve that does
+    not converge is cached as its ``error`` too (bump :data:`TWIST_CACHE_VERSION`, or
+    ``cache=False``, to retry)."""
+    from opsim.calibration.cache import DiskCache
+
     L = shape["length"]
     root = support(shape, h)[1]
-    # the tip held as the root: LAYERS layers pinned, the FEM's prescribed region where they
-    # clamp (:func:`support` seen from the far end)
-    tip_pin, tip = support({**shape, "end": ((L, 0.0, 0.0), (-1.0, 0.0, 0.0))}, h)
-    dom = fem.SolidDomain(shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[root, tip])
-    mat = fem.Material(E, nu, 0.0)
+    tip = support({**shape, "end": ((L, 0.0, 0.0), (-1.0, 0.0, 0.0))}, h)[1]
+    steps = [a / angles_deg[-1] for a in angles_deg]
+    if not np.allclose(steps, np.arange(1, len(steps) + 1) / len(steps)):
+        raise ValueError(f"angles_deg must be equally spaced from 0, got {angles_deg!r}")
+    key = {
+        "kind": "validate_shapes.fem_twist",
+        "version": TWIST_CACHE_VERSION,
+        "shape": shape["name"],
+        "vertices": np.round(np.asarray(shape["mesh"].vertices), 9).tolist(),
+        "h": h,
+        "E": E,
+        "nu": nu,
+        "angles_deg": list(angles_deg),
+        "fem_level": fem_level,
+        "root": [list(root.point), list(root.normal)],
+        "tip": [list(tip.point), list(tip.normal)],
+    }
+
+    def compute():
+        t0 = time.perf_counter()
+        dom = fem.SolidDomain(
+            shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[root, tip]
+        )
+        mat = fem.Material(E, nu, 0.0)
+        model = fem.FemModel(dom, mat)
+        centre = np.zeros(3)
+        # linear FEM: torque per radian (the small-angle reference)
+        lin_bcs = [
+            fem.Dirichlet(region=root, name="root"),
+            # the linearised rotation by 1 rad, ω × X
+            fem.Dirichlet(
+                region=tip,
+                value=lambda X: np.stack([0 * X[0], -(X[2] - centre[2]), X[1] - centre[1]]),
+                name="tip",
+            ),
+        ]
+        lin = fem.solve_static(dom, mat, dirichlet=lin_bcs, model=model)
+        bcs = [
+            fem.Dirichlet(region=root, name="root"),
+            fem.Dirichlet(
+                region=tip, path=_rotation_path(math.radians(angles_deg[-1]), centre), name="tip"
+            ),
+        ]
+        out = {"dofs": int(model.ndofs), "rows": []}
+        out["linear_torque_per_rad"] = float(lin.reactions["tip"].moment[0])
+        # the mesh's convergence, on the linear torque: one level finer
+        fine = fem.SolidDomain(
+            shape["mesh"], edge_length=shape["thin"] / (fem_level + 1), cuts=[root, tip]
+        )
+        lin_f = fem.solve_static(fine, mat, dirichlet=lin_bcs)
+        out["linear_torque_per_rad_finer"] = float(lin_f.reactions["tip"].moment[0])
+        out["dofs_finer"] = int(lin_f.dofs)
+        try:
+            s = fem.solve_static(
+                dom,
+                mat,
+                dirichlet=bcs,
+                nonlinear=True,
+                load_steps=len(angles_deg),
+                model=model,
+            )
+        except fem.ConvergenceError as exc:
+            out["error"] = str(exc)
+            out["seconds"] = time.perf_counter() - t0
+            return out
+        for lam, its, r in zip(s.load_steps, s.newton_iterations, s.step_reactions):
+            # axial moment of the reaction; its reference point (the mean of the region's DOF
+            # locations) lies on the axis up to the mesh's asymmetry, and the resultant
+            # transverse force is nil by symmetry
+            out["rows"].append(
+                {
+                    "angle_deg": lam * angles_deg[-1],
+                    "torque": float(r["tip"].moment[0]),
+                    "axial_force": float(r["tip"].force[0]),
+                    "newton_iterations": int(its),
+                }
+            )
+        out["seconds"] = time.perf_counter() - t0
+        return out
+
+    if not cache:
+        return compute()
+    return DiskCache().get_or_compute(key, compute)
+
+
+def _op_torque(world, tipm):
+    """(axial torque, axial force) the pinned tip particles carry: Σ (x × ∂E/∂x)_x and
+    Σ (∂E/∂x)_x over them (the FEM reaction's sign: f_int at the constrained DOFs)."""
+    grad = np.asarray(world.energy_gradient()[1])
+    xc = np.asarray(world.positions)[tipm]
+    return float(np.sum(np.cross(xc, grad[tipm])[:, 0])), float(np.sum(grad[tipm, 0]))
+
+
+def large_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2):
+    """Prescribed twist of the cylinder's tip region (a rigid rotation about the axis) with
+    the root region clamped, stepped through ``angles_deg``: torque from the Neo-Hookean FEM's
+    reaction (:func:`fem_twist`) against the torque the OP's pinned tip particles carry
+    (Σ r × ∇E over them), both sides stepping the angle. The OP's static solve at each angle
+    starts from the previous angle's equilibrium with the increment of rotation spread
+    linearly along the axis (the tip block at the exact new angle)."""
+    L = shape["length"]
+    tip_pin = support({**shape, "end": ((L, 0.0, 0.0), (-1.0, 0.0, 0.0))}, h)[0]
+    t0 = time.perf_counter()
+    ref = fem_twist(shape, h, E, nu, angles_deg, fem_level)
+    t_fem = time.perf_counter() - t0
     world, body = op_body(shape, h, "lattice", E, nu)
     rest = np.asarray(world.rest_positions)
     tipm = tip_pin(rest)
@@ -473,67 +593,193 @@ def large_twist(shape, h, E, nu, angles_deg=(30.0,), fem_level=2):
     world.pinned = pinned
     world.gravity = (0.0, 0.0, 0.0)
     centre = np.zeros(3)
-    model = fem.FemModel(dom, mat)
+    root_pin = support(shape, h)[0](rest)
+    x_root, x_tip = rest[root_pin, 0].max(), rest[tipm, 0].min()
+    frac = np.clip((rest[:, 0] - x_root) / (x_tip - x_root), 0.0, 1.0)
+    # OP's small-angle torsional stiffness (0.1°), as the FEM's linear one
+    th = math.radians(0.1)
+    x = rest.copy()
+    x[tipm] = rest[tipm] + _rotation_x(th, centre)(rest[tipm].T).T
+    world.positions = x
+    world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
+    op_lin = _op_torque(world, tipm)[0] / th
+    fem_lin = ref["linear_torque_per_rad"]
+    print(
+        f"  twist, linear: torque/rad {fem_lin:.4g} N m (FEM) vs {op_lin:.4g} (OP), "
+        f"error {op_lin / fem_lin - 1:+.1%}",
+        flush=True,
+    )
+    fem_rows = {round(r["angle_deg"], 6): r for r in ref["rows"]}
     rows = []
+    prev_th, x = 0.0, rest.copy()
     for deg in angles_deg:
         th = math.radians(deg)
         t0 = time.perf_counter()
-        bcs = [
-            fem.Dirichlet(region=root, name="root"),
-            fem.Dirichlet(region=tip, value=_rotation_x(th, centre), name="tip"),
-        ]
-        try:
-            s = fem.solve_static(
-                dom,
-                mat,
-                dirichlet=bcs,
-                nonlinear=True,
-                load_steps=max(2, int(deg // 15)),
-                model=model,
-            )
-        except fem.ConvergenceError as exc:
-            rows.append({"angle_deg": deg, "error": str(exc)})
-            print(f"  twist {deg:4.0f}°: FEM failed: {exc}", flush=True)
-            continue
-        # axial moment of the reaction; its reference point (the mean of the region's DOF
-        # locations) lies on the axis up to the mesh's asymmetry, and the resultant
-        # transverse force is nil by symmetry
-        t_fem = float(s.reactions["tip"].moment[0])
-        tf = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        x = rest.copy()
+        # warm start: the previous equilibrium turned by the increment, in proportion along x
+        d = th - prev_th
+        c, s_ = np.cos(d * frac), np.sin(d * frac)
+        y, z = x[:, 1].copy(), x[:, 2].copy()
+        x[:, 1], x[:, 2] = c * y - s_ * z, s_ * y + c * z
         x[tipm] = rest[tipm] + _rotation_x(th, centre)(rest[tipm].T).T
         world.positions = x
         r = world.solve_static(tol=STATIC_TOL, max_iterations=STATIC_MAX_IT)
-        grad = np.asarray(world.energy_gradient()[1])
-        xc = np.asarray(world.positions)[tipm]
-        t_op = float(np.sum(np.cross(xc, grad[tipm])[:, 0]))
-        rows.append(
-            {
-                "angle_deg": deg,
-                "fem_torque": t_fem,
-                "op_torque": t_op,
-                "torque_error": t_op / t_fem - 1,
-                "op_converged": bool(r.converged),
-                "op_iterations": int(r.iterations),
-                "fem_seconds": tf,
-                "op_seconds": time.perf_counter() - t0,
-            }
-        )
-        print(
-            f"  twist {deg:4.0f}°: torque {t_fem:.4g} N m (FEM) vs {t_op:.4g} (OP), "
-            f"error {rows[-1]['torque_error']:+.1%}",
-            flush=True,
-        )
+        x = np.asarray(world.positions).copy()
+        prev_th = th
+        t_op, f_op = _op_torque(world, tipm)
+        row = {
+            "angle_deg": deg,
+            "op_torque": t_op,
+            "op_axial_force": f_op,
+            "op_converged": bool(r.converged),
+            "op_iterations": int(r.iterations),
+            "op_seconds": time.perf_counter() - t0,
+            "linear_fem_torque": fem_lin * th,
+        }
+        f = fem_rows.get(round(deg, 6))
+        if f is None:
+            row["error"] = ref.get("error", "FEM did not reach this angle")
+            print(f"  twist {deg:4.0f}°: OP torque {t_op:.4g} N m; FEM: {row['error']}")
+        else:
+            row.update(
+                fem_torque=f["torque"],
+                fem_axial_force=f["axial_force"],
+                fem_newton_iterations=f["newton_iterations"],
+                torque_error=t_op / f["torque"] - 1,
+            )
+            print(
+                f"  twist {deg:4.0f}°: torque {f['torque']:.4g} N m (FEM; linear "
+                f"{fem_lin * th:.4g}) vs {t_op:.4g} (OP), error {row['torque_error']:+.1%}",
+                flush=True,
+            )
+        rows.append(row)
     return {
         "shape": shape["name"],
         "E": E,
         "nu": nu,
         "h": h,
         "length": L,
-        "fem_dofs": model.ndofs,
+        "fem_level": fem_level,
+        "fem_dofs": ref["dofs"],
+        "fem_seconds": ref.get("seconds"),
+        "fem_wall_seconds_this_run": t_fem,
+        "fem_linear_torque_per_rad": fem_lin,
+        "fem_linear_torque_per_rad_finer": ref.get("linear_torque_per_rad_finer"),
+        "fem_dofs_finer": ref.get("dofs_finer"),
+        "op_linear_torque_per_rad": op_lin,
+        "linear_torque_error": op_lin / fem_lin - 1,
         "rows": rows,
     }
+
+
+# ------------------------------------------------------------------ bending split
+def _section_z2(mesh) -> float:
+    """∫ z² dV of the solid about its centroid (m⁵), from the mesh's inertia tensor."""
+    inertia = np.asarray(mesh.moment_inertia, float)  # about the centre of mass, density 1
+    return float(0.5 * (inertia[0, 0] + inertia[1, 1] - inertia[2, 2]))
+
+
+def _untrimmed_fit_amplification(shape, h):
+    """(groups, groups whose full one-sided quadratic centre fit exceeds the common bound
+    ``formulation.MAX_AMPLIFICATION`` — those refitted with fewer quadratic terms — and the
+    largest such amplification) of the lattice body of ``shape`` at spacing ``h``."""
+    from opsim.material import formulation as fm
+    from opsim.material import material as mm
+
+    body = opsim.Body.from_mesh(
+        shape["mesh"], spacing=h, sampling="lattice", oriented=False, group_radius=1.5 * h
+    )
+    w, hd = mm._scratch(body)
+    geom = mm._geometry(w, hd)
+    J = fm.interior_moment(1.5 * h, h, RHO * h**3)
+    _, _, bt, okt, _ = fm._batched_fits(geom, np.arange(len(geom.centre)))
+    amp = np.sum(bt * bt, axis=(1, 2)) * J / float(np.median(geom.masses))
+    over = okt & (amp > fm.MAX_AMPLIFICATION)
+    return len(geom.centre), int(over.sum()), float(amp[okt].max())
+
+
+def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2, 0.45)):
+    """Which part of the energy carries the lattice cylinder's ν-dependent miss? For each body
+    (lattice, c = 1) the OP's energy under an imposed axial field — pure bending
+    u_x = −κ x z, or a uniform stretch u_x = ε x — with the lateral components free (the
+    minimum over them, from the dense Hessian K), against the continuum's with free lateral
+    surfaces, ½ E κ² ∫ z² dV and ½ E ε² V (uniaxial stress: exact for a prism with free
+    ends). Run twice, with the volume term (c_λ = 1) and without it (c_λ = 1e-9: the springs
+    and completion alone, a ν = 0 solid of modulus 2μ), which splits the OP's stiffness into a
+    shear part (against 2μ) and the volume term's share (against E − 2μ, the share λ adds
+    when the lateral contraction is free). No FEM, no supports: the reference is exact."""
+    rows = []
+    for sname, across in cases:
+        shape = SHAPES[sname]()
+        h = shape["thin"] / across
+        z2, vol = _section_z2(shape["mesh"]), float(shape["mesh"].volume)
+        n_groups, n_trim, amp_max = _untrimmed_fit_amplification(shape, h)
+        print(
+            f"  {sname} {across} across: {n_trim} of {n_groups} centre fits above the bound "
+            f"(largest amplification {amp_max:.2g})",
+            flush=True,
+        )
+        for nu in nus:
+            E = 1e4
+            mu = E / (2 * (1 + nu))
+            ratios = {}
+            for label, corr in (("with", (1.0, 1.0)), ("without", (1.0, 1e-9))):
+                body = opsim.Body.from_mesh(
+                    shape["mesh"],
+                    spacing=h,
+                    sampling="lattice",
+                    oriented=False,
+                    group_radius=1.5 * h,
+                )
+                opsim.Material(E, nu, RHO, corrections=corr).attach(body)
+                world = opsim.World(integrator="physical", dt=1 / 60)
+                world.add_body(body)
+                x = np.asarray(world.rest_positions)
+                xc = x - x.mean(axis=0)
+                K = linear_stiffness(world)
+                fixed = np.zeros(K.shape[0], bool)
+                fixed[0::3] = True
+                Kff, Kfp = K[np.ix_(~fixed, ~fixed)], K[np.ix_(~fixed, fixed)]
+                for mode, ux, cont in (
+                    ("bending", -xc[:, 0] * xc[:, 2], 0.5 * z2),
+                    ("stretch", xc[:, 0], 0.5 * vol),
+                ):
+                    u = np.zeros(K.shape[0])
+                    u[0::3] = ux
+                    # the free lateral field: min over u_y, u_z (rigid modes by least squares)
+                    u[~fixed] = -np.linalg.lstsq(Kff, Kfp @ ux, rcond=1e-10)[0]
+                    ratios[(label, mode)] = 0.5 * u @ K @ u / cont  # modulus seen (Pa)
+            for mode in ("bending", "stretch"):
+                e_with, e_without = ratios[("with", mode)], ratios[("without", mode)]
+                rows.append(
+                    {
+                        "shape": sname,
+                        "across": across,
+                        "nu": nu,
+                        "mode": mode,
+                        "total": e_with / E,
+                        "shear_part": e_without / (2 * mu),
+                        "volume_share": (e_with - e_without) / (E - 2 * mu),
+                        "groups": n_groups,
+                        "fits_above_bound": n_trim,
+                        "largest_fit_amplification": amp_max,
+                    }
+                )
+                print(bending_row(rows[-1]), flush=True)
+    return rows
+
+
+BENDING_HEADER = (
+    "| shape | across | ν | field | OP / continuum | shear part | volume share |\n"
+    "| --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def bending_row(r: dict) -> str:
+    """One markdown row of :func:`bending_split` (``--bending-split``, docs/calibration.md)."""
+    return (
+        f"| {r['shape']} | {r['across']} | {r['nu']} | {r['mode']} | {r['total']:.3f} | "
+        f"{r['shear_part']:.3f} | {r['volume_share']:.3f} |"
+    )
 
 
 # ------------------------------------------------------------------ driver
@@ -652,16 +898,41 @@ def markdown(data: dict) -> str:
     if tw:
         lines += [
             "",
-            "| twist (°) | FEM torque (N m) | OP torque (N m) | torque err | OP converged |",
-            "| --- | --- | --- | --- | --- |",
+            "| twist (°) | FEM torque (N m) | FEM / linear FEM | OP torque (N m) | OP / linear OP "
+            "| torque err | FEM axial force (N) | OP axial force (N) | FEM Newton its "
+            "| OP converged |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
-        for r in tw["rows"]:
-            if "error" in r:
-                lines.append(f"| {r['angle_deg']:.0f} | FEM failed | | | |")
-                continue
+        if "fem_linear_torque_per_rad" in tw:
             lines.append(
-                f"| {r['angle_deg']:.0f} | {r['fem_torque']:.4g} | {r['op_torque']:.4g} | "
-                f"{100 * r['torque_error']:+.1f} % | {r['op_converged']} |"
+                f"| linear (per rad) | {tw['fem_linear_torque_per_rad']:.4g} | 1 | "
+                f"{tw['op_linear_torque_per_rad']:.4g} | 1 | "
+                f"{100 * tw['linear_torque_error']:+.1f} % | | | | |"
+            )
+        for r in tw["rows"]:
+            th = math.radians(r["angle_deg"])
+            op_lin = (
+                f"{r['op_torque'] / (tw['op_linear_torque_per_rad'] * th):.3f}"
+                if "op_linear_torque_per_rad" in tw
+                else ""
+            )
+            if "fem_torque" not in r:
+                lines.append(
+                    f"| {r['angle_deg']:.0f} | FEM failed | | {r['op_torque']:.4g} | {op_lin} "
+                    f"| | | {r.get('op_axial_force', float('nan')):.3g} | | {r['op_converged']} |"
+                )
+                continue
+            fem_lin = (
+                f"{r['fem_torque'] / r['linear_fem_torque']:.3f}"
+                if "linear_fem_torque" in r
+                else ""
+            )
+            lines.append(
+                f"| {r['angle_deg']:.0f} | {r['fem_torque']:.4g} | {fem_lin} | "
+                f"{r['op_torque']:.4g} | {op_lin} | {100 * r['torque_error']:+.1f} % | "
+                f"{r.get('fem_axial_force', float('nan')):.3g} | "
+                f"{r.get('op_axial_force', float('nan')):.3g} | "
+                f"{r.get('fem_newton_iterations', '')} | {r['op_converged']} |"
             )
     big = data.get("large_deformation")
     if big:
@@ -695,6 +966,15 @@ def markdown_compact(data: dict) -> str:
     return "\n".join(lines)
 
 
+def _git(*args) -> str:
+    try:
+        return subprocess.run(
+            ["git", *args], capture_output=True, text=True, cwd=ROOT
+        ).stdout.strip()
+    except OSError:
+        return ""
+
+
 def main(argv=None) -> int:
     global LAYERS, CORRECTIONS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -723,6 +1003,14 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--no-large", action="store_true", help="skip the large-deformation part")
     ap.add_argument(
+        "--cut-amplification",
+        type=float,
+        default=None,
+        metavar="A",
+        help="experimental: the fit-amplification bound of the groups centred on cut cells "
+        "(opsim.material.formulation.CUT_MAX_AMPLIFICATION; default: the common bound, 100)",
+    )
+    ap.add_argument(
         "--out",
         default=None,
         help="results JSON (default benchmarks/results/validate_shapes.json; with --quick "
@@ -744,6 +1032,17 @@ def main(argv=None) -> int:
         "--table", action="store_true", help="print the markdown tables of --out and exit"
     )
     ap.add_argument("--compact", action="store_true", help="with --table: one line per case")
+    ap.add_argument(
+        "--bending-split",
+        action="store_true",
+        help="split the lattice bodies' bending and stretch stiffness into the springs' and the "
+        "volume term's parts (no FEM; ~4 min) into validate_shapes_bending[_cutA].json and exit",
+    )
+    ap.add_argument(
+        "--split-cases",
+        default="bar:4,cylinder:4,cylinder:6",
+        help="with --bending-split: shape:across pairs (default bar:4,cylinder:4,cylinder:6)",
+    )
     args = ap.parse_args(argv)
     if args.layers < 1:
         ap.error("--layers: must be >= 1")
@@ -751,11 +1050,40 @@ def main(argv=None) -> int:
     if args.out is None:
         name = "validate_shapes_quick.json" if args.quick else "validate_shapes.json"
         args.out = str(ROOT / "benchmarks/results" / name)
-        args.no_plot = args.no_plot or args.quick
+    # a quick run never redraws the quoted plot, whatever --out is
+    args.no_plot = args.no_plot or args.quick
     CORRECTIONS = tuple(args.corrections) if args.corrections else None
+    if args.cut_amplification is not None:
+        from opsim.material import formulation
+
+        formulation.CUT_MAX_AMPLIFICATION = float(args.cut_amplification)
     if args.table:
         data = json.loads(Path(args.out).read_text())
         print(markdown_compact(data) if args.compact else markdown(data))
+        return 0
+    if args.bending_split:
+        print(BENDING_HEADER)
+        t0 = time.perf_counter()
+        split_cases = tuple(
+            (c.split(":")[0], int(c.split(":")[1])) for c in args.split_cases.split(",")
+        )
+        rows = bending_split(split_cases)
+        name = "validate_shapes_bending"
+        if args.cut_amplification is not None:
+            name += f"_cut{args.cut_amplification:g}"
+        path = ROOT / "benchmarks/results" / f"{name}.json"
+        path.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0,
+                    "cut_amplification": args.cut_amplification,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
+        print(f"wrote {path}")
         return 0
     if args.clamp_study:
         print(
@@ -776,19 +1104,16 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         data["twist"] = large_twist(shape, shape["thin"] / 4, 1e4, 0.2)
         data["twist"]["seconds"] = time.perf_counter() - t0
+        data["twist"]["commit"] = _git("rev-parse", "--short", "HEAD")
         Path(args.out).write_text(json.dumps(data, indent=1))
-        print(f"wrote the twist into {args.out}")
+        table = markdown({"rows": [], "fem": [], "twist": data["twist"]}).splitlines()
+        start = next(i for i, line in enumerate(table) if line.startswith("| twist"))
+        print("\n".join(table[start:]))
+        print(f"wrote the twist into {args.out} ({data['twist']['seconds']:.0f} s)")
         return 0
     t_start = time.perf_counter()
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
-        ).stdout.strip()
-        branch = subprocess.run(
-            ["git", "rev-parse", "--abbrev-ref", "HEAD"], capture_output=True, text=True, cwd=ROOT
-        ).stdout.strip()
-    except OSError:
-        commit = branch = ""
+    commit = _git("rev-parse", "--short", "HEAD")
+    branch = _git("rev-parse", "--abbrev-ref", "HEAD")
     shapes = {k: f() for k, f in SHAPES.items()}
     fem_ref: dict = {}
     rows = []
@@ -867,6 +1192,7 @@ def main(argv=None) -> int:
         "seconds": time.perf_counter() - t_start,
         "layers": LAYERS,
         "corrections": CORRECTIONS,
+        "cut_amplification": args.cut_amplification,
         "fem": [
             {"shape": s, "nu": nu, **{k: v for k, v in ref.items() if not k.startswith("_")}}
             for (s, nu, _), ref in fem_ref.items()
