@@ -318,12 +318,25 @@ def fem_ladder(counts, h, nu, resolutions, use_cache=True):
 
 
 # ---------------------------------------------------------------------------- opsim rows
-def op_world(mat, counts, h, *, integrator, scheme="implicit-euler", rounds=10, threads=1, dt):
+def op_world(
+    mat,
+    counts,
+    h,
+    *,
+    integrator,
+    scheme="implicit-euler",
+    rounds=10,
+    threads=1,
+    dt,
+    method="local-global",
+):
     import opsim
 
     kw = {}
     if integrator == "physical":
-        kw = dict(physical_solver="direct", acceleration="anderson", scheme=scheme)
+        kw = dict(
+            physical_solver="direct", acceleration="anderson", scheme=scheme, step_method=method
+        )
     w = opsim.World(
         integrator=integrator,
         dt=dt,
@@ -357,18 +370,39 @@ def free_vibration(w, tip, g, steps, record_at=None):
 
 
 def run_op_row(
-    mat, counts, h, g, steps, *, dt, timing_steps, repeats, integrator, scheme, rounds, ref=None
+    mat,
+    counts,
+    h,
+    g,
+    steps,
+    *,
+    dt,
+    timing_steps,
+    repeats,
+    integrator,
+    scheme,
+    rounds,
+    ref=None,
+    method="local-global",
 ):
     """One free vibration on 1 thread (the accuracy), then ``repeats`` interleaved timing runs
     of ``timing_steps`` on 1 and 2 threads: ms per step = the best run's median step."""
     x = lattice(counts, h)
     tip = np.abs(x[:, 0] - x[:, 0].max()) < 0.25 * h
     t0 = time.perf_counter()
-    w = op_world(mat, counts, h, integrator=integrator, scheme=scheme, rounds=rounds, dt=dt)
+    w = op_world(
+        mat, counts, h, integrator=integrator, scheme=scheme, rounds=rounds, dt=dt, method=method
+    )
     build = time.perf_counter() - t0
     k = min(timing_steps, steps)
     y, ts_run, snap = free_vibration(w, tip, g, steps, record_at=k)
-    row = {"build_seconds": build, "steps": steps, "rounds": rounds, "scheme": scheme}
+    row = {
+        "build_seconds": build,
+        "steps": steps,
+        "rounds": rounds,
+        "scheme": scheme,
+        "method": method if integrator == "physical" else None,
+    }
     phys = integrator == "physical"
     row.update(analyse(np.arange(steps + 1) * dt, y, dt, scheme if phys else None, ref))
     runs = {1: [median_ms(ts_run)], 2: []}
@@ -384,6 +418,7 @@ def run_op_row(
                 rounds=rounds,
                 threads=th,
                 dt=dt,
+                method=method,
             )
             _, ts, snap_t = free_vibration(wt, tip, g, k, record_at=k)
             runs[th].append(median_ms(ts))

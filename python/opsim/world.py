@@ -38,6 +38,7 @@ SOLVERS = ("jacobi", "gauss-seidel", "gauss_seidel")
 INTEGRATORS = ("position-based", "position_based", "op", "physical")
 PHYSICAL_SOLVERS = ("direct", "jacobi", "gauss-seidel", "gauss_seidel")
 SCHEMES = ("implicit-euler", "euler", "midpoint", "implicit-midpoint")
+STEP_METHODS = ("local-global", "newton")
 ACCELERATIONS = ("none", "chebyshev", "anderson")
 
 
@@ -83,6 +84,13 @@ class World:
         first order, strongly damps modes with ω·dt ≳ 1) or "midpoint" (implicit midpoint:
         second order, keeps the energy of a free vibration; damping then comes only from
         ``rayleigh`` and ``damping``).
+    step_method : how the physical integrator minimises each step: "local-global" (the
+        default: ``iterations`` rounds of frames then global step) or "newton" (``iterations``
+        L-BFGS iterations whose initial Hessian is the energy's Hessian at rest plus M/dt²:
+        converges on stiff, nearly incompressible materials in a few iterations where the
+        local–global rounds stall; ``docs/theory.md`` §6). A step in which a contact is possible
+        (planes, colliders, particle contact on) or with oriented particles takes the
+        local–global rounds instead (:attr:`last_step_newton` says which ran).
     rayleigh : Rayleigh damping (a₀ in 1/s, a₁ in s) of the physical integrator,
         C = a₀ M + a₁ K inside its implicit step: a mode of angular frequency ω gets the damping
         ratio ζ = a₀/(2ω) + a₁ω/2. a₁ acts on every spring's residual in its frame, so rigid
@@ -118,6 +126,7 @@ class World:
         chebyshev_rho: float = 0.95,
         anderson_depth: int = 5,
         scheme: str = "implicit-euler",
+        step_method: str = "local-global",
         rayleigh=(0.0, 0.0),
         contact: bool = True,
         contact_friction=(0.5, 0.4),
@@ -135,6 +144,7 @@ class World:
         physical_solver = choice(physical_solver, "physical_solver", PHYSICAL_SOLVERS)
         accel = _acceleration(acceleration, chebyshev_rho, anderson_depth)
         scheme = choice(scheme, "scheme", SCHEMES)
+        step_method = choice(step_method, "step_method", STEP_METHODS)
         ray = _rayleigh(rayleigh)
         _rayleigh_applies(ray, integrator)
         self._w = _opsim.World(dt, iterations, tuple(g), damping, solver, threads)
@@ -145,6 +155,7 @@ class World:
         self._w.physical_solver = physical_solver
         self._w.set_acceleration(*accel)
         self._w.scheme = scheme
+        self._w.step_method = step_method
         self._w.set_rayleigh(*ray)
         self.set_contact(
             enabled=contact,
@@ -171,6 +182,7 @@ class World:
             "chebyshev_rho": rho if name == "chebyshev" else 0.95,
             "anderson_depth": depth if name == "anderson" else 5,
             "scheme": self.scheme,
+            "step_method": self.step_method,
             "rayleigh": self.rayleigh,
             **self._contact_settings(),
         }
@@ -736,6 +748,19 @@ class World:
         lambda s, v: setattr(s._w, "scheme", choice(v, "scheme", SCHEMES)),
         doc='Time scheme of the physical integrator: "implicit-euler" or "midpoint".',
     )
+
+    step_method = property(
+        lambda s: s._w.step_method,
+        lambda s, v: setattr(s._w, "step_method", choice(v, "step_method", STEP_METHODS)),
+        doc='Minimiser of the physical step: "local-global" or "newton" (see :class:`World`).',
+    )
+
+    @property
+    def last_step_newton(self) -> bool:
+        """Whether the last physical step took the quasi-Newton iteration (``step_method =
+        "newton"`` falls back to local–global where a contact is possible or particles are
+        oriented)."""
+        return bool(self._w.last_step_newton)
 
     @property
     def rayleigh(self) -> tuple[float, float]:

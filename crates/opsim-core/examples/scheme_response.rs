@@ -53,6 +53,7 @@ fn response(
             scheme,
             acceleration: accel,
             global,
+            ..PhysicalParams::default()
         },
         ..Params::default()
     })

@@ -196,6 +196,40 @@ impl Scheme {
     }
 }
 
+/// How the physical integrator minimises a step's objective Φ (inertia + spring-frame energy).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum StepMethod {
+    /// Block-coordinate descent: frames, then the global step ([`GlobalStep`], with
+    /// [`Acceleration`]); one round per iteration.
+    #[default]
+    LocalGlobal,
+    /// Quasi-Newton (L-BFGS) on Φ over the positions, its initial Hessian the energy's Hessian at
+    /// rest plus M/h² (`crate::physical` `newton`); one line-searched iteration per iteration.
+    /// Steps it does not apply to (contact possible, free oriented particles) take the
+    /// local–global iteration.
+    Newton,
+}
+
+impl StepMethod {
+    /// Parse "local-global" or "newton".
+    pub fn parse(s: &str) -> Result<StepMethod> {
+        match s {
+            "local-global" => Ok(StepMethod::LocalGlobal),
+            "newton" => Ok(StepMethod::Newton),
+            _ => Err(Error::new(format!(
+                "step_method: unknown {s:?}; expected 'local-global' or 'newton'"
+            ))),
+        }
+    }
+    /// Name accepted by [`StepMethod::parse`].
+    pub fn name(&self) -> &'static str {
+        match self {
+            StepMethod::LocalGlobal => "local-global",
+            StepMethod::Newton => "newton",
+        }
+    }
+}
+
 /// Settings of the physical solver (used when [`Integrator::Physical`] is selected). The number
 /// of iterations per step is [`Params::iterations`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -206,6 +240,8 @@ pub struct PhysicalParams {
     pub acceleration: Acceleration,
     /// Time discretisation.
     pub scheme: Scheme,
+    /// Minimiser of each step.
+    pub method: StepMethod,
 }
 
 impl Default for PhysicalParams {
@@ -214,6 +250,7 @@ impl Default for PhysicalParams {
             global: GlobalStep::Direct,
             acceleration: Acceleration::None,
             scheme: Scheme::ImplicitEuler,
+            method: StepMethod::LocalGlobal,
         }
     }
 }

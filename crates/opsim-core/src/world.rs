@@ -210,6 +210,12 @@ impl World {
     pub fn constraint_stats(&self) -> crate::physical::ConstraintStats {
         self.phys.constraint_stats()
     }
+    /// Whether the physical integrator's last step took the quasi-Newton iteration
+    /// ([`crate::settings::StepMethod::Newton`]; it falls back to local–global where it does not
+    /// apply).
+    pub fn last_step_newton(&self) -> bool {
+        self.phys.last_step_newton
+    }
     /// Set the accumulated contact time to zero.
     pub fn reset_contact_timer(&mut self) {
         self.contact.reset_timer();

@@ -307,6 +307,7 @@ fn physical_results_are_bit_identical_for_any_thread_count() {
             global,
             acceleration: acc,
             scheme,
+            ..PhysicalParams::default()
         };
         let mut w = world(p, &bar([14, 4, 4], 0.1, 1.75, true, true), 1e4);
         w.set_threads(threads).unwrap();

@@ -4,6 +4,7 @@ use crate::conv::{self, err, guard};
 use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray1, PyReadonlyArray2};
 use opsim_core::settings::{
     Acceleration, GlobalStep, Integrator, Params, Rayleigh, Scheme, Solver, StaticOptions,
+    StepMethod,
 };
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec, Plasticity};
@@ -419,6 +420,22 @@ impl PyWorld {
     fn set_scheme(&mut self, s: &str) -> PyResult<()> {
         let sc = Scheme::parse(s).map_err(err)?;
         self.params_with(|p| p.physical.scheme = sc)
+    }
+    /// Minimiser of the physical integrator's step: "local-global" or "newton".
+    #[getter]
+    fn step_method(&self) -> &'static str {
+        self.inner.params().physical.method.name()
+    }
+    #[setter]
+    fn set_step_method(&mut self, s: &str) -> PyResult<()> {
+        let m = StepMethod::parse(s).map_err(err)?;
+        self.params_with(|p| p.physical.method = m)
+    }
+    /// Whether the last physical step took the quasi-Newton iteration (it falls back to the
+    /// local–global one where a contact is possible or particles are oriented).
+    #[getter]
+    fn last_step_newton(&self) -> bool {
+        self.inner.last_step_newton()
     }
     /// Acceleration of the physical integrator: (name, chebyshev_rho, anderson_depth).
     #[getter]

@@ -51,6 +51,42 @@ impl LinearSolver {
         }
     }
 
+    /// z = A⁻¹ r for the system matrix A (the three coordinates alike), zero at the pinned
+    /// particles; the two-level solve to its per-round tolerance. False for the Jacobi-CG
+    /// fall-back, which has no solve of its own.
+    pub(crate) fn apply_inverse(&self, r: &[Vec3], z: &mut [Vec3]) -> bool {
+        z.fill(Vec3::zeros());
+        match self {
+            LinearSolver::Sparse(sp) => {
+                use faer::linalg::solvers::Solve;
+                let nf = sp.order.len();
+                let mut b = faer::Mat::<Real>::from_fn(nf, 3, |row, c| r[sp.order[row] as usize][c]);
+                sp.llt.solve_in_place(b.as_mut());
+                for (row, &i) in sp.order.iter().enumerate() {
+                    z[i as usize] = Vec3::new(b[(row, 0)], b[(row, 1)], b[(row, 2)]);
+                }
+            }
+            LinearSolver::Band(band) => {
+                let mut y: Vec<Vec3> = band.order.iter().map(|&i| r[i as usize]).collect();
+                band.solve(&mut y);
+                for (row, &i) in band.order.iter().enumerate() {
+                    z[i as usize] = y[row];
+                }
+            }
+            LinearSolver::TwoLevel(tl) => {
+                let b: Vec<Vec3> = tl.order.iter().map(|&i| r[i as usize]).collect();
+                let mut y = vec![Vec3::zeros(); b.len()];
+                let it = tl.mg.solve_residual(b, &mut y, super::multigrid::REL_TOL);
+                super::profile::count_iterations(it);
+                for (row, &i) in tl.order.iter().enumerate() {
+                    z[i as usize] = y[row];
+                }
+            }
+            LinearSolver::Cg(_) => return false,
+        }
+        true
+    }
+
     /// Columns K_s⁻¹ e_r of the scalar system matrix for the given rows, by forward and back
     /// substitution with the existing factor (one multi-right-hand-side solve); None for the
     /// iterative solvers. Each column has one entry per row of [`Self::factor_order`].
@@ -157,7 +193,7 @@ pub fn direct_method() -> DirectMethod {
 }
 
 impl PhysSolver {
-    fn key(&self, st: &State, a: Real) -> SolverKey {
+    pub(super) fn key(&self, st: &State, a: Real) -> SolverKey {
         SolverKey {
             a: a.to_bits(),
             revision: st.revision,

@@ -88,6 +88,8 @@ pub use direct::{
 mod local;
 mod modes;
 mod multigrid;
+mod newton;
+pub use newton::MAX_HESSIAN_WORK;
 #[doc(hidden)]
 pub use multigrid::set_legacy_global;
 pub mod profile;
@@ -96,7 +98,7 @@ pub use statics::StaticMethod;
 
 pub use crate::settings::{
     check_stiffness, Acceleration, GlobalStep, Integrator, PhysicalParams, Scheme, StaticOptions,
-    StaticReport, DEFAULT_STIFFNESS,
+    StaticReport, StepMethod, DEFAULT_STIFFNESS,
 };
 
 use crate::contact::ContactSolver;
@@ -143,6 +145,10 @@ pub struct PhysSolver {
     /// A contact touched a particle in the last step: the midpoint scheme takes an implicit
     /// Euler step instead ([`PhysSolver::step`]).
     in_contact: bool,
+    /// The quasi-Newton step's initial Hessian ([`newton`]).
+    newton: newton::NewtonCache,
+    /// Whether the last step took the quasi-Newton iteration ([`StepMethod::Newton`]).
+    pub last_step_newton: bool,
 }
 
 /// What one iteration minimises: a = 1/h² + a₀/h the positions' inertia weight (0 for
@@ -353,7 +359,13 @@ impl PhysSolver {
     ) -> Result<()> {
         let scheme = params.physical.scheme;
         let global = self.global_step(params.physical.global);
-        if global == GlobalStep::Direct {
+        // The quasi-Newton step handles positions only ([`newton`]); where a contact is
+        // possible the local–global iteration may have to take over, with its factor.
+        let newton_possible = params.physical.method == StepMethod::Newton
+            && !(0..st.len()).any(|i| st.particles.oriented[i] && !st.particles.pinned[i]);
+        if global == GlobalStep::Direct
+            && (!newton_possible || any_contact(st, params, contact))
+        {
             self.ensure_factor(st, ctx.a)?;
         }
         // Constrained contact needs the factor's columns (not the iterative solvers).
@@ -398,17 +410,41 @@ impl PhysSolver {
             self.x_prev.copy_from_slice(&p.x);
         }
         let pp = params.physical;
-        self.iterate(
-            st,
-            ctx,
-            pp.global,
-            pp.acceleration,
-            params.iterations,
-            None,
-            trace,
-            None,
-            Some((contact, params)),
-        )?;
+        // H₀ is assembled at x_n (`start`), known only after the prediction.
+        let mut trace = trace;
+        let mut newton = newton_possible && self.newton_prepare(st, ctx)?;
+        if newton {
+            self.newton_iterate(st, ctx, params.iterations, trace.as_deref_mut())?;
+            if any_contact(st, params, contact) {
+                // A contact pass on the result: if it moves or touches anything, the step is
+                // the local–global one (contact constraints live in its global step), from here.
+                let t0 = profile::now();
+                let before = st.particles.x.clone();
+                contact.project(st, &self.start, params);
+                self.cons.after_contact_pass(st, contact);
+                if st.particles.x != before || self.cons.touching(st, contact).contains(&true) {
+                    newton = false;
+                }
+                profile::add(profile::CONTACT, t0);
+            }
+        }
+        self.last_step_newton = newton;
+        if !newton {
+            if global == GlobalStep::Direct {
+                self.ensure_factor(st, ctx.a)?;
+            }
+            self.iterate(
+                st,
+                ctx,
+                pp.global,
+                pp.acceleration,
+                params.iterations,
+                None,
+                trace,
+                None,
+                Some((contact, params)),
+            )?;
+        }
         match scheme {
             Scheme::ImplicitEuler => {
                 step::finish(&mut st.particles, &self.start, h, params.damping);

@@ -91,8 +91,9 @@ impl StaticMethod {
     }
 }
 
-/// The factored preconditioner K₀ over the free coordinates (3 per free particle).
-struct Precond {
+/// The factored preconditioner K₀ (+ a M in a time step) over the free coordinates (3 per free
+/// particle).
+pub(super) struct Precond {
     llt: faer::sparse::linalg::solvers::Llt<usize, Real>,
     /// Free particle → its row block, u32::MAX for pinned particles.
     row: Vec<u32>,
@@ -101,7 +102,7 @@ struct Precond {
 
 impl Precond {
     /// z = K₀⁻¹ r (zero at pinned particles).
-    fn solve(&self, r: &[Vec3], z: &mut [Vec3]) {
+    pub(super) fn solve(&self, r: &[Vec3], z: &mut [Vec3]) {
         use faer::linalg::solvers::Solve;
         let mut b = faer::Mat::<Real>::zeros(3 * self.nf, 1);
         for (i, &rw) in self.row.iter().enumerate() {
@@ -228,9 +229,18 @@ impl PhysSolver {
     }
 
     /// K₀ = ∇²E at the current state over the free coordinates by central differences of the
-    /// gradient, distance-2 coloured; symmetrised and factored (shifted if not positive
-    /// definite). None if no shift makes it factor. Leaves the positions as they were.
-    fn static_precond(&mut self, st: &mut State, f: Vec3, step: Real) -> Option<Precond> {
+    /// gradient, distance-2 coloured, plus a M on the diagonal (a = 1/h² in a time step, 0 in
+    /// statics); symmetrised and factored (shifted if not positive definite). None if no shift
+    /// makes it factor, or if the assembly would take more than `max_work` particle-gradient
+    /// evaluations (colours × particles). Leaves the positions as they were.
+    pub(super) fn static_precond(
+        &mut self,
+        st: &mut State,
+        f: Vec3,
+        step: Real,
+        a: Real,
+        max_work: usize,
+    ) -> Option<Precond> {
         use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
         use faer::sparse::{SparseColMat, SymbolicSparseColMat};
         let np = st.len();
@@ -298,6 +308,9 @@ impl PhysSolver {
             classes[c].push(i);
             colour[i] = c;
         }
+        if classes.len().saturating_mul(np) > max_work {
+            return None;
+        }
         // Columns of K by differences, full pattern: cols[3 row(i) + d] = [(row dof, value)].
         let x0 = st.particles.x.clone();
         let mut cols: Vec<Vec<(usize, Real)>> = vec![Vec::new(); 3 * nf];
@@ -341,13 +354,22 @@ impl PhysSolver {
         let mut row_idx = Vec::new();
         let mut vals = Vec::new();
         let mut diag_max: Real = 0.0;
+        let wfree: Vec<Real> = (0..np)
+            .filter(|&i| !st.particles.pinned[i])
+            .map(|i| st.particles.weight[i])
+            .collect();
         for (c, col) in cols.iter().enumerate() {
             for &(r, v) in col {
                 if r >= c {
                     let s = 0.5 * (v + lookup(r, c));
-                    if r == c {
+                    let s = if r == c {
+                        // Free particle of this row block: its mass, for the inertia a M.
+                        let s = s + a * wfree[c / 3];
                         diag_max = diag_max.max(s.abs());
-                    }
+                        s
+                    } else {
+                        s
+                    };
                     row_idx.push(r);
                     vals.push(s);
                 }
@@ -421,7 +443,7 @@ impl PhysSolver {
             return Ok((0, rn / scale, true));
         }
         let mut energy = self.energy_now(st);
-        let Some(mut pre) = self.static_precond(st, f, step) else {
+        let Some(mut pre) = self.static_precond(st, f, step, 0.0, usize::MAX) else {
             return Ok((0, rn / scale, false));
         };
         let mut x = st.particles.x.clone();
@@ -527,7 +549,7 @@ impl PhysSolver {
                 return Ok((it + 1, rn / scale, true));
             }
             if cg_its > REFRESH_CG {
-                if let Some(q) = self.static_precond(st, f, step) {
+                if let Some(q) = self.static_precond(st, f, step, 0.0, usize::MAX) {
                     pre = q;
                 }
             }
