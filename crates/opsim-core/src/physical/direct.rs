@@ -60,7 +60,8 @@ impl LinearSolver {
             LinearSolver::Sparse(sp) => {
                 use faer::linalg::solvers::Solve;
                 let nf = sp.order.len();
-                let mut b = faer::Mat::<Real>::from_fn(nf, 3, |row, c| r[sp.order[row] as usize][c]);
+                let mut b =
+                    faer::Mat::<Real>::from_fn(nf, 3, |row, c| r[sp.order[row] as usize][c]);
                 sp.llt.solve_in_place(b.as_mut());
                 for (row, &i) in sp.order.iter().enumerate() {
                     z[i as usize] = Vec3::new(b[(row, 0)], b[(row, 1)], b[(row, 2)]);

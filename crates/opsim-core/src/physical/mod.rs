@@ -89,9 +89,9 @@ mod local;
 mod modes;
 mod multigrid;
 mod newton;
-pub use newton::MAX_HESSIAN_WORK;
 #[doc(hidden)]
 pub use multigrid::set_legacy_global;
+pub use newton::MAX_HESSIAN_WORK;
 pub mod profile;
 mod statics;
 pub use statics::StaticMethod;
@@ -363,9 +363,7 @@ impl PhysSolver {
         // possible the local–global iteration may have to take over, with its factor.
         let newton_possible = params.physical.method == StepMethod::Newton
             && !(0..st.len()).any(|i| st.particles.oriented[i] && !st.particles.pinned[i]);
-        if global == GlobalStep::Direct
-            && (!newton_possible || any_contact(st, params, contact))
-        {
+        if global == GlobalStep::Direct && (!newton_possible || any_contact(st, params, contact)) {
             self.ensure_factor(st, ctx.a)?;
         }
         // Constrained contact needs the factor's columns (not the iterative solvers).

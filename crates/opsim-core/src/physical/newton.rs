@@ -21,6 +21,8 @@
 //!   instead, which is what this keeps where K₀'s assembly would cost more than
 //!   [`MAX_HESSIAN_WORK`] particle gradients (large bodies): the global step's own solver
 //!   (sparse factor or two-level CG) as H₀⁻¹;
+//!   H₀ is re-assembled at the next step's x_n when a first iteration reduced ‖∇Φ‖ by less
+//!   than [`REFRESH_RATIO`] (the body rotated away from where H₀ was assembled);
 //! * **memory** [`MEMORY`] curvature pairs (s, y) of the step (reset every step), pairs with
 //!   sᵀy ≤ 0 skipped, so the direction stays a descent direction;
 //! * **line search**: backtracking from α = 1 on Armijo's condition (10⁻⁴), or a decrease of
@@ -61,6 +63,9 @@ const FD_REL: Real = 1e-6;
 pub const MAX_HESSIAN_WORK: usize = 2_000_000;
 /// Relative gradient (to its value at the start of the step) below which the step is solved.
 const TOL: Real = 1e-13;
+/// A first iteration that leaves more than this fraction of the gradient means H₀ is far
+/// from the Hessian (large rotation since it was assembled): the next step re-assembles it.
+const REFRESH_RATIO: Real = 0.3;
 
 /// The initial Hessian's inverse, cached with the key of the system it belongs to.
 #[derive(Default)]
@@ -269,6 +274,9 @@ impl PhysSolver {
                     mem.pop_front();
                 }
                 mem.push_back((s, y, 1.0 / sy));
+            }
+            if it == 0 && norm(&gt) > REFRESH_RATIO * g0 {
+                self.newton.key = None;
             }
             x.copy_from_slice(&st.particles.x);
             std::mem::swap(&mut g, &mut gt);
