@@ -909,8 +909,106 @@ def sweep_table(results):
     return "\n".join(lines)
 
 
+def budget_rows(mat, counts, h, g, steps, dt, ref_sag, ref_f, iterations):
+    """Accuracy against FEM as the iterations per step drop: both schemes, both step methods
+    (quasi-Newton, local–global with Anderson), one free vibration each; CPU ms per step
+    (process time over the run, 1 thread: the figure a shared machine keeps)."""
+    x = lattice(counts, h)
+    tip = np.abs(x[:, 0] - x[:, 0].max()) < 0.25 * h
+    rows = []
+    for scheme in ("midpoint", "implicit-euler"):
+        for method in ("newton", "local-global"):
+            for n in iterations:
+                w = op_world(
+                    mat,
+                    counts,
+                    h,
+                    integrator="physical",
+                    scheme=scheme,
+                    rounds=n,
+                    dt=dt,
+                    method=method,
+                )
+                w.step(1)  # factor / Hessian assembly outside the timing
+                w = op_world(
+                    mat,
+                    counts,
+                    h,
+                    integrator="physical",
+                    scheme=scheme,
+                    rounds=n,
+                    dt=dt,
+                    method=method,
+                )
+                c0 = time.process_time()
+                y, _, _ = free_vibration(w, tip, g, steps)
+                cpu = (time.process_time() - c0) / steps * 1e3
+                an = analyse(np.arange(steps + 1) * dt, y, dt, scheme, None)
+                f = an.get("frequency_hz")
+                stable = bool(np.all(np.isfinite(y))) and float(np.max(np.abs(y))) < 10 * ref_sag
+                row = {
+                    "scheme": scheme,
+                    "method": method,
+                    "iterations": n,
+                    "stable": stable,
+                    "frequency_vs_fem": (f / ref_f - 1) if (f and stable) else None,
+                    "sag_vs_fem": (an["sag_dynamic"] / ref_sag - 1) if stable else None,
+                    "decay_per_cycle": an.get("decay_per_cycle") if stable else None,
+                    "cpu_ms_per_step": cpu,
+                    "newton_last_step": bool(w.last_step_newton),
+                }
+                rows.append(row)
+                print(f"  budget {json.dumps(row, default=str)}", flush=True)
+    return rows
+
+
+def budget_table(results):
+    its = sorted({r["iterations"] for m in results["materials"] for r in m.get("budget", [])})
+    if not its:
+        return ""
+    head = " | ".join(f"{n} it" for n in its)
+    lines = [
+        "Accuracy at a budget: f₁ / dynamic sag vs FEM, decay per cycle, CPU ms per step "
+        "(1 thread), by iterations per step",
+        "",
+        f"| material | scheme | method | {head} |",
+        "|---|---|---|" + "---:|" * len(its),
+    ]
+    for m in results["materials"]:
+        for scheme in ("midpoint", "implicit-euler"):
+            for method in ("newton", "local-global"):
+                cells = []
+                for n in its:
+                    r = next(
+                        (
+                            q
+                            for q in m.get("budget", [])
+                            if q["scheme"] == scheme
+                            and q["method"] == method
+                            and q["iterations"] == n
+                        ),
+                        None,
+                    )
+                    if r is None:
+                        cells.append("–")
+                    elif not r["stable"]:
+                        cells.append(f"unstable ({r['cpu_ms_per_step']:.1f} ms)")
+                    else:
+                        d = r["decay_per_cycle"]
+                        cells.append(
+                            f"{pct(r['frequency_vs_fem'])} / {pct(r['sag_vs_fem'])} / "
+                            f"{'–' if d is None else f'{100 * d:.0f} %'} / "
+                            f"{r['cpu_ms_per_step']:.1f} ms"
+                        )
+                lines.append(f"| {m['name']} | {scheme} | {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def report(results):
     print("\n" + table(results))
+    bt = budget_table(results)
+    if bt:
+        print("\n" + bt)
     dt = damped_table(results)
     if dt:
         print("\nDamped row (i): decay per cycle against the set ζ\n\n" + dt)
@@ -1087,6 +1185,13 @@ def main(argv=None):
         "--sweep-rounds", type=int, nargs="+", default=None, help="default 2 5 10 20 200"
     )
     ap.add_argument("--sweep-periods", type=float, default=2.0)
+    ap.add_argument(
+        "--budget-iterations",
+        type=int,
+        nargs="+",
+        default=None,
+        help="iterations per step of the budget table (default 1 2 3 5 10; --quick 1 3)",
+    )
     ap.add_argument("--max-plain-rounds", type=int, default=1000)
     ap.add_argument(
         "--damping-ratio",
@@ -1109,6 +1214,11 @@ def main(argv=None):
     )
     ap.add_argument("--speed-steps", type=int, default=5)
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument(
+        "--budget-only",
+        action="store_true",
+        help="only the budget table (writes results/materials_budget.json)",
+    )
     ap.add_argument("--pypbd-python", default=None, help="interpreter with pypbd (default: this)")
     ap.add_argument(
         "--vbd-python",
@@ -1140,6 +1250,7 @@ def main(argv=None):
     counts = tuple(a.counts or ((12, 3, 3) if a.quick else (16, 4, 4)))
     fem_res = a.fem_res or ([2, 3, 4] if a.quick else [4, 6, 8])
     sweep = a.sweep_rounds or ([2, 200] if a.quick else [2, 5, 10, 20, 200])
+    a.budget_iterations = a.budget_iterations or ([1, 3] if a.quick else [1, 2, 3, 5, 10])
     if a.repeats is None:
         a.repeats = 1 if a.quick else 3
     speeds = (
@@ -1217,6 +1328,12 @@ def main(argv=None):
             "steps": steps,
             "rows": {},
         }
+        if a.budget_only:
+            m["budget"] = budget_rows(
+                mat, counts, h, g, steps, dt, ref_sag, ref_f, a.budget_iterations
+            )
+            results["materials"].append(m)
+            continue
         st = static_sag(mat, counts, h, g, dt)
         m["static_solve"] = st
         for key, scheme, rounds in (
@@ -1390,8 +1507,16 @@ def main(argv=None):
             "  sweep " + ", ".join(f"{r['rounds']}: {pct(r['vs_last'], 2)}" for r in sweep_rows),
             flush=True,
         )
+        m["budget"] = budget_rows(mat, counts, h, g, steps, dt, ref_sag, ref_f, a.budget_iterations)
         results["materials"].append(m)
 
+    if a.budget_only:
+        results["meta"]["seconds"] = time.perf_counter() - t_start
+        print("\n" + budget_table(results))
+        out = Path(a.out if a.out != str(OUT) else OUT.with_name("materials_budget.json"))
+        out.write_text(json.dumps(results, indent=1, default=float) + "\n")
+        print(f"wrote {out}")
+        return
     blocks = []
     for speed in speeds:
         print(f"\n## step time, {'×'.join(map(str, speed))} body", flush=True)

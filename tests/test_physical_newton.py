@@ -1,0 +1,73 @@
+"""The physical integrator's quasi-Newton step (``World(step_method="newton")``,
+``crates/opsim-core/src/physical/newton.rs``): rubber's first bending frequency at Δt = 1/60
+within 5 % of FEM in 3 iterations per step (where 3 local–global rounds are far off), the
+argument's validation, and the settings round trip."""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import opsim
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_materials as bm  # noqa: E402
+
+COUNTS = (16, 4, 4)
+H = 0.01
+DT = 1 / 60
+
+
+def test_rubber_first_frequency_within_5_percent_of_fem_in_3_iterations():
+    """bench_materials' rubber bar (E = 1e6, ν = 0.45, midpoint, ω₁Δt ≈ 0.87): f₁ of the
+    tip's free vibration against linear P2 FEM of the same solid (resolution 4, 0.4 % above
+    the refined limit the bench extrapolates)."""
+    fe = bm.fem_ladder(COUNTS, H, 0.45, [4], use_cache=False)
+    E = 1e6
+    ref_f = fe["frequency_hz"] * math.sqrt(E / fe["E"])
+    s_per_g = fe["sag"] * (fe["E"] / E)
+    g = 0.01 * COUNTS[0] * H / s_per_g  # FEM sag 1 % of the length: linear regime
+    x = bm.lattice(COUNTS, H)
+    tip = np.abs(x[:, 0] - x[:, 0].max()) < 0.25 * H
+    steps = 60
+    got = {}
+    for method in ("newton", "local-global"):
+        w = bm.op_world(
+            opsim.Material(E, 0.45, 1000.0),
+            COUNTS,
+            H,
+            integrator="physical",
+            scheme="midpoint",
+            rounds=3,
+            dt=DT,
+            method=method,
+        )
+        y, _, _ = bm.free_vibration(w, tip, g, steps)
+        an = bm.analyse(np.arange(steps + 1) * DT, y, DT, "midpoint", None)
+        got[method] = an["frequency_hz"]
+        if method == "newton":
+            assert w.last_step_newton
+            assert abs(an["sag_dynamic"] / (s_per_g * g) - 1) < 0.06
+    assert abs(got["newton"] / ref_f - 1) < 0.05, (got, ref_f)
+    assert got["local-global"] is None or got["local-global"] / ref_f - 1 < -0.2, (got, ref_f)
+
+
+@pytest.mark.parametrize("bad", ["lbfgs", "", None, 3])
+def test_bad_step_method_is_refused(bad):
+    with pytest.raises(ValueError, match="step_method"):
+        opsim.World(integrator="physical", step_method=bad)
+    w = opsim.World(integrator="physical", step_method="newton")
+    with pytest.raises(ValueError, match="step_method"):
+        w.step_method = bad
+    assert w.step_method == "newton"
+
+
+def test_settings_round_trip_and_default():
+    w = opsim.World(integrator="physical")
+    assert w.step_method == "local-global"
+    w.step_method = "newton"
+    s = w.settings()
+    assert s["step_method"] == "newton"
+    assert opsim.World(**s).step_method == "newton"
