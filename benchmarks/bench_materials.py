@@ -929,23 +929,13 @@ def budget_rows(mat, counts, h, g, steps, dt, ref_sag, ref_f, iterations):
                     dt=dt,
                     method=method,
                 )
-                w.step(1)  # factor / Hessian assembly outside the timing
-                w = op_world(
-                    mat,
-                    counts,
-                    h,
-                    integrator="physical",
-                    scheme=scheme,
-                    rounds=n,
-                    dt=dt,
-                    method=method,
-                )
+                w.step(1)  # at rest, no gravity: the factor / H₀ assembly, untimed
                 c0 = time.process_time()
                 y, _, _ = free_vibration(w, tip, g, steps)
                 cpu = (time.process_time() - c0) / steps * 1e3
                 an = analyse(np.arange(steps + 1) * dt, y, dt, scheme, None)
                 f = an.get("frequency_hz")
-                stable = bool(np.all(np.isfinite(y))) and float(np.max(np.abs(y))) < 10 * ref_sag
+                stable = bool(np.all(np.isfinite(y)) and np.max(np.abs(y)) < 10 * ref_sag)
                 row = {
                     "scheme": scheme,
                     "method": method,

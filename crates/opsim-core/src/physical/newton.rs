@@ -21,8 +21,9 @@
 //!   instead, which is what this keeps where K₀'s assembly would cost more than
 //!   [`MAX_HESSIAN_WORK`] particle gradients (large bodies): the global step's own solver
 //!   (sparse factor or two-level CG) as H₀⁻¹;
-//!   H₀ is re-assembled at the next step's x_n when a first iteration reduced ‖∇Φ‖ by less
-//!   than [`REFRESH_RATIO`] (the body rotated away from where H₀ was assembled);
+//!   H₀ is re-assembled at the next step's x_n when a first iteration left more than
+//!   [`REFRESH_RATIO`] of ‖∇Φ‖ (the body rotated away from where H₀ was assembled), at most
+//!   every [`REFRESH_STEPS`] steps;
 //! * **memory** [`MEMORY`] curvature pairs (s, y) of the step (reset every step), pairs with
 //!   sᵀy ≤ 0 skipped, so the direction stays a descent direction;
 //! * **line search**: backtracking from α = 1 on Armijo's condition (10⁻⁴), or a decrease of
@@ -64,8 +65,11 @@ pub const MAX_HESSIAN_WORK: usize = 2_000_000;
 /// Relative gradient (to its value at the start of the step) below which the step is solved.
 const TOL: Real = 1e-13;
 /// A first iteration that leaves more than this fraction of the gradient means H₀ is far
-/// from the Hessian (large rotation since it was assembled): the next step re-assembles it.
-const REFRESH_RATIO: Real = 0.3;
+/// from the Hessian (large rotation since it was assembled): a later step re-assembles it.
+const REFRESH_RATIO: Real = 0.5;
+/// Steps between re-assemblies at least: one costs about 70 iterations on the 16×4×4 bar
+/// (135 ms against 1.9 ms for a 3-iteration step, measured), so it is amortised.
+const REFRESH_STEPS: u64 = 50;
 
 /// The initial Hessian's inverse, cached with the key of the system it belongs to.
 #[derive(Default)]
@@ -73,6 +77,8 @@ pub(crate) struct NewtonCache {
     key: Option<super::direct::SolverKey>,
     /// The assembled a M + K₀; None: the local–global matrix.
     hess: Option<std::sync::Arc<Precond>>,
+    /// Steps since H₀ was assembled.
+    age: u64,
 }
 
 impl Clone for NewtonCache {
@@ -80,6 +86,7 @@ impl Clone for NewtonCache {
         NewtonCache {
             key: self.key.clone(),
             hess: self.hess.clone(),
+            age: self.age,
         }
     }
 }
@@ -143,8 +150,10 @@ impl PhysSolver {
             self.newton = NewtonCache {
                 key: Some(key),
                 hess: hess.map(std::sync::Arc::new),
+                age: 0,
             };
         }
+        self.newton.age += 1;
         if self.newton.hess.is_some() {
             return Ok(true);
         }
@@ -203,7 +212,7 @@ impl PhysSolver {
         );
         for it in 0..n {
             let gn = norm(&g);
-            if !(gn > TOL * g0) {
+            if gn.is_nan() || gn <= TOL * g0 {
                 return Ok(it);
             }
             // Two-loop recursion: d = −H⁻¹ g with H₀⁻¹ the factored solve.
@@ -275,7 +284,7 @@ impl PhysSolver {
                 }
                 mem.push_back((s, y, 1.0 / sy));
             }
-            if it == 0 && norm(&gt) > REFRESH_RATIO * g0 {
+            if it == 0 && norm(&gt) > REFRESH_RATIO * g0 && self.newton.age >= REFRESH_STEPS {
                 self.newton.key = None;
             }
             x.copy_from_slice(&st.particles.x);
