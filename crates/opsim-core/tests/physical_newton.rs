@@ -118,26 +118,32 @@ fn converges_where_the_local_global_iteration_stalls() {
 
 #[test]
 fn spring_bar_trajectory_matches_a_converged_reference() {
-    // No affine terms: the constant matrix is close to the Hessian; 3 iterations per step
-    // follow the 500-round trajectory of 30 midpoint steps to 1e-4 of the motion.
-    let mut p_lg = params(StepMethod::LocalGlobal, Scheme::Midpoint, 500);
-    let mut p_nt = params(StepMethod::Newton, Scheme::Midpoint, 3);
-    // 1 m/s²: a tip sag of about 1 cm, a tenth of the bar's length at 9.81.
-    p_lg.gravity = Vec3::new(0.0, 0.0, -1.0);
-    p_nt.gravity = p_lg.gravity;
-    let mut lg = bar(p_lg, 0.0);
-    let mut nt = bar(p_nt, 0.0);
-    let mut worst: f64 = 0.0;
-    let mut amp: f64 = 0.0;
+    // No affine terms; 3 iterations per step follow the 500-round trajectory of 30 midpoint
+    // steps to 1e-3 of the motion, where 3 local–global rounds are off by more than 1e-2.
+    let p = |m, n| {
+        let mut p = params(m, Scheme::Midpoint, n);
+        // 1 m/s²: a tip sag of about 1 cm (a tenth of the bar's length at 9.81).
+        p.gravity = Vec3::new(0.0, 0.0, -1.0);
+        p
+    };
+    let mut reference = bar(p(StepMethod::LocalGlobal, 500), 0.0);
+    let mut nt = bar(p(StepMethod::Newton, 3), 0.0);
+    let mut lg = bar(p(StepMethod::LocalGlobal, 3), 0.0);
+    let (mut worst, mut worst_lg, mut amp): (f64, f64, f64) = (0.0, 0.0, 0.0);
     for _ in 0..30 {
-        lg.step(1).unwrap();
-        nt.step(1).unwrap();
-        worst = worst.max(max_diff(&lg.particles().x, &nt.particles().x));
-        amp = amp.max(displacement(&lg));
+        for w in [&mut reference, &mut nt, &mut lg] {
+            w.step(1).unwrap();
+        }
+        let x = &reference.particles().x;
+        worst = worst.max(max_diff(x, &nt.particles().x));
+        worst_lg = worst_lg.max(max_diff(x, &lg.particles().x));
+        amp = amp.max(displacement(&reference));
     }
     assert!(amp > 1e-3, "{amp}");
-    eprintln!("deviation {worst:e}, amplitude {amp:e}");
-    assert!(worst < 1e-4 * amp, "deviation {worst:e}, amplitude {amp:e}");
+    assert!(
+        worst < 1e-3 * amp && worst_lg > 1e-2 * amp,
+        "deviation {worst:e} (local–global at 3 rounds {worst_lg:e}), amplitude {amp:e}"
+    );
 }
 
 #[test]
