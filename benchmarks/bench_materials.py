@@ -668,11 +668,13 @@ def speed_block(counts, h, dt, steps, peers_python, vbd_python):
     x = lattice(counts, h)
     tip = np.abs(x[:, 0] - x[:, 0].max()) < 0.25 * h
     out = {"counts": list(counts), "particles": int(np.prod(counts)), "steps": steps, "rows": {}}
-    for key, scheme, rounds in (
-        ("a", "implicit-euler", 10),
-        ("b", "midpoint", 10),
-        ("c", "midpoint", 20),
-        ("p", None, 10),
+    for key, scheme, rounds, method in (
+        ("a", "implicit-euler", 10, "local-global"),
+        ("b", "midpoint", 10, "local-global"),
+        ("c", "midpoint", 20, "local-global"),
+        ("n3", "midpoint", 3, "newton"),
+        ("n5", "midpoint", 5, "newton"),
+        ("p", None, 10, None),
     ):
         r = {}
         for th in (1, 2):
@@ -699,6 +701,7 @@ def speed_block(counts, h, dt, steps, peers_python, vbd_python):
                     rounds=rounds,
                     threads=th,
                     dt=dt,
+                    method=method,
                 )
             r[f"build_seconds_{th}"] = time.perf_counter() - t0
             r[f"ms_per_step_{th}"], r[f"cpu_ms_per_step_{th}"] = timed_steps(w, tip, steps)
@@ -743,6 +746,8 @@ ROWS = {
     "h": "VBD (newton, CPU), 10 substeps × 1 iteration",
     "i": "physical, midpoint, 10 rounds, Anderson, damped: Material(damping_ratio=ζ)",
     "p": "plain OP, α = 1, 10 rounds (the same lattice and groups: cost yardstick)",
+    "n3": "physical, midpoint, Newton (L-BFGS), 3 iterations",
+    "n5": "physical, midpoint, Newton (L-BFGS), 5 iterations",
 }
 
 
