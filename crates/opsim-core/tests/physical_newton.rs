@@ -1,9 +1,12 @@
 //! The quasi-Newton time step (`physical/newton.rs`, `StepMethod::Newton`) against the
 //! local–global iteration on the same objective: the same fixed point where both converge, far
 //! faster convergence at a nearly incompressible bulk stiffness, a spring-only bar's trajectory
-//! at 3 iterations against a converged reference, thread independence, and the fall-backs.
+//! at 3 iterations against a converged reference, Rayleigh damping and pins, thread
+//! independence, and the fall-backs.
 
-use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, Scheme, StepMethod};
+use opsim_core::settings::{
+    Acceleration, Integrator, Params, PhysicalParams, Rayleigh, Scheme, StepMethod,
+};
 use opsim_core::world::World;
 use opsim_core::Vec3;
 
@@ -144,6 +147,42 @@ fn spring_bar_trajectory_matches_a_converged_reference() {
         worst < 1e-3 * amp && worst_lg > 1e-2 * amp,
         "deviation {worst:e} (local–global at 3 rounds {worst_lg:e}), amplitude {amp:e}"
     );
+}
+
+#[test]
+fn rayleigh_damping_and_pins_keep_the_same_fixed_point() {
+    // Rayleigh damping swaps in damped springs and a shifted inertia: the same objective for
+    // both methods, so 40 Newton iterations land on the 2000-round answer (λ = μ).
+    let lam = 5.0 * K * 1000.0 * H * H;
+    let ray = Rayleigh {
+        mass: 0.5,
+        stiffness: 2e-3,
+    };
+    let mut p_lg = params(StepMethod::LocalGlobal, Scheme::Midpoint, 2000);
+    let mut p_nt = params(StepMethod::Newton, Scheme::Midpoint, 40);
+    p_lg.rayleigh = ray;
+    p_nt.rayleigh = ray;
+    let mut lg = bar(p_lg, lam);
+    let mut nt = bar(p_nt, lam);
+    for _ in 0..5 {
+        lg.step(1).unwrap();
+        nt.step(1).unwrap();
+        assert!(nt.last_step_newton());
+    }
+    let d = max_diff(&lg.particles().x, &nt.particles().x);
+    let u = displacement(&lg);
+    assert!(u > 1e-4, "{u}");
+    assert!(
+        d < 1e-8 * u,
+        "|x_newton − x_lg| = {d:e}, displacement {u:e}"
+    );
+    // The pinned layer has not moved.
+    let p = nt.particles();
+    for i in 0..nt.len() {
+        if p.pinned[i] {
+            assert_eq!(p.x[i], p.x_rest[i]);
+        }
+    }
 }
 
 #[test]
