@@ -361,7 +361,10 @@ impl PhysSolver {
         let global = self.global_step(params.physical.global);
         // The quasi-Newton step handles positions only ([`newton`]); where a contact is
         // possible the local–global iteration may have to take over, with its factor.
+        // A contact that held in the last step will most likely hold again: skip straight to
+        // the local–global rounds rather than pay for both.
         let newton_possible = params.physical.method == StepMethod::Newton
+            && !self.in_contact
             && !(0..st.len()).any(|i| st.particles.oriented[i] && !st.particles.pinned[i]);
         if global == GlobalStep::Direct && (!newton_possible || any_contact(st, params, contact)) {
             self.ensure_factor(st, ctx.a)?;

@@ -36,9 +36,12 @@
 //! and the fixed point is the same: ∇Φ = 0 with every frame at its equilibrium.
 //!
 //! **Scope.** Positions only: a world with free oriented particles (their orientations are
-//! variables of Φ too), or in which a contact is possible (planes, colliders, particle contact
-//! on — the contact constraints live in the local–global iteration's global step), takes the
-//! local–global iteration for that step, as does the legacy Jacobi-CG linear solver.
+//! variables of Φ too) takes the local–global iteration, as does the legacy Jacobi-CG linear
+//! solver. Contact constraints live in the local–global iteration's global step: where a contact
+//! is possible (planes, colliders, particle contact on) a contact pass checks the Newton result,
+//! and if it moves or touches anything the step continues with the local–global rounds from
+//! there; a step after one in which a contact held goes to them directly
+//! (`PhysSolver::step_inner`). [`crate::world::World::last_step_newton`] says which ran.
 //!
 //! * [LBK17] Liu, Bouaziz, Kavan. Quasi-Newton methods for real-time simulation of hyperelastic
 //!   materials. ACM Trans. Graph. 36(3), 2017.
