@@ -71,3 +71,37 @@ def test_settings_round_trip_and_default():
     s = w.settings()
     assert s["step_method"] == "newton"
     assert opsim.World(**s).step_method == "newton"
+
+
+@pytest.mark.parametrize("E", [1e4, 1e6])
+def test_midpoint_newton_does_not_gain_energy_at_one_iteration(E):
+    """The midpoint rule damps nothing, so an unconverged midpoint step adds energy: with one
+    iteration per step and nothing more, the gel bar's tip swung to 17× its sag within 200
+    steps and the rubber bar's to 0.99 m. A midpoint Newton step now continues until its
+    gradient has fallen to 1e-4 of its start: the undamped free vibration's amplitude (twice
+    the sag at rest, released from rest under gravity) stays that of the first cycles."""
+    x = bm.lattice(COUNTS, H)
+    tip = np.abs(x[:, 0] - x[:, 0].max()) < 0.25 * H
+    w = bm.op_world(
+        opsim.Material(E, 0.45, 1000.0),
+        COUNTS,
+        H,
+        integrator="physical",
+        scheme="midpoint",
+        rounds=1,
+        dt=DT,
+        method="newton",
+    )
+    g = 0.029 if E == 1e4 else 2.9  # static sag about 1.5 mm either way
+    w.gravity = (0.0, 0.0, -g)
+    z0 = w.positions[tip, 2].mean()
+    sag, its = [], []
+    for _ in range(200):
+        w.step(1)
+        assert w.last_step_newton
+        its.append(w.last_step_iterations)
+        sag.append(z0 - w.positions[tip, 2].mean())
+    sag = np.asarray(sag)
+    first, last = sag[:50].max(), np.abs(sag[-50:]).max()
+    assert 0.9 < last / first < 1.03, (first, last)
+    assert min(its) >= 1 and max(its) <= 4 * 1 + 4 and np.mean(its) > 1.5, its

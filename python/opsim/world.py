@@ -88,7 +88,8 @@ class World:
         default: ``iterations`` rounds of frames then global step) or "newton" (``iterations``
         L-BFGS iterations whose initial Hessian is the energy's Hessian at rest plus M/dt²:
         converges on stiff, nearly incompressible materials in a few iterations where the
-        local–global rounds stall; ``docs/theory.md`` §6). A step in which a contact is possible
+        local–global rounds stall; ``docs/theory.md`` §6; with ``scheme="midpoint"`` a step
+        continues past ``iterations`` until converged, :attr:`last_step_iterations`). A step in which a contact is possible
         (planes, colliders, particle contact on) or with oriented particles takes the
         local–global rounds instead (:attr:`last_step_newton` says which ran).
     rayleigh : Rayleigh damping (a₀ in 1/s, a₁ in s) of the physical integrator,
@@ -761,6 +762,15 @@ class World:
         "newton"`` falls back to local–global where a contact is possible or particles are
         oriented)."""
         return bool(self._w.last_step_newton)
+
+    @property
+    def last_step_iterations(self) -> int:
+        """Iterations the last quasi-Newton step took: ``iterations``, or more under the
+        midpoint scheme, which continues a step until its gradient is 1e-4 of where it started
+        (at most 4 × ``iterations`` + 4): an unconverged midpoint step adds energy, and a gel
+        bar at 1 iteration grew 17-fold in 200 steps without it. 0 when the step was not
+        quasi-Newton."""
+        return int(self._w.last_step_iterations)
 
     @property
     def rayleigh(self) -> tuple[float, float]:

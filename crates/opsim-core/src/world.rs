@@ -216,6 +216,12 @@ impl World {
     pub fn last_step_newton(&self) -> bool {
         self.phys.last_step_newton
     }
+    /// Iterations the last quasi-Newton step took: the budget, or more with the midpoint scheme
+    /// where the budget left the step unconverged (`physical::newton::MIDPOINT_TOL`); 0 when it
+    /// did not run.
+    pub fn last_step_iterations(&self) -> usize {
+        self.phys.last_step_iterations
+    }
     /// Set the accumulated contact time to zero.
     pub fn reset_contact_timer(&mut self) {
         self.contact.reset_timer();

@@ -437,6 +437,11 @@ impl PyWorld {
     fn last_step_newton(&self) -> bool {
         self.inner.last_step_newton()
     }
+    /// Iterations the last quasi-Newton step took (0 when it did not run).
+    #[getter]
+    fn last_step_iterations(&self) -> usize {
+        self.inner.last_step_iterations()
+    }
     /// Acceleration of the physical integrator: (name, chebyshev_rho, anderson_depth).
     #[getter]
     fn acceleration(&self) -> (&'static str, f64, usize) {

@@ -149,6 +149,8 @@ pub struct PhysSolver {
     newton: newton::NewtonCache,
     /// Whether the last step took the quasi-Newton iteration ([`StepMethod::Newton`]).
     pub last_step_newton: bool,
+    /// Iterations the last quasi-Newton step took (0 when it did not run).
+    pub last_step_iterations: usize,
 }
 
 /// What one iteration minimises: a = 1/h² + a₀/h the positions' inertia weight (0 for
@@ -414,8 +416,20 @@ impl PhysSolver {
         // H₀ is assembled at x_n (`start`), known only after the prediction.
         let mut trace = trace;
         let mut newton = newton_possible && self.newton_prepare(st, ctx)?;
+        self.last_step_iterations = 0;
         if newton {
-            self.newton_iterate(st, ctx, params.iterations, trace.as_deref_mut())?;
+            let n = params.iterations;
+            // The midpoint rule needs each step converged (`newton::MIDPOINT_TOL`): the
+            // budget is then a minimum.
+            let (tol, max) = match scheme {
+                Scheme::Midpoint => (
+                    newton::MIDPOINT_TOL,
+                    newton::MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA,
+                ),
+                Scheme::ImplicitEuler => (0.0, n),
+            };
+            let taken = self.newton_iterate(st, ctx, n, tol, max, trace.as_deref_mut())?;
+            self.last_step_iterations = taken;
             if any_contact(st, params, contact) {
                 // A contact pass on the result: if it moves or touches anything, the step is
                 // the local–global one (contact constraints live in its global step), from here.

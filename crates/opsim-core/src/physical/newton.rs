@@ -70,6 +70,21 @@ const TOL: Real = 1e-13;
 /// A first iteration that leaves more than this fraction of the gradient means H₀ is far
 /// from the Hessian (large rotation since it was assembled): a later step re-assembles it.
 const REFRESH_RATIO: Real = 0.5;
+/// With the midpoint scheme, the relative gradient a step must reach whatever its iteration
+/// budget: x_{n+1} = 2y − x_n doubles the error of an unconverged midpoint y, and the scheme
+/// damps nothing, so a loose solve adds energy step after step — measured on bench_materials'
+/// 16×4×4 bar at Δt = 1/60 with the budget alone: gel (E = 1e4, ν = 0.45) at 1 iteration grew
+/// to 17× its sag in 200 steps (its steps left a median 5.6e-2 of the gradient, up to 0.66),
+/// rubber (1e6, 0.45) at 1 and 2 iterations to 0.99 m and 25× (2 iterations: median 9.2e-3,
+/// up to 0.73). A bound of 1e-2 (what the stable budgets, gel 2 and rubber 3, left at most)
+/// cured gel but not rubber, whose amplitude still grew after ~100 steps at 3 and 5
+/// iterations; 1e-3 kept it within 1.5 % over 200 steps, 1e-4 within 0.8 % at every budget
+/// from 1 (4.1 iterations a step on average, 6 at most; gel 3.3).
+pub(crate) const MIDPOINT_TOL: Real = 1e-4;
+/// The most iterations a midpoint step takes to reach [`MIDPOINT_TOL`], as a multiple of the
+/// budget (plus [`MIDPOINT_EXTRA`]): beyond it the step ends where it is.
+pub(crate) const MIDPOINT_FACTOR: usize = 4;
+pub(crate) const MIDPOINT_EXTRA: usize = 4;
 /// Steps between re-assemblies at least: one costs about 70 iterations on the 16×4×4 bar
 /// (135 ms against 1.9 ms for a 3-iteration step, measured), so it is amortised.
 const REFRESH_STEPS: u64 = 50;
@@ -184,8 +199,9 @@ impl PhysSolver {
     }
 
     /// `n` L-BFGS iterations on the step's Φ from the current positions ([`newton_prepare`]
-    /// called first). Returns the iterations taken (fewer when the gradient vanished or no
-    /// step along the direction decreased Φ).
+    /// called first), then more, up to `max` in all, while the gradient is above `tol` of its
+    /// value at the start (`tol` = 0: exactly `n`). Returns the iterations taken (fewer when
+    /// the gradient vanished or no step along the direction decreased Φ).
     ///
     /// [`newton_prepare`]: PhysSolver::newton_prepare
     pub(crate) fn newton_iterate(
@@ -193,6 +209,8 @@ impl PhysSolver {
         st: &mut State,
         ctx: &Ctx,
         n: usize,
+        tol: Real,
+        max: usize,
         mut trace: Option<&mut Vec<Real>>,
     ) -> Result<usize> {
         let np = st.len();
@@ -213,9 +231,9 @@ impl PhysSolver {
             vec![Vec3::zeros(); np],
             vec![Vec3::zeros(); np],
         );
-        for it in 0..n {
+        for it in 0..n.max(max) {
             let gn = norm(&g);
-            if gn.is_nan() || gn <= TOL * g0 {
+            if gn.is_nan() || gn <= TOL * g0 || (it >= n && gn <= tol * g0) {
                 return Ok(it);
             }
             // Two-loop recursion: d = −H⁻¹ g with H₀⁻¹ the factored solve.
@@ -298,6 +316,6 @@ impl PhysSolver {
                 t.push(phi);
             }
         }
-        Ok(n)
+        Ok(n.max(max))
     }
 }
