@@ -15,6 +15,27 @@ pub(crate) const PAR_MIN: usize = 256;
 /// Chunk of a deterministic reduction.
 const CHUNK: usize = 512;
 
+/// Contiguous pieces per thread of the position-based step's loops ([`work_item_len`]).
+pub(crate) const PIECES_PER_THREAD: usize = 2;
+
+/// Length of the work items of a parallel loop over `n` items: all of them in one item on a
+/// one-thread pool (no splitting: one fork–join-free call and one SIMD backend dispatch per
+/// loop, instead of one per 256 particles), else about [`PIECES_PER_THREAD`] contiguous pieces
+/// per thread, a multiple of `align`, at least `min` (a multiple of `align`). Rayon hands the
+/// calling thread the first half and the other thread the second (work is only stolen when one
+/// is late), so on two threads each thread works on the same index range in every loop of a
+/// round, and its particles, groups and lattice slabs stay in its core's cache; with 256-item
+/// pieces the halves were also split further, at one backend dispatch each. Results do not
+/// depend on the work items (every item computes its indices as alone).
+pub(crate) fn work_item_len(n: usize, min: usize, align: usize) -> usize {
+    let threads = rayon::current_num_threads();
+    if threads <= 1 {
+        return n.max(1);
+    }
+    let per = n.div_ceil(threads * PIECES_PER_THREAD).div_ceil(align) * align;
+    per.max(min).max(1)
+}
+
 /// Sum of `f(i)` for i in 0..n, in a fixed order whatever the thread count.
 pub(crate) fn det_sum<F: Fn(usize) -> Real + Sync>(n: usize, f: F) -> Real {
     let parts: Vec<Real> = (0..n.div_ceil(CHUNK))
@@ -57,8 +78,11 @@ pub(crate) enum Prediction {
 
 /// Record the start of the step and predict positions and orientations.
 pub(crate) fn predict(p: &mut Particles, start: &mut StepStart, h: Real, g: Vec3, how: Prediction) {
-    start.x.clone_from(&p.x);
-    start.q.clone_from(&p.q);
+    // The start is copied inside the parallel loop (a serial copy of 56 bytes per particle
+    // did not scale with the threads).
+    let n = p.len();
+    start.x.resize(n, Vec3::zeros());
+    start.q.resize(n, Quat::identity());
     p.x.par_iter_mut()
         .zip(p.v.par_iter_mut())
         .zip(p.q.par_iter_mut())
@@ -66,8 +90,11 @@ pub(crate) fn predict(p: &mut Particles, start: &mut StepStart, h: Real, g: Vec3
         .zip(p.pinned.par_iter())
         .zip(p.oriented.par_iter())
         .zip(p.pin_v.par_iter())
+        .zip(start.x.par_iter_mut().zip(start.q.par_iter_mut()))
         .with_min_len(PAR_MIN)
-        .for_each(|((((((x, v), q), w), &pin), &ori), &u)| {
+        .for_each(|(((((((x, v), q), w), &pin), &ori), &u), (xs, qs))| {
+            *xs = *x;
+            *qs = *q;
             if pin {
                 // Along its path (kinematic pins, crate::state::kinematic); a fixed pin stays.
                 *v = u;

@@ -263,3 +263,55 @@ fn rows_must_be_one_or_the_row_count() {
         "the scalar kernel is the previous engine: one row"
     );
 }
+
+/// Work items follow the thread count (one item per loop on one thread, about two contiguous
+/// pieces per thread otherwise, lattice slabs in runs): on 1, 2 and 3 threads — items of
+/// different lengths and boundaries, a last partial one — a full lattice (13 slabs), a partial
+/// one (a ball cut from a lattice, box sums over its bounding lattice) and an irregular linear
+/// body of 1,100 particles, each large enough for several items per loop, must give the same
+/// bits, on the lane kernel and on the scalar one.
+#[test]
+fn work_items_do_not_change_the_bits() {
+    let h = 0.1;
+    let mut full = lattice_body([13, 11, 9], h, Vec3::zeros(), true, Mode::Rigid);
+    for (i, p) in full.positions.iter().enumerate() {
+        full.pinned[i] = p.x < 0.5 * h;
+    }
+    let mut ball = lattice_body([1, 1, 1], h, Vec3::new(3.0, 0.0, 0.0), true, Mode::Rigid);
+    let c = Vec3::new(3.0, 0.0, 0.0) + Vec3::repeat(5.0 * h);
+    let pos: Vec<Vec3> = lattice([11, 11, 11], h, Vec3::new(3.0, 0.0, 0.0))
+        .into_iter()
+        .filter(|p| (p - c).norm() < 5.2 * h)
+        .collect();
+    let n = pos.len();
+    ball.groups = GroupSpec::Implicit(opsim_core::neighbors::radius_edges(&pos, 1.75 * h).unwrap());
+    ball.masses = vec![1.0; n];
+    ball.pinned = (0..n).map(|i| i % 97 == 0).collect();
+    ball.radii = vec![Vec3::repeat(0.5 * h); n];
+    ball.alpha = vec![1.0; n];
+    ball.positions = pos;
+    let mut irregular = body(
+        random_points(1100, 9, Vec3::new(3.0, 2.0, 2.0)),
+        9,
+        Mode::Linear,
+        h,
+    );
+    irregular.beta = 0.3;
+    let specs = [full, ball, irregular];
+    for kernel in [Kernel::Simd, Kernel::Scalar] {
+        let one = run(&specs, false, kernel, ROWS, 1, 3);
+        for threads in [2, 3] {
+            let many = run(&specs, false, kernel, ROWS, threads, 3);
+            assert!(many == one, "{kernel:?}, {threads} threads");
+        }
+    }
+    // Both lattice bodies are on the box-sum path (else the test would not cover it).
+    let mut st = State::default();
+    for s in &specs {
+        st.add_body(s).unwrap();
+    }
+    let mut op = OpSolver::default();
+    op.set_kernel(Kernel::Simd);
+    op.prepare(&st);
+    assert_eq!(op.lattice_body_count(), 2);
+}

@@ -90,22 +90,29 @@ impl LatticeBody {
     }
 
     /// Sums over axes 2 and 1 of `value(l)` (l: lattice index = local particle or group index)
-    /// into `b`, slab by slab (fixed i₀), so that each slab's intermediate stays in cache. Each
-    /// slab runs on `kernel`'s SIMD backend (compiled with its target features; the sums are
-    /// the same).
+    /// into `b`, slab by slab (fixed i₀), so that each slab's intermediate stays in cache. A
+    /// work item is a run of consecutive slabs ([`crate::step::work_item_len`]: all of them on
+    /// one thread, about two runs per thread otherwise, so that a thread sums the slabs of the
+    /// particles and groups it works on in the other loops); each runs on `kernel`'s SIMD
+    /// backend (compiled with its target features; the sums are the same).
     pub fn partial_box_sum<V: SiteValue>(&mut self, kernel: Kernel, value: &V) {
-        let [_, n1, n2] = self.dims;
+        let [n0, n1, n2] = self.dims;
         let s0 = n1 * n2;
+        let slabs = if kernel == Kernel::Scalar {
+            1 // the previous engine, as it ran
+        } else {
+            crate::step::work_item_len(n0, 1, 1)
+        };
         let at = self.sites.as_ref().map(|s| &s.particle[..]);
         self.a
-            .par_chunks_mut(s0)
-            .zip(self.b.par_chunks_mut(s0))
+            .par_chunks_mut(s0 * slabs)
+            .zip(self.b.par_chunks_mut(s0 * slabs))
             .enumerate()
-            .for_each(|(i0, (a, b))| {
+            .for_each(|(c, (a, b))| {
                 kernel.run(Slab {
                     value,
                     at,
-                    base: i0 * s0,
+                    base: c * slabs * s0,
                     n1,
                     n2,
                     a,
@@ -129,8 +136,9 @@ pub trait SiteValue: Sync {
     }
 }
 
-/// The first two passes of one slab (fixed i₀), as a [`WithSimd`] so that everything inlines
-/// into the backend's target features (a closure handed to `Kernel::run` would not).
+/// The first two passes of a run of slabs (fixed i₀ each), as a [`WithSimd`] so that
+/// everything inlines into the backend's target features (a closure handed to `Kernel::run`
+/// would not).
 struct Slab<'a, V> {
     value: &'a V,
     at: Option<&'a [u32]>,
@@ -146,13 +154,40 @@ impl<V: SiteValue> WithSimd for Slab<'_, V> {
 
     #[inline(always)]
     fn with_simd<S: Simd>(self, _: S) {
-        let (n1, n2) = (self.n1, self.n2);
+        let Slab {
+            value,
+            at,
+            base,
+            n1,
+            n2,
+            a,
+            b,
+        } = self;
+        let s0 = n1 * n2;
         let mut row = vec![[0.0; 12]; n2];
+        for (j, (a, b)) in a.chunks_mut(s0).zip(b.chunks_mut(s0)).enumerate() {
+            slab(value, at, [base + j * s0, n1, n2], &mut row, a, b);
+        }
+    }
+}
+
+/// One slab from lattice index `base` (`[base, n1, n2]`): rows of `value` into `row` and
+/// along axis 2 into `a`, then along axis 1 into `b`.
+#[inline(always)]
+fn slab<V: SiteValue>(
+    value: &V,
+    at: Option<&[u32]>,
+    [base0, n1, n2]: [usize; 3],
+    row: &mut [Packed],
+    a: &mut [Packed],
+    b: &mut [Packed],
+) {
+    {
         // Along axis 2, row by row.
         for i1 in 0..n1 {
-            let base = self.base + i1 * n2;
-            match self.at {
-                None => self.value.fill(base, &mut row),
+            let base = base0 + i1 * n2;
+            match at {
+                None => value.fill(base, row),
                 Some(at) => {
                     // Runs of consecutive particles (a body filled row by row) in one go.
                     let at = &at[base..base + n2];
@@ -168,15 +203,15 @@ impl<V: SiteValue> WithSimd for Slab<'_, V> {
                         while e < n2 && at[e] == p + (e - c) as u32 {
                             e += 1;
                         }
-                        self.value.fill(p as usize, &mut row[c..e]);
+                        value.fill(p as usize, &mut row[c..e]);
                         c = e;
                     }
                 }
             }
-            three_taps(&row, &mut self.a[i1 * n2..(i1 + 1) * n2], 1);
+            three_taps(row, &mut a[i1 * n2..(i1 + 1) * n2], 1);
         }
         // Along axis 1, within the slab.
-        three_taps(self.a, self.b, n2);
+        three_taps(a, b, n2);
     }
 }
 

@@ -51,7 +51,7 @@ use crate::polar::best_rotation_warm;
 use crate::settings::{Params, Solver};
 use crate::shape_match::{goal_map, linear_blend, GoalMap, Mat3x6, Mode};
 use crate::state::{add12, pack, unpack, Groups, Packed, Particles, State};
-use crate::step::{self, Prediction, StepStart, PAR_MIN};
+use crate::step::{self, work_item_len, Prediction, StepStart, PAR_MIN};
 use lattice::{detect_lattice, LatticeBody};
 use rayon::prelude::*;
 pub use simd::Kernel;
@@ -61,6 +61,9 @@ const NO_LATTICE: u32 = u32::MAX;
 
 /// Rows (groups or particles) of the membership loops summed together (see the module docs).
 pub const ROWS: usize = 4;
+
+/// Particle work items are multiples of this (of [`ROWS`] and of every backend's lanes).
+const PAR_ALIGN: usize = 64;
 
 /// Σ_j vals[rows[r][j]] of every row r, each in its list's order, the rows' adds interleaved.
 #[inline(always)]
@@ -293,6 +296,16 @@ impl OpSolver {
         self.profile.as_deref()
     }
 
+    /// Work-item length of a particle loop over `n` particles: [`work_item_len`], or `min`
+    /// on the scalar kernel (the previous engine, as it ran).
+    fn work_items(&self, n: usize, min: usize, align: usize) -> usize {
+        if self.kernel == Kernel::Scalar {
+            min
+        } else {
+            work_item_len(n, min, align)
+        }
+    }
+
     #[inline]
     fn mark(&mut self, phase: usize) {
         if let Some(p) = self.profile.as_deref_mut() {
@@ -411,13 +424,14 @@ impl OpSolver {
             interleave: self.rows() > 1,
         };
         let kernel = self.kernel;
-        p.x.par_chunks_mut(PAR_MIN)
-            .zip(p.q.par_chunks_mut(PAR_MIN))
+        let len = self.work_items(p.x.len(), PAR_MIN, PAR_ALIGN);
+        p.x.par_chunks_mut(len)
+            .zip(p.q.par_chunks_mut(len))
             .enumerate()
             .for_each(|(c, (x, q))| {
                 kernel.run(UpdateChunk {
                     u: &u,
-                    first: c * PAR_MIN,
+                    first: c * len,
                     x,
                     q,
                 })
@@ -482,14 +496,15 @@ impl OpSolver {
             out: &mut [],
         };
         let kernel = self.kernel;
+        let len = self.work_items(self.pm.len(), PAR_MIN, PAR_ALIGN);
         // (The general groups' ellipsoid terms come from `compute_goal_maps`, which runs first
         // and recomputes them every round.)
         self.pm
-            .par_chunks_mut(PAR_MIN)
+            .par_chunks_mut(len)
             .enumerate()
             .for_each(|(c, out)| {
                 kernel.run(MomentChunk {
-                    first: c * PAR_MIN,
+                    first: c * len,
                     out,
                     ..m
                 })
@@ -519,14 +534,16 @@ impl OpSolver {
             body: &g.body,
         };
         let kernel = self.kernel;
+        // Work items of whole chunks: batches start at the same groups for any item length.
+        let len = work_item_len(g.len(), simd::CHUNK, simd::CHUNK);
         self.fast_maps
-            .par_chunks_mut(simd::CHUNK)
-            .zip(g.rot.par_chunks_mut(simd::CHUNK))
+            .par_chunks_mut(len)
+            .zip(g.rot.par_chunks_mut(len))
             .enumerate()
             .for_each(|(c, (fm, rot))| {
                 kernel.run(simd::Chunk {
                     data: &data,
-                    k0: c * simd::CHUNK,
+                    k0: c * len,
                     fm,
                     rot,
                 })
