@@ -239,63 +239,131 @@ impl WithSimd for Chunk<'_, '_> {
     fn with_simd<S: Simd>(self, s: S) {
         let n = S::F64_LANES;
         let len = self.fm.len();
+        // Software pipelining: batch b + 1 is gathered (lane by lane, scalar stores) before
+        // batch b is computed, so that the vector loads of a batch's lanes find their stores
+        // retired (loaded right after them, each vector load waited for eight scalar stores
+        // that store forwarding cannot combine).
+        let mut bufs = [Gathered::default(); 2];
+        let mut cur = 0;
+        if len > 0 {
+            gather::<S>(self.data, self.k0, n.min(len), self.rot, &mut bufs[0]);
+        }
         let mut base = 0;
         while base < len {
             let lanes = n.min(len - base);
-            batch(
+            let next = base + lanes;
+            if next < len {
+                let (lo, hi) = bufs.split_at_mut(1);
+                let nb = if cur == 0 { &mut hi[0] } else { &mut lo[0] };
+                let nl = n.min(len - next);
+                gather::<S>(
+                    self.data,
+                    self.k0 + next,
+                    nl,
+                    &self.rot[next..next + nl],
+                    nb,
+                );
+            }
+            compute(
                 s,
                 self.data,
                 self.k0 + base,
+                &bufs[cur],
                 &mut self.fm[base..base + lanes],
                 &mut self.rot[base..base + lanes],
             );
-            base += lanes;
+            cur ^= 1;
+            base = next;
         }
     }
 }
 
-/// One batch of up to `S::F64_LANES` groups starting at group `k0`.
+/// A batch's moment sums, origins and warm-start rotations, gathered into lanes
+/// (inactive lanes: identity moment, identity rotation, zero sums and origin).
+#[derive(Clone, Copy)]
+struct Gathered {
+    sums: [Packed; MAX_LANES],
+    sp: [[[f64; MAX_LANES]; 3]; 3],
+    ss: [[f64; MAX_LANES]; 3],
+    org: [[f64; MAX_LANES]; 3],
+    qa: [[f64; MAX_LANES]; 4],
+    active: u32,
+    linear: u32,
+}
+
+impl Default for Gathered {
+    fn default() -> Gathered {
+        Gathered {
+            sums: [[0.0; 12]; MAX_LANES],
+            sp: [[[0.0; MAX_LANES]; 3]; 3],
+            ss: [[0.0; MAX_LANES]; 3],
+            org: [[0.0; MAX_LANES]; 3],
+            qa: [[0.0; MAX_LANES]; 4],
+            active: 0,
+            linear: 0,
+        }
+    }
+}
+
+/// Gather the batch of `lanes` groups from `k0` (rotations `rot`) into `g`, every lane of
+/// `S::F64_LANES` written.
 #[inline(always)]
-fn batch<S: Simd>(s: S, d: &GroupData, k0: usize, fm: &mut [Packed], rot: &mut [Quat]) {
-    let lanes = fm.len();
-    let mut sums = [[0.0; 12]; MAX_LANES];
-    d.batch_sums(k0, &mut sums[..lanes]);
-    // Gather (inactive lanes: identity moment, identity rotation, zero weight).
-    let mut sp = [[[0.0; MAX_LANES]; 3]; 3];
-    let mut ss = [[0.0; MAX_LANES]; 3];
-    let mut org = [[0.0; MAX_LANES]; 3];
-    let mut qa = [[0.0; MAX_LANES]; 4];
-    let mut active = 0u32;
-    let mut linear = 0u32;
+fn gather<S: Simd>(d: &GroupData, k0: usize, lanes: usize, rot: &[Quat], g: &mut Gathered) {
+    d.batch_sums(k0, &mut g.sums[..lanes]);
+    g.active = 0;
+    g.linear = 0;
     for l in 0..S::F64_LANES {
         let k = k0 + l;
         if l >= lanes || !d.fast[k] {
-            for (i, row) in sp.iter_mut().enumerate() {
-                row[i][l] = 1.0;
+            for (i, row) in g.sp.iter_mut().enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    v[l] = if i == j { 1.0 } else { 0.0 };
+                }
             }
-            qa[3][l] = 1.0;
+            for i in 0..3 {
+                g.ss[i][l] = 0.0;
+                g.org[i][l] = 0.0;
+            }
+            for (c, v) in g.qa.iter_mut().enumerate() {
+                v[l] = if c == 3 { 1.0 } else { 0.0 };
+            }
             continue;
         }
-        active |= 1 << l;
+        g.active |= 1 << l;
         if d.mode[k] == Mode::Linear {
-            linear |= 1 << l;
+            g.linear |= 1 << l;
         }
-        let p = &sums[l];
-        for (i, row) in sp.iter_mut().enumerate() {
+        let p = &g.sums[l];
+        for (i, row) in g.sp.iter_mut().enumerate() {
             for (j, v) in row.iter_mut().enumerate() {
                 v[l] = p[i + 3 * j];
             }
         }
         let o = d.origin[d.body[k] as usize];
         for i in 0..3 {
-            ss[i][l] = p[9 + i];
-            org[i][l] = o[i];
+            g.ss[i][l] = p[9 + i];
+            g.org[i][l] = o[i];
         }
         let qc = rot[l].coords;
-        for (c, v) in qa.iter_mut().enumerate() {
+        for (c, v) in g.qa.iter_mut().enumerate() {
             v[l] = qc[c];
         }
     }
+}
+
+/// One batch of up to `S::F64_LANES` groups starting at group `k0`, gathered in `g`.
+#[inline(always)]
+fn compute<S: Simd>(
+    s: S,
+    d: &GroupData,
+    k0: usize,
+    g: &Gathered,
+    fm: &mut [Packed],
+    rot: &mut [Quat],
+) {
+    let lanes = fm.len();
+    let (sums, sp, ss, org, qa) = (&g.sums, &g.sp, &g.ss, &g.org, &g.qa);
+    let (active, linear) = (g.active, g.linear);
     // No closures below: a closure handed to a generic function (array::map) is compiled
     // without the backend's target features, and every SIMD operation in it becomes a call.
     // The batch's lanes of its block of rest constants (a batch never straddles two blocks:
