@@ -134,6 +134,13 @@ pub trait SiteValue: Sync {
             *v = self.value(first + j);
         }
     }
+
+    /// The values at local indices first … first + len − 1 where they are stored in a slice
+    /// already (then the first pass reads them there instead of copying them into a row).
+    #[inline(always)]
+    fn stored(&self, _first: usize, _len: usize) -> Option<&[Packed]> {
+        None
+    }
 }
 
 /// The first two passes of a run of slabs (fixed i₀ each), as a [`WithSimd`] so that
@@ -186,8 +193,14 @@ fn slab<V: SiteValue>(
         // Along axis 2, row by row.
         for i1 in 0..n1 {
             let base = base0 + i1 * n2;
-            match at {
-                None => value.fill(base, row),
+            let src: &[Packed] = match at {
+                None => match value.stored(base, n2) {
+                    Some(v) => v,
+                    None => {
+                        value.fill(base, row);
+                        row
+                    }
+                },
                 Some(at) => {
                     // Runs of consecutive particles (a body filled row by row) in one go.
                     let at = &at[base..base + n2];
@@ -206,9 +219,10 @@ fn slab<V: SiteValue>(
                         value.fill(p as usize, &mut row[c..e]);
                         c = e;
                     }
+                    row
                 }
-            }
-            three_taps(row, &mut a[i1 * n2..(i1 + 1) * n2], 1);
+            };
+            three_taps(src, &mut a[i1 * n2..(i1 + 1) * n2], 1);
         }
         // Along axis 1, within the slab.
         three_taps(a, b, n2);

@@ -761,6 +761,12 @@ impl lattice::SiteValue for Maps<'_> {
         let s = self.start + first;
         out.copy_from_slice(&self.fm[s..s + out.len()]);
     }
+
+    #[inline(always)]
+    fn stored(&self, first: usize, len: usize) -> Option<&[Packed]> {
+        let s = self.start + first;
+        Some(&self.fm[s..s + len])
+    }
 }
 
 /// One chunk of the particle update, as a [`pulp::WithSimd`] (everything inlined into the
