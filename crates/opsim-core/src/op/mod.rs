@@ -893,15 +893,59 @@ impl Update<'_> {
 
 /// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term
 /// R (1/5) m D R̄ᵀ of an oriented particle, m y).
+///
+/// Written out entry by entry in nalgebra's operation order (`UnitQuaternion::
+/// to_rotation_matrix`, then the 3×3 product's columns as `((r₀ e₀ⱼ + r₁ e₁ⱼ) + r₂ e₂ⱼ)`, added
+/// to m yᵢ ȳⱼ), so the bits are those of `m y ȳᵀ + rot(q) · ell_basis`; the generic matrix
+/// code compiled to shuffles and horizontal adds in the lattice slabs' hot loop.
 #[inline(always)]
 fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> Packed {
-    let y = p.x[i] - origin;
-    let s = p.weight[i] * y;
-    let mut m = s * p.y_rest[i].transpose();
-    if p.oriented[i] && p.ell_on[i] {
-        m += p.ellipsoid_term(i);
+    // (No closure here: it would be compiled without the SIMD backend's target features.)
+    let ell = if p.oriented[i] && p.ell_on[i] {
+        Some((&p.q[i], &p.ell_basis[i]))
+    } else {
+        None
+    };
+    moment_terms(p.weight[i], &(p.x[i] - origin), &p.y_rest[i], ell)
+}
+
+/// [`particle_moment`] of a particle of mass `w` at `y` (relative to the origin), rest offset
+/// `yr`, with the ellipsoid term of orientation q and basis E where given.
+#[inline(always)]
+fn moment_terms(w: Real, y: &Vec3, yr: &Vec3, ell: Option<(&Quat, &Mat3)>) -> Packed {
+    let s = w * y;
+    let mut out = [0.0; 12];
+    for j in 0..3 {
+        for r in 0..3 {
+            out[r + 3 * j] = s[r] * yr[j];
+        }
     }
-    pack(&m, &s)
+    if let Some((q, e)) = ell {
+        let c = &q.as_ref().coords;
+        let (qi, qj, qk, qw) = (c[0], c[1], c[2], c[3]);
+        let (ww, ii, jj, kk) = (qw * qw, qi * qi, qj * qj, qk * qk);
+        let ij = qi * qj * 2.0;
+        let wk = qw * qk * 2.0;
+        let wj = qw * qj * 2.0;
+        let ik = qi * qk * 2.0;
+        let jk = qj * qk * 2.0;
+        let wi = qw * qi * 2.0;
+        let rm = [
+            [ww + ii - jj - kk, ij - wk, wj + ik],
+            [wk + ij, ww - ii + jj - kk, jk - wi],
+            [ik - wj, wi + jk, ww - ii - jj + kk],
+        ];
+        for j in 0..3 {
+            for r in 0..3 {
+                let t = rm[r][0] * e[(0, j)] + rm[r][1] * e[(1, j)] + rm[r][2] * e[(2, j)];
+                out[r + 3 * j] += t;
+            }
+        }
+    }
+    out[9] = s[0];
+    out[10] = s[1];
+    out[11] = s[2];
+    out
 }
 
 /// Orientation of particle i from the rotations of its source groups: R_k q̄_i, averaged
@@ -928,6 +972,37 @@ fn orientation_from_groups(g: &Groups, i: usize, q_rest: &Quat, q_now: &Quat) ->
             } else {
                 Some(Quat::from_quaternion(sum))
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::state::pack;
+
+    /// The written-out moment terms are the bits of nalgebra's m y ȳᵀ + rot(q) · E (what the
+    /// step computed before, and what the golden determinism hash holds).
+    #[test]
+    fn moment_terms_are_the_bits_of_the_matrix_expression() {
+        let mut seed: u64 = 7;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for _ in 0..2000 {
+            let w = rnd() + 1.0;
+            let y = Vec3::new(rnd(), rnd(), rnd());
+            let yr = Vec3::new(rnd(), rnd(), rnd());
+            let q = Quat::from_quaternion(nalgebra::Quaternion::new(rnd(), rnd(), rnd(), rnd()));
+            let e = Mat3::from_fn(|_, _| rnd() * 1e-3);
+            let s = w * y;
+            let plain = s * yr.transpose();
+            assert_eq!(moment_terms(w, &y, &yr, None), pack(&plain, &s));
+            let full = plain + crate::math::rot(&q) * e;
+            assert_eq!(moment_terms(w, &y, &yr, Some((&q, &e))), pack(&full, &s));
         }
     }
 }
