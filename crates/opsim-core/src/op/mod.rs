@@ -801,8 +801,7 @@ impl pulp::WithSimd for UpdateChunk<'_, '_> {
                     for (r, sum) in sums.iter().enumerate() {
                         let i = self.first + j + r;
                         if !u.pin[i] {
-                            let (t, tau) = unpack(sum);
-                            let target = t * u.y_rest[i] + tau;
+                            let target = apply_packed(sum, &u.y_rest[i]);
                             u.finish(i, &mut self.x[j + r], &mut self.q[j + r], target);
                         }
                     }
@@ -849,8 +848,7 @@ impl Update<'_> {
         let target = if self.lat[i] != NO_LATTICE {
             // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
             let lb = &self.lattices[self.lat[i] as usize];
-            let (t, tau) = unpack(&lb.box_at(i - lb.start));
-            t * self.y_rest[i] + tau
+            apply_packed(&lb.box_at(i - lb.start), &self.y_rest[i])
         } else {
             let r = g.of_particle(i);
             let mut sum = [0.0; 12];
@@ -858,8 +856,7 @@ impl Update<'_> {
                 for &k in &g.p_groups[r] {
                     add12(&mut sum, &self.fast_maps[k as usize]);
                 }
-                let (t, tau) = unpack(&sum);
-                return self.finish(i, x, qi, t * self.y_rest[i] + tau);
+                return self.finish(i, x, qi, apply_packed(&sum, &self.y_rest[i]));
             }
             let mut acc = Vec3::zeros();
             for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
@@ -872,8 +869,7 @@ impl Update<'_> {
                 }
             }
             // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
-            let (t, tau) = unpack(&sum);
-            t * self.y_rest[i] + tau + acc
+            apply_packed(&sum, &self.y_rest[i]) + acc
         };
         self.finish(i, x, qi, target);
     }
@@ -907,6 +903,18 @@ fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> Packed {
         None
     };
     moment_terms(p.weight[i], &(p.x[i] - origin), &p.y_rest[i], ell)
+}
+
+/// T y + τ of a packed (T, τ), written out in nalgebra's order (`unpack` then `t * y + tau`:
+/// ((T₀ᵣ y₀ + T₁ᵣ y₁) + T₂ᵣ y₂) + τᵣ, column by column), the same bits without the generic
+/// matrix code.
+#[inline(always)]
+fn apply_packed(p: &Packed, y: &Vec3) -> Vec3 {
+    let mut out = Vec3::zeros();
+    for r in 0..3 {
+        out[r] = p[r] * y[0] + p[3 + r] * y[1] + p[6 + r] * y[2] + p[9 + r];
+    }
+    out
 }
 
 /// [`particle_moment`] of a particle of mass `w` at `y` (relative to the origin), rest offset
@@ -1003,6 +1011,9 @@ mod tests {
             assert_eq!(moment_terms(w, &y, &yr, None), pack(&plain, &s));
             let full = plain + crate::math::rot(&q) * e;
             assert_eq!(moment_terms(w, &y, &yr, Some((&q, &e))), pack(&full, &s));
+            let p = pack(&full, &s);
+            let (t, tau) = unpack(&p);
+            assert_eq!(apply_packed(&p, &yr), t * yr + tau);
         }
     }
 }
