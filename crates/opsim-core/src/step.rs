@@ -15,24 +15,33 @@ pub(crate) const PAR_MIN: usize = 256;
 /// Chunk of a deterministic reduction.
 const CHUNK: usize = 512;
 
-/// Contiguous pieces per thread of the position-based step's loops ([`work_item_len`]).
-pub(crate) const PIECES_PER_THREAD: usize = 2;
+/// Contiguous pieces per thread of the position-based step's loops ([`work_item_len`];
+/// `OPSIM_PIECES` overrides it, for measurements). Two per thread (one half each, kept in each
+/// core's cache) measured slower on a shared machine than eight or 32, which let a thread that
+/// finishes first take part of a late one's work.
+pub(crate) const PIECES_PER_THREAD: usize = 8;
 
 /// Length of the work items of a parallel loop over `n` items: all of them in one item on a
 /// one-thread pool (no splitting: one fork–join-free call and one SIMD backend dispatch per
 /// loop, instead of one per 256 particles), else about [`PIECES_PER_THREAD`] contiguous pieces
 /// per thread, a multiple of `align`, at least `min` (a multiple of `align`). Rayon hands the
-/// calling thread the first half and the other thread the second (work is only stolen when one
-/// is late), so on two threads each thread works on the same index range in every loop of a
-/// round, and its particles, groups and lattice slabs stay in its core's cache; with 256-item
-/// pieces the halves were also split further, at one backend dispatch each. Results do not
-/// depend on the work items (every item computes its indices as alone).
+/// calling thread the first half and the other thread the second, and a thread that runs out
+/// takes pieces of the other's half. Results do not depend on the work items (every item
+/// computes its indices as alone).
 pub(crate) fn work_item_len(n: usize, min: usize, align: usize) -> usize {
     let threads = rayon::current_num_threads();
     if threads <= 1 {
         return n.max(1);
     }
-    let per = n.div_ceil(threads * PIECES_PER_THREAD).div_ceil(align) * align;
+    static PIECES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    let pieces = *PIECES.get_or_init(|| {
+        std::env::var("OPSIM_PIECES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|&p| p > 0)
+            .unwrap_or(PIECES_PER_THREAD)
+    });
+    let per = n.div_ceil(threads * pieces).div_ceil(align) * align;
     per.max(min).max(1)
 }
 

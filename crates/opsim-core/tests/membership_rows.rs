@@ -264,22 +264,23 @@ fn rows_must_be_one_or_the_row_count() {
     );
 }
 
-/// Work items follow the thread count (one item per loop on one thread, about two contiguous
+/// Work items follow the thread count (one item per loop on one thread, about eight contiguous
 /// pieces per thread otherwise, lattice slabs in runs): on 1, 2 and 3 threads — items of
-/// different lengths and boundaries, a last partial one — a full lattice (13 slabs), a partial
+/// different lengths and boundaries, a last partial one — a full lattice (31 slabs, two per
+/// item on 2 and 3 threads), a partial
 /// one (a ball cut from a lattice, box sums over its bounding lattice) and an irregular linear
 /// body of 1,100 particles, each large enough for several items per loop, must give the same
 /// bits, on the lane kernel and on the scalar one.
 #[test]
 fn work_items_do_not_change_the_bits() {
     let h = 0.1;
-    let mut full = lattice_body([13, 11, 9], h, Vec3::zeros(), true, Mode::Rigid);
+    let mut full = lattice_body([31, 6, 5], h, Vec3::zeros(), true, Mode::Rigid);
     for (i, p) in full.positions.iter().enumerate() {
         full.pinned[i] = p.x < 0.5 * h;
     }
-    let mut ball = lattice_body([1, 1, 1], h, Vec3::new(3.0, 0.0, 0.0), true, Mode::Rigid);
-    let c = Vec3::new(3.0, 0.0, 0.0) + Vec3::repeat(5.0 * h);
-    let pos: Vec<Vec3> = lattice([11, 11, 11], h, Vec3::new(3.0, 0.0, 0.0))
+    let mut ball = lattice_body([1, 1, 1], h, Vec3::new(4.0, 0.0, 0.0), true, Mode::Rigid);
+    let c = Vec3::new(4.0, 0.0, 0.0) + Vec3::repeat(5.0 * h);
+    let pos: Vec<Vec3> = lattice([11, 11, 11], h, Vec3::new(4.0, 0.0, 0.0))
         .into_iter()
         .filter(|p| (p - c).norm() < 5.2 * h)
         .collect();
