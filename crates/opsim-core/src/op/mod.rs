@@ -51,7 +51,7 @@ use crate::polar::best_rotation_warm;
 use crate::settings::{Params, Solver};
 use crate::shape_match::{goal_map, linear_blend, GoalMap, Mat3x6, Mode};
 use crate::state::{add12, pack, unpack, Groups, Packed, Particles, State};
-use crate::step::{self, Prediction, StepStart, PAR_MIN};
+use crate::step::{self, work_item_len, Prediction, StepStart, PAR_MIN};
 use lattice::{detect_lattice, LatticeBody};
 use rayon::prelude::*;
 pub use simd::Kernel;
@@ -61,6 +61,9 @@ const NO_LATTICE: u32 = u32::MAX;
 
 /// Rows (groups or particles) of the membership loops summed together (see the module docs).
 pub const ROWS: usize = 4;
+
+/// Particle work items are multiples of this (of [`ROWS`] and of every backend's lanes).
+const PAR_ALIGN: usize = 64;
 
 /// Σ_j vals[rows[r][j]] of every row r, each in its list's order, the rows' adds interleaved.
 #[inline(always)]
@@ -293,6 +296,16 @@ impl OpSolver {
         self.profile.as_deref()
     }
 
+    /// Work-item length of a particle loop over `n` particles: [`work_item_len`], or `min`
+    /// on the scalar kernel (the previous engine, as it ran).
+    fn work_items(&self, n: usize, min: usize, align: usize) -> usize {
+        if self.kernel == Kernel::Scalar {
+            min
+        } else {
+            work_item_len(n, min, align)
+        }
+    }
+
     #[inline]
     fn mark(&mut self, phase: usize) {
         if let Some(p) = self.profile.as_deref_mut() {
@@ -411,13 +424,14 @@ impl OpSolver {
             interleave: self.rows() > 1,
         };
         let kernel = self.kernel;
-        p.x.par_chunks_mut(PAR_MIN)
-            .zip(p.q.par_chunks_mut(PAR_MIN))
+        let len = self.work_items(p.x.len(), PAR_MIN, PAR_ALIGN);
+        p.x.par_chunks_mut(len)
+            .zip(p.q.par_chunks_mut(len))
             .enumerate()
             .for_each(|(c, (x, q))| {
                 kernel.run(UpdateChunk {
                     u: &u,
-                    first: c * PAR_MIN,
+                    first: c * len,
                     x,
                     q,
                 })
@@ -482,14 +496,15 @@ impl OpSolver {
             out: &mut [],
         };
         let kernel = self.kernel;
+        let len = self.work_items(self.pm.len(), PAR_MIN, PAR_ALIGN);
         // (The general groups' ellipsoid terms come from `compute_goal_maps`, which runs first
         // and recomputes them every round.)
         self.pm
-            .par_chunks_mut(PAR_MIN)
+            .par_chunks_mut(len)
             .enumerate()
             .for_each(|(c, out)| {
                 kernel.run(MomentChunk {
-                    first: c * PAR_MIN,
+                    first: c * len,
                     out,
                     ..m
                 })
@@ -519,14 +534,16 @@ impl OpSolver {
             body: &g.body,
         };
         let kernel = self.kernel;
+        // Work items of whole chunks: batches start at the same groups for any item length.
+        let len = work_item_len(g.len(), simd::CHUNK, simd::CHUNK);
         self.fast_maps
-            .par_chunks_mut(simd::CHUNK)
-            .zip(g.rot.par_chunks_mut(simd::CHUNK))
+            .par_chunks_mut(len)
+            .zip(g.rot.par_chunks_mut(len))
             .enumerate()
             .for_each(|(c, (fm, rot))| {
                 kernel.run(simd::Chunk {
                     data: &data,
-                    k0: c * simd::CHUNK,
+                    k0: c * len,
                     fm,
                     rot,
                 })
@@ -744,6 +761,12 @@ impl lattice::SiteValue for Maps<'_> {
         let s = self.start + first;
         out.copy_from_slice(&self.fm[s..s + out.len()]);
     }
+
+    #[inline(always)]
+    fn stored(&self, first: usize, len: usize) -> Option<&[Packed]> {
+        let s = self.start + first;
+        Some(&self.fm[s..s + len])
+    }
 }
 
 /// One chunk of the particle update, as a [`pulp::WithSimd`] (everything inlined into the
@@ -778,8 +801,7 @@ impl pulp::WithSimd for UpdateChunk<'_, '_> {
                     for (r, sum) in sums.iter().enumerate() {
                         let i = self.first + j + r;
                         if !u.pin[i] {
-                            let (t, tau) = unpack(sum);
-                            let target = t * u.y_rest[i] + tau;
+                            let target = apply_packed(sum, &u.y_rest[i]);
                             u.finish(i, &mut self.x[j + r], &mut self.q[j + r], target);
                         }
                     }
@@ -826,8 +848,7 @@ impl Update<'_> {
         let target = if self.lat[i] != NO_LATTICE {
             // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
             let lb = &self.lattices[self.lat[i] as usize];
-            let (t, tau) = unpack(&lb.box_at(i - lb.start));
-            t * self.y_rest[i] + tau
+            apply_packed(&lb.box_at(i - lb.start), &self.y_rest[i])
         } else {
             let r = g.of_particle(i);
             let mut sum = [0.0; 12];
@@ -835,8 +856,7 @@ impl Update<'_> {
                 for &k in &g.p_groups[r] {
                     add12(&mut sum, &self.fast_maps[k as usize]);
                 }
-                let (t, tau) = unpack(&sum);
-                return self.finish(i, x, qi, t * self.y_rest[i] + tau);
+                return self.finish(i, x, qi, apply_packed(&sum, &self.y_rest[i]));
             }
             let mut acc = Vec3::zeros();
             for (&k, &m) in g.p_groups[r.clone()].iter().zip(&g.p_members[r]) {
@@ -849,8 +869,7 @@ impl Update<'_> {
                 }
             }
             // Σ_k w_k (g_ik − x_i), with the fast groups' goals summed in factored form.
-            let (t, tau) = unpack(&sum);
-            t * self.y_rest[i] + tau + acc
+            apply_packed(&sum, &self.y_rest[i]) + acc
         };
         self.finish(i, x, qi, target);
     }
@@ -870,15 +889,71 @@ impl Update<'_> {
 
 /// Moment terms of particle i relative to its body's origin, packed (m y ȳᵀ + ellipsoid term
 /// R (1/5) m D R̄ᵀ of an oriented particle, m y).
+///
+/// Written out entry by entry in nalgebra's operation order (`UnitQuaternion::
+/// to_rotation_matrix`, then the 3×3 product's columns as `((r₀ e₀ⱼ + r₁ e₁ⱼ) + r₂ e₂ⱼ)`, added
+/// to m yᵢ ȳⱼ), so the bits are those of `m y ȳᵀ + rot(q) · ell_basis`; the generic matrix
+/// code compiled to shuffles and horizontal adds in the lattice slabs' hot loop.
 #[inline(always)]
 fn particle_moment(p: &Particles, i: usize, origin: &Vec3) -> Packed {
-    let y = p.x[i] - origin;
-    let s = p.weight[i] * y;
-    let mut m = s * p.y_rest[i].transpose();
-    if p.oriented[i] && p.ell_on[i] {
-        m += p.ellipsoid_term(i);
+    // (No closure here: it would be compiled without the SIMD backend's target features.)
+    let ell = if p.oriented[i] && p.ell_on[i] {
+        Some((&p.q[i], &p.ell_basis[i]))
+    } else {
+        None
+    };
+    moment_terms(p.weight[i], &(p.x[i] - origin), &p.y_rest[i], ell)
+}
+
+/// T y + τ of a packed (T, τ), written out in nalgebra's order (`unpack` then `t * y + tau`:
+/// ((T₀ᵣ y₀ + T₁ᵣ y₁) + T₂ᵣ y₂) + τᵣ, column by column), the same bits without the generic
+/// matrix code.
+#[inline(always)]
+fn apply_packed(p: &Packed, y: &Vec3) -> Vec3 {
+    let mut out = Vec3::zeros();
+    for r in 0..3 {
+        out[r] = p[r] * y[0] + p[3 + r] * y[1] + p[6 + r] * y[2] + p[9 + r];
     }
-    pack(&m, &s)
+    out
+}
+
+/// [`particle_moment`] of a particle of mass `w` at `y` (relative to the origin), rest offset
+/// `yr`, with the ellipsoid term of orientation q and basis E where given.
+#[inline(always)]
+fn moment_terms(w: Real, y: &Vec3, yr: &Vec3, ell: Option<(&Quat, &Mat3)>) -> Packed {
+    let s = w * y;
+    let mut out = [0.0; 12];
+    for j in 0..3 {
+        for r in 0..3 {
+            out[r + 3 * j] = s[r] * yr[j];
+        }
+    }
+    if let Some((q, e)) = ell {
+        let c = &q.as_ref().coords;
+        let (qi, qj, qk, qw) = (c[0], c[1], c[2], c[3]);
+        let (ww, ii, jj, kk) = (qw * qw, qi * qi, qj * qj, qk * qk);
+        let ij = qi * qj * 2.0;
+        let wk = qw * qk * 2.0;
+        let wj = qw * qj * 2.0;
+        let ik = qi * qk * 2.0;
+        let jk = qj * qk * 2.0;
+        let wi = qw * qi * 2.0;
+        let rm = [
+            [ww + ii - jj - kk, ij - wk, wj + ik],
+            [wk + ij, ww - ii + jj - kk, jk - wi],
+            [ik - wj, wi + jk, ww - ii - jj + kk],
+        ];
+        for j in 0..3 {
+            for r in 0..3 {
+                let t = rm[r][0] * e[(0, j)] + rm[r][1] * e[(1, j)] + rm[r][2] * e[(2, j)];
+                out[r + 3 * j] += t;
+            }
+        }
+    }
+    out[9] = s[0];
+    out[10] = s[1];
+    out[11] = s[2];
+    out
 }
 
 /// Orientation of particle i from the rotations of its source groups: R_k q̄_i, averaged
@@ -905,6 +980,40 @@ fn orientation_from_groups(g: &Groups, i: usize, q_rest: &Quat, q_now: &Quat) ->
             } else {
                 Some(Quat::from_quaternion(sum))
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::state::pack;
+
+    /// The written-out moment terms are the bits of nalgebra's m y ȳᵀ + rot(q) · E (what the
+    /// step computed before, and what the golden determinism hash holds).
+    #[test]
+    fn moment_terms_are_the_bits_of_the_matrix_expression() {
+        let mut seed: u64 = 7;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for _ in 0..2000 {
+            let w = rnd() + 1.0;
+            let y = Vec3::new(rnd(), rnd(), rnd());
+            let yr = Vec3::new(rnd(), rnd(), rnd());
+            let q = Quat::from_quaternion(nalgebra::Quaternion::new(rnd(), rnd(), rnd(), rnd()));
+            let e = Mat3::from_fn(|_, _| rnd() * 1e-3);
+            let s = w * y;
+            let plain = s * yr.transpose();
+            assert_eq!(moment_terms(w, &y, &yr, None), pack(&plain, &s));
+            let full = plain + crate::math::rot(&q) * e;
+            assert_eq!(moment_terms(w, &y, &yr, Some((&q, &e))), pack(&full, &s));
+            let p = pack(&full, &s);
+            let (t, tau) = unpack(&p);
+            assert_eq!(apply_packed(&p, &yr), t * yr + tau);
         }
     }
 }
