@@ -355,9 +355,9 @@ def op_world(
     return w
 
 
-def free_vibration(w, tip, g, steps, record_at=None):
+def free_vibration(w, tip, g, steps, record_at=None, iterations=None):
     """Gravity on at rest; tip sag after every step, per-step seconds, and the positions after
-    ``record_at`` steps."""
+    ``record_at`` steps (``iterations``: a list that gets each step's quasi-Newton iterations)."""
     x0 = w.positions
     z0 = x0[tip, 2].mean()
     w.gravity = (0.0, 0.0, -g)
@@ -366,6 +366,8 @@ def free_vibration(w, tip, g, steps, record_at=None):
         t0 = time.perf_counter()
         w.step(1)
         ts.append(time.perf_counter() - t0)
+        if iterations is not None:
+            iterations.append(w.last_step_iterations)
         x = w.positions
         ys.append(float(z0 - x[tip, 2].mean()))
         if record_at is not None and s + 1 == record_at:
@@ -940,7 +942,8 @@ def budget_rows(mat, counts, h, g, steps, dt, ref_sag, ref_f, iterations):
                 )
                 w.step(1)  # at rest, no gravity: the factor / H₀ assembly, untimed
                 c0 = time.process_time()
-                y, _, _ = free_vibration(w, tip, g, steps)
+                taken = []
+                y, _, _ = free_vibration(w, tip, g, steps, iterations=taken)
                 cpu = (time.process_time() - c0) / steps * 1e3
                 an = analyse(np.arange(steps + 1) * dt, y, dt, scheme, None)
                 f = an.get("frequency_hz")
@@ -955,6 +958,8 @@ def budget_rows(mat, counts, h, g, steps, dt, ref_sag, ref_f, iterations):
                     "decay_per_cycle": an.get("decay_per_cycle") if stable else None,
                     "cpu_ms_per_step": cpu,
                     "newton_last_step": bool(w.last_step_newton),
+                    # midpoint + Newton continues a step past its budget until converged
+                    "iterations_mean": float(np.mean(taken)) if method == "newton" else None,
                 }
                 rows.append(row)
                 print(f"  budget {json.dumps(row, default=str)}", flush=True)
@@ -994,10 +999,12 @@ def budget_table(results):
                         cells.append(f"unstable ({r['cpu_ms_per_step']:.1f} ms)")
                     else:
                         d = r["decay_per_cycle"]
+                        im = r.get("iterations_mean")
+                        took = f" ({im:.1f} it)" if im is not None and im > n + 0.05 else ""
                         cells.append(
                             f"{pct(r['frequency_vs_fem'])} / {pct(r['sag_vs_fem'])} / "
                             f"{'–' if d is None else f'{100 * d:.0f} %'} / "
-                            f"{r['cpu_ms_per_step']:.1f} ms"
+                            f"{r['cpu_ms_per_step']:.1f} ms{took}"
                         )
                 lines.append(f"| {m['name']} | {scheme} | {method} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
