@@ -74,6 +74,12 @@ use std::time::Instant;
 /// 5.8 rebuilds per step).
 const SKIN: Real = 1.0;
 
+/// Margin of the near list, as a fraction of the largest bounding radius: a pair of the Verlet
+/// list stays out of a step's passes when, at the step's first pass, its centres are farther
+/// apart than the sum of the largest radii plus this margin along the start-of-step normal or
+/// across it, until some particle has moved half the margin (then it is filtered again).
+const NEAR_SKIN: Real = 0.5;
+
 /// What the last contact pass found, and the time spent in contact.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ContactStats {
@@ -109,8 +115,21 @@ pub struct ContactSolver {
     bound: Vec<Real>,
     /// Spheres and ellipsoids with three equal radii (support distance `radii.x`).
     round: Vec<bool>,
+    /// The Verlet list: candidate pairs within the bounding radii plus the skin at its build,
+    /// sorted.
+    verlet: Vec<[u32; 2]>,
+    /// Per Verlet pair, the unit start-of-step centre line ([`pairs::start_normals`]), valid
+    /// when `n0_fresh`.
+    verlet_n0: Vec<Vec3>,
+    /// The near list, the pairs of the passes: the Verlet pairs that can touch in this step
+    /// ([`ContactSolver::filter_near`]) and those that touched in it, sorted; the per-pair
+    /// arrays below are aligned with it.
     pairs: Vec<[u32; 2]>,
     inc: Incidence,
+    /// Positions at the near list's filter; valid when `near_fresh`.
+    x_near_pairs: Vec<Vec3>,
+    near_fresh: bool,
+    near_skin: Real,
     /// Per particle, the particles it shares a group with (the broad phase's exclusion).
     partners: Partners,
     /// Positions at the last build of the Verlet list.
@@ -118,8 +137,7 @@ pub struct ContactSolver {
     built: bool,
     skin: Real,
     sigma: Vec<Mat3>,
-    /// Per pair, the unit start-of-step centre line ([`pairs::start_normals`]), valid when
-    /// `n0_fresh`.
+    /// Per near pair, its start-of-step normal (from `verlet_n0`).
     n0: Vec<Vec3>,
     n0_fresh: bool,
     /// Per pair, this step's accumulated normal depth and friction (see
@@ -237,6 +255,7 @@ impl ContactSolver {
             .collect();
         let r_max = self.bound.iter().cloned().fold(0.0, Real::max);
         self.skin = SKIN * r_max;
+        self.near_skin = NEAR_SKIN * r_max;
         self.partners = Partners::build(st, &self.bound);
         self.sigma.resize(n, Mat3::zeros());
         self.count.resize(n, 0);
@@ -254,6 +273,7 @@ impl ContactSolver {
         self.h = params.dt;
         self.first_pass = true;
         self.n0_fresh = false;
+        self.near_fresh = false;
         self.col_fresh = false;
         for c in &mut self.colliders {
             c.set_step(t, t + params.dt);
@@ -279,11 +299,15 @@ impl ContactSolver {
             for _ in 0..params.contact.passes {
                 self.pair_pass(st, &start.x, params);
             }
-        } else if !self.pairs.is_empty() {
+        } else if !self.verlet.is_empty() || !self.pairs.is_empty() {
+            self.verlet.clear();
             self.pairs.clear();
             self.acc.clear();
+            self.n.clear();
             self.round_active.clear();
+            self.inc.build(st.len(), &self.pairs);
             self.built = false;
+            self.near_fresh = false;
             self.stats.candidates = 0;
         }
         let pairs_time = t0.elapsed().as_secs_f64();
@@ -309,16 +333,26 @@ impl ContactSolver {
         let x = &st.particles.x;
         if self.built {
             // Half the skin keeps the list exact; later passes of a step allow the whole skin
-            // (see the module docs).
+            // (see the module docs). The near list's motion is measured in the same sweep.
             let lim = if self.first_pass { 0.5 } else { 1.0 } * self.skin;
-            let xb = &self.x_build;
-            let moved = step::det_max(x.len(), |i| {
-                if self.bound[i] > 0.0 {
-                    (x[i] - xb[i]).norm_squared()
-                } else {
-                    0.0
-                }
-            });
+            let (xb, xn, bound) = (&self.x_build, &self.x_near_pairs, &self.bound);
+            let near = self.near_fresh;
+            let (moved, moved_near) = (0..x.len())
+                .into_par_iter()
+                .with_min_len(PAR_MIN)
+                .map(|i| {
+                    if bound[i] > 0.0 {
+                        let m = if near { (x[i] - xn[i]).norm_squared() } else { 0.0 };
+                        ((x[i] - xb[i]).norm_squared(), m)
+                    } else {
+                        (0.0, 0.0)
+                    }
+                })
+                .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
+            let half = 0.5 * self.near_skin;
+            if moved_near > half * half {
+                self.near_fresh = false;
+            }
             if moved <= lim * lim {
                 return;
             }
@@ -333,9 +367,9 @@ impl ContactSolver {
             if p.body[i] != p.body[j] {
                 return true;
             }
-            match partners.of(i) {
-                // The stored list holds the particles touching i at rest too.
-                Some(list) => list.binary_search(&(j as u32)).is_err(),
+            match partners.has(i, j as u32) {
+                // The stored partners hold the particles touching i at rest too.
+                Some(partner) => !partner,
                 None => {
                     !touch_at_rest(p, bound, i, j)
                         && !share_group(
@@ -345,46 +379,106 @@ impl ContactSolver {
                 }
             }
         };
-        let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
-        // Carry the step's accumulators of the pairs that stay (both lists are sorted).
-        let mut acc = vec![[0.0; 2]; pairs.len()];
-        let mut round = vec![false; pairs.len()];
-        let mut k = 0;
-        for (q, pr) in pairs.iter().enumerate() {
-            while k < self.pairs.len() && self.pairs[k] < *pr {
-                k += 1;
-            }
-            if k < self.pairs.len() && self.pairs[k] == *pr {
-                acc[q] = self.acc[k];
-                round[q] = self.round_active.get(k).copied().unwrap_or(false);
-            }
-        }
-        self.pairs = pairs;
-        self.acc = acc;
-        self.round_active = round;
-        self.inc.build(x.len(), &self.pairs);
+        self.verlet = broad::candidate_pairs(x, bound, self.skin, keep);
         self.x_build.clone_from(x);
         self.built = true;
         self.n0_fresh = false;
+        self.near_fresh = false;
         self.stats.rebuilds += 1;
+        self.stats.candidates = self.verlet.len();
+    }
+
+    /// The near list from the Verlet list: the pairs that can touch before some particle has
+    /// moved half the margin `near_skin` from here, and those that touched earlier in the step
+    /// (their accumulated depth and friction, and normal, are carried for the velocity pass;
+    /// both lists are sorted).
+    ///
+    /// A pair touches only where its centres are within s_i + s_j ≤ b_i + b_j (the largest
+    /// radii) along the start-of-step normal n₀ and across it ([`pairs::pair_correction`]);
+    /// while each particle moves at most half the margin, x_i − x_j moves at most the margin,
+    /// and so do its parts along and across n₀. A pair farther than b_i + b_j plus the margin
+    /// along or across n₀ now cannot touch until then, and the passes over the near list give
+    /// the same corrections, in the same order, as over the whole Verlet list. (A pair whose
+    /// n₀ is zero uses the current centre line, whose length is the distance: it is kept
+    /// when that is within reach plus the margin.)
+    fn filter_near(&mut self, x: &[Vec3]) {
+        let (verlet, vn0, bound, m) = (&self.verlet, &self.verlet_n0, &self.bound, self.near_skin);
+        let near: Vec<bool> = verlet
+            .par_iter()
+            .zip(vn0.par_iter())
+            .with_min_len(PAR_MIN)
+            .map(|(pr, n0)| {
+                let (i, j) = (pr[0] as usize, pr[1] as usize);
+                let d = x[i] - x[j];
+                // The factor leaves room for rounding, as in `pair_correction`.
+                let reach = (bound[i] + bound[j]) * (1.0 + 1e-9) + m;
+                if *n0 == Vec3::zeros() {
+                    return d.norm_squared() < reach * reach;
+                }
+                let along = d.dot(n0);
+                along < reach && (d - along * n0).norm_squared() < reach * reach
+            })
+            .collect();
+        let total = near.iter().filter(|&&k| k).count();
+        let mut pairs = Vec::with_capacity(total);
+        let mut n0 = Vec::with_capacity(total);
+        let mut acc = Vec::with_capacity(total);
+        let mut round = Vec::with_capacity(total);
+        let mut nrm = Vec::with_capacity(total);
+        let mut k = 0;
+        for (q, pr) in verlet.iter().enumerate() {
+            while k < self.pairs.len() && self.pairs[k] < *pr {
+                k += 1;
+            }
+            let old = (k < self.pairs.len() && self.pairs[k] == *pr).then_some(k);
+            let touched = old.is_some_and(|k| self.acc[k][0] > 0.0);
+            if !near[q] && !touched {
+                continue;
+            }
+            pairs.push(*pr);
+            n0.push(vn0[q]);
+            match old {
+                Some(k) => {
+                    acc.push(self.acc[k]);
+                    round.push(self.round_active.get(k).copied().unwrap_or(false));
+                    nrm.push(self.n.get(k).copied().unwrap_or(Vec3::zeros()));
+                }
+                None => {
+                    acc.push([0.0; 2]);
+                    round.push(false);
+                    nrm.push(Vec3::zeros());
+                }
+            }
+        }
+        self.pairs = pairs;
+        self.n0 = n0;
+        self.acc = acc;
+        self.round_active = round;
+        self.n = nrm;
+        self.inc.build(x.len(), &self.pairs);
         let np = self.pairs.len();
         self.d.resize(np, Vec3::zeros());
-        self.n.resize(np, Vec3::zeros());
         self.active.resize(np, false);
-        self.stats.candidates = np;
+        self.x_near_pairs.clear();
+        self.x_near_pairs.extend_from_slice(x);
+        self.near_fresh = true;
     }
 
     fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) {
         self.rebuild_if_needed(st);
         self.first_pass = false;
+        if !self.n0_fresh {
+            pairs::start_normals(&self.verlet, xs, &mut self.verlet_n0);
+            self.n0_fresh = true;
+            self.near_fresh = false;
+        }
+        if !self.near_fresh {
+            self.filter_near(&st.particles.x);
+        }
         if self.pairs.is_empty() {
             return;
         }
         let cp = &params.contact;
-        if !self.n0_fresh {
-            pairs::start_normals(&self.pairs, xs, &mut self.n0);
-            self.n0_fresh = true;
-        }
         {
             let p = &st.particles;
             let (bound, inc, round) = (&self.bound, &self.inc, &self.round);
@@ -640,14 +734,34 @@ impl ContactSolver {
 const MAX_PARTNERS: usize = 1024;
 
 /// The particles each particle shares a group with or touches at rest (the pairs the broad
-/// phase skips within a body), sorted (compressed rows): one binary search per pair of a body
-/// instead of a rest-distance test and a search. A particle whose groups are too large has
-/// none stored and is tested by merging group lists.
+/// phase skips within a body). Where a particle's partners span few indices (a lattice or any
+/// body numbered with some locality: the partners of a 10³ lattice's particle with 27-member
+/// groups lie within ±222 of it) they are a bitset over that span, one bit test per pair of a
+/// body; otherwise a sorted list searched by bisection. A particle whose groups are too large
+/// has none stored and is tested by merging group lists.
+///
+/// (The broad phase meets every neighbour pair within a body at each rebuild — about 180,000
+/// in the 20-box pile of `benchmarks/bench_contact.py`, all of them excluded — so this test
+/// is most of a rebuild's cost beside the grid; the bisection in a list of ~125 entries took
+/// about three times as long as the bit test.)
 #[derive(Clone, Debug, Default)]
 struct Partners {
-    offsets: Vec<usize>,
+    rows: Vec<PartnerRow>,
+    /// Sorted lists of the rows that are not bitsets.
     list: Vec<u32>,
-    stored: Vec<bool>,
+    /// Bitsets of the rows that are.
+    bits: Vec<u64>,
+}
+
+/// How one particle's partners are stored.
+#[derive(Clone, Copy, Debug)]
+enum PartnerRow {
+    /// Not stored (groups too large): merge the group lists.
+    Unknown,
+    /// `list[start..end]`, sorted.
+    List { start: usize, end: usize },
+    /// Partner j ≥ `lo` iff bit j − lo of `bits[start..start + words]` is set.
+    Bits { lo: u32, start: usize, words: u32 },
 }
 
 impl Partners {
@@ -692,22 +806,56 @@ impl Partners {
             })
             .collect();
         let mut out = Partners {
-            offsets: Vec::with_capacity(n + 1),
+            rows: Vec::with_capacity(n),
             list: Vec::new(),
-            stored: Vec::with_capacity(n),
+            bits: Vec::new(),
         };
-        out.offsets.push(0);
         for r in rows {
-            out.stored.push(r.is_some());
-            out.list.extend(r.unwrap_or_default());
-            out.offsets.push(out.list.len());
+            let row = match r {
+                None => PartnerRow::Unknown,
+                Some(v) if v.is_empty() => PartnerRow::List { start: 0, end: 0 },
+                Some(v) => {
+                    let (lo, hi) = (v[0], *v.last().unwrap());
+                    let words = (hi - lo) as usize / 64 + 1;
+                    // A bitset no larger than twice the list (4 bytes an entry).
+                    if words <= v.len() {
+                        let start = out.bits.len();
+                        out.bits.resize(start + words, 0);
+                        for &j in &v {
+                            let k = (j - lo) as usize;
+                            out.bits[start + k / 64] |= 1 << (k % 64);
+                        }
+                        PartnerRow::Bits {
+                            lo,
+                            start,
+                            words: words as u32,
+                        }
+                    } else {
+                        let start = out.list.len();
+                        out.list.extend_from_slice(&v);
+                        PartnerRow::List {
+                            start,
+                            end: out.list.len(),
+                        }
+                    }
+                }
+            };
+            out.rows.push(row);
         }
         out
     }
 
+    /// Whether j is a partner of i; None when i's partners are not stored.
     #[inline]
-    fn of(&self, i: usize) -> Option<&[u32]> {
-        self.stored[i].then(|| &self.list[self.offsets[i]..self.offsets[i + 1]])
+    fn has(&self, i: usize, j: u32) -> Option<bool> {
+        match self.rows[i] {
+            PartnerRow::Unknown => None,
+            PartnerRow::List { start, end } => Some(self.list[start..end].binary_search(&j).is_ok()),
+            PartnerRow::Bits { lo, start, words } => {
+                let k = j.wrapping_sub(lo) as usize;
+                Some(k < 64 * words as usize && self.bits[start + k / 64] & (1 << (k % 64)) != 0)
+            }
+        }
     }
 }
 
