@@ -80,11 +80,28 @@ const SKIN: Real = 1.0;
 /// across it, until some particle has moved half the margin (then it is filtered again).
 const NEAR_SKIN: Real = 0.5;
 
+#[cfg(test)]
+thread_local! {
+    /// A test's near-list margin in place of [`NEAR_SKIN`] (infinite: every Verlet pair).
+    static NEAR_SKIN_TEST: std::cell::Cell<Option<Real>> = const { std::cell::Cell::new(None) };
+}
+
+fn near_skin_factor() -> Real {
+    #[cfg(test)]
+    if let Some(f) = NEAR_SKIN_TEST.with(|c| c.get()) {
+        return f;
+    }
+    NEAR_SKIN
+}
+
 /// What the last contact pass found, and the time spent in contact.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ContactStats {
     /// Candidate pairs of the Verlet list.
     pub candidates: usize,
+    /// Pairs of the near list at the last pass: those of the Verlet list that the passes
+    /// evaluate ([`ContactSolver::filter_near`]).
+    pub near_pairs: usize,
     /// Pairs in contact in some pass of the last step.
     pub active_pairs: usize,
     /// Particles touching a collider in some pass of the last step.
@@ -255,7 +272,7 @@ impl ContactSolver {
             .collect();
         let r_max = self.bound.iter().cloned().fold(0.0, Real::max);
         self.skin = SKIN * r_max;
-        self.near_skin = NEAR_SKIN * r_max;
+        self.near_skin = near_skin_factor() * r_max;
         self.partners = Partners::build(st, &self.bound);
         self.sigma.resize(n, Mat3::zeros());
         self.count.resize(n, 0);
@@ -309,6 +326,7 @@ impl ContactSolver {
             self.built = false;
             self.near_fresh = false;
             self.stats.candidates = 0;
+            self.stats.near_pairs = 0;
         }
         let pairs_time = t0.elapsed().as_secs_f64();
         step::collide_all(st, start);
@@ -462,6 +480,7 @@ impl ContactSolver {
         self.x_near_pairs.clear();
         self.x_near_pairs.extend_from_slice(x);
         self.near_fresh = true;
+        self.stats.near_pairs = np;
     }
 
     fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) {
@@ -525,8 +544,7 @@ impl ContactSolver {
             return;
         }
         pairs::active_counts(&self.inc, &self.active, &mut self.count);
-        let (prs, inc, active, count, d) =
-            (&self.pairs, &self.inc, &self.active, &self.count, &self.d);
+        let (inc, active, count, d) = (&self.inc, &self.active, &self.count, &self.d);
         let p = &mut st.particles;
         let (mass, pinned) = (&p.weight, &p.pinned);
         p.x.par_iter_mut()
@@ -534,7 +552,7 @@ impl ContactSolver {
             .with_min_len(PAR_MIN)
             .for_each(|(i, x)| {
                 if count[i] > 0 && !pinned[i] {
-                    *x += pairs::gather(i, prs, inc, active, count, mass, pinned, 1.0, d);
+                    *x += pairs::gather(i, inc, active, count, mass, pinned, 1.0, d);
                 }
             });
     }
@@ -650,7 +668,7 @@ impl ContactSolver {
         if self.stats.active_pairs > 0 {
             pairs::active_counts(&self.inc, &touched, &mut self.count);
             let (v, v0) = (&st.particles.v, &self.v0);
-            let (prs, n, acc) = (&self.pairs, &self.n, &self.acc);
+            let (prs, n, n0, acc) = (&self.pairs, &self.n, &self.n0, &self.acc);
             let dv: Vec<Vec3> = prs
                 .par_iter()
                 .enumerate()
@@ -660,7 +678,8 @@ impl ContactSolver {
                         return Vec3::zeros();
                     }
                     let (i, j) = (pr[0] as usize, pr[1] as usize);
-                    let nk = n[k];
+                    // The normal of the step's passes (`pairs::all_corrections`).
+                    let nk = if n0[k] != Vec3::zeros() { n0[k] } else { n[k] };
                     let rel = v[i] - v[j];
                     let vn = rel.dot(&nk);
                     let mut out = pairs::velocity_friction(
@@ -689,7 +708,7 @@ impl ContactSolver {
                 .with_min_len(PAR_MIN)
                 .for_each(|(i, vi)| {
                     if count[i] > 0 && !pinned[i] {
-                        *vi += pairs::gather(i, prs, inc, touched, count, mass, pinned, 1.0, &dv);
+                        *vi += pairs::gather(i, inc, touched, count, mass, pinned, 1.0, &dv);
                     }
                 });
         }
@@ -888,4 +907,134 @@ pub fn check_body(st: &State, body: usize) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::contact::colliders::ColliderShape;
+    use crate::math::Quat;
+    use crate::shape_match::Mode;
+    use crate::state::{BodySpec, GroupSpec};
+    use crate::world::World;
+
+    /// An n³ lattice body of spacing h from `origin`, 27-member groups; lattice point k is
+    /// particle `perm(k)` (a scrambled numbering spreads the partners' indices).
+    fn body(n: usize, h: Real, origin: Vec3, perm: impl Fn(usize) -> usize) -> BodySpec {
+        let mut order: Vec<usize> = (0..n * n * n).collect();
+        order.sort_by_key(|&k| perm(k));
+        let pos: Vec<Vec3> = order
+            .iter()
+            .map(|&k| {
+                let (i, j, l) = (k % n, (k / n) % n, k / (n * n));
+                origin + Vec3::new(i as Real, j as Real, l as Real) * h
+            })
+            .collect();
+        let np = pos.len();
+        let edges = crate::neighbors::radius_edges(&pos, 1.75 * h).unwrap();
+        BodySpec {
+            masses: vec![1000.0 * h * h * h; np],
+            pinned: vec![false; np],
+            orientations: None,
+            radii: vec![Vec3::repeat(0.5 * h); np],
+            oriented: true,
+            groups: GroupSpec::Implicit(edges),
+            mode: Mode::Rigid,
+            beta: 0.5,
+            alpha: vec![1.0; np],
+            plasticity: None,
+            stiffness: None,
+            positions: pos,
+        }
+    }
+
+    fn world(passes: usize) -> World {
+        let mut w = World::new(Params {
+            dt: 1.0 / 60.0,
+            iterations: 10,
+            gravity: Vec3::new(0.0, 0.0, -9.81),
+            ..Params::default()
+        })
+        .unwrap();
+        w.update_params(|p| p.contact.passes = passes).unwrap();
+        w
+    }
+
+    #[test]
+    fn partners_are_exactly_the_shared_groups_and_rest_contacts() {
+        let (n, h) = (6, 0.02);
+        let mut w = world(1);
+        w.add_body(&body(n, h, Vec3::zeros(), |k| k)).unwrap();
+        // 14³ particles scrambled: a corner's 27 partners span more indices than a bitset
+        // the size of their list holds.
+        let m = 14 * 14 * 14;
+        w.add_body(&body(14, h, Vec3::new(0.3, 0.0, 0.0), |k| (k * 97) % m))
+            .unwrap();
+        let st = w.state();
+        let bound: Vec<Real> = st.particles.radii.iter().map(|r| r.x).collect();
+        let part = Partners::build(st, &bound);
+        let kinds = |f: fn(&PartnerRow) -> bool| part.rows.iter().filter(|r| f(r)).count();
+        // The lattice's rows are bitsets, some of the scrambled body's lists: both are tested.
+        assert!(kinds(|r| matches!(r, PartnerRow::Bits { .. })) >= n * n * n);
+        assert!(kinds(|r| matches!(r, PartnerRow::List { .. })) > 0);
+        let (g, p) = (&st.groups, &st.particles);
+        let mut partners = 0;
+        for i in 0..st.len() {
+            for j in 0..st.len() {
+                let want = p.body[i] == p.body[j]
+                    && (touch_at_rest(p, &bound, i, j)
+                        || share_group(&g.p_groups[g.of_particle(i)], &g.p_groups[g.of_particle(j)]));
+                assert_eq!(part.has(i, j as u32), Some(want), "particles {i} and {j}");
+                partners += want as usize;
+            }
+        }
+        // Each particle shares a group with up to 5³ = 125 particles (itself included).
+        assert!(partners > 50 * st.len(), "{partners} partners");
+    }
+
+    #[test]
+    fn the_near_list_gives_the_passes_of_the_whole_verlet_list() {
+        // Boxes dropped into each other on a floor: the passes over the near list must give
+        // the same bits as over every Verlet pair (an infinite near margin).
+        let run = |margin: Option<Real>| {
+            NEAR_SKIN_TEST.with(|c| c.set(margin));
+            let mut w = world(2);
+            w.add_collider(ColliderDesc::fixed(
+                ColliderShape::Box {
+                    half_extents: Vec3::new(1.0, 1.0, 0.05),
+                },
+                Vec3::new(0.0, 0.0, -0.05),
+                Quat::identity(),
+                0.5,
+            ))
+            .unwrap();
+            let h = 0.02;
+            for (k, o) in [(0.0, 0.0, 0.0), (0.03, 0.02, 0.1), (-0.02, 0.05, 0.2), (0.1, 0.0, 0.0)]
+                .into_iter()
+                .enumerate()
+            {
+                let perm = move |q: usize| if k == 2 { (q * 37) % 64 } else { q };
+                w.add_body(&body(4, h, Vec3::new(o.0, o.1, o.2 + 0.011), perm))
+                    .unwrap();
+            }
+            let (mut near, mut verlet, mut touching) = (0, 0, 0);
+            let mut bits = Vec::new();
+            for _ in 0..60 {
+                w.step(1).unwrap();
+                let s = w.contact_stats();
+                near += s.near_pairs;
+                verlet += s.candidates;
+                touching += s.active_pairs;
+                let p = &w.state().particles;
+                bits.extend(p.x.iter().chain(&p.v).flat_map(|v| v.iter().map(|c| c.to_bits())));
+            }
+            NEAR_SKIN_TEST.with(|c| c.set(None));
+            (bits, near, verlet, touching)
+        };
+        let (a, near, verlet, touching) = run(None);
+        let (b, all, verlet_b, _) = run(Some(Real::INFINITY));
+        assert_eq!(all, verlet_b, "an infinite margin keeps every Verlet pair");
+        assert!(touching > 0 && near < verlet, "near {near} of {verlet}, {touching} touching");
+        assert!(a == b, "the near list changed the result");
+    }
 }

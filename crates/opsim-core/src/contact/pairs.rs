@@ -145,8 +145,10 @@ pub fn pair_correction(
     Some((corr, n))
 }
 
-/// Corrections of every pair from the same positions (Jacobi): `d[p]`, `n[p]` and `active[p]`
-/// out, `acc[p]` the step's accumulated depth and friction, `n0[p]` the start-of-step normals.
+/// Corrections of every pair from the same positions (Jacobi): `d[p]` and `active[p]` out,
+/// `acc[p]` the step's accumulated depth and friction, `n0[p]` the start-of-step normals;
+/// `n[p]` is written only where `n0[p]` is zero (the normal is the current centre line there,
+/// `n0[p]` everywhere else: [`pair_correction`]), which spares a store per pair and pass.
 #[allow(clippy::too_many_arguments)]
 pub fn all_corrections(
     pairs: &[[u32; 2]],
@@ -173,7 +175,9 @@ pub fn all_corrections(
             match pair_correction(i, j, x, xs, &n0[k], shapes, pp, acc) {
                 Some((c, nn)) => {
                     *d = c;
-                    *n = nn;
+                    if n0[k] == Vec3::zeros() {
+                        *n = nn;
+                    }
                     *a = true;
                 }
                 None => *a = false,
@@ -211,6 +215,9 @@ pub struct Incidence {
     pub offsets: Vec<usize>,
     /// Pair index of each incidence.
     pub pair: Vec<u32>,
+    /// The other particle of each incidence (the pair's second when it is larger: pairs are
+    /// (i, j) with i < j), so that a gather reads no pair.
+    pub other: Vec<u32>,
 }
 
 impl Incidence {
@@ -226,11 +233,14 @@ impl Incidence {
             self.offsets[i + 1] += self.offsets[i];
         }
         self.pair.resize(self.offsets[n], 0);
+        self.other.resize(self.offsets[n], 0);
         let mut fill = self.offsets[..n].to_vec();
         for (k, p) in pairs.iter().enumerate() {
-            for &e in p {
-                self.pair[fill[e as usize]] = k as u32;
-                fill[e as usize] += 1;
+            for (e, o) in [(p[0], p[1]), (p[1], p[0])] {
+                let f = &mut fill[e as usize];
+                self.pair[*f] = k as u32;
+                self.other[*f] = o;
+                *f += 1;
             }
         }
     }
@@ -272,12 +282,11 @@ pub fn share(first: bool, mi: Real, mj: Real, pin_i: bool, pin_j: bool) -> Real 
 }
 
 /// Sum of the weighted corrections `val` of the active pairs of particle i (pair order):
-/// Σ_p share · ω / max(n_i, n_j) · val\[p\].
+/// Σ_p share · ω / max(n_i, n_j) · val\[p\]. Pairs are (i, j) with i < j.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn gather(
     i: usize,
-    pairs: &[[u32; 2]],
     inc: &Incidence,
     active: &[bool],
     count: &[u32],
@@ -287,14 +296,14 @@ pub fn gather(
     val: &[Vec3],
 ) -> Vec3 {
     let mut acc = Vec3::zeros();
-    for &p in inc.of(i) {
+    let (a, b) = (inc.offsets[i], inc.offsets[i + 1]);
+    for (&p, &j) in inc.pair[a..b].iter().zip(&inc.other[a..b]) {
         let p = p as usize;
         if !active[p] {
             continue;
         }
-        let [a, b] = pairs[p];
-        let first = a as usize == i;
-        let j = if first { b as usize } else { a as usize };
+        let j = j as usize;
+        let first = j > i;
         let (mi, mj) = (mass[i], mass[j]);
         let lam = omega / count[i].max(count[j]) as Real;
         acc += (share(first, mi, mj, pinned[i], pinned[j]) * lam) * val[p];
