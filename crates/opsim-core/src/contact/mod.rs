@@ -28,11 +28,22 @@
 //! bodies rebuild once per step, resting piles seldom; checking every pass at half the skin
 //! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
 //! passes per round), 894 of its 994 ms of contact per step. Pairs within a body are excluded
-//! by one binary search in the particle's sorted list of the particles it shares a group with
-//! or touches at rest (built when the state changes).
+//! by one bit test in the particle's bitset of the particles it shares a group with or touches
+//! at rest (built when the state changes; a sorted list searched by bisection where their
+//! indices are spread too far for a small bitset).
+//!
+//! **Near list.** At a step's first pass the Verlet list is filtered to the pairs that can
+//! touch before some particle has moved half a margin (half a largest radius) from where it
+//! is then: those within the sum of their largest radii plus the margin along the step's
+//! normal n₀ and across it (`ContactSolver::filter_near`); the passes evaluate only these,
+//! and the filter runs again when a particle has moved half the margin. Every pair left out
+//! would have been rejected by the pass's own test, so the corrections, their order and the
+//! results are those of the whole list (tested bit for bit). In the settled pile of
+//! `benchmarks/bench_contact.py` it holds about 60 % of the Verlet pairs.
 //!
 //! **Per pass, cheaply.** The start-of-step normals n₀ are computed once per step (and after a
-//! rebuild), not in every pass; a pair whose centres are farther apart along n₀ or across it
+//! rebuild), not in every pass, and a pass stores a pair's normal only where n₀ is zero; the
+//! gather reads each incidence's other particle from the incidence, not from the pair; a pair whose centres are farther apart along n₀ or across it
 //! than the sum of the largest radii is rejected before any support distance; spheres and
 //! ellipsoids with three equal radii take `radii.x` as their support distance, without
 //! R D² Rᵀ. Colliders: the first collider pass of a step marks, per particle, the colliders
@@ -360,7 +371,11 @@ impl ContactSolver {
                 .with_min_len(PAR_MIN)
                 .map(|i| {
                     if bound[i] > 0.0 {
-                        let m = if near { (x[i] - xn[i]).norm_squared() } else { 0.0 };
+                        let m = if near {
+                            (x[i] - xn[i]).norm_squared()
+                        } else {
+                            0.0
+                        };
                         ((x[i] - xb[i]).norm_squared(), m)
                     } else {
                         (0.0, 0.0)
@@ -869,7 +884,9 @@ impl Partners {
     fn has(&self, i: usize, j: u32) -> Option<bool> {
         match self.rows[i] {
             PartnerRow::Unknown => None,
-            PartnerRow::List { start, end } => Some(self.list[start..end].binary_search(&j).is_ok()),
+            PartnerRow::List { start, end } => {
+                Some(self.list[start..end].binary_search(&j).is_ok())
+            }
             PartnerRow::Bits { lo, start, words } => {
                 let k = j.wrapping_sub(lo) as usize;
                 Some(k < 64 * words as usize && self.bits[start + k / 64] & (1 << (k % 64)) != 0)
@@ -983,7 +1000,10 @@ mod tests {
             for j in 0..st.len() {
                 let want = p.body[i] == p.body[j]
                     && (touch_at_rest(p, &bound, i, j)
-                        || share_group(&g.p_groups[g.of_particle(i)], &g.p_groups[g.of_particle(j)]));
+                        || share_group(
+                            &g.p_groups[g.of_particle(i)],
+                            &g.p_groups[g.of_particle(j)],
+                        ));
                 assert_eq!(part.has(i, j as u32), Some(want), "particles {i} and {j}");
                 partners += want as usize;
             }
@@ -1009,9 +1029,14 @@ mod tests {
             ))
             .unwrap();
             let h = 0.02;
-            for (k, o) in [(0.0, 0.0, 0.0), (0.03, 0.02, 0.1), (-0.02, 0.05, 0.2), (0.1, 0.0, 0.0)]
-                .into_iter()
-                .enumerate()
+            for (k, o) in [
+                (0.0, 0.0, 0.0),
+                (0.03, 0.02, 0.1),
+                (-0.02, 0.05, 0.2),
+                (0.1, 0.0, 0.0),
+            ]
+            .into_iter()
+            .enumerate()
             {
                 let perm = move |q: usize| if k == 2 { (q * 37) % 64 } else { q };
                 w.add_body(&body(4, h, Vec3::new(o.0, o.1, o.2 + 0.011), perm))
@@ -1026,7 +1051,11 @@ mod tests {
                 verlet += s.candidates;
                 touching += s.active_pairs;
                 let p = &w.state().particles;
-                bits.extend(p.x.iter().chain(&p.v).flat_map(|v| v.iter().map(|c| c.to_bits())));
+                bits.extend(
+                    p.x.iter()
+                        .chain(&p.v)
+                        .flat_map(|v| v.iter().map(|c| c.to_bits())),
+                );
             }
             NEAR_SKIN_TEST.with(|c| c.set(None));
             (bits, near, verlet, touching)
@@ -1034,7 +1063,10 @@ mod tests {
         let (a, near, verlet, touching) = run(None);
         let (b, all, verlet_b, _) = run(Some(Real::INFINITY));
         assert_eq!(all, verlet_b, "an infinite margin keeps every Verlet pair");
-        assert!(touching > 0 && near < verlet, "near {near} of {verlet}, {touching} touching");
+        assert!(
+            touching > 0 && near < verlet,
+            "near {near} of {verlet}, {touching} touching"
+        );
         assert!(a == b, "the near list changed the result");
     }
 }
