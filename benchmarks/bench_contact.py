@@ -129,7 +129,6 @@ def child(args) -> None:
                 "ms_per_step_pairs_off": 1e3 * t_off,
                 "collider_ms_per_step_pairs_off": 1e3 * c_off,
                 "candidates": st1["candidates"],
-                "near_pairs": st1.get("near_pairs", st1["candidates"]),
                 "active_pairs": st1["active_pairs"],
                 "collider_contacts": st1["collider_contacts"],
                 "rebuilds_per_step": (st1["rebuilds"] - st0["rebuilds"]) / args.steps,

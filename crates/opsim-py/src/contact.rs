@@ -300,7 +300,6 @@ fn contact_stats<'py>(py: Python<'py>, w: PyRef<'_, PyWorld>) -> PyResult<Bound<
     let s = w.inner.contact_stats();
     let d = PyDict::new(py);
     d.set_item("candidates", s.candidates)?;
-    d.set_item("near_pairs", s.near_pairs)?;
     d.set_item("active_pairs", s.active_pairs)?;
     d.set_item("collider_contacts", s.collider_contacts)?;
     d.set_item("rebuilds", s.rebuilds)?;

@@ -32,15 +32,6 @@
 //! at rest (built when the state changes; a sorted list searched by bisection where their
 //! indices are spread too far for a small bitset).
 //!
-//! **Near list.** At a step's first pass the Verlet list is filtered to the pairs that can
-//! touch before some particle has moved half a margin (half a largest radius) from where it
-//! is then: those within the sum of their largest radii plus the margin along the step's
-//! normal n₀ and across it (`ContactSolver::filter_near`); the passes evaluate only these,
-//! and the filter runs again when a particle has moved half the margin. Every pair left out
-//! would have been rejected by the pass's own test, so the corrections, their order and the
-//! results are those of the whole list (tested bit for bit). In the settled pile of
-//! `benchmarks/bench_contact.py` it holds about 60 % of the Verlet pairs.
-//!
 //! **Per pass, cheaply.** The start-of-step normals n₀ are computed once per step (and after a
 //! rebuild), not in every pass, and a pass stores a pair's normal only where n₀ is zero; the
 //! gather reads each incidence's other particle from the incidence, not from the pair; a pair whose centres are farther apart along n₀ or across it
@@ -85,34 +76,11 @@ use std::time::Instant;
 /// 5.8 rebuilds per step).
 const SKIN: Real = 1.0;
 
-/// Margin of the near list, as a fraction of the largest bounding radius: a pair of the Verlet
-/// list stays out of a step's passes when, at the step's first pass, its centres are farther
-/// apart than the sum of the largest radii plus this margin along the start-of-step normal or
-/// across it, until some particle has moved half the margin (then it is filtered again).
-const NEAR_SKIN: Real = 0.5;
-
-#[cfg(test)]
-thread_local! {
-    /// A test's near-list margin in place of [`NEAR_SKIN`] (infinite: every Verlet pair).
-    static NEAR_SKIN_TEST: std::cell::Cell<Option<Real>> = const { std::cell::Cell::new(None) };
-}
-
-fn near_skin_factor() -> Real {
-    #[cfg(test)]
-    if let Some(f) = NEAR_SKIN_TEST.with(|c| c.get()) {
-        return f;
-    }
-    NEAR_SKIN
-}
-
 /// What the last contact pass found, and the time spent in contact.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ContactStats {
     /// Candidate pairs of the Verlet list.
     pub candidates: usize,
-    /// Pairs of the near list at the last pass: those of the Verlet list that the passes
-    /// evaluate ([`ContactSolver::filter_near`]).
-    pub near_pairs: usize,
     /// Pairs in contact in some pass of the last step.
     pub active_pairs: usize,
     /// Particles touching a collider in some pass of the last step.
@@ -144,20 +112,9 @@ pub struct ContactSolver {
     /// Spheres and ellipsoids with three equal radii (support distance `radii.x`).
     round: Vec<bool>,
     /// The Verlet list: candidate pairs within the bounding radii plus the skin at its build,
-    /// sorted.
-    verlet: Vec<[u32; 2]>,
-    /// Per Verlet pair, the unit start-of-step centre line ([`pairs::start_normals`]), valid
-    /// when `n0_fresh`.
-    verlet_n0: Vec<Vec3>,
-    /// The near list, the pairs of the passes: the Verlet pairs that can touch in this step
-    /// ([`ContactSolver::filter_near`]) and those that touched in it, sorted; the per-pair
-    /// arrays below are aligned with it.
+    /// sorted; the per-pair arrays below are aligned with it.
     pairs: Vec<[u32; 2]>,
     inc: Incidence,
-    /// Positions at the near list's filter; valid when `near_fresh`.
-    x_near_pairs: Vec<Vec3>,
-    near_fresh: bool,
-    near_skin: Real,
     /// Per particle, the particles it shares a group with (the broad phase's exclusion).
     partners: Partners,
     /// Positions at the last build of the Verlet list.
@@ -165,7 +122,8 @@ pub struct ContactSolver {
     built: bool,
     skin: Real,
     sigma: Vec<Mat3>,
-    /// Per near pair, its start-of-step normal (from `verlet_n0`).
+    /// Per pair, the unit start-of-step centre line ([`pairs::start_normals`]), valid when
+    /// `n0_fresh`.
     n0: Vec<Vec3>,
     n0_fresh: bool,
     /// Per pair, this step's accumulated normal depth and friction (see
@@ -283,7 +241,6 @@ impl ContactSolver {
             .collect();
         let r_max = self.bound.iter().cloned().fold(0.0, Real::max);
         self.skin = SKIN * r_max;
-        self.near_skin = near_skin_factor() * r_max;
         self.partners = Partners::build(st, &self.bound);
         self.sigma.resize(n, Mat3::zeros());
         self.count.resize(n, 0);
@@ -301,7 +258,6 @@ impl ContactSolver {
         self.h = params.dt;
         self.first_pass = true;
         self.n0_fresh = false;
-        self.near_fresh = false;
         self.col_fresh = false;
         for c in &mut self.colliders {
             c.set_step(t, t + params.dt);
@@ -327,17 +283,14 @@ impl ContactSolver {
             for _ in 0..params.contact.passes {
                 self.pair_pass(st, &start.x, params);
             }
-        } else if !self.verlet.is_empty() || !self.pairs.is_empty() {
-            self.verlet.clear();
+        } else if !self.pairs.is_empty() {
             self.pairs.clear();
             self.acc.clear();
             self.n.clear();
             self.round_active.clear();
             self.inc.build(st.len(), &self.pairs);
             self.built = false;
-            self.near_fresh = false;
             self.stats.candidates = 0;
-            self.stats.near_pairs = 0;
         }
         let pairs_time = t0.elapsed().as_secs_f64();
         step::collide_all(st, start);
@@ -362,30 +315,16 @@ impl ContactSolver {
         let x = &st.particles.x;
         if self.built {
             // Half the skin keeps the list exact; later passes of a step allow the whole skin
-            // (see the module docs). The near list's motion is measured in the same sweep.
+            // (see the module docs).
             let lim = if self.first_pass { 0.5 } else { 1.0 } * self.skin;
-            let (xb, xn, bound) = (&self.x_build, &self.x_near_pairs, &self.bound);
-            let near = self.near_fresh;
-            let (moved, moved_near) = (0..x.len())
-                .into_par_iter()
-                .with_min_len(PAR_MIN)
-                .map(|i| {
-                    if bound[i] > 0.0 {
-                        let m = if near {
-                            (x[i] - xn[i]).norm_squared()
-                        } else {
-                            0.0
-                        };
-                        ((x[i] - xb[i]).norm_squared(), m)
-                    } else {
-                        (0.0, 0.0)
-                    }
-                })
-                .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
-            let half = 0.5 * self.near_skin;
-            if moved_near > half * half {
-                self.near_fresh = false;
-            }
+            let xb = &self.x_build;
+            let moved = step::det_max(x.len(), |i| {
+                if self.bound[i] > 0.0 {
+                    (x[i] - xb[i]).norm_squared()
+                } else {
+                    0.0
+                }
+            });
             if moved <= lim * lim {
                 return;
             }
@@ -412,105 +351,48 @@ impl ContactSolver {
                 }
             }
         };
-        self.verlet = broad::candidate_pairs(x, bound, self.skin, keep);
-        self.x_build.clone_from(x);
-        self.built = true;
-        self.n0_fresh = false;
-        self.near_fresh = false;
-        self.stats.rebuilds += 1;
-        self.stats.candidates = self.verlet.len();
-    }
-
-    /// The near list from the Verlet list: the pairs that can touch before some particle has
-    /// moved half the margin `near_skin` from here, and those that touched earlier in the step
-    /// (their accumulated depth and friction, and normal, are carried for the velocity pass;
-    /// both lists are sorted).
-    ///
-    /// A pair touches only where its centres are within s_i + s_j ≤ b_i + b_j (the largest
-    /// radii) along the start-of-step normal n₀ and across it ([`pairs::pair_correction`]);
-    /// while each particle moves at most half the margin, x_i − x_j moves at most the margin,
-    /// and so do its parts along and across n₀. A pair farther than b_i + b_j plus the margin
-    /// along or across n₀ now cannot touch until then, and the passes over the near list give
-    /// the same corrections, in the same order, as over the whole Verlet list. (A pair whose
-    /// n₀ is zero uses the current centre line, whose length is the distance: it is kept
-    /// when that is within reach plus the margin.)
-    fn filter_near(&mut self, x: &[Vec3]) {
-        let (verlet, vn0, bound, m) = (&self.verlet, &self.verlet_n0, &self.bound, self.near_skin);
-        let near: Vec<bool> = verlet
-            .par_iter()
-            .zip(vn0.par_iter())
-            .with_min_len(PAR_MIN)
-            .map(|(pr, n0)| {
-                let (i, j) = (pr[0] as usize, pr[1] as usize);
-                let d = x[i] - x[j];
-                // The factor leaves room for rounding, as in `pair_correction`.
-                let reach = (bound[i] + bound[j]) * (1.0 + 1e-9) + m;
-                if *n0 == Vec3::zeros() {
-                    return d.norm_squared() < reach * reach;
-                }
-                let along = d.dot(n0);
-                along < reach && (d - along * n0).norm_squared() < reach * reach
-            })
-            .collect();
-        let total = near.iter().filter(|&&k| k).count();
-        let mut pairs = Vec::with_capacity(total);
-        let mut n0 = Vec::with_capacity(total);
-        let mut acc = Vec::with_capacity(total);
-        let mut round = Vec::with_capacity(total);
-        let mut nrm = Vec::with_capacity(total);
+        let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
+        // Carry the step's accumulators and normals of the pairs that stay (both lists are
+        // sorted): the velocity pass reads them for every pair touched in the step, also one
+        // touched only before this rebuild.
+        let mut acc = vec![[0.0; 2]; pairs.len()];
+        let mut round = vec![false; pairs.len()];
+        let mut nrm = vec![Vec3::zeros(); pairs.len()];
         let mut k = 0;
-        for (q, pr) in verlet.iter().enumerate() {
+        for (q, pr) in pairs.iter().enumerate() {
             while k < self.pairs.len() && self.pairs[k] < *pr {
                 k += 1;
             }
-            let old = (k < self.pairs.len() && self.pairs[k] == *pr).then_some(k);
-            let touched = old.is_some_and(|k| self.acc[k][0] > 0.0);
-            if !near[q] && !touched {
-                continue;
-            }
-            pairs.push(*pr);
-            n0.push(vn0[q]);
-            match old {
-                Some(k) => {
-                    acc.push(self.acc[k]);
-                    round.push(self.round_active.get(k).copied().unwrap_or(false));
-                    nrm.push(self.n.get(k).copied().unwrap_or(Vec3::zeros()));
-                }
-                None => {
-                    acc.push([0.0; 2]);
-                    round.push(false);
-                    nrm.push(Vec3::zeros());
-                }
+            if k < self.pairs.len() && self.pairs[k] == *pr {
+                acc[q] = self.acc[k];
+                round[q] = self.round_active.get(k).copied().unwrap_or(false);
+                nrm[q] = self.n.get(k).copied().unwrap_or(Vec3::zeros());
             }
         }
         self.pairs = pairs;
-        self.n0 = n0;
         self.acc = acc;
         self.round_active = round;
         self.n = nrm;
         self.inc.build(x.len(), &self.pairs);
+        self.x_build.clone_from(x);
+        self.built = true;
+        self.n0_fresh = false;
+        self.stats.rebuilds += 1;
         let np = self.pairs.len();
         self.d.resize(np, Vec3::zeros());
         self.active.resize(np, false);
-        self.x_near_pairs.clear();
-        self.x_near_pairs.extend_from_slice(x);
-        self.near_fresh = true;
-        self.stats.near_pairs = np;
+        self.stats.candidates = np;
     }
 
     fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) {
         self.rebuild_if_needed(st);
         self.first_pass = false;
-        if !self.n0_fresh {
-            pairs::start_normals(&self.verlet, xs, &mut self.verlet_n0);
-            self.n0_fresh = true;
-            self.near_fresh = false;
-        }
-        if !self.near_fresh {
-            self.filter_near(&st.particles.x);
-        }
         if self.pairs.is_empty() {
             return;
+        }
+        if !self.n0_fresh {
+            pairs::start_normals(&self.pairs, xs, &mut self.n0);
+            self.n0_fresh = true;
         }
         let cp = &params.contact;
         {
@@ -929,8 +811,6 @@ pub fn check_body(st: &State, body: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::contact::colliders::ColliderShape;
-    use crate::math::Quat;
     use crate::shape_match::Mode;
     use crate::state::{BodySpec, GroupSpec};
     use crate::world::World;
@@ -1010,63 +890,5 @@ mod tests {
         }
         // Each particle shares a group with up to 5³ = 125 particles (itself included).
         assert!(partners > 50 * st.len(), "{partners} partners");
-    }
-
-    #[test]
-    fn the_near_list_gives_the_passes_of_the_whole_verlet_list() {
-        // Boxes dropped into each other on a floor: the passes over the near list must give
-        // the same bits as over every Verlet pair (an infinite near margin).
-        let run = |margin: Option<Real>| {
-            NEAR_SKIN_TEST.with(|c| c.set(margin));
-            let mut w = world(2);
-            w.add_collider(ColliderDesc::fixed(
-                ColliderShape::Box {
-                    half_extents: Vec3::new(1.0, 1.0, 0.05),
-                },
-                Vec3::new(0.0, 0.0, -0.05),
-                Quat::identity(),
-                0.5,
-            ))
-            .unwrap();
-            let h = 0.02;
-            for (k, o) in [
-                (0.0, 0.0, 0.0),
-                (0.03, 0.02, 0.1),
-                (-0.02, 0.05, 0.2),
-                (0.1, 0.0, 0.0),
-            ]
-            .into_iter()
-            .enumerate()
-            {
-                let perm = move |q: usize| if k == 2 { (q * 37) % 64 } else { q };
-                w.add_body(&body(4, h, Vec3::new(o.0, o.1, o.2 + 0.011), perm))
-                    .unwrap();
-            }
-            let (mut near, mut verlet, mut touching) = (0, 0, 0);
-            let mut bits = Vec::new();
-            for _ in 0..60 {
-                w.step(1).unwrap();
-                let s = w.contact_stats();
-                near += s.near_pairs;
-                verlet += s.candidates;
-                touching += s.active_pairs;
-                let p = &w.state().particles;
-                bits.extend(
-                    p.x.iter()
-                        .chain(&p.v)
-                        .flat_map(|v| v.iter().map(|c| c.to_bits())),
-                );
-            }
-            NEAR_SKIN_TEST.with(|c| c.set(None));
-            (bits, near, verlet, touching)
-        };
-        let (a, near, verlet, touching) = run(None);
-        let (b, all, verlet_b, _) = run(Some(Real::INFINITY));
-        assert_eq!(all, verlet_b, "an infinite margin keeps every Verlet pair");
-        assert!(
-            touching > 0 && near < verlet,
-            "near {near} of {verlet}, {touching} touching"
-        );
-        assert!(a == b, "the near list changed the result");
     }
 }
