@@ -34,8 +34,9 @@
 //!
 //! **Per pass, cheaply.** The start-of-step normals n₀ are computed once per step (and after a
 //! rebuild), not in every pass, and a pass stores a pair's normal only where n₀ is zero; the
-//! gather reads each incidence's other particle from the incidence, not from the pair; a pair whose centres are farther apart along n₀ or across it
-//! than the sum of the largest radii is rejected before any support distance; spheres and
+//! gather reads each incidence's other particle from the incidence, not from the pair; a pair
+//! whose centres are farther apart along n₀ or across it than the sum of the largest radii is
+//! rejected before any support distance; spheres and
 //! ellipsoids with three equal radii take `radii.x` as their support distance, without
 //! R D² Rᵀ. Colliders: the first collider pass of a step marks, per particle, the colliders
 //! within reach plus a margin (the largest radius) of the particle's start-to-now segment;
@@ -658,8 +659,8 @@ const MAX_PARTNERS: usize = 1024;
 ///
 /// (The broad phase meets every neighbour pair within a body at each rebuild — about 180,000
 /// in the 20-box pile of `benchmarks/bench_contact.py`, all of them excluded — so this test
-/// is most of a rebuild's cost beside the grid; the bisection in a list of ~125 entries took
-/// about three times as long as the bit test.)
+/// runs more often than any other of a rebuild; a bisection in a list of ~125 entries is
+/// seven dependent, unpredictable steps, the bit test one load.)
 #[derive(Clone, Debug, Default)]
 struct Partners {
     rows: Vec<PartnerRow>,
