@@ -814,7 +814,6 @@ mod tests {
     use super::*;
     use crate::shape_match::Mode;
     use crate::state::{BodySpec, GroupSpec};
-    use crate::world::World;
 
     /// An n³ lattice body of spacing h from `origin`, 27-member groups; lattice point k is
     /// particle `perm(k)` (a scrambled numbering spreads the partners' indices).
@@ -846,29 +845,17 @@ mod tests {
         }
     }
 
-    fn world(passes: usize) -> World {
-        let mut w = World::new(Params {
-            dt: 1.0 / 60.0,
-            iterations: 10,
-            gravity: Vec3::new(0.0, 0.0, -9.81),
-            ..Params::default()
-        })
-        .unwrap();
-        w.update_params(|p| p.contact.passes = passes).unwrap();
-        w
-    }
-
     #[test]
     fn partners_are_exactly_the_shared_groups_and_rest_contacts() {
         let (n, h) = (6, 0.02);
-        let mut w = world(1);
-        w.add_body(&body(n, h, Vec3::zeros(), |k| k)).unwrap();
+        let mut st = State::default();
+        st.add_body(&body(n, h, Vec3::zeros(), |k| k)).unwrap();
         // 14³ particles scrambled: a corner's 27 partners span more indices than a bitset
         // the size of their list holds.
         let m = 14 * 14 * 14;
-        w.add_body(&body(14, h, Vec3::new(0.3, 0.0, 0.0), |k| (k * 97) % m))
+        st.add_body(&body(14, h, Vec3::new(0.3, 0.0, 0.0), |k| (k * 97) % m))
             .unwrap();
-        let st = w.state();
+        let st = &st;
         let bound: Vec<Real> = st.particles.radii.iter().map(|r| r.x).collect();
         let part = Partners::build(st, &bound);
         let kinds = |f: fn(&PartnerRow) -> bool| part.rows.iter().filter(|r| f(r)).count();
