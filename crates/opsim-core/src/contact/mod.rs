@@ -28,12 +28,15 @@
 //! bodies rebuild once per step, resting piles seldom; checking every pass at half the skin
 //! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
 //! passes per round), 894 of its 994 ms of contact per step. Pairs within a body are excluded
-//! by one binary search in the particle's sorted list of the particles it shares a group with
-//! or touches at rest (built when the state changes).
+//! by one bit test in the particle's bitset of the particles it shares a group with or touches
+//! at rest (built when the state changes; a sorted list searched by bisection where their
+//! indices are spread too far for a small bitset).
 //!
 //! **Per pass, cheaply.** The start-of-step normals n₀ are computed once per step (and after a
-//! rebuild), not in every pass; a pair whose centres are farther apart along n₀ or across it
-//! than the sum of the largest radii is rejected before any support distance; spheres and
+//! rebuild), not in every pass, and a pass stores a pair's normal only where n₀ is zero; the
+//! gather reads each incidence's other particle from the incidence, not from the pair; a pair
+//! whose centres are farther apart along n₀ or across it than the sum of the largest radii is
+//! rejected before any support distance; spheres and
 //! ellipsoids with three equal radii take `radii.x` as their support distance, without
 //! R D² Rᵀ. Colliders: the first collider pass of a step marks, per particle, the colliders
 //! within reach plus a margin (the largest radius) of the particle's start-to-now segment;
@@ -109,6 +112,8 @@ pub struct ContactSolver {
     bound: Vec<Real>,
     /// Spheres and ellipsoids with three equal radii (support distance `radii.x`).
     round: Vec<bool>,
+    /// The Verlet list: candidate pairs within the bounding radii plus the skin at its build,
+    /// sorted; the per-pair arrays below are aligned with it.
     pairs: Vec<[u32; 2]>,
     inc: Incidence,
     /// Per particle, the particles it shares a group with (the broad phase's exclusion).
@@ -282,7 +287,9 @@ impl ContactSolver {
         } else if !self.pairs.is_empty() {
             self.pairs.clear();
             self.acc.clear();
+            self.n.clear();
             self.round_active.clear();
+            self.inc.build(st.len(), &self.pairs);
             self.built = false;
             self.stats.candidates = 0;
         }
@@ -333,9 +340,9 @@ impl ContactSolver {
             if p.body[i] != p.body[j] {
                 return true;
             }
-            match partners.of(i) {
-                // The stored list holds the particles touching i at rest too.
-                Some(list) => list.binary_search(&(j as u32)).is_err(),
+            match partners.has(i, j as u32) {
+                // The stored partners hold the particles touching i at rest too.
+                Some(partner) => !partner,
                 None => {
                     !touch_at_rest(p, bound, i, j)
                         && !share_group(
@@ -346,9 +353,12 @@ impl ContactSolver {
             }
         };
         let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
-        // Carry the step's accumulators of the pairs that stay (both lists are sorted).
+        // Carry the step's accumulators and normals of the pairs that stay (both lists are
+        // sorted): the velocity pass reads them for every pair touched in the step, also one
+        // touched only before this rebuild.
         let mut acc = vec![[0.0; 2]; pairs.len()];
         let mut round = vec![false; pairs.len()];
+        let mut nrm = vec![Vec3::zeros(); pairs.len()];
         let mut k = 0;
         for (q, pr) in pairs.iter().enumerate() {
             while k < self.pairs.len() && self.pairs[k] < *pr {
@@ -357,11 +367,13 @@ impl ContactSolver {
             if k < self.pairs.len() && self.pairs[k] == *pr {
                 acc[q] = self.acc[k];
                 round[q] = self.round_active.get(k).copied().unwrap_or(false);
+                nrm[q] = self.n.get(k).copied().unwrap_or(Vec3::zeros());
             }
         }
         self.pairs = pairs;
         self.acc = acc;
         self.round_active = round;
+        self.n = nrm;
         self.inc.build(x.len(), &self.pairs);
         self.x_build.clone_from(x);
         self.built = true;
@@ -369,7 +381,6 @@ impl ContactSolver {
         self.stats.rebuilds += 1;
         let np = self.pairs.len();
         self.d.resize(np, Vec3::zeros());
-        self.n.resize(np, Vec3::zeros());
         self.active.resize(np, false);
         self.stats.candidates = np;
     }
@@ -380,11 +391,11 @@ impl ContactSolver {
         if self.pairs.is_empty() {
             return;
         }
-        let cp = &params.contact;
         if !self.n0_fresh {
             pairs::start_normals(&self.pairs, xs, &mut self.n0);
             self.n0_fresh = true;
         }
+        let cp = &params.contact;
         {
             let p = &st.particles;
             let (bound, inc, round) = (&self.bound, &self.inc, &self.round);
@@ -431,8 +442,7 @@ impl ContactSolver {
             return;
         }
         pairs::active_counts(&self.inc, &self.active, &mut self.count);
-        let (prs, inc, active, count, d) =
-            (&self.pairs, &self.inc, &self.active, &self.count, &self.d);
+        let (inc, active, count, d) = (&self.inc, &self.active, &self.count, &self.d);
         let p = &mut st.particles;
         let (mass, pinned) = (&p.weight, &p.pinned);
         p.x.par_iter_mut()
@@ -440,7 +450,7 @@ impl ContactSolver {
             .with_min_len(PAR_MIN)
             .for_each(|(i, x)| {
                 if count[i] > 0 && !pinned[i] {
-                    *x += pairs::gather(i, prs, inc, active, count, mass, pinned, 1.0, d);
+                    *x += pairs::gather(i, inc, active, count, mass, pinned, 1.0, d);
                 }
             });
     }
@@ -556,7 +566,7 @@ impl ContactSolver {
         if self.stats.active_pairs > 0 {
             pairs::active_counts(&self.inc, &touched, &mut self.count);
             let (v, v0) = (&st.particles.v, &self.v0);
-            let (prs, n, acc) = (&self.pairs, &self.n, &self.acc);
+            let (prs, n, n0, acc) = (&self.pairs, &self.n, &self.n0, &self.acc);
             let dv: Vec<Vec3> = prs
                 .par_iter()
                 .enumerate()
@@ -566,7 +576,8 @@ impl ContactSolver {
                         return Vec3::zeros();
                     }
                     let (i, j) = (pr[0] as usize, pr[1] as usize);
-                    let nk = n[k];
+                    // The normal of the step's passes (`pairs::all_corrections`).
+                    let nk = if n0[k] != Vec3::zeros() { n0[k] } else { n[k] };
                     let rel = v[i] - v[j];
                     let vn = rel.dot(&nk);
                     let mut out = pairs::velocity_friction(
@@ -595,7 +606,7 @@ impl ContactSolver {
                 .with_min_len(PAR_MIN)
                 .for_each(|(i, vi)| {
                     if count[i] > 0 && !pinned[i] {
-                        *vi += pairs::gather(i, prs, inc, touched, count, mass, pinned, 1.0, &dv);
+                        *vi += pairs::gather(i, inc, touched, count, mass, pinned, 1.0, &dv);
                     }
                 });
         }
@@ -640,14 +651,34 @@ impl ContactSolver {
 const MAX_PARTNERS: usize = 1024;
 
 /// The particles each particle shares a group with or touches at rest (the pairs the broad
-/// phase skips within a body), sorted (compressed rows): one binary search per pair of a body
-/// instead of a rest-distance test and a search. A particle whose groups are too large has
-/// none stored and is tested by merging group lists.
+/// phase skips within a body). Where a particle's partners span few indices (a lattice or any
+/// body numbered with some locality: the partners of a 10³ lattice's particle with 27-member
+/// groups lie within ±222 of it) they are a bitset over that span, one bit test per pair of a
+/// body; otherwise a sorted list searched by bisection. A particle whose groups are too large
+/// has none stored and is tested by merging group lists.
+///
+/// (The broad phase meets every neighbour pair within a body at each rebuild — about 180,000
+/// in the 20-box pile of `benchmarks/bench_contact.py`, all of them excluded — so this test
+/// runs more often than any other of a rebuild; a bisection in a list of ~125 entries is
+/// seven dependent, unpredictable steps, the bit test one load.)
 #[derive(Clone, Debug, Default)]
 struct Partners {
-    offsets: Vec<usize>,
+    rows: Vec<PartnerRow>,
+    /// Sorted lists of the rows that are not bitsets.
     list: Vec<u32>,
-    stored: Vec<bool>,
+    /// Bitsets of the rows that are.
+    bits: Vec<u64>,
+}
+
+/// How one particle's partners are stored.
+#[derive(Clone, Copy, Debug)]
+enum PartnerRow {
+    /// Not stored (groups too large): merge the group lists.
+    Unknown,
+    /// `list[start..end]`, sorted.
+    List { start: usize, end: usize },
+    /// Partner j ≥ `lo` iff bit j − lo of `bits[start..start + words]` is set.
+    Bits { lo: u32, start: usize, words: u32 },
 }
 
 impl Partners {
@@ -692,22 +723,58 @@ impl Partners {
             })
             .collect();
         let mut out = Partners {
-            offsets: Vec::with_capacity(n + 1),
+            rows: Vec::with_capacity(n),
             list: Vec::new(),
-            stored: Vec::with_capacity(n),
+            bits: Vec::new(),
         };
-        out.offsets.push(0);
         for r in rows {
-            out.stored.push(r.is_some());
-            out.list.extend(r.unwrap_or_default());
-            out.offsets.push(out.list.len());
+            let row = match r {
+                None => PartnerRow::Unknown,
+                Some(v) if v.is_empty() => PartnerRow::List { start: 0, end: 0 },
+                Some(v) => {
+                    let (lo, hi) = (v[0], *v.last().unwrap());
+                    let words = (hi - lo) as usize / 64 + 1;
+                    // A bitset no larger than twice the list (4 bytes an entry).
+                    if words <= v.len() {
+                        let start = out.bits.len();
+                        out.bits.resize(start + words, 0);
+                        for &j in &v {
+                            let k = (j - lo) as usize;
+                            out.bits[start + k / 64] |= 1 << (k % 64);
+                        }
+                        PartnerRow::Bits {
+                            lo,
+                            start,
+                            words: words as u32,
+                        }
+                    } else {
+                        let start = out.list.len();
+                        out.list.extend_from_slice(&v);
+                        PartnerRow::List {
+                            start,
+                            end: out.list.len(),
+                        }
+                    }
+                }
+            };
+            out.rows.push(row);
         }
         out
     }
 
+    /// Whether j is a partner of i; None when i's partners are not stored.
     #[inline]
-    fn of(&self, i: usize) -> Option<&[u32]> {
-        self.stored[i].then(|| &self.list[self.offsets[i]..self.offsets[i + 1]])
+    fn has(&self, i: usize, j: u32) -> Option<bool> {
+        match self.rows[i] {
+            PartnerRow::Unknown => None,
+            PartnerRow::List { start, end } => {
+                Some(self.list[start..end].binary_search(&j).is_ok())
+            }
+            PartnerRow::Bits { lo, start, words } => {
+                let k = j.wrapping_sub(lo) as usize;
+                Some(k < 64 * words as usize && self.bits[start + k / 64] & (1 << (k % 64)) != 0)
+            }
+        }
     }
 }
 
@@ -740,4 +807,76 @@ pub fn check_body(st: &State, body: usize) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shape_match::Mode;
+    use crate::state::{BodySpec, GroupSpec};
+
+    /// An n³ lattice body of spacing h from `origin`, 27-member groups; lattice point k is
+    /// particle `perm(k)` (a scrambled numbering spreads the partners' indices).
+    fn body(n: usize, h: Real, origin: Vec3, perm: impl Fn(usize) -> usize) -> BodySpec {
+        let mut order: Vec<usize> = (0..n * n * n).collect();
+        order.sort_by_key(|&k| perm(k));
+        let pos: Vec<Vec3> = order
+            .iter()
+            .map(|&k| {
+                let (i, j, l) = (k % n, (k / n) % n, k / (n * n));
+                origin + Vec3::new(i as Real, j as Real, l as Real) * h
+            })
+            .collect();
+        let np = pos.len();
+        let edges = crate::neighbors::radius_edges(&pos, 1.75 * h).unwrap();
+        BodySpec {
+            masses: vec![1000.0 * h * h * h; np],
+            pinned: vec![false; np],
+            orientations: None,
+            radii: vec![Vec3::repeat(0.5 * h); np],
+            oriented: true,
+            groups: GroupSpec::Implicit(edges),
+            mode: Mode::Rigid,
+            beta: 0.5,
+            alpha: vec![1.0; np],
+            plasticity: None,
+            stiffness: None,
+            positions: pos,
+        }
+    }
+
+    #[test]
+    fn partners_are_exactly_the_shared_groups_and_rest_contacts() {
+        let (n, h) = (6, 0.02);
+        let mut st = State::default();
+        st.add_body(&body(n, h, Vec3::zeros(), |k| k)).unwrap();
+        // 14³ particles scrambled: a corner's 27 partners span more indices than a bitset
+        // the size of their list holds.
+        let m = 14 * 14 * 14;
+        st.add_body(&body(14, h, Vec3::new(0.3, 0.0, 0.0), |k| (k * 97) % m))
+            .unwrap();
+        let st = &st;
+        let bound: Vec<Real> = st.particles.radii.iter().map(|r| r.x).collect();
+        let part = Partners::build(st, &bound);
+        let kinds = |f: fn(&PartnerRow) -> bool| part.rows.iter().filter(|r| f(r)).count();
+        // The lattice's rows are bitsets, some of the scrambled body's lists: both are tested.
+        assert!(kinds(|r| matches!(r, PartnerRow::Bits { .. })) >= n * n * n);
+        assert!(kinds(|r| matches!(r, PartnerRow::List { .. })) > 0);
+        let (g, p) = (&st.groups, &st.particles);
+        let mut partners = 0;
+        for i in 0..st.len() {
+            for j in 0..st.len() {
+                let want = p.body[i] == p.body[j]
+                    && (touch_at_rest(p, &bound, i, j)
+                        || share_group(
+                            &g.p_groups[g.of_particle(i)],
+                            &g.p_groups[g.of_particle(j)],
+                        ));
+                assert_eq!(part.has(i, j as u32), Some(want), "particles {i} and {j}");
+                partners += want as usize;
+            }
+        }
+        // Each particle shares a group with up to 5³ = 125 particles (itself included).
+        assert!(partners > 50 * st.len(), "{partners} partners");
+    }
 }
