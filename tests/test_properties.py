@@ -265,7 +265,16 @@ def test_shape_match_goals_conserve_momentum(g, mode, beta, data):
     zero = data.draw(arrays(bool, m.shape))
     assume(not zero.all())
     m = np.where(zero, 0.0, m)
-    r = opsim.shape_match(rest, cur, m, mode=mode, beta=beta, **kw)
+    try:
+        r = opsim.shape_match(rest, cur, m, mode=mode, beta=beta, **kw)
+    except ValueError as e:
+        # The one refusal allowed: the particles with mass span < 1e-60 of the group (e.g. rest
+        # 5.6e-132, 0, 0 beside a massless particle at 1, found by this test), so the fit's
+        # moments leave f64's range; the engine says so instead of returning non-finite goals.
+        heavy = rest[m > 0]
+        extent = np.abs(heavy - heavy.mean(axis=0)).max()
+        assert "range of f64" in str(e) and extent < 1e-60 * np.abs(rest).max(), e
+        return
     assert np.all(np.isfinite(r.goals)), "non-finite goals"
     assert is_rotation(r.rotation), f"not a rotation: {r.rotation}"
     drift = np.abs(m @ (r.goals - cur)).max()
