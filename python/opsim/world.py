@@ -83,7 +83,11 @@ class World:
     scheme : time discretisation of the physical integrator: "implicit-euler" (the default;
         first order, strongly damps modes with ω·dt ≳ 1) or "midpoint" (implicit midpoint:
         second order, keeps the energy of a free vibration; damping then comes only from
-        ``rayleigh`` and ``damping``).
+        ``rayleigh`` and ``damping``). The midpoint rule damps nothing, so it needs each step
+        converged: with ``step_method="newton"`` a step continues until it is; the
+        local–global rounds stop at ``iterations``, and on a stiff, nearly incompressible
+        material too few of them add energy (rubber, E = 1 MPa, ν = 0.45, dt = 1/60 diverged at
+        3 and 5 rounds; ``docs/calibration.md``, "Accuracy at a budget").
     step_method : how the physical integrator minimises each step: "local-global" (the
         default: ``iterations`` rounds of frames then global step) or "newton" (``iterations``
         L-BFGS iterations whose initial Hessian is the energy's Hessian at rest plus M/dt²:
