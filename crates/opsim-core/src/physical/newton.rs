@@ -123,25 +123,7 @@ fn axpy(y: &mut [Vec3], a: Real, x: &[Vec3]) {
 impl PhysSolver {
     /// ∂Φ/∂x at the free particles (zero at pinned ones), frames updated first.
     fn step_gradient(&mut self, st: &mut State, ctx: &Ctx, out: &mut [Vec3]) {
-        let t0 = profile::now();
-        self.local(st);
-        profile::add(profile::LOCAL, t0);
-        let t0 = profile::now();
-        let p = &st.particles;
-        let this = &*self;
-        let stv = &*st;
-        out.par_iter_mut()
-            .enumerate()
-            .with_min_len(PAR_MIN)
-            .for_each(|(i, o)| {
-                *o = if p.pinned[i] {
-                    Vec3::zeros()
-                } else {
-                    let m = p.weight[i];
-                    this.gradient(stv, i) + m * (ctx.a * (p.x[i] - this.x_tilde[i]) - ctx.f)
-                };
-            });
-        profile::add(profile::RHS, t0);
+        self.objective_gradient(st, ctx.a, ctx.f, out);
     }
 
     /// Make H₀ current for the system of `ctx.a`; false if neither the Hessian nor a

@@ -49,7 +49,7 @@
 //! * [CM83] Coleman, Moré. Estimation of sparse Jacobian matrices and graph coloring problems.
 //!   SIAM J. Numer. Anal. 20 (1983).
 
-use super::{Ctx, PhysSolver};
+use super::{profile, Ctx, PhysSolver};
 use crate::error::{Error, Result};
 use crate::math::{Real, Vec3};
 use crate::settings::{Acceleration, GlobalStep, StaticOptions};
@@ -177,7 +177,23 @@ impl PhysSolver {
     /// ∂Φ/∂x = ∂E/∂x − M f at the free particles (zero at pinned ones) for the current
     /// positions, frames and projections updated first.
     fn static_gradient(&mut self, st: &mut State, f: Vec3, out: &mut [Vec3]) {
+        self.objective_gradient(st, 0.0, f, out);
+    }
+
+    /// ∂Φ/∂x = ∂E/∂x + M (a (x − x̃) − f) at the free particles (zero at pinned ones), frames
+    /// and projections updated first: a = 0 is the static objective (x̃ unused), a > 0 a time
+    /// step's ([`super::newton`]).
+    pub(super) fn objective_gradient(
+        &mut self,
+        st: &mut State,
+        a: Real,
+        f: Vec3,
+        out: &mut [Vec3],
+    ) {
+        let t0 = profile::now();
         self.local(st);
+        profile::add(profile::LOCAL, t0);
+        let t0 = profile::now();
         let p = &st.particles;
         let this = &*self;
         let stv = &*st;
@@ -185,12 +201,16 @@ impl PhysSolver {
             .enumerate()
             .with_min_len(PAR_MIN)
             .for_each(|(i, o)| {
+                let m = p.weight[i];
                 *o = if p.pinned[i] {
                     Vec3::zeros()
+                } else if a == 0.0 {
+                    this.gradient(stv, i) - m * f
                 } else {
-                    this.gradient(stv, i) - p.weight[i] * f
+                    this.gradient(stv, i) + m * (a * (p.x[i] - this.x_tilde[i]) - f)
                 };
             });
+        profile::add(profile::RHS, t0);
     }
 
     /// H v by central differences of ∂E/∂x along v (v zero at pinned particles), about x0;
