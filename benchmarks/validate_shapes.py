@@ -678,7 +678,7 @@ def _section_z2(mesh) -> float:
     return float(0.5 * (inertia[0, 0] + inertia[1, 1] - inertia[2, 2]))
 
 
-def _untrimmed_fit_amplification(shape, h):
+def _untrimmed_fit_amplification(shape, h, sampling="lattice"):
     """(groups, groups whose full one-sided quadratic centre fit exceeds the common bound
     ``formulation.MAX_AMPLIFICATION`` — those refitted with fewer quadratic terms — and the
     largest such amplification) of the lattice body of ``shape`` at spacing ``h``."""
@@ -686,7 +686,7 @@ def _untrimmed_fit_amplification(shape, h):
     from opsim.material import material as mm
 
     body = opsim.Body.from_mesh(
-        shape["mesh"], spacing=h, sampling="lattice", oriented=False, group_radius=1.5 * h
+        shape["mesh"], spacing=h, sampling=sampling, oriented=False, group_radius=1.5 * h
     )
     w, hd = mm._scratch(body)
     geom = mm._geometry(w, hd)
@@ -708,13 +708,16 @@ def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2
     shear part (against 2μ) and the volume term's share (against E − 2μ, the share λ adds
     when the lateral contraction is free). No FEM, no supports: the reference is exact."""
     rows = []
-    for sname, across in cases:
+    for case in cases:
+        sname, across = case[:2]
+        sampling = case[2] if len(case) > 2 else "lattice"
         shape = SHAPES[sname]()
         h = shape["thin"] / across
         z2, vol = _section_z2(shape["mesh"]), float(shape["mesh"].volume)
-        n_groups, n_trim, amp_max = _untrimmed_fit_amplification(shape, h)
+        n_groups, n_trim, amp_max = _untrimmed_fit_amplification(shape, h, sampling)
         print(
-            f"  {sname} {across} across: {n_trim} of {n_groups} centre fits above the bound "
+            f"  {sname} {sampling} {across} across: {n_trim} of {n_groups} centre fits above "
+            "the bound "
             f"(largest amplification {amp_max:.2g})",
             flush=True,
         )
@@ -726,7 +729,7 @@ def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2
                 body = opsim.Body.from_mesh(
                     shape["mesh"],
                     spacing=h,
-                    sampling="lattice",
+                    sampling=sampling,
                     oriented=False,
                     group_radius=1.5 * h,
                 )
@@ -753,6 +756,7 @@ def bending_split(cases=(("bar", 4), ("cylinder", 4), ("cylinder", 6)), nus=(0.2
                 rows.append(
                     {
                         "shape": sname,
+                        "sampling": sampling,
                         "across": across,
                         "nu": nu,
                         "mode": mode,
@@ -776,8 +780,10 @@ BENDING_HEADER = (
 
 def bending_row(r: dict) -> str:
     """One markdown row of :func:`bending_split` (``--bending-split``, docs/calibration.md)."""
+    sampling = r.get("sampling", "lattice")
+    name = r["shape"] if sampling == "lattice" else f"{r['shape']} ({sampling})"
     return (
-        f"| {r['shape']} | {r['across']} | {r['nu']} | {r['mode']} | {r['total']:.3f} | "
+        f"| {name} | {r['across']} | {r['nu']} | {r['mode']} | {r['total']:.3f} | "
         f"{r['shear_part']:.3f} | {r['volume_share']:.3f} |"
     )
 
@@ -1011,6 +1017,20 @@ def main(argv=None) -> int:
         "(opsim.material.formulation.CUT_MAX_AMPLIFICATION; default: the common bound, 100)",
     )
     ap.add_argument(
+        "--volume-fit",
+        choices=("frame", "centre"),
+        default=None,
+        help="the cut-cell groups' volume fit (opsim.material.formulation.VOLUME_FIT; default "
+        "frame: principal axes, no square of a truncated direction; centre: the completion's "
+        "trimmed centre fit, the default before)",
+    )
+    ap.add_argument(
+        "--irregular-frame",
+        action="store_true",
+        help="experimental: the frame volume fit on a blue-noise body's surface groups too "
+        "(opsim.material.material.IRREGULAR_FRAME)",
+    )
+    ap.add_argument(
         "--out",
         default=None,
         help="results JSON (default benchmarks/results/validate_shapes.json; with --quick "
@@ -1041,7 +1061,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--split-cases",
         default="bar:4,cylinder:4,cylinder:6",
-        help="with --bending-split: shape:across pairs (default bar:4,cylinder:4,cylinder:6)",
+        help="with --bending-split: shape:across[:sampling] (default bar:4,cylinder:4,cylinder:6)",
     )
     args = ap.parse_args(argv)
     if args.layers < 1:
@@ -1057,6 +1077,12 @@ def main(argv=None) -> int:
         from opsim.material import formulation
 
         formulation.CUT_MAX_AMPLIFICATION = float(args.cut_amplification)
+    from opsim.material import formulation as fm_
+    from opsim.material import material as mm_
+
+    if args.volume_fit is not None:
+        fm_.VOLUME_FIT = args.volume_fit
+    mm_.IRREGULAR_FRAME = bool(args.irregular_frame)
     if args.table:
         data = json.loads(Path(args.out).read_text())
         print(markdown_compact(data) if args.compact else markdown(data))
@@ -1065,12 +1091,17 @@ def main(argv=None) -> int:
         print(BENDING_HEADER)
         t0 = time.perf_counter()
         split_cases = tuple(
-            (c.split(":")[0], int(c.split(":")[1])) for c in args.split_cases.split(",")
+            (c.split(":")[0], int(c.split(":")[1]), *c.split(":")[2:3])
+            for c in args.split_cases.split(",")
         )
         rows = bending_split(split_cases)
         name = "validate_shapes_bending"
         if args.cut_amplification is not None:
             name += f"_cut{args.cut_amplification:g}"
+        if args.volume_fit is not None:
+            name += f"_{args.volume_fit}"
+        if args.irregular_frame:
+            name += "_irregular"
         path = ROOT / "benchmarks/results" / f"{name}.json"
         path.write_text(
             json.dumps(
@@ -1078,6 +1109,8 @@ def main(argv=None) -> int:
                     "commit": _git("rev-parse", "--short", "HEAD"),
                     "seconds": time.perf_counter() - t0,
                     "cut_amplification": args.cut_amplification,
+                    "volume_fit": fm_.VOLUME_FIT,
+                    "irregular_frame": bool(args.irregular_frame),
                     "rows": rows,
                 },
                 indent=1,
@@ -1193,6 +1226,8 @@ def main(argv=None) -> int:
         "layers": LAYERS,
         "corrections": CORRECTIONS,
         "cut_amplification": args.cut_amplification,
+        "volume_fit": fm_.VOLUME_FIT,
+        "irregular_frame": bool(args.irregular_frame),
         "fem": [
             {"shape": s, "nu": nu, **{k: v for k, v in ref.items() if not k.startswith("_")}}
             for (s, nu, _), ref in fem_ref.items()

@@ -253,3 +253,72 @@ def test_the_cut_cell_amplification_bound_leaves_boxes_unchanged(monkeypatch):
     bounded = [_terms_energy(m, 0.025, 0.45, x_noise) for m in (box, cyl)]
     assert bounded[0] == base[0]
     assert abs(bounded[1] / base[1] - 1) > 1e-3
+
+
+def _imposed_field_energy(mesh, h, nu, c_lam, field):
+    """½ uᵀK u of a lattice body of ``mesh`` (c_μ = 1, c_λ = ``c_lam``) under the imposed
+    axial displacement ``field(x)`` (rest positions about their centroid), its lateral
+    components free (the minimum over them)."""
+    from opsim.calibration.op_side import linear_stiffness
+
+    body = opsim.Body.from_mesh(
+        mesh, spacing=h, sampling="lattice", oriented=False, group_radius=1.5 * h
+    )
+    opsim.Material(1e4, nu, RHO, corrections=(1.0, c_lam)).attach(body)
+    world = opsim.World(integrator="physical", dt=1 / 60)
+    world.add_body(body)
+    x = np.asarray(world.rest_positions)
+    K = linear_stiffness(world)
+    ax = np.zeros(K.shape[0], bool)
+    ax[0::3] = True
+    u = np.zeros(K.shape[0])
+    u[ax] = field(x - x.mean(axis=0))
+    u[~ax] = -np.linalg.lstsq(K[np.ix_(~ax, ~ax)], K[np.ix_(~ax, ax)] @ u[ax], rcond=1e-10)[0]
+    return 0.5 * u @ K @ u
+
+
+@pytest.mark.parametrize("nu", [0.2, 0.45])
+def test_the_volume_term_carries_its_share_of_bending_on_a_cut_cell_cylinder(nu):
+    """Pure bending u_x = −κ x z of a prism with free lateral surfaces stores exactly
+    ½ E κ² ∫ z² dV (uniaxial stress); without the volume term (c_λ → 0) the OP body is a ν = 0
+    solid of modulus 2μ, so the volume term's share of the bending stiffness is
+    (E_OP − E_OP,λ=0) / ((E − 2μ) ½ κ² ∫ z² dV), 1 in the continuum. On a 4-across lattice
+    cylinder, where 2 of 3 cells are cut by the surface, the volume term read at the cut cells'
+    trimmed centre fits delivered 0.81 (ν = 0.2) and 0.74 (ν = 0.45) of it
+    (validate_shapes.py --bending-split, L = 0.5 m); its fit in the group's principal axes
+    keeps it within 15 % of 1 at both ν."""
+    r, length, h = 0.05, 0.3, 0.025
+    mesh = trimesh.creation.cylinder(radius=r, height=length, sections=16)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    inertia = np.asarray(mesh.moment_inertia, float)
+    z2 = 0.5 * (inertia[0, 0] + inertia[1, 1] - inertia[2, 2])  # ∫ z² dV
+
+    def bend(xc):
+        return -xc[:, 0] * xc[:, 2]
+
+    lam, mu = fm.lame(1e4, nu)
+    with_vol = _imposed_field_energy(mesh, h, nu, 1.0, bend)
+    without = _imposed_field_energy(mesh, h, nu, 1e-9, bend)
+    share = (with_vol - without) / ((1e4 - 2 * mu) * 0.5 * z2)
+    assert abs(share - 1) < 0.15, share
+
+
+def test_the_cut_cell_volume_fit_leaves_boxes_unchanged(monkeypatch):
+    """``VOLUME_FIT`` changes the volume term of the groups centred on cut cells only: a box of
+    whole cells keeps its energy bit for bit (so the correction factors identified on boxes
+    stay valid), the cut-cell cylinder's changes."""
+    rng = np.random.default_rng(11)
+    noise = {}
+
+    def x_noise(shape):
+        if shape not in noise:
+            noise[shape] = 1e-3 * rng.standard_normal(shape)
+        return noise[shape]
+
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.1))
+    cyl = trimesh.creation.cylinder(radius=0.05, height=0.2, sections=16)
+    frame = [_terms_energy(m, 0.025, 0.45, x_noise) for m in (box, cyl)]
+    monkeypatch.setattr(fm, "VOLUME_FIT", "centre")
+    centre = [_terms_energy(m, 0.025, 0.45, x_noise) for m in (box, cyl)]
+    assert frame[0] == centre[0]
+    assert abs(frame[1] / centre[1] - 1) > 1e-3

@@ -86,6 +86,20 @@ cell volume of the group's centre particle (m/ρ = h³ on a lattice) adds the bu
 (λ/2)(tr ε)² per cell. It uses the centre fit, so it is exact for uniform strain up to the
 surface.
 
+On a group centred on a **cut cell** (a lattice particle standing for a volume other than h³)
+the volume term takes a fit of its own (:data:`VOLUME_FIT` = "frame"): the quadratic centre
+fit written in the principal axes of the group's Q_k, without the square of a truncated
+direction (eigenvalue below :data:`TANGENTIAL_FRACTION` · J, the completion's "normal"). That
+is what a stencil at a flat face resolves anyway (two layers along the normal cannot carry a
+normal curvature), now also where a curved surface leaves the normal square barely
+resolved: the full fit is then ill-conditioned (amplification up to 5e4 on a 4-across
+cylinder), and the amplification bound dropped quadratic columns in the body's axes, group by
+group, which set how much of the bending stiffness the volume term carried (0.74–0.81 of the
+continuum's on that cylinder instead of 0.99 on a bar; ``docs/calibration.md``, "Held-out
+shapes"). In principal axes the fit stays within the bound on 148 of the 160 cut groups there
+without trimming, and the share is 0.88–0.90. Whole cells — every group of a box — keep the
+completion's centre fit, bit for bit, so the factors identified on boxes stay valid.
+
 References
 ----------
 * Müller, Heidelberger, Teschner, Gross. Meshless deformations based on shape matching.
@@ -132,6 +146,10 @@ MAX_AMPLIFICATION = 100.0
 #: centred on a cut cell (centre particle's mass not the median's, so never on a box or a
 #: blue-noise body); None keeps :data:`MAX_AMPLIFICATION` for every group.
 CUT_MAX_AMPLIFICATION: float | None = None
+#: The volume term's fit on cut-cell groups (module docstring, "Volume term"): "frame" the
+#: quadratic fit in the group's principal axes without the squares of its truncated
+#: directions, "centre" the centre fit of the surface completion.
+VOLUME_FIT = "frame"
 #: Fewest complete groups whose median moment is the reference of an irregular body.
 MIN_INTERIOR = 10
 #: Fewest particles across the thinnest side for which the calibration is defined.
@@ -363,7 +381,14 @@ def amplification(b: np.ndarray, J: float, m: float) -> float:
     return float(np.sum(b * b) * J / m)
 
 
-def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096, tol: float = 1e-8):
+def _batched_fits(
+    geom: GroupGeometry,
+    sel: np.ndarray,
+    chunk: int = 4096,
+    tol: float = 1e-8,
+    frame: np.ndarray | None = None,
+    allow: np.ndarray | None = None,
+):
     """:func:`centroid_fit_weights` and :func:`centre_fit_weights` of the groups ``sel`` at
     once (members padded with zero weights; a quadratic column left out is a zero column with
     a unit diagonal in the normal equations, so its coefficient is 0, as if omitted). ``tol``:
@@ -402,6 +427,8 @@ def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096, tol: 
         sc = np.abs(p).reshape(G, -1).max(1)
         oks = sc > 0
         u = p / np.where(oks, sc, 1.0)[:, None, None]
+        if frame is not None:  # coordinates along the columns of frame (orthonormal)
+            u = np.einsum("gjd,gde->gje", u, frame[a : a + G])
         w = m / m.max(1)[:, None]
         sw = np.sqrt(w)[..., None]
         one = valid.astype(float)
@@ -422,15 +449,42 @@ def _batched_fits(geom: GroupGeometry, sel: np.ndarray, chunk: int = 4096, tol: 
             na = trial.sum(1)
             last = np.take_along_axis(sv, (na - 1)[:, None], 1)[:, 0]
             inc[:, col] = (n >= na) & (last > tol * sv[:, 0])
+            if allow is not None:
+                inc[:, col] &= allow[a : a + G, col - 4]
         ph = phi * inc[:, None, :]
         A = np.einsum("gjc,gj,gjd->gcd", ph, w, ph) + np.eye(10) * (~inc)[:, :, None]
         A = np.where(okt[:, None, None], A, np.eye(10))
         coef = np.linalg.solve(A, np.transpose(ph * w[..., None], (0, 2, 1)))
-        bt[a : a + G] = (
-            np.transpose(coef[:, 1:4, :], (0, 2, 1)) / np.where(oks, sc, 1.0)[:, None, None]
-        )
+        grad = np.transpose(coef[:, 1:4, :], (0, 2, 1)) / np.where(oks, sc, 1.0)[:, None, None]
+        if frame is not None:  # back to the body's axes
+            grad = np.einsum("gjd,ged->gje", grad, frame[a : a + G])
+        bt[a : a + G] = grad
         ok_t[a : a + G] = okt
     return bc, ok_c, bt, ok_t, sizes
+
+
+def _tame(geom, sel, BT, OKT, amp, scale, bound, frame=None, allow=None):
+    """Centre fits ``BT`` (S, M, 3) of the groups ``sel`` whose amplification ``amp`` exceeds
+    ``bound`` refitted with fewer quadratic terms: the first stricter column threshold (1e-4
+    ... 1e-1) that brings a fit within its bound (module docstring, "Fits on irregular
+    groups"). ``scale`` (G,): J / m of each group. Returns the new (BT, amp)."""
+    for tol in (1e-4, 1e-3, 1e-2, 1e-1):
+        bad = np.nonzero(OKT & (amp > bound))[0]
+        if len(bad) == 0:
+            break
+        _, _, bt2, okt2, _ = _batched_fits(
+            geom,
+            sel[bad],
+            tol=tol,
+            frame=None if frame is None else frame[bad],
+            allow=None if allow is None else allow[bad],
+        )
+        a2 = np.sum(bt2 * bt2, axis=(1, 2)) * scale[sel[bad]]
+        better = okt2 & (a2 <= bound[bad])
+        w = bt2.shape[1]
+        BT[bad[better], :w] = bt2[better, : BT.shape[1]]
+        amp[bad[better]] = a2[better]
+    return BT, amp
 
 
 def _psd(M: np.ndarray) -> np.ndarray:
@@ -457,6 +511,7 @@ def affine_terms(
     surface: str = "full",
     complete: np.ndarray | None = None,
     max_amplification: float = MAX_AMPLIFICATION,
+    cut: np.ndarray | None = None,
 ) -> dict:
     """Affine terms of one body, its own group indices (:meth:`opsim.World.set_material_terms`
     puts them in place).
@@ -490,21 +545,25 @@ def affine_terms(
     BC, OKC, BT, OKT, SIZE = _batched_fits(geom, todo)
     bound = np.full(len(geom.centre), float(max_amplification))
     if CUT_MAX_AMPLIFICATION is not None:
-        cut = np.abs(m_all[geom.centre] - m_c) > 1e-9 * m_c
-        bound[cut] = float(CUT_MAX_AMPLIFICATION)
-    # an ill-conditioned centre fit keeps fewer quadratic terms: the first stricter column
-    # threshold whose fit stays within the bound (a lattice box never gets here)
+        light = np.abs(m_all[geom.centre] - m_c) > 1e-9 * m_c
+        bound[light] = float(CUT_MAX_AMPLIFICATION)
     amp = np.sum(BT * BT, axis=(1, 2)) * Jg[todo] / m_c
-    for tol in (1e-4, 1e-3, 1e-2, 1e-1):
-        bad = np.nonzero(OKT & (amp > bound[todo]))[0]
-        if len(bad) == 0:
-            break
-        bc2, okc2, bt2, okt2, _ = _batched_fits(geom, todo[bad], tol=tol)
-        a2 = np.sum(bt2 * bt2, axis=(1, 2)) * Jg[todo[bad]] / m_c
-        better = okt2 & (a2 <= bound[todo[bad]])
-        w = bt2.shape[1]
-        BT[bad[better], :w] = bt2[better, : BT.shape[1]]
-        amp[bad[better]] = a2[better]
+    BT, amp = _tame(geom, todo, BT, OKT, amp, Jg / m_c, bound[todo])
+    BV, OKV = BT, OKT  # the volume term's fit
+    if VOLUME_FIT == "frame" and cut is not None and lam != 0.0:
+        ci = np.nonzero(np.asarray(cut, bool)[todo])[0]
+        if len(ci):
+            sel = todo[ci]
+            lq, Vq = np.linalg.eigh(geom.Q[sel])
+            allow = np.ones((len(sel), 6), bool)
+            allow[:, :3] = lq >= TANGENTIAL_FRACTION * Jg[sel][:, None]
+            _, _, bv, okv, _ = _batched_fits(geom, sel, frame=Vq, allow=allow)
+            av = np.sum(bv * bv, axis=(1, 2)) * Jg[sel] / m_c
+            bv, av = _tame(geom, sel, bv, okv, av, Jg / m_c, bound[sel], frame=Vq, allow=allow)
+            BV, OKV = BT.copy(), OKT.copy()
+            BV[ci] = 0.0
+            BV[ci, : bv.shape[1]] = bv[:, : BV.shape[1]]
+            OKV[ci] = okv & (av <= bound[sel])
     for i, g in enumerate(todo):
         n = int(SIZE[i])
         J = float(Jg[g])
@@ -537,7 +596,10 @@ def affine_terms(
             V_cell = m_all[geom.centre[g]] / density
             w = 3.0 * lam * V_cell
             groups.append(gid), kinds.append("volume")
-            metrics.append(w * np.eye(3)), bs.append(bt)
+            bv = BV[i, :n] if OKV[i] else None
+            if bv is None or amplification(bv, J, m_c) > bound[g]:
+                bv = bt
+            metrics.append(w * np.eye(3)), bs.append(bv)
     return {
         "groups": np.asarray(groups, np.int64),
         "kinds": kinds,

@@ -461,6 +461,7 @@ class Material:
             self.density,
             p.surface,
             complete=ref.complete,
+            cut=_cut_groups(ref, h, regular),
         )
         info = p.to_dict()
         info.update(
@@ -609,6 +610,20 @@ def _geometry(world, handle) -> fm.GroupGeometry:
     members = np.asarray(mem[sub[0] : sub[-1]], np.int64) - handle.start
     sl = handle.slice
     return fm.group_geometry(sub - sub[0], members, world.rest_positions[sl], world.masses[sl])
+
+
+#: Experimental: the frame volume fit on an irregular body's surface groups too.
+IRREGULAR_FRAME = False
+
+
+def _cut_groups(ref, h: float, regular: bool) -> np.ndarray:
+    """(G,) bool: the groups centred on a cut cell (a lattice particle standing for less or
+    more than h³) or, on an irregular body, the groups that need completion."""
+    if regular:
+        return np.abs(ref.V / h**3 - 1.0) > 1e-9
+    if not IRREGULAR_FRAME or ref.complete is None:
+        return np.zeros(len(ref.V), bool)
+    return ~np.asarray(ref.complete, bool)
 
 
 def _top_nu(rows) -> float | None:
