@@ -156,6 +156,9 @@ MIN_INTERIOR = 10
 MIN_ACROSS = 3
 #: A direction of Q_k is tangential when the group kept at least this fraction of J there.
 TANGENTIAL_FRACTION = 1.0 / 3.0
+#: The same for the cut-cell volume fit (:data:`VOLUME_FIT`): below it a direction's square
+#: is left out of the fit.
+VOLUME_NORMAL_FRACTION = TANGENTIAL_FRACTION
 
 
 def stencil_offsets(group_radius: float, spacing: float) -> np.ndarray:
@@ -556,7 +559,7 @@ def affine_terms(
             sel = todo[ci]
             lq, Vq = np.linalg.eigh(geom.Q[sel])
             allow = np.ones((len(sel), 6), bool)
-            allow[:, :3] = lq >= TANGENTIAL_FRACTION * Jg[sel][:, None]
+            allow[:, :3] = lq >= VOLUME_NORMAL_FRACTION * Jg[sel][:, None]
             _, _, bv, okv, _ = _batched_fits(geom, sel, frame=Vq, allow=allow)
             av = np.sum(bv * bv, axis=(1, 2)) * Jg[sel] / m_c
             bv, av = _tame(geom, sel, bv, okv, av, Jg / m_c, bound[sel], frame=Vq, allow=allow)
