@@ -33,8 +33,10 @@ own error on the shape the factors were fitted on. Errors are OP/FEM − 1. Larg
 under gravity giving sags of 10–30 % of the length, and the torque and axial force of a
 prescribed twist of the tip region stepped by angle through 15°, 30°, … 90° on both sides
 (root clamped; ``--twist-only``; the FEM solve is cached in ``~/.cache/opsim/fem``).
-``--bending-split`` splits the lattice bodies' bending and stretch stiffness into the springs'
-and the volume term's parts against the exact continuum (no FEM).
+``--bending-split`` splits a body's bending and stretch stiffness into the springs' and the
+volume term's parts against the exact continuum (no FEM; ``--split-cases shape:across[:sampling]``).
+``--volume-fit centre`` runs anything with the cut-cell volume fit of before (the completion's
+trimmed centre fit) instead of the default principal-axes fit (``formulation.VOLUME_FIT``).
 
 Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 ``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
@@ -1025,6 +1027,14 @@ def main(argv=None) -> int:
         "trimmed centre fit, the default before)",
     )
     ap.add_argument(
+        "--volume-normal-fraction",
+        type=float,
+        default=None,
+        metavar="F",
+        help="with the frame volume fit: a principal direction whose moment is below F J counts "
+        "as truncated (formulation.VOLUME_NORMAL_FRACTION; default 1/3)",
+    )
+    ap.add_argument(
         "--irregular-frame",
         action="store_true",
         help="experimental: the frame volume fit on a blue-noise body's surface groups too "
@@ -1083,6 +1093,8 @@ def main(argv=None) -> int:
     if args.volume_fit is not None:
         fm_.VOLUME_FIT = args.volume_fit
     mm_.IRREGULAR_FRAME = bool(args.irregular_frame)
+    if args.volume_normal_fraction is not None:
+        fm_.VOLUME_NORMAL_FRACTION = float(args.volume_normal_fraction)
     if args.table:
         data = json.loads(Path(args.out).read_text())
         print(markdown_compact(data) if args.compact else markdown(data))
@@ -1102,6 +1114,8 @@ def main(argv=None) -> int:
             name += f"_{args.volume_fit}"
         if args.irregular_frame:
             name += "_irregular"
+        if args.volume_normal_fraction is not None:
+            name += f"_normal{args.volume_normal_fraction:g}"
         path = ROOT / "benchmarks/results" / f"{name}.json"
         path.write_text(
             json.dumps(
@@ -1111,6 +1125,7 @@ def main(argv=None) -> int:
                     "cut_amplification": args.cut_amplification,
                     "volume_fit": fm_.VOLUME_FIT,
                     "irregular_frame": bool(args.irregular_frame),
+                    "volume_normal_fraction": fm_.VOLUME_NORMAL_FRACTION,
                     "rows": rows,
                 },
                 indent=1,

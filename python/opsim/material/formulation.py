@@ -89,16 +89,18 @@ surface.
 On a group centred on a **cut cell** (a lattice particle standing for a volume other than h³)
 the volume term takes a fit of its own (:data:`VOLUME_FIT` = "frame"): the quadratic centre
 fit written in the principal axes of the group's Q_k, without the square of a truncated
-direction (eigenvalue below :data:`TANGENTIAL_FRACTION` · J, the completion's "normal"). That
+direction (eigenvalue below :data:`VOLUME_NORMAL_FRACTION` · J = 1/3 J, the completion's
+"normal"). That
 is what a stencil at a flat face resolves anyway (two layers along the normal cannot carry a
 normal curvature), now also where a curved surface leaves the normal square barely
 resolved: the full fit is then ill-conditioned (amplification up to 5e4 on a 4-across
 cylinder), and the amplification bound dropped quadratic columns in the body's axes, group by
 group, which set how much of the bending stiffness the volume term carried (0.74–0.81 of the
 continuum's on that cylinder instead of 0.99 on a bar; ``docs/calibration.md``, "Held-out
-shapes"). In principal axes the fit stays within the bound on 148 of the 160 cut groups there
-without trimming, and the share is 0.88–0.90. Whole cells — every group of a box — keep the
-completion's centre fit, bit for bit, so the factors identified on boxes stay valid.
+shapes"; in principal axes 0.88–0.90). A fit still above the bound is trimmed as the centre
+fit is, and one that stays above it takes the completion's fit. Whole cells — every group of
+a box — keep the completion's centre fit, bit for bit, so the factors identified on boxes stay
+valid.
 
 References
 ----------
