@@ -90,10 +90,9 @@ On a group centred on a **cut cell** (a lattice particle standing for a volume o
 the volume term takes a fit of its own (:data:`VOLUME_FIT` = "frame"): the quadratic centre
 fit written in the principal axes of the group's Q_k, without the square of a truncated
 direction (eigenvalue below :data:`VOLUME_NORMAL_FRACTION` · J = 1/3 J, the completion's
-"normal"). That
-is what a stencil at a flat face resolves anyway (two layers along the normal cannot carry a
-normal curvature), now also where a curved surface leaves the normal square barely
-resolved: the full fit is then ill-conditioned (amplification up to 5e4 on a 4-across
+"normal"). That is what a stencil at a flat face resolves anyway (two layers along the normal
+cannot carry a normal curvature), now also where a curved surface leaves the normal square
+barely resolved: the full fit is then ill-conditioned (amplification up to 5e4 on a 4-across
 cylinder), and the amplification bound dropped quadratic columns in the body's axes, group by
 group, which set how much of the bending stiffness the volume term carried (0.74–0.81 of the
 continuum's on that cylinder instead of 0.99 on a bar; ``docs/calibration.md``, "Held-out
@@ -525,7 +524,9 @@ def affine_terms(
     completed to (kg m²; a scalar, or (G,)), ``lam`` the volume stiffness λ (Pa), ``surface``
     "none", "tangential" or "full", ``complete`` (G,) bool the groups that need no completion
     (None: those with Q_k ≥ J I, a lattice's interior), ``max_amplification`` the bound on
-    a fit's :func:`amplification` (module docstring). Returns a dict with ``groups``,
+    a fit's :func:`amplification` (module docstring), ``cut`` (G,) bool the groups centred on
+    a cut cell, whose volume term takes the principal-axes fit of :data:`VOLUME_FIT` (None:
+    none). Returns a dict with ``groups``,
     ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
     """
     Jg = np.broadcast_to(np.asarray(J, float), (len(geom.centre),))
