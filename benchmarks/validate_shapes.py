@@ -673,6 +673,41 @@ def large_twist(shape, h, E, nu, angles_deg=TWIST_ANGLES, fem_level=2):
     }
 
 
+def clamp_sweep(case, depths=(0.5, 0.75, 1.0, 1.25), nu=0.2, E=1e4):
+    """How much of a body's error is where its FEM is clamped: the OP body of ``case``
+    (shape, across, sampling) with the usual support (:data:`LAYERS` pinned) against the FEM
+    clamped ``depths`` (in spacings) from the end face (K u = f; FEM edges d/2, d/3)."""
+    sname, across, sampling = case
+    shape = SHAPES[sname]()
+    h = shape["thin"] / across
+    op, (tip_x, tip_m) = op_linear(shape, h, sampling, E, nu, static=False)
+    o, n = (np.asarray(v, float) for v in shape["end"])
+    rows = []
+    for d in depths:
+        sh = dict(shape)
+        sh["_clamp"] = fem.HalfSpace(tuple(o + (d * h + PLANE_NUDGE) * n), tuple(n))
+        ref = fem_linear(sh, nu, h, levels=(2, 3))
+        sag, _ = fem_sag_at(ref, tip_x, tip_m)
+        rows.append(
+            {
+                "shape": sname,
+                "sampling": sampling,
+                "across": across,
+                "nu": nu,
+                "clamp_depth_h": d,
+                "sag_error": op["sag_hessian"] / (sag / E) - 1,
+                "frequency_error": op["frequency_hz"] / (ref["f_E1"] * math.sqrt(E)) - 1,
+            }
+        )
+        r = rows[-1]
+        print(
+            f"| {sname} | {sampling} | {across} | {d:g} h | {r['sag_error']:+.1%} | "
+            f"{r['frequency_error']:+.1%} |".replace("%", " %"),
+            flush=True,
+        )
+    return rows
+
+
 # ------------------------------------------------------------------ bending split
 def _section_z2(mesh) -> float:
     """∫ z² dV of the solid about its centroid (m⁵), from the mesh's inertia tensor."""
@@ -1069,6 +1104,13 @@ def main(argv=None) -> int:
         "volume term's parts (no FEM; ~4 min) into validate_shapes_bending[_cutA].json and exit",
     )
     ap.add_argument(
+        "--clamp-sweep",
+        default=None,
+        metavar="SHAPE:ACROSS:SAMPLING",
+        help="the OP body against the FEM clamped 0.5-1.25 h from the end (K u = f, nu = 0.2) "
+        "into validate_shapes_clamp_sweep.json and exit",
+    )
+    ap.add_argument(
         "--split-cases",
         default="bar:4,cylinder:4,cylinder:6",
         help="with --bending-split: shape:across[:sampling] (default bar:4,cylinder:4,cylinder:6)",
@@ -1129,6 +1171,25 @@ def main(argv=None) -> int:
                     "rows": rows,
                 },
                 indent=1,
+            )
+        )
+        print(f"wrote {path}")
+        return 0
+    if args.clamp_sweep:
+        sname, across, sampling = args.clamp_sweep.split(":")
+        print("| shape | sampling | across | FEM clamped at | sag err (K u = f) | f err |")
+        print("| --- | --- | --- | --- | --- | --- |")
+        rows = clamp_sweep((sname, int(across), sampling))
+        path = ROOT / "benchmarks/results/validate_shapes_clamp_sweep.json"
+        old = json.loads(path.read_text()) if path.exists() else {"rows": []}
+        keep = [
+            r
+            for r in old["rows"]
+            if (r["shape"], r["sampling"], r["across"]) != (sname, sampling, int(across))
+        ]
+        path.write_text(
+            json.dumps(
+                {"commit": _git("rev-parse", "--short", "HEAD"), "rows": keep + rows}, indent=1
             )
         )
         print(f"wrote {path}")
