@@ -46,6 +46,7 @@ Usage::
     .venv/bin/python benchmarks/validate_shapes.py [--quick] [--no-plot]
     .venv/bin/python benchmarks/validate_shapes.py --twist-only
     .venv/bin/python benchmarks/validate_shapes.py --bending-split
+    .venv/bin/python benchmarks/validate_shapes.py --clamp-sweep cylinder:4:blue-noise
 """
 
 from __future__ import annotations
