@@ -26,8 +26,13 @@ wall time and from the process's CPU time (on one thread of a shared machine the
 out the time the process waited for a core; on two threads it is the sum of both). Writes
 ``benchmarks/results/step.json``.
 
+Each sample times the first second after one warm-up step, while the pinned body is still
+falling into its sag (pypbd the same way). ``--settle-steps N`` also times a second window after
+N steps in all (both engines, the same way), printed on the line below each row and stored as
+``settled`` in the JSON: the steps of the transient cost more (see ``docs/engine.md``).
+
     python benchmarks/bench_step.py [--sizes 10 20 30] [--threads 1 2] [--repeat 3]
-        [--bodies box mesh blue-noise] [--contact] [--dump DIR]
+        [--bodies box mesh blue-noise] [--contact] [--settle-steps N] [--dump DIR]
 """
 
 from __future__ import annotations
@@ -48,16 +53,29 @@ ITERATIONS = 10
 DT = 1 / 60
 
 
-def time_steps(step, min_seconds: float, min_steps: int = 3) -> tuple[float, float]:
+def time_steps(step, min_seconds: float, settle: int = 0, min_steps: int = 3) -> tuple:
     """Wall and CPU seconds (of the whole process) per step: steps until both limits are
-    reached."""
+    reached, after one warm-up step (the default window: the first second of the pinned body's
+    sag). With ``settle`` > 0, then steps untimed until ``settle`` steps have run in all and
+    times a second window the same way (the body nearer its rest sag): (wall, CPU, settled
+    wall, settled CPU), the last two None without ``settle``."""
+
+    def window() -> tuple[float, float, int]:
+        t0, c0 = time.perf_counter(), time.process_time()
+        k = 0
+        while k < min_steps or time.perf_counter() - t0 < min_seconds:
+            step()
+            k += 1
+        return (time.perf_counter() - t0) / k, (time.process_time() - c0) / k, k
+
     step()
-    t0, c0 = time.perf_counter(), time.process_time()
-    k = 0
-    while k < min_steps or time.perf_counter() - t0 < min_seconds:
+    wall, cpu, k = window()
+    if settle <= 0:
+        return wall, cpu, None, None
+    for _ in range(settle - 1 - k):
         step()
-        k += 1
-    return (time.perf_counter() - t0) / k, (time.process_time() - c0) / k
+    settled_wall, settled_cpu, _ = window()
+    return wall, cpu, settled_wall, settled_cpu
 
 
 H = 0.05
@@ -113,16 +131,18 @@ def make_body(kind: str, n: int):
     return body
 
 
-def run_opsim(kind: str, n: int, threads: int, seconds: float, contact: bool) -> tuple:
+def run_opsim(
+    kind: str, n: int, threads: int, seconds: float, contact: bool, settle: int = 0
+) -> tuple:
     import opsim
 
     world = opsim.World(dt=DT, iterations=ITERATIONS, threads=threads, contact=contact)
     world.add_body(make_body(kind, n))
-    t = time_steps(lambda: world.step(1), seconds)
+    t = time_steps(lambda: world.step(1), seconds, settle)
     return t, world.num_memberships, world.num_lattice_bodies, world.num_particles
 
 
-def run_pypbd(kind: str, n: int, seconds: float) -> tuple:
+def run_pypbd(kind: str, n: int, seconds: float, settle: int = 0) -> tuple:
     """pypbd's shape matching on the same particles and groups (gravity along −y there)."""
     import pypbd as pbd
 
@@ -151,7 +171,7 @@ def run_pypbd(kind: str, n: int, seconds: float) -> tuple:
     ts.setValueUInt(pbd.TimeStepController.MAX_ITERATIONS, ITERATIONS)
     ts.setValueUInt(pbd.TimeStepController.NUM_SUB_STEPS, 1)
     pbd.TimeManager.getCurrent().setTimeStepSize(DT)
-    return time_steps(lambda: ts.step(model), seconds), sum(counts), 0, len(pts)
+    return time_steps(lambda: ts.step(model), seconds, settle), sum(counts), 0, len(pts)
 
 
 ENGINES = ("opsim", "opsim-old", "pypbd")
@@ -160,12 +180,16 @@ ENGINES = ("opsim", "opsim-old", "pypbd")
 def child(args) -> None:
     """One measurement in a fresh process (pypbd keeps global state; threads via env)."""
     if args.engine == "pypbd":
-        t, m, lat, n = run_pypbd(args.body, args.n, args.seconds)
+        t, m, lat, n = run_pypbd(args.body, args.n, args.seconds, args.settle_steps)
     else:
-        t, m, lat, n = run_opsim(args.body, args.n, args.threads, args.seconds, args.contact)
+        t, m, lat, n = run_opsim(
+            args.body, args.n, args.threads, args.seconds, args.contact, args.settle_steps
+        )
     out = {
         "seconds_per_step": t[0],
         "cpu_seconds_per_step": t[1],
+        "settled_seconds_per_step": t[2],
+        "settled_cpu_seconds_per_step": t[3],
         "memberships": m,
         "lattice_bodies": lat,
         "particles": n,
@@ -173,7 +197,9 @@ def child(args) -> None:
     print(json.dumps(out))
 
 
-def measure(engine: str, body: str, n: int, threads: int, seconds: float, contact: bool) -> dict:
+def measure(
+    engine: str, body: str, n: int, threads: int, seconds: float, contact: bool, settle: int = 0
+) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), RAYON_NUM_THREADS=str(threads))
     env.pop("OPSIM_KERNEL", None)
     if engine == "opsim-old":
@@ -181,6 +207,7 @@ def measure(engine: str, body: str, n: int, threads: int, seconds: float, contac
     cmd = [sys.executable, __file__, "--child", engine, "--body", body, "--n", str(n)]
     cmd += ["--threads", str(threads), "--seconds", str(seconds)]
     cmd += ["--contact"] if contact else []
+    cmd += ["--settle-steps", str(settle)] if settle > 0 else []
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -217,6 +244,14 @@ def main() -> None:
         action="store_true",
         help="opsim with particle-particle (self-)contact on, the World's default (pypbd "
         "detects no collisions; off, both engines do the same work)",
+    )
+    ap.add_argument(
+        "--settle-steps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also time a second window after N steps in all (both engines), when the pinned "
+        "body has settled nearer its sag; the default window stays the first second",
     )
     ap.add_argument("--out", default=None, help="default: results/step.json (step_contact.json)")
     ap.add_argument("--child", choices=ENGINES)
@@ -257,12 +292,19 @@ def main() -> None:
             for th in args.threads:
                 samples = {e: [] for e in ENGINES}
                 cpu = {e: [] for e in ENGINES}
+                settled = {e: [] for e in ENGINES}
+                settled_cpu = {e: [] for e in ENGINES}
                 info = {}
                 for _ in range(args.repeat):
                     for engine in ENGINES:
-                        r = measure(engine, body, n, th, args.seconds, args.contact)
+                        r = measure(
+                            engine, body, n, th, args.seconds, args.contact, args.settle_steps
+                        )
                         samples[engine].append(r["seconds_per_step"])
                         cpu[engine].append(r["cpu_seconds_per_step"])
+                        if args.settle_steps > 0:
+                            settled[engine].append(r["settled_seconds_per_step"])
+                            settled_cpu[engine].append(r["settled_cpu_seconds_per_step"])
                         info[engine] = r
                 med = {e: statistics.median(v) for e, v in samples.items()}
                 cmed = {e: statistics.median(v) for e, v in cpu.items()}
@@ -293,6 +335,23 @@ def main() -> None:
                     "samples_s": samples,
                     "cpu_samples_s": cpu,
                 }
+                if args.settle_steps > 0:
+                    sm = {e: statistics.median(v) for e, v in settled.items()}
+                    scm = {e: statistics.median(v) for e, v in settled_cpu.items()}
+                    row["settled"] = {
+                        "after_steps": args.settle_steps,
+                        "opsim_ms_per_step": sm["opsim"] * 1e3,
+                        "opsim_old_ms_per_step": sm["opsim-old"] * 1e3,
+                        "pypbd_ms_per_step": sm["pypbd"] * 1e3,
+                        "opsim_cpu_ms_per_step": scm["opsim"] * 1e3,
+                        "pypbd_cpu_ms_per_step": scm["pypbd"] * 1e3,
+                        # The same memberships: the ratio of memberships/s is that of times.
+                        "ratio": sm["pypbd"] / sm["opsim"],
+                        "ratio_cpu": scm["pypbd"] / scm["opsim"],
+                        "new_over_old": sm["opsim"] / sm["opsim-old"],
+                        "samples_s": settled,
+                        "cpu_samples_s": settled_cpu,
+                    }
                 rows.append(row)
                 print(
                     f"{body:>10} {n:>3}³ ({row['particles']:>5}) {th} thr | {row['opsim_ms_per_step']:8.2f} ms "
@@ -304,6 +363,17 @@ def main() -> None:
                     f"new/old {row['new_over_old_cpu']:4.2f}",
                     flush=True,
                 )
+                if "settled" in row:
+                    st = row["settled"]
+                    print(
+                        f"{'':>10} after {args.settle_steps} steps: {st['opsim_ms_per_step']:8.2f}"
+                        f" ms ({1e3 / st['opsim_ms_per_step']:6.1f}/s) | old "
+                        f"{st['opsim_old_ms_per_step']:8.2f} | pypbd {st['pypbd_ms_per_step']:8.2f}"
+                        f" | ratio {st['ratio']:5.2f}× | new/old {st['new_over_old']:4.2f} | CPU "
+                        f"{st['opsim_cpu_ms_per_step']:8.2f} / {st['pypbd_cpu_ms_per_step']:8.2f} "
+                        f"ms: ratio {st['ratio_cpu']:5.2f}×",
+                        flush=True,
+                    )
     cpu = cpu_info()
     meta = {
         "machine": platform.node(),
@@ -316,6 +386,7 @@ def main() -> None:
         "dt": DT,
         "repeat": args.repeat,
         "opsim_self_contact": args.contact,
+        "settle_steps": args.settle_steps,
         "note": "medians of interleaved fresh-process samples (opsim, opsim's previous engine "
         "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s; *_cpu: from the process's CPU "
         "time (time.process_time) instead of the wall time: on one thread of a loaded machine "

@@ -9,7 +9,10 @@
 //! body takes the box-sum path. `file:PATH`: the positions in PATH (little-endian f64 triples,
 //! e.g. a blue-noise sampling), the particles with x < min x + h/2 pinned. `CONTACT=0` turns
 //! particle–particle contact off (what `bench_step.py` measures); `OPSIM_KERNEL` and
-//! `OPSIM_ROWS` select the kernel and the rows of the membership loops.
+//! `OPSIM_ROWS` select the kernel and the rows of the membership loops; `OPSIM_FUSED=0` turns the
+//! fused rounds of the box-sum path off. `WINDOW=k` prints each block of k steps' median time
+//! (built with `--features rotation-stats`: and the lane rotation's iterations per batch,
+//! restarts and trigonometric updates per step).
 use opsim_core::op::{OpSolver, PHASES};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
@@ -105,11 +108,44 @@ fn main() {
         let phases = std::env::var_os("NOPHASES").is_none();
         op.set_profiling(phases);
         let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+        #[cfg(feature = "rotation-stats")]
+        let mut counts = vec![opsim_core::polar_simd::stats::get()];
         for _ in 0..steps {
             let (t, c) = (std::time::Instant::now(), cpu_seconds());
             op.step(&mut st, &params, &mut contact, 0.0);
             wall.push(t.elapsed().as_secs_f64() * 1e3);
             cpu.push((cpu_seconds() - c) * 1e3);
+            #[cfg(feature = "rotation-stats")]
+            counts.push(opsim_core::polar_simd::stats::get());
+        }
+        // WINDOW=k: each block of k steps' median wall time (and, with the feature
+        // `rotation-stats`, its rotation iterations): the sagging transient against later steps.
+        if let Some(k) = std::env::var("WINDOW").ok().and_then(|v| v.parse::<usize>().ok()) {
+            for b in 0..steps / k.max(1) {
+                let r = b * k..(b + 1) * k;
+                let (mut w, mut c) = (wall[r.clone()].to_vec(), cpu[r.clone()].to_vec());
+                print!(
+                    "  steps {:>4}..{:<4} median {:8.3} ms (CPU {:8.3})",
+                    r.start + 1,
+                    r.end,
+                    median(&mut w),
+                    median(&mut c)
+                );
+                #[cfg(feature = "rotation-stats")]
+                {
+                    let (a, z) = (counts[r.start], counts[r.end]);
+                    let d: Vec<f64> = (0..5).map(|i| (z[i] - a[i]) as f64).collect();
+                    print!(
+                        ", {:.3} iterations per batch, per step {:.1} restarted, {:.1} unscaled, \
+                         {:.1} trigonometric lane updates",
+                        d[1] / d[0],
+                        d[2] / k as f64,
+                        d[3] / k as f64,
+                        d[4] / k as f64
+                    );
+                }
+                println!();
+            }
         }
         let (total, med_wall, min_wall) = (
             wall.iter().sum::<f64>() / steps as f64,

@@ -265,6 +265,36 @@ pub struct Exits {
     pub restart: u32,
 }
 
+/// Counters of [`warm_rotation`] over all batches (feature `rotation-stats`; a diagnostic for
+/// `examples/step_profile.rs`).
+#[cfg(feature = "rotation-stats")]
+pub mod stats {
+    use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+
+    /// Batches, iterations (summed over batches), lanes restarted from scratch
+    /// ([`super::Exits::restart`]), lanes left unscaled, lane updates through the trigonometric
+    /// step (increments ≥ [`super::SMALL_ANGLE`]).
+    pub static COUNTS: [AtomicU64; 5] = [const { AtomicU64::new(0) }; 5];
+
+    pub(super) fn record(iterations: u64, exits: super::Exits, large: u64) {
+        let add = [
+            1,
+            iterations,
+            exits.restart.count_ones() as u64,
+            exits.unscaled.count_ones() as u64,
+            large,
+        ];
+        for (c, v) in COUNTS.iter().zip(add) {
+            c.fetch_add(v, Relaxed);
+        }
+    }
+
+    /// The counts so far.
+    pub fn get() -> [u64; 5] {
+        std::array::from_fn(|i| COUNTS[i].load(Relaxed))
+    }
+}
+
 /// The first-order update's limit ([`crate::polar`]'s private `SMALL_ANGLE`).
 pub const SMALL_ANGLE: f64 = 1e-2;
 
@@ -296,9 +326,15 @@ pub fn warm_rotation<S: Simd>(s: S, a: &LMat3<S>, q: &mut LQuat<S>, active: u32)
     let half = L::splat(s, 0.5);
     let one = L::splat(s, 1.0);
     let tiny = L::splat(s, 1e-12) * scale;
+    #[cfg(feature = "rotation-stats")]
+    let (mut iterations, mut large_lanes) = (0u64, 0u64);
     for _ in 0..MAX_ITERATIONS {
         if live == 0 {
             break;
+        }
+        #[cfg(feature = "rotation-stats")]
+        {
+            iterations += 1;
         }
         let r = quat_to_mat(q);
         // C = A Rᵀ, each entry ((a₀ r₀ + a₁ r₁) + a₂ r₂) as nalgebra's gemm.
@@ -379,6 +415,10 @@ pub fn warm_rotation<S: Simd>(s: S, a: &LMat3<S>, q: &mut LQuat<S>, active: u32)
         q[2] = select(upd, nk / norm, qk);
         q[3] = select(upd, nw / norm, qw);
         if large != 0 {
+            #[cfg(feature = "rotation-stats")]
+            {
+                large_lanes += large.count_ones() as u64;
+            }
             large_steps(s, q, &om, w, large);
         }
         // Stop right after a small Newton step.
@@ -387,6 +427,8 @@ pub fn warm_rotation<S: Simd>(s: S, a: &LMat3<S>, q: &mut LQuat<S>, active: u32)
     // Lanes still live after the cap: the scalar code returns the last increment, and
     // best_rotation_warm restarts when it exceeds the stall angle.
     exits.restart |= live & last_w.gt(L::splat(s, crate::polar::STALL_ANGLE)).bits();
+    #[cfg(feature = "rotation-stats")]
+    stats::record(iterations, exits, large_lanes);
     exits
 }
 

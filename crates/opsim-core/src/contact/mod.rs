@@ -273,6 +273,18 @@ impl ContactSolver {
     }
 
     /// One contact pass: particle pairs, planes, colliders.
+    /// Whether [`ContactSolver::project`] would leave every position as it is (no particle
+    /// in contact, no pairs left to clear, no attachments, planes or colliders): then the
+    /// position-based solver may skip it and run its rounds back to back (`op::fused`).
+    pub(crate) fn is_idle(&mut self, st: &State, params: &Params) -> bool {
+        self.prepare(st, params.contact.enabled);
+        self.pairs.is_empty()
+            && self.colliders.is_empty()
+            && st.planes.is_empty()
+            && st.kin.links.is_empty()
+            && !self.bound.iter().any(|&b| b > 0.0)
+    }
+
     pub(crate) fn project(&mut self, st: &mut State, start: &StepStart, params: &Params) {
         let t0 = Instant::now();
         self.prepare(st, params.contact.enabled);

@@ -45,15 +45,34 @@ pub struct LatticeBody {
     /// partial lattice or one in another order; `None` when particle l sits at site l.
     sites: Option<Sites>,
     /// Scratch of the first box-sum pass (along axis 2).
-    a: Vec<Packed>,
+    pub(super) a: Vec<Packed>,
     /// Sums over axes 2 and 1; the last pass (axis 0) is done by the consumer.
-    b: Vec<Packed>,
+    pub(super) b: Vec<Packed>,
+    /// The goal sums' partial sums on the fused path (`super::fused`), which fills them while
+    /// `b` still holds the moment sums (and the next round's moment sums into `b` while the
+    /// particle update reads these).
+    pub(super) g: Vec<Packed>,
+    /// Local index of the first particle (= group) of each slab i₀ (n₀ + 1 entries), where
+    /// every slab's particles are consecutive (particles in lattice order, e.g. a mesh filled
+    /// row by row): then a run of slabs owns a contiguous range of particles and groups, and
+    /// the fused path can work slab by slab. `None` otherwise.
+    pub(super) slab_first: Option<Vec<usize>>,
 }
 
 impl LatticeBody {
     /// A lattice body on `grid` starting at particle `start` and group `group_start`.
     pub fn new(start: usize, group_start: usize, grid: Grid) -> LatticeBody {
         let n = grid.dims.iter().product();
+        let s0 = grid.dims[1] * grid.dims[2];
+        let slab_first = match &grid.sites {
+            None => Some((0..=grid.dims[0]).map(|i| i * s0).collect()),
+            Some(s) if s.of_particle.windows(2).all(|w| w[0] < w[1]) => Some(
+                (0..=grid.dims[0])
+                    .map(|i| s.of_particle.partition_point(|&l| (l as usize) < i * s0))
+                    .collect(),
+            ),
+            Some(_) => None,
+        };
         LatticeBody {
             start,
             group_start,
@@ -61,7 +80,14 @@ impl LatticeBody {
             sites: grid.sites,
             a: vec![[0.0; 12]; n],
             b: vec![[0.0; 12]; n],
+            g: Vec::new(),
+            slab_first,
         }
+    }
+
+    /// The particle map for the slab passes (`None`: particle l at site l).
+    pub(super) fn site_particles(&self) -> Option<&[u32]> {
+        self.sites.as_ref().map(|s| &s.particle[..])
     }
 
     /// Number of lattice sites (occupied or not).
@@ -73,18 +99,30 @@ impl LatticeBody {
     /// over `b`, centre first, then the lower and upper neighbour.
     #[inline(always)]
     pub fn box_at(&self, l: usize) -> Packed {
+        self.box_in(&self.b, l)
+    }
+
+    /// [`LatticeBody::box_at`] of the goal sums of the fused path (`g`).
+    #[inline(always)]
+    pub(super) fn goal_at(&self, l: usize) -> Packed {
+        self.box_in(&self.g, l)
+    }
+
+    /// The last pass over the partial sums `b` (of the body's site count) at local index l.
+    #[inline(always)]
+    fn box_in(&self, b: &[Packed], l: usize) -> Packed {
         let l = match &self.sites {
             Some(s) => s.of_particle[l] as usize,
             None => l,
         };
         let s0 = self.dims[1] * self.dims[2];
-        let mut v = self.b[l];
+        let mut v = b[l];
         // i₀ > 0 and i₀ + 1 < n₀, without a division.
         if l >= s0 {
-            add12(&mut v, &self.b[l - s0]);
+            add12(&mut v, &b[l - s0]);
         }
-        if l + s0 < self.b.len() {
-            add12(&mut v, &self.b[l + s0]);
+        if l + s0 < b.len() {
+            add12(&mut v, &b[l + s0]);
         }
         v
     }
@@ -181,7 +219,7 @@ impl<V: SiteValue> WithSimd for Slab<'_, V> {
 /// One slab from lattice index `base` (`[base, n1, n2]`): rows of `value` into `row` and
 /// along axis 2 into `a`, then along axis 1 into `b`.
 #[inline(always)]
-fn slab<V: SiteValue>(
+pub(super) fn slab<V: SiteValue>(
     value: &V,
     at: Option<&[u32]>,
     [base0, n1, n2]: [usize; 3],

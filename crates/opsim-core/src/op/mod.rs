@@ -42,6 +42,7 @@
 //!   matching. SIGGRAPH 2005.
 //! * [OP11] Müller, Chentanez. Solid simulation with oriented particles. ACM TOG 30(4), 2011.
 
+mod fused;
 pub mod lattice;
 pub mod simd;
 
@@ -119,13 +120,17 @@ pub struct OpSolver {
     /// Implementation of the per-group phase.
     kernel: Kernel,
     /// The groups' rest constants in lanes, for the lane kernels.
-    group_lanes: Vec<simd::GroupLanes>,
+    group_lanes: simd::GroupLanes,
     /// Never take the box-sum path (for comparisons).
     no_box_sums: bool,
     /// Every particle is on a lattice body (no per-particle moment terms to store).
     all_lattice: bool,
     /// Sum one row at a time in the membership loops (the previous path, for comparisons).
     single_rows: bool,
+    /// Never take the fused rounds ([`OpSolver::set_fusion`]).
+    no_fusion: bool,
+    /// The structure takes the fused rounds ([`fused`]) on the Jacobi solver.
+    fused: bool,
 }
 
 /// Phases of a position-based step, for profiling ([`OpSolver::phase_times`]).
@@ -244,6 +249,7 @@ impl OpSolver {
             }
         }
         self.all_lattice = self.lat_particle.iter().all(|&l| l != NO_LATTICE);
+        self.fused = self.kernel != Kernel::Scalar && self.fusable(st);
         self.revision = Some(st.revision);
     }
 
@@ -258,6 +264,18 @@ impl OpSolver {
     pub fn set_box_sums(&mut self, on: bool) {
         self.no_box_sums = !on;
         self.revision = None;
+    }
+
+    /// Allow the fused rounds of the box-sum path ([`fused`]; the default, unless
+    /// `OPSIM_FUSED=0`) or not (four passes per round; the same bits, for comparisons).
+    pub fn set_fusion(&mut self, on: bool) {
+        self.no_fusion = !on;
+        self.revision = None;
+    }
+
+    /// Whether the state prepared last takes the fused rounds on the Jacobi solver.
+    pub fn fused(&self) -> bool {
+        self.fused
     }
 
     /// Rows of the membership loops summed together: [`ROWS`] (the default) or 1 (the previous
@@ -335,6 +353,13 @@ impl OpSolver {
         );
         for (b, o) in st.bodies.iter().zip(self.body_origin.iter_mut()) {
             *o = self.start.x[b.start];
+        }
+        if self.fused && params.solver == Solver::Jacobi {
+            self.fused_rounds(st, params, contact);
+            step::finish(&mut st.particles, &self.start, dt, params.damping);
+            contact.end_step(st, params);
+            self.mark(0);
+            return;
         }
         for _ in 0..params.iterations {
             match params.solver {
@@ -422,6 +447,7 @@ impl OpSolver {
             y_rest: &p.y_rest,
             all_fast,
             interleave: self.rows() > 1,
+            fused: false,
         };
         let kernel = self.kernel;
         let len = self.work_items(p.x.len(), PAR_MIN, PAR_ALIGN);
@@ -835,6 +861,8 @@ struct Update<'a> {
     all_fast: bool,
     /// [`ROWS`] particles at a time.
     interleave: bool,
+    /// The lattice goal sums are in the bodies' `g` (the fused rounds), else in `b`.
+    fused: bool,
 }
 
 impl Update<'_> {
@@ -848,7 +876,12 @@ impl Update<'_> {
         let target = if self.lat[i] != NO_LATTICE {
             // Σ_k T_k and Σ_k τ_k from the lattice box sums (all groups fast).
             let lb = &self.lattices[self.lat[i] as usize];
-            apply_packed(&lb.box_at(i - lb.start), &self.y_rest[i])
+            let sum = if self.fused {
+                lb.goal_at(i - lb.start)
+            } else {
+                lb.box_at(i - lb.start)
+            };
+            apply_packed(&sum, &self.y_rest[i])
         } else {
             let r = g.of_particle(i);
             let mut sum = [0.0; 12];

@@ -92,51 +92,55 @@ impl Kernel {
     }
 }
 
-/// Rest constants of [`MAX_LANES`] consecutive groups, one per lane, as the batches load them
-/// (built once per structure: fewer per-lane gathers in every round). Lanes of groups that are
-/// not fast, and past the last group: zero rest centre, unit mass, zero weight.
-#[derive(Clone, Copy, Debug)]
+/// Rest constants of every group, one array per quantity (structure of arrays), as the batches
+/// load them: a batch of lanes from any group k0 is one unaligned vector load from index k0
+/// (built once per structure: no per-lane gathers in the rounds; batches may start anywhere, as
+/// the fused path's slabs need). Groups that are not fast, and the [`MAX_LANES`] entries of
+/// padding past the last group: zero rest centre, unit mass, zero weight.
+#[derive(Clone, Debug, Default)]
 pub(super) struct GroupLanes {
     /// Rest centre relative to the body's rest origin, per component.
-    pub crel: [[f64; MAX_LANES]; 3],
+    pub crel: [Vec<f64>; 3],
     /// Total mass.
-    pub mass: [f64; MAX_LANES],
+    pub mass: Vec<f64>,
     /// Jacobi weight w_k.
-    pub weight: [f64; MAX_LANES],
+    pub weight: Vec<f64>,
 }
 
 impl GroupLanes {
-    /// The blocks of `MAX_LANES` groups of `g`.
-    pub fn build(g: &crate::state::Groups) -> Vec<GroupLanes> {
-        let n = g.len();
-        (0..n.div_ceil(MAX_LANES))
-            .map(|b| {
-                let mut out = GroupLanes {
-                    crel: [[0.0; MAX_LANES]; 3],
-                    mass: [1.0; MAX_LANES],
-                    weight: [0.0; MAX_LANES],
-                };
-                for l in 0..MAX_LANES {
-                    let k = b * MAX_LANES + l;
-                    if k >= n || !g.fast[k] {
-                        continue;
-                    }
-                    for c in 0..3 {
-                        out.crel[c][l] = g.rest_center_rel[k][c];
-                    }
-                    out.mass[l] = g.rest[k].mass;
-                    out.weight[l] = g.weight[k];
-                }
-                out
-            })
-            .collect()
+    /// The constants of the groups of `g`.
+    pub fn build(g: &crate::state::Groups) -> GroupLanes {
+        let n = g.len() + MAX_LANES;
+        let mut out = GroupLanes {
+            crel: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
+            mass: vec![1.0; n],
+            weight: vec![0.0; n],
+        };
+        for k in 0..g.len() {
+            if !g.fast[k] {
+                continue;
+            }
+            for c in 0..3 {
+                out.crel[c][k] = g.rest_center_rel[k][c];
+            }
+            out.mass[k] = g.rest[k].mass;
+            out.weight[k] = g.weight[k];
+        }
+        out
     }
+}
+
+/// `S::F64_LANES` values of `a` from index k (`k + MAX_LANES ≤ a.len()`, the padding).
+#[inline(always)]
+fn load_from<S: Simd>(s: S, a: &[f64], k: usize) -> L<S> {
+    let block: &[f64; MAX_LANES] = a[k..k + MAX_LANES].try_into().unwrap();
+    L::load(s, block)
 }
 
 /// What the per-group phase reads.
 pub(super) struct GroupData<'a> {
-    /// [`GroupLanes`] of every block of groups.
-    pub lanes: &'a [GroupLanes],
+    /// [`GroupLanes`] of the groups.
+    pub lanes: &'a GroupLanes,
     /// Row offsets and members of the groups (the moment sums of groups off the box-sum path
     /// are summed here, batch by batch, instead of in a pass of their own).
     pub offsets: &'a [usize],
@@ -366,14 +370,12 @@ fn compute<S: Simd>(
     let (active, linear) = (g.active, g.linear);
     // No closures below: a closure handed to a generic function (array::map) is compiled
     // without the backend's target features, and every SIMD operation in it becomes a call.
-    // The batch's lanes of its block of rest constants (a batch never straddles two blocks:
-    // batches start at multiples of the lane count, which divides `MAX_LANES`).
-    let (block, off) = (&d.lanes[k0 / MAX_LANES], k0 % MAX_LANES);
+    let block = d.lanes;
     let mut ss_l = [L::splat(s, 0.0); 3];
     let mut cr_l = [L::splat(s, 0.0); 3];
     for i in 0..3 {
         ss_l[i] = L::load(s, &ss[i]);
-        cr_l[i] = L::load_at(s, &block.crel[i], off);
+        cr_l[i] = load_from(s, &block.crel[i], k0);
     }
     // A_pq = Σ P − (Σ s) c̄ᵀ.
     let mut apq: LMat3<S> = [[L::splat(s, 0.0); 3]; 3];
@@ -393,8 +395,8 @@ fn compute<S: Simd>(
     }
     // T = w R, τ = w c − T c̄ with c = origin + Σ s / M.
     let r = quat_to_mat(&q);
-    let wl = L::load_at(s, &block.weight, off);
-    let ml = L::load_at(s, &block.mass, off);
+    let wl = load_from(s, &block.weight, k0);
+    let ml = load_from(s, &block.mass, k0);
     let mut ta = [[[0.0; MAX_LANES]; 3]; 3];
     let mut taua = [[0.0; MAX_LANES]; 3];
     for i in 0..3 {
