@@ -54,7 +54,10 @@ fn main() {
                 .zip(&truth)
                 .map(|(a, b)| a.angle_to(b))
                 .fold(0.0, f64::max);
-            println!("  round {round}: delta {delta:.0e} rad: {ns:6.1} ns per matrix (max error {err:.1e} rad)");
+            println!(
+                "  round {round}: delta {delta:.0e} rad: {ns:6.1} ns per matrix \
+                 (max error {err:.1e} rad)"
+            );
         }
     }
 }

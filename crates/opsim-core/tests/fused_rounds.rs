@@ -49,6 +49,9 @@ fn scenes() -> Vec<(&'static str, Vec<BodySpec>)> {
     ]
 }
 
+/// Positions, orientations and velocities at the end of a run.
+type Final = (Vec<Vec3>, Vec<Quat>, Vec<Vec3>);
+
 /// 40 steps (velocities perturbed first) with fusion on or off, on `threads` threads:
 /// positions, orientations, velocities and whether the solver took the fused rounds.
 fn run(
@@ -57,7 +60,7 @@ fn run(
     plane: bool,
     fusion: bool,
     threads: usize,
-) -> ((Vec<Vec3>, Vec<Quat>, Vec<Vec3>), bool) {
+) -> (Final, bool) {
     let mut st = State::default();
     for s in specs {
         st.add_body(s).unwrap();

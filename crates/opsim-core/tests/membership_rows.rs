@@ -222,11 +222,11 @@ fn several_rows_give_the_bits_of_one_row_at_a_time() {
     }
 }
 
-/// The lane kernels sum each batch's member loops inside the per-group phase and read the
-/// groups' rest constants from blocks of 8 lanes: 8 (AVX-512), 4 (AVX2) and 1 (portable) lanes
-/// per batch read those blocks at different offsets and split the member loops differently
-/// (batches across two bodies, lanes of general groups, a partial last batch), and must give
-/// the same bits on every scene.
+/// The lane kernels sum each batch's member loops inside the per-group phase and load the
+/// groups' rest constants from flat arrays at the batch's first group: 8 (AVX-512), 4 (AVX2)
+/// and 1 (portable) lanes per batch load them at different offsets and split the member loops
+/// differently (batches across two bodies, lanes of general groups, a partial last batch), and
+/// must give the same bits on every scene.
 #[test]
 fn every_lane_width_gives_the_same_bits() {
     for seed in 0..2 {

@@ -34,6 +34,10 @@
 //! box-sum path is three passes (particle moments, groups, particles) instead of four, without
 //! the per-group sums' round trip through memory.
 //!
+//! **Fused rounds.** Where every body takes the box-sum path in lattice order, a round is two
+//! passes slab by slab instead of four (per-group phase with the goal sums, particle update with
+//! the next round's moment sums; [`fused`]), the same bits.
+//!
 //! **Determinism.** Groups and particles are processed in parallel with rayon, but every sum runs
 //! over a fixed order (a particle's memberships are stored sorted by group), so results are
 //! bit-identical for any number of threads.
