@@ -102,24 +102,42 @@ pub(crate) fn predict(p: &mut Particles, start: &mut StepStart, h: Real, g: Vec3
         .zip(start.x.par_iter_mut().zip(start.q.par_iter_mut()))
         .with_min_len(PAR_MIN)
         .for_each(|(((((((x, v), q), w), &pin), &ori), &u), (xs, qs))| {
-            *xs = *x;
-            *qs = *q;
-            if pin {
-                // Along its path (kinematic pins, crate::state::kinematic); a fixed pin stays.
-                *v = u;
-                if u != Vec3::zeros() {
-                    *x += h * u;
-                }
-                return;
-            }
-            if how == Prediction::Explicit {
-                *v += h * g;
-            }
-            *x += h * *v;
-            if ori {
-                *q = integrate_quat(q, w, h);
-            }
+            predict_one([x, v], q, (xs, qs), w, [pin, ori], &u, h, g, how);
         });
+}
+
+/// [`predict`] of one particle: the start (xs, qs) recorded, then x, v, q predicted (ω `w`,
+/// pinned and oriented flags `[pin, ori]`, pin velocity `u`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // one particle's fields, as the loops hold them
+pub(crate) fn predict_one(
+    [x, v]: [&mut Vec3; 2],
+    q: &mut Quat,
+    (xs, qs): (&mut Vec3, &mut Quat),
+    w: &Vec3,
+    [pin, ori]: [bool; 2],
+    u: &Vec3,
+    h: Real,
+    g: Vec3,
+    how: Prediction,
+) {
+    *xs = *x;
+    *qs = *q;
+    if pin {
+        // Along its path (kinematic pins, crate::state::kinematic); a fixed pin stays.
+        *v = *u;
+        if *u != Vec3::zeros() {
+            *x += h * *u;
+        }
+        return;
+    }
+    if how == Prediction::Explicit {
+        *v += h * g;
+    }
+    *x += h * *v;
+    if ori {
+        *q = integrate_quat(q, w, h);
+    }
 }
 
 /// Velocities from the step's displacement, damped by max(0, 1 − damping h); fixed pinned
@@ -137,17 +155,32 @@ pub(crate) fn finish(p: &mut Particles, start: &StepStart, h: Real, damping: Rea
         .enumerate()
         .with_min_len(PAR_MIN)
         .for_each(|(i, (((((x, v), q), w), &pin), &u))| {
-            if pin {
-                if u == Vec3::zeros() {
-                    *x = xs[i];
-                }
-                *v = u;
-                *w = Vec3::zeros();
-                return;
-            }
-            *v = (*x - xs[i]) * (damp / h);
-            *w = angular_velocity(&qs[i], q, h) * damp;
+            finish_one([x, v, w], q, (&xs[i], &qs[i]), pin, &u, h, damp);
         });
+}
+
+/// [`finish`] of one particle (start (xs, qs), damping factor `damp` = max(0, 1 − damping h)).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // one particle's fields, as the loops hold them
+pub(crate) fn finish_one(
+    [x, v, w]: [&mut Vec3; 3],
+    q: &Quat,
+    (xs, qs): (&Vec3, &Quat),
+    pin: bool,
+    u: &Vec3,
+    h: Real,
+    damp: Real,
+) {
+    if pin {
+        if *u == Vec3::zeros() {
+            *x = *xs;
+        }
+        *v = *u;
+        *w = Vec3::zeros();
+        return;
+    }
+    *v = (*x - xs) * (damp / h);
+    *w = angular_velocity(qs, q, h) * damp;
 }
 
 /// Push every free particle out of the planes, with friction against its start position.

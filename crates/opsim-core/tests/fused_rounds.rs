@@ -60,6 +60,7 @@ fn run(
     plane: bool,
     fusion: bool,
     threads: usize,
+    iterations: usize,
 ) -> (Final, bool) {
     let mut st = State::default();
     for s in specs {
@@ -73,10 +74,15 @@ fn run(
         });
     }
     let mut r = rng(5);
+    let mut moving = true;
     for i in 0..st.len() {
         if !st.particles.pinned[i] {
             st.particles.v[i] = rand_vec(&mut r, 0.5);
             st.particles.omega[i] = rand_vec(&mut r, 2.0);
+        } else if moving {
+            // One pin moving along its path (the prediction's other branch).
+            st.particles.pin_v[i] = Vec3::new(0.1, 0.0, -0.05);
+            moving = false;
         }
     }
     let mut op = OpSolver::default();
@@ -84,6 +90,8 @@ fn run(
     op.set_fusion(fusion);
     let mut params = Params::default();
     params.contact.enabled = contact_on;
+    params.iterations = iterations;
+    params.damping = 0.7;
     let mut contact = opsim_core::contact::ContactSolver::default();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -103,15 +111,19 @@ fn run(
 fn fused_rounds_give_the_bits_of_four_passes() {
     for (name, specs) in scenes() {
         for (contact_on, plane) in [(false, false), (true, false), (false, true)] {
-            let (four, fused) = run(&specs, contact_on, plane, false, 1);
-            assert!(!fused, "{name}: fusion off");
-            for threads in [1, 2, 3] {
-                let (got, fused) = run(&specs, contact_on, plane, true, threads);
-                assert!(fused, "{name}: the fused path applies");
-                assert!(
-                    got == four,
-                    "{name}, contact {contact_on}, plane {plane}, {threads} threads"
-                );
+            // One round: the prediction, the round and the step's end in two passes.
+            for iterations in [10, 1] {
+                let (four, fused) = run(&specs, contact_on, plane, false, 1, iterations);
+                assert!(!fused, "{name}: fusion off");
+                for threads in [1, 2, 3] {
+                    let (got, fused) = run(&specs, contact_on, plane, true, threads, iterations);
+                    assert!(fused, "{name}: the fused path applies");
+                    assert!(
+                        got == four,
+                        "{name}, contact {contact_on}, plane {plane}, {iterations} rounds, \
+                         {threads} threads"
+                    );
+                }
             }
         }
     }
@@ -122,7 +134,7 @@ fn fused_rounds_give_the_bits_of_four_passes() {
 #[test]
 fn the_scenes_deform() {
     for (name, specs) in scenes() {
-        let ((x, _, _), _) = run(&specs, false, false, true, 1);
+        let ((x, _, _), _) = run(&specs, false, false, true, 1, 10);
         let rest: Vec<Vec3> = specs.iter().flat_map(|s| s.positions.clone()).collect();
         let moved = x
             .iter()

@@ -195,6 +195,18 @@ struct UpdateRun<'a, 'b> {
     q: &'b mut [Quat],
     /// The next round's moment sums into (a, b), where given.
     next: Option<(&'b MomentData<'a>, &'b mut [Packed], &'b mut [Packed])>,
+    /// The step's end (velocities v, ω of the run's particles), after the last round.
+    finish: Option<(&'b FinishData<'a>, &'b mut [Vec3], &'b mut [Vec3])>,
+}
+
+/// What the step's end reads ([`crate::step::finish`]).
+struct FinishData<'a> {
+    xs: &'a [Vec3],
+    qs: &'a [Quat],
+    pin: &'a [bool],
+    pin_v: &'a [Vec3],
+    h: Real,
+    damp: Real,
 }
 
 impl WithSimd for UpdateRun<'_, '_> {
@@ -209,6 +221,7 @@ impl WithSimd for UpdateRun<'_, '_> {
             x,
             q,
             mut next,
+            mut finish,
         } = self;
         let [_, n1, n2] = lb.dims;
         let s0 = n1 * n2;
@@ -228,6 +241,20 @@ impl WithSimd for UpdateRun<'_, '_> {
                 q: &mut q[lo..hi],
             }
             .with_simd(s);
+            if let Some((f, v, w)) = finish.as_mut() {
+                for l in lo..hi {
+                    let i = lb.start + p0 + l;
+                    crate::step::finish_one(
+                        [&mut x[l], &mut v[l], &mut w[l]],
+                        &q[l],
+                        (&f.xs[i], &f.qs[i]),
+                        f.pin[i],
+                        &f.pin_v[i],
+                        f.h,
+                        f.damp,
+                    );
+                }
+            }
             if let Some((m, a, b)) = next.as_mut() {
                 let v = RunMoments {
                     x,
@@ -255,6 +282,98 @@ impl WithSimd for UpdateRun<'_, '_> {
     }
 }
 
+/// What the prediction reads ([`crate::step::predict`]).
+struct PredictData<'a> {
+    omega: &'a [Vec3],
+    pin: &'a [bool],
+    ori: &'a [bool],
+    pin_v: &'a [Vec3],
+    h: Real,
+    g: Vec3,
+}
+
+/// The prediction and the first round's moment sums on one run of slabs.
+struct PredictRun<'a, 'b> {
+    d: &'b PredictData<'a>,
+    m: &'b MomentData<'a>,
+    lb: &'b super::LatticeBody,
+    slabs: (usize, usize),
+    x: &'b mut [Vec3],
+    v: &'b mut [Vec3],
+    q: &'b mut [Quat],
+    xs: &'b mut [Vec3],
+    qs: &'b mut [Quat],
+    a: &'b mut [Packed],
+    b: &'b mut [Packed],
+}
+
+impl WithSimd for PredictRun<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, _: S) {
+        let PredictRun {
+            d,
+            m,
+            lb,
+            slabs: (s_first, s_end),
+            x,
+            v,
+            q,
+            xs,
+            qs,
+            a,
+            b,
+        } = self;
+        let [_, n1, n2] = lb.dims;
+        let s0 = n1 * n2;
+        let sf = lb
+            .slab_first
+            .as_deref()
+            .expect("fused path: consecutive slabs");
+        let p0 = sf[s_first];
+        let at = lb.site_particles();
+        let mut row = vec![[0.0; 12]; n2];
+        for j in s_first..s_end {
+            for l in sf[j] - p0..sf[j + 1] - p0 {
+                let i = lb.start + p0 + l;
+                crate::step::predict_one(
+                    [&mut x[l], &mut v[l]],
+                    &mut q[l],
+                    (&mut xs[l], &mut qs[l]),
+                    &d.omega[i],
+                    [d.pin[i], d.ori[i]],
+                    &d.pin_v[i],
+                    d.h,
+                    d.g,
+                    crate::step::Prediction::Explicit,
+                );
+            }
+            let val = RunMoments {
+                x,
+                q,
+                first: p0,
+                start: lb.start,
+                origin: m.origin,
+                weight: m.weight,
+                oriented: m.oriented,
+                ell_on: m.ell_on,
+                ell_basis: m.ell_basis,
+                y_rest: m.y_rest,
+            };
+            let o = (j - s_first) * s0;
+            slab(
+                &val,
+                at,
+                [j * s0, n1, n2],
+                &mut row,
+                &mut a[o..o + s0],
+                &mut b[o..o + s0],
+            );
+        }
+    }
+}
+
 impl OpSolver {
     /// Whether the state can take the fused rounds (see the module docs; the solver and the
     /// kernel are checked by the caller).
@@ -268,15 +387,21 @@ impl OpSolver {
     }
 
     /// The `iterations` Jacobi rounds of a step on the fused path, with contact after each
-    /// round unless it is idle.
+    /// round unless it is `idle`; when it is, the prediction is fused with the first round's
+    /// moment sums and the step's end (velocities) with the last round's update, and the
+    /// caller does neither (else the caller predicts before and finishes after).
     pub(super) fn fused_rounds(
         &mut self,
         st: &mut State,
         params: &Params,
         contact: &mut ContactSolver,
+        idle: bool,
     ) {
-        let idle = contact.is_idle(st, params);
         let mut have_moments = false;
+        if idle {
+            self.fused_predict(st, params);
+            have_moments = true;
+        }
         for r in 0..params.iterations {
             self.mark(0);
             if !have_moments {
@@ -285,14 +410,97 @@ impl OpSolver {
             self.mark(2);
             self.fused_maps(st);
             self.mark(3);
-            let next = idle && r + 1 < params.iterations;
-            self.fused_update(st, next);
+            let last = r + 1 == params.iterations;
+            let next = idle && !last;
+            let finish = (idle && last).then_some((params.dt, params.damping));
+            self.fused_update(st, next, finish);
             have_moments = next;
             self.mark(5);
             if !idle {
                 contact.project(st, &self.start, params);
                 self.mark(6);
             }
+        }
+        if idle && params.iterations == 0 {
+            // No round to carry the step's end.
+            crate::step::finish(&mut st.particles, &self.start, params.dt, params.damping);
+        }
+    }
+
+    /// The prediction ([`crate::step::predict`], explicit) and the first round's moment sums,
+    /// slab by slab; the bodies' origins from the start of the step.
+    fn fused_predict(&mut self, st: &mut State, params: &Params) {
+        let kernel = self.kernel;
+        let p = &mut st.particles;
+        let n = p.len();
+        self.start.x.resize(n, Vec3::zeros());
+        self.start.q.resize(n, Quat::identity());
+        for (b, o) in st.bodies.iter().zip(self.body_origin.iter_mut()) {
+            *o = p.x[b.start];
+        }
+        let d = PredictData {
+            omega: &p.omega,
+            pin: &p.pinned,
+            ori: &p.oriented,
+            pin_v: &p.pin_v,
+            h: params.dt,
+            g: params.gravity,
+        };
+        let mut scratch: Vec<(Vec<Packed>, Vec<Packed>)> = self
+            .lattices
+            .iter_mut()
+            .map(|lb| (std::mem::take(&mut lb.a), std::mem::take(&mut lb.b)))
+            .collect();
+        for (lb, (a, b)) in self.lattices.iter().zip(scratch.iter_mut()) {
+            let sf = lb
+                .slab_first
+                .as_deref()
+                .expect("fused path: consecutive slabs");
+            let [n0, n1, n2] = lb.dims;
+            let s0 = n1 * n2;
+            let runs = slab_runs(n0);
+            let len = (runs[0].1 - runs[0].0) * s0;
+            let pr = lb.start..lb.start + sf[n0];
+            let lens = || runs.iter().map(|&(s, e)| sf[e] - sf[s]);
+            let xs = split_runs(&mut p.x[pr.clone()], lens());
+            let vs = split_runs(&mut p.v[pr.clone()], lens());
+            let qs = split_runs(&mut p.q[pr.clone()], lens());
+            let sx = split_runs(&mut self.start.x[pr.clone()], lens());
+            let sq = split_runs(&mut self.start.q[pr], lens());
+            let m = MomentData {
+                origin: self.body_origin[p.body[lb.start] as usize],
+                weight: &p.weight,
+                oriented: &p.oriented,
+                ell_on: &p.ell_on,
+                ell_basis: &p.ell_basis,
+                y_rest: &p.y_rest,
+            };
+            let (d, m) = (&d, &m);
+            xs.into_par_iter()
+                .zip(vs)
+                .zip(qs)
+                .zip(sx.into_par_iter().zip(sq))
+                .zip(a.par_chunks_mut(len).zip(b.par_chunks_mut(len)))
+                .zip(runs.par_iter())
+                .for_each(|(((((x, v), q), (xs, qs)), (a, b)), &slabs)| {
+                    kernel.run(PredictRun {
+                        d,
+                        m,
+                        lb,
+                        slabs,
+                        x,
+                        v,
+                        q,
+                        xs,
+                        qs,
+                        a,
+                        b,
+                    })
+                });
+        }
+        for (lb, (a, b)) in self.lattices.iter_mut().zip(scratch) {
+            lb.a = a;
+            lb.b = b;
         }
     }
 
@@ -364,9 +572,9 @@ impl OpSolver {
         }
     }
 
-    /// Pass B: every particle's update, then (`next`) the next round's moment sums, slab by
-    /// slab.
-    fn fused_update(&mut self, st: &mut State, next: bool) {
+    /// Pass B: every particle's update, then (`next`) the next round's moment sums or
+    /// (`finish`: step length and damping) the step's end, slab by slab.
+    fn fused_update(&mut self, st: &mut State, next: bool, finish: Option<(Real, Real)>) {
         let kernel = self.kernel;
         let mut scratch: Vec<(Vec<Packed>, Vec<Packed>)> = self
             .lattices
@@ -402,7 +610,24 @@ impl OpSolver {
             let pr = lb.start..lb.start + sf[n0];
             let lens = || runs.iter().map(|&(s, e)| sf[e] - sf[s]);
             let xs = split_runs(&mut p.x[pr.clone()], lens());
-            let qs = split_runs(&mut p.q[pr], lens());
+            let qs = split_runs(&mut p.q[pr.clone()], lens());
+            let (mut vs, mut ws) = (Vec::new(), Vec::new());
+            if finish.is_some() {
+                vs = split_runs(&mut p.v[pr.clone()], lens());
+                ws = split_runs(&mut p.omega[pr], lens());
+            }
+            vs.resize_with(runs.len(), || &mut []);
+            ws.resize_with(runs.len(), || &mut []);
+            let (h, damping) = finish.unwrap_or((1.0, 0.0));
+            let f = FinishData {
+                xs: &self.start.x,
+                qs: &self.start.q,
+                pin: &p.pinned,
+                pin_v: &p.pin_v,
+                h,
+                damp: (1.0 - damping * h).max(0.0),
+            };
+            let f = &f;
             let m = MomentData {
                 origin: self.body_origin[p.body[lb.start] as usize],
                 weight: &p.weight,
@@ -414,9 +639,10 @@ impl OpSolver {
             let m = &m;
             xs.into_par_iter()
                 .zip(qs)
+                .zip(vs.into_par_iter().zip(ws))
                 .zip(a.par_chunks_mut(len).zip(b.par_chunks_mut(len)))
                 .zip(runs.par_iter())
-                .for_each(|(((x, q), (a, b)), &slabs)| {
+                .for_each(|((((x, q), (v, w)), (a, b)), &slabs)| {
                     kernel.run(UpdateRun {
                         u: &u,
                         lb,
@@ -424,6 +650,7 @@ impl OpSolver {
                         x,
                         q,
                         next: next.then_some((m, a, b)),
+                        finish: finish.map(|_| (f, v, w)),
                     })
                 });
         }

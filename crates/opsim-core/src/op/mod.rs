@@ -348,19 +348,26 @@ impl OpSolver {
             p.start();
         }
         contact.begin_step(st, params, t);
-        step::predict(
-            &mut st.particles,
-            &mut self.start,
-            dt,
-            params.gravity,
-            Prediction::Explicit,
-        );
-        for (b, o) in st.bodies.iter().zip(self.body_origin.iter_mut()) {
-            *o = self.start.x[b.start];
+        let fused = self.fused && params.solver == Solver::Jacobi;
+        // With nothing between the rounds, the fused path predicts and finishes slab by slab.
+        let idle = fused && contact.is_idle(st, params);
+        if !idle {
+            step::predict(
+                &mut st.particles,
+                &mut self.start,
+                dt,
+                params.gravity,
+                Prediction::Explicit,
+            );
+            for (b, o) in st.bodies.iter().zip(self.body_origin.iter_mut()) {
+                *o = self.start.x[b.start];
+            }
         }
-        if self.fused && params.solver == Solver::Jacobi {
-            self.fused_rounds(st, params, contact);
-            step::finish(&mut st.particles, &self.start, dt, params.damping);
+        if fused {
+            self.fused_rounds(st, params, contact, idle);
+            if !idle {
+                step::finish(&mut st.particles, &self.start, dt, params.damping);
+            }
             contact.end_step(st, params);
             self.mark(0);
             return;
