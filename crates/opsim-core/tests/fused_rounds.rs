@@ -62,6 +62,27 @@ fn run(
     threads: usize,
     iterations: usize,
 ) -> (Final, bool) {
+    run_on(
+        Kernel::Simd,
+        specs,
+        contact_on,
+        plane,
+        fusion,
+        threads,
+        iterations,
+    )
+}
+
+/// [`run`] on `kernel`.
+fn run_on(
+    kernel: Kernel,
+    specs: &[BodySpec],
+    contact_on: bool,
+    plane: bool,
+    fusion: bool,
+    threads: usize,
+    iterations: usize,
+) -> (Final, bool) {
     let mut st = State::default();
     for s in specs {
         st.add_body(s).unwrap();
@@ -86,7 +107,7 @@ fn run(
         }
     }
     let mut op = OpSolver::default();
-    op.set_kernel(Kernel::Simd);
+    op.set_kernel(kernel);
     op.set_fusion(fusion);
     let mut params = Params::default();
     params.contact.enabled = contact_on;
@@ -126,6 +147,30 @@ fn fused_rounds_give_the_bits_of_four_passes() {
                 }
             }
         }
+    }
+}
+
+/// The fused lane path against the scalar kernel (the previous engine: one group at a time
+/// through the scalar rotation, no fusion) to 1e-12 of the body size: the lanes differ from it
+/// at rounding level only (`polar_simd`'s module docs).
+#[test]
+fn fused_rounds_agree_with_the_scalar_kernel() {
+    for (name, specs) in scenes() {
+        let ((x, _, _), fused) = run(&specs, false, false, true, 2, 10);
+        assert!(fused);
+        let ((xs, _, _), fused) = run_on(Kernel::Scalar, &specs, false, false, true, 1, 10);
+        assert!(!fused, "the scalar kernel takes the four passes");
+        let dx = x
+            .iter()
+            .zip(&xs)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        let size = specs
+            .iter()
+            .flat_map(|s| s.positions.iter())
+            .map(|p| p.amax())
+            .fold(0.0, f64::max);
+        assert!(dx <= 1e-12 * size, "{name}: |Δx| {dx:e}");
     }
 }
 
