@@ -16,17 +16,20 @@
 //!   neighbours), then the next round's moment sums of the slab (into `b`).
 //!
 //! Two fork–joins per round instead of four, and the maps, positions and orientations are read
-//! again while they are still in cache instead of in a pass of their own over arrays that at
-//! 27 000 particles do not fit in L2. Every value is computed by the same code in the same
-//! order as the four passes (the per-group lanes are independent of which groups share a batch,
-//! [`super::simd`]), so the results are the same bits for any thread count, with fusion or
-//! without (`tests/membership_rows.rs`).
+//! again while they are still in cache instead of in a pass of their own. Every value is
+//! computed by the same code in the same order as the four passes (the per-group lanes are
+//! independent of which groups share a batch, [`super::simd`]), so the results are the same bits
+//! for any thread count, with fusion or without (`tests/fused_rounds.rs`). On one thread this
+//! measured no faster (the passes are bound by their arithmetic, and the 27 000-particle arrays
+//! stay in L3); what it saves is the fork–joins and sweeps of a multi-threaded step
+//! (`docs/engine.md`, *Fused rounds*).
 //!
 //! Pass B takes the next round's moment sums only where nothing runs between the rounds
 //! ([`crate::contact::ContactSolver::is_idle`]: no contact, attachments, planes or colliders);
-//! otherwise contact runs after pass B as in the four passes and the next round starts with the
-//! moment pass. The fused path needs every body on the box-sum path with each slab's particles
-//! consecutive (a full lattice, or a mesh filled row by row), all groups fast, a lane kernel
+//! then the prediction also runs in the first round's moment pass and the step's end (the
+//! velocities) in the last round's pass B. Otherwise contact runs after pass B as in the four
+//! passes and the next round starts with the moment pass. The fused path needs every body on the box-sum path with each slab's particles
+//! consecutive (a full lattice, or a partial one in lattice order), all groups fast, a lane kernel
 //! and the Jacobi solver; everything else takes the four passes.
 
 use super::lattice::{slab, SiteValue};
