@@ -28,9 +28,11 @@
 //! ([`crate::contact::ContactSolver::is_idle`]: no contact, attachments, planes or colliders);
 //! then the prediction also runs in the first round's moment pass and the step's end (the
 //! velocities) in the last round's pass B. Otherwise contact runs after pass B as in the four
-//! passes and the next round starts with the moment pass. The fused path needs every body on the box-sum path with each slab's particles
-//! consecutive (a full lattice, or a partial one in lattice order), all groups fast, a lane
-//! kernel and the Jacobi solver; everything else takes the four passes.
+//! passes and the next round starts with the moment pass.
+//!
+//! The fused path needs every body on the box-sum path with each slab's particles consecutive
+//! (a full lattice, or a partial one in lattice order), all groups fast, a lane kernel and the
+//! Jacobi solver; everything else takes the four passes.
 
 use super::lattice::{slab, SiteValue};
 use super::{moment_terms, simd, OpSolver, Update, UpdateChunk};
