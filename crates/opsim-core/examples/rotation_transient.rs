@@ -4,7 +4,9 @@
 //! one lane at a time in scalar code). Both take two Newton steps (the first is not below
 //! `ENGINE_STEP_TOL`, the second is), so the difference is the trigonometric update alone.
 //!
-//! `cargo run --release --example rotation_transient -- [matrices] [repeats]`
+//! `cargo run --release --example rotation_transient -- [matrices] [repeats]` (with
+//! `--features rotation-stats`: and the iterations per batch and trigonometric updates, which
+//! show the two windows differ in the update alone; the counters cost time, so time without).
 use opsim_core::polar_simd::Batch;
 use opsim_core::{Mat3, Quat, Vec3};
 
@@ -39,6 +41,8 @@ fn main() {
                 .collect();
             let mut q = start.clone();
             let mut exits = vec![(false, false); n];
+            #[cfg(feature = "rotation-stats")]
+            let before = opsim_core::polar_simd::stats::get();
             let c0 = thread_cpu();
             for _ in 0..repeats {
                 q.copy_from_slice(&start);
@@ -58,6 +62,16 @@ fn main() {
                 "  round {round}: delta {delta:.0e} rad: {ns:6.1} ns per matrix \
                  (max error {err:.1e} rad)"
             );
+            #[cfg(feature = "rotation-stats")]
+            {
+                let after = opsim_core::polar_simd::stats::get();
+                let d: Vec<f64> = (0..5).map(|i| (after[i] - before[i]) as f64).collect();
+                println!(
+                    "    {:.3} iterations per batch, {:.3} trigonometric updates per matrix",
+                    d[1] / d[0],
+                    d[4] / (n * repeats) as f64
+                );
+            }
         }
     }
 }
