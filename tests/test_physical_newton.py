@@ -110,3 +110,46 @@ def test_midpoint_newton_does_not_gain_energy_at_one_iteration(E):
     first, last = sag[:50].max(), np.abs(sag[-50:]).max()
     assert 0.9 < last / first < 1.03, (first, last)
     assert min(its) >= 1 and max(its) <= 4 * 1 + 4 and np.mean(its) > 1.5, its
+
+
+@pytest.mark.parametrize("rounds", [3, 5])
+def test_midpoint_local_global_does_not_gain_energy(rounds):
+    """The same undamped rubber bar with local–global rounds: with 3 or 5 midpoint rounds and
+    nothing more, its amplitude grew until the tip left ten times the sag (bench_materials'
+    budget table: "unstable"). The rounds now continue until ‖∇Φ‖ is 1e-4 of the step's start
+    (bounded): the free vibration about the static sag keeps the amplitude of its first cycles,
+    and that amplitude is the undamped oscillator's, twice the static sag of ``solve_static``
+    (an independent solve of the equilibrium)."""
+    x = bm.lattice(COUNTS, H)
+    tip = np.abs(x[:, 0] - x[:, 0].max()) < 0.25 * H
+    mat = opsim.Material(1e6, 0.45, 1000.0)
+    g = 2.9
+    w = bm.op_world(
+        mat,
+        COUNTS,
+        H,
+        integrator="physical",
+        scheme="midpoint",
+        rounds=rounds,
+        dt=DT,
+        method="local-global",
+    )
+    z0 = w.positions[tip, 2].mean()
+    ws = bm.op_world(mat, COUNTS, H, integrator="physical", dt=DT)
+    ws.gravity = (0.0, 0.0, -g)
+    assert ws.solve_static(tol=1e-9).converged
+    static = z0 - ws.positions[tip, 2].mean()
+    w.gravity = (0.0, 0.0, -g)
+    sag, its = [], []
+    for _ in range(200):
+        w.step(1)
+        assert not w.last_step_newton
+        its.append(w.last_step_iterations)
+        sag.append(z0 - w.positions[tip, 2].mean())
+    sag = np.asarray(sag)
+    first, last = sag[:50].max(), np.abs(sag[-50:]).max()
+    assert abs(first / (2 * static) - 1) < 0.1, (first, static)
+    assert last / first < 1.03, (first, last)
+    # The bound continued the steps past the budget, and stayed bounded.
+    assert min(its) >= rounds and np.mean(its) > rounds + 1, np.mean(its)
+    assert max(its) <= 10 * rounds + 4, max(its)

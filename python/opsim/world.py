@@ -769,11 +769,12 @@ class World:
 
     @property
     def last_step_iterations(self) -> int:
-        """Iterations the last quasi-Newton step took: ``iterations``, or more under the
-        midpoint scheme, which continues a step until its gradient is 1e-4 of where it started
-        (at most 4 × ``iterations`` + 4): an unconverged midpoint step adds energy, and a gel
-        bar at 1 iteration grew 17-fold in 200 steps without it. 0 when the step was not
-        quasi-Newton."""
+        """Iterations the last physical step took (quasi-Newton iterations, then local–global
+        rounds where it fell back to them): ``iterations``, or more under the midpoint scheme,
+        which continues a step until its gradient is 1e-4 of where it started (quasi-Newton: at
+        most 4 × ``iterations`` + 4; local–global rounds: at most 10 × ``iterations`` + 4): an
+        unconverged midpoint step adds energy, and a gel bar at 1 quasi-Newton iteration grew
+        17-fold in 200 steps without it."""
         return int(self._w.last_step_iterations)
 
     @property

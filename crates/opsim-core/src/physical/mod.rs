@@ -149,8 +149,11 @@ pub struct PhysSolver {
     newton: newton::NewtonCache,
     /// Whether the last step took the quasi-Newton iteration ([`StepMethod::Newton`]).
     pub last_step_newton: bool,
-    /// Iterations the last quasi-Newton step took (0 when it did not run).
+    /// Iterations the last step took: quasi-Newton iterations plus local–global rounds.
     pub last_step_iterations: usize,
+    /// Whether quasi-Newton iterations finished the last step's unconverged midpoint
+    /// local–global rounds.
+    pub last_step_finished: bool,
 }
 
 /// What one iteration minimises: a = 1/h² + a₀/h the positions' inertia weight (0 for
@@ -417,6 +420,7 @@ impl PhysSolver {
         let mut trace = trace;
         let mut newton = newton_possible && self.newton_prepare(st, ctx)?;
         self.last_step_iterations = 0;
+        self.last_step_finished = false;
         if newton {
             let n = params.iterations;
             // The midpoint rule needs each step converged (`newton::MIDPOINT_TOL`): the
@@ -448,17 +452,76 @@ impl PhysSolver {
             if global == GlobalStep::Direct {
                 self.ensure_factor(st, ctx.a)?;
             }
-            self.iterate(
+            // The midpoint rule damps nothing: a step left unconverged adds energy (rubber on
+            // bench_materials' bar diverged at 3 and 5 rounds with Anderson), so a midpoint step
+            // continues until ‖∇Φ‖ is MIDPOINT_TOL of its start, as the quasi-Newton step does.
+            // More rounds alone do not get there on a stiff, nearly incompressible body (the
+            // rate A_L⁻¹ gives its bending modes, `newton`), so where the quasi-Newton iteration
+            // applies (no free oriented particles, nothing touched) the step is finished by it
+            // from the rounds' result; elsewhere the rounds continue, bounded.
+            let n = params.iterations;
+            let finish = scheme == Scheme::Midpoint
+                && global == GlobalStep::Direct
+                && !(0..st.len()).any(|i| st.particles.oriented[i] && !st.particles.pinned[i]);
+            let until = (scheme == Scheme::Midpoint).then_some((
+                newton::MIDPOINT_TOL,
+                if finish {
+                    n
+                } else {
+                    newton::LG_MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA
+                },
+            ));
+            let (taken, rel) = self.iterate(
                 st,
                 ctx,
                 pp.global,
                 pp.acceleration,
-                params.iterations,
+                n,
                 None,
+                until,
                 trace,
                 None,
                 Some((contact, params)),
             )?;
+            self.last_step_iterations += taken;
+            if finish && rel > newton::MIDPOINT_TOL && self.newton_prepare(st, ctx)? {
+                let its = self.newton_iterate(
+                    st,
+                    ctx,
+                    0,
+                    newton::MIDPOINT_TOL / rel,
+                    newton::MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA,
+                    None,
+                )?;
+                self.last_step_iterations += its;
+                self.last_step_finished = its > 0;
+                if its > 0 && any_contact(st, params, contact) {
+                    // As after a quasi-Newton step: if a contact pass moves or touches anything,
+                    // the step ends with rounds that carry the contact constraints.
+                    let t0 = profile::now();
+                    let before = st.particles.x.clone();
+                    contact.project(st, &self.start, params);
+                    self.cons.after_contact_pass(st, contact);
+                    let hit =
+                        st.particles.x != before || self.cons.touching(st, contact).contains(&true);
+                    profile::add(profile::CONTACT, t0);
+                    if hit {
+                        let (t, _) = self.iterate(
+                            st,
+                            ctx,
+                            pp.global,
+                            pp.acceleration,
+                            n,
+                            None,
+                            None,
+                            None,
+                            None,
+                            Some((contact, params)),
+                        )?;
+                        self.last_step_iterations += t;
+                    }
+                }
+            }
         }
         match scheme {
             Scheme::ImplicitEuler => {
@@ -640,6 +703,12 @@ impl PhysSolver {
     }
 
     /// The local–global iteration. Returns (iterations, residual if `tol` given).
+    ///
+    /// `until` = (rel, max): after the `n` rounds, continue (up to `max` rounds in all) while
+    /// ‖∇Φ‖ is above `rel` of its value at the start — the midpoint scheme's convergence
+    /// bound ([`newton::MIDPOINT_TOL`]) — and return ‖∇Φ‖ relative to the start as the
+    /// residual (NaN where a contact touches a particle after the `n` rounds: the constrained
+    /// minimum's gradient does not vanish there, and the rounds stop).
     #[allow(clippy::too_many_arguments)]
     fn iterate(
         &mut self,
@@ -649,6 +718,7 @@ impl PhysSolver {
         accel: Acceleration,
         n: usize,
         tol: Option<Real>,
+        until: Option<(Real, usize)>,
         mut trace: Option<&mut Vec<Real>>,
         mut probe: Option<(&[usize], &mut Vec<Vec3>)>,
         mut contact: Option<(&mut ContactSolver, &Params)>,
@@ -678,6 +748,13 @@ impl PhysSolver {
         }
         let mut omega = 1.0;
         let mut residual = Real::NAN;
+        // The gradient the continuation is measured against: at the start of the step.
+        let until = until.map(|(rel, max)| {
+            let t0 = profile::now();
+            let r0 = self.residual(st, ctx);
+            profile::add(profile::OBJECTIVE, t0);
+            (rel, r0, max.max(n))
+        });
         if let Some(tol) = tol {
             residual = self.residual(st, ctx);
             if residual < tol {
@@ -697,7 +774,8 @@ impl PhysSolver {
         };
         let mut q_cur: Vec<Quat> = Vec::new();
         let mut q_plain: Vec<Quat> = Vec::new();
-        for it in 0..n {
+        let rounds = until.map_or(n, |(_, _, max)| max);
+        for it in 0..rounds {
             if any_oriented {
                 q_cur.clone_from(&st.particles.q);
             }
@@ -823,8 +901,25 @@ impl PhysSolver {
                     return Ok((it + 1, residual));
                 }
             }
+            if let Some((rel, r0, _)) = until {
+                if it + 1 >= n {
+                    if it + 1 == n {
+                        if let Some((c, _)) = contact.as_ref() {
+                            if self.cons.touching(st, c).contains(&true) {
+                                return Ok((it + 1, residual));
+                            }
+                        }
+                    }
+                    let t0 = profile::now();
+                    residual = self.residual(st, ctx) / r0;
+                    profile::add(profile::OBJECTIVE, t0);
+                    if residual.is_nan() || residual <= rel {
+                        return Ok((it + 1, residual));
+                    }
+                }
+            }
         }
-        Ok((n, residual))
+        Ok((rounds, residual))
     }
 }
 

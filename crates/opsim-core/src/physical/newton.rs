@@ -85,6 +85,9 @@ pub(crate) const MIDPOINT_TOL: Real = 1e-4;
 /// budget (plus [`MIDPOINT_EXTRA`]): beyond it the step ends where it is.
 pub(crate) const MIDPOINT_FACTOR: usize = 4;
 pub(crate) const MIDPOINT_EXTRA: usize = 4;
+/// The same bound for the local–global rounds of a midpoint step, whose rate on a stiff body
+/// is far slower than a quasi-Newton iteration's.
+pub(crate) const LG_MIDPOINT_FACTOR: usize = 10;
 /// Steps between re-assemblies at least: one costs about 70 iterations on the 16×4×4 bar
 /// (135 ms against 1.9 ms for a 3-iteration step, measured), so it is amortised.
 const REFRESH_STEPS: u64 = 50;

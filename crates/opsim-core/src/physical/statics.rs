@@ -168,6 +168,7 @@ impl PhysSolver {
             opts.max_iterations - done,
             Some(opts.tol),
             None,
+            None,
             probe,
             None,
         )?;
