@@ -1,7 +1,8 @@
 """The physical integrator's quasi-Newton step (``World(step_method="newton")``,
 ``crates/opsim-core/src/physical/newton.rs``): rubber's first bending frequency at Δt = 1/60
-within 5 % of FEM in 3 iterations per step (where 3 local–global rounds are far off), the
-argument's validation, and the settings round trip."""
+within 5 % of FEM in 3 iterations per step (and with 3 midpoint local–global rounds, which
+a midpoint step now finishes by quasi-Newton iterations until converged), midpoint steps
+that do not gain energy, the argument's validation, and the settings round trip."""
 
 import math
 import sys
@@ -51,12 +52,10 @@ def test_rubber_first_frequency_within_5_percent_of_fem_in_3_iterations():
             assert w.last_step_newton
             assert abs(an["sag_dynamic"] / (s_per_g * g) - 1) < 0.06
     assert abs(got["newton"] / ref_f - 1) < 0.05, (got, ref_f)
-    # 3 midpoint local–global rounds on rubber start to diverge (bench_materials' budget table:
-    # "unstable" over 120 steps), so their 60-step f₁ is only known to be far off: 18.8 % low
-    # now, more than 20 % before bit-level changes elsewhere (the midpoint step's contact pass,
-    # which the crumpling bar reaches) moved the divergence.
-    lg = got["local-global"]
-    assert lg is None or abs(lg / ref_f - 1) > 0.10, (got, ref_f)
+    # 3 midpoint local–global rounds alone were 18.8 % low and started to diverge; a midpoint
+    # step now continues until converged (the rounds' result finished by quasi-Newton
+    # iterations), so it is the same converged step: the same f₁.
+    assert abs(got["local-global"] / got["newton"] - 1) < 0.005, (got, ref_f)
 
 
 @pytest.mark.parametrize("bad", ["lbfgs", "", None, 3])

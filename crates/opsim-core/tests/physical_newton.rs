@@ -122,7 +122,9 @@ fn converges_where_the_local_global_iteration_stalls() {
 #[test]
 fn spring_bar_trajectory_matches_a_converged_reference() {
     // No affine terms; 3 iterations per step follow the 500-round trajectory of 30 midpoint
-    // steps to 1e-3 of the motion, where 3 local–global rounds are off by more than 1e-2.
+    // steps to 1e-3 of the motion. So do 3 local–global rounds, since a midpoint step continues
+    // until converged (`newton::MIDPOINT_TOL`; with the budget alone they were off by more
+    // than 1e-2).
     let p = |m, n| {
         let mut p = params(m, Scheme::Midpoint, n);
         // 1 m/s²: a tip sag of about 1 cm (a tenth of the bar's length at 9.81).
@@ -144,7 +146,7 @@ fn spring_bar_trajectory_matches_a_converged_reference() {
     }
     assert!(amp > 1e-3, "{amp}");
     assert!(
-        worst < 1e-3 * amp && worst_lg > 1e-2 * amp,
+        worst < 1e-3 * amp && worst_lg < 1e-3 * amp,
         "deviation {worst:e} (local–global at 3 rounds {worst_lg:e}), amplitude {amp:e}"
     );
 }
@@ -250,4 +252,86 @@ fn oriented_particles_take_the_local_global_step() {
     r.step(3).unwrap();
     assert!(!w.last_step_newton());
     assert_eq!(common::state_bits(&w), common::state_bits(&r));
+}
+
+#[test]
+fn midpoint_local_global_steps_continue_until_converged() {
+    // λ = μ, where 2000 local–global rounds converge (the reference) and 3 leave much of a
+    // step's gradient: a midpoint step continues past its 3 rounds (finished by quasi-Newton
+    // iterations to 1e-4 of the step's gradient) and follows the 2000-round trajectory, bit for
+    // bit on 1 and 2 threads; implicit Euler keeps its budget.
+    let lam = 5.0 * K * 1000.0 * H * H;
+    let mut reference = bar(params(StepMethod::LocalGlobal, Scheme::Midpoint, 2000), lam);
+    let mut bits = Vec::new();
+    let mut worst: f64 = 0.0;
+    for th in [1, 2] {
+        let mut w = bar(params(StepMethod::LocalGlobal, Scheme::Midpoint, 3), lam);
+        w.set_threads(th).unwrap();
+        let mut taken = Vec::new();
+        for _ in 0..8 {
+            w.step(1).unwrap();
+            assert!(!w.last_step_newton());
+            taken.push(w.last_step_iterations());
+            if th == 1 {
+                reference.step(1).unwrap();
+                worst = worst.max(max_diff(&reference.particles().x, &w.particles().x));
+            }
+        }
+        assert!(
+            taken.iter().all(|&t| (3..=3 + 4 * 3 + 4).contains(&t)),
+            "{taken:?}"
+        );
+        assert!(taken.iter().any(|&t| t > 3), "{taken:?}");
+        bits.push(common::state_bits(&w));
+    }
+    assert_eq!(bits[0], bits[1]);
+    let u = displacement(&reference);
+    assert!(u > 1e-3, "{u}");
+    eprintln!("|x − x_2000| = {worst:e}, displacement {u:e}");
+    assert!(
+        worst < 1e-4 * u,
+        "|x − x_2000| = {worst:e}, displacement {u:e}"
+    );
+    let mut ie = bar(
+        params(StepMethod::LocalGlobal, Scheme::ImplicitEuler, 3),
+        lam,
+    );
+    ie.step(3).unwrap();
+    assert_eq!(ie.last_step_iterations(), 3);
+}
+
+#[test]
+fn midpoint_rounds_against_a_contact_stay_bounded() {
+    // A floor the bar falls onto: contact constraints live in the rounds' global step, so a
+    // step that touches is not finished by quasi-Newton iterations; it keeps at most
+    // 10 n + 4 rounds (and the midpoint step after a contact is implicit Euler, n rounds).
+    let lam = 9.0 * 5.0 * K * 1000.0 * H * H;
+    let floor = -0.005;
+    let mut w = bar(params(StepMethod::LocalGlobal, Scheme::Midpoint, 3), lam);
+    w.add_plane(Vec3::z(), floor, 0.0).unwrap();
+    let mut free = bar(params(StepMethod::LocalGlobal, Scheme::Midpoint, 3), lam);
+    let mut most = 0;
+    for _ in 0..40 {
+        w.step(1).unwrap();
+        free.step(1).unwrap();
+        most = most.max(w.last_step_iterations());
+    }
+    assert!((3..=10 * 3 + 4 + 4 * 3 + 4 + 3).contains(&most), "{most}");
+    let zmin = |w: &World| {
+        let p = w.particles();
+        (0..w.len())
+            .filter(|&i| !p.pinned[i])
+            .map(|i| p.x[i].z - p.radii[i].x)
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(
+        zmin(&free) < floor - 1e-2,
+        "the floor is in the way: {}",
+        zmin(&free)
+    );
+    assert!(
+        (zmin(&w) - floor).abs() < 1e-6,
+        "on the floor: {}",
+        zmin(&w)
+    );
 }
