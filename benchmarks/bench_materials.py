@@ -652,16 +652,18 @@ def peer_row(
 # ---------------------------------------------------------------------------- speed block
 def timed_steps(w, tip, steps):
     """Gravity on at rest, ``steps`` steps: (median wall ms, mean CPU ms of this process) per
-    step, the first step (solver build) left out."""
+    step, the first step (solver build) left out, and the mean iterations a step took
+    (``World.last_step_iterations``; 0 for plain OP)."""
     w.gravity = (0.0, 0.0, -1.0)
     w.step(1)
-    ts = []
+    ts, its = [], []
     c0 = time.process_time()
     for _ in range(steps):
         t0 = time.perf_counter()
         w.step(1)
         ts.append(time.perf_counter() - t0)
-    return median_ms(ts), 1e3 * (time.process_time() - c0) / steps
+        its.append(w.last_step_iterations if w.integrator == "physical" else 0)
+    return median_ms(ts), 1e3 * (time.process_time() - c0) / steps, float(np.mean(its))
 
 
 def speed_block(counts, h, dt, steps, peers_python, vbd_python):
@@ -710,7 +712,11 @@ def speed_block(counts, h, dt, steps, peers_python, vbd_python):
                     method=method,
                 )
             r[f"build_seconds_{th}"] = time.perf_counter() - t0
-            r[f"ms_per_step_{th}"], r[f"cpu_ms_per_step_{th}"] = timed_steps(w, tip, steps)
+            (
+                r[f"ms_per_step_{th}"],
+                r[f"cpu_ms_per_step_{th}"],
+                r[f"iterations_mean_{th}"],
+            ) = timed_steps(w, tip, steps)
         out["rows"][key] = r
         print(
             f"  speed {'×'.join(map(str, counts))} ({key}): {r['ms_per_step_1']:.1f} / "
@@ -884,8 +890,8 @@ def speed_table(sp):
         f"rubber), wall: median of {sp['steps']} steps; CPU: mean per step (this process)",
         "",
         "| row | ms/step 1 thr | ms/step 2 thr | CPU ms 1 thr | CPU ms 2 thr | steps/s (≤ 2 thr) "
-        f"| CPU × plain OP (1 thr) | {target:g} steps/s |",
-        "|---|---:|---:|---:|---:|---:|---:|---|",
+        f"| CPU × plain OP (1 thr) | iterations/step | {target:g} steps/s |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     op_cpu = sp["rows"].get("p", {}).get("cpu_ms_per_step_1")
     for k, r in sp["rows"].items():
@@ -898,7 +904,7 @@ def speed_table(sp):
         lines.append(
             f"| ({k}) {ROWS[k]} | {num(r.get('ms_per_step_1'))} | {num(r.get('ms_per_step_2'))} | "
             f"{num(cpu1)} | {num(r.get('cpu_ms_per_step_2'))} | {num(sps)} | "
-            f"{num(ratio)} | {ok} |"
+            f"{num(ratio)} | {num(r.get('iterations_mean_1'))} | {ok} |"
         )
     return "\n".join(lines)
 
@@ -958,8 +964,8 @@ def budget_rows(mat, counts, h, g, steps, dt, ref_sag, ref_f, iterations):
                     "decay_per_cycle": an.get("decay_per_cycle") if stable else None,
                     "cpu_ms_per_step": cpu,
                     "newton_last_step": bool(w.last_step_newton),
-                    # midpoint + Newton continues a step past its budget until converged
-                    "iterations_mean": float(np.mean(taken)) if method == "newton" else None,
+                    # a midpoint step continues past its budget until converged (both methods)
+                    "iterations_mean": float(np.mean(taken)),
                 }
                 rows.append(row)
                 print(f"  budget {json.dumps(row, default=str)}", flush=True)

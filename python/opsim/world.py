@@ -84,10 +84,14 @@ class World:
         first order, strongly damps modes with ω·dt ≳ 1) or "midpoint" (implicit midpoint:
         second order, keeps the energy of a free vibration; damping then comes only from
         ``rayleigh`` and ``damping``). The midpoint rule damps nothing, so it needs each step
-        converged: with ``step_method="newton"`` a step continues until it is; the
-        local–global rounds stop at ``iterations``, and on a stiff, nearly incompressible
-        material too few of them add energy (rubber, E = 1 MPa, ν = 0.45, dt = 1/60 diverged at
-        3 and 5 rounds; ``docs/calibration.md``, "Accuracy at a budget").
+        converged, and a midpoint step continues past ``iterations`` until its gradient is 1e-4
+        of where it started: with ``step_method="newton"`` by more iterations; with the
+        local–global rounds by quasi-Newton iterations from the rounds' result (more rounds
+        alone do not converge a stiff, nearly incompressible material: rubber, E = 1 MPa,
+        ν = 0.45, dt = 1/60, diverged at 3 and 5 rounds before; ``docs/calibration.md``,
+        "Accuracy at a budget"), or by more rounds where that does not apply (oriented
+        particles, ``physical_solver`` other than "direct"). :attr:`last_step_iterations`
+        says how many a step took.
     step_method : how the physical integrator minimises each step: "local-global" (the
         default: ``iterations`` rounds of frames then global step) or "newton" (``iterations``
         L-BFGS iterations whose initial Hessian is the energy's Hessian at rest plus M/dt²:
