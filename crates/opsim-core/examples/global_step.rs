@@ -14,9 +14,11 @@
 //! (`benchmarks/dump_material_body.py`: `Material.body_box` with its stiffness and affine
 //! terms); `compare FILE...` times such bodies before and after this session's changes to the
 //! iterative global step ([`opsim_core::physical::set_legacy_global`]) against plain OP.
+//! `GS_SCHEME=midpoint`, `GS_METHOD=newton`, `GS_ITERS=n` choose the step `profile` and
+//! `accuracy` run (default: implicit Euler, 10 local–global rounds, Anderson).
 use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::physical::{profile, set_direct_method, set_legacy_global, DirectMethod};
-use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams};
+use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, Scheme, StepMethod};
 use opsim_core::shape_match::Mode;
 use opsim_core::state::{BodySpec, GroupSpec};
 use opsim_core::world::World;
@@ -90,11 +92,21 @@ fn irregular(n: usize, h: f64) -> Vec<Vec3> {
 }
 
 /// Implicit Euler, direct global step, 10 rounds, Anderson (depth 5, Python's default).
+/// The physical step profiled: implicit Euler, 10 local–global rounds with Anderson, unless
+/// `GS_SCHEME` (`midpoint`), `GS_METHOD` (`newton`) or `GS_ITERS` say otherwise.
 fn phys_params() -> Params {
+    let var = |k: &str| std::env::var(k).ok();
     Params {
         integrator: Integrator::Physical,
+        iterations: var("GS_ITERS").and_then(|v| v.parse().ok()).unwrap_or(10),
         physical: PhysicalParams {
             acceleration: Acceleration::Anderson { depth: 5 },
+            scheme: var("GS_SCHEME").map_or(Scheme::ImplicitEuler, |v| {
+                Scheme::parse(&v).expect("GS_SCHEME")
+            }),
+            method: var("GS_METHOD").map_or(StepMethod::LocalGlobal, |v| {
+                StepMethod::parse(&v).expect("GS_METHOD")
+            }),
             ..PhysicalParams::default()
         },
         ..Params::default()
