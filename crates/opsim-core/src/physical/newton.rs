@@ -63,7 +63,7 @@ const MAX_HALVINGS: usize = 20;
 const FD_REL: Real = 1e-6;
 /// Largest Hessian assembly (distance-2 colours × particles, each colour 6 gradients) done for
 /// H₀; above it H₀ is the local–global matrix. A 16×4×4 bar needs about 4·10⁴, a 10³ cube
-/// 7·10⁵, a 20³ cube 6·10⁶.
+/// 7·10⁵, the 20³ cube of `Material.body_box` (19-member groups, 160 colours) 1.3·10⁶.
 pub const MAX_HESSIAN_WORK: usize = 2_000_000;
 /// Relative gradient (to its value at the start of the step) below which the step is solved.
 const TOL: Real = 1e-13;
