@@ -42,7 +42,8 @@ Rows:
 Also: the steady sag of the midpoint scheme from ``--sweep-rounds`` (fewest to 200); the
 budget table — f₁, dynamic sag and decay against FEM and CPU ms per step for both schemes and
 both step methods (``step_method="newton"``: L-BFGS, ``"local-global"``: Anderson) at
-``--budget-iterations`` per step (``--budget-only``: that table alone, written to
+``--budget-iterations`` per step, with the iterations a step took (a midpoint step of either
+method continues until converged; ``--budget-only``: that table alone, written to
 ``results/materials_budget.json``); and the step time of the ``--speed-counts`` body (default
 the issue's 20³ cube) for rows a–c, Newton at 3 and 5 iterations (n3, n5) and the peers. Prints
 markdown tables, writes ``benchmarks/results/materials.json`` and ``materials.png``.
