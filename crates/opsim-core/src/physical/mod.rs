@@ -37,6 +37,15 @@
 //! Direct). [`Acceleration`] adds Chebyshev (Wang 2015) or Anderson mixing (with an energy
 //! safeguard: an accelerated iterate that raises Φ is replaced by the plain one).
 //!
+//! **Midpoint steps are converged.** The implicit midpoint rule ([`Scheme::Midpoint`]) damps
+//! nothing, and a truncated solve by a nonlinear iteration (Anderson mixing, L-BFGS) adds energy
+//! (for a linear oscillator a truncated *linear* iteration y = κ (x_n + h v_n/2) gives a step
+//! of determinant 1, which only lowers the frequency; it is the state-dependent κ that pumps).
+//! So a midpoint step continues past its budget until ‖∇Φ‖ ≤ 10⁻⁴ of its start: the
+//! local–global rounds are finished by quasi-Newton iterations ([`newton`]) where those apply,
+//! else the rounds continue to at most 10 n + 4 (`docs/theory.md` §6.2, "Midpoint local–global
+//! steps are converged too"). Implicit Euler damps and keeps its budget.
+//!
 //! **Iteration-count independence.** The iteration starts from x + h v (no gravity), not from
 //! x̃. Then a body at rest in equilibrium is a fixed point of every iteration for any count, so
 //! the steady state of a truncated solve is the static equilibrium itself, not a function of
@@ -484,7 +493,26 @@ impl PhysSolver {
                 Some((contact, params)),
             )?;
             self.last_step_iterations += taken;
-            if finish && rel > newton::MIDPOINT_TOL && self.newton_prepare(st, ctx)? {
+            let bound = newton::LG_MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA;
+            if finish && rel > newton::MIDPOINT_TOL && !self.newton_prepare(st, ctx)? {
+                // No H₀ (the legacy Jacobi-CG linear solver): the rounds continue, bounded.
+                let (t, _) = self.iterate(
+                    st,
+                    ctx,
+                    pp.global,
+                    pp.acceleration,
+                    1,
+                    None,
+                    Some((
+                        newton::MIDPOINT_TOL / rel,
+                        bound.saturating_sub(taken).max(1),
+                    )),
+                    None,
+                    None,
+                    Some((contact, params)),
+                )?;
+                self.last_step_iterations += t;
+            } else if finish && rel > newton::MIDPOINT_TOL {
                 let its = self.newton_iterate(
                     st,
                     ctx,
