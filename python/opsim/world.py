@@ -90,8 +90,10 @@ class World:
         alone do not converge a stiff, nearly incompressible material: rubber, E = 1 MPa,
         ν = 0.45, dt = 1/60, diverged at 3 and 5 rounds before; ``docs/calibration.md``,
         "Accuracy at a budget"), or by more rounds where that does not apply (oriented
-        particles, ``physical_solver`` other than "direct"). :attr:`last_step_iterations`
-        says how many a step took.
+        particles, ``physical_solver`` other than "direct"). Not for bodies too large for the
+        energy's Hessian to be assembled (a 30³ cube): their local–global rounds keep the
+        budget, and too few can still add energy. :attr:`last_step_iterations` says how many a
+        step took.
     step_method : how the physical integrator minimises each step: "local-global" (the
         default: ``iterations`` rounds of frames then global step) or "newton" (``iterations``
         L-BFGS iterations whose initial Hessian is the energy's Hessian at rest plus M/dt²:

@@ -42,8 +42,9 @@
 //! (for a linear oscillator a truncated *linear* iteration y = κ (x_n + h v_n/2) gives a step
 //! of determinant 1, which only lowers the frequency; it is the state-dependent κ that pumps).
 //! So a midpoint step continues past its budget until ‖∇Φ‖ ≤ 10⁻⁴ of its start: the
-//! local–global rounds are finished by quasi-Newton iterations ([`newton`]) where those apply,
-//! else the rounds continue to at most 10 n + 4 (`docs/theory.md` §6.2, "Midpoint local–global
+//! local–global rounds are finished by quasi-Newton iterations ([`newton`]) where those apply
+//! with the energy's Hessian assembled, else the rounds continue to at most 10 n + 4; bodies too
+//! large for the assembly keep their budget (`docs/theory.md` §6.2, "Midpoint local–global
 //! steps are converged too"). Implicit Euler damps and keeps its budget.
 //!
 //! **Iteration-count independence.** The iteration starts from x + h v (no gravity), not from
@@ -494,7 +495,13 @@ impl PhysSolver {
             )?;
             self.last_step_iterations += taken;
             let bound = newton::LG_MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA;
-            if finish && rel > newton::MIDPOINT_TOL && !self.newton_prepare(st, ctx)? {
+            let unconverged = finish && rel > newton::MIDPOINT_TOL;
+            let prepared = unconverged && self.newton_prepare(st, ctx)?;
+            if prepared && !self.newton_uses_hessian() {
+                // H₀ is A_L itself (a body above MAX_HESSIAN_WORK, e.g. a 30³ cube): L-BFGS on
+                // it did not reach the tolerance in 4 n + 4 iterations there (54 rounds and
+                // iterations a step, 4.9 s against 0.85 s), so the step keeps its budget.
+            } else if unconverged && !prepared {
                 // No H₀ (the legacy Jacobi-CG linear solver): the rounds continue, bounded.
                 let (t, _) = self.iterate(
                     st,
@@ -512,7 +519,7 @@ impl PhysSolver {
                     Some((contact, params)),
                 )?;
                 self.last_step_iterations += t;
-            } else if finish && rel > newton::MIDPOINT_TOL {
+            } else if prepared {
                 let its = self.newton_iterate(
                     st,
                     ctx,
