@@ -9,7 +9,9 @@ Then ``--steps`` steps are timed: the wall-clock time per step, and the core's o
 (``World.contact_stats()["seconds"]``: broad phase, pair passes, collider passes, velocity pass).
 The same settled state is then stepped with particle–particle contact off (colliders still on)
 for the difference. The pile's state is reported with the timings: the upper layer's mean
-height and the pairs of particles of different bodies closer than 0.9 of their radii sum. Each
+height and the pairs of particles of different bodies closer than 0.9 of their radii sum
+(with the smallest distance over radii sum), the Verlet rebuilds and the passes of the final
+projection per step ("final": after each step's last round, see ``docs/engine.md``). Each
 number of pair passes per round (``--passes``) and thread count is sampled ``--repeat`` times,
 alternating, in fresh processes; the table reports medians and writes
 ``benchmarks/results/contact.json``.
@@ -132,6 +134,10 @@ def child(args) -> None:
                 "active_pairs": st1["active_pairs"],
                 "collider_contacts": st1["collider_contacts"],
                 "rebuilds_per_step": (st1["rebuilds"] - st0["rebuilds"]) / args.steps,
+                # Passes of the final projection after each step's last round (older builds
+                # have none).
+                "final_passes_per_step": (st1.get("final_passes", 0) - st0.get("final_passes", 0))
+                / args.steps,
                 **{
                     k + "_ms_per_step": 1e3
                     * (st1[k + "_seconds"] - st0[k + "_seconds"])
@@ -181,7 +187,7 @@ def main() -> None:
     print(
         f"{'build':>8} {'passes':>6} {'threads':>7} {'ms/step':>9} {'cpu ms':>8} {'steps/s':>8} "
         f"{'contact ms':>11} {'share':>6} {'b/p/c/v ms':>24} {'pairs off ms':>13} "
-        f"{'rebuilds':>8} {'overlaps':>9} {'min gap':>8}"
+        f"{'rebuilds':>8} {'final':>5} {'overlaps':>9} {'min gap':>8}"
     )
     for b, p, t in combos:
         ss = samples[(b, p, t)]
@@ -199,6 +205,7 @@ def main() -> None:
             f"{med.get('cpu_ms_per_step', float('nan')):8.2f} {row['steps_per_s']:8.1f} "
             f"{med['contact_ms_per_step']:11.2f} {100 * row['contact_share']:5.1f}% {parts:>24} "
             f"{med['ms_per_step_pairs_off']:13.2f} {med['rebuilds_per_step']:8.2f} "
+            f"{med['final_passes_per_step']:5.2f} "
             f"{int(med['overlapping_pairs']):9d} {med['min_gap_ratio']:8.3f}"
         )
     meta = {

@@ -5,6 +5,11 @@
 //! `cargo test --release -p opsim-core --test contact_pile pile_phases -- --ignored --nocapture`
 //! prints ms per step and the contact phases on 1 and 2 threads (the Python benchmark is the
 //! reported measurement; this one is for profiling without the bindings).
+//!
+//! Tested: with the default contact settings the pile settles with no two particles of
+//! different bodies closer than 0.9 of their radii sum (the rule of issue 13), checked by a
+//! sweep over sorted x independent of the engine's broad phase; and it is the same bit for
+//! bit on 1 and 2 threads.
 
 mod common;
 
@@ -78,6 +83,77 @@ fn pile(threads: usize, passes: usize) -> World {
         }
     }
     w
+}
+
+/// Pairs of particles of different bodies closer than `ratio` of their radii sum (spheres),
+/// and the smallest distance over radii sum among all pairs of different bodies within 1.0 of
+/// it: a sweep over the particles sorted by x.
+fn close_pairs(w: &World, ratio: Real) -> (usize, Real) {
+    let p = w.particles();
+    let r: Vec<Real> = p.radii.iter().map(|r| r.x).collect();
+    let r_max = r.iter().cloned().fold(0.0, Real::max);
+    let mut order: Vec<usize> = (0..p.x.len()).collect();
+    order.sort_by(|&a, &b| p.x[a].x.total_cmp(&p.x[b].x));
+    let (mut close, mut min) = (0, 1.0);
+    for (k, &i) in order.iter().enumerate() {
+        for &j in &order[k + 1..] {
+            if p.x[j].x - p.x[i].x >= 2.0 * r_max {
+                break;
+            }
+            if p.body[i] == p.body[j] {
+                continue;
+            }
+            let q = (p.x[i] - p.x[j]).norm() / (r[i] + r[j]);
+            min = Real::min(min, q);
+            close += (q < ratio) as usize;
+        }
+    }
+    (close, min)
+}
+
+#[test]
+fn settled_pile_keeps_bodies_apart() {
+    // Default contact passes: the final projection after each step's last round keeps the
+    // soft boxes out of each other (without it 8,000-12,000 pairs of this pile were closer
+    // than 0.9 of the radii sum after 30-180 steps, at 0.42-0.5 of it).
+    let passes = opsim_core::settings::ContactParams::default().passes;
+    let mut w = pile(2, passes);
+    for k in 1..=4 {
+        w.step(30).unwrap();
+        let (close, min) = close_pairs(&w, 0.9);
+        eprintln!(
+            "after {} steps: {close} pairs below 0.9 of the radii sum, min {min:.3}",
+            30 * k
+        );
+        assert_eq!(
+            close,
+            0,
+            "after {} steps: closest {min:.3} of the radii sum",
+            30 * k
+        );
+    }
+    // The upper layer rests on the lower (sagging into its gaps), not on the floor: its mean
+    // height stays above one box side (0.2 m).
+    let p = w.particles();
+    let upper: Vec<Real> = (12 * N * N * N..p.x.len()).map(|i| p.x[i].z).collect();
+    let mean = upper.iter().sum::<Real>() / upper.len() as Real;
+    assert!(mean > 0.15, "upper layer mean height {mean}");
+}
+
+#[test]
+fn pile_is_the_same_on_one_and_two_threads() {
+    let mut a = pile(1, 1);
+    let mut b = pile(2, 1);
+    a.step(20).unwrap();
+    b.step(20).unwrap();
+    assert!(a.contact_stats().active_pairs > 1000);
+    let same = a.particles().x.iter().zip(&b.particles().x).all(|(p, q)| {
+        p.iter()
+            .zip(q.iter())
+            .all(|(u, v)| u.to_bits() == v.to_bits())
+    });
+    assert!(same, "1 and 2 threads differ");
+    assert_eq!(a.contact_stats().rebuilds, b.contact_stats().rebuilds);
 }
 
 #[test]
@@ -178,5 +254,38 @@ fn sagging_rebuilds() {
     eprintln!(
         "  after 161 steps: {} rebuilds (the plain criterion at step ends: {plain})",
         s.rebuilds
+    );
+}
+
+/// The pile stepped for profiling (`perf record`): `PILE_SETTLE` (180) steps, then `PILE_STEPS`
+/// (60) timed, on `PILE_THREADS` (1) threads.
+#[test]
+#[ignore]
+fn pile_profile() {
+    let env = |k: &str, d: usize| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let mut w = pile(env("PILE_THREADS", 1), 1);
+    w.step(env("PILE_SETTLE", 180)).unwrap();
+    let s0 = w.contact_stats();
+    let steps = env("PILE_STEPS", 60);
+    let t0 = std::time::Instant::now();
+    w.step(steps).unwrap();
+    let s1 = w.contact_stats();
+    let per = |a: f64, b: f64| 1e3 * (b - a) / steps as f64;
+    eprintln!(
+        "{:.2} ms/step, contact {:.2} (broad {:.2}, pairs {:.2}, colliders {:.2}, velocity {:.2}), \
+         {:.2} rebuilds/step, {} candidates",
+        1e3 * t0.elapsed().as_secs_f64() / steps as f64,
+        per(s0.seconds, s1.seconds),
+        per(s0.broad_seconds, s1.broad_seconds),
+        per(s0.pair_seconds, s1.pair_seconds),
+        per(s0.collider_seconds, s1.collider_seconds),
+        per(s0.velocity_seconds, s1.velocity_seconds),
+        (s1.rebuilds - s0.rebuilds) as f64 / steps as f64,
+        s1.candidates
     );
 }

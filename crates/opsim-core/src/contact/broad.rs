@@ -79,11 +79,40 @@ pub fn candidate_pairs<F>(x: &[Vec3], bound: &[Real], skin: Real, keep: F) -> Ve
 where
     F: Fn(usize, usize) -> bool + Sync,
 {
+    candidate_pairs_excluding(x, bound, skin, None, keep)
+}
+
+/// A cheap test that drops pairs of one body before `keep` is asked: particles i and j with
+/// `body[i] == body[j]` whose rest distance |rest_i − rest_j| is below max(ρ_i, ρ_j), where
+/// ρ_i is at most the rest distance from i to any particle of its body that `keep` would
+/// accept. Such a pair is one `keep` rejects, so the result is the same as without it.
+#[derive(Clone, Copy)]
+pub struct Exclude<'a> {
+    /// Body of each particle.
+    pub body: &'a [u32],
+    /// Rest positions.
+    pub rest: &'a [Vec3],
+    /// ρ of each particle (see above).
+    pub rho: &'a [Real],
+}
+
+/// [`candidate_pairs`] with pairs dropped by `exclude` before `keep` (the same result when
+/// `exclude` keeps its promise; on the dense grid only, the sorted cells ignore it).
+pub fn candidate_pairs_excluding<F>(
+    x: &[Vec3],
+    bound: &[Real],
+    skin: Real,
+    exclude: Option<Exclude>,
+    keep: F,
+) -> Vec<[u32; 2]>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
     let Some((active, cell)) = active_cells(bound, skin) else {
         return Vec::new();
     };
     match Grid::new(x, &active, cell) {
-        Some(grid) => grid_pairs(x, bound, skin, &grid, &keep),
+        Some(grid) => grid_pairs(x, bound, skin, &grid, exclude, &keep),
         None => sorted_cell_pairs(x, bound, skin, &active, cell, &keep),
     }
 }
@@ -164,31 +193,82 @@ impl Grid {
 /// 13 cells of a half-shell (five contiguous ranges), in parallel over the sorted entries;
 /// the pairs are then put in (i, j) order by a counting sort on i and a sort of each
 /// particle's few partners, which does not depend on the order they were found in.
-fn grid_pairs<F>(x: &[Vec3], bound: &[Real], skin: Real, g: &Grid, keep: &F) -> Vec<[u32; 2]>
+///
+/// The distance tests run over structure-of-arrays copies of the sorted entries in blocks of
+/// [`BLOCK`]: a branch-free loop marks the entries within reach, and only those go on to
+/// `keep` (about a quarter of the tests in a pile; a branch per test mispredicted often).
+fn grid_pairs<F>(
+    x: &[Vec3],
+    bound: &[Real],
+    skin: Real,
+    g: &Grid,
+    exclude: Option<Exclude>,
+    keep: &F,
+) -> Vec<[u32; 2]>
 where
     F: Fn(usize, usize) -> bool + Sync,
 {
     let [nx, ny, nz] = g.dims;
-    let pos: Vec<Vec3> = g.order.iter().map(|&i| x[i as usize]).collect();
-    let rad: Vec<Real> = g.order.iter().map(|&i| bound[i as usize]).collect();
-    let (pos, rad) = (&pos, &rad);
-    let found: Vec<Vec<[u32; 2]>> = (0..g.order.len())
+    let m = g.order.len();
+    let (mut px, mut py, mut pz, mut pr) = (vec![0.0; m], vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+    for (e, &i) in g.order.iter().enumerate() {
+        let p = &x[i as usize];
+        (px[e], py[e], pz[e]) = (p.x, p.y, p.z);
+        // Reach of a pair: r_i + r_j + skin, split as (r_i + skin/2) + (r_j + skin/2).
+        pr[e] = bound[i as usize] + 0.5 * skin;
+    }
+    let (px, py, pz, pr) = (&px[..], &py[..], &pz[..], &pr[..]);
+    // The exclusion's data in the same order: body, rest position, ρ.
+    let ex: Vec<(u32, [Real; 4])> = match exclude {
+        Some(ex) => g
+            .order
+            .iter()
+            .map(|&i| {
+                let (r, i) = (&ex.rest[i as usize], i as usize);
+                (ex.body[i], [r.x, r.y, r.z, ex.rho[i]])
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    let ex = &ex[..];
+    let found: Vec<Vec<[u32; 2]>> = (0..m)
         .into_par_iter()
         .with_min_len(512)
         .fold(Vec::new, |mut out, e| {
             let c = g.cell_of[e] as usize;
             let (cx, cy, cz) = (c % nx, (c / nx) % ny, c / (nx * ny));
-            let (xi, ri, i) = (pos[e], rad[e], g.order[e]);
+            let (xi, yi, zi, ri, i) = (px[e], py[e], pz[e], pr[e], g.order[e]);
+            let (bi, ri_rest) = ex.get(e).copied().unwrap_or((u32::MAX, [0.0; 4]));
+            let mut hit = [0u32; BLOCK];
             let mut scan = |a: usize, b: usize| {
-                for f in a..b {
-                    let reach = ri + rad[f] + skin;
-                    if (xi - pos[f]).norm_squared() < reach * reach {
-                        let j = g.order[f];
+                let mut s = a;
+                while s < b {
+                    let t = (s + BLOCK).min(b);
+                    let mut k = 0;
+                    for f in s..t {
+                        let (dx, dy, dz) = (xi - px[f], yi - py[f], zi - pz[f]);
+                        let reach = ri + pr[f];
+                        hit[k] = f as u32;
+                        k += (dx * dx + dy * dy + dz * dz < reach * reach) as usize;
+                    }
+                    for &f in &hit[..k] {
+                        if let Some(&(bj, rj)) = ex.get(f as usize) {
+                            if bj == bi {
+                                let (dx, dy, dz) =
+                                    (ri_rest[0] - rj[0], ri_rest[1] - rj[1], ri_rest[2] - rj[2]);
+                                let rho = ri_rest[3].max(rj[3]);
+                                if dx * dx + dy * dy + dz * dz < rho * rho {
+                                    continue;
+                                }
+                            }
+                        }
+                        let j = g.order[f as usize];
                         let (p, q) = (i.min(j), i.max(j));
                         if keep(p as usize, q as usize) {
                             out.push([p, q]);
                         }
                     }
+                    s = t;
                 }
             };
             // Own cell after this entry, then (cx + 1, cy, cz).
@@ -246,6 +326,9 @@ where
     }
     pairs
 }
+
+/// Distance tests per block of the branch-free scan in [`grid_pairs`].
+const BLOCK: usize = 32;
 
 /// [`candidate_pairs`] on sorted cell keys whatever the extent (it uses them when a dense grid
 /// would be too large); public for timing the two against each other.

@@ -13,6 +13,22 @@
 //!    swept test from the particle's start-of-step position: hard, world-fixed constraints
 //!    last, so that no particle ends a pass inside one.
 //!
+//! **Final projection** (position-based integrator). After the step's last round the pair
+//! passes go on while some pair is deeper than `FINAL_DEPTH` (5 %) of its contact distance,
+//! at most `FINAL_PASSES` (8) more. One Jacobi pass per round removes only part of each
+//! overlap: the weight 1/max(n_i, n_j) shares a particle's correction among its contacts, and
+//! the next round's shape match pulls the particles back toward goals that lie inside the
+//! other body (a soft box under load). In the 20-box pile of `benchmarks/bench_contact.py`
+//! the rounds reached an equilibrium 0.42–0.5 of the radii sum deep (8,000–12,000 pairs of
+//! different bodies closer than 0.9 of it, the upper boxes sunk into the lower ones); the
+//! final passes end every step with the overlaps of that equilibrium removed, and the pile
+//! then settles on its contacts (0 such pairs, tested in `tests/contact_pile.rs`) at a cost
+//! of a few passes per step instead of three more in every round. Measured before choosing:
+//! per-particle weights 1/n_i left 2,457 pairs at 0.56; 2 passes per round 258 at 0.75; 1, 2
+//! or 3 passes after the last round 671, 14 and 0 pairs. The stop needs its cap: a particle
+//! whose shape-matching goal lies inside another body is pulled through a partner by about a
+//! radius in every round, and that pair stays deep along its start-of-step normal.
+//!
 //! **Which pairs.** Particles of bodies whose contact flag is off, particles of radius zero and
 //! pairs of pinned particles take no part. Within a body a pair is skipped when the two share a
 //! group (the shape match holds them apart already; in \[OP11\] self-collision is between
@@ -30,7 +46,10 @@
 //! passes per round), 894 of its 994 ms of contact per step. Pairs within a body are excluded
 //! by one bit test in the particle's bitset of the particles it shares a group with or touches
 //! at rest (built when the state changes; a sorted list searched by bisection where their
-//! indices are spread too far for a small bitset).
+//! indices are spread too far for a small bitset); before it, by one distance test on the
+//! rest positions: a pair of a body closer at rest than the nearest non-partner of either
+//! particle (ρ, found once by the broad phase on the rest shape) is a partner pair
+//! ([`broad::Exclude`]; a lattice's neighbours within reach all are).
 //!
 //! **Per pass, cheaply.** The start-of-step normals n₀ are computed once per step (and after a
 //! rebuild), not in every pass, and a pass stores a pair's normal only where n₀ is zero; the
@@ -77,6 +96,13 @@ use std::time::Instant;
 /// 5.8 rebuilds per step).
 const SKIN: Real = 1.0;
 
+/// The final projection stops when no pair is deeper than this fraction of its contact
+/// distance (the rule of issue 13 allows 0.1: no pair of different bodies closer than 0.9 of
+/// it)...
+const FINAL_DEPTH: Real = 0.05;
+/// ...or after this many passes.
+const FINAL_PASSES: usize = 8;
+
 /// What the last contact pass found, and the time spent in contact.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ContactStats {
@@ -88,6 +114,8 @@ pub struct ContactStats {
     pub collider_contacts: usize,
     /// Verlet list rebuilds since the world was made.
     pub rebuilds: u64,
+    /// Passes of the final projection (after a step's last round) since the world was made.
+    pub final_passes: u64,
     /// Wall-clock seconds spent in contact (broad phase, pair and collider passes,
     /// restitution) since the world was made or [`ContactSolver::reset_timer`].
     pub seconds: f64,
@@ -118,6 +146,10 @@ pub struct ContactSolver {
     inc: Incidence,
     /// Per particle, the particles it shares a group with (the broad phase's exclusion).
     partners: Partners,
+    /// Rest positions when `partners` was built, and per particle a lower bound ρ of the rest
+    /// distance to any particle of its body that is not a partner ([`broad::Exclude`]).
+    rest: Vec<Vec3>,
+    rho: Vec<Real>,
     /// Positions at the last build of the Verlet list.
     x_build: Vec<Vec3>,
     built: bool,
@@ -149,6 +181,8 @@ pub struct ContactSolver {
     h: Real,
     /// The next pair pass is the step's first.
     first_pass: bool,
+    /// Contact projections (`project` calls) so far in this step.
+    rounds: usize,
     /// Per pair, touched in some pass of the last `project` call (the candidates of the
     /// physical integrator's constrained solve, [`crate::physical`]).
     round_active: Vec<bool>,
@@ -243,6 +277,8 @@ impl ContactSolver {
         let r_max = self.bound.iter().cloned().fold(0.0, Real::max);
         self.skin = SKIN * r_max;
         self.partners = Partners::build(st, &self.bound);
+        self.rest.clone_from(&st.particles.x_rest);
+        self.rho = exclusion_radii(st, &self.bound, &self.partners, 2.0 * r_max + self.skin);
         self.sigma.resize(n, Mat3::zeros());
         self.count.resize(n, 0);
         self.touch.resize(n, None);
@@ -258,6 +294,7 @@ impl ContactSolver {
         self.prepare(st, params.contact.enabled);
         self.h = params.dt;
         self.first_pass = true;
+        self.rounds = 0;
         self.n0_fresh = false;
         self.col_fresh = false;
         for c in &mut self.colliders {
@@ -280,9 +317,21 @@ impl ContactSolver {
         st.project_links(params.dt, params.integrator == Integrator::Physical);
         self.round_active.fill(false);
         self.round_mask.fill(0);
+        self.rounds += 1;
         if self.bound.iter().any(|&b| b > 0.0) {
+            let mut worst = 0.0;
             for _ in 0..params.contact.passes {
-                self.pair_pass(st, &start.x, params);
+                worst = self.pair_pass(st, &start.x, params);
+            }
+            // The final projection (module docs): after the step's last round, more passes
+            // while some pair is deeper than FINAL_DEPTH of its contact distance.
+            if params.integrator == Integrator::PositionBased && self.rounds == params.iterations {
+                let mut extra = 0;
+                while worst > FINAL_DEPTH && extra < FINAL_PASSES {
+                    worst = self.pair_pass(st, &start.x, params);
+                    extra += 1;
+                }
+                self.stats.final_passes += extra as u64;
             }
         } else if !self.pairs.is_empty() {
             self.pairs.clear();
@@ -337,22 +386,14 @@ impl ContactSolver {
             if p.pinned[i] && p.pinned[j] {
                 return false;
             }
-            if p.body[i] != p.body[j] {
-                return true;
-            }
-            match partners.has(i, j as u32) {
-                // The stored partners hold the particles touching i at rest too.
-                Some(partner) => !partner,
-                None => {
-                    !touch_at_rest(p, bound, i, j)
-                        && !share_group(
-                            &g.p_groups[g.of_particle(i)],
-                            &g.p_groups[g.of_particle(j)],
-                        )
-                }
-            }
+            p.body[i] != p.body[j] || !partner_of(p, g, partners, bound, i, j)
         };
-        let pairs = broad::candidate_pairs(x, bound, self.skin, keep);
+        let exclude = broad::Exclude {
+            body: &p.body,
+            rest: &self.rest,
+            rho: &self.rho,
+        };
+        let pairs = broad::candidate_pairs_excluding(x, bound, self.skin, Some(exclude), keep);
         // Carry the step's accumulators and normals of the pairs that stay (both lists are
         // sorted): the velocity pass reads them for every pair touched in the step, also one
         // touched only before this rebuild.
@@ -385,17 +426,20 @@ impl ContactSolver {
         self.stats.candidates = np;
     }
 
-    fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) {
+    /// One particle–particle pass; returns the deepest pair's depth as a fraction of its
+    /// contact distance, before the pass moved it.
+    fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) -> Real {
         self.rebuild_if_needed(st);
         self.first_pass = false;
         if self.pairs.is_empty() {
-            return;
+            return 0.0;
         }
         if !self.n0_fresh {
             pairs::start_normals(&self.pairs, xs, &mut self.n0);
             self.n0_fresh = true;
         }
         let cp = &params.contact;
+        let worst;
         {
             let p = &st.particles;
             let (bound, inc, round) = (&self.bound, &self.inc, &self.round);
@@ -421,7 +465,7 @@ impl ContactSolver {
                 mu_k: cp.friction_kinetic,
                 omega: cp.relaxation,
             };
-            pairs::all_corrections(
+            worst = pairs::all_corrections(
                 &self.pairs,
                 &p.x,
                 xs,
@@ -439,7 +483,7 @@ impl ContactSolver {
             *r |= a;
         }
         if !self.active.iter().any(|&a| a) {
-            return;
+            return worst;
         }
         pairs::active_counts(&self.inc, &self.active, &mut self.count);
         let (inc, active, count, d) = (&self.inc, &self.active, &self.count, &self.d);
@@ -453,6 +497,7 @@ impl ContactSolver {
                     *x += pairs::gather(i, inc, active, count, mass, pinned, 1.0, d);
                 }
             });
+        worst
     }
 
     fn collider_pass(&mut self, st: &mut State, xs: &[Vec3]) {
@@ -778,6 +823,48 @@ impl Partners {
     }
 }
 
+/// Particles i and j of one body share a group or touch at rest (the broad phase skips them).
+#[inline]
+fn partner_of(
+    p: &crate::state::Particles,
+    g: &crate::state::Groups,
+    partners: &Partners,
+    bound: &[Real],
+    i: usize,
+    j: usize,
+) -> bool {
+    match partners.has(i, j as u32) {
+        // The stored partners hold the particles touching i at rest too.
+        Some(partner) => partner,
+        None => {
+            touch_at_rest(p, bound, i, j)
+                || share_group(&g.p_groups[g.of_particle(i)], &g.p_groups[g.of_particle(j)])
+        }
+    }
+}
+
+/// Per particle i, a lower bound ρ_i of the rest distance from i to any particle of its body
+/// that is not a partner: the smallest such distance below `bound_i + reach`, else
+/// `bound_i + reach` (the rest-shape broad phase with skin `reach` finds every non-partner
+/// j closer than `bound_i + bound_j + reach`). Pairs of a body closer than ρ at rest are
+/// partners, which lets the broad phase drop them by one distance test ([`broad::Exclude`]).
+fn exclusion_radii(st: &State, bound: &[Real], partners: &Partners, reach: Real) -> Vec<Real> {
+    let (p, g) = (&st.particles, &st.groups);
+    let pairs = broad::candidate_pairs(&p.x_rest, bound, reach, |i, j| {
+        p.body[i] == p.body[j] && !partner_of(p, g, partners, bound, i, j)
+    });
+    let mut rho: Vec<Real> = bound.iter().map(|&b| b + reach).collect();
+    for &[i, j] in &pairs {
+        let d = (p.x_rest[i as usize] - p.x_rest[j as usize]).norm();
+        rho[i as usize] = rho[i as usize].min(d);
+        rho[j as usize] = rho[j as usize].min(d);
+    }
+    // Below the distances by more than their rounding (the broad phase sums the squares in
+    // another order).
+    rho.iter_mut().for_each(|r| *r *= 1.0 - 1e-9);
+    rho
+}
+
 /// The bounding spheres of particles i and j (of one body) touch or overlap in the rest shape.
 #[inline]
 fn touch_at_rest(p: &crate::state::Particles, bound: &[Real], i: usize, j: usize) -> bool {
@@ -878,5 +965,48 @@ mod tests {
         }
         // Each particle shares a group with up to 5³ = 125 particles (itself included).
         assert!(partners > 50 * st.len(), "{partners} partners");
+    }
+
+    #[test]
+    fn rest_distance_exclusion_drops_only_partners() {
+        // Two lattices, one scrambled, squashed to 0.3 of their width and overlapping, so that
+        // particles of a body that share no group come within reach of each other.
+        let h = 0.02;
+        let mut st = State::default();
+        st.add_body(&body(8, h, Vec3::zeros(), |k| k)).unwrap();
+        let m = 9 * 9 * 9;
+        st.add_body(&body(9, h, Vec3::new(0.01, 0.0, 0.0), |k| (k * 97) % m))
+            .unwrap();
+        let bound: Vec<Real> = st.particles.radii.iter().map(|r| r.x).collect();
+        let part = Partners::build(&st, &bound);
+        let skin = 0.01;
+        let rho = exclusion_radii(&st, &bound, &part, 2.0 * 0.01 + skin);
+        let p = &st.particles;
+        let x: Vec<Vec3> = p
+            .x_rest
+            .iter()
+            .map(|r| Vec3::new(0.3 * r.x, r.y, r.z))
+            .collect();
+        let g = &st.groups;
+        let keep =
+            |i: usize, j: usize| p.body[i] != p.body[j] || !partner_of(p, g, &part, &bound, i, j);
+        let ex = broad::Exclude {
+            body: &p.body,
+            rest: &p.x_rest,
+            rho: &rho,
+        };
+        let with = broad::candidate_pairs_excluding(&x, &bound, skin, Some(ex), keep);
+        let without = broad::candidate_pairs(&x, &bound, skin, keep);
+        let same = with
+            .iter()
+            .filter(|[i, j]| p.body[*i as usize] == p.body[*j as usize]);
+        assert!(same.count() > 1000, "too few self-contact pairs to test");
+        assert_eq!(with, without);
+        // ρ is the nearest non-partner at rest (within the search): at least two spacings.
+        assert!(
+            rho.iter().all(|&r| r > 1.9 * h),
+            "{:?}",
+            rho.iter().cloned().fold(1.0, Real::min)
+        );
     }
 }

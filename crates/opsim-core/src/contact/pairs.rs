@@ -88,9 +88,10 @@ pub fn start_normals(pairs: &[[u32; 2]], xs: &[Vec3], n0: &mut Vec<Vec3>) {
         });
 }
 
-/// Correction D of one pair and its normal, when it touches. `n0` is the pair's start-of-step
-/// normal ([`start_normals`]); `acc` holds the pair's normal depth Λ and friction F accumulated
-/// over the step's earlier passes, and is updated.
+/// Correction D of one pair, its normal and its depth as a fraction of the contact distance
+/// s_i + s_j, when it touches. `n0` is the pair's start-of-step normal ([`start_normals`]);
+/// `acc` holds the pair's normal depth Λ and friction F accumulated over the step's earlier
+/// passes, and is updated.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn pair_correction(
@@ -102,7 +103,7 @@ pub fn pair_correction(
     shapes: &Shapes,
     pp: &PairParams,
     acc: &mut [Real; 2],
-) -> Option<(Vec3, Vec3)> {
+) -> Option<(Vec3, Vec3, Real)> {
     let d = x[i] - x[j];
     let n = if *n0 != Vec3::zeros() {
         *n0
@@ -142,13 +143,14 @@ pub fn pair_correction(
             acc[1] += r;
         }
     }
-    Some((corr, n))
+    Some((corr, n, depth / reach))
 }
 
 /// Corrections of every pair from the same positions (Jacobi): `d[p]` and `active[p]` out,
 /// `acc[p]` the step's accumulated depth and friction, `n0[p]` the start-of-step normals;
 /// `n[p]` is written only where `n0[p]` is zero (the normal is the current centre line there,
 /// `n0[p]` everywhere else: [`pair_correction`]), which spares a store per pair and pass.
+/// Returns the largest depth as a fraction of its contact distance (0 when none touches).
 #[allow(clippy::too_many_arguments)]
 pub fn all_corrections(
     pairs: &[[u32; 2]],
@@ -161,7 +163,7 @@ pub fn all_corrections(
     d: &mut [Vec3],
     n: &mut [Vec3],
     active: &mut [bool],
-) {
+) -> Real {
     pairs
         .par_iter()
         .zip(d.par_iter_mut())
@@ -170,19 +172,24 @@ pub fn all_corrections(
         .zip(acc.par_iter_mut())
         .enumerate()
         .with_min_len(PAR_MIN)
-        .for_each(|(k, ((((pr, d), n), a), acc))| {
+        .map(|(k, ((((pr, d), n), a), acc))| {
             let (i, j) = (pr[0] as usize, pr[1] as usize);
             match pair_correction(i, j, x, xs, &n0[k], shapes, pp, acc) {
-                Some((c, nn)) => {
+                Some((c, nn, depth)) => {
                     *d = c;
                     if n0[k] == Vec3::zeros() {
                         *n = nn;
                     }
                     *a = true;
+                    depth
                 }
-                None => *a = false,
+                None => {
+                    *a = false;
+                    0.0
+                }
             }
-        });
+        })
+        .reduce(|| 0.0, Real::max)
 }
 
 /// Velocity-level friction of a pair after the step (as in Müller et al. 2020, "Detailed rigid
