@@ -108,7 +108,8 @@ class World:
     contact_restitution : coefficient of restitution e in [0, 1] of particle and collider
         contacts (0: inelastic).
     contact_passes : particle–particle projection passes per round (1 to 64; more resolve deep
-        impacts better, each costs a pass).
+        impacts better, each costs a pass). On the position-based integrator the step's last
+        round adds passes while a pair is deeper than 5 % of its contact distance (at most 8).
     contact_relaxation : over-relaxation ω in (0, 2) of the averaged contact corrections.
 
     Every call that fails raises ValueError naming the argument and leaves the world as it
