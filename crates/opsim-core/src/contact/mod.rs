@@ -23,7 +23,8 @@
 //! different bodies closer than 0.9 of it, the upper boxes sunk into the lower ones); the
 //! final passes end every step with the overlaps of that equilibrium removed, and the pile
 //! then settles on its contacts (0 such pairs, tested in `tests/contact_pile.rs`) at a cost
-//! of a few passes per step instead of three more in every round. Measured before choosing:
+//! of at most 8 passes per step (all 8 in that pile, whose stop is never reached) instead of
+//! 30 (three more in every round, which it took before). Measured before choosing:
 //! per-particle weights 1/n_i left 2,457 pairs at 0.56; 2 passes per round 258 at 0.75; 1, 2
 //! or 3 passes after the last round 671, 14 and 0 pairs. The stop needs its cap: a particle
 //! whose shape-matching goal lies inside another body is pulled through a partner by about a
