@@ -187,16 +187,34 @@ def test_held_out_tables_in_docs_match_the_json():
         other = json.loads((root / "benchmarks/results" / name).read_text())
         for line in vs.markdown_compact(other).splitlines()[2:]:
             assert line in section, f"docs/calibration.md lacks the {name} row: {line}"
-    # the bending split (validate_shapes.py --bending-split)
-    for name in (
-        "validate_shapes_bending.json",
-        "validate_shapes_bending_cut30.json",
-        "validate_shapes_bending_cut1e+12.json",
+
+    # the bending split (validate_shapes.py --bending-split): the diagnosis with the centre
+    # fit (bar and lattice cylinders), the amplification probes, and the before/after table
+    def load(name):
+        return json.loads((root / "benchmarks/results" / name).read_text())["rows"]
+
+    centre = load("validate_shapes_bending_centre.json")
+    diagnosis = [r for r in centre if r["shape"] in ("bar", "cylinder")]
+    diagnosis = [r for r in diagnosis if r.get("sampling", "lattice") == "lattice"]
+    for name, rows in (
+        ("validate_shapes_bending_centre.json", diagnosis),
+        ("validate_shapes_bending_cut30.json", load("validate_shapes_bending_cut30.json")),
+        ("validate_shapes_bending_cut1e+12.json", load("validate_shapes_bending_cut1e+12.json")),
     ):
-        split = json.loads((root / "benchmarks/results" / name).read_text())
-        for r in split["rows"]:
+        for r in rows:
             row = vs.bending_row(r)
             assert row in section, f"docs/calibration.md lacks the {name} row: {row}"
+    after = load("validate_shapes_bending.json")
+    assert len(after) == len(centre)
+    for b, a in zip(centre, after):
+        key = ("shape", "sampling", "across", "nu", "mode")
+        assert [b.get(k) for k in key] == [a.get(k) for k in key]
+        row = (
+            f"| {a['shape']} | {a.get('sampling', 'lattice')} | {a['across']} | {a['nu']} | "
+            f"{a['mode']} | {b['total']:.3f} | {a['total']:.3f} | {a['shear_part']:.3f} | "
+            f"{b['volume_share']:.3f} | {a['volume_share']:.3f} |"
+        )
+        assert row in section, f"docs/calibration.md lacks the before/after row: {row}"
 
 
 def _validate_shapes():
