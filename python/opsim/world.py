@@ -92,8 +92,10 @@ class World:
         "Accuracy at a budget"), or by more rounds where that does not apply (oriented
         particles, ``physical_solver`` other than "direct"). Not for bodies too large for the
         energy's Hessian to be assembled (a 30³ cube): their local–global rounds keep the
-        budget, and too few can still add energy. :attr:`last_step_iterations` says how many a
-        step took.
+        budget, and too few can still add energy. The first midpoint step assembles and
+        factors that Hessian (about 8 s for a 20³ cube on this project's 2-core machine), so
+        step once before an interactive loop starts. :attr:`last_step_iterations` says how many
+        a step took.
     step_method : how the physical integrator minimises each step: "local-global" (the
         default: ``iterations`` rounds of frames then global step) or "newton" (``iterations``
         L-BFGS iterations whose initial Hessian is the energy's Hessian at rest plus M/dt²:
