@@ -93,7 +93,7 @@ class World:
         particles, ``physical_solver`` other than "direct"). Not for bodies too large for the
         energy's Hessian to be assembled (a 30³ cube): their local–global rounds keep the
         budget, and too few can still add energy. The first midpoint step assembles and
-        factors that Hessian (about 8 s for a 20³ cube on this project's 2-core machine), so
+        factors that Hessian (seconds for a 20³ cube), so
         step once before an interactive loop starts. :attr:`last_step_iterations` says how many
         a step took.
     step_method : how the physical integrator minimises each step: "local-global" (the
