@@ -444,17 +444,10 @@ impl PhysSolver {
             };
             let taken = self.newton_iterate(st, ctx, n, tol, max, trace.as_deref_mut())?;
             self.last_step_iterations = taken;
-            if any_contact(st, params, contact) {
-                // A contact pass on the result: if it moves or touches anything, the step is
-                // the local–global one (contact constraints live in its global step), from here.
-                let t0 = profile::now();
-                let before = st.particles.x.clone();
-                contact.project(st, &self.start, params);
-                self.cons.after_contact_pass(st, contact);
-                if st.particles.x != before || self.cons.touching(st, contact).contains(&true) {
-                    newton = false;
-                }
-                profile::add(profile::CONTACT, t0);
+            // A contact pass on the result: if it moves or touches anything, the step is the
+            // local–global one (contact constraints live in its global step), from here.
+            if any_contact(st, params, contact) && self.contact_pass_hits(st, params, contact) {
+                newton = false;
             }
         }
         self.last_step_newton = newton;
@@ -473,14 +466,9 @@ impl PhysSolver {
             let finish = scheme == Scheme::Midpoint
                 && global == GlobalStep::Direct
                 && !(0..st.len()).any(|i| st.particles.oriented[i] && !st.particles.pinned[i]);
-            let until = (scheme == Scheme::Midpoint).then_some((
-                newton::MIDPOINT_TOL,
-                if finish {
-                    n
-                } else {
-                    newton::LG_MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA
-                },
-            ));
+            let bound = newton::LG_MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA;
+            let until = (scheme == Scheme::Midpoint)
+                .then_some((newton::MIDPOINT_TOL, if finish { n } else { bound }));
             let (taken, rel) = self.iterate(
                 st,
                 ctx,
@@ -494,7 +482,6 @@ impl PhysSolver {
                 Some((contact, params)),
             )?;
             self.last_step_iterations += taken;
-            let bound = newton::LG_MIDPOINT_FACTOR * n + newton::MIDPOINT_EXTRA;
             let unconverged = finish && rel > newton::MIDPOINT_TOL;
             let prepared = unconverged && self.newton_prepare(st, ctx)?;
             if prepared && !self.newton_uses_hessian() {
@@ -530,31 +517,25 @@ impl PhysSolver {
                 )?;
                 self.last_step_iterations += its;
                 self.last_step_finished = its > 0;
-                if its > 0 && any_contact(st, params, contact) {
-                    // As after a quasi-Newton step: if a contact pass moves or touches anything,
-                    // the step ends with rounds that carry the contact constraints.
-                    let t0 = profile::now();
-                    let before = st.particles.x.clone();
-                    contact.project(st, &self.start, params);
-                    self.cons.after_contact_pass(st, contact);
-                    let hit =
-                        st.particles.x != before || self.cons.touching(st, contact).contains(&true);
-                    profile::add(profile::CONTACT, t0);
-                    if hit {
-                        let (t, _) = self.iterate(
-                            st,
-                            ctx,
-                            pp.global,
-                            pp.acceleration,
-                            n,
-                            None,
-                            None,
-                            None,
-                            None,
-                            Some((contact, params)),
-                        )?;
-                        self.last_step_iterations += t;
-                    }
+                // As after a quasi-Newton step: if a contact pass moves or touches anything,
+                // the step ends with rounds that carry the contact constraints.
+                if its > 0
+                    && any_contact(st, params, contact)
+                    && self.contact_pass_hits(st, params, contact)
+                {
+                    let (t, _) = self.iterate(
+                        st,
+                        ctx,
+                        pp.global,
+                        pp.acceleration,
+                        n,
+                        None,
+                        None,
+                        None,
+                        None,
+                        Some((contact, params)),
+                    )?;
+                    self.last_step_iterations += t;
                 }
             }
         }
@@ -568,6 +549,23 @@ impl PhysSolver {
         }
         contact.end_step(st, params);
         Ok(())
+    }
+
+    /// A contact pass on the current positions (timed as contact): whether it moved any
+    /// particle or left one touching, i.e. whether the contact constraints must enter the step.
+    fn contact_pass_hits(
+        &mut self,
+        st: &mut State,
+        params: &Params,
+        contact: &mut ContactSolver,
+    ) -> bool {
+        let t0 = profile::now();
+        let before = st.particles.x.clone();
+        contact.project(st, &self.start, params);
+        self.cons.after_contact_pass(st, contact);
+        let hit = st.particles.x != before || self.cons.touching(st, contact).contains(&true);
+        profile::add(profile::CONTACT, t0);
+        hit
     }
 
     /// Implicit midpoint: from the solved midpoint y, x_{n+1} = 2y − x_n and
