@@ -16,6 +16,8 @@
 //! iterative global step ([`opsim_core::physical::set_legacy_global`]) against plain OP.
 //! `GS_SCHEME=midpoint`, `GS_METHOD=newton`, `GS_ITERS=n` choose the step `profile` and
 //! `accuracy` run (default: implicit Euler, 10 local–global rounds, Anderson).
+//! `factor`: the sparse factors' size and cost with faer's AMD and with the nested-dissection
+//! ordering (`GS_ORDER=amd` makes the other modes use AMD).
 use opsim_core::physical::affine::{AffineKind, AffineTerm};
 use opsim_core::physical::{profile, set_direct_method, set_legacy_global, DirectMethod};
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, Scheme, StepMethod};
@@ -468,6 +470,10 @@ fn main() {
         compare_main(&args[1..]);
         return;
     }
+    if args.first().map(String::as_str) == Some("factor") {
+        factor_main();
+        return;
+    }
     let threads: usize = args.get(1).map(|a| a.parse().unwrap()).unwrap_or(1);
     let methods: Vec<DirectMethod> = match args.get(2).map(String::as_str) {
         Some("sparse") => vec![DirectMethod::Sparse],
@@ -480,6 +486,10 @@ fn main() {
             DirectMethod::Band,
         ],
     };
+    // GS_ORDER=amd: faer's AMD ordering for the sparse factors instead of nested dissection.
+    if std::env::var("GS_ORDER").is_ok_and(|v| v == "amd") {
+        opsim_core::physical::set_factor_ordering(opsim_core::physical::FactorOrdering::Amd);
+    }
     // GS_LEGACY=1: the previous session's iterative global step (`profile`, `accuracy`).
     set_legacy_global(std::env::var("GS_LEGACY").is_ok_and(|v| v == "1"));
     if args.first().map(String::as_str) == Some("accuracy") {
@@ -567,4 +577,54 @@ fn main() {
             );
         }
     }
+}
+
+/// `factor`: the sparse factors with faer's AMD and with the geometric nested dissection
+/// (`physical::ordering`) on 10³, 20³, 30³ lattices and the irregular body (one face pinned,
+/// dt = 1/60): the scalar A_L of the direct step (three right-hand sides, as a round solves)
+/// and the 3n pattern of the quasi-Newton step's H₀ (one right-hand side). Factor entries,
+/// analysis, factorisation and median solve times (CPU time of the serial code's thread;
+/// `GS_CASES` as in `table`; `GS_NO_H0_30=1` skips 30³'s H₀ pattern, ~3 GB and ~100 s).
+fn factor_main() {
+    use opsim_core::physical::{factor_stats, set_factor_ordering, FactorOrdering};
+    let h = 0.01;
+    let only = std::env::var("GS_CASES").unwrap_or_default();
+    let cases: Vec<(String, Vec<Vec3>)> = vec![
+        ("lattice 10³".into(), lattice(10, h)),
+        ("lattice 20³".into(), lattice(20, h)),
+        ("lattice 30³".into(), lattice(30, h)),
+        ("irregular cylinder".into(), irregular(12, h)),
+    ];
+    println!("19-member groups, one face pinned, dt = 1/60; thread CPU ms");
+    println!(
+        "| body | system | rows | ordering | factor entries | analyse ms | factor ms | solve ms |"
+    );
+    println!("|---|---|---:|---|---:|---:|---:|---:|");
+    for (ci, (name, pos)) in cases.into_iter().enumerate() {
+        if !only.is_empty() && !only.contains(&ci.to_string()) {
+            continue;
+        }
+        let spec = body_r(pos, h, 1.5);
+        let mut w = World::new(phys_params()).unwrap();
+        w.add_body(&spec).unwrap();
+        let a = 3600.0;
+        for (sys, dofs, rhs) in [("A_L", 1, 3), ("H₀ pattern", 3, 1)] {
+            if dofs == 3 && ci == 2 && std::env::var("GS_NO_H0_30").is_ok_and(|v| v == "1") {
+                continue;
+            }
+            for o in [FactorOrdering::Amd, FactorOrdering::NestedDissection] {
+                set_factor_ordering(o);
+                let s = factor_stats(w.state(), a, dofs, rhs, 5).unwrap();
+                println!(
+                    "| {name} | {sys} | {} | {o:?} | {} | {:.1} | {:.1} | {:.2} |",
+                    s.rows,
+                    s.nnz,
+                    s.analyse_s * 1e3,
+                    s.factor_s * 1e3,
+                    s.solve_s * 1e3
+                );
+            }
+        }
+    }
+    set_factor_ordering(FactorOrdering::NestedDissection);
 }

@@ -58,7 +58,6 @@ impl LinearSolver {
         z.fill(Vec3::zeros());
         match self {
             LinearSolver::Sparse(sp) => {
-                use faer::linalg::solvers::Solve;
                 let nf = sp.order.len();
                 let mut b =
                     faer::Mat::<Real>::from_fn(nf, 3, |row, c| r[sp.order[row] as usize][c]);
@@ -94,7 +93,6 @@ impl LinearSolver {
     pub(crate) fn unit_columns(&self, rows: &[usize]) -> Option<Vec<Vec<Real>>> {
         match self {
             LinearSolver::Sparse(sp) => {
-                use faer::linalg::solvers::Solve;
                 let nf = sp.order.len();
                 let mut b = faer::Mat::<Real>::zeros(nf, rows.len());
                 for (c, &r) in rows.iter().enumerate() {
@@ -135,10 +133,11 @@ pub(crate) struct TwoLevelSolver {
     order: Vec<u32>,
 }
 
-/// faer's supernodal sparse Cholesky (AMD ordering) of the free particles' system.
+/// faer's supernodal sparse Cholesky of the free particles' system, in the ordering of
+/// [`super::ordering`] (nested dissection by default).
 #[derive(Clone)]
 pub(crate) struct SparseLlt {
-    llt: faer::sparse::linalg::solvers::Llt<usize, Real>,
+    llt: super::ordering::Factor,
     /// Row → particle.
     order: Vec<u32>,
 }
@@ -304,7 +303,6 @@ impl PhysSolver {
                 cg_solve(g, p, &g.k, ctx.a, diag, &rhs, &mut self.x_new);
             }
             LinearSolver::Sparse(sp) => {
-                use faer::linalg::solvers::Solve;
                 let nf = sp.order.len();
                 let mut b = faer::Mat::<Real>::from_fn(nf, 3, |r, c| rhs[sp.order[r] as usize][c]);
                 sp.llt.solve_in_place(b.as_mut());
@@ -419,24 +417,21 @@ impl PhysSolver {
     }
 
     fn build_sparse(&self, st: &State, a: Real) -> Result<LinearSolver> {
-        use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-        use faer::sparse::{SparseColMat, SymbolicSparseColMat};
         let (order, col_ptr, row_idx, vals) = self.assemble(st, a);
-        let nf = order.len();
         let singular = |e: String| {
             Error::new(format!(
                 "physical: the system is singular ({e}); a body without pinned particles has \
                  no static equilibrium under gravity"
             ))
         };
-        // Sequential numeric work: the factorisation is then the same for any thread count.
-        faer::set_global_parallelism(faer::Par::Seq);
-        let sym = SymbolicSparseColMat::new_checked(nf, nf, col_ptr, None, row_idx);
-        let mat = SparseColMat::<usize, Real>::new(sym, vals);
-        let symbolic = SymbolicLlt::try_new(mat.symbolic(), faer::Side::Lower)
-            .map_err(|e| Error::new(format!("physical: sparse Cholesky: {e:?}")))?;
-        let llt = Llt::try_new_with_symbolic(symbolic, mat.as_ref(), faer::Side::Lower)
-            .map_err(|e| singular(format!("{e:?}")))?;
+        let pos: Vec<Vec3> = order
+            .iter()
+            .map(|&i| st.particles.x_rest[i as usize])
+            .collect();
+        let sym = super::ordering::analyse_particles(&pos, 1, &col_ptr, &row_idx)
+            .map_err(|e| Error::new(format!("physical: sparse Cholesky: {e}")))?;
+        let llt =
+            super::ordering::Factor::factor(sym, &col_ptr, &row_idx, &vals).map_err(singular)?;
         Ok(LinearSolver::Sparse(SparseLlt { llt, order }))
     }
 
@@ -763,7 +758,6 @@ pub fn solve_global_system(
     let solver = ps.build_with(st, a, method)?;
     match solver {
         LinearSolver::Sparse(sp) => {
-            use faer::linalg::solvers::Solve;
             let nf = sp.order.len();
             let mut m = faer::Mat::<Real>::from_fn(nf, 3, |r, c| b[sp.order[r] as usize][c]);
             sp.llt.solve_in_place(m.as_mut());
@@ -795,4 +789,105 @@ pub fn solve_global_system(
             Ok(0)
         }
     }
+}
+
+/// Size and cost of a sparse factor (`factor_stats`).
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug)]
+pub struct FactorStats {
+    /// Rows of the factored matrix.
+    pub rows: usize,
+    /// Entries of the factor L (faer's storage, supernodes' dense blocks included).
+    pub nnz: usize,
+    /// Ordering and symbolic analysis, seconds.
+    pub analyse_s: f64,
+    /// Numeric factorisation, seconds.
+    pub factor_s: f64,
+    /// One solve with `rhs` right-hand sides, seconds (mean of at least `reps`).
+    pub solve_s: f64,
+}
+
+/// CPU time of the calling thread, seconds (Linux `/proc/thread-self/schedstat`; wall time
+/// elsewhere): serial work timed regardless of how a shared machine time-slices its cores.
+fn thread_cpu_s(wall: std::time::Instant) -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or_else(|| wall.elapsed().as_secs_f64(), |ns| ns * 1e-9)
+}
+
+/// The direct step's scalar system A_L of `st` (1/h² = `a`), or with `dofs` = 3 its pattern
+/// with dense 3×3 blocks — the pattern of the quasi-Newton step's Hessian H₀ = a M + K₀ (the
+/// free particles sharing a group), values A_L ⊗ (I₃ + J₃/10), positive definite — factored
+/// with the current [`super::ordering::factor_ordering`]: sizes and the thread's CPU times.
+/// For the ordering benchmark (`examples/global_step factor`).
+#[doc(hidden)]
+pub fn factor_stats(
+    st: &State,
+    a: Real,
+    dofs: usize,
+    rhs: usize,
+    reps: usize,
+) -> Result<FactorStats> {
+    let mut ps = PhysSolver::default();
+    ps.prepare(st);
+    let (order, col_ptr, row_idx, vals) = ps.assemble(st, a);
+    let (col_ptr, row_idx, vals) = if dofs == 3 {
+        let nf = order.len();
+        let mut cp = vec![0usize];
+        let (mut ri, mut vs) = (Vec::new(), Vec::new());
+        for c in 0..nf {
+            for d in 0..3 {
+                for k in col_ptr[c]..col_ptr[c + 1] {
+                    let r = row_idx[k];
+                    let e0 = if r == c { d } else { 0 };
+                    for e in e0..3 {
+                        ri.push(3 * r + e);
+                        vs.push(vals[k] * if d == e { 1.1 } else { 0.1 });
+                    }
+                }
+                cp.push(ri.len());
+            }
+        }
+        (cp, ri, vs)
+    } else {
+        (col_ptr, row_idx, vals)
+    };
+    let pos: Vec<Vec3> = order
+        .iter()
+        .map(|&i| st.particles.x_rest[i as usize])
+        .collect();
+    let w0 = std::time::Instant::now();
+    let now = || thread_cpu_s(w0);
+    let t = now();
+    let sym =
+        super::ordering::analyse_particles(&pos, dofs, &col_ptr, &row_idx).map_err(Error::new)?;
+    let analyse_s = now() - t;
+    // Repeated until 0.2 s of CPU time (the thread clock advances in scheduler ticks).
+    let t = now();
+    let mut f = super::ordering::Factor::factor(sym.clone(), &col_ptr, &row_idx, &vals)
+        .map_err(Error::new)?;
+    let mut count = 1;
+    while now() - t < 0.2 {
+        f = super::ordering::Factor::factor(sym.clone(), &col_ptr, &row_idx, &vals)
+            .map_err(Error::new)?;
+        count += 1;
+    }
+    let factor_s = (now() - t) / count as f64;
+    let n = col_ptr.len() - 1;
+    let mut b = faer::Mat::<Real>::from_fn(n, rhs, |r, c| ((r * 7 + c * 3) % 11) as Real);
+    let t = now();
+    let mut count = 0;
+    while count < reps.max(1) || now() - t < 0.2 {
+        f.solve_in_place(b.as_mut());
+        count += 1;
+    }
+    let solve_s = (now() - t) / count as f64;
+    Ok(FactorStats {
+        rows: n,
+        nnz: f.nnz(),
+        analyse_s,
+        factor_s,
+        solve_s,
+    })
 }

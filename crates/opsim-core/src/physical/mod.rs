@@ -93,15 +93,18 @@ mod constraints;
 pub use constraints::{ConstraintStats, ContactForce, ContactWith};
 mod direct;
 pub use direct::{
-    direct_method, set_direct_method, solve_global_system, DirectMethod, AUTO_MIN_ROWS,
+    direct_method, factor_stats, set_direct_method, solve_global_system, DirectMethod, FactorStats,
+    AUTO_MIN_ROWS,
 };
 mod local;
 mod modes;
 mod multigrid;
 mod newton;
+mod ordering;
 #[doc(hidden)]
 pub use multigrid::set_legacy_global;
 pub use newton::MAX_HESSIAN_WORK;
+pub use ordering::{factor_ordering, set_factor_ordering, FactorOrdering};
 pub mod profile;
 mod statics;
 pub use statics::StaticMethod;

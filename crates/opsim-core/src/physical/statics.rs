@@ -94,7 +94,7 @@ impl StaticMethod {
 /// The factored preconditioner K₀ (+ a M in a time step) over the free coordinates (3 per free
 /// particle).
 pub(super) struct Precond {
-    llt: faer::sparse::linalg::solvers::Llt<usize, Real>,
+    llt: super::ordering::Factor,
     /// Free particle → its row block, u32::MAX for pinned particles.
     row: Vec<u32>,
     nf: usize,
@@ -103,7 +103,6 @@ pub(super) struct Precond {
 impl Precond {
     /// z = K₀⁻¹ r (zero at pinned particles).
     pub(super) fn solve(&self, r: &[Vec3], z: &mut [Vec3]) {
-        use faer::linalg::solvers::Solve;
         let mut b = faer::Mat::<Real>::zeros(3 * self.nf, 1);
         for (i, &rw) in self.row.iter().enumerate() {
             if rw != u32::MAX {
@@ -262,8 +261,6 @@ impl PhysSolver {
         a: Real,
         max_work: usize,
     ) -> Option<Precond> {
-        use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-        use faer::sparse::{SparseColMat, SymbolicSparseColMat};
         let np = st.len();
         let g = &st.groups;
         let pinned = &st.particles.pinned;
@@ -400,10 +397,12 @@ impl PhysSolver {
         if !(diag_max > 0.0 && diag_max.is_finite()) {
             return None;
         }
-        faer::set_global_parallelism(faer::Par::Seq);
         let n = 3 * nf;
-        let sym = SymbolicSparseColMat::new_checked(n, n, col_ptr.clone(), None, row_idx.clone());
-        let symbolic = SymbolicLlt::try_new(sym.as_ref(), faer::Side::Lower).ok()?;
+        let pos: Vec<Vec3> = (0..np)
+            .filter(|&i| !st.particles.pinned[i])
+            .map(|i| st.particles.x_rest[i])
+            .collect();
+        let symbolic = super::ordering::analyse_particles(&pos, 3, &col_ptr, &row_idx).ok()?;
         // Diagonal positions, for the shift.
         let diag_pos: Vec<usize> = (0..n).map(|c| col_ptr[c]).collect();
         for shift in [0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1.0] {
@@ -411,9 +410,8 @@ impl PhysSolver {
             for &p in &diag_pos {
                 v[p] += shift * diag_max;
             }
-            let mat = SparseColMat::<usize, Real>::new(sym.clone(), v);
             if let Ok(llt) =
-                Llt::try_new_with_symbolic(symbolic.clone(), mat.as_ref(), faer::Side::Lower)
+                super::ordering::Factor::factor(symbolic.clone(), &col_ptr, &row_idx, &v)
             {
                 return Some(Precond { llt, row, nf });
             }
