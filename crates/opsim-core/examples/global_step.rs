@@ -490,6 +490,10 @@ fn main() {
     if std::env::var("GS_ORDER").is_ok_and(|v| v == "amd") {
         opsim_core::physical::set_factor_ordering(opsim_core::physical::FactorOrdering::Amd);
     }
+    // GS_H0=f64: the quasi-Newton step's H₀ factored in double precision.
+    if std::env::var("GS_H0").is_ok_and(|v| v == "f64") {
+        opsim_core::physical::set_single_precision_hessian(false);
+    }
     // GS_LEGACY=1: the previous session's iterative global step (`profile`, `accuracy`).
     set_legacy_global(std::env::var("GS_LEGACY").is_ok_and(|v| v == "1"));
     if args.first().map(String::as_str) == Some("accuracy") {

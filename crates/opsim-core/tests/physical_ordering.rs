@@ -11,7 +11,8 @@ mod common;
 
 use nalgebra::{DMatrix, DVector};
 use opsim_core::physical::{
-    factor_stats, set_factor_ordering, solve_global_system, DirectMethod, FactorOrdering,
+    factor_stats, set_factor_ordering, set_single_precision_hessian, solve_global_system,
+    DirectMethod, FactorOrdering,
 };
 use opsim_core::settings::{Acceleration, Integrator, Params, PhysicalParams, Scheme, StepMethod};
 use opsim_core::state::{BodySpec, State};
@@ -174,51 +175,71 @@ fn nested_dissection_has_less_fill_than_amd_on_a_lattice() {
     }
 }
 
-/// Positions after `steps` quasi-Newton midpoint steps (3 iterations, converged to the
-/// midpoint tolerance) of the 16×4×4 bar with volume terms (λ = 10 μ), released at rest.
-fn newton_run(threads: usize, steps: usize) -> Vec<Vec3> {
-    let mut w = World::new(params(StepMethod::Newton, Scheme::Midpoint, 3)).unwrap();
+/// Positions after 8 quasi-Newton midpoint steps (`iterations` a step at least, converged to
+/// the midpoint tolerance) of the 16×4×4 bar with volume terms (λ = 10 μ), released at rest;
+/// H₀ factored in single precision if `single`.
+fn newton_run(threads: usize, iterations: usize, single: bool) -> Vec<Vec3> {
+    set_single_precision_hessian(single);
+    let mut w = World::new(params(StepMethod::Newton, Scheme::Midpoint, iterations)).unwrap();
     w.set_threads(threads).unwrap();
     w.add_body(&common::spring_bar([16, 4, 4], H, 0.0)).unwrap();
     let terms = common::volume_terms(&w, H, 10.0 * 5.0 * K * 1000.0 * H * H);
     w.set_affine_terms(terms).unwrap();
-    w.step(steps).unwrap();
+    w.step(8).unwrap();
     assert!(w.last_step_newton(), "the quasi-Newton step ran");
+    set_single_precision_hessian(true);
     w.particles().x.clone()
+}
+
+fn max_diff(a: &[Vec3], b: &[Vec3]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(u, v)| (u - v).amax())
+        .fold(0.0, f64::max)
 }
 
 #[test]
 fn the_newton_step_is_the_same_under_both_orderings_and_on_one_and_two_threads() {
     let _g = lock();
-    set_factor_ordering(FactorOrdering::Amd);
-    let amd = newton_run(1, 8);
-    set_factor_ordering(FactorOrdering::NestedDissection);
-    let nd1 = newton_run(1, 8);
-    let nd2 = newton_run(2, 8);
     let rest = common::spring_bar([16, 4, 4], H, 0.0).positions;
-    let motion = amd
-        .iter()
-        .zip(&rest)
-        .map(|(a, b)| (a - b).amax())
-        .fold(0.0, f64::max);
-    assert!(motion > 1e-4, "the bar moved ({motion:e} m)");
-    let diff = amd
-        .iter()
-        .zip(&nd1)
-        .map(|(a, b)| (a - b).amax())
-        .fold(0.0, f64::max);
-    // Both factor the same H₀ exactly; the converged steps differ by rounding and the
-    // midpoint tolerance only.
+    // The ordering changes only the rounding of an exact factor of H₀.
+    set_factor_ordering(FactorOrdering::Amd);
+    let amd = newton_run(1, 3, false);
+    set_factor_ordering(FactorOrdering::NestedDissection);
+    let nd = newton_run(1, 3, false);
+    let motion = max_diff(&amd, &rest);
+    assert!(motion > 1e-2, "the bar moved ({motion:e} m)");
+    let d = max_diff(&amd, &nd);
     assert!(
-        diff < 1e-6 * motion,
-        "AMD vs nested dissection: {diff:e} of {motion:e}"
+        d < 1e-6 * motion,
+        "AMD vs nested dissection: {d:e} of {motion:e}"
     );
+    // H₀ in single precision: as close to a converged reference (60 iterations a step) as
+    // with H₀ in double precision — the L-BFGS iteration corrects its rounding like any other
+    // departure of H₀ from the Hessian.
+    let reference = newton_run(1, 60, false);
+    let single = newton_run(1, 3, true);
+    let (e64, e32) = (max_diff(&nd, &reference), max_diff(&single, &reference));
+    assert!(
+        e32 <= 1.2 * e64 + 1e-6 * motion,
+        "single-precision H₀ {e32:e} from the reference, double {e64:e}"
+    );
+    // Bit for bit on 1 and 2 threads, in either precision.
     let bits = |x: &[Vec3]| -> Vec<u64> {
         x.iter()
             .flat_map(|v| v.iter().map(|c| c.to_bits()))
             .collect()
     };
-    assert_eq!(bits(&nd1), bits(&nd2), "1 and 2 threads differ");
+    assert_eq!(
+        bits(&single),
+        bits(&newton_run(2, 3, true)),
+        "1 and 2 threads differ (f32)"
+    );
+    assert_eq!(
+        bits(&nd),
+        bits(&newton_run(2, 3, false)),
+        "1 and 2 threads differ (f64)"
+    );
 }
 
 /// Steps a world 3 steps, applies `change`, steps 3 more; and a world built directly in the
@@ -276,9 +297,11 @@ fn a_stiffness_or_pin_change_refactors() {
             let (diff, motion) = change_then_step(method, change);
             assert!(motion > 1e-5, "{method:?}, {label}: moved {motion:e} m");
             // Two iterations a step: a stale factor (the old system) would leave the
-            // continued world far from the rebuilt one.
+            // continued world far from the rebuilt one (by 34 cm for the stiffness change with
+            // the stiffness left out of the solver's key); rounding (H₀ in single precision)
+            // leaves 1e-8 of the motion.
             assert!(
-                diff < 1e-9 * motion.max(1e-3),
+                diff < 1e-6 * motion,
                 "{method:?}, {label}: {diff:e} against a world built changed ({motion:e} m)"
             );
         }

@@ -883,6 +883,18 @@ pub fn factor_stats(
         count += 1;
     }
     let solve_s = (now() - t) / count as f64;
+    if std::env::var("GS_F32").is_ok_and(|v| v == "1") {
+        let f32f = super::ordering::Factor::factor_f32(f.sym(), &col_ptr, &row_idx, &vals)
+            .map_err(Error::new)?;
+        let mut b = faer::Mat::<f32>::from_fn(n, rhs, |r, c| ((r * 7 + c * 3) % 11) as f32);
+        let t = now();
+        let mut count = 0;
+        while count < reps.max(1) || now() - t < 0.2 {
+            f32f.solve_in_place(b.as_mut());
+            count += 1;
+        }
+        eprintln!("f32 solve {:.2} ms", (now() - t) / count as f64 * 1e3);
+    }
     Ok(FactorStats {
         rows: n,
         nnz: f.nnz(),

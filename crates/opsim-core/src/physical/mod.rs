@@ -104,7 +104,10 @@ mod ordering;
 #[doc(hidden)]
 pub use multigrid::set_legacy_global;
 pub use newton::MAX_HESSIAN_WORK;
-pub use ordering::{factor_ordering, set_factor_ordering, FactorOrdering};
+pub use ordering::{
+    factor_ordering, set_factor_ordering, set_single_precision_hessian, single_precision_hessian,
+    FactorOrdering,
+};
 pub mod profile;
 mod statics;
 pub use statics::StaticMethod;

@@ -65,6 +65,19 @@ pub fn factor_ordering() -> FactorOrdering {
     }
 }
 
+static SINGLE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+
+/// Factor the quasi-Newton step's H₀ in single precision (the default) or double, for systems
+/// factored from now on in every world of the process (benchmarks and tests).
+pub fn set_single_precision_hessian(on: bool) {
+    SINGLE.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Whether the quasi-Newton step's H₀ is factored in single precision.
+pub fn single_precision_hessian() -> bool {
+    SINGLE.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Nested-dissection order of the vertices of a graph with positions `pos` and symmetric
 /// adjacency `adj` (self loops allowed): `order[new] = old`.
 pub(crate) fn nested_dissection(pos: &[Vec3], adj: &[Vec<u32>]) -> Vec<u32> {
@@ -199,9 +212,42 @@ impl Factor {
         Ok(Factor { sym, vals: l })
     }
 
+    /// The symbolic analysis.
+    pub(crate) fn sym(&self) -> Arc<SymbolicCholesky<usize>> {
+        self.sym.clone()
+    }
+
     /// Entries of the factor L.
     pub(crate) fn nnz(&self) -> usize {
         self.vals.len()
+    }
+
+    /// The same matrix factored in single precision (half the bytes a solve reads).
+    pub(crate) fn factor_f32(
+        sym: Arc<SymbolicCholesky<usize>>,
+        col_ptr: &[usize],
+        row_idx: &[usize],
+        vals: &[Real],
+    ) -> std::result::Result<Factor32, String> {
+        let n = sym.nrows();
+        let a = SymbolicSparseColMatRef::new_checked(n, n, col_ptr, None, row_idx);
+        let v32: Vec<f32> = vals.iter().map(|&v| v as f32).collect();
+        let a = SparseColMatRef::new(a, &v32);
+        let par = faer::Par::Seq;
+        let mut l = vec![0.0f32; sym.len_val()];
+        let mut mem =
+            MemBuffer::new(sym.factorize_numeric_llt_scratch::<f32>(par, Default::default()));
+        sym.factorize_numeric_llt(
+            &mut l,
+            a,
+            faer::Side::Lower,
+            Default::default(),
+            par,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .map_err(|e| format!("{e:?}"))?;
+        Ok(Factor32 { sym, vals: l })
     }
 
     /// rhs ← A⁻¹ rhs (any number of columns), serially.
@@ -255,4 +301,25 @@ pub(crate) fn analyse_particles(
         }
     };
     Factor::analyse(n, col_ptr, row_idx, perm.as_deref())
+}
+
+/// A single-precision factor ([`Factor::factor_f32`]).
+#[derive(Clone)]
+pub(crate) struct Factor32 {
+    sym: Arc<SymbolicCholesky<usize>>,
+    vals: Vec<f32>,
+}
+
+impl Factor32 {
+    /// rhs ← A⁻¹ rhs in single precision (one column), serially.
+    pub(crate) fn solve_in_place(&self, rhs: faer::MatMut<'_, f32>) {
+        let par = faer::Par::Seq;
+        let mut mem = MemBuffer::new(self.sym.solve_in_place_scratch::<f32>(rhs.ncols(), par));
+        LltRef::new(&self.sym, &self.vals).solve_in_place_with_conj(
+            faer::Conj::No,
+            rhs,
+            par,
+            MemStack::new(&mut mem),
+        );
+    }
 }

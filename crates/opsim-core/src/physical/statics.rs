@@ -94,30 +94,55 @@ impl StaticMethod {
 /// The factored preconditioner K₀ (+ a M in a time step) over the free coordinates (3 per free
 /// particle).
 pub(super) struct Precond {
-    llt: super::ordering::Factor,
+    llt: HessFactor,
     /// Free particle → its row block, u32::MAX for pinned particles.
     row: Vec<u32>,
     nf: usize,
 }
 
+/// The Hessian's factor: double precision for the static solve; the time step's H₀ in single
+/// precision where [`super::ordering::single_precision_hessian`] says so.
+enum HessFactor {
+    F64(super::ordering::Factor),
+    F32(super::ordering::Factor32),
+}
+
 impl Precond {
     /// z = K₀⁻¹ r (zero at pinned particles).
     pub(super) fn solve(&self, r: &[Vec3], z: &mut [Vec3]) {
-        let mut b = faer::Mat::<Real>::zeros(3 * self.nf, 1);
+        match &self.llt {
+            HessFactor::F64(f) => {
+                let mut b = faer::Mat::<Real>::zeros(3 * self.nf, 1);
+                self.scatter(r, |k, v| b[(k, 0)] = v);
+                f.solve_in_place(b.as_mut());
+                self.gather(z, |k| b[(k, 0)]);
+            }
+            HessFactor::F32(f) => {
+                let mut b = faer::Mat::<f32>::zeros(3 * self.nf, 1);
+                self.scatter(r, |k, v| b[(k, 0)] = v as f32);
+                f.solve_in_place(b.as_mut());
+                self.gather(z, |k| Real::from(b[(k, 0)]));
+            }
+        }
+    }
+
+    fn scatter(&self, r: &[Vec3], mut set: impl FnMut(usize, Real)) {
         for (i, &rw) in self.row.iter().enumerate() {
             if rw != u32::MAX {
                 for c in 0..3 {
-                    b[(3 * rw as usize + c, 0)] = r[i][c];
+                    set(3 * rw as usize + c, r[i][c]);
                 }
             }
         }
-        self.llt.solve_in_place(b.as_mut());
+    }
+
+    fn gather(&self, z: &mut [Vec3], get: impl Fn(usize) -> Real) {
         for (i, &rw) in self.row.iter().enumerate() {
             z[i] = if rw == u32::MAX {
                 Vec3::zeros()
             } else {
                 let o = 3 * rw as usize;
-                Vec3::new(b[(o, 0)], b[(o + 1, 0)], b[(o + 2, 0)])
+                Vec3::new(get(o), get(o + 1), get(o + 2))
             };
         }
     }
@@ -410,9 +435,14 @@ impl PhysSolver {
             for &p in &diag_pos {
                 v[p] += shift * diag_max;
             }
-            if let Ok(llt) =
+            let llt = if a > 0.0 && super::ordering::single_precision_hessian() {
+                super::ordering::Factor::factor_f32(symbolic.clone(), &col_ptr, &row_idx, &v)
+                    .map(HessFactor::F32)
+            } else {
                 super::ordering::Factor::factor(symbolic.clone(), &col_ptr, &row_idx, &v)
-            {
+                    .map(HessFactor::F64)
+            };
+            if let Ok(llt) = llt {
                 return Some(Precond { llt, row, nf });
             }
         }
