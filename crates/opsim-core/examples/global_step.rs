@@ -486,9 +486,16 @@ fn main() {
             DirectMethod::Band,
         ],
     };
-    // GS_ORDER=amd: faer's AMD ordering for the sparse factors instead of nested dissection.
-    if std::env::var("GS_ORDER").is_ok_and(|v| v == "amd") {
-        opsim_core::physical::set_factor_ordering(opsim_core::physical::FactorOrdering::Amd);
+    // GS_ORDER=amd / nd: faer's AMD or the nested dissection alone for the sparse factors
+    // (default: the one with fewer factor entries).
+    match std::env::var("GS_ORDER").as_deref() {
+        Ok("amd") => {
+            opsim_core::physical::set_factor_ordering(opsim_core::physical::FactorOrdering::Amd)
+        }
+        Ok("nd") => opsim_core::physical::set_factor_ordering(
+            opsim_core::physical::FactorOrdering::NestedDissection,
+        ),
+        _ => {}
     }
     // GS_H0=f64: the quasi-Newton step's H₀ factored in double precision.
     if std::env::var("GS_H0").is_ok_and(|v| v == "f64") {
@@ -616,7 +623,11 @@ fn factor_main() {
             if dofs == 3 && ci == 2 && std::env::var("GS_NO_H0_30").is_ok_and(|v| v == "1") {
                 continue;
             }
-            for o in [FactorOrdering::Amd, FactorOrdering::NestedDissection] {
+            for o in [
+                FactorOrdering::Amd,
+                FactorOrdering::NestedDissection,
+                FactorOrdering::Smaller,
+            ] {
                 set_factor_ordering(o);
                 let s = factor_stats(w.state(), a, dofs, rhs, 5).unwrap();
                 println!(
@@ -630,5 +641,5 @@ fn factor_main() {
             }
         }
     }
-    set_factor_ordering(FactorOrdering::NestedDissection);
+    set_factor_ordering(FactorOrdering::Smaller);
 }

@@ -134,7 +134,11 @@ fn either_ordering_matches_a_dense_reference() {
                 }
             }
             let scale = reference.iter().map(|v| v.amax()).fold(0.0, f64::max);
-            for o in [FactorOrdering::Amd, FactorOrdering::NestedDissection] {
+            for o in [
+                FactorOrdering::Amd,
+                FactorOrdering::NestedDissection,
+                FactorOrdering::Smaller,
+            ] {
                 set_factor_ordering(o);
                 let mut x = vec![Vec3::zeros(); st.len()];
                 solve_global_system(st, a, DirectMethod::Sparse, &b, &mut x, 0.0).unwrap();
@@ -148,7 +152,7 @@ fn either_ordering_matches_a_dense_reference() {
             }
         }
     }
-    set_factor_ordering(FactorOrdering::NestedDissection);
+    set_factor_ordering(FactorOrdering::Smaller);
 }
 
 #[test]
@@ -165,7 +169,14 @@ fn nested_dissection_has_less_fill_than_amd_on_a_lattice() {
         let amd = factor_stats(w.state(), 3600.0, dofs, 1, 1).unwrap();
         set_factor_ordering(FactorOrdering::NestedDissection);
         let nd = factor_stats(w.state(), 3600.0, dofs, 1, 1).unwrap();
+        set_factor_ordering(FactorOrdering::Smaller);
+        let best = factor_stats(w.state(), 3600.0, dofs, 1, 1).unwrap();
         assert_eq!(amd.rows, nd.rows);
+        assert_eq!(
+            best.nnz,
+            nd.nnz.min(amd.nnz),
+            "the default keeps the smaller factor"
+        );
         assert!(
             (nd.nnz as f64) < 0.95 * amd.nnz as f64,
             "{dofs} dof(s) per particle: nested dissection {} entries, AMD {}",

@@ -13,7 +13,10 @@
 //! median of its longest extent, and the separator is the set of particles on the lower side
 //! that couple to the upper side (the matrix graph's own edges, so the two sides are
 //! disconnected whatever the groups' reach; a one-sided vertex separator). Sets of at most
-//! [`LEAF`] particles, or that do not split, are leaves in their given order.
+//! [`LEAF`] particles, or that do not split, are leaves in their given order. By default both
+//! this ordering and AMD are analysed and the one with fewer factor entries is kept
+//! ([`FactorOrdering::Smaller`]): on the irregular body of `examples/global_step factor` AMD's
+//! is slightly smaller.
 //!
 //! The ordering is a pure function of the rest positions and the matrix pattern, computed
 //! serially: the factor is the same on any number of threads.
@@ -41,18 +44,23 @@ const LEAF: usize = 32;
 pub enum FactorOrdering {
     /// faer's approximate minimum degree.
     Amd,
-    /// Geometric nested dissection from the rest positions (the default).
+    /// Geometric nested dissection from the rest positions.
     NestedDissection,
+    /// Both analysed, the one with fewer factor entries kept (the default: the dissection
+    /// wins on lattice bodies, AMD can on irregular ones; the analyses cost a fraction of the
+    /// numeric factorisation).
+    Smaller,
 }
 
-static ORDERING: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(1);
+static ORDERING: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(2);
 
 /// Select the ordering of the sparse factors built from now on, in every world of the process
-/// (benchmarks and tests; the default is [`FactorOrdering::NestedDissection`]).
+/// (benchmarks and tests; the default is [`FactorOrdering::Smaller`]).
 pub fn set_factor_ordering(o: FactorOrdering) {
     let v = match o {
         FactorOrdering::Amd => 0,
         FactorOrdering::NestedDissection => 1,
+        FactorOrdering::Smaller => 2,
     };
     ORDERING.store(v, std::sync::atomic::Ordering::Relaxed);
 }
@@ -61,7 +69,8 @@ pub fn set_factor_ordering(o: FactorOrdering) {
 pub fn factor_ordering() -> FactorOrdering {
     match ORDERING.load(std::sync::atomic::Ordering::Relaxed) {
         0 => FactorOrdering::Amd,
-        _ => FactorOrdering::NestedDissection,
+        1 => FactorOrdering::NestedDissection,
+        _ => FactorOrdering::Smaller,
     }
 }
 
@@ -272,35 +281,39 @@ pub(crate) fn analyse_particles(
     row_idx: &[usize],
 ) -> std::result::Result<Arc<SymbolicCholesky<usize>>, String> {
     let n = col_ptr.len() - 1;
-    let perm = match factor_ordering() {
-        FactorOrdering::Amd => None,
-        FactorOrdering::NestedDissection => {
-            let np = pos.len();
-            let mut adj: Vec<Vec<u32>> = vec![Vec::new(); np];
-            for c in 0..n {
-                for &r in &row_idx[col_ptr[c]..col_ptr[c + 1]] {
-                    let (pc, pr) = ((c / dofs) as u32, (r / dofs) as u32);
-                    if pc != pr {
-                        adj[pc as usize].push(pr);
-                        adj[pr as usize].push(pc);
-                    }
+    let nd = || {
+        let np = pos.len();
+        let mut adj: Vec<Vec<u32>> = vec![Vec::new(); np];
+        for c in 0..n {
+            for &r in &row_idx[col_ptr[c]..col_ptr[c + 1]] {
+                let (pc, pr) = ((c / dofs) as u32, (r / dofs) as u32);
+                if pc != pr {
+                    adj[pc as usize].push(pr);
+                    adj[pr as usize].push(pc);
                 }
             }
-            for a in adj.iter_mut() {
-                a.sort_unstable();
-                a.dedup();
-            }
-            let order = nested_dissection(pos, &adj);
-            let mut perm = Vec::with_capacity(n);
-            for &p in &order {
-                for d in 0..dofs {
-                    perm.push(dofs * p as usize + d);
-                }
-            }
-            Some(perm)
         }
+        for a in adj.iter_mut() {
+            a.sort_unstable();
+            a.dedup();
+        }
+        let order = nested_dissection(pos, &adj);
+        let mut perm = Vec::with_capacity(n);
+        for &p in &order {
+            for d in 0..dofs {
+                perm.push(dofs * p as usize + d);
+            }
+        }
+        Factor::analyse(n, col_ptr, row_idx, Some(&perm))
     };
-    Factor::analyse(n, col_ptr, row_idx, perm.as_deref())
+    match factor_ordering() {
+        FactorOrdering::Amd => Factor::analyse(n, col_ptr, row_idx, None),
+        FactorOrdering::NestedDissection => nd(),
+        FactorOrdering::Smaller => {
+            let (a, b) = (Factor::analyse(n, col_ptr, row_idx, None)?, nd()?);
+            Ok(if b.len_val() <= a.len_val() { b } else { a })
+        }
+    }
 }
 
 /// A single-precision factor ([`Factor::factor_f32`]).
@@ -311,7 +324,7 @@ pub(crate) struct Factor32 {
 }
 
 impl Factor32 {
-    /// rhs ← A⁻¹ rhs in single precision (one column), serially.
+    /// rhs ← A⁻¹ rhs in single precision, serially.
     pub(crate) fn solve_in_place(&self, rhs: faer::MatMut<'_, f32>) {
         let par = faer::Par::Seq;
         let mut mem = MemBuffer::new(self.sym.solve_in_place_scratch::<f32>(rhs.ncols(), par));
