@@ -255,9 +255,13 @@ fn profile_file(path: &str, threads: usize) {
     w.set_threads(threads).unwrap();
     w.add_body(&spec).unwrap();
     w.set_affine_terms(terms).unwrap();
-    w.step(2).unwrap();
+    // The first step builds the solvers (and H₀ for a quasi-Newton or finished midpoint step).
+    let c0 = cpu_ms();
+    w.step(1).unwrap();
+    let first = cpu_ms() - c0;
+    w.step(1).unwrap();
     let label = format!(
-        "{path} ({} particles), {threads} thread(s)",
+        "{path} ({} particles), {threads} thread(s), first step {first:.0} CPU ms",
         spec.positions.len()
     );
     print_profile(&mut w, &label, op_ms);
