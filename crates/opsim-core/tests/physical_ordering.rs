@@ -259,7 +259,7 @@ fn the_newton_step_is_the_same_under_both_orderings_and_on_one_and_two_threads()
 fn change_then_step(method: StepMethod, change: &dyn Fn(&mut World)) -> (f64, f64) {
     let spec = common::spring_bar([12, 4, 4], H, 0.0);
     let p = params(method, Scheme::ImplicitEuler, 2);
-    let mut a = World::new(p.clone()).unwrap();
+    let mut a = World::new(p).unwrap();
     a.add_body(&spec).unwrap();
     a.step(3).unwrap();
     let (x3, v3) = (a.particles().x.clone(), a.particles().v.clone());

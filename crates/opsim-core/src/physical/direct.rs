@@ -2,7 +2,8 @@
 //! positions solve one sparse symmetric positive definite system
 //! (M/h² + Σ_k k_k P_kᵀ M_k P_k + affine Hessian) x = b, whose matrix depends only on h, the
 //! stiffness, the pins and the affine terms. Its solver is built once per such change and used
-//! every iteration: faer's sparse Cholesky (AMD ordering) below [`AUTO_MIN_ROWS`] free
+//! every iteration: faer's sparse Cholesky (nested-dissection or AMD ordering, whichever
+//! factor is smaller: [`super::ordering`]) below [`AUTO_MIN_ROWS`] free
 //! particles, above it conjugate gradients with a two-level preconditioner
 //! ([`super::multigrid`], whose setup is a factorisation of a coarse matrix only); a banded
 //! Cholesky (Jacobi-preconditioned CG when the band is too wide) is kept to measure against.
@@ -431,7 +432,7 @@ impl PhysSolver {
         let sym = super::ordering::analyse_particles(&pos, 1, &col_ptr, &row_idx)
             .map_err(|e| Error::new(format!("physical: sparse Cholesky: {e}")))?;
         let llt =
-            super::ordering::Factor::factor(sym, &col_ptr, &row_idx, &vals).map_err(singular)?;
+            super::ordering::Factor::numeric(sym, &col_ptr, &row_idx, &vals).map_err(singular)?;
         Ok(LinearSolver::Sparse(SparseLlt { llt, order }))
     }
 
@@ -865,11 +866,11 @@ pub fn factor_stats(
     let analyse_s = now() - t;
     // Repeated until 0.2 s of CPU time (the thread clock advances in scheduler ticks).
     let t = now();
-    let mut f = super::ordering::Factor::factor(sym.clone(), &col_ptr, &row_idx, &vals)
+    let mut f = super::ordering::Factor::numeric(sym.clone(), &col_ptr, &row_idx, &vals)
         .map_err(Error::new)?;
     let mut count = 1;
     while now() - t < 0.2 {
-        f = super::ordering::Factor::factor(sym.clone(), &col_ptr, &row_idx, &vals)
+        f = super::ordering::Factor::numeric(sym.clone(), &col_ptr, &row_idx, &vals)
             .map_err(Error::new)?;
         count += 1;
     }

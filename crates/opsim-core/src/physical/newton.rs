@@ -15,7 +15,9 @@
 //!
 //! * **initial Hessian** H₀ = a M + K₀, K₀ = ∇²E assembled by central differences of the exact
 //!   gradient with a distance-2 colouring and factored by sparse Cholesky (the static solve's
-//!   preconditioner, [`super::statics`]), at the state x_n of the step where the system key
+//!   preconditioner, [`super::statics`]; here in single precision, which halves the bytes its
+//!   solves read — its rounding is one more departure from the Hessian that the curvature
+//!   pairs correct — with the ordering of [`super::ordering`]), at the state x_n of the step where the system key
 //!   (h, stiffness, pins, body revision, affine terms, damping) last changed. In the linear
 //!   regime H₀ is the step's exact Hessian, so one iteration solves the step; [LBK17] use A_L
 //!   instead, which is what this keeps where K₀'s assembly would cost more than

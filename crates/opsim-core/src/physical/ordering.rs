@@ -19,7 +19,9 @@
 //! is slightly smaller.
 //!
 //! The ordering is a pure function of the rest positions and the matrix pattern, computed
-//! serially: the factor is the same on any number of threads.
+//! serially, and the numeric work is serial: the factor is the same on any number of threads.
+//! [`Factor32`] is the same factor in single precision, for the quasi-Newton step's H₀ (an
+//! initial inverse Hessian, not the step's solve: `docs/theory.md` §6.2).
 //!
 //! * [Geo73] George. Nested dissection of a regular finite element mesh. SIAM J. Numer. Anal.
 //!   10(2), 1973.
@@ -195,7 +197,7 @@ impl Factor {
     }
 
     /// Numeric factor of the matrix with the pattern of `sym` and values `vals`.
-    pub(crate) fn factor(
+    pub(crate) fn numeric(
         sym: Arc<SymbolicCholesky<usize>>,
         col_ptr: &[usize],
         row_idx: &[usize],

@@ -129,8 +129,8 @@ impl Precond {
     fn scatter(&self, r: &[Vec3], mut set: impl FnMut(usize, Real)) {
         for (i, &rw) in self.row.iter().enumerate() {
             if rw != u32::MAX {
-                for c in 0..3 {
-                    set(3 * rw as usize + c, r[i][c]);
+                for (c, &v) in r[i].iter().enumerate() {
+                    set(3 * rw as usize + c, v);
                 }
             }
         }
@@ -358,13 +358,25 @@ impl PhysSolver {
         let x0 = st.particles.x.clone();
         let mut cols: Vec<Vec<(usize, Real)>> = vec![Vec::new(); 3 * nf];
         let (mut gp, mut gm) = (vec![Vec3::zeros(); np], vec![Vec3::zeros(); np]);
+        // The time step's H₀ (single precision) by forward differences from one gradient at
+        // x0 — half the passes; its O(step) error (~1e-5 relative) is, like its rounding, a
+        // departure from the Hessian the L-BFGS pairs correct. The static solve's Hessian, a
+        // Newton–Krylov preconditioner, keeps central differences.
+        let forward = a > 0.0 && super::ordering::single_precision_hessian();
+        if forward {
+            st.particles.x.copy_from_slice(&x0);
+            self.static_gradient(st, f, &mut gm);
+        }
+        let signs: &[Real] = if forward { &[1.0] } else { &[1.0, -1.0] };
+        let width = if forward { step } else { 2.0 * step };
         for class in &classes {
             for d in 0..3 {
-                for (sign, out) in [(1.0, &mut gp), (-1.0, &mut gm)] {
+                for &sign in signs {
                     st.particles.x.copy_from_slice(&x0);
                     for &i in class {
                         st.particles.x[i][d] += sign * step;
                     }
+                    let out = if sign > 0.0 { &mut gp } else { &mut gm };
                     self.static_gradient(st, f, out);
                 }
                 for &i in class {
@@ -372,10 +384,7 @@ impl PhysSolver {
                     for &j in &nb[i] {
                         let j = j as usize;
                         for e in 0..3 {
-                            col.push((
-                                3 * row[j] as usize + e,
-                                (gp[j][e] - gm[j][e]) / (2.0 * step),
-                            ));
+                            col.push((3 * row[j] as usize + e, (gp[j][e] - gm[j][e]) / width));
                         }
                     }
                 }
@@ -439,7 +448,7 @@ impl PhysSolver {
                 super::ordering::Factor::factor_f32(symbolic.clone(), &col_ptr, &row_idx, &v)
                     .map(HessFactor::F32)
             } else {
-                super::ordering::Factor::factor(symbolic.clone(), &col_ptr, &row_idx, &v)
+                super::ordering::Factor::numeric(symbolic.clone(), &col_ptr, &row_idx, &v)
                     .map(HessFactor::F64)
             };
             if let Ok(llt) = llt {
