@@ -94,31 +94,55 @@ impl StaticMethod {
 /// The factored preconditioner K₀ (+ a M in a time step) over the free coordinates (3 per free
 /// particle).
 pub(super) struct Precond {
-    llt: faer::sparse::linalg::solvers::Llt<usize, Real>,
+    llt: HessFactor,
     /// Free particle → its row block, u32::MAX for pinned particles.
     row: Vec<u32>,
     nf: usize,
 }
 
+/// The Hessian's factor: double precision for the static solve; the time step's H₀ in single
+/// precision where [`super::ordering::single_precision_hessian`] says so.
+enum HessFactor {
+    F64(super::ordering::Factor),
+    F32(super::ordering::Factor32),
+}
+
 impl Precond {
     /// z = K₀⁻¹ r (zero at pinned particles).
     pub(super) fn solve(&self, r: &[Vec3], z: &mut [Vec3]) {
-        use faer::linalg::solvers::Solve;
-        let mut b = faer::Mat::<Real>::zeros(3 * self.nf, 1);
+        match &self.llt {
+            HessFactor::F64(f) => {
+                let mut b = faer::Mat::<Real>::zeros(3 * self.nf, 1);
+                self.scatter(r, |k, v| b[(k, 0)] = v);
+                f.solve_in_place(b.as_mut());
+                self.gather(z, |k| b[(k, 0)]);
+            }
+            HessFactor::F32(f) => {
+                let mut b = faer::Mat::<f32>::zeros(3 * self.nf, 1);
+                self.scatter(r, |k, v| b[(k, 0)] = v as f32);
+                f.solve_in_place(b.as_mut());
+                self.gather(z, |k| Real::from(b[(k, 0)]));
+            }
+        }
+    }
+
+    fn scatter(&self, r: &[Vec3], mut set: impl FnMut(usize, Real)) {
         for (i, &rw) in self.row.iter().enumerate() {
             if rw != u32::MAX {
-                for c in 0..3 {
-                    b[(3 * rw as usize + c, 0)] = r[i][c];
+                for (c, &v) in r[i].iter().enumerate() {
+                    set(3 * rw as usize + c, v);
                 }
             }
         }
-        self.llt.solve_in_place(b.as_mut());
+    }
+
+    fn gather(&self, z: &mut [Vec3], get: impl Fn(usize) -> Real) {
         for (i, &rw) in self.row.iter().enumerate() {
             z[i] = if rw == u32::MAX {
                 Vec3::zeros()
             } else {
                 let o = 3 * rw as usize;
-                Vec3::new(b[(o, 0)], b[(o + 1, 0)], b[(o + 2, 0)])
+                Vec3::new(get(o), get(o + 1), get(o + 2))
             };
         }
     }
@@ -262,8 +286,6 @@ impl PhysSolver {
         a: Real,
         max_work: usize,
     ) -> Option<Precond> {
-        use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-        use faer::sparse::{SparseColMat, SymbolicSparseColMat};
         let np = st.len();
         let g = &st.groups;
         let pinned = &st.particles.pinned;
@@ -336,13 +358,25 @@ impl PhysSolver {
         let x0 = st.particles.x.clone();
         let mut cols: Vec<Vec<(usize, Real)>> = vec![Vec::new(); 3 * nf];
         let (mut gp, mut gm) = (vec![Vec3::zeros(); np], vec![Vec3::zeros(); np]);
+        // The time step's H₀ (single precision) by forward differences from one gradient at
+        // x0 — half the passes; its O(step) error (~1e-5 relative) is, like its rounding, a
+        // departure from the Hessian the L-BFGS pairs correct. The static solve's Hessian, a
+        // Newton–Krylov preconditioner, keeps central differences.
+        let forward = a > 0.0 && super::ordering::single_precision_hessian();
+        if forward {
+            st.particles.x.copy_from_slice(&x0);
+            self.static_gradient(st, f, &mut gm);
+        }
+        let signs: &[Real] = if forward { &[1.0] } else { &[1.0, -1.0] };
+        let width = if forward { step } else { 2.0 * step };
         for class in &classes {
             for d in 0..3 {
-                for (sign, out) in [(1.0, &mut gp), (-1.0, &mut gm)] {
+                for &sign in signs {
                     st.particles.x.copy_from_slice(&x0);
                     for &i in class {
                         st.particles.x[i][d] += sign * step;
                     }
+                    let out = if sign > 0.0 { &mut gp } else { &mut gm };
                     self.static_gradient(st, f, out);
                 }
                 for &i in class {
@@ -350,10 +384,7 @@ impl PhysSolver {
                     for &j in &nb[i] {
                         let j = j as usize;
                         for e in 0..3 {
-                            col.push((
-                                3 * row[j] as usize + e,
-                                (gp[j][e] - gm[j][e]) / (2.0 * step),
-                            ));
+                            col.push((3 * row[j] as usize + e, (gp[j][e] - gm[j][e]) / width));
                         }
                     }
                 }
@@ -400,10 +431,12 @@ impl PhysSolver {
         if !(diag_max > 0.0 && diag_max.is_finite()) {
             return None;
         }
-        faer::set_global_parallelism(faer::Par::Seq);
         let n = 3 * nf;
-        let sym = SymbolicSparseColMat::new_checked(n, n, col_ptr.clone(), None, row_idx.clone());
-        let symbolic = SymbolicLlt::try_new(sym.as_ref(), faer::Side::Lower).ok()?;
+        let pos: Vec<Vec3> = (0..np)
+            .filter(|&i| !st.particles.pinned[i])
+            .map(|i| st.particles.x_rest[i])
+            .collect();
+        let symbolic = super::ordering::analyse_particles(&pos, 3, &col_ptr, &row_idx).ok()?;
         // Diagonal positions, for the shift.
         let diag_pos: Vec<usize> = (0..n).map(|c| col_ptr[c]).collect();
         for shift in [0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1.0] {
@@ -411,10 +444,14 @@ impl PhysSolver {
             for &p in &diag_pos {
                 v[p] += shift * diag_max;
             }
-            let mat = SparseColMat::<usize, Real>::new(sym.clone(), v);
-            if let Ok(llt) =
-                Llt::try_new_with_symbolic(symbolic.clone(), mat.as_ref(), faer::Side::Lower)
-            {
+            let llt = if a > 0.0 && super::ordering::single_precision_hessian() {
+                super::ordering::Factor::factor_f32(symbolic.clone(), &col_ptr, &row_idx, &v)
+                    .map(HessFactor::F32)
+            } else {
+                super::ordering::Factor::numeric(symbolic.clone(), &col_ptr, &row_idx, &v)
+                    .map(HessFactor::F64)
+            };
+            if let Ok(llt) = llt {
                 return Some(Precond { llt, row, nf });
             }
         }
