@@ -38,6 +38,10 @@
 //! passes slab by slab instead of four (per-group phase with the goal sums, particle update with
 //! the next round's moment sums; [`fused`]), the same bits.
 //!
+//! **Fused membership rounds.** Elsewhere, with all groups fast and nothing between the rounds,
+//! the moment terms follow each particle's update in the same pass, the prediction and the
+//! step's end ride on the first and last passes: two passes per round ([`loops`]), the same bits.
+//!
 //! **Determinism.** Groups and particles are processed in parallel with rayon, but every sum runs
 //! over a fixed order (a particle's memberships are stored sorted by group), so results are
 //! bit-identical for any number of threads.
@@ -48,6 +52,7 @@
 
 mod fused;
 pub mod lattice;
+mod loops;
 pub mod simd;
 
 use crate::contact::ContactSolver;
@@ -135,6 +140,9 @@ pub struct OpSolver {
     no_fusion: bool,
     /// The structure takes the fused rounds ([`fused`]) on the Jacobi solver.
     fused: bool,
+    /// The structure takes the fused membership-loop rounds ([`loops`]) on the Jacobi solver
+    /// when contact is idle.
+    loop_fused: bool,
 }
 
 /// Phases of a position-based step, for profiling ([`OpSolver::phase_times`]).
@@ -254,6 +262,7 @@ impl OpSolver {
         }
         self.all_lattice = self.lat_particle.iter().all(|&l| l != NO_LATTICE);
         self.fused = self.kernel != Kernel::Scalar && self.fusable(st);
+        self.loop_fused = self.loop_fusable(st);
         self.revision = Some(st.revision);
     }
 
@@ -270,8 +279,9 @@ impl OpSolver {
         self.revision = None;
     }
 
-    /// Allow the fused rounds of the box-sum path ([`fused`]; the default, unless
-    /// `OPSIM_FUSED=0`) or not (four passes per round; the same bits, for comparisons).
+    /// Allow the fused rounds of the box-sum path ([`fused`]) and of the membership loop
+    /// ([`loops`]; the default, unless `OPSIM_FUSED=0`) or not (four and three passes per
+    /// round; the same bits, for comparisons).
     pub fn set_fusion(&mut self, on: bool) {
         self.no_fusion = !on;
         self.revision = None;
@@ -280,6 +290,12 @@ impl OpSolver {
     /// Whether the state prepared last takes the fused rounds on the Jacobi solver.
     pub fn fused(&self) -> bool {
         self.fused
+    }
+
+    /// Whether the state prepared last takes the fused membership-loop rounds ([`loops`]) on
+    /// the Jacobi solver in steps where contact is idle.
+    pub fn loop_fused(&self) -> bool {
+        self.loop_fused
     }
 
     /// Rows of the membership loops summed together: [`ROWS`] (the default) or 1 (the previous
@@ -349,8 +365,16 @@ impl OpSolver {
         }
         contact.begin_step(st, params, t);
         let fused = self.fused && params.solver == Solver::Jacobi;
+        let loops = self.loop_fused && params.solver == Solver::Jacobi;
         // With nothing between the rounds, the fused path predicts and finishes slab by slab.
-        let idle = fused && contact.is_idle(st, params);
+        let idle = (fused || loops) && contact.is_idle(st, params);
+        if loops && idle {
+            // The membership loop's rounds back to back, two passes each ([`loops`]).
+            self.loop_rounds(st, params);
+            contact.end_step(st, params);
+            self.mark(0);
+            return;
+        }
         if !idle {
             step::predict(
                 &mut st.particles,
