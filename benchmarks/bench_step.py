@@ -31,8 +31,14 @@ falling into its sag (pypbd the same way). ``--settle-steps N`` also times a sec
 N steps in all (both engines, the same way), printed on the line below each row and stored as
 ``settled`` in the JSON: the steps of the transient cost more (see ``docs/engine.md``).
 
+``--baseline DIR`` also runs a second build of opsim, interleaved with the others in the same
+run: the ``opsim`` package found in DIR (for example another worktree's ``python`` folder with
+its built extension), reported as ``base`` and ``new/base`` (wall and CPU) — the honest
+before/after of a change on a machine whose speed drifts between runs.
+
     python benchmarks/bench_step.py [--sizes 10 20 30] [--threads 1 2] [--repeat 3]
         [--bodies box mesh blue-noise] [--contact] [--settle-steps N] [--dump DIR]
+        [--baseline DIR]
 """
 
 from __future__ import annotations
@@ -175,6 +181,8 @@ def run_pypbd(kind: str, n: int, seconds: float, settle: int = 0) -> tuple:
 
 
 ENGINES = ("opsim", "opsim-old", "pypbd")
+#: The second build of opsim (``--baseline``), run as the ``opsim`` engine from another path.
+BASE = "opsim-base"
 
 
 def child(args) -> None:
@@ -198,12 +206,23 @@ def child(args) -> None:
 
 
 def measure(
-    engine: str, body: str, n: int, threads: int, seconds: float, contact: bool, settle: int = 0
+    engine: str,
+    body: str,
+    n: int,
+    threads: int,
+    seconds: float,
+    contact: bool,
+    settle: int = 0,
+    baseline: str | None = None,
 ) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), RAYON_NUM_THREADS=str(threads))
     env.pop("OPSIM_KERNEL", None)
     if engine == "opsim-old":
         env["OPSIM_KERNEL"] = "scalar"
+    if engine == BASE:
+        # The baseline build's package first on the path; the child runs it as ``opsim``.
+        env["PYTHONPATH"] = os.pathsep.join([baseline, env.get("PYTHONPATH", "")])
+        engine = "opsim"
     cmd = [sys.executable, __file__, "--child", engine, "--body", body, "--n", str(n)]
     cmd += ["--threads", str(threads), "--seconds", str(seconds)]
     cmd += ["--contact"] if contact else []
@@ -253,6 +272,11 @@ def main() -> None:
         help="also time a second window after N steps in all (both engines), when the pinned "
         "body has settled nearer its sag; the default window stays the first second",
     )
+    ap.add_argument(
+        "--baseline",
+        metavar="DIR",
+        help="also run the opsim package in DIR (another build), interleaved: new/base",
+    )
     ap.add_argument("--out", default=None, help="default: results/step.json (step_contact.json)")
     ap.add_argument("--child", choices=ENGINES)
     ap.add_argument("--body", choices=ALL_BODIES, default="box")
@@ -281,6 +305,11 @@ def main() -> None:
         child(args)
         return
 
+    if args.baseline:
+        args.baseline = str(Path(args.baseline).resolve())
+        if not (Path(args.baseline) / "opsim" / "__init__.py").is_file():
+            raise SystemExit(f"--baseline: no opsim package in {args.baseline}")
+    engines = (*ENGINES, BASE) if args.baseline else ENGINES
     rows = []
     for body in args.bodies:
         print(
@@ -290,15 +319,22 @@ def main() -> None:
         )
         for n in args.sizes:
             for th in args.threads:
-                samples = {e: [] for e in ENGINES}
-                cpu = {e: [] for e in ENGINES}
-                settled = {e: [] for e in ENGINES}
-                settled_cpu = {e: [] for e in ENGINES}
+                samples = {e: [] for e in engines}
+                cpu = {e: [] for e in engines}
+                settled = {e: [] for e in engines}
+                settled_cpu = {e: [] for e in engines}
                 info = {}
                 for _ in range(args.repeat):
-                    for engine in ENGINES:
+                    for engine in engines:
                         r = measure(
-                            engine, body, n, th, args.seconds, args.contact, args.settle_steps
+                            engine,
+                            body,
+                            n,
+                            th,
+                            args.seconds,
+                            args.contact,
+                            args.settle_steps,
+                            args.baseline,
                         )
                         samples[engine].append(r["seconds_per_step"])
                         cpu[engine].append(r["cpu_seconds_per_step"])
@@ -335,6 +371,11 @@ def main() -> None:
                     "samples_s": samples,
                     "cpu_samples_s": cpu,
                 }
+                if args.baseline:
+                    row["opsim_base_ms_per_step"] = med[BASE] * 1e3
+                    row["opsim_base_cpu_ms_per_step"] = cmed[BASE] * 1e3
+                    row["new_over_base"] = med["opsim"] / med[BASE]
+                    row["new_over_base_cpu"] = cmed["opsim"] / cmed[BASE]
                 if args.settle_steps > 0:
                     sm = {e: statistics.median(v) for e, v in settled.items()}
                     scm = {e: statistics.median(v) for e, v in settled_cpu.items()}
@@ -363,6 +404,13 @@ def main() -> None:
                     f"new/old {row['new_over_old_cpu']:4.2f}",
                     flush=True,
                 )
+                if args.baseline:
+                    print(
+                        f"{'':>10} base {row['opsim_base_ms_per_step']:8.2f} ms (CPU "
+                        f"{row['opsim_base_cpu_ms_per_step']:8.2f}) | new/base "
+                        f"{row['new_over_base']:5.3f} (CPU {row['new_over_base_cpu']:5.3f})",
+                        flush=True,
+                    )
                 if "settled" in row:
                     st = row["settled"]
                     print(
@@ -387,6 +435,7 @@ def main() -> None:
         "repeat": args.repeat,
         "opsim_self_contact": args.contact,
         "settle_steps": args.settle_steps,
+        "baseline": args.baseline,
         "note": "medians of interleaved fresh-process samples (opsim, opsim's previous engine "
         "via OPSIM_KERNEL=scalar, pypbd); ratio of memberships/s; *_cpu: from the process's CPU "
         "time (time.process_time) instead of the wall time: on one thread of a loaded machine "
