@@ -3,8 +3,9 @@
 //! the three passes per round, bit for bit, on 1, 2 and 3 threads; and against the scalar kernel
 //! (the previous engine) to 1e-12 of the body size after 100 steps. Scenes: random irregular
 //! bodies of both fast modes, degenerate ones (flat, collinear: rank-2 and rank-1 moment
-//! matrices; an inverted start, det A_pq < 0), a lattice body on the (unfused) box-sum path
-//! beside an irregular one, explicit groups of one, two and three members; with contact off
+//! matrices; an inverted start, det A_pq < 0), lattice bodies on the (unfused) box-sum path
+//! beside an irregular one (one, and three whose box sums share one parallel loop), explicit
+//! groups of one, two and three members; with contact off
 //! (idle: the fused rounds) and with a ground plane (contact between the rounds: three passes).
 
 mod common;
@@ -57,6 +58,10 @@ fn scenes(seed: u64) -> Vec<(&'static str, Vec<BodySpec>, bool)> {
     };
     let mut lat = lattice_body([5, 4, 3], h, Vec3::new(2.0, 0.0, 0.0), true, Mode::Rigid);
     lat.pinned[0] = true;
+    let mut lat2 = lattice_body([7, 3, 5], h, Vec3::new(-2.0, 0.0, 0.0), true, Mode::Rigid);
+    lat2.pinned[3] = true;
+    let mut lat3 = lattice_body([4, 6, 2], h, Vec3::new(0.0, 2.0, 0.0), true, Mode::Linear);
+    lat3.beta = 0.5;
     // Explicit groups: singletons, pairs (collinear), triples (flat) and a few larger ones,
     // overlapping.
     let mut explicit = body(
@@ -128,6 +133,22 @@ fn scenes(seed: u64) -> Vec<(&'static str, Vec<BodySpec>, bool)> {
             false,
         ),
         ("explicit", vec![explicit], false),
+        (
+            // Several lattice bodies off the fused path: their box sums in one loop.
+            "three lattices+irregular",
+            vec![
+                lat2.clone(),
+                body(
+                    random_points(90, seed + 9, Vec3::repeat(1.0)),
+                    seed,
+                    Mode::Rigid,
+                    h,
+                ),
+                lat3,
+                lat2,
+            ],
+            false,
+        ),
     ]
 }
 
@@ -314,4 +335,12 @@ fn which_structures_take_the_fused_membership_rounds() {
     assert_eq!(prepared(&[&lat, &irr], Kernel::Simd), (false, true));
     assert_eq!(prepared(&[&irr], Kernel::Scalar), (false, false));
     assert_eq!(prepared(&[&irr, &quad], Kernel::Simd), (false, false));
+    // Every lattice body keeps its box sums beside the irregular one.
+    let mut st = State::default();
+    for s in [&lat, &irr, &lat, &lat] {
+        st.add_body(s).unwrap();
+    }
+    let mut op = OpSolver::default();
+    op.prepare(&st);
+    assert_eq!((op.loop_fused(), op.lattice_body_count()), (true, 3));
 }

@@ -158,6 +158,44 @@ impl LatticeBody {
                 })
             });
     }
+
+    /// [`LatticeBody::partial_box_sum`] of every body of `bodies` (body j summing
+    /// `values[j]`) in one parallel loop over all their runs of slabs, instead of one loop per
+    /// body: a scene of many small lattice bodies (a pile) pays one fork–join per pass instead
+    /// of one per body. Each run is the one `partial_box_sum` makes, so the sums are the same.
+    /// The scalar kernel (the previous engine) keeps one loop per body.
+    pub fn partial_box_sums<V: SiteValue>(
+        bodies: &mut [LatticeBody],
+        kernel: Kernel,
+        values: &[V],
+    ) {
+        if kernel == Kernel::Scalar || bodies.len() == 1 {
+            for (lb, v) in bodies.iter_mut().zip(values) {
+                lb.partial_box_sum(kernel, v);
+            }
+            return;
+        }
+        let mut items = Vec::new();
+        for (lb, value) in bodies.iter_mut().zip(values) {
+            let [n0, n1, n2] = lb.dims;
+            let s0 = n1 * n2;
+            let slabs = crate::step::work_item_len(n0, 1, 1);
+            let at = lb.sites.as_ref().map(|s| &s.particle[..]);
+            let runs = lb.a.chunks_mut(s0 * slabs).zip(lb.b.chunks_mut(s0 * slabs));
+            for (c, (a, b)) in runs.enumerate() {
+                items.push(Slab {
+                    value,
+                    at,
+                    base: c * slabs * s0,
+                    n1,
+                    n2,
+                    a,
+                    b,
+                });
+            }
+        }
+        items.into_par_iter().for_each(|item| kernel.run(item));
+    }
 }
 
 /// What a box sum sums: the value of local particle (or group) l.

@@ -526,10 +526,16 @@ impl OpSolver {
         }
         let p = &st.particles;
         let kernel = self.kernel;
-        for lb in &mut self.lattices {
-            let (start, origin) = (lb.start, self.body_origin[p.body[lb.start] as usize]);
-            lb.partial_box_sum(kernel, &Moments { p, start, origin });
-        }
+        let values: Vec<Moments> = self
+            .lattices
+            .iter()
+            .map(|lb| Moments {
+                p,
+                start: lb.start,
+                origin: self.body_origin[p.body[lb.start] as usize],
+            })
+            .collect();
+        LatticeBody::partial_box_sums(&mut self.lattices, kernel, &values);
     }
 
     /// Σ_{k∋i} T_k and Σ_{k∋i} τ_k of every particle of a lattice body (box sums of the groups'
@@ -537,10 +543,15 @@ impl OpSolver {
     fn lattice_goal_sums(&mut self) {
         let fm = &self.fast_maps;
         let kernel = self.kernel;
-        for lb in &mut self.lattices {
-            let gs = lb.group_start;
-            lb.partial_box_sum(kernel, &Maps { fm, start: gs });
-        }
+        let values: Vec<Maps> = self
+            .lattices
+            .iter()
+            .map(|lb| Maps {
+                fm,
+                start: lb.group_start,
+            })
+            .collect();
+        LatticeBody::partial_box_sums(&mut self.lattices, kernel, &values);
     }
 
     /// Per-particle moment terms of the fast path (relative to each body's origin).
