@@ -2,8 +2,9 @@
 //! by slab, particle update and the next round's moment sums slab by slab) against the four
 //! passes per round, bit for bit, on 1, 2 and 3 threads: full lattices (odd slab sizes, two
 //! bodies, rigid and linear groups), a ball cut from a lattice (a partial lattice in lattice
-//! order), with contact idle (the rounds back to back), with self-contact on and with a ground
-//! plane (contact between the rounds).
+//! order), three bodies of different slab sizes (their runs in one parallel loop), with contact
+//! idle (the rounds back to back), with self-contact on and with a ground plane (contact between
+//! the rounds).
 
 mod common;
 use common::*;
@@ -42,10 +43,13 @@ fn scenes() -> Vec<(&'static str, Vec<BodySpec>)> {
     let mut linear = lattice_body([5, 9, 6], h, Vec3::new(3.0, 0.0, 0.0), true, Mode::Linear);
     linear.beta = 0.4;
     linear.pinned[0] = true;
+    let ball11 = ball(11, 5.2, h, Vec3::new(0.0, 3.0, 0.0));
     vec![
         ("full lattice", vec![full.clone()]),
-        ("two lattices", vec![full, linear]),
-        ("ball", vec![ball(11, 5.2, h, Vec3::new(0.0, 3.0, 0.0))]),
+        ("two lattices", vec![full.clone(), linear.clone()]),
+        ("ball", vec![ball11.clone()]),
+        // Every body's runs of slabs in one parallel loop per pass.
+        ("three bodies", vec![linear, ball11, full]),
     ]
 }
 
