@@ -15,8 +15,10 @@
 //! * pass B, per slab: the particle update of its particles (reading `g` of the slab and its
 //!   neighbours), then the next round's moment sums of the slab (into `b`).
 //!
-//! Two fork–joins per round instead of four, and the maps, positions and orientations are read
-//! again while they are still in cache instead of in a pass of their own. Every value is
+//! Two fork–joins per round instead of four (each pass one parallel loop over the runs of slabs
+//! of every lattice body of the scene, not one loop per body), and the maps, positions and
+//! orientations are read again while they are still in cache instead of in a pass of their own.
+//! Every value is
 //! computed by the same code in the same order as the four passes (the per-group lanes are
 //! independent of which groups share a batch, [`super::simd`]), so the results are the same bits
 //! for any thread count, with fusion or without (`tests/fused_rounds.rs`). On one thread this
