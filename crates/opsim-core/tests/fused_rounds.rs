@@ -2,9 +2,8 @@
 //! by slab, particle update and the next round's moment sums slab by slab) against the four
 //! passes per round, bit for bit, on 1, 2 and 3 threads: full lattices (odd slab sizes, two
 //! bodies, rigid and linear groups), a ball cut from a lattice (a partial lattice in lattice
-//! order), three bodies of different slab sizes (their runs in one parallel loop), with contact
-//! idle (the rounds back to back), with self-contact on and with a ground plane (contact between
-//! the rounds).
+//! order), three bodies of different slab sizes, with contact idle (the rounds back to back),
+//! with self-contact on and with a ground plane (contact between the rounds).
 
 mod common;
 use common::*;
@@ -48,7 +47,6 @@ fn scenes() -> Vec<(&'static str, Vec<BodySpec>)> {
         ("full lattice", vec![full.clone()]),
         ("two lattices", vec![full.clone(), linear.clone()]),
         ("ball", vec![ball11.clone()]),
-        // Every body's runs of slabs in one parallel loop per pass.
         ("three bodies", vec![linear, ball11, full]),
     ]
 }

@@ -15,10 +15,8 @@
 //! * pass B, per slab: the particle update of its particles (reading `g` of the slab and its
 //!   neighbours), then the next round's moment sums of the slab (into `b`).
 //!
-//! Two fork–joins per round instead of four (each pass one parallel loop over the runs of slabs
-//! of every lattice body of the scene, not one loop per body), and the maps, positions and
-//! orientations are read again while they are still in cache instead of in a pass of their own.
-//! Every value is
+//! Two fork–joins per round instead of four, and the maps, positions and orientations are read
+//! again while they are still in cache instead of in a pass of their own. Every value is
 //! computed by the same code in the same order as the four passes (the per-group lanes are
 //! independent of which groups share a batch, [`super::simd`]), so the results are the same bits
 //! for any thread count, with fusion or without (`tests/fused_rounds.rs`). On one thread this
@@ -45,6 +43,17 @@ use crate::state::{Packed, State};
 use crate::step::work_item_len;
 use pulp::{Simd, WithSimd};
 use rayon::prelude::*;
+
+/// `v` split into consecutive pieces of the given lengths (which sum to at most `v.len()`).
+fn split_runs<T>(mut v: &mut [T], lens: impl Iterator<Item = usize>) -> Vec<&mut [T]> {
+    let mut out = Vec::new();
+    for n in lens {
+        let (a, b) = std::mem::take(&mut v).split_at_mut(n);
+        out.push(a);
+        v = b;
+    }
+    out
+}
 
 /// The runs of slabs of a body of `n0` slabs, as work items ([`work_item_len`]).
 fn slab_runs(n0: usize) -> Vec<(usize, usize)> {
@@ -447,52 +456,53 @@ impl OpSolver {
             .iter_mut()
             .map(|lb| (std::mem::take(&mut lb.a), std::mem::take(&mut lb.b)))
             .collect();
-        let lattices = &self.lattices;
-        let runs = all_runs(lattices);
-        let pr = particle_ranges(lattices, &runs);
-        let xs = split_ranges(&mut p.x, &pr);
-        let vs = split_ranges(&mut p.v, &pr);
-        let qs = split_ranges(&mut p.q, &pr);
-        let sx = split_ranges(&mut self.start.x, &pr);
-        let sq = split_ranges(&mut self.start.q, &pr);
-        let ab = scratch_runs(lattices, &mut scratch);
-        let ms: Vec<MomentData> = lattices
-            .iter()
-            .map(|lb| MomentData {
+        for (lb, (a, b)) in self.lattices.iter().zip(scratch.iter_mut()) {
+            let sf = lb
+                .slab_first
+                .as_deref()
+                .expect("fused path: consecutive slabs");
+            let [n0, n1, n2] = lb.dims;
+            let s0 = n1 * n2;
+            let runs = slab_runs(n0);
+            let len = (runs[0].1 - runs[0].0) * s0;
+            let pr = lb.start..lb.start + sf[n0];
+            let lens = || runs.iter().map(|&(s, e)| sf[e] - sf[s]);
+            let xs = split_runs(&mut p.x[pr.clone()], lens());
+            let vs = split_runs(&mut p.v[pr.clone()], lens());
+            let qs = split_runs(&mut p.q[pr.clone()], lens());
+            let sx = split_runs(&mut self.start.x[pr.clone()], lens());
+            let sq = split_runs(&mut self.start.q[pr], lens());
+            let m = MomentData {
                 origin: self.body_origin[p.body[lb.start] as usize],
                 weight: &p.weight,
                 oriented: &p.oriented,
                 ell_on: &p.ell_on,
                 ell_basis: &p.ell_basis,
                 y_rest: &p.y_rest,
-            })
-            .collect();
-        let (d, ms) = (&d, &ms);
-        let items: Vec<_> = xs
-            .into_iter()
-            .zip(vs)
-            .zip(qs)
-            .zip(sx.into_iter().zip(sq))
-            .zip(ab)
-            .zip(runs)
-            .collect();
-        items
-            .into_par_iter()
-            .for_each(|(((((x, v), q), (xs, qs)), (a, b)), (bi, slabs))| {
-                kernel.run(PredictRun {
-                    d,
-                    m: &ms[bi],
-                    lb: &lattices[bi],
-                    slabs,
-                    x,
-                    v,
-                    q,
-                    xs,
-                    qs,
-                    a,
-                    b,
-                })
-            });
+            };
+            let (d, m) = (&d, &m);
+            xs.into_par_iter()
+                .zip(vs)
+                .zip(qs)
+                .zip(sx.into_par_iter().zip(sq))
+                .zip(a.par_chunks_mut(len).zip(b.par_chunks_mut(len)))
+                .zip(runs.par_iter())
+                .for_each(|(((((x, v), q), (xs, qs)), (a, b)), &slabs)| {
+                    kernel.run(PredictRun {
+                        d,
+                        m,
+                        lb,
+                        slabs,
+                        x,
+                        v,
+                        q,
+                        xs,
+                        qs,
+                        a,
+                        b,
+                    })
+                });
+        }
         for (lb, (a, b)) in self.lattices.iter_mut().zip(scratch) {
             lb.a = a;
             lb.b = b;
@@ -515,7 +525,6 @@ impl OpSolver {
             })
             .collect();
         let g = &mut st.groups;
-        let lattices = &self.lattices;
         let data = simd::GroupData {
             lanes: &self.group_lanes,
             offsets: &g.offsets,
@@ -523,7 +532,7 @@ impl OpSolver {
             pm: &self.pm,
             rows: !self.single_rows,
             lat_group: &self.lat_group,
-            lattices,
+            lattices: &self.lattices,
             origin: &self.body_origin,
             rest: &g.rest,
             mode: &g.mode,
@@ -533,26 +542,35 @@ impl OpSolver {
             crel: &g.rest_center_rel,
             body: &g.body,
         };
-        let runs = all_runs(lattices);
-        let gr = group_ranges(lattices, &runs);
-        let fm = split_ranges(&mut self.fast_maps, &gr);
-        let rot = split_ranges(&mut g.rot, &gr);
-        let ag = scratch_runs(lattices, &mut scratch);
-        let items: Vec<_> = fm.into_iter().zip(rot).zip(ag).zip(runs).collect();
-        let data = &data;
-        items
-            .into_par_iter()
-            .for_each(|(((fm, rot), (a, g)), (bi, slabs))| {
-                kernel.run(MapsRun {
-                    data,
-                    lb: &lattices[bi],
-                    slabs,
-                    fm,
-                    rot,
-                    a,
-                    g,
-                })
-            });
+        for (lb, (a, gs)) in self.lattices.iter().zip(scratch.iter_mut()) {
+            let sf = lb
+                .slab_first
+                .as_deref()
+                .expect("fused path: consecutive slabs");
+            let [n0, n1, n2] = lb.dims;
+            let s0 = n1 * n2;
+            let runs = slab_runs(n0);
+            let len = (runs[0].1 - runs[0].0) * s0;
+            let gr = lb.group_start..lb.group_start + sf[n0];
+            let lens = || runs.iter().map(|&(s, e)| sf[e] - sf[s]);
+            let fm = split_runs(&mut self.fast_maps[gr.clone()], lens());
+            let rot = split_runs(&mut g.rot[gr], lens());
+            fm.into_par_iter()
+                .zip(rot)
+                .zip(a.par_chunks_mut(len).zip(gs.par_chunks_mut(len)))
+                .zip(runs.par_iter())
+                .for_each(|(((fm, rot), (a, g)), &slabs)| {
+                    kernel.run(MapsRun {
+                        data: &data,
+                        lb,
+                        slabs,
+                        fm,
+                        rot,
+                        a,
+                        g,
+                    })
+                });
+        }
         for (lb, (a, g)) in self.lattices.iter_mut().zip(scratch) {
             lb.a = a;
             lb.g = g;
@@ -570,11 +588,10 @@ impl OpSolver {
             .collect();
         let g = &st.groups;
         let p = &mut st.particles;
-        let lattices = &self.lattices;
         let u = Update {
             g,
             lat: &self.lat_particle,
-            lattices,
+            lattices: &self.lattices,
             maps: &self.maps,
             fast_maps: &self.fast_maps,
             pin: &p.pinned,
@@ -586,137 +603,65 @@ impl OpSolver {
             interleave: !self.single_rows,
             fused: true,
         };
-        let runs = all_runs(lattices);
-        let pr = particle_ranges(lattices, &runs);
-        let xs = split_ranges(&mut p.x, &pr);
-        let qs = split_ranges(&mut p.q, &pr);
-        let (mut vs, mut ws) = (Vec::new(), Vec::new());
-        if finish.is_some() {
-            vs = split_ranges(&mut p.v, &pr);
-            ws = split_ranges(&mut p.omega, &pr);
-        }
-        vs.resize_with(runs.len(), || &mut []);
-        ws.resize_with(runs.len(), || &mut []);
-        let (h, damping) = finish.unwrap_or((1.0, 0.0));
-        let f = FinishData {
-            xs: &self.start.x,
-            qs: &self.start.q,
-            pin: &p.pinned,
-            pin_v: &p.pin_v,
-            h,
-            damp: (1.0 - damping * h).max(0.0),
-        };
-        let ms: Vec<MomentData> = lattices
-            .iter()
-            .map(|lb| MomentData {
+        for (lb, (a, b)) in self.lattices.iter().zip(scratch.iter_mut()) {
+            let sf = lb
+                .slab_first
+                .as_deref()
+                .expect("fused path: consecutive slabs");
+            let [n0, n1, n2] = lb.dims;
+            let s0 = n1 * n2;
+            let runs = slab_runs(n0);
+            let len = (runs[0].1 - runs[0].0) * s0;
+            let pr = lb.start..lb.start + sf[n0];
+            let lens = || runs.iter().map(|&(s, e)| sf[e] - sf[s]);
+            let xs = split_runs(&mut p.x[pr.clone()], lens());
+            let qs = split_runs(&mut p.q[pr.clone()], lens());
+            let (mut vs, mut ws) = (Vec::new(), Vec::new());
+            if finish.is_some() {
+                vs = split_runs(&mut p.v[pr.clone()], lens());
+                ws = split_runs(&mut p.omega[pr], lens());
+            }
+            vs.resize_with(runs.len(), || &mut []);
+            ws.resize_with(runs.len(), || &mut []);
+            let (h, damping) = finish.unwrap_or((1.0, 0.0));
+            let f = FinishData {
+                xs: &self.start.x,
+                qs: &self.start.q,
+                pin: &p.pinned,
+                pin_v: &p.pin_v,
+                h,
+                damp: (1.0 - damping * h).max(0.0),
+            };
+            let f = &f;
+            let m = MomentData {
                 origin: self.body_origin[p.body[lb.start] as usize],
                 weight: &p.weight,
                 oriented: &p.oriented,
                 ell_on: &p.ell_on,
                 ell_basis: &p.ell_basis,
                 y_rest: &p.y_rest,
-            })
-            .collect();
-        let ab = scratch_runs(lattices, &mut scratch);
-        let (u, f, ms) = (&u, &f, &ms);
-        let items: Vec<_> = xs
-            .into_iter()
-            .zip(qs)
-            .zip(vs.into_iter().zip(ws))
-            .zip(ab)
-            .zip(runs)
-            .collect();
-        items
-            .into_par_iter()
-            .for_each(|((((x, q), (v, w)), (a, b)), (bi, slabs))| {
-                kernel.run(UpdateRun {
-                    u,
-                    lb: &lattices[bi],
-                    slabs,
-                    x,
-                    q,
-                    next: next.then_some((&ms[bi], a, b)),
-                    finish: finish.map(|_| (f, v, w)),
-                })
-            });
+            };
+            let m = &m;
+            xs.into_par_iter()
+                .zip(qs)
+                .zip(vs.into_par_iter().zip(ws))
+                .zip(a.par_chunks_mut(len).zip(b.par_chunks_mut(len)))
+                .zip(runs.par_iter())
+                .for_each(|((((x, q), (v, w)), (a, b)), &slabs)| {
+                    kernel.run(UpdateRun {
+                        u: &u,
+                        lb,
+                        slabs,
+                        x,
+                        q,
+                        next: next.then_some((m, a, b)),
+                        finish: finish.map(|_| (f, v, w)),
+                    })
+                });
+        }
         for (lb, (a, b)) in self.lattices.iter_mut().zip(scratch) {
             lb.a = a;
             lb.b = b;
         }
     }
-}
-
-/// Every lattice body's runs of slabs ([`slab_runs`]), as (body, (first slab, end slab)), in
-/// body order: the work items of a fused pass, all bodies in one parallel loop (one fork–join
-/// per pass for a scene of many bodies, not one per body; each run is computed as alone).
-fn all_runs(lattices: &[super::LatticeBody]) -> Vec<(usize, (usize, usize))> {
-    let mut out = Vec::new();
-    for (bi, lb) in lattices.iter().enumerate() {
-        out.extend(slab_runs(lb.dims[0]).into_iter().map(|r| (bi, r)));
-    }
-    out
-}
-
-/// The local index of each slab's first particle (= group) of a body on the fused path.
-fn slab_first(lb: &super::LatticeBody) -> &[usize] {
-    lb.slab_first
-        .as_deref()
-        .expect("fused path: consecutive slabs")
-}
-
-/// The particle range of each run (ascending: bodies in particle order).
-fn particle_ranges(
-    lattices: &[super::LatticeBody],
-    runs: &[(usize, (usize, usize))],
-) -> Vec<(usize, usize)> {
-    runs.iter()
-        .map(|&(bi, (s, e))| {
-            let (lb, sf) = (&lattices[bi], slab_first(&lattices[bi]));
-            (lb.start + sf[s], lb.start + sf[e])
-        })
-        .collect()
-}
-
-/// The group range of each run.
-fn group_ranges(
-    lattices: &[super::LatticeBody],
-    runs: &[(usize, (usize, usize))],
-) -> Vec<(usize, usize)> {
-    runs.iter()
-        .map(|&(bi, (s, e))| {
-            let (lb, sf) = (&lattices[bi], slab_first(&lattices[bi]));
-            (lb.group_start + sf[s], lb.group_start + sf[e])
-        })
-        .collect()
-}
-
-/// Each run's pieces of its body's two scratch arrays (site-indexed, `slabs × n₁ n₂` sites per
-/// run), in the order of [`all_runs`].
-fn scratch_runs<'s>(
-    lattices: &[super::LatticeBody],
-    scratch: &'s mut [(Vec<Packed>, Vec<Packed>)],
-) -> Vec<(&'s mut [Packed], &'s mut [Packed])> {
-    let mut out = Vec::new();
-    for (lb, (a, b)) in lattices.iter().zip(scratch.iter_mut()) {
-        let [n0, n1, n2] = lb.dims;
-        let runs = slab_runs(n0);
-        let len = (runs[0].1 - runs[0].0) * n1 * n2;
-        out.extend(a.chunks_mut(len).zip(b.chunks_mut(len)));
-    }
-    out
-}
-
-/// The ascending, disjoint `ranges` of `v` as slices.
-fn split_ranges<'v, T>(mut v: &'v mut [T], ranges: &[(usize, usize)]) -> Vec<&'v mut [T]> {
-    let mut out = Vec::with_capacity(ranges.len());
-    let mut off = 0;
-    for &(s, e) in ranges {
-        let rest = std::mem::take(&mut v);
-        let (_, rest) = rest.split_at_mut(s - off);
-        let (a, rest) = rest.split_at_mut(e - s);
-        out.push(a);
-        v = rest;
-        off = e;
-    }
-    out
 }
