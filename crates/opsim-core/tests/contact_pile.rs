@@ -141,19 +141,38 @@ fn settled_pile_keeps_bodies_apart() {
 }
 
 #[test]
-fn pile_is_the_same_on_one_and_two_threads() {
+fn pile_is_the_same_on_one_two_and_three_threads() {
     let mut a = pile(1, 1);
-    let mut b = pile(2, 1);
     a.step(20).unwrap();
-    b.step(20).unwrap();
-    assert!(a.contact_stats().active_pairs > 1000);
-    let same = a.particles().x.iter().zip(&b.particles().x).all(|(p, q)| {
-        p.iter()
-            .zip(q.iter())
-            .all(|(u, v)| u.to_bits() == v.to_bits())
-    });
-    assert!(same, "1 and 2 threads differ");
-    assert_eq!(a.contact_stats().rebuilds, b.contact_stats().rebuilds);
+    let sa = a.contact_stats();
+    assert!(sa.active_pairs > 1000);
+    // Partial rebuilds (only the moved particles refreshed) are among the rebuilds compared.
+    assert!(sa.partial_rebuilds > 0, "{sa:?}");
+    for threads in [2, 3] {
+        let mut b = pile(threads, 1);
+        b.step(20).unwrap();
+        let same = a.particles().x.iter().zip(&b.particles().x).all(|(p, q)| {
+            p.iter()
+                .zip(q.iter())
+                .all(|(u, v)| u.to_bits() == v.to_bits())
+        });
+        assert!(same, "1 and {threads} threads differ");
+        let sb = b.contact_stats();
+        assert_eq!(
+            (
+                sa.rebuilds,
+                sa.partial_rebuilds,
+                sa.refreshed,
+                sa.final_passes
+            ),
+            (
+                sb.rebuilds,
+                sb.partial_rebuilds,
+                sb.refreshed,
+                sb.final_passes
+            )
+        );
+    }
 }
 
 #[test]
@@ -287,5 +306,13 @@ fn pile_profile() {
         per(s0.velocity_seconds, s1.velocity_seconds),
         (s1.rebuilds - s0.rebuilds) as f64 / steps as f64,
         s1.candidates
+    );
+    let per_step = |a: u64, b: u64| (b - a) as f64 / steps as f64;
+    eprintln!(
+        "  partial rebuilds {:.2}/step ({:.1} particles each), final passes {:.2}/step",
+        per_step(s0.partial_rebuilds, s1.partial_rebuilds),
+        (s1.refreshed - s0.refreshed) as f64
+            / (s1.partial_rebuilds - s0.partial_rebuilds).max(1) as f64,
+        per_step(s0.final_passes, s1.final_passes),
     );
 }

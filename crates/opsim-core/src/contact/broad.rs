@@ -117,11 +117,103 @@ where
     }
 }
 
+/// The pairs of [`candidate_pairs_excluding`] on positions `x` that differ from those of the
+/// list `old` only at the particles `moved` (sorted, each with `bound > 0`): `old`'s pairs of
+/// two other particles stay, and the pairs of each moved particle are found again in the 27
+/// cells around it on a dense grid of `x` (a counting sort, cheaper than the half-shell scan
+/// of every particle when a few moved). The result, sorted, is the list that
+/// `candidate_pairs_excluding` would give on `x` when `old` was its list on the positions
+/// before (to the rounding of a distance at the reach). None where the dense grid would be too
+/// large (then the caller builds the whole list).
+pub fn refresh_pairs<F>(
+    old: &[[u32; 2]],
+    x: &[Vec3],
+    bound: &[Real],
+    skin: Real,
+    moved: &[u32],
+    exclude: Option<Exclude>,
+    keep: F,
+) -> Option<Vec<[u32; 2]>>
+where
+    F: Fn(usize, usize) -> bool + Sync,
+{
+    let (active, cell) = active_cells(bound, skin)?;
+    let g = Grid::new(x, &active, cell)?;
+    let n = x.len();
+    let mut is_moved = vec![false; n];
+    for &i in moved {
+        is_moved[i as usize] = true;
+    }
+    let (is_moved, g) = (&is_moved, &g);
+    let [nx, ny, nz] = g.dims;
+    let rows: Vec<Vec<[u32; 2]>> = moved
+        .par_iter()
+        .with_min_len(16)
+        .map(|&i| {
+            let i = i as usize;
+            let mut out = Vec::new();
+            let xi = x[i];
+            let c = g.cell(&xi);
+            let (cx, cy, cz) = (c % nx, (c / nx) % ny, c / (nx * ny));
+            let x0 = cx.saturating_sub(1);
+            let x1 = (cx + 1).min(nx - 1);
+            for z in cz.saturating_sub(1)..=(cz + 1).min(nz - 1) {
+                for y in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
+                    let base = (z * ny + y) * nx;
+                    let (a, b) = (g.start[base + x0] as usize, g.start[base + x1 + 1] as usize);
+                    for &j in &g.order[a..b] {
+                        let j = j as usize;
+                        // A pair of two moved particles is found from the smaller one's row.
+                        if j == i || (j < i && is_moved[j]) {
+                            continue;
+                        }
+                        let d = xi - x[j];
+                        let reach = bound[i] + bound[j] + skin;
+                        if d.x * d.x + d.y * d.y + d.z * d.z >= reach * reach {
+                            continue;
+                        }
+                        if let Some(ex) = exclude {
+                            if ex.body[i] == ex.body[j] {
+                                let rho = ex.rho[i].max(ex.rho[j]);
+                                if (ex.rest[i] - ex.rest[j]).norm_squared() < rho * rho {
+                                    continue;
+                                }
+                            }
+                        }
+                        let (p, q) = (i.min(j), i.max(j));
+                        if keep(p, q) {
+                            out.push([p as u32, q as u32]);
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let mut new: Vec<[u32; 2]> = rows.into_iter().flatten().collect();
+    new.sort_unstable();
+    let mut out = Vec::with_capacity(old.len() + new.len());
+    let mut fresh = new.into_iter().peekable();
+    for p in old {
+        if is_moved[p[0] as usize] || is_moved[p[1] as usize] {
+            continue;
+        }
+        while let Some(q) = fresh.next_if(|q| q < p) {
+            out.push(q);
+        }
+        out.push(*p);
+    }
+    out.extend(fresh);
+    Some(out)
+}
+
 /// A dense uniform grid over the active particles' bounding box, x fastest, filled by a
 /// counting sort: the particles of a cell are contiguous, by index, and a row of three
 /// neighbouring cells is one contiguous range.
 struct Grid {
     dims: [usize; 3],
+    lo: Vec3,
+    inv: Real,
     /// Start of each cell's particles in `order` (len = cells + 1).
     start: Vec<u32>,
     /// Active particles sorted by (cell, index).
@@ -131,6 +223,13 @@ struct Grid {
 }
 
 impl Grid {
+    /// The cell of a point of the grid's box.
+    #[inline]
+    fn cell(&self, p: &Vec3) -> usize {
+        let c = |k: usize| (((p[k] - self.lo[k]) * self.inv) as usize).min(self.dims[k] - 1);
+        (c(2) * self.dims[1] + c(1)) * self.dims[0] + c(0)
+    }
+
     /// None when the grid would have more than 8 cells per particle (a sparse or huge scene:
     /// the sorted cells are cheaper there) or the box is not finite.
     fn new(x: &[Vec3], active: &[u32], cell: Real) -> Option<Grid> {
@@ -182,6 +281,8 @@ impl Grid {
         }
         Some(Grid {
             dims,
+            lo,
+            inv,
             start,
             order,
             cell_of,
@@ -470,6 +571,76 @@ mod tests {
             want.len()
         );
         assert_eq!(got, want);
+    }
+
+    /// All pairs (i, j), i < j, within r_i + r_j + skin for which `keep` holds, by testing
+    /// every pair.
+    fn brute(
+        x: &[Vec3],
+        r: &[Real],
+        skin: Real,
+        keep: impl Fn(usize, usize) -> bool,
+    ) -> Vec<[u32; 2]> {
+        let mut want = Vec::new();
+        for i in 0..x.len() {
+            for j in i + 1..x.len() {
+                if r[i] > 0.0 && r[j] > 0.0 && keep(i, j) {
+                    let reach = r[i] + r[j] + skin;
+                    if (x[i] - x[j]).norm_squared() < reach * reach {
+                        want.push([i as u32, j as u32]);
+                    }
+                }
+            }
+        }
+        want
+    }
+
+    #[test]
+    fn a_refresh_of_the_moved_particles_finds_the_pairs_of_the_brute_force_search() {
+        let mut s: u64 = 987654321;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // A random scatter of mixed radii, and a dense one squashed flat (many pairs each).
+        for squash in [0.3, 0.02] {
+            let (mut x, mut r) = (Vec::new(), Vec::new());
+            for _ in 0..800 {
+                x.push(Vec3::new(next(), next() * 0.5, next() * squash));
+                r.push(if next() < 0.1 {
+                    0.0
+                } else {
+                    0.01 + 0.02 * next()
+                });
+            }
+            let skin = 0.015;
+            let keep = |i: usize, j: usize| !(i + 2 * j).is_multiple_of(5);
+            let old = candidate_pairs(&x, &r, skin, keep);
+            // Move a tenth of the particles (with a radius) by up to 0.1 in each direction.
+            let mut moved = Vec::new();
+            for i in 0..x.len() {
+                if r[i] > 0.0 && next() < 0.1 {
+                    x[i] += Vec3::new(next() - 0.5, next() - 0.5, (next() - 0.5) * squash) * 0.2;
+                    moved.push(i as u32);
+                }
+            }
+            let got = refresh_pairs(&old, &x, &r, skin, &moved, None, keep).unwrap();
+            let want = brute(&x, &r, skin, keep);
+            let of_moved = want
+                .iter()
+                .filter(|p| {
+                    moved.binary_search(&p[0]).is_ok() || moved.binary_search(&p[1]).is_ok()
+                })
+                .count();
+            assert!(
+                of_moved > 100 && want.len() > 500,
+                "too few pairs to test: {of_moved} of {}",
+                want.len()
+            );
+            assert_eq!(got, want, "squash {squash}");
+        }
     }
 }
 

@@ -104,6 +104,10 @@ const FINAL_DEPTH: Real = 0.05;
 /// ...or after this many passes.
 const FINAL_PASSES: usize = 8;
 
+/// A rebuild refreshes only the particles that moved more than half the skin when they are at
+/// most this fraction of the particles, else it builds the whole list.
+const PARTIAL_SHARE: Real = 0.25;
+
 /// What the last contact pass found, and the time spent in contact.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ContactStats {
@@ -117,6 +121,11 @@ pub struct ContactStats {
     pub rebuilds: u64,
     /// Passes of the final projection (after a step's last round) since the world was made.
     pub final_passes: u64,
+    /// Of the rebuilds, those that refreshed only the particles that had moved (see
+    /// [`PARTIAL_SHARE`]).
+    pub partial_rebuilds: u64,
+    /// Particles refreshed by the partial rebuilds, in all.
+    pub refreshed: u64,
     /// Wall-clock seconds spent in contact (broad phase, pair and collider passes,
     /// restitution) since the world was made or [`ContactSolver::reset_timer`].
     pub seconds: f64,
@@ -376,20 +385,35 @@ impl ContactSolver {
 
     fn rebuild_inner(&mut self, st: &State) {
         let x = &st.particles.x;
+        let half = 0.5 * self.skin;
+        // The particles to refresh: all at the first build, else those that moved more than
+        // half the skin since their last refresh, when some moved more than half the skin
+        // (first pass) or the whole skin (later passes, see the module docs).
+        let mut moved: Option<Vec<u32>> = None;
         if self.built {
-            // Half the skin keeps the list exact; later passes of a step allow the whole skin
-            // (see the module docs).
-            let lim = if self.first_pass { 0.5 } else { 1.0 } * self.skin;
+            let lim = if self.first_pass { half } else { self.skin };
             let xb = &self.x_build;
-            let moved = step::det_max(x.len(), |i| {
-                if self.bound[i] > 0.0 {
+            let bound = &self.bound;
+            let far = step::det_max(x.len(), |i| {
+                if bound[i] > 0.0 {
                     (x[i] - xb[i]).norm_squared()
                 } else {
                     0.0
                 }
             });
-            if moved <= lim * lim {
+            if far <= lim * lim {
                 return;
+            }
+            let m: Vec<u32> = (0..x.len() as u32)
+                .into_par_iter()
+                .with_min_len(PAR_MIN)
+                .filter(|&i| {
+                    let i = i as usize;
+                    bound[i] > 0.0 && (x[i] - xb[i]).norm_squared() > half * half
+                })
+                .collect();
+            if m.len() as Real <= PARTIAL_SHARE * x.len() as Real {
+                moved = Some(m);
             }
         }
         let p = &st.particles;
@@ -406,7 +430,29 @@ impl ContactSolver {
             rest: &self.rest,
             rho: &self.rho,
         };
-        let pairs = broad::candidate_pairs_excluding(x, bound, self.skin, Some(exclude), keep);
+        let refreshed = moved.and_then(|m| {
+            let mut xb = self.x_build.clone();
+            for &i in &m {
+                xb[i as usize] = x[i as usize];
+            }
+            let pairs =
+                broad::refresh_pairs(&self.pairs, &xb, bound, self.skin, &m, Some(exclude), keep)?;
+            Some((pairs, xb, m.len()))
+        });
+        let pairs = match refreshed {
+            Some((pairs, xb, m)) => {
+                self.x_build = xb;
+                self.stats.partial_rebuilds += 1;
+                self.stats.refreshed += m as u64;
+                pairs
+            }
+            None => {
+                let pairs =
+                    broad::candidate_pairs_excluding(x, bound, self.skin, Some(exclude), keep);
+                self.x_build.clone_from(x);
+                pairs
+            }
+        };
         // Carry the step's accumulators and normals of the pairs that stay (both lists are
         // sorted): the velocity pass reads them for every pair touched in the step, also one
         // touched only before this rebuild.
@@ -429,7 +475,6 @@ impl ContactSolver {
         self.round_active = round;
         self.n = nrm;
         self.inc.build(x.len(), &self.pairs);
-        self.x_build.clone_from(x);
         self.built = true;
         self.n0_fresh = false;
         self.stats.rebuilds += 1;
@@ -439,8 +484,9 @@ impl ContactSolver {
         self.stats.candidates = np;
     }
 
-    /// One particle–particle pass; returns the deepest pair's depth as a fraction of its
-    /// contact distance, before the pass moved it.
+    /// One particle–particle pass; returns the largest overlap of a touching pair of different
+    /// bodies along its current centre line, as a fraction of its contact distance there,
+    /// before the pass moved it (the final projection's measure).
     fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) -> Real {
         self.rebuild_if_needed(st);
         self.first_pass = false;
@@ -489,6 +535,7 @@ impl ContactSolver {
                 &mut self.d,
                 &mut self.n,
                 &mut self.active,
+                &p.body,
             );
         }
         self.round_active.resize(self.pairs.len(), false);
@@ -498,6 +545,7 @@ impl ContactSolver {
         if !self.active.iter().any(|&a| a) {
             return worst;
         }
+
         pairs::active_counts(&self.inc, &self.active, &mut self.count);
         let (inc, active, count, d) = (&self.inc, &self.active, &self.count, &self.d);
         let p = &mut st.particles;
@@ -1015,6 +1063,21 @@ mod tests {
             .filter(|[i, j]| p.body[*i as usize] == p.body[*j as usize]);
         assert!(same.count() > 1000, "too few self-contact pairs to test");
         assert_eq!(with, without);
+        // A refresh after a tenth of the particles moved (by up to three spacings), with the
+        // exclusion, gives the list found on the new positions without it.
+        let mut x1 = x.clone();
+        let mut moved = Vec::new();
+        for (i, xi) in x1.iter_mut().enumerate() {
+            if (i * 7919) % 10 == 3 {
+                let k = i as Real;
+                *xi += Vec3::new((k * 0.37).sin(), (k * 0.71).cos(), (k * 1.3).sin()) * 3.0 * h;
+                moved.push(i as u32);
+            }
+        }
+        let refreshed =
+            broad::refresh_pairs(&with, &x1, &bound, skin, &moved, Some(ex), keep).unwrap();
+        assert_eq!(refreshed, broad::candidate_pairs(&x1, &bound, skin, keep));
+        assert_ne!(refreshed, with);
         // ρ is the nearest non-partner at rest (within the search): at least two spacings.
         assert!(
             rho.iter().all(|&r| r > 1.9 * h),

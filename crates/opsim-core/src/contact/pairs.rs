@@ -88,8 +88,9 @@ pub fn start_normals(pairs: &[[u32; 2]], xs: &[Vec3], n0: &mut Vec<Vec3>) {
         });
 }
 
-/// Correction D of one pair, its normal and its depth as a fraction of the contact distance
-/// s_i + s_j, when it touches. `n0` is the pair's start-of-step normal ([`start_normals`]);
+/// Correction D of one pair, its normal, and how far the two overlap along their current
+/// centre line as a fraction of the contact distance there (0 when they do not), when it
+/// touches. `n0` is the pair's start-of-step normal ([`start_normals`]);
 /// `acc` holds the pair's normal depth Λ and friction F accumulated over the step's earlier
 /// passes, and is updated.
 #[allow(clippy::too_many_arguments)]
@@ -143,14 +144,32 @@ pub fn pair_correction(
             acc[1] += r;
         }
     }
-    Some((corr, n, depth / reach))
+    // How deep the pair is along its current centre line, as a fraction of the contact
+    // distance there (the final projection's measure: a pair pulled through its partner
+    // within the step is deep along n₀ but may be apart).
+    let dist2 = along * along + lat2;
+    let cur = if shapes.round[i] && shapes.round[j] {
+        reach
+    } else if dist2 > 0.0 {
+        let u = d / dist2.sqrt();
+        shapes.support(i, &u) + shapes.support(j, &u)
+    } else {
+        reach
+    };
+    let overlap = if dist2 < cur * cur {
+        (cur - dist2.sqrt()) / cur
+    } else {
+        0.0
+    };
+    Some((corr, n, overlap))
 }
 
 /// Corrections of every pair from the same positions (Jacobi): `d[p]` and `active[p]` out,
 /// `acc[p]` the step's accumulated depth and friction, `n0[p]` the start-of-step normals;
 /// `n[p]` is written only where `n0[p]` is zero (the normal is the current centre line there,
 /// `n0[p]` everywhere else: [`pair_correction`]), which spares a store per pair and pass.
-/// Returns the largest depth as a fraction of its contact distance (0 when none touches).
+/// Returns the largest overlap along the current centre line of a touching pair of different
+/// bodies (`body`), as a fraction of its contact distance there (0 when none).
 #[allow(clippy::too_many_arguments)]
 pub fn all_corrections(
     pairs: &[[u32; 2]],
@@ -163,6 +182,7 @@ pub fn all_corrections(
     d: &mut [Vec3],
     n: &mut [Vec3],
     active: &mut [bool],
+    body: &[u32],
 ) -> Real {
     pairs
         .par_iter()
@@ -181,7 +201,11 @@ pub fn all_corrections(
                         *n = nn;
                     }
                     *a = true;
-                    depth
+                    if body[i] == body[j] {
+                        0.0
+                    } else {
+                        depth
+                    }
                 }
                 None => {
                     *a = false;
