@@ -100,7 +100,7 @@ const SKIN: Real = 1.0;
 /// The final projection stops when no pair is deeper than this fraction of its contact
 /// distance (the rule of issue 13 allows 0.1: no pair of different bodies closer than 0.9 of
 /// it)...
-const FINAL_DEPTH: Real = 0.05;
+const FINAL_DEPTH: Real = 0.02;
 /// ...or after this many passes.
 const FINAL_PASSES: usize = 8;
 
