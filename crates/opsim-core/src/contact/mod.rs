@@ -14,8 +14,9 @@
 //!    last, so that no particle ends a pass inside one.
 //!
 //! **Final projection** (position-based integrator). After the step's last round the pair
-//! passes go on while some pair is deeper than `FINAL_DEPTH` (5 %) of its contact distance,
-//! at most `FINAL_PASSES` (8) more. One Jacobi pass per round removes only part of each
+//! passes go on while some touching pair of different bodies overlaps by more than
+//! `FINAL_DEPTH` (2 %) of its contact distance along its current centre line (the measure of
+//! the rule of issue 13), at most `FINAL_PASSES` (8) more. One Jacobi pass per round removes only part of each
 //! overlap: the weight 1/max(n_i, n_j) shares a particle's correction among its contacts, and
 //! the next round's shape match pulls the particles back toward goals that lie inside the
 //! other body (a soft box under load). In the 20-box pile of `benchmarks/bench_contact.py`
@@ -23,12 +24,20 @@
 //! different bodies closer than 0.9 of it, the upper boxes sunk into the lower ones); the
 //! final passes end every step with the overlaps of that equilibrium removed, and the pile
 //! then settles on its contacts (0 such pairs, tested in `tests/contact_pile.rs`) at a cost
-//! of at most 8 passes per step (all 8 in that pile, whose stop is never reached) instead of
-//! 30 (three more in every round, which it took before). Measured before choosing:
+//! of at most 8 passes per step instead of 30 (three more in every round, which it took
+//! before). Measured before choosing:
 //! per-particle weights 1/n_i left 2,457 pairs at 0.56; 2 passes per round 258 at 0.75; 1, 2
-//! or 3 passes after the last round 671, 14 and 0 pairs. The stop needs its cap: a particle
-//! whose shape-matching goal lies inside another body is pulled through a partner by about a
-//! radius in every round, and that pair stays deep along its start-of-step normal.
+//! or 3 passes after the last round 671, 14 and 0 pairs. The stop measures along the current
+//! centre line and only pairs of different bodies: with the depth along the start-of-step
+//! normal n₀ of every pair (as before) it was never reached in that pile, all 8 passes ran in
+//! every step: ~35 pairs stayed 35–40 % deep along n₀ — pairs of one body, whose shape match
+//! holds them overlapped, and particles pulled through a partner within the step, deep along
+//! n₀ but apart — while the overlaps between bodies fell from 0.6 to 0.2, 0.07 and 0.02 of
+//! the contact distance in the first four passes (printed by a trace, then removed). The pile
+//! now takes 5.4 final passes per step; its closest pair of different bodies after 30–120
+//! steps is 0.95–0.99 of the radii sum (tested), and the jelly-bowl pile's closest settled pair
+//! 0.935 of its contact distance (main: 0.939; 0.909 with a 5 % stop, too close to the test's
+//! 0.9).
 //!
 //! **Which pairs.** Particles of bodies whose contact flag is off, particles of radius zero and
 //! pairs of pinned particles take no part. Within a body a pair is skipped when the two share a
@@ -38,10 +47,19 @@
 //!
 //! **Broad phase** ([`broad`]): a uniform grid of cells sized by the largest bounding radius,
 //! built into a Verlet list: candidates are the pairs within the sum of their bounding radii
-//! plus a skin of one largest radius. The list is rebuilt at a step's first pass when some
-//! particle has moved more than half the skin since the last build (then no touching pair can
-//! be missing), at later passes of the step only when one has moved more than the whole skin:
-//! a pair that comes within reach by the passes' own jitter may wait for the next step. Fast
+//! plus a skin of one largest radius, at each particle's reference position x_b. The list is
+//! rebuilt at a step's first pass when some particle has moved more than half the skin from
+//! x_b (then no touching pair can be missing), at later passes of the step only when one has
+//! moved more than the whole skin: a pair that comes within reach by the passes' own jitter
+//! may wait for the next step. A rebuild refreshes only the particles that moved more than
+//! half the skin, when they are at most a quarter of all ([`broad::refresh_pairs`]): their
+//! x_b becomes their position, their pairs are found again on a dense grid of the x_b (27
+//! cells around each), the others' pairs stay. The list stays exactly the pairs within reach
+//! plus skin at the x_b, and every particle is within half the skin of its x_b after it, so
+//! the guarantee is that of a full rebuild. In the settled pile of
+//! `benchmarks/bench_contact.py` about 500 of the 20,000 particles move that far between
+//! rebuilds (the final projection's push, and the next step's shape match pulling them back),
+//! 2 rebuilds per step, all of them partial. Fast
 //! bodies rebuild once per step, resting piles seldom; checking every pass at half the skin
 //! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
 //! passes per round), 894 of its 994 ms of contact per step. Pairs within a body are excluded
