@@ -33,8 +33,9 @@
 //! every step: ~35 pairs stayed 35–40 % deep along n₀ — pairs of one body, whose shape match
 //! holds them overlapped, and particles pulled through a partner within the step, deep along
 //! n₀ but apart — while the overlaps between bodies fell from 0.6 to 0.2, 0.07 and 0.02 of
-//! the contact distance in the first four passes (printed by a trace, then removed). The pile
-//! now takes 5.4 final passes per step; its closest pair of different bodies after 30–120
+//! the contact distance in the first four passes (printed by a trace, then removed). The Rust
+//! copy of the pile (`tests/contact_pile.rs`) now takes 5.1–5.4 final passes per step (the
+//! benchmark's jittered pile 7.4); its closest pair of different bodies after 30–120
 //! steps is 0.95–0.99 of the radii sum (tested), and the jelly-bowl pile's closest settled pair
 //! 0.935 of its contact distance (main: 0.939; 0.909 with a 5 % stop, too close to the test's
 //! 0.9).
@@ -57,9 +58,11 @@
 //! cells around each), the others' pairs stay. The list stays exactly the pairs within reach
 //! plus skin at the x_b, and every particle is within half the skin of its x_b after it, so
 //! the guarantee is that of a full rebuild. In the settled pile of
-//! `benchmarks/bench_contact.py` about 500 of the 20,000 particles move that far between
+//! `tests/contact_pile.rs` about 460–500 of the 20,000 particles move that far between
 //! rebuilds (the final projection's push, and the next step's shape match pulling them back),
-//! 2 rebuilds per step, all of them partial. Fast
+//! 2 rebuilds per step, all of them partial (3 in the benchmark's jittered pile, against 1.35
+//! full ones before: a particle not refreshed keeps its older x_b and crosses half the skin
+//! sooner). Fast
 //! bodies rebuild once per step, resting piles seldom; checking every pass at half the skin
 //! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
 //! passes per round), 894 of its 994 ms of contact per step. Pairs within a body are excluded
