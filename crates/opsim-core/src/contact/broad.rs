@@ -12,6 +12,8 @@
 //! tested against itself and the half-shell found by binary search among the occupied cells,
 //! the pairs sorted at the end; cell coordinates clamped to ±2²⁰ cells there (a scene larger
 //! than that shares border cells, which costs distance tests, never a wrong pair).
+//! [`refresh_pairs`] updates a list after a few particles moved: their pairs found again in
+//! the 27 cells around them on a dense grid, the other pairs kept.
 //!
 //! (A first version hashed the 27 neighbour cells of every particle: 20 ms for 20,000
 //! particles on one thread of the project's sandbox; the sorted cells did the same list in

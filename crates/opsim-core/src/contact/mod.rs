@@ -118,9 +118,9 @@ use std::time::Instant;
 /// 5.8 rebuilds per step).
 const SKIN: Real = 1.0;
 
-/// The final projection stops when no pair is deeper than this fraction of its contact
-/// distance (the rule of issue 13 allows 0.1: no pair of different bodies closer than 0.9 of
-/// it)...
+/// The final projection stops when no touching pair of different bodies overlaps by more than
+/// this fraction of its contact distance along its current centre line (the rule of issue 13
+/// allows 0.1: no such pair closer than 0.9 of it; 0.05 left the jelly-bowl pile at 0.909)...
 const FINAL_DEPTH: Real = 0.02;
 /// ...or after this many passes.
 const FINAL_PASSES: usize = 8;
