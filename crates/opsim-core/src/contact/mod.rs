@@ -142,8 +142,8 @@ pub struct ContactStats {
     pub rebuilds: u64,
     /// Passes of the final projection (after a step's last round) since the world was made.
     pub final_passes: u64,
-    /// Of the rebuilds, those that refreshed only the particles that had moved (see
-    /// [`PARTIAL_SHARE`]).
+    /// Of the rebuilds, those that refreshed only the particles that had moved (at most a
+    /// quarter of them; [`broad::refresh_pairs`]).
     pub partial_rebuilds: u64,
     /// Particles refreshed by the partial rebuilds, in all.
     pub refreshed: u64,
