@@ -14,8 +14,9 @@
 //!    last, so that no particle ends a pass inside one.
 //!
 //! **Final projection** (position-based integrator). After the step's last round the pair
-//! passes go on while some pair is deeper than `FINAL_DEPTH` (5 %) of its contact distance,
-//! at most `FINAL_PASSES` (8) more. One Jacobi pass per round removes only part of each
+//! passes go on while some touching pair of different bodies overlaps by more than
+//! `FINAL_DEPTH` (2 %) of its contact distance along its current centre line (the measure of
+//! the rule of issue 13), at most `FINAL_PASSES` (8) more. One Jacobi pass per round removes only part of each
 //! overlap: the weight 1/max(n_i, n_j) shares a particle's correction among its contacts, and
 //! the next round's shape match pulls the particles back toward goals that lie inside the
 //! other body (a soft box under load). In the 20-box pile of `benchmarks/bench_contact.py`
@@ -23,12 +24,21 @@
 //! different bodies closer than 0.9 of it, the upper boxes sunk into the lower ones); the
 //! final passes end every step with the overlaps of that equilibrium removed, and the pile
 //! then settles on its contacts (0 such pairs, tested in `tests/contact_pile.rs`) at a cost
-//! of at most 8 passes per step (all 8 in that pile, whose stop is never reached) instead of
-//! 30 (three more in every round, which it took before). Measured before choosing:
+//! of at most 8 passes per step instead of 30 (three more in every round, which it took
+//! before). Measured before choosing:
 //! per-particle weights 1/n_i left 2,457 pairs at 0.56; 2 passes per round 258 at 0.75; 1, 2
-//! or 3 passes after the last round 671, 14 and 0 pairs. The stop needs its cap: a particle
-//! whose shape-matching goal lies inside another body is pulled through a partner by about a
-//! radius in every round, and that pair stays deep along its start-of-step normal.
+//! or 3 passes after the last round 671, 14 and 0 pairs. The stop measures along the current
+//! centre line and only pairs of different bodies: with the depth along the start-of-step
+//! normal n₀ of every pair (as before) it was never reached in that pile, all 8 passes ran in
+//! every step: ~35 pairs stayed 35–40 % deep along n₀ — pairs of one body, whose shape match
+//! holds them overlapped, and particles pulled through a partner within the step, deep along
+//! n₀ but apart — while the overlaps between bodies fell from 0.6 to 0.2, 0.07 and 0.02 of
+//! the contact distance in the first four passes (printed by a trace, then removed). The Rust
+//! copy of the pile (`tests/contact_pile.rs`) now takes 5.1–5.4 final passes per step (the
+//! benchmark's jittered pile 7.4); its closest pair of different bodies after 30–120
+//! steps is 0.95–0.99 of the radii sum (tested), and the jelly-bowl pile's closest settled pair
+//! 0.935 of its contact distance (main: 0.939; 0.909 with a 5 % stop, too close to the test's
+//! 0.9).
 //!
 //! **Which pairs.** Particles of bodies whose contact flag is off, particles of radius zero and
 //! pairs of pinned particles take no part. Within a body a pair is skipped when the two share a
@@ -38,10 +48,21 @@
 //!
 //! **Broad phase** ([`broad`]): a uniform grid of cells sized by the largest bounding radius,
 //! built into a Verlet list: candidates are the pairs within the sum of their bounding radii
-//! plus a skin of one largest radius. The list is rebuilt at a step's first pass when some
-//! particle has moved more than half the skin since the last build (then no touching pair can
-//! be missing), at later passes of the step only when one has moved more than the whole skin:
-//! a pair that comes within reach by the passes' own jitter may wait for the next step. Fast
+//! plus a skin of one largest radius, at each particle's reference position x_b. The list is
+//! rebuilt at a step's first pass when some particle has moved more than half the skin from
+//! x_b (then no touching pair can be missing), at later passes of the step only when one has
+//! moved more than the whole skin: a pair that comes within reach by the passes' own jitter
+//! may wait for the next step. A rebuild refreshes only the particles that moved more than
+//! half the skin, when they are at most a quarter of all ([`broad::refresh_pairs`]): their
+//! x_b becomes their position, their pairs are found again on a dense grid of the x_b (27
+//! cells around each), the others' pairs stay. The list stays exactly the pairs within reach
+//! plus skin at the x_b, and every particle is within half the skin of its x_b after it, so
+//! the guarantee is that of a full rebuild. In the settled pile of
+//! `tests/contact_pile.rs` about 460–500 of the 20,000 particles move that far between
+//! rebuilds (the final projection's push, and the next step's shape match pulling them back),
+//! 2 rebuilds per step, all of them partial (3 in the benchmark's jittered pile, against 1.35
+//! full ones before: a particle not refreshed keeps its older x_b and crosses half the skin
+//! sooner). Fast
 //! bodies rebuild once per step, resting piles seldom; checking every pass at half the skin
 //! rebuilt 20 times per step in the jiggling pile of `benchmarks/bench_contact.py` (4 pair
 //! passes per round), 894 of its 994 ms of contact per step. Pairs within a body are excluded
@@ -97,12 +118,16 @@ use std::time::Instant;
 /// 5.8 rebuilds per step).
 const SKIN: Real = 1.0;
 
-/// The final projection stops when no pair is deeper than this fraction of its contact
-/// distance (the rule of issue 13 allows 0.1: no pair of different bodies closer than 0.9 of
-/// it)...
-const FINAL_DEPTH: Real = 0.05;
+/// The final projection stops when no touching pair of different bodies overlaps by more than
+/// this fraction of its contact distance along its current centre line (the rule of issue 13
+/// allows 0.1: no such pair closer than 0.9 of it; 0.05 left the jelly-bowl pile at 0.909)...
+const FINAL_DEPTH: Real = 0.02;
 /// ...or after this many passes.
 const FINAL_PASSES: usize = 8;
+
+/// A rebuild refreshes only the particles that moved more than half the skin when they are at
+/// most this fraction of the particles, else it builds the whole list.
+const PARTIAL_SHARE: Real = 0.25;
 
 /// What the last contact pass found, and the time spent in contact.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -117,6 +142,11 @@ pub struct ContactStats {
     pub rebuilds: u64,
     /// Passes of the final projection (after a step's last round) since the world was made.
     pub final_passes: u64,
+    /// Of the rebuilds, those that refreshed only the particles that had moved (at most a
+    /// quarter of them; [`broad::refresh_pairs`]).
+    pub partial_rebuilds: u64,
+    /// Particles refreshed by the partial rebuilds, in all.
+    pub refreshed: u64,
     /// Wall-clock seconds spent in contact (broad phase, pair and collider passes,
     /// restitution) since the world was made or [`ContactSolver::reset_timer`].
     pub seconds: f64,
@@ -376,20 +406,35 @@ impl ContactSolver {
 
     fn rebuild_inner(&mut self, st: &State) {
         let x = &st.particles.x;
+        let half = 0.5 * self.skin;
+        // The particles to refresh: all at the first build, else those that moved more than
+        // half the skin since their last refresh, when some moved more than half the skin
+        // (first pass) or the whole skin (later passes, see the module docs).
+        let mut moved: Option<Vec<u32>> = None;
         if self.built {
-            // Half the skin keeps the list exact; later passes of a step allow the whole skin
-            // (see the module docs).
-            let lim = if self.first_pass { 0.5 } else { 1.0 } * self.skin;
+            let lim = if self.first_pass { half } else { self.skin };
             let xb = &self.x_build;
-            let moved = step::det_max(x.len(), |i| {
-                if self.bound[i] > 0.0 {
+            let bound = &self.bound;
+            let far = step::det_max(x.len(), |i| {
+                if bound[i] > 0.0 {
                     (x[i] - xb[i]).norm_squared()
                 } else {
                     0.0
                 }
             });
-            if moved <= lim * lim {
+            if far <= lim * lim {
                 return;
+            }
+            let m: Vec<u32> = (0..x.len() as u32)
+                .into_par_iter()
+                .with_min_len(PAR_MIN)
+                .filter(|&i| {
+                    let i = i as usize;
+                    bound[i] > 0.0 && (x[i] - xb[i]).norm_squared() > half * half
+                })
+                .collect();
+            if m.len() as Real <= PARTIAL_SHARE * x.len() as Real {
+                moved = Some(m);
             }
         }
         let p = &st.particles;
@@ -406,7 +451,29 @@ impl ContactSolver {
             rest: &self.rest,
             rho: &self.rho,
         };
-        let pairs = broad::candidate_pairs_excluding(x, bound, self.skin, Some(exclude), keep);
+        let refreshed = moved.and_then(|m| {
+            let mut xb = self.x_build.clone();
+            for &i in &m {
+                xb[i as usize] = x[i as usize];
+            }
+            let pairs =
+                broad::refresh_pairs(&self.pairs, &xb, bound, self.skin, &m, Some(exclude), keep)?;
+            Some((pairs, xb, m.len()))
+        });
+        let pairs = match refreshed {
+            Some((pairs, xb, m)) => {
+                self.x_build = xb;
+                self.stats.partial_rebuilds += 1;
+                self.stats.refreshed += m as u64;
+                pairs
+            }
+            None => {
+                let pairs =
+                    broad::candidate_pairs_excluding(x, bound, self.skin, Some(exclude), keep);
+                self.x_build.clone_from(x);
+                pairs
+            }
+        };
         // Carry the step's accumulators and normals of the pairs that stay (both lists are
         // sorted): the velocity pass reads them for every pair touched in the step, also one
         // touched only before this rebuild.
@@ -429,7 +496,6 @@ impl ContactSolver {
         self.round_active = round;
         self.n = nrm;
         self.inc.build(x.len(), &self.pairs);
-        self.x_build.clone_from(x);
         self.built = true;
         self.n0_fresh = false;
         self.stats.rebuilds += 1;
@@ -439,8 +505,9 @@ impl ContactSolver {
         self.stats.candidates = np;
     }
 
-    /// One particle–particle pass; returns the deepest pair's depth as a fraction of its
-    /// contact distance, before the pass moved it.
+    /// One particle–particle pass; returns the largest overlap of a touching pair of different
+    /// bodies along its current centre line, as a fraction of its contact distance there,
+    /// before the pass moved it (the final projection's measure).
     fn pair_pass(&mut self, st: &mut State, xs: &[Vec3], params: &Params) -> Real {
         self.rebuild_if_needed(st);
         self.first_pass = false;
@@ -489,6 +556,7 @@ impl ContactSolver {
                 &mut self.d,
                 &mut self.n,
                 &mut self.active,
+                &p.body,
             );
         }
         self.round_active.resize(self.pairs.len(), false);
@@ -498,6 +566,7 @@ impl ContactSolver {
         if !self.active.iter().any(|&a| a) {
             return worst;
         }
+
         pairs::active_counts(&self.inc, &self.active, &mut self.count);
         let (inc, active, count, d) = (&self.inc, &self.active, &self.count, &self.d);
         let p = &mut st.particles;
@@ -1015,6 +1084,21 @@ mod tests {
             .filter(|[i, j]| p.body[*i as usize] == p.body[*j as usize]);
         assert!(same.count() > 1000, "too few self-contact pairs to test");
         assert_eq!(with, without);
+        // A refresh after a tenth of the particles moved (by up to three spacings), with the
+        // exclusion, gives the list found on the new positions without it.
+        let mut x1 = x.clone();
+        let mut moved = Vec::new();
+        for (i, xi) in x1.iter_mut().enumerate() {
+            if (i * 7919) % 10 == 3 {
+                let k = i as Real;
+                *xi += Vec3::new((k * 0.37).sin(), (k * 0.71).cos(), (k * 1.3).sin()) * 3.0 * h;
+                moved.push(i as u32);
+            }
+        }
+        let refreshed =
+            broad::refresh_pairs(&with, &x1, &bound, skin, &moved, Some(ex), keep).unwrap();
+        assert_eq!(refreshed, broad::candidate_pairs(&x1, &bound, skin, keep));
+        assert_ne!(refreshed, with);
         // ρ is the nearest non-partner at rest (within the search): at least two spacings.
         assert!(
             rho.iter().all(|&r| r > 1.9 * h),
