@@ -157,12 +157,34 @@ def ring_shape():
     }
 
 
+def ellipse_shape():
+    """Training shape (``--support-study``, not held out): an elliptic bar, semi-axes 0.06 m
+    (y) and 0.04 m (z), 0.5 m long (a 24-gon scaled), end face x = 0: a curved section of cut
+    cells that is neither the cylinder's nor the ring's."""
+    L, a, b = 0.5, 0.06, 0.04
+    m = trimesh.creation.cylinder(radius=1.0, height=L, sections=24)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([L / 2, 0, 0])
+    v = np.asarray(m.vertices, float) * (1.0, a, b)
+    m = trimesh.Trimesh(v, m.faces, process=True)
+    return {
+        "name": "ellipse",
+        "mesh": m,
+        "thin": 2 * b,
+        "length": L,
+        "end": ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)),
+        "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+    }
+
+
 SHAPES = {
     "bar": bar_shape,
     "cylinder": cylinder_shape,
     "bracket": bracket_shape,
     "ring": ring_shape,
 }
+#: Shapes used only to identify conventions (``--support-study``), never validated.
+TRAINING_SHAPES = {"bar": bar_shape, "ellipse": ellipse_shape}
 
 
 # ------------------------------------------------------------------ support convention
@@ -188,7 +210,9 @@ def clamp_depth(h: float, layers: int | None = None) -> float:
 def support(shape, h: float, layers: int | None = None):
     """(pin predicate on rest positions (N, 3), FEM clamp region) of ``shape`` at spacing h:
     the particles within ``layers`` (default :data:`LAYERS`) spacings of the end face pinned,
-    the FEM clamped at :func:`clamp_depth`."""
+    the FEM clamped at :func:`clamp_depth` (the lattice layer rule, which ignores where the
+    pinned particles are; the held-out table uses :func:`support_plane`, the large twist
+    this one)."""
     layers = LAYERS if layers is None else int(layers)
     o, n = (np.asarray(v, float) for v in shape["end"])
     depth = layers * h
@@ -196,11 +220,90 @@ def support(shape, h: float, layers: int | None = None):
     def pinned(p):
         return (np.asarray(p, float) - o) @ n < depth * (1 - 1e-9)
 
-    c = clamp_depth(h, layers)
+    return pinned, _half_space(shape, clamp_depth(h, layers))
+
+
+def _half_space(shape, depth: float):
+    """The FEM clamp region: the solid within ``depth`` of the end face, the plane nudged off
+    the surface's vertices (TetGen's cut must miss them)."""
+    o, n = (np.asarray(v, float) for v in shape["end"])
     v = np.asarray(shape["mesh"].vertices, float)
-    if np.any(np.abs((v - o) @ n - c) < 1e-7):  # TetGen's cut must miss the vertices
-        c += PLANE_NUDGE
-    return pinned, fem.HalfSpace(tuple(o + c * n), tuple(n))
+    if np.any(np.abs((v - o) @ n - depth) < 1e-7):
+        depth += PLANE_NUDGE
+    return fem.HalfSpace(tuple(o + depth * n), tuple(n))
+
+
+#: The support rule's identification (``--support-study``): where a block of two pinned
+#: layers clamps, by ν, relative to the layer rule, measured on training shapes.
+SUPPORT_RULE_PATH = ROOT / "benchmarks/results/validate_shapes_support.json"
+#: Training shapes of ``--support-study`` (none of them in the held-out set): the square
+#: control bar at 4 and 6 across (whole cells) and an elliptic bar (semi-axes 0.06 × 0.04 m,
+#: 4 across its thin axis; cut cells on a curved section).
+SUPPORT_TRAINING = (("bar", 4), ("bar", 6), ("ellipse", 4))
+
+
+def layer_centroids(s, masses, pinned, h: float, layers: int) -> list[float]:
+    """Mass centroids (distance from the end face along its normal, m) of the pinned
+    particles in each slab [i h, (i + 1) h), i < ``layers``: the layers' centres on a lattice
+    of whole cells, the centroid of the cut parts on a curved end (cut cells sit at the
+    centroid of the part inside the solid), wherever an irregular sampling puts them."""
+    s, m, pinned = np.asarray(s, float), np.asarray(masses, float), np.asarray(pinned, bool)
+    out = []
+    for i in range(layers):
+        sel = pinned & (s >= i * h) & (s < (i + 1) * h)
+        if not sel.any():
+            raise ValueError(
+                f"layers: no pinned particle in slab {i} ({i * h:g}-{(i + 1) * h:g} m)"
+            )
+        out.append(float(np.sum(m[sel] * s[sel]) / m[sel].sum()))
+    return out
+
+
+def clamp_offset(nu: float) -> float:
+    """How far (in spacings) a block of n >= 2 pinned layers clamps beyond the midpoint of its
+    last two layers' centroids, at Poisson ratio ``nu``: the mean over the training shapes of
+    :data:`SUPPORT_RULE_PATH`, linear in ν between the identified ratios; ValueError outside
+    them (no extrapolation)."""
+    rule = json.loads(SUPPORT_RULE_PATH.read_text())["offset_h"]
+    nus = sorted(float(k) for k in rule)
+    if not nus[0] - 1e-12 <= float(nu) <= nus[-1] + 1e-12:
+        raise ValueError(
+            f"nu: the support rule was identified for {nus[0]:g} <= nu <= {nus[-1]:g}, got {nu!r}"
+        )
+    return float(np.interp(float(nu), nus, [rule[f"{v:g}"] for v in nus]))
+
+
+def support_depth(shape, h: float, rest, masses, pinned, nu: float, layers=None) -> float:
+    """Where the pinned block of a body clamps (m from the end face), from where its pinned
+    particles are. One layer: its mass centroid (on a flat end its centre plane, h/2: the
+    identification's convention). n >= 2 layers: the midpoint of the last two layers'
+    centroids ((n − 1) h on a flat lattice end: :func:`clamp_depth`) plus
+    :func:`clamp_offset` (ν) spacings — the block's own correction, measured on training
+    shapes as the plane where the same body held by two layers agrees with its FEM as it does
+    held by one (``--support-study``). On a curved end (the ring's cap) the first layer's cut
+    cells are thin and their centroids sit deep, so the plane moves in; blue noise has no
+    layers, its slabs' centroids stand in for them."""
+    layers = LAYERS if layers is None else int(layers)
+    o, n = (np.asarray(v, float) for v in shape["end"])
+    s = (np.asarray(rest, float) - o) @ n
+    c = layer_centroids(s, masses, pinned, h, layers)
+    if layers == 1:
+        return c[0]
+    return 0.5 * (c[-1] + c[-2]) + clamp_offset(nu) * h
+
+
+def support_plane(shape, h: float, world, nu: float, layers=None):
+    """(depth (m), FEM clamp region) of :func:`support_depth` for the bodies of ``world``."""
+    d = support_depth(
+        shape,
+        h,
+        world.rest_positions,
+        world.masses,
+        np.asarray(world.pinned, bool),
+        nu,
+        layers,
+    )
+    return d, _half_space(shape, d)
 
 
 # ------------------------------------------------------------------ FEM side
@@ -381,10 +484,10 @@ def large_deformation(shape, h, E, nu, fractions=(0.1, 0.2, 0.3), fem_level=3):
     the length (from the linear compliance; the nonlinear sag comes out a little smaller)."""
     L = shape["length"]
     mat = fem.Material(E, nu, RHO)
-    clamp = support(shape, h)[1]
+    world, body = op_body(shape, h, "lattice", E, nu)
+    clamp = support_plane(shape, h, world, nu)[1]
     bc = [fem.Dirichlet(region=clamp)]
     dom = fem.SolidDomain(shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[clamp])
-    world, body = op_body(shape, h, "lattice", E, nu)
     rest = np.asarray(world.rest_positions)
     tip = shape["tip"].rows(rest)
     mt = np.asarray(body.masses)[tip]
@@ -709,6 +812,153 @@ def clamp_sweep(case, depths=(0.5, 0.75, 1.0, 1.25), nu=0.2, E=1e4):
     return rows
 
 
+def support_study(training=SUPPORT_TRAINING, nus=(0.2, 0.45), E=1e4):
+    """Identify :func:`clamp_offset`: on each training shape (lattice) the same body held by
+    one pinned layer and by two, K u = f. One layer clamps on its centroid plane (h/2 on these
+    flat ends; the convention the correction factors were identified in), so its error against
+    the FEM clamped there is the body's own (material and sampling). The two-layer block
+    clamps where the FEM, clamped at depth d, gives the two-layer body the **same** error:
+    d is interpolated from the FEM at 0.5, 0.75, 1 and 1.25 h, from the sag and (a check)
+    from the first frequency. The offset is d − (the midpoint of the two layers' centroids,
+    h here), averaged over the shapes at each ν. None of the shapes is held out."""
+    global LAYERS
+    keep, rows = LAYERS, []
+    depths = (0.5, 0.75, 1.0, 1.25)
+    try:
+        for sname, across in training:
+            shape = TRAINING_SHAPES[sname]()
+            h = shape["thin"] / across
+            for nu in nus:
+                res = {}
+                for k in (1, 2):
+                    LAYERS = k
+                    op, tip = op_linear(shape, h, "lattice", E, nu, static=False)
+                    res[k] = (op["sag_hessian"], op["frequency_hz"], *tip)
+                LAYERS = 2
+                world, _ = op_body(shape, h, "lattice", E, nu)
+                o, n = (np.asarray(v, float) for v in shape["end"])
+                s = (np.asarray(world.rest_positions) - o) @ n
+                cen = layer_centroids(s, world.masses, np.asarray(world.pinned, bool), h, 2)
+                mid = 0.5 * (cen[0] + cen[1])
+                e2s, e2f = [], []
+                for d in depths:
+                    ref = fem_linear({**shape, "_clamp": _half_space(shape, d * h)}, nu, h, (2, 3))
+                    f_fem = ref["f_E1"] * math.sqrt(E)
+                    e2s.append(res[2][0] / (fem_sag_at(ref, res[2][2], res[2][3])[0] / E) - 1)
+                    e2f.append(res[2][1] / f_fem - 1)
+                    if d == 0.5:
+                        e1s = res[1][0] / (fem_sag_at(ref, res[1][2], res[1][3])[0] / E) - 1
+                        e1f = res[1][1] / f_fem - 1
+                d_sag = float(np.interp(e1s, e2s, depths))  # e2s rises with d
+                d_f = float(np.interp(-e1f, [-v for v in e2f], depths))  # e2f falls with d
+                rows.append(
+                    {
+                        "shape": sname,
+                        "across": across,
+                        "nu": nu,
+                        "h": h,
+                        "one_layer_sag_error": e1s,
+                        "one_layer_frequency_error": e1f,
+                        "depths_h": list(depths),
+                        "two_layer_sag_error": e2s,
+                        "two_layer_frequency_error": e2f,
+                        "layer_midpoint_h": mid / h,
+                        "depth_from_sag_h": d_sag,
+                        "depth_from_frequency_h": d_f,
+                        "offset_h": d_sag - mid / h,
+                    }
+                )
+                print(support_row(rows[-1]), flush=True)
+    finally:
+        LAYERS = keep
+    offsets = {
+        f"{nu:g}": float(np.mean([r["offset_h"] for r in rows if r["nu"] == nu])) for nu in nus
+    }
+    return rows, offsets
+
+
+SUPPORT_HEADER = (
+    "| training shape | across | ν | 1 layer: sag err | f err | 2 layers, FEM at 0.5 / 0.75 / "
+    "1 / 1.25 h: sag err | clamp from sag | from f | offset |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def support_row(r: dict) -> str:
+    """One markdown row of :func:`support_study` (docs/calibration.md "Held-out shapes")."""
+    e2 = " / ".join(f"{100 * v:+.1f}" for v in r["two_layer_sag_error"])
+    return (
+        f"| {r['shape']} | {r['across']} | {r['nu']} | {100 * r['one_layer_sag_error']:+.1f} % | "
+        f"{100 * r['one_layer_frequency_error']:+.1f} % | {e2} % | "
+        f"{r['depth_from_sag_h']:.3f} h | {r['depth_from_frequency_h']:.3f} h | "
+        f"{r['offset_h']:+.3f} h |"
+    )
+
+
+def seed_scatter(case, seeds=range(6), depths=(0.75, 1.0), nu=0.2, E=1e4):
+    """How much of a blue-noise body's error is its particular sampling: the body of ``case``
+    (shape, across; training shapes: ``bar``, or ``cylinder:L`` — the held-out cylinder's
+    section at another length L) sampled with ``seeds``, two layers pinned, K u = f, against
+    the FEM clamped ``depths`` (spacings) from the end (solved once, probed at each sampling's
+    tip particles)."""
+    sname, across = case[:2]
+    if sname.startswith("cylinder:"):
+        L = float(sname.split(":")[1])
+        m = trimesh.creation.cylinder(radius=0.05, height=L, sections=16)
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+        m.apply_translation([L / 2, 0, 0])
+        shape = {
+            **cylinder_shape(),
+            "mesh": m,
+            "length": L,
+            "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+        }
+    else:
+        shape = TRAINING_SHAPES[sname]()
+    h = shape["thin"] / across
+    refs = {
+        d: fem_linear({**shape, "_clamp": _half_space(shape, d * h)}, nu, h, (2, 3)) for d in depths
+    }
+    rows = []
+    for seed in seeds:
+        body = opsim.Body.from_mesh(
+            shape["mesh"],
+            spacing=h,
+            sampling="blue-noise",
+            oriented=False,
+            group_radius=1.5 * h,
+            seed=int(seed),
+        )
+        body.pin(support(shape, h)[0])
+        opsim.Material(E, nu, RHO).attach(body)
+        world = opsim.World(integrator="physical", dt=1 / 60)
+        world.add_body(body)
+        x, m = np.asarray(world.rest_positions), np.asarray(world.masses)
+        pinned = np.asarray(world.pinned, bool)
+        tip = shape["tip"].rows(x)
+        K = sp.csr_matrix(linear_stiffness(world))
+        f = np.zeros((m.size, 3))
+        f[:, 2] = -G_LIN * m
+        u = solve_linear(K, f, pinned)
+        sag = -float(np.sum(m[tip] * u[tip, 2]) / m[tip].sum())
+        freq = _bending_frequency(K, m, pinned)
+        row = {"shape": sname, "across": across, "nu": nu, "seed": int(seed)}
+        for d in depths:
+            row[f"sag_error_{d:g}h"] = sag / (fem_sag_at(refs[d], x[tip], m[tip])[0] / E) - 1
+            row[f"frequency_error_{d:g}h"] = freq / (refs[d]["f_E1"] * math.sqrt(E)) - 1
+        rows.append(row)
+        print(
+            f"| {sname} | {across} | {seed} | "
+            + " | ".join(
+                f"{100 * row[f'sag_error_{d:g}h']:+.1f} % | {100 * row[f'frequency_error_{d:g}h']:+.1f} %"
+                for d in depths
+            )
+            + " |",
+            flush=True,
+        )
+    return rows
+
+
 # ------------------------------------------------------------------ bending split
 def _section_z2(mesh) -> float:
     """∫ z² dV of the solid about its centroid (m⁵), from the mesh's inertia tensor."""
@@ -902,37 +1152,45 @@ def plot(rows, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _clamp_text(r: dict) -> str:
+    d = r.get("clamp_depth_h")
+    return "1 h" if d is None else f"{d:.3f} h"
+
+
 def markdown(data: dict) -> str:
     """The docs/calibration.md tables from a results JSON."""
     lines = [
-        "| shape | sampling | across | N | E (Pa) | ν | FEM sag (m) | sag err | from "
-        "| K u = f err | FEM f (Hz) | f err | ≤ target |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| shape | sampling | across | N | E (Pa) | ν | FEM clamped at | FEM sag (m) | sag err "
+        "| from | K u = f err | FEM f (Hz) | f err | ≤ target |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in data["rows"]:
         if "sag_error" not in r:
             lines.append(
                 f"| {r['shape']} | {r['sampling']} | {r['across']} | | {r['E']:.0e} | "
-                f"{r['nu']} | failed: {r['error']} | | | | | | |"
+                f"{r['nu']} | | failed: {r['error']} | | | | | | |"
             )
             continue
         lines.append(
             f"| {r['shape']} | {r['sampling']} | {r['across']} | {r['particles']} | "
-            f"{r['E']:.0e} | {r['nu']} | {r['fem_sag']:.3e} | {100 * r['sag_error']:+.1f} % | "
+            f"{r['E']:.0e} | {r['nu']} | {_clamp_text(r)} | {r['fem_sag']:.3e} | "
+            f"{100 * r['sag_error']:+.1f} % | "
             f"{r['sag_source']} | {100 * r['sag_error_hessian']:+.1f} % | "
             f"{r['fem_frequency_hz']:.3g} | "
             f"{100 * r['frequency_error']:+.1f} % | {'yes' if r['within_target'] else 'no'} |"
         )
     lines += [
         "",
-        "| shape | h (m) | ν | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E | change |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| shape | h (m) | ν | clamped at | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E "
+        "| change |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for f in data["fem"]:
         for lv in f["levels"]:
             ch = lv.get("change")
             lines.append(
                 f"| {f['shape']} | {f.get('h', float('nan')):.4f} | {f['nu']} | "
+                f"{_clamp_text(f)} | "
                 f"{lv['edge_length']:.4f} | {lv['elements']} | "
                 f"{lv['dofs']} | {lv['sag']:.4e} | {lv['frequency_hz']:.4e} | "
                 + ("" if ch is None else f"{100 * ch:.2f} %")
@@ -1112,6 +1370,19 @@ def main(argv=None) -> int:
         "into validate_shapes_clamp_sweep.json and exit",
     )
     ap.add_argument(
+        "--support-study",
+        action="store_true",
+        help="identify where a block of two pinned layers clamps (clamp_offset) on the training "
+        "shapes (SUPPORT_TRAINING; K u = f, ~10 min) into validate_shapes_support.json and exit",
+    )
+    ap.add_argument(
+        "--seed-scatter",
+        default=None,
+        metavar="SHAPE:ACROSS",
+        help="blue-noise sampling scatter on a training shape (bar:4, or cylinder:L:4 — the "
+        "held-out section at length L), six seeds, into validate_shapes_seeds.json and exit",
+    )
+    ap.add_argument(
         "--split-cases",
         default="bar:4,cylinder:4,cylinder:6",
         help="with --bending-split: shape:across[:sampling] (default bar:4,cylinder:4,cylinder:6)",
@@ -1195,6 +1466,41 @@ def main(argv=None) -> int:
         )
         print(f"wrote {path}")
         return 0
+    if args.support_study:
+        print(SUPPORT_HEADER)
+        t0 = time.perf_counter()
+        rows, offsets = support_study()
+        SUPPORT_RULE_PATH.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0,
+                    "method": support_study.__doc__,
+                    "training": [list(t) for t in SUPPORT_TRAINING],
+                    "offset_h": offsets,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
+        print(f"offsets (h): {offsets}; wrote {SUPPORT_RULE_PATH}")
+        return 0
+    if args.seed_scatter:
+        parts = args.seed_scatter.split(":")
+        case = (":".join(parts[:-1]), int(parts[-1]))
+        print("| shape | across | seed | sag err (0.75 h) | f err | sag err (1 h) | f err |")
+        print("| --- | --- | --- | --- | --- | --- | --- |")
+        rows = seed_scatter(case)
+        path = ROOT / "benchmarks/results/validate_shapes_seeds.json"
+        old = json.loads(path.read_text()) if path.exists() else {"rows": []}
+        keep = [r for r in old["rows"] if (r["shape"], r["across"]) != case]
+        path.write_text(
+            json.dumps(
+                {"commit": _git("rev-parse", "--short", "HEAD"), "rows": keep + rows}, indent=1
+            )
+        )
+        print(f"wrote {path}")
+        return 0
     if args.clamp_study:
         print(
             "| pinned layers | FEM clamped at | depth | sag err (probed) | sag err (region "
@@ -1235,13 +1541,19 @@ def main(argv=None) -> int:
     for sname, sampling, across in cases(args.quick):
         shape = shapes[sname]
         h = shape["thin"] / across
+        keys = {}
         for nu in (0.2, 0.45):
-            if (sname, nu, h) not in fem_ref:
-                fem_ref[(sname, nu, h)] = fem_linear(shape, nu, h)
+            # the FEM is clamped where this body's pinned block clamps (support_depth)
+            world, _ = op_body(shape, h, sampling, 1e4, nu)
+            depth, clamp = support_plane(shape, h, world, nu)
+            keys[nu] = (sname, nu, h, round(depth / h, 6))
+            if keys[nu] not in fem_ref:
+                fem_ref[keys[nu]] = fem_linear({**shape, "_clamp": clamp}, nu, h)
+                fem_ref[keys[nu]]["clamp_depth_h"] = depth / h
         for E, nu in MATERIALS:
             if args.quick and E > 1e5:
                 continue
-            ref = fem_ref[(sname, nu, h)]
+            ref = fem_ref[keys[nu]]
             try:
                 # the engine's static solve at E = 1e4 only (linear: the same sag × E at 1e6,
                 # which the K u = f column shows), none with --quick or --no-static
@@ -1268,6 +1580,7 @@ def main(argv=None) -> int:
                 fem_sag_region=ref["sag_E1"] / E,
                 fem_sag_probe_change=probe_change,
                 fem_frequency_hz=f_fem,
+                clamp_depth_h=ref["clamp_depth_h"],
                 op_sag=sag_op,
                 op_frequency_hz=op["frequency_hz"],
                 sag_error=sag_op / sag_fem - 1,
@@ -1307,7 +1620,7 @@ def main(argv=None) -> int:
         "irregular_frame": bool(args.irregular_frame),
         "fem": [
             {"shape": s, "nu": nu, **{k: v for k, v in ref.items() if not k.startswith("_")}}
-            for (s, nu, _), ref in fem_ref.items()
+            for (s, nu, *_), ref in fem_ref.items()
         ],
         "rows": rows,
         "large_deformation": large,

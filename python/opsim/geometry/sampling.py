@@ -376,6 +376,10 @@ def _cut_cells(tri, occ, org, h, s, scale, chunk_cells: int = 8192):
 
 
 # --- blue noise ----------------------------------------------------------------------------
+#: Lloyd steps of :func:`blue_noise` (experimental knob).
+LLOYD_STEPS = 1
+
+
 def blue_noise(
     mesh,
     spacing: float,
@@ -451,7 +455,7 @@ def blue_noise(
     # centroid of its Voronoi cell clipped to the mesh (Monte Carlo, ``lloyd`` points per
     # particle), so particles by the surface sit half a cell inside it, where the volume they
     # stand for is: without it the particle set's second moment is 4-13 % above the solid's.
-    if lloyd > 0:
+    for _ in range(LLOYD_STEPS if lloyd > 0 else 0):
         m = lloyd * len(pos)
         pts = np.zeros((0, 3))
         while len(pts) < m:
