@@ -66,6 +66,7 @@ import trimesh
 import opsim
 from opsim import fem
 from opsim.calibration.op_side import _bending_frequency, linear_stiffness, solve_linear
+from opsim.geometry import sampling as sampling_module
 from opsim.geometry.primitives import torus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -946,17 +947,19 @@ def seed_scatter(case, seeds=range(6), depths=(0.75, 1.0), nu=0.2, E=1e4):
         for d in depths:
             row[f"sag_error_{d:g}h"] = sag / (fem_sag_at(refs[d], x[tip], m[tip])[0] / E) - 1
             row[f"frequency_error_{d:g}h"] = freq / (refs[d]["f_E1"] * math.sqrt(E)) - 1
+        row["lloyd_steps"] = sampling_module.LLOYD_STEPS
         rows.append(row)
-        print(
-            f"| {sname} | {across} | {seed} | "
-            + " | ".join(
-                f"{100 * row[f'sag_error_{d:g}h']:+.1f} % | {100 * row[f'frequency_error_{d:g}h']:+.1f} %"
-                for d in depths
-            )
-            + " |",
-            flush=True,
-        )
+        print(seed_row(row), flush=True)
     return rows
+
+
+def seed_row(r: dict) -> str:
+    """One markdown row of :func:`seed_scatter` (docs/calibration.md "Held-out shapes")."""
+    errs = " | ".join(
+        f"{100 * r[f'sag_error_{d:g}h']:+.1f} % | {100 * r[f'frequency_error_{d:g}h']:+.1f} %"
+        for d in (0.75, 1.0)
+    )
+    return f"| {r['shape']} | {r['across']} | {r.get('lloyd_steps', 1)} | {r['seed']} | {errs} |"
 
 
 # ------------------------------------------------------------------ bending split
@@ -1268,6 +1271,32 @@ def markdown_compact(data: dict) -> str:
     return "\n".join(lines)
 
 
+def markdown_compare(before: dict, after: dict) -> str:
+    """Before → after, one line per case at E = 1e4 (the errors do not depend on E): sag (the
+    quoted estimator) and first frequency, the FEM's clamp plane of each."""
+    lines = [
+        "| case | ν | clamp before | clamp after | sag before | sag after | f before | f after |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    old = {
+        (r["shape"], r["sampling"], r["across"], r["nu"]): r
+        for r in before["rows"]
+        if "sag_error" in r and r["E"] < 1e5
+    }
+    for r in after["rows"]:
+        if "sag_error" not in r or r["E"] >= 1e5:
+            continue
+        b = old.get((r["shape"], r["sampling"], r["across"], r["nu"]))
+        if b is None:
+            continue
+        lines.append(
+            f"| {r['shape']}, {r['sampling']}, {r['across']} | {r['nu']} | {_clamp_text(b)} | "
+            f"{_clamp_text(r)} | {100 * b['sag_error']:+.1f} % | {100 * r['sag_error']:+.1f} % | "
+            f"{100 * b['frequency_error']:+.1f} % | {100 * r['frequency_error']:+.1f} % |"
+        )
+    return "\n".join(lines)
+
+
 def _git(*args) -> str:
     try:
         return subprocess.run(
@@ -1357,6 +1386,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--compact", action="store_true", help="with --table: one line per case")
     ap.add_argument(
+        "--compare",
+        default=None,
+        metavar="BEFORE_JSON",
+        help="with --table: before (that JSON) -> after (--out), one line per case",
+    )
+    ap.add_argument(
         "--bending-split",
         action="store_true",
         help="split the lattice bodies' bending and stretch stiffness into the springs' and the "
@@ -1381,6 +1416,15 @@ def main(argv=None) -> int:
         metavar="SHAPE:ACROSS",
         help="blue-noise sampling scatter on a training shape (bar:4, or cylinder:L:4 — the "
         "held-out section at length L), six seeds, into validate_shapes_seeds.json and exit",
+    )
+    ap.add_argument(
+        "--lloyd-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="experimental: Lloyd steps of the blue-noise sampling "
+        "(opsim.geometry.sampling.LLOYD_STEPS; default 1); with --seed-scatter the rows go to "
+        "validate_shapes_seeds_lloydN.json",
     )
     ap.add_argument(
         "--split-cases",
@@ -1409,8 +1453,15 @@ def main(argv=None) -> int:
     mm_.IRREGULAR_FRAME = bool(args.irregular_frame)
     if args.volume_normal_fraction is not None:
         fm_.VOLUME_NORMAL_FRACTION = float(args.volume_normal_fraction)
+    if args.lloyd_steps is not None:
+        if args.lloyd_steps < 1:
+            ap.error("--lloyd-steps: must be >= 1")
+        sampling_module.LLOYD_STEPS = int(args.lloyd_steps)
     if args.table:
         data = json.loads(Path(args.out).read_text())
+        if args.compare:
+            print(markdown_compare(json.loads(Path(args.compare).read_text()), data))
+            return 0
         print(markdown_compact(data) if args.compact else markdown(data))
         return 0
     if args.bending_split:
@@ -1488,10 +1539,14 @@ def main(argv=None) -> int:
     if args.seed_scatter:
         parts = args.seed_scatter.split(":")
         case = (":".join(parts[:-1]), int(parts[-1]))
-        print("| shape | across | seed | sag err (0.75 h) | f err | sag err (1 h) | f err |")
-        print("| --- | --- | --- | --- | --- | --- | --- |")
+        print(
+            "| shape | across | Lloyd steps | seed | sag err (FEM at 0.75 h) | f err "
+            "| sag err (FEM at 1 h) | f err |"
+        )
+        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
         rows = seed_scatter(case)
-        path = ROOT / "benchmarks/results/validate_shapes_seeds.json"
+        suffix = "" if args.lloyd_steps is None else f"_lloyd{args.lloyd_steps}"
+        path = ROOT / f"benchmarks/results/validate_shapes_seeds{suffix}.json"
         old = json.loads(path.read_text()) if path.exists() else {"rows": []}
         keep = [r for r in old["rows"] if (r["shape"], r["across"]) != case]
         path.write_text(

@@ -178,6 +178,14 @@ def test_held_out_tables_in_docs_match_the_json():
         if line.startswith("| ") and "---" not in line:
             assert line in section, f"docs/calibration.md lacks the row: {line}"
     assert data["commit"] in section
+    # the support rule's identification (--support-study) and the blue-noise seed scatter
+    support = json.loads((root / "benchmarks/results/validate_shapes_support.json").read_text())
+    for r in support["rows"]:
+        assert vs.support_row(r) in section, f"docs/calibration.md lacks the row: {r}"
+    for name in ("validate_shapes_seeds.json", "validate_shapes_seeds_lloyd6.json"):
+        for r in json.loads((root / "benchmarks/results" / name).read_text())["rows"]:
+            row = vs.seed_row(r)
+            assert row in section, f"docs/calibration.md lacks the {name} row: {row}"
     # the cross-checks (one pinned layer; c = 1): their main tables are quoted too
     for name in (
         "validate_shapes_1layer.json",
@@ -245,3 +253,46 @@ def test_lattice_cylinder_at_4_across_matches_the_fem_of_its_mesh():
     assert abs(op["sag_hessian"] / sag - 1) < 0.05, op["sag_hessian"] / sag - 1
     f = ref["f_E1"] * math.sqrt(E_)
     assert abs(op["frequency_hz"] / f - 1) < 0.05, op["frequency_hz"] / f - 1
+
+
+def test_the_support_plane_follows_where_the_pinned_particles_are():
+    """benchmarks/validate_shapes.py's support rule (``support_depth``): one pinned layer
+    clamps on its mass centroid (h/2 on a flat end), two layers at the midpoint of the two
+    layers' centroids plus the offset identified on the training shapes. On a flat lattice
+    end the centroids are the layer centres (h/2, 3h/2); on the ring's curved end the cut cells
+    put them at the centroids of the solid's own slabs (checked against a Monte Carlo integral
+    of the mesh's solid), so the plane lies deeper than on a flat end. A ν outside the
+    identified range is refused, not extrapolated."""
+    import numpy as np
+
+    import opsim
+    from opsim.geometry.sampling import contains
+
+    vs = _validate_shapes()
+    h = 0.025
+    bar = vs.bar_shape()
+    body = opsim.Body.from_mesh(bar["mesh"], spacing=h, oriented=False, group_radius=1.5 * h)
+    x, m = np.asarray(body.positions), np.asarray(body.masses)
+    one, two = vs.support(bar, h, 1)[0](x), vs.support(bar, h, 2)[0](x)
+    assert abs(vs.support_depth(bar, h, x, m, one, 0.2, layers=1) - 0.5 * h) < 1e-9
+    for nu in (0.2, 0.3, 0.45):
+        d = vs.support_depth(bar, h, x, m, two, nu)
+        assert abs(d - (1.0 + vs.clamp_offset(nu)) * h) < 1e-9
+    with pytest.raises(ValueError, match="nu"):
+        vs.clamp_offset(0.1)
+
+    ring = vs.ring_shape()
+    body = opsim.Body.from_mesh(ring["mesh"], spacing=h, oriented=False, group_radius=1.5 * h)
+    x, m = np.asarray(body.positions), np.asarray(body.masses)
+    pinned = vs.support(ring, h, 2)[0](x)
+    s = x[:, 0] + 0.25
+    got = vs.layer_centroids(s, m, pinned, h, 2)
+    rng = np.random.default_rng(7)
+    p = np.array([-0.25, -0.17, -0.05]) + rng.random((400_000, 3)) * np.array([0.05, 0.34, 0.1])
+    p = p[contains(ring["mesh"], p)]
+    sp_ = p[:, 0] + 0.25
+    for i in range(2):
+        ref = sp_[(sp_ >= i * h) & (sp_ < (i + 1) * h)].mean()
+        assert abs(got[i] - ref) < 0.05 * h, (i, got[i] / h, ref / h)
+    assert got[0] > 0.6 * h  # a thin cap: its centroid sits deep in its slab
+    assert vs.support_depth(ring, h, x, m, pinned, 0.2) > (1.05 + vs.clamp_offset(0.2)) * h

@@ -376,7 +376,9 @@ def _cut_cells(tri, occ, org, h, s, scale, chunk_cells: int = 8192):
 
 
 # --- blue noise ----------------------------------------------------------------------------
-#: Lloyd steps of :func:`blue_noise` (experimental knob).
+#: Lloyd steps of :func:`blue_noise` (an experimental knob; ``validate_shapes.py --lloyd-steps``:
+#: six steps did not reduce the 4-across sag scatter from seed to seed, docs/calibration.md
+#: "Held-out shapes", so one step stays the default).
 LLOYD_STEPS = 1
 
 
@@ -455,6 +457,7 @@ def blue_noise(
     # centroid of its Voronoi cell clipped to the mesh (Monte Carlo, ``lloyd`` points per
     # particle), so particles by the surface sit half a cell inside it, where the volume they
     # stand for is: without it the particle set's second moment is 4-13 % above the solid's.
+    # (LLOYD_STEPS repeats it, with fresh points each time.)
     for _ in range(LLOYD_STEPS if lloyd > 0 else 0):
         m = lloyd * len(pos)
         pts = np.zeros((0, 3))
