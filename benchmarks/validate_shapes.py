@@ -17,9 +17,11 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
   K φ = ω² M φ with the particle masses (as :mod:`opsim.calibration.op_side`).
 * FEM side: :class:`opsim.fem.SolidDomain` — TetGen (via meshpy) tetrahedralises the same
   surface, conforming to the clamp plane; P2 elements; the DOFs on the end's side of the
-  plane where the pinned block clamps (:func:`clamp_depth`: (n − 1) h from the end for n ≥ 2
-  pinned layers, h/2 for one — measured on the square control bar, the shape the correction
-  factors were identified on) clamped; sag = −u_z probed at the OP's tip particles' rest
+  plane where the body's pinned block clamps clamped (:func:`support_depth`: the midpoint of
+  the mass centroids of its last two pinned layers — (n − 1) h on a flat lattice end, deeper
+  on the ring's curved one — plus an offset per ν identified on training shapes that are not
+  held out, ``--support-study`` into ``validate_shapes_support.json``; one layer: its
+  centroid, h/2 on a flat end); sag = −u_z probed at the OP's tip particles' rest
   positions, mass-weighted as on the OP side (the same estimator on both sides); first
   frequency by ARPACK. Before, the FEM was clamped on the pinned region's boundary and
   averaged over the tip region: a convention error that alone made the control bar 12 % too
@@ -37,6 +39,8 @@ prescribed twist of the tip region stepped by angle through 15°, 30°, … 90°
 volume term's parts against the exact continuum (no FEM; ``--split-cases shape:across[:sampling]``).
 ``--volume-fit centre`` runs anything with the cut-cell volume fit of before (the completion's
 trimmed centre fit) instead of the default principal-axes fit (``formulation.VOLUME_FIT``).
+``--seed-scatter shape:across`` samples a training shape with six blue-noise seeds (how much of
+a blue-noise body's error is its particular sampling).
 
 Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 ``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
@@ -47,6 +51,8 @@ Usage::
     .venv/bin/python benchmarks/validate_shapes.py --twist-only
     .venv/bin/python benchmarks/validate_shapes.py --bending-split
     .venv/bin/python benchmarks/validate_shapes.py --clamp-sweep cylinder:4:blue-noise
+    .venv/bin/python benchmarks/validate_shapes.py --support-study
+    .venv/bin/python benchmarks/validate_shapes.py --seed-scatter cylinder:0.4:4
 """
 
 from __future__ import annotations
@@ -203,7 +209,9 @@ def clamp_depth(h: float, layers: int | None = None) -> float:
     gradient across it from a pinned member behind and a free one in front, so the kink at
     the clamp is read half a spacing deep (measured on the 20×4×4 control bar: n = 1, 2, 3
     within 2.2 % of FEM clamped there; clamped on the last pinned centres instead the bar is
-    9 % too soft, on the pinned region's boundary 12 %; docs/calibration.md)."""
+    9 % too soft, on the pinned region's boundary 12 %; docs/calibration.md). The layer rule,
+    read off the lattice: :func:`support_depth` reads it off the pinned particles and adds
+    the offset identified on training shapes; the large twist keeps this one."""
     layers = LAYERS if layers is None else int(layers)
     return 0.5 * h if layers == 1 else (layers - 1) * h
 
