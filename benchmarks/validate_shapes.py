@@ -1156,7 +1156,7 @@ def plot(rows, path: Path) -> None:
     axes[1].legend(handles=handles, fontsize=7, loc="best")
     fig.suptitle(
         "Held-out shapes: OP (Material on mesh bodies) against FEM of the mesh's solid "
-        "(2 pinned layers, FEM clamped at h)"
+        "(2 pinned layers, FEM clamped at support_depth)"
     )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

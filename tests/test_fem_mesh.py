@@ -191,6 +191,7 @@ def test_held_out_tables_in_docs_match_the_json():
         "validate_shapes_1layer.json",
         "validate_shapes_c1.json",
         "validate_shapes_cut30.json",
+        "validate_shapes_quick_1layer.json",
     ):
         other = json.loads((root / "benchmarks/results" / name).read_text())
         for line in vs.markdown_compact(other).splitlines()[2:]:
