@@ -886,6 +886,62 @@ def support_study(training=SUPPORT_TRAINING, nus=(0.2, 0.45), E=1e4):
     return rows, offsets
 
 
+def training_ring(R: float):
+    """A training torus (not held out): the ring's tube (r = 0.05 m, 24 sections) on another
+    major radius ``R``, pinned from its outer side x = −(R + r), the far side's outer 0.04 m
+    measured."""
+    r = 0.05
+    return {
+        "name": f"ring R={R:g}",
+        "mesh": torus(R, r, sections=24),
+        "thin": 2 * r,
+        "length": 2 * (R + r),
+        "end": ((-(R + r), 0.0, 0.0), (1.0, 0.0, 0.0)),
+        "tip": fem.HalfSpace((R + r - 0.04, 0, 0), (-1, 0, 0)),
+    }
+
+
+def rule_check(radii=(0.15, 0.3), nus=(0.2, 0.45), E=1e4, across=4):
+    """The support rule on training tori (curved ends it was not fitted on): the lattice
+    ring of major radius R, two layers pinned, K u = f, against the FEM clamped at
+    :func:`support_depth` and at the layer rule's h."""
+    rows = []
+    for R in radii:
+        shape = training_ring(R)
+        h = shape["thin"] / across
+        for nu in nus:
+            op, (tip_x, tip_m) = op_linear(shape, h, "lattice", E, nu, static=False)
+            world, _ = op_body(shape, h, "lattice", E, nu)
+            depth = support_plane(shape, h, world, nu)[0]
+            row = {"shape": shape["name"], "across": across, "nu": nu, "rule_depth_h": depth / h}
+            for label, d in (("layer_rule", h), ("rule", depth)):
+                ref = fem_linear({**shape, "_clamp": _half_space(shape, d)}, nu, h, (2, 3))
+                row[f"{label}_sag_error"] = (
+                    op["sag_hessian"] / (fem_sag_at(ref, tip_x, tip_m)[0] / E) - 1
+                )
+                row[f"{label}_frequency_error"] = (
+                    op["frequency_hz"] / (ref["f_E1"] * math.sqrt(E)) - 1
+                )
+            rows.append(row)
+            print(rule_check_row(row), flush=True)
+    return rows
+
+
+RULE_CHECK_HEADER = (
+    "| training shape | across | ν | FEM at 1 h: sag err | f err | support_depth | sag err "
+    "| f err |\n| --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def rule_check_row(r: dict) -> str:
+    """One markdown row of :func:`rule_check` (docs/calibration.md "Held-out shapes")."""
+    return (
+        f"| {r['shape']} | {r['across']} | {r['nu']} | {100 * r['layer_rule_sag_error']:+.1f} % | "
+        f"{100 * r['layer_rule_frequency_error']:+.1f} % | {r['rule_depth_h']:.3f} h | "
+        f"{100 * r['rule_sag_error']:+.1f} % | {100 * r['rule_frequency_error']:+.1f} % |"
+    )
+
+
 SUPPORT_HEADER = (
     "| training shape | across | ν | 1 layer: sag err | f err | 2 layers, FEM at 0.5 / 0.75 / "
     "1 / 1.25 h: sag err | clamp from sag | from f | offset |\n"
@@ -1419,6 +1475,12 @@ def main(argv=None) -> int:
         "shapes (SUPPORT_TRAINING; K u = f, ~10 min) into validate_shapes_support.json and exit",
     )
     ap.add_argument(
+        "--rule-check",
+        action="store_true",
+        help="the support rule on two training tori (R = 0.15, 0.3 m; K u = f) into "
+        "validate_shapes_rule_check.json and exit",
+    )
+    ap.add_argument(
         "--seed-scatter",
         default=None,
         metavar="SHAPE:ACROSS",
@@ -1543,6 +1605,23 @@ def main(argv=None) -> int:
             )
         )
         print(f"offsets (h): {offsets}; wrote {SUPPORT_RULE_PATH}")
+        return 0
+    if args.rule_check:
+        print(RULE_CHECK_HEADER)
+        t0 = time.perf_counter()
+        rows = rule_check()
+        path = ROOT / "benchmarks/results/validate_shapes_rule_check.json"
+        path.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
+        print(f"wrote {path} ({time.perf_counter() - t0:.0f} s)")
         return 0
     if args.seed_scatter:
         parts = args.seed_scatter.split(":")
