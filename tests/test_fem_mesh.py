@@ -182,6 +182,9 @@ def test_held_out_tables_in_docs_match_the_json():
     support = json.loads((root / "benchmarks/results/validate_shapes_support.json").read_text())
     for r in support["rows"]:
         assert vs.support_row(r) in section, f"docs/calibration.md lacks the row: {r}"
+    check = json.loads((root / "benchmarks/results/validate_shapes_rule_check.json").read_text())
+    for r in check["rows"]:
+        assert vs.rule_check_row(r) in section, f"docs/calibration.md lacks the row: {r}"
     for name in ("validate_shapes_seeds.json", "validate_shapes_seeds_lloyd6.json"):
         for r in json.loads((root / "benchmarks/results" / name).read_text())["rows"]:
             row = vs.seed_row(r)
