@@ -901,6 +901,112 @@ def training_ring(R: float):
     }
 
 
+def training_section(name: str, a: float, b: float, sections: int = 24):
+    """A training bar (not held out) of elliptic section, semi-axes ``a`` (y) × ``b`` (z),
+    0.5 m long, end face x = 0, tip x >= 0.458 m: a ``sections``-gon scaled."""
+    L = 0.5
+    m = trimesh.creation.cylinder(radius=1.0, height=L, sections=sections)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([L / 2, 0, 0])
+    m = trimesh.Trimesh(np.asarray(m.vertices, float) * (1.0, a, b), m.faces, process=True)
+    return {
+        "name": name,
+        "mesh": m,
+        "thin": 2 * min(a, b),
+        "length": L,
+        "end": ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)),
+        "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+    }
+
+
+#: Training cases of ``--cut-study`` (name, semi-axes y, z (m), polygon sides, spacing (m)):
+#: curved cut-cell sections that are none of the held-out ones — the support study's elliptic
+#: bar (4 across its thin axis), a flatter ellipse (4 across), and round bars of other
+#: diameters than the held-out cylinder's (0.12 m at 4.8 across, 0.09 m at 3.6 across).
+CUT_TRAINING = (
+    ("ellipse 0.06x0.04", 0.06, 0.04, 24, 0.02),
+    ("ellipse 0.075x0.04", 0.075, 0.04, 24, 0.02),
+    ("round d=0.12", 0.06, 0.06, 24, 0.025),
+    ("round d=0.09", 0.045, 0.045, 24, 0.025),
+)
+#: Where cut_corrections.json lives (opsim.material.material.CUT_SECTION).
+CUT_PATH = ROOT / "python/opsim/material/cut_corrections.json"
+
+
+def cut_study(training=CUT_TRAINING, nus=(0.2, 0.45), E=1e4, trial=0.5):
+    """Identify the cut-cell section correction a(ν) (``opsim.material.material``,
+    :func:`~opsim.material.material.cut_section_factor`) on training bars of curved section
+    (:data:`CUT_TRAINING`; none held out): each lattice bar held by **one** pinned layer (the
+    convention the box factors were identified in: it clamps on its centroid plane, so the
+    error is the section's own and no support rule enters), K u = f, its tip sag against the
+    FEM clamped there, with a = 0 and a = ``trial``; the sag error is taken linear in a and
+    a(ν) is the least-squares zero over the shapes. The frequency is reported, not fitted."""
+    from opsim.material import material as mm
+
+    global LAYERS
+    keep, keep_a, rows = LAYERS, mm.CUT_SECTION_A, []
+    try:
+        LAYERS = 1
+        for name, a_y, b_z, sides, h in training:
+            shape = training_section(name, a_y, b_z, sides)
+            for nu in nus:
+                res = {}
+                for a in (0.0, trial):
+                    mm.CUT_SECTION_A = a
+                    res[a] = op_linear(shape, h, "lattice", E, nu, static=False)
+                world, _ = op_body(shape, h, "lattice", E, nu)
+                depth = support_plane(shape, h, world, nu, layers=1)[0]
+                ref = fem_linear({**shape, "_clamp": _half_space(shape, depth)}, nu, h, (2, 3))
+                f_fem = ref["f_E1"] * math.sqrt(E)
+                es, ef = {}, {}
+                for a, (op, (tx, tm)) in res.items():
+                    es[a] = op["sag_hessian"] / (fem_sag_at(ref, tx, tm)[0] / E) - 1
+                    ef[a] = op["frequency_hz"] / f_fem - 1
+                V = np.asarray(world.masses) / RHO
+                rows.append(
+                    {
+                        "shape": name,
+                        "semi_axes": [a_y, b_z],
+                        "h": h,
+                        "across": 2 * min(a_y, b_z) / h,
+                        "nu": nu,
+                        "clamp_h": depth / h,
+                        "cut_particles": int(np.sum(V < h**3 * (1 - 1e-9))),
+                        "particles": int(V.size),
+                        "trial_a": trial,
+                        "sag_error": [es[0.0], es[trial]],
+                        "frequency_error": [ef[0.0], ef[trial]],
+                        "a_zero": -es[0.0] / ((es[trial] - es[0.0]) / trial),
+                    }
+                )
+                print(cut_row(rows[-1]), flush=True)
+    finally:
+        LAYERS, mm.CUT_SECTION_A = keep, keep_a
+    fit = {}
+    for nu in nus:
+        rs = [r for r in rows if r["nu"] == nu]
+        e0 = np.array([r["sag_error"][0] for r in rs])
+        sl = np.array([(r["sag_error"][1] - r["sag_error"][0]) / trial for r in rs])
+        fit[f"{nu:g}"] = float(-np.sum(e0 * sl) / np.sum(sl * sl))
+    return rows, fit
+
+
+CUT_HEADER = (
+    "| training shape | h (m) | across | ν | cut / all particles | sag err a = 0 | a = 0.5 "
+    "| f err a = 0 | a = 0.5 | zero at a |\n| --- | --- | --- | --- | --- | --- | --- | --- "
+    "| --- | --- |"
+)
+
+
+def cut_row(r: dict) -> str:
+    e, f = r["sag_error"], r["frequency_error"]
+    return (
+        f"| {r['shape']} | {r['h']:g} | {r['across']:.1f} | {r['nu']:g} | "
+        f"{r['cut_particles']} / {r['particles']} | {100 * e[0]:+.1f} % | {100 * e[1]:+.1f} % "
+        f"| {100 * f[0]:+.1f} % | {100 * f[1]:+.1f} % | {r['a_zero']:+.3f} |"
+    )
+
+
 def rule_check(radii=(0.15, 0.3), nus=(0.2, 0.45), E=1e4, across=4):
     """The support rule on training tori (curved ends it was not fitted on): the lattice
     ring of major radius R, two layers pinned, K u = f, against the FEM clamped at
@@ -1475,6 +1581,13 @@ def main(argv=None) -> int:
         "shapes (SUPPORT_TRAINING; K u = f, ~10 min) into validate_shapes_support.json and exit",
     )
     ap.add_argument(
+        "--cut-study",
+        action="store_true",
+        help="identify the cut-cell section correction a(nu) on training bars of curved "
+        "section (CUT_TRAINING; one pinned layer, K u = f) into "
+        "python/opsim/material/cut_corrections.json and exit",
+    )
+    ap.add_argument(
         "--rule-check",
         action="store_true",
         help="the support rule on two training tori (R = 0.15, 0.3 m; K u = f) into "
@@ -1586,6 +1699,26 @@ def main(argv=None) -> int:
             )
         )
         print(f"wrote {path}")
+        return 0
+    if args.cut_study:
+        print(CUT_HEADER)
+        t0 = time.perf_counter()
+        rows, fit = cut_study()
+        CUT_PATH.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0,
+                    "method": cut_study.__doc__,
+                    "training": [list(t) for t in CUT_TRAINING],
+                    "a": fit,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+            + "\n"
+        )
+        print(f"a(nu) = {fit}; wrote {CUT_PATH}")
         return 0
     if args.support_study:
         print(SUPPORT_HEADER)

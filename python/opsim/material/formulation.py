@@ -516,6 +516,7 @@ def affine_terms(
     complete: np.ndarray | None = None,
     max_amplification: float = MAX_AMPLIFICATION,
     cut: np.ndarray | None = None,
+    lam_scale: np.ndarray | None = None,
 ) -> dict:
     """Affine terms of one body, its own group indices (:meth:`opsim.World.set_material_terms`
     puts them in place).
@@ -526,7 +527,7 @@ def affine_terms(
     (None: those with Q_k ≥ J I, a lattice's interior), ``max_amplification`` the bound on
     a fit's :func:`amplification` (module docstring), ``cut`` (G,) bool the groups centred on
     a cut cell, whose volume term takes the principal-axes fit of :data:`VOLUME_FIT` (None:
-    none). Returns a dict with ``groups``,
+    none), ``lam_scale`` (G,) a factor on each group's volume weight (None: 1). Returns a dict with ``groups``,
     ``kinds``, ``metrics`` (T, 3, 3), ``b`` (Σ members, 3) and counters.
     """
     Jg = np.broadcast_to(np.asarray(J, float), (len(geom.centre),))
@@ -600,7 +601,7 @@ def affine_terms(
             completed += 1
         if lam != 0.0:
             V_cell = m_all[geom.centre[g]] / density
-            w = 3.0 * lam * V_cell
+            w = 3.0 * lam * V_cell * (1.0 if lam_scale is None else float(lam_scale[g]))
             groups.append(gid), kinds.append("volume")
             bv = BV[i, :n] if OKV[i] else None
             if bv is None or amplification(bv, J, m_c) > bound[g]:

@@ -75,6 +75,48 @@ def _load_corrections() -> dict:
 CORRECTIONS = _load_corrections()
 
 
+#: The cut-cell section correction (``cut_corrections.json`` next to this module, written by
+#: ``benchmarks/validate_shapes.py --cut-study``): a lattice group centred on a cut cell whose
+#: particle stands for V < h³ takes 1 + a(ν) (1 − V/h³) times its spring stiffness and volume
+#: weight, on top of the box-identified factors; a(ν) identified on training shapes with curved
+#: cut-cell sections, none of them held out. Empty: no correction.
+_CUT_DATA = Path(__file__).with_name("cut_corrections.json")
+
+
+def _load_cut() -> dict:
+    try:
+        return json.loads(_CUT_DATA.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+CUT_SECTION = _load_cut()
+#: Experimental override of a (the same a at every ν; ``--cut-study`` sets it): None uses
+#: :data:`CUT_SECTION`.
+CUT_SECTION_A = None
+
+
+def cut_section_a(nu: float) -> float:
+    """a(ν) of the cut-cell section correction: :data:`CUT_SECTION_A` if set, else linear in ν
+    between the identified ratios of :data:`CUT_SECTION`, constant beyond them; 0 without an
+    identification."""
+    if CUT_SECTION_A is not None:
+        return float(CUT_SECTION_A)
+    rows = CUT_SECTION.get("a") or {}
+    if not rows:
+        return 0.0
+    nus = sorted(float(k) for k in rows)
+    return float(np.interp(float(nu), nus, [rows[f"{v:g}"] for v in nus]))
+
+
+def cut_section_factor(V, h: float, nu: float) -> np.ndarray:
+    """(G,) factor on the stiffness and volume weight of lattice groups whose centre particle
+    stands for volume ``V`` (G,): 1 + a(ν) φ, φ = clip(1 − V/h³, 0, 1) the part of the cell
+    the surface removed (whole cells, and cells that took an outside neighbour's share: 1)."""
+    phi = np.clip(1.0 - np.asarray(V, float) / h**3, 0.0, 1.0)
+    return 1.0 + cut_section_a(nu) * phi
+
+
 def correction_for(members: int, surface: str, across: float | None, nu: float) -> tuple:
     """(c_μ, c_λ) for a stencil of ``members`` and a body ``across`` particles thick: linear
     in ν between the identified Poisson ratios, then linear in 1/across² between the
@@ -453,6 +495,12 @@ class Material:
         k = p.c_mu * fm.group_stiffness(self.mu, ref)
         # whole cells of a lattice take p.k itself, bit for bit (a box is unchanged)
         k = np.where(np.abs(ref.V / h**3 - 1.0) <= 1e-9, p.k, k) if regular else k
+        lam_scale = None
+        if regular and self.corrections is None:
+            # the box factors were fitted on whole-cell sections; cut cells take their own
+            f_cut = cut_section_factor(ref.V, h, self.nu)
+            if np.any(f_cut != 1.0):
+                k, lam_scale = k * f_cut, f_cut
         affine = fm.affine_terms(
             geom,
             k,
@@ -462,6 +510,7 @@ class Material:
             p.surface,
             complete=ref.complete,
             cut=_cut_groups(ref, h, regular),
+            lam_scale=lam_scale,
         )
         info = p.to_dict()
         info.update(
