@@ -921,35 +921,43 @@ def training_section(name: str, a: float, b: float, sections: int = 24):
 
 #: Training cases of ``--cut-study`` (name, semi-axes y, z (m), polygon sides, spacing (m)):
 #: curved cut-cell sections that are none of the held-out ones — the support study's elliptic
-#: bar (4 across its thin axis), a flatter ellipse (4 across), and round bars of other
-#: diameters than the held-out cylinder's (0.12 m at 4.8 across, 0.09 m at 3.6 across).
+#: bar, a flatter ellipse, and round bars of other diameters than the held-out cylinder's
+#: (0.12 m, 0.09 m), at 3.6-4.8 and at 6 across their thin axis.
 CUT_TRAINING = (
     ("ellipse 0.06x0.04", 0.06, 0.04, 24, 0.02),
     ("ellipse 0.075x0.04", 0.075, 0.04, 24, 0.02),
     ("round d=0.12", 0.06, 0.06, 24, 0.025),
     ("round d=0.09", 0.045, 0.045, 24, 0.025),
+    ("ellipse 0.06x0.04", 0.06, 0.04, 24, 0.08 / 6),
+    ("round d=0.12", 0.06, 0.06, 24, 0.02),
 )
 #: Where cut_corrections.json lives (opsim.material.material.CUT_SECTION).
 CUT_PATH = ROOT / "python/opsim/material/cut_corrections.json"
 
 
-def cut_study(training=CUT_TRAINING, nus=(0.2, 0.45), E=1e4, trial=0.5):
-    """Identify the cut-cell section correction a(ν) (``opsim.material.material``,
+def cut_study(training=CUT_TRAINING, nus=(0.0, 0.2, 0.45), E=1e4, trial=0.5, done=()):
+    """Identify the cut-cell section correction a(ν, across) (``opsim.material.material``,
     :func:`~opsim.material.material.cut_section_factor`) on training bars of curved section
     (:data:`CUT_TRAINING`; none held out): each lattice bar held by **one** pinned layer (the
     convention the box factors were identified in: it clamps on its centroid plane, so the
     error is the section's own and no support rule enters), K u = f, its tip sag against the
-    FEM clamped there, with a = 0 and a = ``trial``; the sag error is taken linear in a and
-    a(ν) is the least-squares zero over the shapes. The frequency is reported, not fitted."""
+    FEM clamped there, with a = 0 and a = ``trial``. The sag error is taken linear in a, and
+    at each ν a = p + q/across² minimises the sum of the squared corrected errors over the
+    shapes (across: the thin axis in spacings). The frequency is reported, not fitted. Rows of
+    ``done`` (an earlier run of the same code) are kept, not recomputed."""
     from opsim.material import material as mm
 
     global LAYERS
-    keep, keep_a, rows = LAYERS, mm.CUT_SECTION_A, []
+    keep, keep_a = LAYERS, mm.CUT_SECTION_A
+    rows = list(done)
+    have = {(r["shape"], round(r["h"], 9), r["nu"]) for r in rows}
     try:
         LAYERS = 1
         for name, a_y, b_z, sides, h in training:
             shape = training_section(name, a_y, b_z, sides)
             for nu in nus:
+                if (name, round(h, 9), nu) in have:
+                    continue
                 res = {}
                 for a in (0.0, trial):
                     mm.CUT_SECTION_A = a
@@ -982,13 +990,21 @@ def cut_study(training=CUT_TRAINING, nus=(0.2, 0.45), E=1e4, trial=0.5):
                 print(cut_row(rows[-1]), flush=True)
     finally:
         LAYERS, mm.CUT_SECTION_A = keep, keep_a
+    return rows, cut_fit(rows)
+
+
+def cut_fit(rows) -> dict:
+    """{ν: {"p", "q"}}: at each ν the a = p + q/across² that minimises Σ (e0 + s a)² over the
+    rows (e0 the sag error at a = 0, s its slope in a)."""
     fit = {}
-    for nu in nus:
+    for nu in sorted({r["nu"] for r in rows}):
         rs = [r for r in rows if r["nu"] == nu]
         e0 = np.array([r["sag_error"][0] for r in rs])
-        sl = np.array([(r["sag_error"][1] - r["sag_error"][0]) / trial for r in rs])
-        fit[f"{nu:g}"] = float(-np.sum(e0 * sl) / np.sum(sl * sl))
-    return rows, fit
+        sl = np.array([(r["sag_error"][1] - r["sag_error"][0]) / r["trial_a"] for r in rs])
+        A = sl[:, None] * np.stack([np.ones(len(rs)), [1 / r["across"] ** 2 for r in rs]], 1)
+        p, q = np.linalg.lstsq(A, -e0, rcond=None)[0]
+        fit[f"{nu:g}"] = {"p": float(p), "q": float(q)}
+    return fit
 
 
 CUT_HEADER = (
@@ -996,6 +1012,14 @@ CUT_HEADER = (
     "| f err a = 0 | a = 0.5 | zero at a |\n| --- | --- | --- | --- | --- | --- | --- | --- "
     "| --- | --- |"
 )
+
+
+def cut_fit_row(nu: float, pq: dict) -> str:
+    """One line of the fitted a(ν, across) = p + q/across², with its values at 4 and 6."""
+    from opsim.material import material as mm
+
+    a4, a6 = (mm.cut_section_a(nu, x) for x in (4.0, 6.0))
+    return f"| {nu:g} | {pq['p']:+.3f} | {pq['q']:+.3f} | {a4:+.3f} | {a6:+.3f} |"
 
 
 def cut_row(r: dict) -> str:
@@ -1585,7 +1609,7 @@ def main(argv=None) -> int:
         action="store_true",
         help="identify the cut-cell section correction a(nu) on training bars of curved "
         "section (CUT_TRAINING; one pinned layer, K u = f) into "
-        "python/opsim/material/cut_corrections.json and exit",
+        "python/opsim/material/cut_corrections.json and exit (with --table: print its tables)",
     )
     ap.add_argument(
         "--rule-check",
@@ -1640,6 +1664,15 @@ def main(argv=None) -> int:
         if args.lloyd_steps < 1:
             ap.error("--lloyd-steps: must be >= 1")
         sampling_module.LLOYD_STEPS = int(args.lloyd_steps)
+    if args.table and args.cut_study:  # the identification's tables, from cut_corrections.json
+        data = json.loads(CUT_PATH.read_text())
+        print(CUT_HEADER)
+        for r in data["rows"]:
+            print(cut_row(r))
+        print("\n| ν | p | q | a at 4 across | a at 6 across |\n| --- | --- | --- | --- | --- |")
+        for nu, pq in data["fit"].items():
+            print(cut_fit_row(float(nu), pq))
+        return 0
     if args.table:
         data = json.loads(Path(args.out).read_text())
         if args.compare:
@@ -1703,22 +1736,33 @@ def main(argv=None) -> int:
     if args.cut_study:
         print(CUT_HEADER)
         t0 = time.perf_counter()
-        rows, fit = cut_study()
+        old = json.loads(CUT_PATH.read_text()) if CUT_PATH.exists() else {}
+        rows, fit = cut_study(done=old.get("rows", ()))
         CUT_PATH.write_text(
             json.dumps(
                 {
                     "commit": _git("rev-parse", "--short", "HEAD"),
-                    "seconds": time.perf_counter() - t0,
+                    "seconds": time.perf_counter() - t0 + old.get("seconds", 0.0),
                     "method": cut_study.__doc__,
                     "training": [list(t) for t in CUT_TRAINING],
-                    "a": fit,
+                    "across_range": [
+                        min(r["across"] for r in rows),
+                        max(r["across"] for r in rows),
+                    ],
+                    "fit": fit,
                     "rows": rows,
                 },
                 indent=1,
             )
             + "\n"
         )
-        print(f"a(nu) = {fit}; wrote {CUT_PATH}")
+        from opsim.material import material as mm
+
+        mm.CUT_SECTION = json.loads(CUT_PATH.read_text())
+        print("| ν | p | q | a at 4 across | a at 6 across |\n| --- | --- | --- | --- | --- |")
+        for nu, pq in fit.items():
+            print(cut_fit_row(float(nu), pq))
+        print(f"wrote {CUT_PATH}")
         return 0
     if args.support_study:
         print(SUPPORT_HEADER)

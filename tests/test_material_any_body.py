@@ -322,3 +322,77 @@ def test_the_cut_cell_volume_fit_leaves_boxes_unchanged(monkeypatch):
     centre = [_terms_energy(m, 0.025, 0.45, x_noise) for m in (box, cyl)]
     assert frame[0] == centre[0]
     assert abs(frame[1] / centre[1] - 1) > 1e-3
+
+
+def test_the_cut_section_correction_scales_cut_cell_groups_only(monkeypatch):
+    """The cut-cell section correction (``material.cut_section_factor``, identified by
+    validate_shapes.py --cut-study) multiplies the spring stiffness and the volume weight of
+    each group centred on a cut cell by 1 + a φ: a box of whole cells keeps its energy bit for
+    bit whatever a (the box-identified factors stay valid), the cut-cell cylinder's energy is
+    affine in a (each group's energy is homogeneous in its stiffness and weight), and
+    explicit ``corrections=`` switch it off (they are the user's factors)."""
+    rng = np.random.default_rng(5)
+    noise = {}
+
+    def x_noise(shape):
+        if shape not in noise:
+            noise[shape] = 1e-3 * rng.standard_normal(shape)
+        return noise[shape]
+
+    box = trimesh.creation.box(extents=(0.2, 0.1, 0.1))
+    cyl = trimesh.creation.cylinder(radius=0.05, height=0.2, sections=16)
+    e = {}
+    for a in (0.0, 0.5, 1.0):
+        monkeypatch.setattr(mm, "CUT_SECTION_A", a)
+        e[a] = [_terms_energy(m, 0.025, 0.45, x_noise) for m in (box, cyl)]
+    assert e[0.5][0] == e[0.0][0] == e[1.0][0]
+    assert e[1.0][1] > e[0.0][1] * 1.02
+    assert abs((e[0.5][1] - e[0.0][1]) / (e[1.0][1] - e[0.0][1]) - 0.5) < 1e-6
+
+    def explicit(a):
+        monkeypatch.setattr(mm, "CUT_SECTION_A", a)
+        body = opsim.Body.from_mesh(cyl, spacing=0.025, oriented=False, group_radius=0.0375)
+        opsim.Material(1e4, 0.45, RHO, corrections=(1.0, 1.0)).attach(body)
+        w = opsim.World(integrator="physical", dt=1 / 60)
+        w.add_body(body)
+        x = np.asarray(w.rest_positions)
+        w.positions = x + x_noise(x.shape)
+        return w.energy_gradient()[0]
+
+    assert explicit(0.0) == explicit(1.0)
+    # whole cells (and cells that took an outside neighbour's share) get 1
+    monkeypatch.setattr(mm, "CUT_SECTION_A", None)
+    h = 0.1
+    f = mm.cut_section_factor([h**3, 1.2 * h**3, 0.5 * h**3, 0.0], h, 0.45, 4.0)
+    a = mm.cut_section_a(0.45, 4.0)
+    assert np.allclose(f, [1.0, 1.0, 1.0 + 0.5 * a, 1.0 + a])
+
+
+def test_the_cut_section_fit_is_the_least_squares_zero_of_its_training_rows():
+    """cut_corrections.json's a(ν, across) = p + q/across² is the least-squares zero of the
+    training bars' sag errors (each linear in a between the two runs stored), no held-out
+    shape is among them (the held-out cylinder's section is 0.1 m round at h = 0.025 and
+    0.0167 m), and it brings every training bar within 5 % on that linear model (from up to
+    11 %)."""
+    data = mm.CUT_SECTION
+    rows = data["rows"]
+    assert not {r["shape"] for r in rows} & {"cylinder", "bracket", "ring"}
+    for r in rows:
+        round_ = abs(r["semi_axes"][0] - r["semi_axes"][1]) < 1e-12
+        assert not (round_ and abs(2 * r["semi_axes"][0] - 0.1) < 1e-9), r["shape"]
+    assert data["across_range"] == [min(r["across"] for r in rows), max(r["across"] for r in rows)]
+    for nu, pq in data["fit"].items():
+        rs = [r for r in rows if f"{r['nu']:g}" == nu]
+        e0 = np.array([r["sag_error"][0] for r in rs])
+        s = np.array([(r["sag_error"][1] - r["sag_error"][0]) / r["trial_a"] for r in rs])
+        x = np.array([1 / r["across"] ** 2 for r in rs])
+        # normal equations of min Σ (e0 + s (p + q x))²
+        A = np.array(
+            [[np.sum(s * s), np.sum(s * s * x)], [np.sum(s * s * x), np.sum(s * s * x * x)]]
+        )
+        b = -np.array([np.sum(e0 * s), np.sum(e0 * s * x)])
+        p, q = np.linalg.solve(A, b)
+        assert len(rs) >= 4
+        assert abs(p - pq["p"]) < 1e-9 and abs(q - pq["q"]) < 1e-9
+        corrected = e0 + s * np.array([mm.cut_section_a(float(nu), r["across"]) for r in rs])
+        assert np.all(np.abs(corrected) < 0.05), corrected

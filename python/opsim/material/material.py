@@ -19,7 +19,11 @@ What the material sets on a body (:meth:`Material.terms`; :mod:`.formulation` de
   lattice boxes; 1 = pure homogenisation, what blue-noise bodies get);
 * any body: boxes (:meth:`Material.body_box`) and bodies sampled from a mesh
   (:meth:`Material.body_mesh`, lattice with cut cells or blue noise), whose reference moments
-  and thickness come from the mesh (:mod:`.formulation`, "Any body");
+  and thickness come from the mesh (:mod:`.formulation`, "Any body"); on a lattice the groups
+  centred on cut cells take 1 + a(ν, across) φ times their k and volume weight (φ the part of
+  the cell outside the mesh; :func:`cut_section_factor`, :data:`CUT_SECTION`): the box
+  factors were fitted on whole-cell sections, and a is identified against FEM on training
+  bars of curved section held by one layer (docs/calibration.md, "Held-out shapes");
 * position-based (plain OP) integrator: the stiffness α of every particle from the plain-OP map
   E ≈ (n α / (N_g Δt²)) J n_p (:func:`opsim.material.plain_op.alpha_for`), valid where
   α ≤ 1 (ν is 0 in plain OP).
@@ -77,9 +81,9 @@ CORRECTIONS = _load_corrections()
 
 #: The cut-cell section correction (``cut_corrections.json`` next to this module, written by
 #: ``benchmarks/validate_shapes.py --cut-study``): a lattice group centred on a cut cell whose
-#: particle stands for V < h³ takes 1 + a(ν) (1 − V/h³) times its spring stiffness and volume
-#: weight, on top of the box-identified factors; a(ν) identified on training shapes with curved
-#: cut-cell sections, none of them held out. Empty: no correction.
+#: particle stands for V < h³ takes 1 + a(ν, across) (1 − V/h³) times its spring stiffness and
+#: volume weight, on top of the box-identified factors; a identified on training bars with
+#: curved cut-cell sections, none of them held out. Empty: no correction.
 _CUT_DATA = Path(__file__).with_name("cut_corrections.json")
 
 
@@ -91,30 +95,35 @@ def _load_cut() -> dict:
 
 
 CUT_SECTION = _load_cut()
-#: Experimental override of a (the same a at every ν; ``--cut-study`` sets it): None uses
-#: :data:`CUT_SECTION`.
+#: Experimental override of a (the same a at every ν and thickness; ``--cut-study`` sets it):
+#: None uses :data:`CUT_SECTION`.
 CUT_SECTION_A = None
 
 
-def cut_section_a(nu: float) -> float:
-    """a(ν) of the cut-cell section correction: :data:`CUT_SECTION_A` if set, else linear in ν
-    between the identified ratios of :data:`CUT_SECTION`, constant beyond them; 0 without an
-    identification."""
+def cut_section_a(nu: float, across: float | None) -> float:
+    """a(ν, across) of the cut-cell section correction: :data:`CUT_SECTION_A` if set, else
+    p(ν) + q(ν)/across² with across clamped to the training range, p and q linear in ν between
+    the identified ratios and constant beyond them; 0 without an identification or a
+    thickness."""
     if CUT_SECTION_A is not None:
         return float(CUT_SECTION_A)
-    rows = CUT_SECTION.get("a") or {}
-    if not rows:
+    fit = CUT_SECTION.get("fit") or {}
+    if not fit or across is None:
         return 0.0
-    nus = sorted(float(k) for k in rows)
-    return float(np.interp(float(nu), nus, [rows[f"{v:g}"] for v in nus]))
+    lo, hi = CUT_SECTION["across_range"]
+    x = 1.0 / float(np.clip(across, lo, hi)) ** 2
+    nus = sorted(float(k) for k in fit)
+    vals = [fit[f"{v:g}"]["p"] + fit[f"{v:g}"]["q"] * x for v in nus]
+    return float(np.interp(float(nu), nus, vals))
 
 
-def cut_section_factor(V, h: float, nu: float) -> np.ndarray:
+def cut_section_factor(V, h: float, nu: float, across: float | None) -> np.ndarray:
     """(G,) factor on the stiffness and volume weight of lattice groups whose centre particle
-    stands for volume ``V`` (G,): 1 + a(ν) φ, φ = clip(1 − V/h³, 0, 1) the part of the cell
-    the surface removed (whole cells, and cells that took an outside neighbour's share: 1)."""
+    stands for volume ``V`` (G,): 1 + a(ν, across) φ, φ = clip(1 − V/h³, 0, 1) the part of
+    the cell the surface removed (whole cells, and cells that took an outside neighbour's
+    share: 1)."""
     phi = np.clip(1.0 - np.asarray(V, float) / h**3, 0.0, 1.0)
-    return 1.0 + cut_section_a(nu) * phi
+    return 1.0 + cut_section_a(nu, across) * phi
 
 
 def correction_for(members: int, surface: str, across: float | None, nu: float) -> tuple:
@@ -498,7 +507,7 @@ class Material:
         lam_scale = None
         if regular and self.corrections is None:
             # the box factors were fitted on whole-cell sections; cut cells take their own
-            f_cut = cut_section_factor(ref.V, h, self.nu)
+            f_cut = cut_section_factor(ref.V, h, self.nu, across)
             if np.any(f_cut != 1.0):
                 k, lam_scale = k * f_cut, f_cut
         affine = fm.affine_terms(
