@@ -185,6 +185,13 @@ def test_held_out_tables_in_docs_match_the_json():
     check = json.loads((root / "benchmarks/results/validate_shapes_rule_check.json").read_text())
     for r in check["rows"]:
         assert vs.rule_check_row(r) in section, f"docs/calibration.md lacks the row: {r}"
+    # the cut-cell section correction's identification (--cut-study), on training bars only
+    cut = json.loads((root / "python/opsim/material/cut_corrections.json").read_text())
+    for r in cut["rows"]:
+        assert vs.cut_row(r) in section, f"docs/calibration.md lacks the row: {r}"
+    for nu, pq in cut["fit"].items():
+        row = vs.cut_fit_row(float(nu), pq)
+        assert row in section, f"docs/calibration.md lacks the row: {row}"
     for name in ("validate_shapes_seeds.json", "validate_shapes_seeds_lloyd6.json"):
         for r in json.loads((root / "benchmarks/results" / name).read_text())["rows"]:
             row = vs.seed_row(r)
