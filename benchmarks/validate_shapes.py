@@ -1147,6 +1147,118 @@ def seed_scatter(case, seeds=range(6), depths=(0.75, 1.0), nu=0.2, E=1e4):
     return rows
 
 
+def _seed_shape(sname: str):
+    """The training shape of ``--seed-scatter`` / ``--seed-diagnosis``."""
+    if sname.startswith("cylinder:"):
+        L = float(sname.split(":")[1])
+        m = trimesh.creation.cylinder(radius=0.05, height=L, sections=16)
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+        m.apply_translation([L / 2, 0, 0])
+        return {
+            **cylinder_shape(),
+            "mesh": m,
+            "length": L,
+            "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+        }
+    return TRAINING_SHAPES[sname]()
+
+
+def seed_diagnosis(case, seeds=range(6), nu=0.2, E=1e4):
+    """Where the blue-noise seed scatter comes from (no FEM: the reference is the same for
+    every sampling of one shape, so the scatter of the OP's own sag is the scatter of its
+    error). For each sampling of ``case``: the tip sag (K u = f, two layers pinned, as
+    :func:`seed_scatter`); the body's bending stiffness without any support, the energy of
+    pure bending u_x = −κ x z with free lateral components over the continuum's ½ E κ² ∫ z² dV
+    (as :func:`bending_split`); where its
+    pinned block clamps (:func:`support_depth`); the fewest particles in a slab h thick along
+    the axis; and the tip sag of a cantilever whose compliance is that of the free span alone,
+    sag_beam = w L'^4 / (8 EI_eff) with the clamp at the support depth, so that sag/sag_beam is
+    the part the supports and the load's distribution add."""
+    sname, across = case[:2]
+    shape = _seed_shape(sname)
+    h = shape["thin"] / across
+    z2 = _section_z2(shape["mesh"])
+    rows = []
+    for seed in seeds:
+        body = opsim.Body.from_mesh(
+            shape["mesh"],
+            spacing=h,
+            sampling="blue-noise",
+            oriented=False,
+            group_radius=1.5 * h,
+            seed=int(seed),
+        )
+        body.pin(support(shape, h)[0])
+        opsim.Material(E, nu, RHO).attach(body)
+        world = opsim.World(integrator="physical", dt=1 / 60)
+        world.add_body(body)
+        x, m = np.asarray(world.rest_positions), np.asarray(world.masses)
+        pinned = np.asarray(world.pinned, bool)
+        tip = shape["tip"].rows(x)
+        K = linear_stiffness(world)
+        f = np.zeros((m.size, 3))
+        f[:, 2] = -G_LIN * m
+        u = solve_linear(sp.csr_matrix(K), f, pinned)
+        sag = -float(np.sum(m[tip] * u[tip, 2]) / m[tip].sum())
+        # pure bending of the free body (no support: the same sampling, nothing pinned)
+        free = opsim.Body.from_mesh(
+            shape["mesh"],
+            spacing=h,
+            sampling="blue-noise",
+            oriented=False,
+            group_radius=1.5 * h,
+            seed=int(seed),
+        )
+        opsim.Material(E, nu, RHO).attach(free)
+        wf = opsim.World(integrator="physical", dt=1 / 60)
+        wf.add_body(free)
+        K = linear_stiffness(wf)
+        xc = np.asarray(wf.rest_positions) - np.asarray(wf.rest_positions).mean(axis=0)
+        ax = np.zeros(K.shape[0], bool)
+        ax[0::3] = True
+        ub = np.zeros(K.shape[0])
+        ub[ax] = -xc[:, 0] * xc[:, 2]
+        ub[~ax] = -np.linalg.lstsq(K[np.ix_(~ax, ~ax)], K[np.ix_(~ax, ax)] @ ub[ax], rcond=1e-10)[0]
+        bend = 0.5 * ub @ K @ ub / (0.5 * z2) / E
+        depth = support_depth(shape, h, x, m, pinned, nu)
+        counts = np.histogram(x[:, 0], bins=np.arange(0.0, shape["length"] + 1e-9, h))[0]
+        w = RHO * G_LIN * float(shape["mesh"].volume) / shape["length"]
+        Lf = shape["length"] - depth
+        sag_beam = w * Lf**4 / (8 * E * bend * z2 / shape["length"])
+        rows.append(
+            {
+                "shape": sname,
+                "across": across,
+                "nu": nu,
+                "seed": int(seed),
+                "sag": sag,
+                "bending_ratio": float(bend),
+                "support_depth_h": depth / h,
+                "pinned_mass_fraction": float(m[pinned].sum() / m.sum()),
+                "min_slab_particles": int(counts.min()),
+                "particles": int(m.size),
+                "sag_over_free_span_beam": sag / sag_beam,
+            }
+        )
+        print(seed_diagnosis_row(rows[-1]), flush=True)
+    return rows
+
+
+SEED_DIAGNOSIS_HEADER = (
+    "| shape | seed | OP sag (m) | free bending / continuum | clamp | fewest per slab | pinned mass "
+    "| sag / free-span beam |\n| --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def seed_diagnosis_row(r: dict) -> str:
+    """One markdown row of :func:`seed_diagnosis`."""
+    return (
+        f"| {r['shape']} | {r['seed']} | {r['sag']:.4e} | {r['bending_ratio']:.3f} | "
+        f"{r['support_depth_h']:.3f} h | {r['min_slab_particles']} | "
+        f"{100 * r['pinned_mass_fraction']:.1f} % | {r['sag_over_free_span_beam']:.3f} |"
+    )
+
+
 def seed_row(r: dict) -> str:
     """One markdown row of :func:`seed_scatter` (docs/calibration.md "Held-out shapes")."""
     errs = " | ".join(
@@ -1625,6 +1737,18 @@ def main(argv=None) -> int:
         "held-out section at length L), six seeds, into validate_shapes_seeds.json and exit",
     )
     ap.add_argument(
+        "--seed-diagnosis",
+        default=None,
+        metavar="SHAPE:ACROSS",
+        help="where the blue-noise seed scatter comes from (no FEM) into "
+        "validate_shapes_seed_diagnosis.json and exit",
+    )
+    ap.add_argument(
+        "--seed-diagnosis-table",
+        action="store_true",
+        help="print the table of validate_shapes_seed_diagnosis.json and exit",
+    )
+    ap.add_argument(
         "--lloyd-steps",
         type=int,
         default=None,
@@ -1732,6 +1856,27 @@ def main(argv=None) -> int:
             )
         )
         print(f"wrote {path}")
+        return 0
+    if args.seed_diagnosis:
+        parts = args.seed_diagnosis.split(":")
+        case = (":".join(parts[:-1]), int(parts[-1]))
+        print(SEED_DIAGNOSIS_HEADER)
+        rows = seed_diagnosis(case)
+        path = ROOT / "benchmarks/results/validate_shapes_seed_diagnosis.json"
+        old = json.loads(path.read_text()) if path.exists() else {"rows": []}
+        keep = [r for r in old["rows"] if (r["shape"], r["across"]) != case]
+        path.write_text(
+            json.dumps(
+                {"commit": _git("rev-parse", "--short", "HEAD"), "rows": keep + rows}, indent=1
+            )
+        )
+        print(f"wrote {path}")
+        return 0
+    if args.seed_diagnosis_table:
+        path = ROOT / "benchmarks/results/validate_shapes_seed_diagnosis.json"
+        print(SEED_DIAGNOSIS_HEADER)
+        for r in json.loads(path.read_text())["rows"]:
+            print(seed_diagnosis_row(r))
         return 0
     if args.cut_study:
         print(CUT_HEADER)

@@ -185,6 +185,9 @@ def test_held_out_tables_in_docs_match_the_json():
     check = json.loads((root / "benchmarks/results/validate_shapes_rule_check.json").read_text())
     for r in check["rows"]:
         assert vs.rule_check_row(r) in section, f"docs/calibration.md lacks the row: {r}"
+    diag = json.loads((root / "benchmarks/results/validate_shapes_seed_diagnosis.json").read_text())
+    for r in diag["rows"]:
+        assert vs.seed_diagnosis_row(r) in section, f"docs/calibration.md lacks the row: {r}"
     # the cut-cell section correction's identification (--cut-study), on training bars only
     cut = json.loads((root / "python/opsim/material/cut_corrections.json").read_text())
     for r in cut["rows"]:
@@ -202,6 +205,7 @@ def test_held_out_tables_in_docs_match_the_json():
         "validate_shapes_c1.json",
         "validate_shapes_cut30.json",
         "validate_shapes_quick_1layer.json",
+        "validate_shapes_quick_1layer_cut.json",
     ):
         other = json.loads((root / "benchmarks/results" / name).read_text())
         for line in vs.markdown_compact(other).splitlines()[2:]:
