@@ -17,9 +17,11 @@ E ∈ {1e4, 1e6} Pa, ν ∈ {0.2, 0.45}, density 1000 kg/m³:
   K φ = ω² M φ with the particle masses (as :mod:`opsim.calibration.op_side`).
 * FEM side: :class:`opsim.fem.SolidDomain` — TetGen (via meshpy) tetrahedralises the same
   surface, conforming to the clamp plane; P2 elements; the DOFs on the end's side of the
-  plane where the pinned block clamps (:func:`clamp_depth`: (n − 1) h from the end for n ≥ 2
-  pinned layers, h/2 for one — measured on the square control bar, the shape the correction
-  factors were identified on) clamped; sag = −u_z probed at the OP's tip particles' rest
+  plane where the body's pinned block clamps clamped (:func:`support_depth`: the midpoint of
+  the mass centroids of its last two pinned layers — (n − 1) h on a flat lattice end, deeper
+  on the ring's curved one — plus an offset per ν identified on training shapes that are not
+  held out, ``--support-study`` into ``validate_shapes_support.json``; one layer: its
+  centroid, h/2 on a flat end); sag = −u_z probed at the OP's tip particles' rest
   positions, mass-weighted as on the OP side (the same estimator on both sides); first
   frequency by ARPACK. Before, the FEM was clamped on the pinned region's boundary and
   averaged over the tip region: a convention error that alone made the control bar 12 % too
@@ -37,6 +39,8 @@ prescribed twist of the tip region stepped by angle through 15°, 30°, … 90°
 volume term's parts against the exact continuum (no FEM; ``--split-cases shape:across[:sampling]``).
 ``--volume-fit centre`` runs anything with the cut-cell volume fit of before (the completion's
 trimmed centre fit) instead of the default principal-axes fit (``formulation.VOLUME_FIT``).
+``--seed-scatter shape:across`` samples a training shape with six blue-noise seeds (how much of
+a blue-noise body's error is its particular sampling).
 
 Prints a table, writes ``benchmarks/results/validate_shapes.json`` and
 ``docs/img/validate_shapes.png`` (error against particles across the thinnest part).
@@ -47,6 +51,8 @@ Usage::
     .venv/bin/python benchmarks/validate_shapes.py --twist-only
     .venv/bin/python benchmarks/validate_shapes.py --bending-split
     .venv/bin/python benchmarks/validate_shapes.py --clamp-sweep cylinder:4:blue-noise
+    .venv/bin/python benchmarks/validate_shapes.py --support-study
+    .venv/bin/python benchmarks/validate_shapes.py --seed-scatter cylinder:0.4:4
 """
 
 from __future__ import annotations
@@ -66,6 +72,7 @@ import trimesh
 import opsim
 from opsim import fem
 from opsim.calibration.op_side import _bending_frequency, linear_stiffness, solve_linear
+from opsim.geometry import sampling as sampling_module
 from opsim.geometry.primitives import torus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,12 +164,34 @@ def ring_shape():
     }
 
 
+def ellipse_shape():
+    """Training shape (``--support-study``, not held out): an elliptic bar, semi-axes 0.06 m
+    (y) and 0.04 m (z), 0.5 m long (a 24-gon scaled), end face x = 0: a curved section of cut
+    cells that is neither the cylinder's nor the ring's."""
+    L, a, b = 0.5, 0.06, 0.04
+    m = trimesh.creation.cylinder(radius=1.0, height=L, sections=24)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([L / 2, 0, 0])
+    v = np.asarray(m.vertices, float) * (1.0, a, b)
+    m = trimesh.Trimesh(v, m.faces, process=True)
+    return {
+        "name": "ellipse",
+        "mesh": m,
+        "thin": 2 * b,
+        "length": L,
+        "end": ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)),
+        "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+    }
+
+
 SHAPES = {
     "bar": bar_shape,
     "cylinder": cylinder_shape,
     "bracket": bracket_shape,
     "ring": ring_shape,
 }
+#: Shapes used only to identify conventions (``--support-study``), never validated.
+TRAINING_SHAPES = {"bar": bar_shape, "ellipse": ellipse_shape}
 
 
 # ------------------------------------------------------------------ support convention
@@ -180,7 +209,9 @@ def clamp_depth(h: float, layers: int | None = None) -> float:
     gradient across it from a pinned member behind and a free one in front, so the kink at
     the clamp is read half a spacing deep (measured on the 20×4×4 control bar: n = 1, 2, 3
     within 2.2 % of FEM clamped there; clamped on the last pinned centres instead the bar is
-    9 % too soft, on the pinned region's boundary 12 %; docs/calibration.md)."""
+    9 % too soft, on the pinned region's boundary 12 %; docs/calibration.md). The layer rule,
+    read off the lattice: :func:`support_depth` reads it off the pinned particles and adds
+    the offset identified on training shapes; the large twist keeps this one."""
     layers = LAYERS if layers is None else int(layers)
     return 0.5 * h if layers == 1 else (layers - 1) * h
 
@@ -188,7 +219,9 @@ def clamp_depth(h: float, layers: int | None = None) -> float:
 def support(shape, h: float, layers: int | None = None):
     """(pin predicate on rest positions (N, 3), FEM clamp region) of ``shape`` at spacing h:
     the particles within ``layers`` (default :data:`LAYERS`) spacings of the end face pinned,
-    the FEM clamped at :func:`clamp_depth`."""
+    the FEM clamped at :func:`clamp_depth` (the lattice layer rule, which ignores where the
+    pinned particles are; the held-out table uses :func:`support_plane`, the large twist
+    this one)."""
     layers = LAYERS if layers is None else int(layers)
     o, n = (np.asarray(v, float) for v in shape["end"])
     depth = layers * h
@@ -196,11 +229,90 @@ def support(shape, h: float, layers: int | None = None):
     def pinned(p):
         return (np.asarray(p, float) - o) @ n < depth * (1 - 1e-9)
 
-    c = clamp_depth(h, layers)
+    return pinned, _half_space(shape, clamp_depth(h, layers))
+
+
+def _half_space(shape, depth: float):
+    """The FEM clamp region: the solid within ``depth`` of the end face, the plane nudged off
+    the surface's vertices (TetGen's cut must miss them)."""
+    o, n = (np.asarray(v, float) for v in shape["end"])
     v = np.asarray(shape["mesh"].vertices, float)
-    if np.any(np.abs((v - o) @ n - c) < 1e-7):  # TetGen's cut must miss the vertices
-        c += PLANE_NUDGE
-    return pinned, fem.HalfSpace(tuple(o + c * n), tuple(n))
+    if np.any(np.abs((v - o) @ n - depth) < 1e-7):
+        depth += PLANE_NUDGE
+    return fem.HalfSpace(tuple(o + depth * n), tuple(n))
+
+
+#: The support rule's identification (``--support-study``): where a block of two pinned
+#: layers clamps, by ν, relative to the layer rule, measured on training shapes.
+SUPPORT_RULE_PATH = ROOT / "benchmarks/results/validate_shapes_support.json"
+#: Training shapes of ``--support-study`` (none of them in the held-out set): the square
+#: control bar at 4 and 6 across (whole cells) and an elliptic bar (semi-axes 0.06 × 0.04 m,
+#: 4 across its thin axis; cut cells on a curved section).
+SUPPORT_TRAINING = (("bar", 4), ("bar", 6), ("ellipse", 4))
+
+
+def layer_centroids(s, masses, pinned, h: float, layers: int) -> list[float]:
+    """Mass centroids (distance from the end face along its normal, m) of the pinned
+    particles in each slab [i h, (i + 1) h), i < ``layers``: the layers' centres on a lattice
+    of whole cells, the centroid of the cut parts on a curved end (cut cells sit at the
+    centroid of the part inside the solid), wherever an irregular sampling puts them."""
+    s, m, pinned = np.asarray(s, float), np.asarray(masses, float), np.asarray(pinned, bool)
+    out = []
+    for i in range(layers):
+        sel = pinned & (s >= i * h) & (s < (i + 1) * h)
+        if not sel.any():
+            raise ValueError(
+                f"layers: no pinned particle in slab {i} ({i * h:g}-{(i + 1) * h:g} m)"
+            )
+        out.append(float(np.sum(m[sel] * s[sel]) / m[sel].sum()))
+    return out
+
+
+def clamp_offset(nu: float) -> float:
+    """How far (in spacings) a block of n >= 2 pinned layers clamps beyond the midpoint of its
+    last two layers' centroids, at Poisson ratio ``nu``: the mean over the training shapes of
+    :data:`SUPPORT_RULE_PATH`, linear in ν between the identified ratios; ValueError outside
+    them (no extrapolation)."""
+    rule = json.loads(SUPPORT_RULE_PATH.read_text())["offset_h"]
+    nus = sorted(float(k) for k in rule)
+    if not nus[0] - 1e-12 <= float(nu) <= nus[-1] + 1e-12:
+        raise ValueError(
+            f"nu: the support rule was identified for {nus[0]:g} <= nu <= {nus[-1]:g}, got {nu!r}"
+        )
+    return float(np.interp(float(nu), nus, [rule[f"{v:g}"] for v in nus]))
+
+
+def support_depth(shape, h: float, rest, masses, pinned, nu: float, layers=None) -> float:
+    """Where the pinned block of a body clamps (m from the end face), from where its pinned
+    particles are. One layer: its mass centroid (on a flat end its centre plane, h/2: the
+    identification's convention). n >= 2 layers: the midpoint of the last two layers'
+    centroids ((n − 1) h on a flat lattice end: :func:`clamp_depth`) plus
+    :func:`clamp_offset` (ν) spacings — the block's own correction, measured on training
+    shapes as the plane where the same body held by two layers agrees with its FEM as it does
+    held by one (``--support-study``). On a curved end (the ring's cap) the first layer's cut
+    cells are thin and their centroids sit deep, so the plane moves in; blue noise has no
+    layers, its slabs' centroids stand in for them."""
+    layers = LAYERS if layers is None else int(layers)
+    o, n = (np.asarray(v, float) for v in shape["end"])
+    s = (np.asarray(rest, float) - o) @ n
+    c = layer_centroids(s, masses, pinned, h, layers)
+    if layers == 1:
+        return c[0]
+    return 0.5 * (c[-1] + c[-2]) + clamp_offset(nu) * h
+
+
+def support_plane(shape, h: float, world, nu: float, layers=None):
+    """(depth (m), FEM clamp region) of :func:`support_depth` for the bodies of ``world``."""
+    d = support_depth(
+        shape,
+        h,
+        world.rest_positions,
+        world.masses,
+        np.asarray(world.pinned, bool),
+        nu,
+        layers,
+    )
+    return d, _half_space(shape, d)
 
 
 # ------------------------------------------------------------------ FEM side
@@ -381,10 +493,10 @@ def large_deformation(shape, h, E, nu, fractions=(0.1, 0.2, 0.3), fem_level=3):
     the length (from the linear compliance; the nonlinear sag comes out a little smaller)."""
     L = shape["length"]
     mat = fem.Material(E, nu, RHO)
-    clamp = support(shape, h)[1]
+    world, body = op_body(shape, h, "lattice", E, nu)
+    clamp = support_plane(shape, h, world, nu)[1]
     bc = [fem.Dirichlet(region=clamp)]
     dom = fem.SolidDomain(shape["mesh"], edge_length=shape["thin"] / fem_level, cuts=[clamp])
-    world, body = op_body(shape, h, "lattice", E, nu)
     rest = np.asarray(world.rest_positions)
     tip = shape["tip"].rows(rest)
     mt = np.asarray(body.masses)[tip]
@@ -709,6 +821,453 @@ def clamp_sweep(case, depths=(0.5, 0.75, 1.0, 1.25), nu=0.2, E=1e4):
     return rows
 
 
+def support_study(training=SUPPORT_TRAINING, nus=(0.2, 0.45), E=1e4):
+    """Identify :func:`clamp_offset`: on each training shape (lattice) the same body held by
+    one pinned layer and by two, K u = f. One layer clamps on its centroid plane (h/2 on these
+    flat ends; the convention the correction factors were identified in), so its error against
+    the FEM clamped there is the body's own (material and sampling). The two-layer block
+    clamps where the FEM, clamped at depth d, gives the two-layer body the **same** error:
+    d is interpolated from the FEM at 0.5, 0.75, 1 and 1.25 h, from the sag and (a check)
+    from the first frequency. The offset is d − (the midpoint of the two layers' centroids,
+    h here), averaged over the shapes at each ν. None of the shapes is held out."""
+    global LAYERS
+    keep, rows = LAYERS, []
+    depths = (0.5, 0.75, 1.0, 1.25)
+    try:
+        for sname, across in training:
+            shape = TRAINING_SHAPES[sname]()
+            h = shape["thin"] / across
+            for nu in nus:
+                res = {}
+                for k in (1, 2):
+                    LAYERS = k
+                    op, tip = op_linear(shape, h, "lattice", E, nu, static=False)
+                    res[k] = (op["sag_hessian"], op["frequency_hz"], *tip)
+                LAYERS = 2
+                world, _ = op_body(shape, h, "lattice", E, nu)
+                o, n = (np.asarray(v, float) for v in shape["end"])
+                s = (np.asarray(world.rest_positions) - o) @ n
+                cen = layer_centroids(s, world.masses, np.asarray(world.pinned, bool), h, 2)
+                mid = 0.5 * (cen[0] + cen[1])
+                e2s, e2f = [], []
+                for d in depths:
+                    ref = fem_linear({**shape, "_clamp": _half_space(shape, d * h)}, nu, h, (2, 3))
+                    f_fem = ref["f_E1"] * math.sqrt(E)
+                    e2s.append(res[2][0] / (fem_sag_at(ref, res[2][2], res[2][3])[0] / E) - 1)
+                    e2f.append(res[2][1] / f_fem - 1)
+                    if d == 0.5:
+                        e1s = res[1][0] / (fem_sag_at(ref, res[1][2], res[1][3])[0] / E) - 1
+                        e1f = res[1][1] / f_fem - 1
+                d_sag = float(np.interp(e1s, e2s, depths))  # e2s rises with d
+                d_f = float(np.interp(-e1f, [-v for v in e2f], depths))  # e2f falls with d
+                rows.append(
+                    {
+                        "shape": sname,
+                        "across": across,
+                        "nu": nu,
+                        "h": h,
+                        "one_layer_sag_error": e1s,
+                        "one_layer_frequency_error": e1f,
+                        "depths_h": list(depths),
+                        "two_layer_sag_error": e2s,
+                        "two_layer_frequency_error": e2f,
+                        "layer_midpoint_h": mid / h,
+                        "depth_from_sag_h": d_sag,
+                        "depth_from_frequency_h": d_f,
+                        "offset_h": d_sag - mid / h,
+                    }
+                )
+                print(support_row(rows[-1]), flush=True)
+    finally:
+        LAYERS = keep
+    offsets = {
+        f"{nu:g}": float(np.mean([r["offset_h"] for r in rows if r["nu"] == nu])) for nu in nus
+    }
+    return rows, offsets
+
+
+def training_ring(R: float):
+    """A training torus (not held out): the ring's tube (r = 0.05 m, 24 sections) on another
+    major radius ``R``, pinned from its outer side x = −(R + r), the far side's outer 0.04 m
+    measured."""
+    r = 0.05
+    return {
+        "name": f"ring R={R:g}",
+        "mesh": torus(R, r, sections=24),
+        "thin": 2 * r,
+        "length": 2 * (R + r),
+        "end": ((-(R + r), 0.0, 0.0), (1.0, 0.0, 0.0)),
+        "tip": fem.HalfSpace((R + r - 0.04, 0, 0), (-1, 0, 0)),
+    }
+
+
+def training_section(name: str, a: float, b: float, sections: int = 24):
+    """A training bar (not held out) of elliptic section, semi-axes ``a`` (y) × ``b`` (z),
+    0.5 m long, end face x = 0, tip x >= 0.458 m: a ``sections``-gon scaled."""
+    L = 0.5
+    m = trimesh.creation.cylinder(radius=1.0, height=L, sections=sections)
+    m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    m.apply_translation([L / 2, 0, 0])
+    m = trimesh.Trimesh(np.asarray(m.vertices, float) * (1.0, a, b), m.faces, process=True)
+    return {
+        "name": name,
+        "mesh": m,
+        "thin": 2 * min(a, b),
+        "length": L,
+        "end": ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)),
+        "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+    }
+
+
+#: Training cases of ``--cut-study`` (name, semi-axes y, z (m), polygon sides, spacing (m)):
+#: curved cut-cell sections that are none of the held-out ones — the support study's elliptic
+#: bar, a flatter ellipse, and round bars of other diameters than the held-out cylinder's
+#: (0.12 m, 0.09 m), at 3.6-4.8 and at 6 across their thin axis.
+CUT_TRAINING = (
+    ("ellipse 0.06x0.04", 0.06, 0.04, 24, 0.02),
+    ("ellipse 0.075x0.04", 0.075, 0.04, 24, 0.02),
+    ("round d=0.12", 0.06, 0.06, 24, 0.025),
+    ("round d=0.09", 0.045, 0.045, 24, 0.025),
+    ("ellipse 0.06x0.04", 0.06, 0.04, 24, 0.08 / 6),
+    ("round d=0.12", 0.06, 0.06, 24, 0.02),
+)
+#: Where cut_corrections.json lives (opsim.material.material.CUT_SECTION).
+CUT_PATH = ROOT / "python/opsim/material/cut_corrections.json"
+
+
+def cut_study(training=CUT_TRAINING, nus=(0.0, 0.2, 0.45), E=1e4, trial=0.5, done=()):
+    """Identify the cut-cell section correction a(ν, across) (``opsim.material.material``,
+    :func:`~opsim.material.material.cut_section_factor`) on training bars of curved section
+    (:data:`CUT_TRAINING`; none held out): each lattice bar held by **one** pinned layer (the
+    convention the box factors were identified in: it clamps on its centroid plane, so the
+    error is the section's own and no support rule enters), K u = f, its tip sag against the
+    FEM clamped there, with a = 0 and a = ``trial``. The sag error is taken linear in a, and
+    at each ν a = p + q/across² minimises the sum of the squared corrected errors over the
+    shapes (across: the thin axis in spacings). The frequency is reported, not fitted. Rows of
+    ``done`` (an earlier run of the same code) are kept, not recomputed."""
+    from opsim.material import material as mm
+
+    global LAYERS
+    keep, keep_a = LAYERS, mm.CUT_SECTION_A
+    rows = list(done)
+    have = {(r["shape"], round(r["h"], 9), r["nu"]) for r in rows}
+    try:
+        LAYERS = 1
+        for name, a_y, b_z, sides, h in training:
+            shape = training_section(name, a_y, b_z, sides)
+            for nu in nus:
+                if (name, round(h, 9), nu) in have:
+                    continue
+                res = {}
+                for a in (0.0, trial):
+                    mm.CUT_SECTION_A = a
+                    res[a] = op_linear(shape, h, "lattice", E, nu, static=False)
+                world, _ = op_body(shape, h, "lattice", E, nu)
+                depth = support_plane(shape, h, world, nu, layers=1)[0]
+                ref = fem_linear({**shape, "_clamp": _half_space(shape, depth)}, nu, h, (2, 3))
+                f_fem = ref["f_E1"] * math.sqrt(E)
+                es, ef = {}, {}
+                for a, (op, (tx, tm)) in res.items():
+                    es[a] = op["sag_hessian"] / (fem_sag_at(ref, tx, tm)[0] / E) - 1
+                    ef[a] = op["frequency_hz"] / f_fem - 1
+                V = np.asarray(world.masses) / RHO
+                rows.append(
+                    {
+                        "shape": name,
+                        "semi_axes": [a_y, b_z],
+                        "h": h,
+                        "across": 2 * min(a_y, b_z) / h,
+                        "nu": nu,
+                        "clamp_h": depth / h,
+                        "cut_particles": int(np.sum(V < h**3 * (1 - 1e-9))),
+                        "particles": int(V.size),
+                        "trial_a": trial,
+                        "sag_error": [es[0.0], es[trial]],
+                        "frequency_error": [ef[0.0], ef[trial]],
+                        "a_zero": -es[0.0] / ((es[trial] - es[0.0]) / trial),
+                    }
+                )
+                print(cut_row(rows[-1]), flush=True)
+    finally:
+        LAYERS, mm.CUT_SECTION_A = keep, keep_a
+    return rows, cut_fit(rows)
+
+
+def cut_fit(rows) -> dict:
+    """{ν: {"p", "q"}}: at each ν the a = p + q/across² that minimises Σ (e0 + s a)² over the
+    rows (e0 the sag error at a = 0, s its slope in a)."""
+    fit = {}
+    for nu in sorted({r["nu"] for r in rows}):
+        rs = [r for r in rows if r["nu"] == nu]
+        e0 = np.array([r["sag_error"][0] for r in rs])
+        sl = np.array([(r["sag_error"][1] - r["sag_error"][0]) / r["trial_a"] for r in rs])
+        A = sl[:, None] * np.stack([np.ones(len(rs)), [1 / r["across"] ** 2 for r in rs]], 1)
+        p, q = np.linalg.lstsq(A, -e0, rcond=None)[0]
+        fit[f"{nu:g}"] = {"p": float(p), "q": float(q)}
+    return fit
+
+
+CUT_HEADER = (
+    "| training shape | h (m) | across | ν | cut / all particles | sag err a = 0 | a = 0.5 "
+    "| f err a = 0 | a = 0.5 | zero at a |\n| --- | --- | --- | --- | --- | --- | --- | --- "
+    "| --- | --- |"
+)
+
+
+def cut_fit_row(nu: float, pq: dict) -> str:
+    """One line of the fitted a(ν, across) = p + q/across², with its values at 4 and 6."""
+    from opsim.material import material as mm
+
+    a4, a6 = (mm.cut_section_a(nu, x) for x in (4.0, 6.0))
+    return f"| {nu:g} | {pq['p']:+.3f} | {pq['q']:+.3f} | {a4:+.3f} | {a6:+.3f} |"
+
+
+def cut_row(r: dict) -> str:
+    e, f = r["sag_error"], r["frequency_error"]
+    return (
+        f"| {r['shape']} | {r['h']:g} | {r['across']:.1f} | {r['nu']:g} | "
+        f"{r['cut_particles']} / {r['particles']} | {100 * e[0]:+.1f} % | {100 * e[1]:+.1f} % "
+        f"| {100 * f[0]:+.1f} % | {100 * f[1]:+.1f} % | {r['a_zero']:+.3f} |"
+    )
+
+
+def rule_check(radii=(0.15, 0.3), nus=(0.2, 0.45), E=1e4, across=4):
+    """The support rule on training tori (curved ends it was not fitted on): the lattice
+    ring of major radius R, two layers pinned, K u = f, against the FEM clamped at
+    :func:`support_depth` and at the layer rule's h."""
+    rows = []
+    for R in radii:
+        shape = training_ring(R)
+        h = shape["thin"] / across
+        for nu in nus:
+            op, (tip_x, tip_m) = op_linear(shape, h, "lattice", E, nu, static=False)
+            world, _ = op_body(shape, h, "lattice", E, nu)
+            depth = support_plane(shape, h, world, nu)[0]
+            row = {"shape": shape["name"], "across": across, "nu": nu, "rule_depth_h": depth / h}
+            for label, d in (("layer_rule", h), ("rule", depth)):
+                ref = fem_linear({**shape, "_clamp": _half_space(shape, d)}, nu, h, (2, 3))
+                row[f"{label}_sag_error"] = (
+                    op["sag_hessian"] / (fem_sag_at(ref, tip_x, tip_m)[0] / E) - 1
+                )
+                row[f"{label}_frequency_error"] = (
+                    op["frequency_hz"] / (ref["f_E1"] * math.sqrt(E)) - 1
+                )
+            rows.append(row)
+            print(rule_check_row(row), flush=True)
+    return rows
+
+
+RULE_CHECK_HEADER = (
+    "| training shape | across | ν | FEM at 1 h: sag err | f err | support_depth | sag err "
+    "| f err |\n| --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def rule_check_row(r: dict) -> str:
+    """One markdown row of :func:`rule_check` (docs/calibration.md "Held-out shapes")."""
+    return (
+        f"| {r['shape']} | {r['across']} | {r['nu']} | {100 * r['layer_rule_sag_error']:+.1f} % | "
+        f"{100 * r['layer_rule_frequency_error']:+.1f} % | {r['rule_depth_h']:.3f} h | "
+        f"{100 * r['rule_sag_error']:+.1f} % | {100 * r['rule_frequency_error']:+.1f} % |"
+    )
+
+
+SUPPORT_HEADER = (
+    "| training shape | across | ν | 1 layer: sag err | f err | 2 layers, FEM at 0.5 / 0.75 / "
+    "1 / 1.25 h: sag err | clamp from sag | from f | offset |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def support_row(r: dict) -> str:
+    """One markdown row of :func:`support_study` (docs/calibration.md "Held-out shapes")."""
+    e2 = " / ".join(f"{100 * v:+.1f}" for v in r["two_layer_sag_error"])
+    return (
+        f"| {r['shape']} | {r['across']} | {r['nu']} | {100 * r['one_layer_sag_error']:+.1f} % | "
+        f"{100 * r['one_layer_frequency_error']:+.1f} % | {e2} % | "
+        f"{r['depth_from_sag_h']:.3f} h | {r['depth_from_frequency_h']:.3f} h | "
+        f"{r['offset_h']:+.3f} h |"
+    )
+
+
+def seed_scatter(case, seeds=range(6), depths=(0.75, 1.0), nu=0.2, E=1e4):
+    """How much of a blue-noise body's error is its particular sampling: the body of ``case``
+    (shape, across; training shapes: ``bar``, or ``cylinder:L`` — the held-out cylinder's
+    section at another length L) sampled with ``seeds``, two layers pinned, K u = f, against
+    the FEM clamped ``depths`` (spacings) from the end (solved once, probed at each sampling's
+    tip particles)."""
+    sname, across = case[:2]
+    if sname.startswith("cylinder:"):
+        L = float(sname.split(":")[1])
+        m = trimesh.creation.cylinder(radius=0.05, height=L, sections=16)
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+        m.apply_translation([L / 2, 0, 0])
+        shape = {
+            **cylinder_shape(),
+            "mesh": m,
+            "length": L,
+            "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+        }
+    else:
+        shape = TRAINING_SHAPES[sname]()
+    h = shape["thin"] / across
+    refs = {
+        d: fem_linear({**shape, "_clamp": _half_space(shape, d * h)}, nu, h, (2, 3)) for d in depths
+    }
+    rows = []
+    for seed in seeds:
+        body = opsim.Body.from_mesh(
+            shape["mesh"],
+            spacing=h,
+            sampling="blue-noise",
+            oriented=False,
+            group_radius=1.5 * h,
+            seed=int(seed),
+        )
+        body.pin(support(shape, h)[0])
+        opsim.Material(E, nu, RHO).attach(body)
+        world = opsim.World(integrator="physical", dt=1 / 60)
+        world.add_body(body)
+        x, m = np.asarray(world.rest_positions), np.asarray(world.masses)
+        pinned = np.asarray(world.pinned, bool)
+        tip = shape["tip"].rows(x)
+        K = sp.csr_matrix(linear_stiffness(world))
+        f = np.zeros((m.size, 3))
+        f[:, 2] = -G_LIN * m
+        u = solve_linear(K, f, pinned)
+        sag = -float(np.sum(m[tip] * u[tip, 2]) / m[tip].sum())
+        freq = _bending_frequency(K, m, pinned)
+        row = {"shape": sname, "across": across, "nu": nu, "seed": int(seed)}
+        for d in depths:
+            row[f"sag_error_{d:g}h"] = sag / (fem_sag_at(refs[d], x[tip], m[tip])[0] / E) - 1
+            row[f"frequency_error_{d:g}h"] = freq / (refs[d]["f_E1"] * math.sqrt(E)) - 1
+        row["lloyd_steps"] = sampling_module.LLOYD_STEPS
+        rows.append(row)
+        print(seed_row(row), flush=True)
+    return rows
+
+
+def _seed_shape(sname: str):
+    """The training shape of ``--seed-scatter`` / ``--seed-diagnosis``."""
+    if sname.startswith("cylinder:"):
+        L = float(sname.split(":")[1])
+        m = trimesh.creation.cylinder(radius=0.05, height=L, sections=16)
+        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+        m.apply_translation([L / 2, 0, 0])
+        return {
+            **cylinder_shape(),
+            "mesh": m,
+            "length": L,
+            "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
+        }
+    return TRAINING_SHAPES[sname]()
+
+
+def seed_diagnosis(case, seeds=range(6), nu=0.2, E=1e4):
+    """Where the blue-noise seed scatter comes from (no FEM: the reference is the same for
+    every sampling of one shape, so the scatter of the OP's own sag is the scatter of its
+    error). For each sampling of ``case``: the tip sag (K u = f, two layers pinned, as
+    :func:`seed_scatter`); the body's bending stiffness without any support, the energy of
+    pure bending u_x = −κ x z with free lateral components over the continuum's ½ E κ² ∫ z² dV
+    (as :func:`bending_split`); where its
+    pinned block clamps (:func:`support_depth`); the fewest particles in a slab h thick along
+    the axis; and the tip sag of a cantilever whose compliance is that of the free span alone,
+    sag_beam = w L'^4 / (8 EI_eff) with the clamp at the support depth, so that sag/sag_beam is
+    the part the supports and the load's distribution add."""
+    sname, across = case[:2]
+    shape = _seed_shape(sname)
+    h = shape["thin"] / across
+    z2 = _section_z2(shape["mesh"])
+    rows = []
+    for seed in seeds:
+        body = opsim.Body.from_mesh(
+            shape["mesh"],
+            spacing=h,
+            sampling="blue-noise",
+            oriented=False,
+            group_radius=1.5 * h,
+            seed=int(seed),
+        )
+        body.pin(support(shape, h)[0])
+        opsim.Material(E, nu, RHO).attach(body)
+        world = opsim.World(integrator="physical", dt=1 / 60)
+        world.add_body(body)
+        x, m = np.asarray(world.rest_positions), np.asarray(world.masses)
+        pinned = np.asarray(world.pinned, bool)
+        tip = shape["tip"].rows(x)
+        K = linear_stiffness(world)
+        f = np.zeros((m.size, 3))
+        f[:, 2] = -G_LIN * m
+        u = solve_linear(sp.csr_matrix(K), f, pinned)
+        sag = -float(np.sum(m[tip] * u[tip, 2]) / m[tip].sum())
+        # pure bending of the free body (no support: the same sampling, nothing pinned)
+        free = opsim.Body.from_mesh(
+            shape["mesh"],
+            spacing=h,
+            sampling="blue-noise",
+            oriented=False,
+            group_radius=1.5 * h,
+            seed=int(seed),
+        )
+        opsim.Material(E, nu, RHO).attach(free)
+        wf = opsim.World(integrator="physical", dt=1 / 60)
+        wf.add_body(free)
+        K = linear_stiffness(wf)
+        xc = np.asarray(wf.rest_positions) - np.asarray(wf.rest_positions).mean(axis=0)
+        ax = np.zeros(K.shape[0], bool)
+        ax[0::3] = True
+        ub = np.zeros(K.shape[0])
+        ub[ax] = -xc[:, 0] * xc[:, 2]
+        ub[~ax] = -np.linalg.lstsq(K[np.ix_(~ax, ~ax)], K[np.ix_(~ax, ax)] @ ub[ax], rcond=1e-10)[0]
+        bend = 0.5 * ub @ K @ ub / (0.5 * z2) / E
+        depth = support_depth(shape, h, x, m, pinned, nu)
+        counts = np.histogram(x[:, 0], bins=np.arange(0.0, shape["length"] + 1e-9, h))[0]
+        w = RHO * G_LIN * float(shape["mesh"].volume) / shape["length"]
+        Lf = shape["length"] - depth
+        sag_beam = w * Lf**4 / (8 * E * bend * z2 / shape["length"])
+        rows.append(
+            {
+                "shape": sname,
+                "across": across,
+                "nu": nu,
+                "seed": int(seed),
+                "sag": sag,
+                "bending_ratio": float(bend),
+                "support_depth_h": depth / h,
+                "pinned_mass_fraction": float(m[pinned].sum() / m.sum()),
+                "min_slab_particles": int(counts.min()),
+                "particles": int(m.size),
+                "sag_over_free_span_beam": sag / sag_beam,
+            }
+        )
+        print(seed_diagnosis_row(rows[-1]), flush=True)
+    return rows
+
+
+SEED_DIAGNOSIS_HEADER = (
+    "| shape | seed | OP sag (m) | free bending / continuum | clamp | fewest per slab | pinned mass "
+    "| sag / free-span beam |\n| --- | --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def seed_diagnosis_row(r: dict) -> str:
+    """One markdown row of :func:`seed_diagnosis`."""
+    return (
+        f"| {r['shape']} | {r['seed']} | {r['sag']:.4e} | {r['bending_ratio']:.3f} | "
+        f"{r['support_depth_h']:.3f} h | {r['min_slab_particles']} | "
+        f"{100 * r['pinned_mass_fraction']:.1f} % | {r['sag_over_free_span_beam']:.3f} |"
+    )
+
+
+def seed_row(r: dict) -> str:
+    """One markdown row of :func:`seed_scatter` (docs/calibration.md "Held-out shapes")."""
+    errs = " | ".join(
+        f"{100 * r[f'sag_error_{d:g}h']:+.1f} % | {100 * r[f'frequency_error_{d:g}h']:+.1f} %"
+        for d in (0.75, 1.0)
+    )
+    return f"| {r['shape']} | {r['across']} | {r.get('lloyd_steps', 1)} | {r['seed']} | {errs} |"
+
+
 # ------------------------------------------------------------------ bending split
 def _section_z2(mesh) -> float:
     """∫ z² dV of the solid about its centroid (m⁵), from the mesh's inertia tensor."""
@@ -895,44 +1454,52 @@ def plot(rows, path: Path) -> None:
     axes[1].legend(handles=handles, fontsize=7, loc="best")
     fig.suptitle(
         "Held-out shapes: OP (Material on mesh bodies) against FEM of the mesh's solid "
-        "(2 pinned layers, FEM clamped at h)"
+        "(2 pinned layers, FEM clamped at support_depth)"
     )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
 
 
+def _clamp_text(r: dict) -> str:
+    d = r.get("clamp_depth_h")
+    return "1 h" if d is None else f"{d:.3f} h"
+
+
 def markdown(data: dict) -> str:
     """The docs/calibration.md tables from a results JSON."""
     lines = [
-        "| shape | sampling | across | N | E (Pa) | ν | FEM sag (m) | sag err | from "
-        "| K u = f err | FEM f (Hz) | f err | ≤ target |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| shape | sampling | across | N | E (Pa) | ν | FEM clamped at | FEM sag (m) | sag err "
+        "| from | K u = f err | FEM f (Hz) | f err | ≤ target |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in data["rows"]:
         if "sag_error" not in r:
             lines.append(
                 f"| {r['shape']} | {r['sampling']} | {r['across']} | | {r['E']:.0e} | "
-                f"{r['nu']} | failed: {r['error']} | | | | | | |"
+                f"{r['nu']} | | failed: {r['error']} | | | | | | |"
             )
             continue
         lines.append(
             f"| {r['shape']} | {r['sampling']} | {r['across']} | {r['particles']} | "
-            f"{r['E']:.0e} | {r['nu']} | {r['fem_sag']:.3e} | {100 * r['sag_error']:+.1f} % | "
+            f"{r['E']:.0e} | {r['nu']} | {_clamp_text(r)} | {r['fem_sag']:.3e} | "
+            f"{100 * r['sag_error']:+.1f} % | "
             f"{r['sag_source']} | {100 * r['sag_error_hessian']:+.1f} % | "
             f"{r['fem_frequency_hz']:.3g} | "
             f"{100 * r['frequency_error']:+.1f} % | {'yes' if r['within_target'] else 'no'} |"
         )
     lines += [
         "",
-        "| shape | h (m) | ν | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E | change |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| shape | h (m) | ν | clamped at | ℓ (m) | elements | DOFs | sag·E (m Pa) | f/√E "
+        "| change |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for f in data["fem"]:
         for lv in f["levels"]:
             ch = lv.get("change")
             lines.append(
                 f"| {f['shape']} | {f.get('h', float('nan')):.4f} | {f['nu']} | "
+                f"{_clamp_text(f)} | "
                 f"{lv['edge_length']:.4f} | {lv['elements']} | "
                 f"{lv['dofs']} | {lv['sag']:.4e} | {lv['frequency_hz']:.4e} | "
                 + ("" if ch is None else f"{100 * ch:.2f} %")
@@ -1007,6 +1574,32 @@ def markdown_compact(data: dict) -> str:
                 f"| {r['shape']} | {r['sampling']} | {r['across']} | {r['nu']} | "
                 f"{100 * r['sag_error_hessian']:+.1f} % | {100 * r['frequency_error']:+.1f} % |"
             )
+    return "\n".join(lines)
+
+
+def markdown_compare(before: dict, after: dict) -> str:
+    """Before → after, one line per case at E = 1e4 (the errors do not depend on E): sag (the
+    quoted estimator) and first frequency, the FEM's clamp plane of each."""
+    lines = [
+        "| case | ν | clamp before | clamp after | sag before | sag after | f before | f after |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    old = {
+        (r["shape"], r["sampling"], r["across"], r["nu"]): r
+        for r in before["rows"]
+        if "sag_error" in r and r["E"] < 1e5
+    }
+    for r in after["rows"]:
+        if "sag_error" not in r or r["E"] >= 1e5:
+            continue
+        b = old.get((r["shape"], r["sampling"], r["across"], r["nu"]))
+        if b is None:
+            continue
+        lines.append(
+            f"| {r['shape']}, {r['sampling']}, {r['across']} | {r['nu']} | {_clamp_text(b)} | "
+            f"{_clamp_text(r)} | {100 * b['sag_error']:+.1f} % | {100 * r['sag_error']:+.1f} % | "
+            f"{100 * b['frequency_error']:+.1f} % | {100 * r['frequency_error']:+.1f} % |"
+        )
     return "\n".join(lines)
 
 
@@ -1099,6 +1692,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--compact", action="store_true", help="with --table: one line per case")
     ap.add_argument(
+        "--compare",
+        default=None,
+        metavar="BEFORE_JSON",
+        help="with --table: before (that JSON) -> after (--out), one line per case",
+    )
+    ap.add_argument(
         "--bending-split",
         action="store_true",
         help="split the lattice bodies' bending and stretch stiffness into the springs' and the "
@@ -1110,6 +1709,53 @@ def main(argv=None) -> int:
         metavar="SHAPE:ACROSS:SAMPLING",
         help="the OP body against the FEM clamped 0.5-1.25 h from the end (K u = f, nu = 0.2) "
         "into validate_shapes_clamp_sweep.json and exit",
+    )
+    ap.add_argument(
+        "--support-study",
+        action="store_true",
+        help="identify where a block of two pinned layers clamps (clamp_offset) on the training "
+        "shapes (SUPPORT_TRAINING; K u = f, ~10 min) into validate_shapes_support.json and exit",
+    )
+    ap.add_argument(
+        "--cut-study",
+        action="store_true",
+        help="identify the cut-cell section correction a(nu) on training bars of curved "
+        "section (CUT_TRAINING; one pinned layer, K u = f) into "
+        "python/opsim/material/cut_corrections.json and exit (with --table: print its tables)",
+    )
+    ap.add_argument(
+        "--rule-check",
+        action="store_true",
+        help="the support rule on two training tori (R = 0.15, 0.3 m; K u = f) into "
+        "validate_shapes_rule_check.json and exit",
+    )
+    ap.add_argument(
+        "--seed-scatter",
+        default=None,
+        metavar="SHAPE:ACROSS",
+        help="blue-noise sampling scatter on a training shape (bar:4, or cylinder:L:4 — the "
+        "held-out section at length L), six seeds, into validate_shapes_seeds.json and exit",
+    )
+    ap.add_argument(
+        "--seed-diagnosis",
+        default=None,
+        metavar="SHAPE:ACROSS",
+        help="where the blue-noise seed scatter comes from (no FEM) into "
+        "validate_shapes_seed_diagnosis.json and exit",
+    )
+    ap.add_argument(
+        "--seed-diagnosis-table",
+        action="store_true",
+        help="print the table of validate_shapes_seed_diagnosis.json and exit",
+    )
+    ap.add_argument(
+        "--lloyd-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="experimental: Lloyd steps of the blue-noise sampling "
+        "(opsim.geometry.sampling.LLOYD_STEPS; default 1); with --seed-scatter the rows go to "
+        "validate_shapes_seeds_lloydN.json",
     )
     ap.add_argument(
         "--split-cases",
@@ -1138,8 +1784,24 @@ def main(argv=None) -> int:
     mm_.IRREGULAR_FRAME = bool(args.irregular_frame)
     if args.volume_normal_fraction is not None:
         fm_.VOLUME_NORMAL_FRACTION = float(args.volume_normal_fraction)
+    if args.lloyd_steps is not None:
+        if args.lloyd_steps < 1:
+            ap.error("--lloyd-steps: must be >= 1")
+        sampling_module.LLOYD_STEPS = int(args.lloyd_steps)
+    if args.table and args.cut_study:  # the identification's tables, from cut_corrections.json
+        data = json.loads(CUT_PATH.read_text())
+        print(CUT_HEADER)
+        for r in data["rows"]:
+            print(cut_row(r))
+        print("\n| ν | p | q | a at 4 across | a at 6 across |\n| --- | --- | --- | --- | --- |")
+        for nu, pq in data["fit"].items():
+            print(cut_fit_row(float(nu), pq))
+        return 0
     if args.table:
         data = json.loads(Path(args.out).read_text())
+        if args.compare:
+            print(markdown_compare(json.loads(Path(args.compare).read_text()), data))
+            return 0
         print(markdown_compact(data) if args.compact else markdown(data))
         return 0
     if args.bending_split:
@@ -1195,6 +1857,114 @@ def main(argv=None) -> int:
         )
         print(f"wrote {path}")
         return 0
+    if args.seed_diagnosis:
+        parts = args.seed_diagnosis.split(":")
+        case = (":".join(parts[:-1]), int(parts[-1]))
+        print(SEED_DIAGNOSIS_HEADER)
+        rows = seed_diagnosis(case)
+        path = ROOT / "benchmarks/results/validate_shapes_seed_diagnosis.json"
+        old = json.loads(path.read_text()) if path.exists() else {"rows": []}
+        keep = [r for r in old["rows"] if (r["shape"], r["across"]) != case]
+        path.write_text(
+            json.dumps(
+                {"commit": _git("rev-parse", "--short", "HEAD"), "rows": keep + rows}, indent=1
+            )
+        )
+        print(f"wrote {path}")
+        return 0
+    if args.seed_diagnosis_table:
+        path = ROOT / "benchmarks/results/validate_shapes_seed_diagnosis.json"
+        print(SEED_DIAGNOSIS_HEADER)
+        for r in json.loads(path.read_text())["rows"]:
+            print(seed_diagnosis_row(r))
+        return 0
+    if args.cut_study:
+        print(CUT_HEADER)
+        t0 = time.perf_counter()
+        old = json.loads(CUT_PATH.read_text()) if CUT_PATH.exists() else {}
+        rows, fit = cut_study(done=old.get("rows", ()))
+        CUT_PATH.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0 + old.get("seconds", 0.0),
+                    "method": cut_study.__doc__,
+                    "training": [list(t) for t in CUT_TRAINING],
+                    "across_range": [
+                        min(r["across"] for r in rows),
+                        max(r["across"] for r in rows),
+                    ],
+                    "fit": fit,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+            + "\n"
+        )
+        from opsim.material import material as mm
+
+        mm.CUT_SECTION = json.loads(CUT_PATH.read_text())
+        print("| ν | p | q | a at 4 across | a at 6 across |\n| --- | --- | --- | --- | --- |")
+        for nu, pq in fit.items():
+            print(cut_fit_row(float(nu), pq))
+        print(f"wrote {CUT_PATH}")
+        return 0
+    if args.support_study:
+        print(SUPPORT_HEADER)
+        t0 = time.perf_counter()
+        rows, offsets = support_study()
+        SUPPORT_RULE_PATH.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0,
+                    "method": support_study.__doc__,
+                    "training": [list(t) for t in SUPPORT_TRAINING],
+                    "offset_h": offsets,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
+        print(f"offsets (h): {offsets}; wrote {SUPPORT_RULE_PATH}")
+        return 0
+    if args.rule_check:
+        print(RULE_CHECK_HEADER)
+        t0 = time.perf_counter()
+        rows = rule_check()
+        path = ROOT / "benchmarks/results/validate_shapes_rule_check.json"
+        path.write_text(
+            json.dumps(
+                {
+                    "commit": _git("rev-parse", "--short", "HEAD"),
+                    "seconds": time.perf_counter() - t0,
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
+        print(f"wrote {path} ({time.perf_counter() - t0:.0f} s)")
+        return 0
+    if args.seed_scatter:
+        parts = args.seed_scatter.split(":")
+        case = (":".join(parts[:-1]), int(parts[-1]))
+        print(
+            "| shape | across | Lloyd steps | seed | sag err (FEM at 0.75 h) | f err "
+            "| sag err (FEM at 1 h) | f err |"
+        )
+        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        rows = seed_scatter(case)
+        suffix = "" if args.lloyd_steps is None else f"_lloyd{args.lloyd_steps}"
+        path = ROOT / f"benchmarks/results/validate_shapes_seeds{suffix}.json"
+        old = json.loads(path.read_text()) if path.exists() else {"rows": []}
+        keep = [r for r in old["rows"] if (r["shape"], r["across"]) != case]
+        path.write_text(
+            json.dumps(
+                {"commit": _git("rev-parse", "--short", "HEAD"), "rows": keep + rows}, indent=1
+            )
+        )
+        print(f"wrote {path}")
+        return 0
     if args.clamp_study:
         print(
             "| pinned layers | FEM clamped at | depth | sag err (probed) | sag err (region "
@@ -1235,13 +2005,19 @@ def main(argv=None) -> int:
     for sname, sampling, across in cases(args.quick):
         shape = shapes[sname]
         h = shape["thin"] / across
+        keys = {}
         for nu in (0.2, 0.45):
-            if (sname, nu, h) not in fem_ref:
-                fem_ref[(sname, nu, h)] = fem_linear(shape, nu, h)
+            # the FEM is clamped where this body's pinned block clamps (support_depth)
+            world, _ = op_body(shape, h, sampling, 1e4, nu)
+            depth, clamp = support_plane(shape, h, world, nu)
+            keys[nu] = (sname, nu, h, round(depth / h, 6))
+            if keys[nu] not in fem_ref:
+                fem_ref[keys[nu]] = fem_linear({**shape, "_clamp": clamp}, nu, h)
+                fem_ref[keys[nu]]["clamp_depth_h"] = depth / h
         for E, nu in MATERIALS:
             if args.quick and E > 1e5:
                 continue
-            ref = fem_ref[(sname, nu, h)]
+            ref = fem_ref[keys[nu]]
             try:
                 # the engine's static solve at E = 1e4 only (linear: the same sag × E at 1e6,
                 # which the K u = f column shows), none with --quick or --no-static
@@ -1268,6 +2044,7 @@ def main(argv=None) -> int:
                 fem_sag_region=ref["sag_E1"] / E,
                 fem_sag_probe_change=probe_change,
                 fem_frequency_hz=f_fem,
+                clamp_depth_h=ref["clamp_depth_h"],
                 op_sag=sag_op,
                 op_frequency_hz=op["frequency_hz"],
                 sag_error=sag_op / sag_fem - 1,
@@ -1307,7 +2084,7 @@ def main(argv=None) -> int:
         "irregular_frame": bool(args.irregular_frame),
         "fem": [
             {"shape": s, "nu": nu, **{k: v for k, v in ref.items() if not k.startswith("_")}}
-            for (s, nu, _), ref in fem_ref.items()
+            for (s, nu, *_), ref in fem_ref.items()
         ],
         "rows": rows,
         "large_deformation": large,
