@@ -363,3 +363,19 @@ def test_bad_scene_colliders_name_the_key(text, key):
     body = '\n[[bodies]]\nprimitive = { kind = "box", size = [0.1, 0.1, 0.1] }\n'
     with pytest.raises(SceneError, match=re.escape(key)):
         Scene.from_toml(text + body)
+
+
+def test_contact_stats_count_partial_rebuilds_within_their_bound():
+    # A partial rebuild refreshes only the particles that moved, at most a quarter of them
+    # (broad::refresh_pairs); the counters are totals since the world was made.
+    w, a, b = drop_pair()
+    n = len(w.positions)
+    before = w.contact_stats()
+    w.step(120)
+    s = w.contact_stats()
+    for k in ("rebuilds", "partial_rebuilds", "refreshed", "final_passes"):
+        assert s[k] >= before[k], k
+    assert s["rebuilds"] > before["rebuilds"]  # the falling body leaves its skin
+    assert s["partial_rebuilds"] <= s["rebuilds"]
+    assert s["refreshed"] <= s["partial_rebuilds"] * (n // 4)
+    assert (s["refreshed"] == 0) == (s["partial_rebuilds"] == 0)

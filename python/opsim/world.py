@@ -458,8 +458,12 @@ class World:
 
     def contact_stats(self) -> dict:
         """The last step's contact: candidate pairs, pairs in contact, particles touching a
-        collider, Verlet-list rebuilds so far, and ``seconds`` spent in contact (broad phase,
-        pair and collider passes, velocity pass) since the world was made or the timer reset."""
+        collider; since the world was made: Verlet-list ``rebuilds``, of which
+        ``partial_rebuilds`` refreshed only the particles that had moved (``refreshed`` of them
+        in all), and ``final_passes`` of the final projection; and ``seconds`` spent in contact
+        (broad phase, pair and collider passes, velocity pass) since the world was made or the
+        timer reset, split into ``broad_seconds``, ``pair_seconds``, ``collider_seconds`` and
+        ``velocity_seconds``."""
         return _opsim.contact_stats(self._w)
 
     def reset_contact_timer(self) -> None:

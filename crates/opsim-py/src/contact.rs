@@ -304,6 +304,8 @@ fn contact_stats<'py>(py: Python<'py>, w: PyRef<'_, PyWorld>) -> PyResult<Bound<
     d.set_item("collider_contacts", s.collider_contacts)?;
     d.set_item("rebuilds", s.rebuilds)?;
     d.set_item("final_passes", s.final_passes)?;
+    d.set_item("partial_rebuilds", s.partial_rebuilds)?;
+    d.set_item("refreshed", s.refreshed)?;
     d.set_item("seconds", s.seconds)?;
     d.set_item("broad_seconds", s.broad_seconds)?;
     d.set_item("pair_seconds", s.pair_seconds)?;
