@@ -203,23 +203,7 @@ impl Factor {
         row_idx: &[usize],
         vals: &[Real],
     ) -> std::result::Result<Factor, String> {
-        let n = sym.nrows();
-        let a = SymbolicSparseColMatRef::new_checked(n, n, col_ptr, None, row_idx);
-        let a = SparseColMatRef::new(a, vals);
-        let par = faer::Par::Seq;
-        let mut l = vec![0.0; sym.len_val()];
-        let mut mem =
-            MemBuffer::new(sym.factorize_numeric_llt_scratch::<Real>(par, Default::default()));
-        sym.factorize_numeric_llt(
-            &mut l,
-            a,
-            faer::Side::Lower,
-            Default::default(),
-            par,
-            MemStack::new(&mut mem),
-            Default::default(),
-        )
-        .map_err(|e| format!("{e:?}"))?;
+        let l = llt_values(&sym, col_ptr, row_idx, vals)?;
         Ok(Factor { sym, vals: l })
     }
 
@@ -240,24 +224,8 @@ impl Factor {
         row_idx: &[usize],
         vals: &[Real],
     ) -> std::result::Result<Factor32, String> {
-        let n = sym.nrows();
-        let a = SymbolicSparseColMatRef::new_checked(n, n, col_ptr, None, row_idx);
         let v32: Vec<f32> = vals.iter().map(|&v| v as f32).collect();
-        let a = SparseColMatRef::new(a, &v32);
-        let par = faer::Par::Seq;
-        let mut l = vec![0.0f32; sym.len_val()];
-        let mut mem =
-            MemBuffer::new(sym.factorize_numeric_llt_scratch::<f32>(par, Default::default()));
-        sym.factorize_numeric_llt(
-            &mut l,
-            a,
-            faer::Side::Lower,
-            Default::default(),
-            par,
-            MemStack::new(&mut mem),
-            Default::default(),
-        )
-        .map_err(|e| format!("{e:?}"))?;
+        let l = llt_values(&sym, col_ptr, row_idx, &v32)?;
         Ok(Factor32 { sym, vals: l })
     }
 
@@ -337,4 +305,31 @@ impl Factor32 {
             MemStack::new(&mut mem),
         );
     }
+}
+
+/// The values of L in L Lᵀ = A (A's lower triangle in `col_ptr` / `row_idx` / `vals`) on the
+/// symbolic analysis `sym`, serially, in the scalar type of `vals`.
+fn llt_values<T: faer::traits::ComplexField + Default + Clone>(
+    sym: &SymbolicCholesky<usize>,
+    col_ptr: &[usize],
+    row_idx: &[usize],
+    vals: &[T],
+) -> std::result::Result<Vec<T>, String> {
+    let n = sym.nrows();
+    let a = SymbolicSparseColMatRef::new_checked(n, n, col_ptr, None, row_idx);
+    let a = SparseColMatRef::new(a, vals);
+    let par = faer::Par::Seq;
+    let mut l = vec![T::default(); sym.len_val()];
+    let mut mem = MemBuffer::new(sym.factorize_numeric_llt_scratch::<T>(par, Default::default()));
+    sym.factorize_numeric_llt(
+        &mut l,
+        a,
+        faer::Side::Lower,
+        Default::default(),
+        par,
+        MemStack::new(&mut mem),
+        Default::default(),
+    )
+    .map_err(|e| format!("{e:?}"))?;
+    Ok(l)
 }
