@@ -6,6 +6,7 @@ engine and ``docs/engine.md`` for the algorithm.
 
 from __future__ import annotations
 
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -90,9 +91,11 @@ class World:
         alone do not converge a stiff, nearly incompressible material: rubber, E = 1 MPa,
         ν = 0.45, dt = 1/60, diverged at 3 and 5 rounds before; ``docs/calibration.md``,
         "Accuracy at a budget"), or by more rounds where that does not apply (oriented
-        particles, ``physical_solver`` other than "direct"). Not for bodies too large for the
-        energy's Hessian to be assembled (a 30³ cube): their local–global rounds keep the
-        budget, and too few can still add energy. The first midpoint step assembles and
+        particles, ``physical_solver`` other than "direct"). On bodies too large for the
+        energy's Hessian to be assembled (above a 30³ cube) the rounds continue only while
+        they still halve the gradient, and a step that ends unconverged (it adds energy) is
+        counted in :attr:`unconverged_steps` and :meth:`step` raises a RuntimeWarning once per
+        world: use ``scheme="implicit-euler"`` or a smaller ``dt`` there. The first midpoint step assembles and
         factors that Hessian (seconds for a 20³ cube), so
         step once before an interactive loop starts. :attr:`last_step_iterations` says how many
         a step took.
@@ -584,6 +587,7 @@ class World:
         n = integer(n, "n", lo=0, hi=MAX_STEPS)
         if pin_callback is None:
             self._w.step(n)
+            self._warn_unconverged()
             return
         if not callable(pin_callback):
             raise ValueError(f"pin_callback: expected a function, got {pin_callback!r}")
@@ -598,6 +602,21 @@ class World:
                     ) from None
                 self.set_pin_targets(idx, pos)
             self._w.step(1)
+            self._warn_unconverged()
+
+    def _warn_unconverged(self) -> None:
+        # Once per world: an unconverged midpoint step adds energy, so it must not pass silently.
+        if self._w.unconverged_steps and not getattr(self, "_warned_unconverged", False):
+            self._warned_unconverged = True
+            warnings.warn(
+                f"opsim: {self._w.unconverged_steps} midpoint step(s) ended unconverged "
+                "(gradient above 1e-4 of its start after the bounded iterations, e.g. a body "
+                "too large for the assembled Hessian): the midpoint rule then adds energy. Use "
+                'scheme="implicit-euler" or a smaller dt (World.last_step_converged, '
+                "World.unconverged_steps).",
+                RuntimeWarning,
+                stacklevel=3,
+            )
 
     # --- parameters ---------------------------------------------------------------------
     dt = property(lambda s: s._w.dt, lambda s, v: setattr(s._w, "dt", positive(v, "dt")))
@@ -785,6 +804,21 @@ class World:
         unconverged midpoint step adds energy, and a gel bar at 1 quasi-Newton iteration grew
         17-fold in 200 steps without it."""
         return int(self._w.last_step_iterations)
+
+    @property
+    def last_step_converged(self) -> bool:
+        """Whether the last midpoint step reached its tolerance (gradient 1e-4 of its start;
+        True for implicit Euler). A step on a body too large for the assembled Hessian (above
+        ``MAX_HESSIAN_WORK``, e.g. a 35³ cube) continues its local–global rounds only while they
+        still halve the gradient (at most 10 × ``iterations`` + 4), and any midpoint step may
+        end above it at its bound: it then adds energy, and :meth:`step` warns (RuntimeWarning,
+        once per world; use ``scheme="implicit-euler"`` or a smaller ``dt``)."""
+        return bool(self._w.last_step_converged)
+
+    @property
+    def unconverged_steps(self) -> int:
+        """Midpoint steps so far that ended unconverged (:attr:`last_step_converged`)."""
+        return int(self._w.unconverged_steps)
 
     @property
     def rayleigh(self) -> tuple[float, float]:

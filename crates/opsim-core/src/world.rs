@@ -222,6 +222,16 @@ impl World {
     pub fn last_step_iterations(&self) -> usize {
         self.phys.last_step_iterations
     }
+    /// Whether the physical integrator's last midpoint step reached its tolerance
+    /// (`physical::newton::MIDPOINT_TOL` of the step's starting gradient); an unconverged midpoint
+    /// step adds energy. True for implicit Euler and before any step.
+    pub fn last_step_converged(&self) -> bool {
+        !self.phys.last_step_unconverged
+    }
+    /// Midpoint steps so far that ended unconverged ([`World::last_step_converged`]).
+    pub fn unconverged_steps(&self) -> u64 {
+        self.phys.unconverged_steps
+    }
     /// Set the accumulated contact time to zero.
     pub fn reset_contact_timer(&mut self) {
         self.contact.reset_timer();

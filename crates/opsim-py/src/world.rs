@@ -442,6 +442,16 @@ impl PyWorld {
     fn last_step_iterations(&self) -> usize {
         self.inner.last_step_iterations()
     }
+    /// Whether the last midpoint step reached its convergence tolerance.
+    #[getter]
+    fn last_step_converged(&self) -> bool {
+        self.inner.last_step_converged()
+    }
+    /// Midpoint steps so far that ended unconverged.
+    #[getter]
+    fn unconverged_steps(&self) -> u64 {
+        self.inner.unconverged_steps()
+    }
     /// Acceleration of the physical integrator: (name, chebyshev_rho, anderson_depth).
     #[getter]
     fn acceleration(&self) -> (&'static str, f64, usize) {

@@ -43,9 +43,10 @@
 //! of determinant 1, which only lowers the frequency; it is the state-dependent κ that pumps).
 //! So a midpoint step continues past its budget until ‖∇Φ‖ ≤ 10⁻⁴ of its start: the
 //! local–global rounds are finished by quasi-Newton iterations ([`newton`]) where those apply
-//! with the energy's Hessian assembled, else the rounds continue to at most 10 n + 4; bodies too
-//! large for the assembly keep their budget (`docs/theory.md` §6.2, "Midpoint local–global
-//! steps are converged too"). Implicit Euler damps and keeps its budget.
+//! with the energy's Hessian assembled, else the rounds continue to at most 10 n + 4; on bodies
+//! too large for the assembly they continue only while they still halve ‖∇Φ‖, and a step left
+//! unconverged is recorded (`unconverged_steps`; Python warns) (`docs/theory.md` §6.2, "Midpoint
+//! local–global steps are converged too"). Implicit Euler damps and keeps its budget.
 //!
 //! **Iteration-count independence.** The iteration starts from x + h v (no gravity), not from
 //! x̃. Then a body at rest in equilibrium is a fixed point of every iteration for any count, so
@@ -129,6 +130,9 @@ use rayon::prelude::*;
 
 /// Chebyshev: plain iterations before the semi-iteration starts.
 const CHEBYSHEV_DELAY: usize = 4;
+/// A midpoint step on a body too large for the assembled Hessian continues its rounds n at a
+/// time while each n leaves at most this fraction of ‖∇Φ‖ (past that they have stalled).
+const LG_STALL: Real = 0.5;
 
 /// Scratch state, the cached factorisation and the affine terms of the physical solver.
 #[derive(Clone, Default)]
@@ -170,6 +174,11 @@ pub struct PhysSolver {
     /// Whether quasi-Newton iterations finished the last step's unconverged midpoint
     /// local–global rounds.
     pub last_step_finished: bool,
+    /// Whether the last midpoint step ended with ‖∇Φ‖ above [`newton::MIDPOINT_TOL`] of its
+    /// start after every bounded continuation (it then adds energy); false for implicit Euler.
+    pub last_step_unconverged: bool,
+    /// Midpoint steps so far that ended unconverged (the Python layer warns on the first).
+    pub unconverged_steps: u64,
 }
 
 /// What one iteration minimises: a = 1/h² + a₀/h the positions' inertia weight (0 for
@@ -437,6 +446,9 @@ impl PhysSolver {
         let mut newton = newton_possible && self.newton_prepare(st, ctx)?;
         self.last_step_iterations = 0;
         self.last_step_finished = false;
+        // ‖∇Φ‖ at the end relative to the step's start, where measured (NaN: not measured,
+        // e.g. a contact constrains the minimum, whose gradient does not vanish).
+        let mut rel_end = Real::NAN;
         if newton {
             let n = params.iterations;
             // The midpoint rule needs each step converged (`newton::MIDPOINT_TOL`): the
@@ -448,8 +460,9 @@ impl PhysSolver {
                 ),
                 Scheme::ImplicitEuler => (0.0, n),
             };
-            let taken = self.newton_iterate(st, ctx, n, tol, max, trace.as_deref_mut())?;
+            let (taken, rel) = self.newton_iterate(st, ctx, n, tol, max, trace.as_deref_mut())?;
             self.last_step_iterations = taken;
+            rel_end = rel;
             // A contact pass on the result: if it moves or touches anything, the step is the
             // local–global one (contact constraints live in its global step), from here.
             if any_contact(st, params, contact) && self.contact_pass_hits(st, params, contact) {
@@ -488,15 +501,43 @@ impl PhysSolver {
                 Some((contact, params)),
             )?;
             self.last_step_iterations += taken;
+            rel_end = rel;
             let unconverged = finish && rel > newton::MIDPOINT_TOL;
             let prepared = unconverged && self.newton_prepare(st, ctx)?;
             if prepared && !self.newton_uses_hessian() {
-                // H₀ is A_L itself (a body above MAX_HESSIAN_WORK, e.g. a 30³ cube): L-BFGS on
-                // it did not reach the tolerance in 4 n + 4 iterations there (54 rounds and
-                // iterations a step, 4.9 s against 0.85 s), so the step keeps its budget.
+                // H₀ would be A_L itself (a body above MAX_HESSIAN_WORK): L-BFGS on it did not
+                // reach the tolerance in 4 n + 4 iterations on a 30³ cube (4.9 s a step against
+                // 0.85 s). The rounds continue, n at a time, while each n still halves ‖∇Φ‖,
+                // bounded; a step left above the tolerance is recorded (`unconverged_steps`).
+                let mut done = taken;
+                while rel_end > newton::MIDPOINT_TOL && done < bound {
+                    let chunk = n.min(bound - done);
+                    let (t, r) = self.iterate(
+                        st,
+                        ctx,
+                        pp.global,
+                        pp.acceleration,
+                        1,
+                        None,
+                        Some((newton::MIDPOINT_TOL / rel_end, chunk)),
+                        None,
+                        None,
+                        Some((contact, params)),
+                    )?;
+                    done += t;
+                    self.last_step_iterations += t;
+                    if r.is_nan() {
+                        rel_end = r;
+                        break;
+                    }
+                    rel_end *= r;
+                    if r > LG_STALL {
+                        break;
+                    }
+                }
             } else if unconverged && !prepared {
                 // No H₀ (the legacy Jacobi-CG linear solver): the rounds continue, bounded.
-                let (t, _) = self.iterate(
+                let (t, r) = self.iterate(
                     st,
                     ctx,
                     pp.global,
@@ -512,8 +553,9 @@ impl PhysSolver {
                     Some((contact, params)),
                 )?;
                 self.last_step_iterations += t;
+                rel_end *= r;
             } else if prepared {
-                let its = self.newton_iterate(
+                let (its, r) = self.newton_iterate(
                     st,
                     ctx,
                     0,
@@ -523,12 +565,14 @@ impl PhysSolver {
                 )?;
                 self.last_step_iterations += its;
                 self.last_step_finished = its > 0;
+                rel_end *= r;
                 // As after a quasi-Newton step: if a contact pass moves or touches anything,
                 // the step ends with rounds that carry the contact constraints.
                 if its > 0
                     && any_contact(st, params, contact)
                     && self.contact_pass_hits(st, params, contact)
                 {
+                    rel_end = Real::NAN;
                     let (t, _) = self.iterate(
                         st,
                         ctx,
@@ -544,6 +588,13 @@ impl PhysSolver {
                     self.last_step_iterations += t;
                 }
             }
+        }
+        // NaN (unmeasured, or a contact) counts as converged; the slack absorbs the rounding
+        // of the product of the continuations' relative gradients.
+        self.last_step_unconverged =
+            scheme == Scheme::Midpoint && rel_end > newton::MIDPOINT_TOL * (1.0 + 1e-6);
+        if self.last_step_unconverged {
+            self.unconverged_steps += 1;
         }
         match scheme {
             Scheme::ImplicitEuler => {

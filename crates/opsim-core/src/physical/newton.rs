@@ -65,8 +65,21 @@ const MAX_HALVINGS: usize = 20;
 const FD_REL: Real = 1e-6;
 /// Largest Hessian assembly (distance-2 colours × particles, each colour 6 gradients) done for
 /// H₀; above it H₀ is the local–global matrix. A 16×4×4 bar needs about 4·10⁴, a 10³ cube
-/// 7·10⁵, the 20³ cube of `Material.body_box` (19-member groups, 160 colours) 1.3·10⁶.
-pub const MAX_HESSIAN_WORK: usize = 2_000_000;
+/// 7·10⁵, the 20³ cube of `Material.body_box` (19-member groups, 160 colours) 1.3·10⁶, a 30³
+/// cube ~4.3·10⁶. At 30³, with the single-precision nested-dissection factor, the assembled H₀
+/// costs 1.4× the wall time of a 10-round midpoint step and 2.2 GiB peak memory (0.5 GiB
+/// without), but its first step takes 63 s against 5.5 s (one thread, host load ~6); without
+/// it that body's midpoint steps stay unconverged and its energy grew ~10³-fold in 120 steps.
+pub const MAX_HESSIAN_WORK: usize = 5_000_000;
+
+/// [`MAX_HESSIAN_WORK`], or the hidden override `OPSIM_MAX_HESSIAN_WORK` (a test lowers it so
+/// that a small body takes the large-body path; read when H₀ is (re)built).
+pub(crate) fn max_hessian_work() -> usize {
+    std::env::var("OPSIM_MAX_HESSIAN_WORK")
+        .ok()
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(MAX_HESSIAN_WORK)
+}
 /// Relative gradient (to its value at the start of the step) below which the step is solved.
 const TOL: Real = 1e-13;
 /// A first iteration that leaves more than this fraction of the gradient means H₀ is far
@@ -150,7 +163,7 @@ impl PhysSolver {
                 (hi - lo).amax().max(1e-9)
             };
             let hess =
-                self.static_precond(st, Vec3::zeros(), FD_REL * ext, ctx.a, MAX_HESSIAN_WORK);
+                self.static_precond(st, Vec3::zeros(), FD_REL * ext, ctx.a, max_hessian_work());
             st.particles.x.copy_from_slice(&x);
             self.newton = NewtonCache {
                 key: Some(key),
@@ -188,7 +201,8 @@ impl PhysSolver {
     /// `n` L-BFGS iterations on the step's Φ from the current positions ([`newton_prepare`]
     /// called first), then more, up to `max` in all, while the gradient is above `tol` of its
     /// value at the start (`tol` = 0: exactly `n`). Returns the iterations taken (fewer when
-    /// the gradient vanished or no step along the direction decreased Φ).
+    /// the gradient vanished or no step along the direction decreased Φ) and ‖∇Φ‖ at the end
+    /// relative to the start.
     ///
     /// [`newton_prepare`]: PhysSolver::newton_prepare
     pub(crate) fn newton_iterate(
@@ -199,7 +213,7 @@ impl PhysSolver {
         tol: Real,
         max: usize,
         mut trace: Option<&mut Vec<Real>>,
-    ) -> Result<usize> {
+    ) -> Result<(usize, Real)> {
         let np = st.len();
         let mut g = vec![Vec3::zeros(); np];
         self.step_gradient(st, ctx, &mut g);
@@ -221,7 +235,7 @@ impl PhysSolver {
         for it in 0..n.max(max) {
             let gn = norm(&g);
             if gn.is_nan() || gn <= TOL * g0 || (it >= n && gn <= tol * g0) {
-                return Ok(it);
+                return Ok((it, gn / g0));
             }
             // Two-loop recursion: d = −H⁻¹ g with H₀⁻¹ the factored solve.
             let t0 = profile::now();
@@ -249,7 +263,7 @@ impl PhysSolver {
                 self.apply_h0(&q, &mut d);
                 slope = det_dot(&g, &d);
                 if !(slope < 0.0 && slope.is_finite()) {
-                    return Ok(it);
+                    return Ok((it, gn / g0));
                 }
             }
             // Backtracking line search.
@@ -280,7 +294,7 @@ impl PhysSolver {
             let Some(pt) = accepted else {
                 st.particles.x.copy_from_slice(&x);
                 self.local(st);
-                return Ok(it);
+                return Ok((it, gn / g0));
             };
             let t0 = profile::now();
             let s: Vec<Vec3> = st.particles.x.iter().zip(&x).map(|(a, b)| a - b).collect();
@@ -303,6 +317,6 @@ impl PhysSolver {
                 t.push(phi);
             }
         }
-        Ok(n.max(max))
+        Ok((n.max(max), norm(&g) / g0))
     }
 }
