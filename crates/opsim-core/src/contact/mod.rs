@@ -197,6 +197,10 @@ pub struct ContactSolver {
     n: Vec<Vec3>,
     active: Vec<bool>,
     count: Vec<u32>,
+    /// The touching pairs of the pass (indices, ascending) and per particle the sum of its
+    /// weighted corrections ([`pairs::apply_live`]).
+    live: Vec<u32>,
+    dx: Vec<Vec3>,
     /// Start-of-step velocities (restitution only).
     v0: Vec<Vec3>,
     /// Last collider contact of each particle in the step: (collider, normal).
@@ -560,25 +564,35 @@ impl ContactSolver {
             );
         }
         self.round_active.resize(self.pairs.len(), false);
-        for (r, &a) in self.round_active.iter_mut().zip(&self.active) {
-            *r |= a;
+        // The pass's touching pairs, in pair order (a third of the candidates in the settled
+        // pile of `benchmarks/bench_contact.py`, a tenth in the final passes): the weights and
+        // the moves are summed over them alone, not over every particle's incidences.
+        self.live.clear();
+        self.live.extend(
+            self.active
+                .iter()
+                .enumerate()
+                .filter(|(_, &a)| a)
+                .map(|(k, _)| k as u32),
+        );
+        for &k in &self.live {
+            self.round_active[k as usize] = true;
         }
-        if !self.active.iter().any(|&a| a) {
+        if self.live.is_empty() {
             return worst;
         }
-
-        pairs::active_counts(&self.inc, &self.active, &mut self.count);
-        let (inc, active, count, d) = (&self.inc, &self.active, &self.count, &self.d);
+        self.dx.resize(st.len(), Vec3::zeros());
         let p = &mut st.particles;
-        let (mass, pinned) = (&p.weight, &p.pinned);
-        p.x.par_iter_mut()
-            .enumerate()
-            .with_min_len(PAR_MIN)
-            .for_each(|(i, x)| {
-                if count[i] > 0 && !pinned[i] {
-                    *x += pairs::gather(i, inc, active, count, mass, pinned, 1.0, d);
-                }
-            });
+        pairs::apply_live(
+            &self.pairs,
+            &self.live,
+            &self.d,
+            &p.weight,
+            &p.pinned,
+            &mut self.count,
+            &mut self.dx,
+            &mut p.x,
+        );
         worst
     }
 

@@ -312,6 +312,58 @@ pub fn share(first: bool, mi: Real, mj: Real, pin_i: bool, pin_j: bool) -> Real 
     }
 }
 
+/// Move every particle of the touching pairs `live` (indices into `pairs`, ascending) by the
+/// weighted sum of their corrections `d`, as [`gather`] would (the same terms added in the same
+/// pair order from zero, so the same bits), but in time proportional to the touching pairs
+/// rather than to the particles and their incidences. `count` and `sum` are scratch per
+/// particle; `count` is left zero at the particles of `live`. Serial: in the settled pile a
+/// pass touches ~5,000 pairs, a few µs of work, less than a parallel gather over all 20,000
+/// particles' incidences took.
+#[allow(clippy::too_many_arguments)]
+pub fn apply_live(
+    pairs: &[[u32; 2]],
+    live: &[u32],
+    d: &[Vec3],
+    mass: &[Real],
+    pinned: &[bool],
+    count: &mut [u32],
+    sum: &mut [Vec3],
+    x: &mut [Vec3],
+) {
+    for &k in live {
+        let [i, j] = pairs[k as usize];
+        for e in [i as usize, j as usize] {
+            count[e] = 0;
+            sum[e] = Vec3::zeros();
+        }
+    }
+    for &k in live {
+        let [i, j] = pairs[k as usize];
+        count[i as usize] += 1;
+        count[j as usize] += 1;
+    }
+    for &k in live {
+        let [i, j] = pairs[k as usize];
+        let (i, j) = (i as usize, j as usize);
+        let lam = 1.0 / count[i].max(count[j]) as Real;
+        let dk = d[k as usize];
+        sum[i] += (share(true, mass[i], mass[j], pinned[i], pinned[j]) * lam) * dk;
+        sum[j] += (share(false, mass[j], mass[i], pinned[j], pinned[i]) * lam) * dk;
+    }
+    for &k in live {
+        let [i, j] = pairs[k as usize];
+        for e in [i as usize, j as usize] {
+            // Once per particle: the count marks it done.
+            if count[e] > 0 {
+                count[e] = 0;
+                if !pinned[e] {
+                    x[e] += sum[e];
+                }
+            }
+        }
+    }
+}
+
 /// Sum of the weighted corrections `val` of the active pairs of particle i (pair order):
 /// Σ_p share · ω / max(n_i, n_j) · val\[p\]. Pairs are (i, j) with i < j.
 #[allow(clippy::too_many_arguments)]
@@ -340,4 +392,53 @@ pub fn gather(
         acc += (share(first, mi, mj, pinned[i], pinned[j]) * lam) * val[p];
     }
     acc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `apply_live` moves the particles by exactly what the per-particle `gather` gives
+    /// (bit for bit), pinned particles and unequal masses included.
+    #[test]
+    fn apply_live_is_the_gather_bit_for_bit() {
+        let n = 40;
+        let r = |k: usize| ((k as Real * 12.9898).sin() * 43758.5453).fract().abs();
+        let mut pairs: Vec<[u32; 2]> = Vec::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                if r(i * n + j) < 0.2 {
+                    pairs.push([i as u32, j as u32]);
+                }
+            }
+        }
+        let active: Vec<bool> = (0..pairs.len()).map(|k| r(7 * k + 3) < 0.5).collect();
+        let d: Vec<Vec3> = (0..pairs.len())
+            .map(|k| Vec3::new(r(3 * k) - 0.5, r(3 * k + 1) - 0.5, r(3 * k + 2) - 0.5))
+            .collect();
+        let mass: Vec<Real> = (0..n).map(|i| 0.5 + r(1000 + i)).collect();
+        let pinned: Vec<bool> = (0..n).map(|i| i % 9 == 4).collect();
+        let x0: Vec<Vec3> = (0..n).map(|i| Vec3::new(i as Real, r(i), 0.3)).collect();
+        let mut inc = Incidence::default();
+        inc.build(n, &pairs);
+        let mut count = vec![0; n];
+        active_counts(&inc, &active, &mut count);
+        let want: Vec<Vec3> = (0..n)
+            .map(|i| {
+                let mut x = x0[i];
+                if count[i] > 0 && !pinned[i] {
+                    x += gather(i, &inc, &active, &count, &mass, &pinned, 1.0, &d);
+                }
+                x
+            })
+            .collect();
+        let live: Vec<u32> = (0..pairs.len() as u32)
+            .filter(|&k| active[k as usize])
+            .collect();
+        assert!(live.len() > 20 && live.len() < pairs.len());
+        let (mut x, mut sum, mut c) = (x0.clone(), vec![Vec3::zeros(); n], vec![7; n]);
+        apply_live(&pairs, &live, &d, &mass, &pinned, &mut c, &mut sum, &mut x);
+        assert_eq!(x, want);
+        assert!(x.iter().zip(&x0).filter(|(a, b)| a != b).count() > n / 2);
+    }
 }
