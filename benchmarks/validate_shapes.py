@@ -1097,37 +1097,14 @@ def seed_scatter(case, seeds=range(6), depths=(0.75, 1.0), nu=0.2, E=1e4):
     the FEM clamped ``depths`` (spacings) from the end (solved once, probed at each sampling's
     tip particles)."""
     sname, across = case[:2]
-    if sname.startswith("cylinder:"):
-        L = float(sname.split(":")[1])
-        m = trimesh.creation.cylinder(radius=0.05, height=L, sections=16)
-        m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
-        m.apply_translation([L / 2, 0, 0])
-        shape = {
-            **cylinder_shape(),
-            "mesh": m,
-            "length": L,
-            "tip": fem.HalfSpace((L - 0.042, 0, 0), (-1, 0, 0)),
-        }
-    else:
-        shape = TRAINING_SHAPES[sname]()
+    shape = _seed_shape(sname)
     h = shape["thin"] / across
     refs = {
         d: fem_linear({**shape, "_clamp": _half_space(shape, d * h)}, nu, h, (2, 3)) for d in depths
     }
     rows = []
     for seed in seeds:
-        body = opsim.Body.from_mesh(
-            shape["mesh"],
-            spacing=h,
-            sampling="blue-noise",
-            oriented=False,
-            group_radius=1.5 * h,
-            seed=int(seed),
-        )
-        body.pin(support(shape, h)[0])
-        opsim.Material(E, nu, RHO).attach(body)
-        world = opsim.World(integrator="physical", dt=1 / 60)
-        world.add_body(body)
+        world = _seed_world(shape, h, seed, nu, E)
         x, m = np.asarray(world.rest_positions), np.asarray(world.masses)
         pinned = np.asarray(world.pinned, bool)
         tip = shape["tip"].rows(x)
@@ -1163,6 +1140,25 @@ def _seed_shape(sname: str):
     return TRAINING_SHAPES[sname]()
 
 
+def _seed_world(shape, h, seed, nu, E, pinned=True):
+    """One blue-noise sampling (``seed``) of ``shape`` at spacing ``h`` with the material, in a
+    physical world: two layers pinned as in the held-out table, or nothing (``pinned=False``)."""
+    body = opsim.Body.from_mesh(
+        shape["mesh"],
+        spacing=h,
+        sampling="blue-noise",
+        oriented=False,
+        group_radius=1.5 * h,
+        seed=int(seed),
+    )
+    if pinned:
+        body.pin(support(shape, h)[0])
+    opsim.Material(E, nu, RHO).attach(body)
+    world = opsim.World(integrator="physical", dt=1 / 60)
+    world.add_body(body)
+    return world
+
+
 def seed_diagnosis(case, seeds=range(6), nu=0.2, E=1e4):
     """Where the blue-noise seed scatter comes from (no FEM: the reference is the same for
     every sampling of one shape, so the scatter of the OP's own sag is the scatter of its
@@ -1180,18 +1176,7 @@ def seed_diagnosis(case, seeds=range(6), nu=0.2, E=1e4):
     z2 = _section_z2(shape["mesh"])
     rows = []
     for seed in seeds:
-        body = opsim.Body.from_mesh(
-            shape["mesh"],
-            spacing=h,
-            sampling="blue-noise",
-            oriented=False,
-            group_radius=1.5 * h,
-            seed=int(seed),
-        )
-        body.pin(support(shape, h)[0])
-        opsim.Material(E, nu, RHO).attach(body)
-        world = opsim.World(integrator="physical", dt=1 / 60)
-        world.add_body(body)
+        world = _seed_world(shape, h, seed, nu, E)
         x, m = np.asarray(world.rest_positions), np.asarray(world.masses)
         pinned = np.asarray(world.pinned, bool)
         tip = shape["tip"].rows(x)
@@ -1201,17 +1186,7 @@ def seed_diagnosis(case, seeds=range(6), nu=0.2, E=1e4):
         u = solve_linear(sp.csr_matrix(K), f, pinned)
         sag = -float(np.sum(m[tip] * u[tip, 2]) / m[tip].sum())
         # pure bending of the free body (no support: the same sampling, nothing pinned)
-        free = opsim.Body.from_mesh(
-            shape["mesh"],
-            spacing=h,
-            sampling="blue-noise",
-            oriented=False,
-            group_radius=1.5 * h,
-            seed=int(seed),
-        )
-        opsim.Material(E, nu, RHO).attach(free)
-        wf = opsim.World(integrator="physical", dt=1 / 60)
-        wf.add_body(free)
+        wf = _seed_world(shape, h, seed, nu, E, pinned=False)
         K = linear_stiffness(wf)
         xc = np.asarray(wf.rest_positions) - np.asarray(wf.rest_positions).mean(axis=0)
         ax = np.zeros(K.shape[0], bool)
