@@ -76,8 +76,17 @@ pub const ROWS: usize = 4;
 const PAR_ALIGN: usize = 64;
 
 /// Σ_j vals[rows[r][j]] of every row r, each in its list's order, the rows' adds interleaved.
+///
+/// Without bounds checks: the ones the compiler kept were 8 of the loop's 37 instructions per
+/// 4 memberships, and dropping them made the 1,000-particle blue-noise step ~5 % faster.
+///
+/// # Safety
+/// Every index in `rows` is below `vals.len()`. The callers pass groups' member lists with the
+/// per-particle terms, or particles' group lists with the per-group maps; [`OpSolver::prepare`]
+/// checks both kinds of list against the particle and group counts it sizes those arrays to.
 #[inline(always)]
-fn gather_sums<const R: usize>(rows: &[&[u32]; R], vals: &[Packed]) -> [Packed; R] {
+unsafe fn gather_sums<const R: usize>(rows: &[&[u32]; R], vals: &[Packed]) -> [Packed; R] {
+    debug_assert!(rows.iter().flat_map(|r| r.iter()).all(|&i| (i as usize) < vals.len()));
     let mut acc = [[0.0; 12]; R];
     let mut common = usize::MAX;
     for row in rows {
@@ -85,7 +94,9 @@ fn gather_sums<const R: usize>(rows: &[&[u32]; R], vals: &[Packed]) -> [Packed; 
     }
     for j in 0..common {
         for r in 0..R {
-            add12(&mut acc[r], &vals[rows[r][j] as usize]);
+            // SAFETY: j < common ≤ rows[r].len(); the index is below vals.len() (the contract).
+            let i = unsafe { *rows[r].get_unchecked(j) } as usize;
+            add12(&mut acc[r], unsafe { vals.get_unchecked(i) });
         }
     }
     for r in 0..R {
@@ -214,6 +225,10 @@ impl OpSolver {
             return;
         }
         let (np, ng) = (st.len(), st.groups.len());
+        // The contract of `gather_sums`, which indexes these arrays without bounds checks.
+        let g = &st.groups;
+        assert!(g.members.iter().all(|&i| (i as usize) < np), "group member out of range");
+        assert!(g.p_groups.iter().all(|&k| (k as usize) < ng), "particle group out of range");
         self.ell.resize(np, Mat3::zeros());
         self.pm.resize(np, [0.0; 12]);
         self.gsum.resize(ng, [0.0; 12]);
@@ -233,7 +248,6 @@ impl OpSolver {
         self.lattices.clear();
         self.lat_group = vec![NO_LATTICE; ng];
         self.lat_particle = vec![NO_LATTICE; np];
-        let g = &st.groups;
         for b in &st.bodies {
             let fast = b.implicit && b.groups().all(|k| g.fast[k]);
             if !fast || b.group_count != b.count || self.no_box_sums {
@@ -745,7 +759,8 @@ impl pulp::WithSimd for SumChunk<'_, '_> {
                     *row = &g.members[g.range(k)];
                 }
                 if all {
-                    let sums = gather_sums(&rows, pm);
+                    // SAFETY: member lists against the per-particle terms (see `prepare`).
+                    let sums = unsafe { gather_sums(&rows, pm) };
                     self.out[j..j + ROWS].copy_from_slice(&sums);
                 } else {
                     for r in j..j + ROWS {
@@ -869,7 +884,8 @@ impl pulp::WithSimd for UpdateChunk<'_, '_> {
                     *row = &g.p_groups[g.of_particle(i)];
                 }
                 if all {
-                    let sums = gather_sums(&rows, u.fast_maps);
+                    // SAFETY: particle group lists against the per-group maps (`prepare`).
+                    let sums = unsafe { gather_sums(&rows, u.fast_maps) };
                     for (r, sum) in sums.iter().enumerate() {
                         let i = self.first + j + r;
                         if !u.pin[i] {

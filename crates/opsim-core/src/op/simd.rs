@@ -202,7 +202,8 @@ impl GroupData<'_> {
                 if !all {
                     break;
                 }
-                out[l..l + ROWS].copy_from_slice(&gather_sums(&rows, self.pm));
+                // SAFETY: member lists against the per-particle terms (`OpSolver::prepare`).
+                out[l..l + ROWS].copy_from_slice(&unsafe { gather_sums(&rows, self.pm) });
                 l += ROWS;
             }
         }
@@ -432,12 +433,14 @@ fn compute<S: Simd>(
             fm[l] = d.map(k, &apq, &rot[l], &ss);
             continue;
         }
+        // Scalar loads: each is contained in one of the vector stores above and forwards
+        // from it, where the gather the compiler would form waits for them to retire.
         let out = &mut fm[l];
         for i in 0..3 {
             for j in 0..3 {
-                out[i + 3 * j] = ta[i][j][l];
+                out[i + 3 * j] = unsafe { std::ptr::read_volatile(&ta[i][j][l]) };
             }
-            out[9 + i] = taua[i][l];
+            out[9 + i] = unsafe { std::ptr::read_volatile(&taua[i][l]) };
         }
     }
 }
