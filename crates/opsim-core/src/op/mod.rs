@@ -86,7 +86,10 @@ const PAR_ALIGN: usize = 64;
 /// checks both kinds of list against the particle and group counts it sizes those arrays to.
 #[inline(always)]
 unsafe fn gather_sums<const R: usize>(rows: &[&[u32]; R], vals: &[Packed]) -> [Packed; R] {
-    debug_assert!(rows.iter().flat_map(|r| r.iter()).all(|&i| (i as usize) < vals.len()));
+    debug_assert!(rows
+        .iter()
+        .flat_map(|r| r.iter())
+        .all(|&i| (i as usize) < vals.len()));
     let mut acc = [[0.0; 12]; R];
     let mut common = usize::MAX;
     for row in rows {
@@ -227,8 +230,14 @@ impl OpSolver {
         let (np, ng) = (st.len(), st.groups.len());
         // The contract of `gather_sums`, which indexes these arrays without bounds checks.
         let g = &st.groups;
-        assert!(g.members.iter().all(|&i| (i as usize) < np), "group member out of range");
-        assert!(g.p_groups.iter().all(|&k| (k as usize) < ng), "particle group out of range");
+        assert!(
+            g.members.iter().all(|&i| (i as usize) < np),
+            "group member out of range"
+        );
+        assert!(
+            g.p_groups.iter().all(|&k| (k as usize) < ng),
+            "particle group out of range"
+        );
         self.ell.resize(np, Mat3::zeros());
         self.pm.resize(np, [0.0; 12]);
         self.gsum.resize(ng, [0.0; 12]);
