@@ -352,3 +352,78 @@ def test_drop_on_ground_comes_to_rest_above_it():
             assert w.positions[:, 2].min() > 0
         assert np.abs(w.velocities).max() < 0.05
         assert abs(w.positions[:, 2].min() - 0.05) < 0.02
+
+
+def _turned_box(lattice=True):
+    """A 9×7×5 box turned 0.3 rad about z and 0.2 about x (its positions on no axis-aligned
+    lattice levels), one end pinned; ``lattice=False`` drops its lattice sites."""
+    b = opsim.Body.box(counts=(9, 7, 5), spacing=0.05, oriented=True)
+    a, c = 0.3, 0.2
+    rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    rx = np.array([[1, 0, 0], [0, np.cos(c), -np.sin(c)], [0, np.sin(c), np.cos(c)]])
+    x = b.positions @ (rx @ rz).T
+    body = opsim.Body(**{**b.__dict__, "positions": x, "orientations": None})
+    if not lattice:
+        body.lattice = None
+    return body.pin(np.arange(body.n) < 35)
+
+
+def test_a_turned_box_takes_the_box_sum_path_from_its_lattice_sites():
+    # The box sums and the membership loop add the same terms in another order: the same
+    # motion to rounding, while only the sites make the engine see the lattice.
+    runs = {}
+    for lattice in (True, False):
+        w = opsim.World(dt=1 / 60, iterations=10, contact=False)
+        w.add_body(_turned_box(lattice))
+        w.step(60)
+        runs[lattice] = (w.num_lattice_bodies, w.positions, w.orientations)
+    assert runs[True][0] == 1 and runs[False][0] == 0
+    x0 = _turned_box().positions
+    size = np.ptp(x0, axis=0).max()
+    assert np.abs(runs[True][1] - x0).max() > 0.05 * size  # it moved (sagged and swung)
+    assert np.abs(runs[True][1] - runs[False][1]).max() < 1e-12 * size
+    assert np.abs(np.abs((runs[True][2] * runs[False][2]).sum(1)) - 1).max() < 1e-12
+
+
+def test_lattice_sites_that_do_not_match_the_groups_are_ignored():
+    body = _turned_box()
+    body.lattice = body.lattice[np.random.default_rng(1).permutation(body.n)]
+    w = opsim.World(contact=False)
+    w.add_body(body)
+    assert w.num_lattice_bodies == 0
+    ref = opsim.World(contact=False)
+    ref.add_body(_turned_box(lattice=False))
+    w.step(5)
+    ref.step(5)
+    assert np.array_equal(w.positions, ref.positions)
+
+
+def test_bad_lattice_sites_name_the_argument():
+    body = _turned_box()
+    with pytest.raises(ValueError, match="lattice"):
+        opsim.Body(**{**body.__dict__, "lattice": body.lattice[:-1]})
+    with pytest.raises(ValueError, match="lattice"):
+        opsim.Body(**{**body.__dict__, "lattice": body.lattice + 0.5})
+    w = opsim.World()
+    args = (body.positions, body.masses, [False] * body.n, body.radii, np.ones(body.n))
+    with pytest.raises(ValueError, match="lattice_sites"):
+        w._w.add_body(*args, True, "rigid", 0.0, None, body.edges, lattice_sites=-body.lattice)
+    with pytest.raises(ValueError, match="lattice_sites"):
+        w._w.add_body(*args, True, "rigid", 0.0, None, body.edges, lattice_sites=body.lattice[:3])
+    assert w.num_particles == 0
+
+
+def test_a_mesh_cylinder_filled_on_a_lattice_takes_the_box_sum_path():
+    # Its curved side cuts cells whose particles sit at their parts' centroids (no lattice
+    # levels), while its groups are the cells' stencils.
+    import trimesh
+
+    mesh = trimesh.creation.cylinder(radius=0.16, height=0.5, sections=48)
+    body = opsim.Body.from_mesh(mesh, spacing=0.05, sampling="lattice")
+    assert body.lattice is not None
+    w = opsim.World(contact=False)
+    w.add_body(body)
+    assert w.num_lattice_bodies == 1
+    plain = opsim.World(contact=False)
+    plain.add_body(opsim.Body(**{**body.__dict__, "lattice": None}))
+    assert plain.num_lattice_bodies == 0  # the positions alone do not show the lattice

@@ -80,6 +80,12 @@ class Body:
         bodies from meshes).
     contact : takes part in particle–particle contact (with other bodies and itself); planes
         and colliders act on it either way.
+    lattice : (n, 3) integer lattice sites of the particles when they were sampled on a
+        lattice (:meth:`box`, lattice sampling in :meth:`from_mesh`), or None. The engine then
+        sums the groups as box sums over that lattice even where the positions are not on
+        axis-aligned lattice levels (a turned box, cut cells' particles at their centroids),
+        when the groups are exactly the sites' 3×3×3 stencils; the same results up to the order
+        of the sums (docs/engine.md, *Lattice path*).
     """
 
     positions: np.ndarray
@@ -102,6 +108,7 @@ class Body:
     mesh: Any = field(default=None, repr=False)
     sampling: Any = field(default=None, repr=False)
     contact: bool = True
+    lattice: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         self.validate()
@@ -179,6 +186,17 @@ class Body:
             raise ValueError(
                 f"material: expected an opsim.Material or None, got {type(self.material).__name__}"
             )
+        if self.lattice is not None:
+            lat = np.asarray(self.lattice)
+            if lat.shape != (n, 3) or not np.issubdtype(lat.dtype, np.integer):
+                raise ValueError(
+                    f"lattice: expected integer sites of shape ({n}, 3), got "
+                    f"{lat.dtype} of shape {lat.shape}"
+                )
+            span = lat.max(0) - lat.min(0)
+            if np.any(span >= 2**30):
+                raise ValueError(f"lattice: sites span {span.tolist()}, more than 2^30")
+            self.lattice = lat.astype(np.int64)
         return self
 
     @property
@@ -333,7 +351,7 @@ class Body:
         ax = [np.arange(c) * h + 0.5 * h for c in counts]
         g = np.stack(np.meshgrid(*ax, indexing="ij"), axis=-1).reshape(-1, 3)
         g = g + vector(origin, "origin", 3, allow_scalar=False)
-        return cls.from_points(
+        body = cls.from_points(
             g,
             density=density,
             spacing=h,
@@ -346,6 +364,9 @@ class Body:
             name=name,
             stiffness_k=stiffness_k,
         )
+        idx = [np.arange(c) for c in counts]
+        body.lattice = np.stack(np.meshgrid(*idx, indexing="ij"), axis=-1).reshape(-1, 3)
+        return body.validate()
 
     @classmethod
     def from_mesh(

@@ -239,6 +239,7 @@ class World:
                 body.groups,
                 None if pl is None else (pl.yield_, pl.creep, pl.max),
                 stiffness=None if k is None else np.atleast_1d(np.asarray(k, np.float64)),
+                lattice_sites=None if body.lattice is None else body.lattice - body.lattice.min(0),
             )
             h = BodyHandle(len(self.bodies), start, count, gs, gc, body)
             self.bodies.append(h)

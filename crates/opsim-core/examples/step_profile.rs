@@ -4,13 +4,14 @@
 //! `cargo run --release --example step_profile -- [n] [steps] [threads] [box|ball|jitter]`
 //!
 //! `box` (default): the n³ lattice. `ball`: the lattice sites inside the ball of diameter n h
-//! (a mesh filled on a lattice: a partial lattice, box sums over its bounding lattice).
+//! (a mesh filled on a lattice: a partial lattice, box sums over its bounding lattice);
+//! `cylinder`: those inside the cylinder of diameter n h along x.
 //! `jitter`: the n³ box sampled irregularly (jittered, shuffled particle order), so that no
 //! body takes the box-sum path. `file:PATH`: the positions in PATH (little-endian f64 triples,
 //! e.g. a blue-noise sampling), the particles with x < min x + h/2 pinned. `CONTACT=0` turns
 //! particle–particle contact off (what `bench_step.py` measures); `OPSIM_KERNEL` and
 //! `OPSIM_ROWS` select the kernel and the rows of the membership loops; `OPSIM_FUSED=0` turns the
-//! fused rounds of the box-sum path off. `WINDOW=k` prints each block of k steps' median time
+//! fused rounds of the box-sum path off; `BOXSUMS=0` turns the box-sum path off. `WINDOW=k` prints each block of k steps' median time
 //! (built with `--features rotation-stats`: and the lane rotation's iterations per batch,
 //! restarts and trigonometric updates per step).
 use opsim_core::op::{OpSolver, PHASES};
@@ -48,6 +49,11 @@ fn main() {
     if shape == "ball" {
         let c = Vec3::repeat(0.5 * n as f64 * h);
         pos.retain(|p| (p - c).norm() < 0.5 * n as f64 * h);
+    }
+    if shape == "cylinder" {
+        // The sites inside the cylinder of diameter n h along x (π/4 of its bounding lattice).
+        let c = 0.5 * n as f64 * h;
+        pos.retain(|p| ((p.y - c).powi(2) + (p.z - c).powi(2)).sqrt() < c);
     }
     if mesh {
         // Deterministic jitter and shuffle (a linear congruential generator).
@@ -93,6 +99,10 @@ fn main() {
     // CONTACT=0: particle-particle contact off (as `bench_step.py`, `World(contact=False)`).
     params.contact.enabled = std::env::var("CONTACT").map_or(true, |v| v != "0");
     let mut op = OpSolver::default();
+    // BOXSUMS=0: the membership loop even for lattice bodies.
+    if std::env::var("BOXSUMS").is_ok_and(|v| v == "0") {
+        op.set_box_sums(false);
+    }
     if let Ok(r) = std::env::var("OPSIM_ROWS") {
         op.set_rows(r.parse().unwrap()).unwrap();
     }

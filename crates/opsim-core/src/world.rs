@@ -188,6 +188,33 @@ impl World {
             .groups
             .retain(|g| !matches!(g.driver, PinDriver::Collider { .. }));
     }
+    /// The lattice sites (integer coordinates) body `body`'s particles were sampled on, one per
+    /// particle: a hint that lets the position-based solver sum its groups as box sums over
+    /// that lattice (`docs/engine.md`, *Lattice path*) where the positions alone do not show
+    /// the lattice (a turned box, a mesh filled on a lattice with its cut cells' particles at
+    /// their centroids). It changes no result beyond the order of the sums, and only where the
+    /// body's groups are exactly the sites' 3×3×3 stencils; otherwise it is ignored.
+    /// Unchanged on error.
+    pub fn set_lattice_sites(&mut self, body: usize, sites: Vec<[u32; 3]>) -> Result<()> {
+        crate::contact::check_body(&self.state, body)?;
+        let count = self.state.bodies[body].count;
+        if sites.len() != count {
+            return Err(crate::error::Error::new(format!(
+                "lattice_sites: expected {count} sites (one per particle of body {body}), got {}",
+                sites.len()
+            )));
+        }
+        if let Some(d) = (0..3).find(|&d| sites.iter().any(|s| s[d] >= 1 << 30)) {
+            return Err(crate::error::Error::new(format!(
+                "lattice_sites: coordinates along axis {d} must be below 2^30"
+            )));
+        }
+        self.state
+            .lattice_sites
+            .insert(body, std::sync::Arc::new(sites));
+        self.state.revision += 1;
+        Ok(())
+    }
     /// Particle–particle contact of body `body` (with the others and itself) on or off.
     pub fn set_body_contact(&mut self, body: usize, on: bool) -> Result<()> {
         crate::contact::check_body(&self.state, body)?;

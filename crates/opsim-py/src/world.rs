@@ -58,7 +58,7 @@ impl PyWorld {
     }
 
     /// Add a body; returns (start, count, group_start, group_count).
-    #[pyo3(signature = (positions, masses, pinned, radii, alpha, oriented, mode, beta, orientations=None, edges=None, groups=None, plasticity=None, stiffness=None))]
+    #[pyo3(signature = (positions, masses, pinned, radii, alpha, oriented, mode, beta, orientations=None, edges=None, groups=None, plasticity=None, stiffness=None, lattice_sites=None))]
     #[allow(clippy::too_many_arguments)]
     fn add_body(
         &mut self,
@@ -75,9 +75,38 @@ impl PyWorld {
         groups: Option<Vec<Vec<i64>>>,
         plasticity: Option<(f64, f64, f64)>,
         stiffness: Option<PyReadonlyArray1<f64>>,
+        lattice_sites: Option<PyReadonlyArray2<i64>>,
     ) -> PyResult<(usize, usize, usize, usize)> {
         let pos = conv::vec3s(&positions, "positions", None)?;
         let n = pos.len();
+        // Checked before the body is added, so that setting them cannot fail after it.
+        let sites = match lattice_sites {
+            None => None,
+            Some(a) => {
+                let a = a.as_array();
+                if a.ndim() != 2 || a.shape() != [n, 3] {
+                    return Err(PyValueError::new_err(format!(
+                        "lattice_sites: expected shape ({n}, 3), got {:?}",
+                        a.shape()
+                    )));
+                }
+                let mut out = Vec::with_capacity(n);
+                for r in 0..n {
+                    let mut s = [0u32; 3];
+                    for d in 0..3 {
+                        let v = a[[r, d]];
+                        if !(0..1 << 30).contains(&v) {
+                            return Err(PyValueError::new_err(format!(
+                                "lattice_sites: coordinates must be in 0..2^30, got {v} at row {r}"
+                            )));
+                        }
+                        s[d] = v as u32;
+                    }
+                    out.push(s);
+                }
+                Some(out)
+            }
+        };
         let to_u32 = |v: i64, what: &str| -> PyResult<u32> {
             if v < 0 || v as usize >= n {
                 Err(PyValueError::new_err(format!(
@@ -145,6 +174,10 @@ impl PyWorld {
             stiffness: stiffness.map(|k| k.as_array().to_vec()),
         };
         let r = guard("add_body", || self.inner.add_body(&spec))?.map_err(err)?;
+        if let Some(sites) = sites {
+            let body = self.inner.state().bodies.len() - 1;
+            self.inner.set_lattice_sites(body, sites).map_err(err)?;
+        }
         Ok((r.start, r.count, r.group_start, r.group_count))
     }
 

@@ -147,8 +147,18 @@ def body_from_mesh(
         group_radius=gr if neighbors == "radius" else None,
         mesh=m,
         sampling=s,
+        lattice=None if s.cells is None else _sites(s.cells, h),
     )
     return body
+
+
+def _sites(cells: np.ndarray, h: float) -> np.ndarray | None:
+    """Integer lattice sites of lattice cell centres, or None if they are not on one."""
+    rel = (cells - cells.min(0)) / h
+    idx = np.rint(rel)
+    if not np.allclose(rel, idx, rtol=0.0, atol=1e-6):
+        return None
+    return idx.astype(np.int64)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

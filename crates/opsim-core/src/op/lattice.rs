@@ -344,6 +344,16 @@ fn three_taps(src: &[Packed], out: &mut [Packed], stride: usize) {
 /// a large box, sums more empty sites than the membership loop saves).
 pub const MAX_SITES_PER_PARTICLE: usize = 4;
 
+/// Most lattice sites per particle, as a ratio (numerator, denominator), for a grid read from
+/// a body's sampling sites ([`detect_lattice_sites`]): 1.5. Measured on one thread
+/// (`CONTACT=0 NOPHASES=1 step_profile`, `BOXSUMS=0` against the default, interleaved): box
+/// sums are 7–11 % faster than the membership loop on a full 10³ / 20³ box and even at 30³; on
+/// the sites inside a cylinder (1.27 sites per particle) 6–9 % faster at 10³, within the noise
+/// at 20³; on a ball (1.9) 13–15 % *slower* (0.81 against 0.70 ms at 10³, 6.5 against 5.65 ms
+/// at 20³), and on the ball filled from a mesh by `Body.from_mesh` 20–25 % slower. (The
+/// positions' own grids keep [`MAX_SITES_PER_PARTICLE`]: the tests' partial lattices are balls.)
+pub const MAX_HINTED_SITES: (usize, usize) = (3, 2);
+
 /// Lattice structure of a body for the box-sum path: its grid, when the particles' coordinates
 /// take n₀, n₁, n₂ distinct values along the axes (levels), the particles sit on distinct sites
 /// of that grid, the grid has at most [`MAX_SITES_PER_PARTICLE`] sites per particle, and every
@@ -378,18 +388,56 @@ pub fn detect_lattice(pos: &[Vec3], lists: &[&[u32]]) -> Option<Grid> {
         }
     }
     let dims = [levels[0].len(), levels[1].len(), levels[2].len()];
-    let sites = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d))?;
-    if sites > MAX_SITES_PER_PARTICLE.saturating_mul(n) || sites >= EMPTY as usize {
+    let coord: Vec<[usize; 3]> = pos
+        .iter()
+        .map(|p| std::array::from_fn(|d| levels[d].partition_point(|&l| l <= p[d] + tol) - 1))
+        .collect();
+    grid_of_sites(dims, &coord, lists, (MAX_SITES_PER_PARTICLE, 1))
+}
+
+/// [`detect_lattice`] from given lattice sites instead of the positions' levels: the sites a
+/// body's particles were sampled on (`State::lattice_sites`: a box turned in space, a mesh
+/// filled on a lattice whose cut cells' particles sit at the cells' centroids). The box sums
+/// add the per-particle terms of the actual positions; the sites only say which particles
+/// neighbour which, and the groups must still be exactly their 3×3×3 stencils.
+pub fn detect_lattice_sites(sites: &[[u32; 3]], lists: &[&[u32]]) -> Option<Grid> {
+    if sites.len() != lists.len() || sites.is_empty() {
         return None;
     }
-    let mut coord = vec![[0usize; 3]; n];
+    let mut lo = [u32::MAX; 3];
+    let mut hi = [0u32; 3];
+    for s in sites {
+        for d in 0..3 {
+            lo[d] = lo[d].min(s[d]);
+            hi[d] = hi[d].max(s[d]);
+        }
+    }
+    let dims = std::array::from_fn(|d| (hi[d] - lo[d]) as usize + 1);
+    let coord: Vec<[usize; 3]> = sites
+        .iter()
+        .map(|s| std::array::from_fn(|d| (s[d] - lo[d]) as usize))
+        .collect();
+    grid_of_sites(dims, &coord, lists, MAX_HINTED_SITES)
+}
+
+/// The grid of `dims` sites with particle i at `coord[i]`, if the particles sit on distinct
+/// sites, the grid has at most `max.0 / max.1` sites per particle and every group is exactly
+/// its particle's stencil (see [`detect_lattice`]).
+fn grid_of_sites(
+    dims: [usize; 3],
+    coord: &[[usize; 3]],
+    lists: &[&[u32]],
+    max: (usize, usize),
+) -> Option<Grid> {
+    let n = coord.len();
+    let sites = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d))?;
+    if sites.saturating_mul(max.1) > max.0.saturating_mul(n) || sites >= EMPTY as usize {
+        return None;
+    }
     let mut of_particle = vec![0u32; n];
     let mut particle = vec![EMPTY; sites];
     let mut in_order = true;
-    for (i, p) in pos.iter().enumerate() {
-        for d in 0..3 {
-            coord[i][d] = levels[d].partition_point(|&l| l <= p[d] + tol) - 1;
-        }
+    for i in 0..n {
         let [a, b, c] = coord[i];
         let l = (a * dims[1] + b) * dims[2] + c;
         if particle[l] != EMPTY {

@@ -62,7 +62,7 @@ use crate::settings::{Params, Solver};
 use crate::shape_match::{goal_map, linear_blend, GoalMap, Mat3x6, Mode};
 use crate::state::{add12, pack, unpack, Groups, Packed, Particles, State};
 use crate::step::{self, work_item_len, Prediction, StepStart, PAR_MIN};
-use lattice::{detect_lattice, LatticeBody};
+use lattice::{detect_lattice, detect_lattice_sites, LatticeBody};
 use rayon::prelude::*;
 pub use simd::Kernel;
 
@@ -257,7 +257,7 @@ impl OpSolver {
         self.lattices.clear();
         self.lat_group = vec![NO_LATTICE; ng];
         self.lat_particle = vec![NO_LATTICE; np];
-        for b in &st.bodies {
+        for (bi, b) in st.bodies.iter().enumerate() {
             let fast = b.implicit && b.groups().all(|k| g.fast[k]);
             if !fast || b.group_count != b.count || self.no_box_sums {
                 continue;
@@ -272,7 +272,12 @@ impl OpSolver {
                 })
                 .collect();
             let lists: Vec<&[u32]> = local.iter().map(|v| v.as_slice()).collect();
-            let grid = detect_lattice(&st.particles.x_rest[b.particles()], &lists);
+            // The sampling's sites where the positions do not show the lattice (not for the
+            // scalar kernel: the previous engine read the positions only).
+            let grid = detect_lattice(&st.particles.x_rest[b.particles()], &lists).or_else(|| {
+                let sites = st.lattice_sites.get(&bi)?;
+                (self.kernel != Kernel::Scalar).then(|| detect_lattice_sites(sites, &lists))?
+            });
             // The scalar kernel is the previous engine: full lattices in lattice order only.
             let grid = grid.filter(|g| self.kernel != Kernel::Scalar || g.sites.is_none());
             if let Some(grid) = grid {

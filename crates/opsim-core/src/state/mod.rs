@@ -243,6 +243,10 @@ pub struct State {
     /// Incremented whenever the structure changes (bodies, pins, stiffness): solvers key their
     /// caches on it.
     pub revision: u64,
+    /// Lattice sites (integer coordinates) of a body's particles where its sampling gave them
+    /// (`World::set_lattice_sites`), by body index: lets the position-based solver take its
+    /// box-sum path for a body whose positions are not on axis-aligned lattice levels.
+    pub lattice_sites: std::collections::BTreeMap<usize, std::sync::Arc<Vec<[u32; 3]>>>,
 }
 
 impl State {
