@@ -171,13 +171,6 @@ impl World {
 
     // --- contact -----------------------------------------------------------------------------
 
-    /// The contact solver's close list margin as a fraction of its skin (None: the default);
-    /// for tests comparing it with a list of every candidate.
-    #[doc(hidden)]
-    pub fn set_contact_close_margin(&mut self, factor: Option<Real>) {
-        self.contact.set_close_margin(factor);
-    }
-
     /// Validate a collider and add it (its motion's clock starts now); returns its index.
     /// Unchanged on error.
     pub fn add_collider(&mut self, desc: ColliderDesc) -> Result<usize> {

@@ -140,29 +140,6 @@ fn settled_pile_keeps_bodies_apart() {
     assert!(mean > 0.15, "upper layer mean height {mean}");
 }
 
-/// The pair passes run on the close list (the candidates that can touch while the particles
-/// stay within its margin of their reference positions): the same bits as passes over every
-/// candidate (a margin so large that the list holds them all), refreshes included.
-#[test]
-fn close_list_passes_are_the_passes_over_every_candidate() {
-    let mut a = pile(2, 1);
-    let mut b = pile(2, 1);
-    b.set_contact_close_margin(Some(1e9));
-    for _ in 0..4 {
-        a.step(10).unwrap();
-        b.step(10).unwrap();
-        let same = a.particles().x.iter().zip(&b.particles().x).all(|(p, q)| {
-            p.iter()
-                .zip(q.iter())
-                .all(|(u, v)| u.to_bits() == v.to_bits())
-        });
-        assert!(same, "the close list changed the passes");
-    }
-    let (sa, sb) = (a.contact_stats(), b.contact_stats());
-    assert_eq!(sb.close, sb.candidates);
-    assert!(sa.close < sa.candidates && sa.close_refreshes > 0, "{sa:?}");
-}
-
 #[test]
 fn pile_is_the_same_on_one_two_and_three_threads() {
     let mut a = pile(1, 1);
@@ -332,14 +309,10 @@ fn pile_profile() {
     );
     let per_step = |a: u64, b: u64| (b - a) as f64 / steps as f64;
     eprintln!(
-        "  partial rebuilds {:.2}/step ({:.1} particles each), final passes {:.2}/step, \
-         close lists {:.2}/step, refreshed {:.2}/step ({} pairs on the last)",
+        "  partial rebuilds {:.2}/step ({:.1} particles each), final passes {:.2}/step",
         per_step(s0.partial_rebuilds, s1.partial_rebuilds),
         (s1.refreshed - s0.refreshed) as f64
             / (s1.partial_rebuilds - s0.partial_rebuilds).max(1) as f64,
         per_step(s0.final_passes, s1.final_passes),
-        per_step(s0.close_lists, s1.close_lists),
-        per_step(s0.close_refreshes, s1.close_refreshes),
-        s1.close,
     );
 }

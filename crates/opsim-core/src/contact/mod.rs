@@ -125,12 +125,6 @@ const FINAL_DEPTH: Real = 0.02;
 /// ...or after this many passes.
 const FINAL_PASSES: usize = 8;
 
-/// Margin δ of the close list (`ContactSolver::make_close`), as a fraction of the skin: in the
-/// pile of `benchmarks/bench_contact.py` 0.25 keeps 6,700 of its 14,000 candidates with 2.7
-/// new lists and 11 refreshes per step, 0.1 4,100 with 4.1 and 10 (each a new list at a step's
-/// first pass, after a rebuild, or when more than a quarter of the particles moved δ).
-const CLOSE: Real = 0.25;
-
 /// A rebuild refreshes only the particles that moved more than half the skin when they are at
 /// most this fraction of the particles, else it builds the whole list.
 const PARTIAL_SHARE: Real = 0.25;
@@ -153,15 +147,6 @@ pub struct ContactStats {
     pub partial_rebuilds: u64,
     /// Particles refreshed by the partial rebuilds, in all.
     pub refreshed: u64,
-    /// Close lists made since the world was made (`ContactSolver::make_close`: at the first
-    /// pass of a step, after a rebuild and when a particle has moved more than the list's
-    /// margin since the last).
-    pub close_lists: u64,
-    /// Close lists updated after some particles moved more than its margin
-    /// (`ContactSolver::refresh_close`).
-    pub close_refreshes: u64,
-    /// Candidates on the last close list.
-    pub close: usize,
     /// Wall-clock seconds spent in contact (broad phase, pair and collider passes,
     /// restitution) since the world was made or [`ContactSolver::reset_timer`].
     pub seconds: f64,
@@ -208,28 +193,12 @@ pub struct ContactSolver {
     /// Per pair, this step's accumulated normal depth and friction (see
     /// [`pairs::correction_along`]).
     acc: Vec<[Real; 2]>,
+    d: Vec<Vec3>,
     n: Vec<Vec3>,
-    /// The close list: the candidates (indices, ascending; `in_close` per candidate) that can
-    /// touch while every particle stays within `close_margin` of `x_close`, its reference
-    /// position ([`ContactSolver::make_close`]), valid when `close_fresh`; and copies of their pairs,
-    /// normals n₀ and accumulators, with the pass's corrections, normals and contact flags,
-    /// aligned with it (the pass runs on these; `acc` and `n` are updated after it).
-    close: Vec<u32>,
-    in_close: Vec<bool>,
-    close_pairs: Vec<[u32; 2]>,
-    close_n0: Vec<Vec3>,
-    close_acc: Vec<[Real; 2]>,
-    close_d: Vec<Vec3>,
-    close_n: Vec<Vec3>,
-    close_active: Vec<bool>,
-    x_close: Vec<Vec3>,
-    close_margin: Real,
-    close_fresh: bool,
-    /// The margin's fraction of the skin where not [`CLOSE`] (tests).
-    close_factor: Option<Real>,
+    active: Vec<bool>,
     count: Vec<u32>,
-    /// The touching pairs of the pass (indices into the close list, ascending) and per
-    /// particle the sum of its weighted corrections ([`pairs::apply_live`]).
+    /// The touching pairs of the pass (indices, ascending) and per particle the sum of its
+    /// weighted corrections ([`pairs::apply_live`]).
     live: Vec<u32>,
     dx: Vec<Vec3>,
     /// Start-of-step velocities (restitution only).
@@ -297,14 +266,6 @@ impl ContactSolver {
     /// Statistics of the last pass and the accumulated time.
     pub fn stats(&self) -> ContactStats {
         self.stats
-    }
-
-    /// Set the close list's margin to `factor` times the skin (None: the default); a huge one
-    /// puts every candidate on it. For tests comparing the two.
-    #[doc(hidden)]
-    pub fn set_close_margin(&mut self, factor: Option<Real>) {
-        self.close_factor = factor;
-        self.close_fresh = false;
     }
 
     /// Set the accumulated contact time to zero.
@@ -542,7 +503,10 @@ impl ContactSolver {
         self.built = true;
         self.n0_fresh = false;
         self.stats.rebuilds += 1;
-        self.stats.candidates = self.pairs.len();
+        let np = self.pairs.len();
+        self.d.resize(np, Vec3::zeros());
+        self.active.resize(np, false);
+        self.stats.candidates = np;
     }
 
     /// One particle–particle pass; returns the largest overlap of a touching pair of different
@@ -557,13 +521,6 @@ impl ContactSolver {
         if !self.n0_fresh {
             pairs::start_normals(&self.pairs, xs, &mut self.n0);
             self.n0_fresh = true;
-            self.close_fresh = false;
-        }
-        if self.close_fresh {
-            self.refresh_close(&st.particles.x);
-        }
-        if !self.close_fresh {
-            self.make_close(&st.particles.x);
         }
         let cp = &params.contact;
         let worst;
@@ -592,37 +549,34 @@ impl ContactSolver {
                 mu_k: cp.friction_kinetic,
                 omega: cp.relaxation,
             };
-            // The candidates off the close list cannot touch in this pass: it runs on the list.
             worst = pairs::all_corrections(
-                &self.close_pairs,
+                &self.pairs,
                 &p.x,
                 xs,
-                &self.close_n0,
+                &self.n0,
                 &shapes,
                 &pp,
-                &mut self.close_acc,
-                &mut self.close_d,
-                &mut self.close_n,
-                &mut self.close_active,
+                &mut self.acc,
+                &mut self.d,
+                &mut self.n,
+                &mut self.active,
                 &p.body,
             );
         }
         self.round_active.resize(self.pairs.len(), false);
         // The pass's touching pairs, in pair order (a third of the candidates in the settled
         // pile of `benchmarks/bench_contact.py`, a tenth in the final passes): the weights and
-        // the moves are summed over them alone, not over every particle's incidences. Their
-        // accumulators and (where n₀ is zero) normals go back to the per-candidate arrays.
+        // the moves are summed over them alone, not over every particle's incidences.
         self.live.clear();
-        for (m, &a) in self.close_active.iter().enumerate() {
-            if a {
-                let k = self.close[m] as usize;
-                self.live.push(m as u32);
-                self.round_active[k] = true;
-                self.acc[k] = self.close_acc[m];
-                if self.close_n0[m] == Vec3::zeros() {
-                    self.n[k] = self.close_n[m];
-                }
-            }
+        self.live.extend(
+            self.active
+                .iter()
+                .enumerate()
+                .filter(|(_, &a)| a)
+                .map(|(k, _)| k as u32),
+        );
+        for &k in &self.live {
+            self.round_active[k as usize] = true;
         }
         if self.live.is_empty() {
             return worst;
@@ -630,9 +584,9 @@ impl ContactSolver {
         self.dx.resize(st.len(), Vec3::zeros());
         let p = &mut st.particles;
         pairs::apply_live(
-            &self.close_pairs,
+            &self.pairs,
             &self.live,
-            &self.close_d,
+            &self.d,
             &p.weight,
             &p.pinned,
             &mut self.count,
@@ -640,137 +594,6 @@ impl ContactSolver {
             &mut p.x,
         );
         worst
-    }
-
-    /// Make the close list at positions `x`: the candidates that can touch in a pass while
-    /// every particle stays within the margin δ of its reference position `x_close` (here
-    /// `x`). A pair touches only when d·n₀ and |d − (d·n₀) n₀| are below b = b_i + b_j
-    /// (`pairs::pair_correction`; |d| where n₀ is zero), and each of them changes by at most
-    /// |Δd| ≤ 2δ, so the pairs off the list ([`close_to`]) are ones that `pair_correction`
-    /// would reject: the passes on the list are the passes on every candidate, bit for bit.
-    fn make_close(&mut self, x: &[Vec3]) {
-        self.close_margin = self.close_factor.unwrap_or(CLOSE) * self.skin;
-        self.x_close.clear();
-        self.x_close.extend_from_slice(x);
-        let (pairs, n0, bound, delta) = (&self.pairs, &self.n0, &self.bound, self.close_margin);
-        self.in_close.resize(pairs.len(), false);
-        self.in_close
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(PAR_MIN)
-            .for_each(|(k, c)| *c = close_to(pairs[k], &n0[k], x, bound, delta));
-        self.gather_close();
-        self.close_fresh = true;
-        self.stats.close_lists += 1;
-    }
-
-    /// Keep the close list valid at positions `x`: the particles that moved more than the
-    /// margin from their reference position take `x` as their new one, and those of their
-    /// candidates off the list that can now touch are merged into it (in order); pairs that
-    /// could leave it stay until the next list (evaluating them is right, only slower). In
-    /// the pile of `benchmarks/bench_contact.py` a pass moves most particles by a fraction of
-    /// the margin; more than a quarter of the particles moving make a new list.
-    fn refresh_close(&mut self, x: &[Vec3]) {
-        let d2 = self.close_margin * self.close_margin;
-        let (xc, bound) = (&self.x_close, &self.bound);
-        let moved: Vec<u32> = (0..x.len() as u32)
-            .into_par_iter()
-            .with_min_len(PAR_MIN)
-            .filter(|&i| {
-                let i = i as usize;
-                bound[i] > 0.0 && (x[i] - xc[i]).norm_squared() > d2
-            })
-            .collect();
-        if moved.is_empty() {
-            return;
-        }
-        if moved.len() as Real > PARTIAL_SHARE * x.len() as Real {
-            self.close_fresh = false;
-            return;
-        }
-        for &i in &moved {
-            self.x_close[i as usize] = x[i as usize];
-        }
-        let (pairs, n0, bound, xc) = (&self.pairs, &self.n0, &self.bound, &self.x_close);
-        let mut add: Vec<u32> = Vec::new();
-        for &i in &moved {
-            for &k in self.inc.of(i as usize) {
-                let ku = k as usize;
-                if !self.in_close[ku] && close_to(pairs[ku], &n0[ku], xc, bound, self.close_margin)
-                {
-                    self.in_close[ku] = true;
-                    add.push(k);
-                }
-            }
-        }
-        self.stats.close_refreshes += 1;
-        if add.is_empty() {
-            return;
-        }
-        add.sort_unstable();
-        // Merge the new pairs into the list and its aligned copies.
-        let m = self.close.len() + add.len();
-        let mut close = Vec::with_capacity(m);
-        let mut cp = Vec::with_capacity(m);
-        let mut cn0 = Vec::with_capacity(m);
-        let mut cacc = Vec::with_capacity(m);
-        let mut new = add.iter().peekable();
-        for (e, &k) in self.close.iter().enumerate() {
-            while let Some(&&a) = new.peek() {
-                if a > k {
-                    break;
-                }
-                new.next();
-                let au = a as usize;
-                close.push(a);
-                cp.push(self.pairs[au]);
-                cn0.push(self.n0[au]);
-                cacc.push(self.acc[au]);
-            }
-            close.push(k);
-            cp.push(self.close_pairs[e]);
-            cn0.push(self.close_n0[e]);
-            cacc.push(self.close_acc[e]);
-        }
-        for &a in new {
-            let au = a as usize;
-            close.push(a);
-            cp.push(self.pairs[au]);
-            cn0.push(self.n0[au]);
-            cacc.push(self.acc[au]);
-        }
-        (self.close, self.close_pairs, self.close_n0, self.close_acc) = (close, cp, cn0, cacc);
-        self.close_d.resize(m, Vec3::zeros());
-        self.close_n.resize(m, Vec3::zeros());
-        self.close_active.resize(m, false);
-        self.stats.close = m;
-    }
-
-    /// The close list and its aligned copies from the flags `in_close`.
-    fn gather_close(&mut self) {
-        self.close.clear();
-        self.close.extend(
-            self.in_close
-                .iter()
-                .enumerate()
-                .filter(|(_, &c)| c)
-                .map(|(k, _)| k as u32),
-        );
-        let close = &self.close;
-        self.close_pairs.clear();
-        self.close_pairs
-            .extend(close.iter().map(|&k| self.pairs[k as usize]));
-        self.close_n0.clear();
-        self.close_n0
-            .extend(close.iter().map(|&k| self.n0[k as usize]));
-        self.close_acc.clear();
-        self.close_acc
-            .extend(close.iter().map(|&k| self.acc[k as usize]));
-        let m = close.len();
-        self.close_d.resize(m, Vec3::zeros());
-        self.close_n.resize(m, Vec3::zeros());
-        self.close_active.resize(m, false);
-        self.stats.close = m;
     }
 
     fn collider_pass(&mut self, st: &mut State, xs: &[Vec3]) {
@@ -962,21 +785,6 @@ impl ContactSolver {
         self.stats.seconds += dt;
         self.stats.velocity_seconds += dt;
     }
-}
-
-/// Pair `pr` (normal `n0`) can touch while each of its particles stays within `delta` of its
-/// position in `x` ([`ContactSolver::make_close`]).
-#[inline]
-fn close_to(pr: [u32; 2], n0: &Vec3, x: &[Vec3], bound: &[Real], delta: Real) -> bool {
-    let (i, j) = (pr[0] as usize, pr[1] as usize);
-    let d = x[i] - x[j];
-    // The factors leave room for the rounding of this test and of `pair_correction`'s.
-    let b = ((bound[i] + bound[j]) * (1.0 + 1e-9) + 2.0 * delta) * (1.0 + 1e-9);
-    if *n0 == Vec3::zeros() {
-        return d.norm_squared() < b * b;
-    }
-    let along = d.dot(n0);
-    along < b && (d - along * n0).norm_squared() < b * b
 }
 
 /// Largest Σ of group sizes over a particle's groups for which its partner list is stored

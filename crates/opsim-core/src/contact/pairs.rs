@@ -50,9 +50,8 @@ pub struct Shapes<'a> {
 }
 
 impl Shapes<'_> {
-    /// Support distance of particle i along a unit vector n (always inlined: called as a
-    /// function, it took 5 % of the pile's step in `perf`, mostly the call).
-    #[inline(always)]
+    /// Support distance of particle i along a unit vector n.
+    #[inline]
     pub fn support(&self, i: usize, n: &Vec3) -> Real {
         if self.round[i] {
             self.radii[i].x
