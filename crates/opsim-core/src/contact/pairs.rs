@@ -50,8 +50,9 @@ pub struct Shapes<'a> {
 }
 
 impl Shapes<'_> {
-    /// Support distance of particle i along a unit vector n.
-    #[inline]
+    /// Support distance of particle i along a unit vector n (always inlined: `perf` showed
+    /// it called as a function from the pair passes).
+    #[inline(always)]
     pub fn support(&self, i: usize, n: &Vec3) -> Real {
         if self.round[i] {
             self.radii[i].x
