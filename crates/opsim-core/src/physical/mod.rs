@@ -512,18 +512,8 @@ impl PhysSolver {
                 let mut done = taken;
                 while rel_end > newton::MIDPOINT_TOL && done < bound {
                     let chunk = n.min(bound - done);
-                    let (t, r) = self.iterate(
-                        st,
-                        ctx,
-                        pp.global,
-                        pp.acceleration,
-                        1,
-                        None,
-                        Some((newton::MIDPOINT_TOL / rel_end, chunk)),
-                        None,
-                        None,
-                        Some((contact, params)),
-                    )?;
+                    let until = (newton::MIDPOINT_TOL / rel_end, chunk);
+                    let (t, r) = self.continue_rounds(st, ctx, contact, params, until)?;
                     done += t;
                     self.last_step_iterations += t;
                     if r.is_nan() {
@@ -537,21 +527,11 @@ impl PhysSolver {
                 }
             } else if unconverged && !prepared {
                 // No H₀ (the legacy Jacobi-CG linear solver): the rounds continue, bounded.
-                let (t, r) = self.iterate(
-                    st,
-                    ctx,
-                    pp.global,
-                    pp.acceleration,
-                    1,
-                    None,
-                    Some((
-                        newton::MIDPOINT_TOL / rel,
-                        bound.saturating_sub(taken).max(1),
-                    )),
-                    None,
-                    None,
-                    Some((contact, params)),
-                )?;
+                let until = (
+                    newton::MIDPOINT_TOL / rel,
+                    bound.saturating_sub(taken).max(1),
+                );
+                let (t, r) = self.continue_rounds(st, ctx, contact, params, until)?;
                 self.last_step_iterations += t;
                 rel_end *= r;
             } else if prepared {
@@ -790,6 +770,33 @@ impl PhysSolver {
             .iter()
             .fold(Vec3::zeros(), |a, &i| a + st.particles.x[i]);
         s / (idx.len().max(1) as Real)
+    }
+
+    /// More local–global rounds of a midpoint step past its budget (`step_inner`'s
+    /// continuations): at least one, at most `until.1`, until ‖∇Φ‖ is `until.0` of its value
+    /// where they start. Returns the rounds taken and ‖∇Φ‖ at the end relative to that start.
+    fn continue_rounds(
+        &mut self,
+        st: &mut State,
+        ctx: &Ctx,
+        contact: &mut ContactSolver,
+        params: &Params,
+        until: (Real, usize),
+    ) -> Result<(usize, Real)> {
+        let pp = params.physical;
+        let contact = Some((contact, params));
+        self.iterate(
+            st,
+            ctx,
+            pp.global,
+            pp.acceleration,
+            1,
+            None,
+            Some(until),
+            None,
+            None,
+            contact,
+        )
     }
 
     /// The local–global iteration. Returns (iterations, residual if `tol` given).
