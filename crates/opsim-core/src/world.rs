@@ -197,18 +197,7 @@ impl World {
     /// Unchanged on error.
     pub fn set_lattice_sites(&mut self, body: usize, sites: Vec<[u32; 3]>) -> Result<()> {
         crate::contact::check_body(&self.state, body)?;
-        let count = self.state.bodies[body].count;
-        if sites.len() != count {
-            return Err(crate::error::Error::new(format!(
-                "lattice_sites: expected {count} sites (one per particle of body {body}), got {}",
-                sites.len()
-            )));
-        }
-        if let Some(d) = (0..3).find(|&d| sites.iter().any(|s| s[d] >= 1 << 30)) {
-            return Err(crate::error::Error::new(format!(
-                "lattice_sites: coordinates along axis {d} must be below 2^30"
-            )));
-        }
+        crate::state::check_lattice_sites(self.state.bodies[body].count, &sites)?;
         self.state
             .lattice_sites
             .insert(body, std::sync::Arc::new(sites));

@@ -95,15 +95,15 @@ impl PyWorld {
                     let mut s = [0u32; 3];
                     for d in 0..3 {
                         let v = a[[r, d]];
-                        if !(0..1 << 30).contains(&v) {
-                            return Err(PyValueError::new_err(format!(
+                        s[d] = u32::try_from(v).map_err(|_| {
+                            PyValueError::new_err(format!(
                                 "lattice_sites: coordinates must be in 0..2^30, got {v} at row {r}"
-                            )));
-                        }
-                        s[d] = v as u32;
+                            ))
+                        })?;
                     }
                     out.push(s);
                 }
+                opsim_core::state::check_lattice_sites(n, &out).map_err(err)?;
                 Some(out)
             }
         };

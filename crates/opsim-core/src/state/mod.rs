@@ -282,6 +282,28 @@ impl State {
     }
 }
 
+/// Lattice sites for a body of `count` particles ([`State::lattice_sites`]): one per particle,
+/// every coordinate below 2³⁰ (so that the grid's extent and site indices cannot overflow).
+pub fn check_lattice_sites(count: usize, sites: &[[u32; 3]]) -> crate::error::Result<()> {
+    use crate::error::Error;
+    if sites.len() != count {
+        return Err(Error::new(format!(
+            "lattice_sites: expected {count} sites (one per particle), got {}",
+            sites.len()
+        )));
+    }
+    if let Some((r, s)) = sites
+        .iter()
+        .enumerate()
+        .find(|(_, s)| s.iter().any(|&v| v >= 1 << 30))
+    {
+        return Err(Error::new(format!(
+            "lattice_sites: coordinates must be below 2^30, got {s:?} at row {r}"
+        )));
+    }
+    Ok(())
+}
+
 /// A matrix and a vector as 12 numbers (column-major matrix first).
 #[inline]
 pub fn pack(m: &Mat3, v: &Vec3) -> Packed {
