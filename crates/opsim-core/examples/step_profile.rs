@@ -1,7 +1,7 @@
 //! Steps a lattice of oriented particles with 27-member groups and prints where a step's time
 //! goes (phase timers of the position-based solver); for profiling the hot loop.
 //!
-//! `cargo run --release --example step_profile -- [n] [steps] [threads] [box|ball|jitter]`
+//! `cargo run --release --example step_profile -- [n] [steps] [threads] [box|ball|cylinder|jitter]`
 //!
 //! `box` (default): the n³ lattice. `ball`: the lattice sites inside the ball of diameter n h
 //! (a mesh filled on a lattice: a partial lattice, box sums over its bounding lattice);
@@ -11,9 +11,9 @@
 //! e.g. a blue-noise sampling), the particles with x < min x + h/2 pinned. `CONTACT=0` turns
 //! particle–particle contact off (what `bench_step.py` measures); `OPSIM_KERNEL` and
 //! `OPSIM_ROWS` select the kernel and the rows of the membership loops; `OPSIM_FUSED=0` turns the
-//! fused rounds of the box-sum path off; `BOXSUMS=0` turns the box-sum path off. `WINDOW=k` prints each block of k steps' median time
-//! (built with `--features rotation-stats`: and the lane rotation's iterations per batch,
-//! restarts and trigonometric updates per step).
+//! fused rounds of the box-sum path off; `BOXSUMS=0` turns the box-sum path off. `WINDOW=k`
+//! prints each block of k steps' median time (built with `--features rotation-stats`: and the
+//! lane rotation's iterations per batch, restarts and trigonometric updates per step).
 use opsim_core::op::{OpSolver, PHASES};
 use opsim_core::settings::Params;
 use opsim_core::shape_match::Mode;
